@@ -1,0 +1,686 @@
+//! The job spec: everything that determines one training run.
+//!
+//! A [`JobSpec`] is complete and validated: every field has its value, defaults included, so the
+//! spec (with its seed) alone determines the run's numbers on one machine. Users write partial
+//! specs ([`JobDraft`], the same shape with optional fields); [`JobDraft::resolve`] fills the
+//! defaults of SPEC section 7 (which depend on the system and the model kind) and validates.
+//!
+//! Since protocol version 1.
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+/// Groups the mini-cheetah state representation supports (the robot's group and the two
+/// subgroups the paper used).
+pub const MINI_CHEETAH_GROUPS: [&str; 3] = ["K4xC2", "K4", "C2"];
+/// Recordings shipped in the data directory.
+pub const MINI_CHEETAH_TERRAINS: [&str; 2] = ["flat", "uneven_hard_squares"];
+/// Dimension of the mini-cheetah state (joint_pos 24, joint_vel 12, base_z 1, base_vel 3,
+/// base_ori 3, base_ang_vel 3).
+pub const MINI_CHEETAH_STATE_DIM: usize = 46;
+/// Frames of one synthetic trajectory (horizon T with dt = 0.005 T, both ends included).
+pub const LINEAR_TRAJECTORY_FRAMES: usize = 201;
+
+/// A complete, validated job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobSpec {
+    pub system: SystemSpec,
+    pub model: ModelSpec,
+    pub training: TrainingSpec,
+    /// Seed of model initialisation and mini-batch order. Data subsets have their own seeds.
+    pub seed: u64,
+}
+
+/// The dynamical system (dataset) a job learns.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SystemSpec {
+    /// Synthetic constrained symmetric linear system (SPEC 3.1).
+    Linear {
+        /// A cyclic group `C<n>`.
+        group: String,
+        /// `m |G|` for m copies of the regular representation.
+        state_dim: usize,
+        /// 0..=9; sigma = 0.0025 T noise_level.
+        noise_level: u32,
+        /// Constraint orbits per non-trivial isotypic subspace.
+        n_constraints: usize,
+        /// Fraction of the 119 training trajectories kept, in (0, 1].
+        train_ratio: f64,
+        /// Seed of the system (A, constraints) and of its trajectories.
+        data_seed: u64,
+    },
+    /// Mini-cheetah closed-loop trotting recordings (SPEC 3.2).
+    MiniCheetah {
+        terrain: String,
+        /// `K4xC2`, `K4` or `C2`.
+        group: String,
+        /// Fraction of the training time span kept, in (0, 1].
+        train_ratio: f64,
+    },
+    /// No training: sleeps and emits metric points. For orchestration tests and benchmarks.
+    Noop {
+        /// Total time the job takes.
+        sleep_ms: u64,
+        /// Metric points emitted, evenly over the sleep.
+        metric_points: u64,
+        /// Make the job fail this way instead of completing.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        fail: Option<NoopFailure>,
+    },
+}
+
+/// How a no-op job fails on purpose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoopFailure {
+    /// Reports a diverged (NaN) loss.
+    Nan,
+    /// Reports invalid input data.
+    BadData,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    /// Dynamics autoencoder, no symmetry.
+    Dae,
+    /// DAE trained with one random group element applied to each mini-batch.
+    DaeAug,
+    /// Equivariant DAE.
+    Edae,
+}
+
+impl ModelKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ModelKind::Dae => "dae",
+            ModelKind::DaeAug => "dae_aug",
+            ModelKind::Edae => "edae",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    Elu,
+    Relu,
+}
+
+impl Activation {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Activation::Elu => "elu",
+            Activation::Relu => "relu",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    pub kind: ModelKind,
+    /// |Z| = ceil(latent_ratio |X|).
+    pub latent_ratio: f64,
+    /// Hidden width before the power-of-two rule (raised to the next power of two when |Z| is
+    /// larger).
+    pub hidden: usize,
+    /// Layers of the encoder and of the decoder: layers - 1 hidden layers, then a linear head.
+    pub layers: usize,
+    pub activation: Activation,
+    /// Weight w of the latent prediction loss.
+    pub latent_weight: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingSpec {
+    pub epochs: u32,
+    pub batch_size: usize,
+    pub lr: f64,
+    /// Prediction horizon H of the training windows (H + 1 states).
+    pub horizon: usize,
+    /// Horizon of the validation windows.
+    pub eval_horizon: usize,
+    /// Horizon of the test windows.
+    pub test_horizon: usize,
+    /// Early-stopping patience, counted in validation checks.
+    pub patience: u32,
+    /// Epochs between validation checks.
+    pub val_every: u32,
+}
+
+/// A job as users write it: the shape of [`JobSpec`] with every defaultable field optional.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobDraft {
+    pub system: Option<SystemDraft>,
+    #[serde(default)]
+    pub model: ModelDraft,
+    #[serde(default)]
+    pub training: TrainingDraft,
+    pub seed: Option<u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SystemDraft {
+    Linear {
+        group: Option<String>,
+        state_dim: Option<usize>,
+        noise_level: Option<u32>,
+        n_constraints: Option<usize>,
+        train_ratio: Option<f64>,
+        data_seed: Option<u64>,
+    },
+    MiniCheetah {
+        terrain: Option<String>,
+        group: Option<String>,
+        train_ratio: Option<f64>,
+    },
+    Noop {
+        sleep_ms: Option<u64>,
+        metric_points: Option<u64>,
+        fail: Option<NoopFailure>,
+    },
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelDraft {
+    pub kind: Option<ModelKind>,
+    pub latent_ratio: Option<f64>,
+    pub hidden: Option<usize>,
+    pub layers: Option<usize>,
+    pub activation: Option<Activation>,
+    pub latent_weight: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingDraft {
+    pub epochs: Option<u32>,
+    pub batch_size: Option<usize>,
+    pub lr: Option<f64>,
+    pub horizon: Option<usize>,
+    pub eval_horizon: Option<usize>,
+    pub test_horizon: Option<usize>,
+    pub patience: Option<u32>,
+    pub val_every: Option<u32>,
+}
+
+/// A field of a job spec that is missing or impossible. `field` is the dotted path
+/// (`system.state_dim`), so callers can point at the place it came from.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct SpecError {
+    pub field: String,
+    pub message: String,
+}
+
+impl SpecError {
+    fn new(field: &str, message: impl Into<String>) -> Self {
+        SpecError {
+            field: field.to_owned(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Which defaults of SPEC section 7 apply.
+#[derive(Clone, Copy)]
+enum Family {
+    Synthetic,
+    MiniCheetah,
+}
+
+impl JobDraft {
+    /// Parses a job from JSON, naming the field of any error.
+    pub fn from_json(text: &str) -> Result<JobDraft, SpecError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let field = if path == "." { "job".to_owned() } else { path };
+            SpecError {
+                field,
+                message: e.into_inner().to_string(),
+            }
+        })
+    }
+
+    /// Fills the defaults and validates. The defaults reproduce the paper's reference
+    /// implementation: synthetic systems ELU, hidden 128, batch 1024, H = 2, 300 epochs,
+    /// patience 50, validation H = 20, test H = 99, latent ratio 3; mini-cheetah ReLU, hidden 256,
+    /// batch 512, H = 30, 200 epochs, patience 30, test H = 100, latent ratio 5; latent weight 1.0
+    /// for DAE and DAE_aug, 0.1 for eDAE; 5 layers, lr 1e-3, validation every 2 epochs.
+    pub fn resolve(&self) -> Result<JobSpec, SpecError> {
+        let system = self
+            .system
+            .as_ref()
+            .ok_or_else(|| SpecError::new("system", "missing (set system.kind)"))?;
+        let (system, family) = resolve_system(system)?;
+        let m = &self.model;
+        let kind = m.kind.unwrap_or(ModelKind::Dae);
+        let model = ModelSpec {
+            kind,
+            latent_ratio: m.latent_ratio.unwrap_or(match family {
+                Family::Synthetic => 3.0,
+                Family::MiniCheetah => 5.0,
+            }),
+            hidden: m.hidden.unwrap_or(match family {
+                Family::Synthetic => 128,
+                Family::MiniCheetah => 256,
+            }),
+            layers: m.layers.unwrap_or(5),
+            activation: m.activation.unwrap_or(match family {
+                Family::Synthetic => Activation::Elu,
+                Family::MiniCheetah => Activation::Relu,
+            }),
+            latent_weight: m.latent_weight.unwrap_or(match kind {
+                ModelKind::Edae => 0.1,
+                ModelKind::Dae | ModelKind::DaeAug => 1.0,
+            }),
+        };
+        let t = &self.training;
+        let training = match family {
+            Family::Synthetic => TrainingSpec {
+                epochs: t.epochs.unwrap_or(300),
+                batch_size: t.batch_size.unwrap_or(1024),
+                lr: t.lr.unwrap_or(1e-3),
+                horizon: t.horizon.unwrap_or(2),
+                eval_horizon: t.eval_horizon.unwrap_or(20),
+                test_horizon: t.test_horizon.unwrap_or(99),
+                patience: t.patience.unwrap_or(50),
+                val_every: t.val_every.unwrap_or(2),
+            },
+            Family::MiniCheetah => TrainingSpec {
+                epochs: t.epochs.unwrap_or(200),
+                batch_size: t.batch_size.unwrap_or(512),
+                lr: t.lr.unwrap_or(1e-3),
+                horizon: t.horizon.unwrap_or(30),
+                eval_horizon: t.eval_horizon.unwrap_or(30),
+                test_horizon: t.test_horizon.unwrap_or(100),
+                patience: t.patience.unwrap_or(30),
+                val_every: t.val_every.unwrap_or(2),
+            },
+        };
+        let spec = JobSpec {
+            system,
+            model,
+            training,
+            seed: self.seed.unwrap_or(0),
+        };
+        spec.validate()?;
+        Ok(spec)
+    }
+}
+
+fn required<T: Clone>(value: &Option<T>, field: &str) -> Result<T, SpecError> {
+    value
+        .clone()
+        .ok_or_else(|| SpecError::new(field, "missing"))
+}
+
+fn resolve_system(draft: &SystemDraft) -> Result<(SystemSpec, Family), SpecError> {
+    Ok(match draft {
+        SystemDraft::Linear {
+            group,
+            state_dim,
+            noise_level,
+            n_constraints,
+            train_ratio,
+            data_seed,
+        } => (
+            SystemSpec::Linear {
+                group: required(group, "system.group")?,
+                state_dim: required(state_dim, "system.state_dim")?,
+                noise_level: noise_level.unwrap_or(2),
+                n_constraints: n_constraints.unwrap_or(1),
+                train_ratio: train_ratio.unwrap_or(1.0),
+                data_seed: data_seed.unwrap_or(0),
+            },
+            Family::Synthetic,
+        ),
+        SystemDraft::MiniCheetah {
+            terrain,
+            group,
+            train_ratio,
+        } => (
+            SystemSpec::MiniCheetah {
+                terrain: terrain.clone().unwrap_or_else(|| "flat".to_owned()),
+                group: group.clone().unwrap_or_else(|| "K4xC2".to_owned()),
+                train_ratio: train_ratio.unwrap_or(1.0),
+            },
+            Family::MiniCheetah,
+        ),
+        SystemDraft::Noop {
+            sleep_ms,
+            metric_points,
+            fail,
+        } => (
+            SystemSpec::Noop {
+                sleep_ms: sleep_ms.unwrap_or(0),
+                metric_points: metric_points.unwrap_or(0),
+                fail: *fail,
+            },
+            Family::Synthetic,
+        ),
+    })
+}
+
+/// The order n of a cyclic group name `C<n>`, if it is one.
+pub fn cyclic_order(name: &str) -> Option<usize> {
+    let digits = name.strip_prefix('C')?;
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) || digits.starts_with('0') {
+        return None;
+    }
+    digits.parse().ok().filter(|&n| n >= 1)
+}
+
+fn check(ok: bool, field: &str, message: impl FnOnce() -> String) -> Result<(), SpecError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(SpecError::new(field, message()))
+    }
+}
+
+fn check_ratio(value: f64, field: &str) -> Result<(), SpecError> {
+    check(value > 0.0 && value <= 1.0, field, || {
+        format!("must be in (0, 1], got {value}")
+    })
+}
+
+impl JobSpec {
+    /// Checks every field against what a run can do; the error names the field.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let state_dim = match &self.system {
+            SystemSpec::Linear {
+                group,
+                state_dim,
+                noise_level,
+                n_constraints,
+                train_ratio,
+                ..
+            } => {
+                let order = cyclic_order(group).ok_or_else(|| {
+                    SpecError::new(
+                        "system.group",
+                        format!(
+                            "unknown group `{group}` for a linear system: expected a cyclic group C<n>, n >= 1 (e.g. C5, C10)"
+                        ),
+                    )
+                })?;
+                check(
+                    *state_dim > 0 && state_dim % order == 0,
+                    "system.state_dim",
+                    || {
+                        format!(
+                            "must be a positive multiple of |{group}| = {order} (copies of the regular representation), got {state_dim}"
+                        )
+                    },
+                )?;
+                check(*noise_level <= 9, "system.noise_level", || {
+                    format!("must be in 0..=9, got {noise_level}")
+                })?;
+                check(*n_constraints <= 16, "system.n_constraints", || {
+                    format!("must be in 0..=16, got {n_constraints}")
+                })?;
+                check_ratio(*train_ratio, "system.train_ratio")?;
+                Some(*state_dim)
+            }
+            SystemSpec::MiniCheetah {
+                terrain,
+                group,
+                train_ratio,
+            } => {
+                check(
+                    MINI_CHEETAH_TERRAINS.contains(&terrain.as_str()),
+                    "system.terrain",
+                    || {
+                        format!(
+                            "unknown terrain `{terrain}`: expected one of {}",
+                            MINI_CHEETAH_TERRAINS.join(", ")
+                        )
+                    },
+                )?;
+                check(
+                    MINI_CHEETAH_GROUPS.contains(&group.as_str()),
+                    "system.group",
+                    || {
+                        format!(
+                            "unknown group `{group}` for the mini-cheetah: expected one of {}",
+                            MINI_CHEETAH_GROUPS.join(", ")
+                        )
+                    },
+                )?;
+                check_ratio(*train_ratio, "system.train_ratio")?;
+                Some(MINI_CHEETAH_STATE_DIM)
+            }
+            SystemSpec::Noop {
+                sleep_ms,
+                metric_points,
+                ..
+            } => {
+                check(*sleep_ms <= 24 * 3600 * 1000, "system.sleep_ms", || {
+                    format!("at most one day, got {sleep_ms}")
+                })?;
+                check(
+                    *metric_points <= 100_000_000,
+                    "system.metric_points",
+                    || format!("at most 1e8, got {metric_points}"),
+                )?;
+                None
+            }
+        };
+        let m = &self.model;
+        check(
+            m.latent_ratio.is_finite() && m.latent_ratio > 0.0 && m.latent_ratio <= 64.0,
+            "model.latent_ratio",
+            || format!("must be in (0, 64], got {}", m.latent_ratio),
+        )?;
+        check((1..=65536).contains(&m.hidden), "model.hidden", || {
+            format!("must be in 1..=65536, got {}", m.hidden)
+        })?;
+        check((2..=32).contains(&m.layers), "model.layers", || {
+            format!(
+                "must be in 2..=32 (hidden layers plus a linear head), got {}",
+                m.layers
+            )
+        })?;
+        check(
+            m.latent_weight.is_finite() && m.latent_weight >= 0.0,
+            "model.latent_weight",
+            || format!("must be finite and >= 0, got {}", m.latent_weight),
+        )?;
+        let t = &self.training;
+        check(t.epochs >= 1, "training.epochs", || {
+            "must be >= 1".to_owned()
+        })?;
+        check(t.batch_size >= 1, "training.batch_size", || {
+            "must be >= 1".to_owned()
+        })?;
+        check(t.lr.is_finite() && t.lr > 0.0, "training.lr", || {
+            format!("must be finite and > 0, got {}", t.lr)
+        })?;
+        check(t.horizon >= 1, "training.horizon", || {
+            "must be >= 1".to_owned()
+        })?;
+        check(t.eval_horizon >= 1, "training.eval_horizon", || {
+            "must be >= 1".to_owned()
+        })?;
+        check(t.test_horizon >= 1, "training.test_horizon", || {
+            "must be >= 1".to_owned()
+        })?;
+        check(t.val_every >= 1, "training.val_every", || {
+            "must be >= 1".to_owned()
+        })?;
+        if let SystemSpec::Linear { .. } = self.system {
+            for (h, field) in [
+                (t.horizon, "training.horizon"),
+                (t.eval_horizon, "training.eval_horizon"),
+                (t.test_horizon, "training.test_horizon"),
+            ] {
+                check(h < LINEAR_TRAJECTORY_FRAMES, field, || {
+                    format!(
+                        "a window of {} states does not fit a trajectory of {LINEAR_TRAJECTORY_FRAMES} frames",
+                        h + 1
+                    )
+                })?;
+            }
+        }
+        if let Some(dim) = state_dim {
+            let latent = self.latent_dim(dim);
+            check(latent <= 65536, "model.latent_ratio", || {
+                format!("gives a latent dimension of {latent}, more than 65536")
+            })?;
+        }
+        Ok(())
+    }
+
+    /// |Z| = ceil(latent_ratio |X|).
+    pub fn latent_dim(&self, state_dim: usize) -> usize {
+        (self.model.latent_ratio * state_dim as f64 - 1e-9)
+            .ceil()
+            .max(1.0) as usize
+    }
+
+    /// The hidden width actually used: `model.hidden`, raised to the next power of two when
+    /// |Z| exceeds it (|Z| = 150 with hidden 128 gives 256).
+    pub fn effective_hidden(&self, state_dim: usize) -> usize {
+        let latent = self.latent_dim(state_dim);
+        if latent > self.model.hidden {
+            latent.next_power_of_two()
+        } else {
+            self.model.hidden
+        }
+    }
+
+    /// Canonical hash of everything but the seed: two jobs with the same hash and seed are the
+    /// same job. SHA-256 of the compact JSON of the spec with seed 0, lowercase hex.
+    pub fn config_hash(&self) -> String {
+        let mut unseeded = self.clone();
+        unseeded.seed = 0;
+        let canonical = serde_json::to_vec(&unseeded).expect("a job spec always serialises");
+        let digest = Sha256::digest(&canonical);
+        digest.iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    /// The group the job's data and model use, if any.
+    pub fn group(&self) -> Option<&str> {
+        match &self.system {
+            SystemSpec::Linear { group, .. } | SystemSpec::MiniCheetah { group, .. } => Some(group),
+            SystemSpec::Noop { .. } => None,
+        }
+    }
+
+    /// Short system kind name: `linear`, `mini_cheetah` or `noop`.
+    pub fn system_kind(&self) -> &'static str {
+        match self.system {
+            SystemSpec::Linear { .. } => "linear",
+            SystemSpec::MiniCheetah { .. } => "mini_cheetah",
+            SystemSpec::Noop { .. } => "noop",
+        }
+    }
+
+    /// Parses and resolves a job JSON file's text.
+    pub fn from_json(text: &str) -> Result<JobSpec, SpecError> {
+        JobDraft::from_json(text)?.resolve()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn linear(extra: &str) -> Result<JobSpec, SpecError> {
+        JobSpec::from_json(&format!(
+            r#"{{"system": {{"kind": "linear", "group": "C10", "state_dim": 30 {extra}}}}}"#
+        ))
+    }
+
+    #[test]
+    fn defaults_follow_the_paper() {
+        let spec = linear("").unwrap();
+        assert_eq!(spec.model.hidden, 128);
+        assert_eq!(spec.model.activation, Activation::Elu);
+        assert_eq!(spec.training.batch_size, 1024);
+        assert_eq!(spec.training.test_horizon, 99);
+        assert_eq!(spec.latent_dim(30), 90);
+        let edae = JobSpec::from_json(
+            r#"{"system": {"kind": "mini_cheetah"}, "model": {"kind": "edae"}, "seed": 3}"#,
+        )
+        .unwrap();
+        assert_eq!(edae.model.latent_weight, 0.1);
+        assert_eq!(edae.model.hidden, 256);
+        assert_eq!(edae.training.horizon, 30);
+        assert_eq!(edae.latent_dim(46), 230);
+        assert_eq!(edae.effective_hidden(46), 256);
+        assert_eq!(edae.seed, 3);
+    }
+
+    #[test]
+    fn hidden_width_rule() {
+        let spec =
+            JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 50}}"#)
+                .unwrap();
+        assert_eq!(spec.latent_dim(50), 150);
+        assert_eq!(spec.effective_hidden(50), 256);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let err = linear(r#", "nosie_level": 3"#).unwrap_err();
+        assert_eq!(err.field, "system");
+        assert!(err.message.contains("nosie_level"), "{err}");
+        let err = linear(r#", "noise_level": 12"#).unwrap_err();
+        assert_eq!(err.field, "system.noise_level");
+        let err =
+            JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "D4", "state_dim": 8}}"#)
+                .unwrap_err();
+        assert_eq!(err.field, "system.group");
+        let err =
+            JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 12}}"#)
+                .unwrap_err();
+        assert_eq!(err.field, "system.state_dim");
+        let err = JobSpec::from_json(
+            r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "model": {"hidden": "x"}}"#,
+        )
+        .unwrap_err();
+        assert_eq!(err.field, "model.hidden");
+        let err = JobSpec::from_json(r#"{"system": {"kind": "mini_cheetah", "group": "C3"}}"#)
+            .unwrap_err();
+        assert_eq!(err.field, "system.group");
+    }
+
+    #[test]
+    fn hash_ignores_seed_only() {
+        let a = linear("").unwrap();
+        let mut b = a.clone();
+        b.seed = 7;
+        assert_eq!(a.config_hash(), b.config_hash());
+        b.model.hidden = 64;
+        assert_ne!(a.config_hash(), b.config_hash());
+        assert_eq!(a.config_hash().len(), 64);
+    }
+
+    #[test]
+    fn resolved_spec_round_trips() {
+        let a = linear(r#", "train_ratio": 0.1"#).unwrap();
+        let text = serde_json::to_string(&a).unwrap();
+        assert_eq!(JobSpec::from_json(&text).unwrap(), a);
+        let strict: JobSpec = serde_json::from_str(&text).unwrap();
+        assert_eq!(strict, a);
+    }
+
+    #[test]
+    fn cyclic_names() {
+        assert_eq!(cyclic_order("C10"), Some(10));
+        assert_eq!(cyclic_order("C1"), Some(1));
+        for bad in ["C0", "C", "C05", "Cx", "D5", "c5", "C5x"] {
+            assert_eq!(cyclic_order(bad), None, "{bad}");
+        }
+    }
+}

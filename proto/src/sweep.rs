@@ -1,0 +1,699 @@
+//! Sweep files: a base job, axes whose Cartesian product (times seeds) is the job set, and
+//! optional cases that each add their own settings on top.
+//!
+//! ```toml
+//! name = "fig2a_sample_efficiency"
+//! seeds = [0, 1, 2, 3]
+//!
+//! [base]
+//! system = { kind = "linear", state_dim = 50, noise_level = 2 }
+//! model = { latent_ratio = 3 }
+//!
+//! [axes]
+//! group = ["C5", "C10"]
+//! model = ["dae", "edae"]
+//! train_ratio = [0.05, 0.1, 0.25, 0.5, 1.0]
+//!
+//! [plot]
+//! x = "train_ratio"
+//! log_y = true
+//! ```
+//!
+//! Axis and case keys are a short name (`group`, `model`, `train_ratio`, ..., see
+//! [`axis_path`]) or a dotted path into the job (`system.group`, `model.kind`, `training.lr`).
+//! With `[[cases]]`, the job set is cases x axes x seeds; each case is a table of such keys with
+//! one value each. Every error names the file, the line and the key.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::ops::Range;
+
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+use toml::Spanned;
+use toml::de::{DeTable, DeValue};
+
+use crate::job::{JobDraft, JobSpec, SpecError};
+
+/// A parsed and expanded sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sweep {
+    pub name: String,
+    pub description: Option<String>,
+    /// Attempts a job gets (first run plus re-queues after lost workers) before it is failed.
+    pub max_attempts: u32,
+    pub seeds: Vec<u64>,
+    /// Job paths the sweep varies (`system.group`, `model.kind`, ...), in file order of first
+    /// appearance, axes first, then case keys.
+    pub varied: Vec<String>,
+    pub plot: PlotSpec,
+    /// Every job, in expansion order: cases, then axes (last axis fastest), then seeds.
+    pub jobs: Vec<JobSpec>,
+}
+
+/// How `dha figures` draws the sweep. Every field is optional.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlotSpec {
+    /// Axis (short name or path) on the x axis.
+    pub x: Option<String>,
+    /// `state_pred_loss` (the paper's metric, default) or `mse`.
+    pub metric: Option<String>,
+    pub log_x: Option<bool>,
+    pub log_y: Option<bool>,
+    /// Band around the mean over seeds: `minmax` (Fig. 2) or `std` (Fig. 3).
+    pub band: Option<String>,
+    pub title: Option<String>,
+    /// Also draw the error against prediction time (Fig. 3b) at this value of `x`.
+    pub horizon_at: Option<f64>,
+}
+
+/// An error in a sweep file, located.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}:{line}:{column}: {key}: {message}")]
+pub struct SweepError {
+    pub file: String,
+    /// 1-based.
+    pub line: usize,
+    /// 1-based, in characters.
+    pub column: usize,
+    /// The key at fault (`axes.group`, `base.system.noise_level`, ...).
+    pub key: String,
+    pub message: String,
+}
+
+/// Default attempts per job.
+pub const DEFAULT_MAX_ATTEMPTS: u32 = 3;
+/// A sweep may not expand to more jobs than this.
+pub const MAX_JOBS: usize = 1_000_000;
+
+const TOP_KEYS: [&str; 8] = [
+    "name",
+    "description",
+    "seeds",
+    "max_attempts",
+    "base",
+    "axes",
+    "cases",
+    "plot",
+];
+const SYSTEM_KEYS: [&str; 11] = [
+    "kind",
+    "group",
+    "state_dim",
+    "noise_level",
+    "n_constraints",
+    "train_ratio",
+    "data_seed",
+    "terrain",
+    "sleep_ms",
+    "metric_points",
+    "fail",
+];
+const MODEL_KEYS: [&str; 6] = [
+    "kind",
+    "latent_ratio",
+    "hidden",
+    "layers",
+    "activation",
+    "latent_weight",
+];
+const TRAINING_KEYS: [&str; 8] = [
+    "epochs",
+    "batch_size",
+    "lr",
+    "horizon",
+    "eval_horizon",
+    "test_horizon",
+    "patience",
+    "val_every",
+];
+
+/// The job path a short axis name stands for (`group` -> `system.group`, `model` ->
+/// `model.kind`, `lr` -> `training.lr`); dotted paths map to themselves when they exist.
+pub fn axis_path(key: &str) -> Option<String> {
+    if let Some((section, field)) = key.split_once('.') {
+        let known: &[&str] = match section {
+            "system" => &SYSTEM_KEYS,
+            "model" => &MODEL_KEYS,
+            "training" => &TRAINING_KEYS,
+            _ => return None,
+        };
+        return known.contains(&field).then(|| key.to_owned());
+    }
+    if key == "model" {
+        return Some("model.kind".to_owned());
+    }
+    if key == "kind" {
+        return None;
+    }
+    for (section, known) in [
+        ("system", &SYSTEM_KEYS[..]),
+        ("model", &MODEL_KEYS[..]),
+        ("training", &TRAINING_KEYS[..]),
+    ] {
+        if known.contains(&key) {
+            return Some(format!("{section}.{key}"));
+        }
+    }
+    None
+}
+
+/// The short name of a job path, for tables and legends (`model.kind` -> `model`).
+pub fn short_name(path: &str) -> &str {
+    if path == "model.kind" {
+        return "model";
+    }
+    if path == "system.kind" {
+        return "system";
+    }
+    path.split_once('.').map_or(path, |(_, field)| field)
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSweep {
+    name: String,
+    description: Option<String>,
+    seeds: Vec<u64>,
+    max_attempts: Option<u32>,
+    #[serde(default)]
+    base: toml::Table,
+    #[serde(default)]
+    axes: toml::Table,
+    #[serde(default)]
+    cases: Vec<toml::Table>,
+    #[serde(default)]
+    plot: PlotSpec,
+}
+
+/// Where each key of the file is: dotted key path -> byte span of the key.
+struct Spans {
+    source_len: usize,
+    keys: BTreeMap<String, Range<usize>>,
+}
+
+impl Spans {
+    fn collect(root: &DeTable<'_>) -> Spans {
+        fn walk(prefix: &str, table: &DeTable<'_>, out: &mut BTreeMap<String, Range<usize>>) {
+            for (key, value) in table {
+                let path = if prefix.is_empty() {
+                    key.get_ref().to_string()
+                } else {
+                    format!("{prefix}.{}", key.get_ref())
+                };
+                out.insert(path.clone(), key.span());
+                match value.get_ref() {
+                    DeValue::Table(t) => walk(&path, t, out),
+                    DeValue::Array(items) => {
+                        for (i, item) in items.iter().enumerate() {
+                            let item_path = format!("{path}[{i}]");
+                            out.insert(item_path.clone(), item.span());
+                            if let DeValue::Table(t) = item.get_ref() {
+                                walk(&item_path, t, out);
+                            }
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let mut keys = BTreeMap::new();
+        walk("", root, &mut keys);
+        Spans {
+            source_len: 0,
+            keys,
+        }
+    }
+
+    fn get(&self, path: &str) -> Range<usize> {
+        self.keys
+            .get(path)
+            .cloned()
+            .unwrap_or(0..self.source_len.min(1))
+    }
+}
+
+struct Locator<'a> {
+    file: &'a str,
+    source: &'a str,
+    spans: Spans,
+}
+
+impl Locator<'_> {
+    fn error(&self, key: &str, message: impl Into<String>) -> SweepError {
+        self.at(self.spans.get(key), key, message)
+    }
+
+    fn at(&self, span: Range<usize>, key: &str, message: impl Into<String>) -> SweepError {
+        let offset = span.start.min(self.source.len());
+        let before = &self.source[..offset];
+        let line = before.matches('\n').count() + 1;
+        let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        SweepError {
+            file: self.file.to_owned(),
+            line,
+            column,
+            key: key.to_owned(),
+            message: message.into(),
+        }
+    }
+}
+
+/// One setting of a job path, and the file key it came from.
+#[derive(Clone)]
+struct Setting {
+    path: String,
+    value: Value,
+    origin: String,
+}
+
+impl Sweep {
+    /// Parses and expands a sweep file. `file` names it in errors.
+    pub fn parse(file: &str, source: &str) -> Result<Sweep, SweepError> {
+        let toml_error = |e: toml::de::Error| {
+            let locator = Locator {
+                file,
+                source,
+                spans: Spans {
+                    source_len: source.len(),
+                    keys: BTreeMap::new(),
+                },
+            };
+            let span = e.span().unwrap_or(0..0);
+            let key = key_near(source, span.start);
+            locator.at(span, &key, e.message().trim().to_owned())
+        };
+        let doc: Spanned<DeTable<'_>> = DeTable::parse(source).map_err(toml_error)?;
+        let mut spans = Spans::collect(doc.get_ref());
+        spans.source_len = source.len();
+        let loc = Locator {
+            file,
+            source,
+            spans,
+        };
+
+        for key in doc.get_ref().keys() {
+            if !TOP_KEYS.contains(&key.get_ref().as_ref()) {
+                return Err(loc.error(
+                    key.get_ref(),
+                    format!("unknown key; expected one of {}", TOP_KEYS.join(", ")),
+                ));
+            }
+        }
+        let raw: RawSweep = toml::from_str(source).map_err(toml_error)?;
+
+        if raw.name.is_empty()
+            || !raw
+                .name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+        {
+            return Err(loc.error("name", "use letters, digits, `-`, `_` and `.` only"));
+        }
+        if raw.seeds.is_empty() {
+            return Err(loc.error("seeds", "list at least one seed"));
+        }
+        let unique: BTreeSet<_> = raw.seeds.iter().collect();
+        if unique.len() != raw.seeds.len() {
+            return Err(loc.error("seeds", "a seed is listed twice"));
+        }
+        let max_attempts = raw.max_attempts.unwrap_or(DEFAULT_MAX_ATTEMPTS);
+        if max_attempts == 0 {
+            return Err(loc.error("max_attempts", "must be at least 1"));
+        }
+
+        let base = base_settings(&raw.base, &loc)?;
+        let mut varied = Vec::new();
+        let mut axes: Vec<Vec<Setting>> = Vec::new();
+        for (key, values) in &raw.axes {
+            let origin = format!("axes.{key}");
+            let path = axis_path(key).ok_or_else(|| {
+                loc.error(&origin, "unknown axis; use a job field such as group, model, train_ratio, state_dim, noise_level, latent_ratio, or a path like training.lr")
+            })?;
+            let values = values.as_array().ok_or_else(|| {
+                loc.error(
+                    &origin,
+                    "an axis is a list of values, e.g. [\"C5\", \"C10\"]",
+                )
+            })?;
+            if values.is_empty() {
+                return Err(loc.error(&origin, "an axis needs at least one value"));
+            }
+            let mut seen = Vec::new();
+            let mut settings = Vec::new();
+            for value in values {
+                let json = scalar_json(value).ok_or_else(|| {
+                    loc.error(&origin, "axis values are strings, numbers or booleans")
+                })?;
+                if seen.contains(&json) {
+                    return Err(loc.error(&origin, format!("the value {json} is listed twice")));
+                }
+                seen.push(json.clone());
+                settings.push(Setting {
+                    path: path.clone(),
+                    value: json,
+                    origin: origin.clone(),
+                });
+            }
+            if varied.contains(&path) {
+                return Err(loc.error(&origin, format!("`{path}` is set by another axis too")));
+            }
+            varied.push(path);
+            axes.push(settings);
+        }
+        let mut cases: Vec<Vec<Setting>> = Vec::new();
+        for (i, case) in raw.cases.iter().enumerate() {
+            let mut settings = Vec::new();
+            for (key, value) in case {
+                let origin = format!("cases[{i}].{key}");
+                let path = axis_path(key).ok_or_else(|| {
+                    loc.error(&origin, "unknown key; use a job field such as group or model, or a path like training.lr")
+                })?;
+                if axes.iter().any(|a| a[0].path == path) {
+                    return Err(loc.error(&origin, format!("`{path}` is an axis already")));
+                }
+                let json = scalar_json(value).ok_or_else(|| {
+                    loc.error(&origin, "case values are strings, numbers or booleans")
+                })?;
+                if !varied.contains(&path) {
+                    varied.push(path.clone());
+                }
+                settings.push(Setting {
+                    path,
+                    value: json,
+                    origin,
+                });
+            }
+            cases.push(settings);
+        }
+        if cases.is_empty() {
+            cases.push(Vec::new());
+        }
+        let combos = axes.iter().try_fold(cases.len() * raw.seeds.len(), |n, a| {
+            n.checked_mul(a.len()).filter(|&n| n <= MAX_JOBS)
+        });
+        if combos.is_none() {
+            return Err(loc.error(
+                "axes",
+                format!("the sweep expands to more than {MAX_JOBS} jobs"),
+            ));
+        }
+
+        let mut jobs = Vec::new();
+        let mut seen = BTreeSet::new();
+        let points: usize = axes.iter().map(Vec::len).product();
+        for case in &cases {
+            for point in 0..points {
+                let mut settings = base.clone();
+                settings.extend(case.iter().cloned());
+                // Mixed-radix digits of `point`, last axis fastest.
+                let mut rest = point;
+                let mut chosen = Vec::with_capacity(axes.len());
+                for axis in axes.iter().rev() {
+                    chosen.push(axis[rest % axis.len()].clone());
+                    rest /= axis.len();
+                }
+                settings.extend(chosen.into_iter().rev());
+                let template = build_job(&settings, &loc)?;
+                for &seed in &raw.seeds {
+                    let mut job = template.clone();
+                    job.seed = seed;
+                    if seen.insert((job.config_hash(), seed)) {
+                        jobs.push(job);
+                    }
+                }
+            }
+        }
+
+        if let Some(x) = &raw.plot.x
+            && !axis_path(x).is_some_and(|p| varied.contains(&p))
+        {
+            return Err(loc.error("plot.x", format!("`{x}` is not an axis of this sweep")));
+        }
+        if let Some(metric) = &raw.plot.metric
+            && !["state_pred_loss", "mse"].contains(&metric.as_str())
+        {
+            return Err(loc.error("plot.metric", "expected `state_pred_loss` or `mse`"));
+        }
+        if let Some(band) = &raw.plot.band
+            && !["minmax", "std"].contains(&band.as_str())
+        {
+            return Err(loc.error("plot.band", "expected `minmax` or `std`"));
+        }
+
+        Ok(Sweep {
+            name: raw.name,
+            description: raw.description,
+            max_attempts,
+            seeds: raw.seeds,
+            varied,
+            plot: raw.plot,
+            jobs,
+        })
+    }
+}
+
+/// Flattens `[base]` into settings, rejecting unknown keys where they are written.
+fn base_settings(base: &toml::Table, loc: &Locator<'_>) -> Result<Vec<Setting>, SweepError> {
+    let mut out = Vec::new();
+    for (section, value) in base {
+        let origin = format!("base.{section}");
+        let known: &[&str] = match section.as_str() {
+            "system" => &SYSTEM_KEYS,
+            "model" => &MODEL_KEYS,
+            "training" => &TRAINING_KEYS,
+            "seed" => {
+                return Err(loc.error(&origin, "seeds are set by the top-level `seeds` list"));
+            }
+            _ => {
+                return Err(loc.error(
+                    &origin,
+                    "unknown section; expected system, model or training",
+                ));
+            }
+        };
+        let table = value
+            .as_table()
+            .ok_or_else(|| loc.error(&origin, "expected a table, e.g. { kind = \"linear\" }"))?;
+        for (field, value) in table {
+            let origin = format!("{origin}.{field}");
+            if !known.contains(&field.as_str()) {
+                return Err(loc.error(
+                    &origin,
+                    format!("unknown key; expected one of {}", known.join(", ")),
+                ));
+            }
+            let json = scalar_json(value)
+                .ok_or_else(|| loc.error(&origin, "expected a string, number or boolean"))?;
+            out.push(Setting {
+                path: format!("{section}.{field}"),
+                value: json,
+                origin,
+            });
+        }
+    }
+    Ok(out)
+}
+
+fn scalar_json(value: &toml::Value) -> Option<Value> {
+    match value {
+        toml::Value::String(s) => Some(Value::String(s.clone())),
+        toml::Value::Integer(i) => Some(Value::from(*i)),
+        toml::Value::Float(f) => serde_json::Number::from_f64(*f).map(Value::Number),
+        toml::Value::Boolean(b) => Some(Value::Bool(*b)),
+        _ => None,
+    }
+}
+
+/// Assembles one job from its settings (later settings win) and resolves it; an error points
+/// at the key that set the offending field.
+fn build_job(settings: &[Setting], loc: &Locator<'_>) -> Result<JobSpec, SweepError> {
+    let mut root = Map::new();
+    for s in settings {
+        let (section, field) = s.path.split_once('.').expect("paths are section.field");
+        let entry = root
+            .entry(section.to_owned())
+            .or_insert_with(|| Value::Object(Map::new()));
+        if let Value::Object(map) = entry {
+            map.insert(field.to_owned(), s.value.clone());
+        }
+    }
+    let origin_of = |path: &str| {
+        settings
+            .iter()
+            .rev()
+            .find(|s| s.path == path)
+            .map(|s| s.origin.clone())
+    };
+    let locate = |e: SpecError| {
+        let key = origin_of(&e.field)
+            .or_else(|| {
+                // serde names the object for unknown fields: find the field in the message.
+                let field = e.message.split('`').nth(1)?;
+                origin_of(&format!("{}.{field}", e.field))
+            })
+            .or_else(|| {
+                let section = e.field.split('.').next().unwrap_or("");
+                settings
+                    .iter()
+                    .find(|s| s.path.starts_with(section))
+                    .map(|s| s.origin.clone())
+            })
+            .unwrap_or_else(|| "base".to_owned());
+        let value = settings
+            .iter()
+            .rev()
+            .find(|s| s.origin == key)
+            .map(|s| format!(" (value {})", s.value))
+            .unwrap_or_default();
+        loc.error(&key, format!("{}: {}{value}", e.field, e.message))
+    };
+    let text = Value::Object(root).to_string();
+    let draft = JobDraft::from_json(&text).map_err(locate)?;
+    draft.resolve().map_err(locate)
+}
+
+/// The key a TOML parse error is near, for messages: the text before `=` on its line.
+fn key_near(source: &str, offset: usize) -> String {
+    let offset = offset.min(source.len());
+    let start = source[..offset].rfind('\n').map_or(0, |i| i + 1);
+    let line = source[start..].lines().next().unwrap_or("");
+    let key = line.split('=').next().unwrap_or("").trim();
+    if key.is_empty() || key.len() > 64 {
+        "(document)".to_owned()
+    } else {
+        key.to_owned()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::job::{ModelKind, SystemSpec};
+
+    const FIG2A: &str = r#"
+name = "fig2a"
+seeds = [0, 1, 2, 3]
+
+[base]
+system = { kind = "linear", state_dim = 50 }
+model = { latent_ratio = 3 }
+
+[axes]
+group = ["C5", "C10"]
+model = ["dae", "edae"]
+train_ratio = [0.05, 0.1, 1.0]
+"#;
+
+    #[test]
+    fn expands_the_cartesian_product() {
+        let sweep = Sweep::parse("fig2a.toml", FIG2A).unwrap();
+        assert_eq!(sweep.jobs.len(), 2 * 2 * 3 * 4);
+        assert_eq!(
+            sweep.varied,
+            ["system.group", "model.kind", "system.train_ratio"]
+        );
+        let edae_c10 = sweep
+            .jobs
+            .iter()
+            .filter(|j| j.model.kind == ModelKind::Edae && j.group() == Some("C10"))
+            .count();
+        assert_eq!(edae_c10, 12);
+        assert!(sweep.jobs.iter().all(|j| j.model.latent_weight
+            == if j.model.kind == ModelKind::Edae {
+                0.1
+            } else {
+                1.0
+            }));
+        let hashes: BTreeSet<_> = sweep
+            .jobs
+            .iter()
+            .map(|j| (j.config_hash(), j.seed))
+            .collect();
+        assert_eq!(hashes.len(), sweep.jobs.len());
+    }
+
+    #[test]
+    fn cases_combine_with_axes() {
+        let src = r#"
+name = "fig3a"
+seeds = [1, 2]
+[base]
+system = { kind = "mini_cheetah", terrain = "flat" }
+[axes]
+train_ratio = [0.5, 1.0]
+[[cases]]
+model = "dae"
+group = "K4xC2"
+[[cases]]
+model = "edae"
+group = "K4"
+"#;
+        let sweep = Sweep::parse("f.toml", src).unwrap();
+        assert_eq!(sweep.jobs.len(), 2 * 2 * 2);
+        assert!(sweep.jobs.iter().any(|j| j.model.kind == ModelKind::Edae
+            && matches!(&j.system, SystemSpec::MiniCheetah { group, .. } if group == "K4")));
+        assert!(
+            !sweep
+                .jobs
+                .iter()
+                .any(|j| j.model.kind == ModelKind::Dae && j.group() == Some("K4"))
+        );
+    }
+
+    fn err(src: &str) -> SweepError {
+        Sweep::parse("bad.toml", src).unwrap_err()
+    }
+
+    #[test]
+    fn errors_name_file_line_and_key() {
+        let e = err(&FIG2A.replace("state_dim = 50", "state_dim = 50, nosie_level = 2"));
+        assert_eq!(
+            (e.file.as_str(), e.line, e.key.as_str()),
+            ("bad.toml", 6, "base.system.nosie_level")
+        );
+        let e = err(&FIG2A.replace("\"C10\"]", "\"Q8\"]"));
+        assert_eq!((e.line, e.key.as_str()), (10, "axes.group"));
+        assert!(e.message.contains("Q8"), "{e}");
+        let e = err(&FIG2A.replace("train_ratio = [", "train_ration = ["));
+        assert_eq!((e.line, e.key.as_str()), (12, "axes.train_ration"));
+        let e = err(&FIG2A.replace("1.0]", "1.5]"));
+        assert_eq!((e.line, e.key.as_str()), (12, "axes.train_ratio"));
+        let e = err(&FIG2A.replace("seeds = [0, 1, 2, 3]", "seeds = [0, 1, 2, 3]\nsweeps = 2"));
+        assert_eq!((e.line, e.key.as_str()), (4, "sweeps"));
+        let e = err(&FIG2A.replace("state_dim = 50", "state_dim = 52"));
+        assert_eq!(e.key, "base.system.state_dim");
+        let e = err("name = \"x\"\nseeds = [0\n");
+        assert_eq!(e.line, 2);
+        let e = err(&FIG2A.replace("seeds = [0, 1, 2, 3]", "seeds = [0, 0]"));
+        assert_eq!(e.key, "seeds");
+        let e = err(&FIG2A.replace(
+            "model = [\"dae\", \"edae\"]",
+            "model = [\"dae\", \"transformer\"]",
+        ));
+        assert_eq!((e.line, e.key.as_str()), (11, "axes.model"));
+        let e = err(&(FIG2A.to_owned() + "[plot]\nx = \"noise_level\"\n"));
+        assert_eq!(e.key, "plot.x");
+    }
+
+    #[test]
+    fn a_sweep_without_axes_is_its_seeds() {
+        let src =
+            "name = \"one\"\nseeds = [5]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 1 }\n";
+        let sweep = Sweep::parse("one.toml", src).unwrap();
+        assert_eq!(sweep.jobs.len(), 1);
+        assert_eq!(sweep.jobs[0].seed, 5);
+    }
+
+    #[test]
+    fn axis_names() {
+        assert_eq!(axis_path("group").as_deref(), Some("system.group"));
+        assert_eq!(axis_path("model").as_deref(), Some("model.kind"));
+        assert_eq!(axis_path("lr").as_deref(), Some("training.lr"));
+        assert_eq!(axis_path("training.lr").as_deref(), Some("training.lr"));
+        assert_eq!(axis_path("training.nope"), None);
+        assert_eq!(axis_path("kind"), None);
+        assert_eq!(short_name("model.kind"), "model");
+        assert_eq!(short_name("system.train_ratio"), "train_ratio");
+    }
+}
