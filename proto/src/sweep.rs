@@ -54,7 +54,11 @@ pub struct Sweep {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlotSpec {
-    /// Axis (short name or path) on the x axis.
+    /// What to draw: `axis` (the metric against the axis `x`, default), `horizon` (error
+    /// against prediction time, paper Fig. 3b) or `observables` (per-observable errors in
+    /// original units, Fig. 3d).
+    pub kind: Option<String>,
+    /// Axis (short name or path) on the x axis of an `axis` plot.
     pub x: Option<String>,
     /// `state_pred_loss` (the paper's metric, default) or `mse`.
     pub metric: Option<String>,
@@ -63,9 +67,10 @@ pub struct PlotSpec {
     /// Band around the mean over seeds: `minmax` (Fig. 2) or `std` (Fig. 3).
     pub band: Option<String>,
     pub title: Option<String>,
-    /// Also draw the error against prediction time (Fig. 3b) at this value of `x`.
-    pub horizon_at: Option<f64>,
 }
+
+/// The kinds of [`PlotSpec::kind`].
+pub const PLOT_KINDS: [&str; 3] = ["axis", "horizon", "observables"];
 
 /// An error in a sweep file, located.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -425,6 +430,14 @@ impl Sweep {
             }
         }
 
+        if let Some(kind) = &raw.plot.kind
+            && !PLOT_KINDS.contains(&kind.as_str())
+        {
+            return Err(loc.error(
+                "plot.kind",
+                format!("expected one of {}", PLOT_KINDS.join(", ")),
+            ));
+        }
         if let Some(x) = &raw.plot.x
             && !axis_path(x).is_some_and(|p| varied.contains(&p))
         {
