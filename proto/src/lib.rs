@@ -6,6 +6,7 @@
 
 pub mod job;
 pub mod keys;
+pub mod net;
 pub mod msg;
 pub mod result;
 pub mod sweep;
