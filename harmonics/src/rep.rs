@@ -66,7 +66,8 @@ impl Representation {
     }
 
     /// The representation with the given images of the group's generators
-    /// (`images[i]` is `rho(group.generators()[i])`).
+    /// (`images[i]` is `rho(group.generators()[i])`). The trivial group has no generators: use
+    /// [`Representation::trivial`] for it.
     ///
     /// The other matrices are products along a breadth-first search of the Cayley graph; the
     /// result is checked as in [`Representation::new`], so images that violate the group's
@@ -81,10 +82,13 @@ impl Representation {
                 generators.len()
             )));
         }
-        let dim = match images.first() {
-            Some(m) => check_square(images).map(|_| m.nrows())?,
-            None => 1,
-        };
+        if images.is_empty() {
+            return Err(HarmonicsError::Shape(format!(
+                "group {} has no generators, so the dimension is unknown: use Representation::trivial",
+                group.name()
+            )));
+        }
+        let dim = check_square(images)?;
         check_size(group.order(), dim)?;
         let mut matrices: Vec<Option<DMatrix<f64>>> = vec![None; group.order()];
         matrices[0] = Some(DMatrix::identity(dim, dim));
@@ -206,6 +210,15 @@ impl Representation {
         Ok(Representation { group: group.clone(), matrices })
     }
 
+    /// The trivial representation `rho(g) = I` on `R^dim`, `dim >= 1`.
+    pub fn trivial(group: &Group, dim: usize) -> Result<Representation> {
+        if dim == 0 {
+            return Err(HarmonicsError::Shape("representation matrices must be at least 1x1".into()));
+        }
+        check_size(group.order(), dim)?;
+        Ok(Representation { group: group.clone(), matrices: vec![DMatrix::identity(dim, dim); group.order()] })
+    }
+
     /// Irrep `k` of the group (index into [`Group::irreps`]) as a representation.
     pub fn irrep(group: &Group, k: usize) -> Result<Representation> {
         let irreps = group.irreps()?;
@@ -301,7 +314,7 @@ impl Representation {
                 let s = irrep.kind().endomorphism_dim() as f64;
                 let m = chi.iter().zip(irrep.characters()).map(|(a, b)| a * b).sum::<f64>() / (s * order);
                 let rounded = m.round();
-                if (m - rounded).abs() > 1e-6 || rounded < 0.0 {
+                if m.is_nan() || (m - rounded).abs() > 1e-6 || rounded < 0.0 {
                     return Err(HarmonicsError::NotARepresentation {
                         group: self.group.name().to_string(),
                         reason: format!("multiplicity of irrep {} is {m}, not an integer", irrep.id()),
@@ -342,7 +355,7 @@ fn check_square(matrices: &[DMatrix<f64>]) -> Result<usize> {
 
 fn check_orthogonal(m: &DMatrix<f64>, what: impl FnOnce() -> String, tol: f64) -> Result<()> {
     let error = tol::orthogonality_error(m);
-    if error > tol || error.is_nan() {
+    if error > tol {
         return Err(HarmonicsError::NotOrthogonal { what: what(), error });
     }
     Ok(())

@@ -283,7 +283,10 @@ fn subgroup(label: &str, generators: Vec<usize>, state_actions: &[DMatrix<f64>])
         },
     };
     let images: Vec<DMatrix<f64>> = generators.iter().map(|&g| state_actions[g].clone()).collect();
-    let representation = Representation::from_generators(&group, &images)?;
+    let representation = match state_actions.first() {
+        Some(m) if images.is_empty() && group.generators().is_empty() => Representation::trivial(&group, m.nrows())?,
+        _ => Representation::from_generators(&group, &images)?,
+    };
     if !images.is_empty() {
         let image_order = Representation::generated_by(&images, group.order())?.group().order();
         if image_order != group.order() {
