@@ -1,1 +1,19 @@
-//! placeholder
+//! The dha coordinator: the job queue and results in SQLite, served over Zenoh.
+//!
+//! - [`store`]: the database. One writer task owns every write ([`store::Store`]); reads go
+//!   through a read-only pool ([`store::Reader`]), which `dha results` uses too.
+//! - [`server`]: the running coordinator: an embedded Zenoh router (or a session on an
+//!   existing router network), the queryables workers and clients talk to, the metric
+//!   subscriber, worker liveliness and lease deadlines.
+//! - [`client`]: the client side of submit / status / cancel / retry, for the command line.
+//!
+//! The coordinator never trains and never blocks in a Zenoh callback: callbacks only decode and
+//! hand their work to channels.
+
+pub mod client;
+pub mod server;
+pub mod store;
+pub mod zconfig;
+
+pub use client::{Client, ClientError};
+pub use server::{Coordinator, CoordinatorConfig, StartError};

@@ -1,0 +1,560 @@
+//! The running coordinator.
+//!
+//! Tasks and channels (everything ends on the shutdown signal, a `watch` channel):
+//! - the **writer** ([`crate::store`]) owns every database write;
+//! - the **queryable callbacks** (hello, lease, renew, deliver, submit, status, cancel,
+//!   retry) only `try_send` the query into the request channel; the **dispatcher** spawns one
+//!   handler task per request (at most [`MAX_IN_FLIGHT`] at once), which decodes it, calls the
+//!   store or the reader, and replies after the commit. A request that finds the channel full
+//!   is dropped unanswered: its sender sees no reply and retries;
+//! - the **metric subscriber** callback decodes each batch and `try_send`s it into the
+//!   writer's queue (a full queue drops the batch; the delivery's metric count reveals the gap
+//!   and the worker resends);
+//! - the **liveliness** callback forwards worker token puts and deletes to the liveliness
+//!   task, which marks a deleted worker suspect and, after the grace period, ends its running
+//!   attempts as lost (re-queued);
+//! - the **deadline scan** ends attempts whose lease passed (a hung worker keeps its token
+//!   until the link lease, but stops renewing).
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use dha_proto::net::NetSettings;
+use dha_proto::{
+    CancelRequest, ChangedReply, DecodeError, Delivery, ErrorCode, ErrorReply, HelloAck, Keys,
+    LeaseGrant, LeaseRequest, MetricBatch, RenewReply, RenewRequest, Reply, RetryRequest,
+    StatusRequest, SubmitReply, SubmitSweep, Sweep, WorkerHello, decode, encode,
+};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use tokio::sync::{Semaphore, mpsc, watch};
+use tokio::task::JoinHandle;
+use tracing::{Instrument, debug, info, info_span, warn};
+use zenoh::query::Query;
+use zenoh::sample::{Sample, SampleKind};
+
+use crate::store::{self, OpenError, Reader, Store, StoreConfig, StoreError, now_ms};
+use crate::zconfig::{ConfigError, zenoh_config};
+
+/// Requests handled concurrently at most.
+pub const MAX_IN_FLIGHT: usize = 512;
+
+/// How a coordinator runs.
+#[derive(Debug, Clone)]
+pub struct CoordinatorConfig {
+    pub db: PathBuf,
+    pub keys: Keys,
+    /// Mode, endpoints, credentials, TLS and access control of the session.
+    pub net: NetSettings,
+    /// A Zenoh config file applied before `net`.
+    pub zenoh_config: Option<PathBuf>,
+    /// How long a lease lasts without renewal.
+    pub lease: Duration,
+    /// How long a worker whose liveliness token vanished keeps its jobs.
+    pub grace: Duration,
+}
+
+/// Why the coordinator could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Database(#[from] OpenError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("cannot start the Zenoh session: {0}")]
+    Zenoh(String),
+    #[error("cannot recover the database: {0}")]
+    Recover(StoreError),
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Kind {
+    Hello,
+    Lease,
+    Renew,
+    Deliver,
+    Submit,
+    Status,
+    Cancel,
+    Retry,
+}
+
+/// Shared by the handler tasks.
+struct Ctx {
+    store: Store,
+    reader: Reader,
+    lease_ms: u64,
+}
+
+/// A running coordinator; stop it with [`Coordinator::shutdown`].
+pub struct Coordinator {
+    shutdown: watch::Sender<bool>,
+    tasks: Vec<JoinHandle<()>>,
+    writer: JoinHandle<()>,
+    ctx: Arc<Ctx>,
+    session: zenoh::Session,
+    in_flight: Arc<Semaphore>,
+    declarations: Vec<Box<dyn Send>>,
+}
+
+impl std::fmt::Debug for Coordinator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Coordinator").finish_non_exhaustive()
+    }
+}
+
+fn zerr(e: zenoh::Error) -> StartError {
+    StartError::Zenoh(e.to_string())
+}
+
+impl Coordinator {
+    /// Opens the database (creating and migrating it), gives every running attempt a fresh
+    /// deadline, opens the Zenoh session and serves.
+    pub async fn start(config: CoordinatorConfig) -> Result<Coordinator, StartError> {
+        let store_config = StoreConfig {
+            lease: config.lease,
+            ..StoreConfig::default()
+        };
+        let (store, writer_task, reader) = store::open(&config.db, &store_config).await?;
+        let writer = tokio::spawn(writer_task.run());
+        let resumed = store.recover().await.map_err(StartError::Recover)?;
+        let status = reader.status(None).await.map_err(StartError::Recover)?;
+        for s in &status.sweeps {
+            if !s.counts.finished() {
+                info!(sweep = %s.name, queued = s.counts.queued, running = s.counts.running, "resuming sweep");
+            }
+        }
+        if resumed > 0 {
+            info!(attempts = resumed, "running attempts given a fresh lease");
+        }
+
+        let keys = config.keys.clone();
+        let zconfig = zenoh_config(&config.net, &keys, config.zenoh_config.as_deref())?;
+        let session = zenoh::open(zconfig).await.map_err(zerr)?;
+        let (shutdown, shutdown_rx) = watch::channel(false);
+        let ctx = Arc::new(Ctx {
+            store: store.clone(),
+            reader: reader.clone(),
+            lease_ms: config.lease.as_millis() as u64,
+        });
+        let mut declarations: Vec<Box<dyn Send>> = Vec::new();
+
+        let (req_tx, req_rx) = mpsc::channel::<(Kind, Query)>(4096);
+        for (kind, key) in [
+            (Kind::Hello, keys.hello()),
+            (Kind::Lease, keys.lease()),
+            (Kind::Renew, keys.renew()),
+            (Kind::Deliver, keys.deliver()),
+            (Kind::Submit, keys.submit()),
+            (Kind::Status, keys.status()),
+            (Kind::Cancel, keys.cancel()),
+            (Kind::Retry, keys.retry()),
+        ] {
+            let tx = req_tx.clone();
+            let queryable = session
+                .declare_queryable(key.clone())
+                .callback(move |query: Query| {
+                    if let Err(e) = tx.try_send((kind, query)) {
+                        warn!(?kind, "request queue full or closed: request dropped ({e})");
+                    }
+                })
+                .await
+                .map_err(zerr)?;
+            declarations.push(Box::new(queryable));
+        }
+        drop(req_tx);
+
+        let metrics_store = store.clone();
+        let metrics_keys = keys.clone();
+        let subscriber = session
+            .declare_subscriber(keys.all_metrics())
+            .callback(move |sample: Sample| on_metrics(&metrics_keys, &metrics_store, &sample))
+            .await
+            .map_err(zerr)?;
+        declarations.push(Box::new(subscriber));
+
+        let (live_tx, live_rx) = mpsc::channel::<(String, bool)>(4096);
+        let live_keys = keys.clone();
+        let liveliness = session
+            .liveliness()
+            .declare_subscriber(keys.workers_alive())
+            .history(true)
+            .callback(move |sample: Sample| {
+                let Some(worker) = live_keys.worker_of_alive_key(sample.key_expr().as_str())
+                else {
+                    return;
+                };
+                let alive = sample.kind() == SampleKind::Put;
+                if live_tx.try_send((worker.to_owned(), alive)).is_err() {
+                    warn!(worker_id = worker, alive, "liveliness queue full: event dropped");
+                }
+            })
+            .await
+            .map_err(zerr)?;
+        declarations.push(Box::new(liveliness));
+        let token = session
+            .liveliness()
+            .declare_token(keys.coordinator_alive())
+            .await
+            .map_err(zerr)?;
+        declarations.push(Box::new(token));
+
+        let in_flight = Arc::new(Semaphore::new(MAX_IN_FLIGHT));
+        let tasks = vec![
+            tokio::spawn(dispatch(
+                req_rx,
+                ctx.clone(),
+                in_flight.clone(),
+                shutdown_rx.clone(),
+            )),
+            tokio::spawn(liveliness_task(
+                live_rx,
+                store.clone(),
+                config.grace,
+                shutdown_rx.clone(),
+            )),
+            tokio::spawn(deadline_task(store.clone(), config.lease, shutdown_rx)),
+        ];
+        info!(
+            namespace = keys.prefix(),
+            db = %config.db.display(),
+            listen = ?config.net.listen,
+            connect = ?config.net.connect,
+            lease_ms = ctx.lease_ms,
+            "coordinator ready"
+        );
+        Ok(Coordinator {
+            shutdown,
+            tasks,
+            writer,
+            ctx,
+            session,
+            in_flight,
+            declarations,
+        })
+    }
+
+    /// The writer handle (for in-process submission and benchmarks).
+    pub fn store(&self) -> &Store {
+        &self.ctx.store
+    }
+
+    pub fn reader(&self) -> &Reader {
+        &self.ctx.reader
+    }
+
+    /// Parses and submits a sweep as the submit queryable would.
+    pub async fn submit(&self, file_name: &str, source: &str) -> Reply<SubmitReply> {
+        submit(&self.ctx, SubmitSweep {
+            file_name: file_name.to_owned(),
+            source: source.to_owned(),
+        })
+        .await
+    }
+
+    /// Stops serving, waits for the requests in flight, closes the session and lets the
+    /// writer commit what it holds.
+    pub async fn shutdown(self) {
+        let _ = self.shutdown.send(true);
+        for task in self.tasks {
+            let _ = task.await;
+        }
+        let _ = tokio::time::timeout(
+            Duration::from_secs(10),
+            self.in_flight.acquire_many(MAX_IN_FLIGHT as u32),
+        )
+        .await;
+        drop(self.declarations);
+        match tokio::time::timeout(Duration::from_secs(5), self.session.close()).await {
+            Ok(Err(e)) => warn!(error = %e, "closing the Zenoh session failed"),
+            Err(_) => warn!("closing the Zenoh session timed out"),
+            Ok(Ok(())) => {}
+        }
+        drop(self.session);
+        let reader = self.ctx.reader.clone();
+        drop(self.ctx);
+        if tokio::time::timeout(Duration::from_secs(10), self.writer)
+            .await
+            .is_err()
+        {
+            warn!("the database writer did not stop in time");
+        }
+        reader.close().await;
+        info!("coordinator stopped");
+    }
+}
+
+fn on_metrics(keys: &Keys, store: &Store, sample: &Sample) {
+    let key = sample.key_expr().as_str();
+    let bytes = sample.payload().to_bytes();
+    let batch: MetricBatch = match decode(&bytes) {
+        Ok(b) => b,
+        Err(e) => {
+            warn!(key, error = %e, "unreadable metric batch dropped");
+            return;
+        }
+    };
+    if keys.metrics(&batch.worker_id) != key {
+        warn!(key, worker_id = %batch.worker_id, "metric batch on another worker's key dropped");
+        return;
+    }
+    let (job_id, attempt, n) = (batch.job_id, batch.attempt, batch.points.len());
+    if !store.ingest(batch) {
+        warn!(job_id, attempt, points = n, "writer queue full: metric batch dropped");
+    }
+}
+
+async fn dispatch(
+    mut rx: mpsc::Receiver<(Kind, Query)>,
+    ctx: Arc<Ctx>,
+    in_flight: Arc<Semaphore>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    loop {
+        let (kind, query) = tokio::select! {
+            next = rx.recv() => match next {
+                Some(next) => next,
+                None => break,
+            },
+            _ = shutdown.changed() => break,
+        };
+        let Ok(permit) = in_flight.clone().acquire_owned().await else {
+            break;
+        };
+        let ctx = ctx.clone();
+        let span = info_span!("request", kind = ?kind);
+        tokio::spawn(
+            async move {
+                handle(kind, query, &ctx).await;
+                drop(permit);
+            }
+            .instrument(span),
+        );
+    }
+}
+
+async fn handle(kind: Kind, query: Query, ctx: &Ctx) {
+    let payload = query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default();
+    let reply = match kind {
+        Kind::Hello => answer(&payload, |h| hello(ctx, h)).await,
+        Kind::Lease => answer(&payload, |r| lease(ctx, r)).await,
+        Kind::Renew => answer(&payload, |r| renew(ctx, r)).await,
+        Kind::Deliver => answer(&payload, |d| deliver(ctx, d)).await,
+        Kind::Submit => answer(&payload, |s| submit(ctx, s)).await,
+        Kind::Status => answer(&payload, |s| status(ctx, s)).await,
+        Kind::Cancel => answer(&payload, |c| cancel(ctx, c)).await,
+        Kind::Retry => answer(&payload, |r| retry(ctx, r)).await,
+    };
+    if let Err(e) = query.reply(query.key_expr().clone(), reply).await {
+        debug!(error = %e, "reply not sent");
+    }
+}
+
+/// Decodes a request, runs it, encodes the reply; a request of another protocol version or
+/// one that does not parse gets an error reply and changes nothing.
+async fn answer<Req, Resp, F, Fut>(payload: &[u8], f: F) -> Vec<u8>
+where
+    Req: DeserializeOwned,
+    Resp: Serialize,
+    F: FnOnce(Req) -> Fut,
+    Fut: Future<Output = Reply<Resp>>,
+{
+    let reply: Reply<Resp> = match decode::<Req>(payload) {
+        Ok(request) => f(request).await,
+        Err(e) => {
+            let code = match e {
+                DecodeError::Version { .. } => ErrorCode::Version,
+                DecodeError::Malformed(_) => ErrorCode::Malformed,
+            };
+            warn!(error = %e, "bad request");
+            Err(ErrorReply {
+                code,
+                message: e.to_string(),
+            })
+        }
+    };
+    encode(&reply)
+}
+
+fn refuse(e: StoreError) -> ErrorReply {
+    ErrorReply {
+        code: if e.retryable() {
+            ErrorCode::Unavailable
+        } else {
+            ErrorCode::Invalid
+        },
+        message: e.to_string(),
+    }
+}
+
+fn invalid(message: String) -> ErrorReply {
+    ErrorReply {
+        code: ErrorCode::Invalid,
+        message,
+    }
+}
+
+fn check_worker_id(worker_id: &str) -> Result<(), ErrorReply> {
+    if dha_proto::keys::is_key_chunk(worker_id) {
+        Ok(())
+    } else {
+        Err(invalid(format!(
+            "invalid worker id `{worker_id}`: no `/`, `*`, `$`, `?`, `#` or spaces"
+        )))
+    }
+}
+
+async fn hello(ctx: &Ctx, h: WorkerHello) -> Reply<HelloAck> {
+    check_worker_id(&h.worker_id)?;
+    info!(worker_id = %h.worker_id, host = %h.host, pid = h.pid, slots = h.slots, release = %h.release, "worker hello");
+    ctx.store.hello(h).await.map_err(refuse)?;
+    Ok(HelloAck {
+        lease_ms: ctx.lease_ms,
+        renew_every_ms: (ctx.lease_ms / 3).max(50),
+    })
+}
+
+async fn lease(ctx: &Ctx, r: LeaseRequest) -> Reply<LeaseGrant> {
+    let leases = ctx
+        .store
+        .lease(&r.worker_id, r.max_jobs)
+        .await
+        .map_err(refuse)?;
+    for l in &leases {
+        debug!(job_id = l.job_id, attempt = l.attempt, worker_id = %r.worker_id, "lease granted");
+    }
+    Ok(LeaseGrant {
+        retry_after_ms: if leases.is_empty() { 250 } else { 0 },
+        leases,
+    })
+}
+
+async fn renew(ctx: &Ctx, r: RenewRequest) -> Reply<RenewReply> {
+    let revoked = ctx
+        .store
+        .renew(&r.worker_id, r.attempts)
+        .await
+        .map_err(refuse)?;
+    for a in &revoked {
+        info!(job_id = a.job_id, attempt = a.attempt, worker_id = %r.worker_id, "lease revoked");
+    }
+    Ok(RenewReply { revoked })
+}
+
+async fn deliver(ctx: &Ctx, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
+    let span = info_span!("deliver", job_id = d.job_id, attempt = d.attempt, worker_id = %d.worker_id);
+    async {
+        let ack = ctx.store.deliver(d).await.map_err(refuse)?;
+        debug!(?ack, "delivery answered");
+        Ok(ack)
+    }
+    .instrument(span)
+    .await
+}
+
+async fn submit(ctx: &Ctx, s: SubmitSweep) -> Reply<SubmitReply> {
+    let sweep = Sweep::parse(&s.file_name, &s.source).map_err(|e| invalid(e.to_string()))?;
+    ctx.store
+        .submit(sweep, &s.file_name, &s.source)
+        .await
+        .map_err(refuse)
+}
+
+async fn status(ctx: &Ctx, s: StatusRequest) -> Reply<dha_proto::StatusReply> {
+    ctx.reader.status(s.sweep.as_deref()).await.map_err(refuse)
+}
+
+async fn cancel(ctx: &Ctx, c: CancelRequest) -> Reply<ChangedReply> {
+    let changed = ctx.store.cancel(&c.sweep).await.map_err(refuse)?;
+    Ok(ChangedReply {
+        sweep: c.sweep,
+        changed,
+    })
+}
+
+async fn retry(ctx: &Ctx, r: RetryRequest) -> Reply<ChangedReply> {
+    let changed = ctx
+        .store
+        .retry(&r.sweep, r.include_cancelled)
+        .await
+        .map_err(refuse)?;
+    Ok(ChangedReply {
+        sweep: r.sweep,
+        changed,
+    })
+}
+
+async fn liveliness_task(
+    mut rx: mpsc::Receiver<(String, bool)>,
+    store: Store,
+    grace: Duration,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let mut suspects: HashMap<String, Instant> = HashMap::new();
+    let mut tick = tokio::time::interval((grace / 4).clamp(
+        Duration::from_millis(50),
+        Duration::from_secs(1),
+    ));
+    loop {
+        tokio::select! {
+            event = rx.recv() => {
+                let Some((worker, alive)) = event else { break };
+                if alive {
+                    if suspects.remove(&worker).is_some() {
+                        info!(worker_id = %worker, "worker back within the grace period");
+                    }
+                } else {
+                    info!(worker_id = %worker, grace_ms = grace.as_millis() as u64, "worker token gone: suspect");
+                    suspects.insert(worker.clone(), Instant::now() + grace);
+                }
+                if let Err(e) = store.worker_alive(&worker, alive).await {
+                    warn!(worker_id = %worker, error = %e, "cannot record liveliness");
+                }
+            }
+            _ = tick.tick() => {
+                let now = Instant::now();
+                let gone: Vec<String> = suspects
+                    .iter()
+                    .filter(|(_, due)| **due <= now)
+                    .map(|(w, _)| w.clone())
+                    .collect();
+                for worker in gone {
+                    match store.worker_gone(&worker).await {
+                        Ok(requeued) => {
+                            suspects.remove(&worker);
+                            info!(worker_id = %worker, attempts = requeued.len(), "worker gone: its attempts are lost");
+                        }
+                        Err(e) => warn!(worker_id = %worker, error = %e, "cannot re-queue a lost worker's jobs; will retry"),
+                    }
+                }
+            }
+            _ = shutdown.changed() => break,
+        }
+    }
+}
+
+async fn deadline_task(store: Store, lease: Duration, mut shutdown: watch::Receiver<bool>) {
+    let every = (lease / 4).clamp(Duration::from_millis(100), Duration::from_secs(5));
+    let mut tick = tokio::time::interval(every);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                match store.expire(now_ms()).await {
+                    Ok(expired) if !expired.is_empty() => {
+                        info!(attempts = expired.len(), "expired leases re-queued");
+                    }
+                    Ok(_) => {}
+                    Err(e) => warn!(error = %e, "lease scan failed"),
+                }
+            }
+            _ = shutdown.changed() => break,
+        }
+    }
+}

@@ -1,0 +1,366 @@
+//! The job queue and results in SQLite.
+//!
+//! # The storage contract
+//!
+//! One [`Store`] handle (cheap to clone) talks to one writer task, the only code that writes
+//! to the database. Every call is a command on a bounded channel; the writer applies commands
+//! in arrival order, many per `BEGIN IMMEDIATE` transaction, each inside its own savepoint so a
+//! failing command changes nothing and does not disturb its neighbours, and it answers a call
+//! only after the transaction holding it has committed. So a successful return means the
+//! change is durable (WAL, `synchronous = NORMAL`: durable across a process crash; the last
+//! transactions may be lost on power loss) and every later call sees it.
+//!
+//! Every call returns `Err(StoreError::Closed)` once the writer has stopped, and
+//! `Err(StoreError::Database(_))` when SQLite failed (the whole command was rolled back; a
+//! retry may succeed: [`StoreError::retryable`]). The other errors are the caller's: retrying
+//! the same call gives the same error. What each call returns and raises besides:
+//!
+//! | call | returns | raises |
+//! | --- | --- | --- |
+//! | [`Store::hello`] | `()`: the worker row exists, alive | |
+//! | [`Store::lease`] | up to `max_jobs` queued jobs, oldest first, each now `running` on a new attempt held by the worker with a deadline `lease_ms` from now; empty when nothing is queued | `UnknownWorker` (no hello yet) |
+//! | [`Store::renew`] | the attempts the worker must stop (not its current lease any more: expired and re-queued, cancelled, finished elsewhere); the others' deadlines are pushed `lease_ms` from now | |
+//! | [`Store::deliver`] | a [`DeliveryAck`]: `Committed` (the outcome is stored), `Duplicate` (this attempt's outcome was stored before: nothing changed), `Stale` (the attempt is no longer current and its outcome is not wanted: nothing changed), `NeedMetrics` (fewer points stored than `metric_count`: nothing but the points sent along changed) | `UnknownJob`, `UnknownAttempt`, `NotHolder` (the attempt belongs to another worker) |
+//! | [`Store::ingest`] | does not wait: points of an attempt held by the batch's worker are stored (a point already stored is kept), others are dropped and logged; `false` when the writer's queue is full and the batch was dropped | |
+//! | [`Store::submit`] | jobs added and already present (a job is its (config hash, seed) within the sweep); the sweep's file and `max_attempts` are replaced by the latest submission's | `Invalid` (a seed above 2^63) |
+//! | [`Store::cancel`] | jobs cancelled (queued or running before); their attempts end as `cancelled` | `UnknownSweep` |
+//! | [`Store::retry`] | jobs re-queued: the failed ones (and the cancelled ones when asked), with a fresh budget of lost attempts | `UnknownSweep` |
+//! | [`Store::expire`] | attempts whose deadline passed before `now`; each ends `expired` and its job is re-queued, or failed once `max_attempts` attempts were lost | |
+//! | [`Store::worker_gone`] | the worker's running attempts, ended `lost` and re-queued (or failed) like expired ones; the worker is marked not alive | |
+//! | [`Store::worker_alive`] | `()`: the worker's `alive` flag (unknown workers are ignored) | |
+//! | [`Store::recover`] | running attempts given a fresh deadline `lease_ms` from now (their workers may still deliver); every worker is marked not alive until its liveliness token is seen again | |
+//!
+//! Invariant kept by every call: a job is `running` exactly when one of its attempts has no
+//! outcome, and that attempt is its latest (`attempts`). A job is `done` at most once: its
+//! result row is written in the same transaction that makes it `done`, and no call changes a
+//! `done` job.
+//!
+//! Reads go through [`Reader`], a separate read-only pool; they see committed data only.
+
+mod reader;
+mod writer;
+
+use std::path::Path;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use dha_proto::{
+    AttemptRef, Delivery, DeliveryAck, Lease, MetricBatch, SubmitReply, Sweep, WorkerHello,
+};
+use sqlx::ConnectOptions;
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqliteSynchronous};
+use tokio::sync::{mpsc, oneshot};
+
+pub use reader::{JobFilter, JobRecord, Reader, SummaryRow, FILTER_COLUMNS};
+
+/// Why a store call failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StoreError {
+    #[error("unknown worker `{0}`: it must say hello first")]
+    UnknownWorker(String),
+    #[error("unknown job {0}")]
+    UnknownJob(i64),
+    #[error("job {job_id} has no attempt {attempt}")]
+    UnknownAttempt { job_id: i64, attempt: u32 },
+    #[error("attempt {attempt} of job {job_id} is held by worker `{holder}`, not `{worker}`")]
+    NotHolder {
+        job_id: i64,
+        attempt: u32,
+        holder: String,
+        worker: String,
+    },
+    #[error("unknown sweep `{0}`")]
+    UnknownSweep(String),
+    #[error("{0}")]
+    Invalid(String),
+    #[error("database error: {0}")]
+    Database(String),
+    #[error("the store is shut down")]
+    Closed,
+}
+
+impl StoreError {
+    /// Whether the same call may succeed later.
+    pub fn retryable(&self) -> bool {
+        matches!(self, StoreError::Database(_) | StoreError::Closed)
+    }
+}
+
+impl From<sqlx::Error> for StoreError {
+    fn from(e: sqlx::Error) -> Self {
+        StoreError::Database(e.to_string())
+    }
+}
+
+/// Why the database could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    #[error("cannot open the database {path}: {source}")]
+    Open { path: String, source: sqlx::Error },
+    #[error("cannot migrate the database {path}: {source}")]
+    Migrate {
+        path: String,
+        source: sqlx::migrate::MigrateError,
+    },
+    #[error("cannot recover the database {path}: {source}")]
+    Recover { path: String, source: StoreError },
+}
+
+/// How the store behaves.
+#[derive(Debug, Clone)]
+pub struct StoreConfig {
+    /// How long a lease lasts without renewal.
+    pub lease: Duration,
+    /// Commands the writer's queue holds before `ingest` drops batches and other calls wait.
+    pub queue: usize,
+    /// Commands applied in one transaction at most.
+    pub batch: usize,
+}
+
+impl Default for StoreConfig {
+    fn default() -> Self {
+        StoreConfig {
+            lease: Duration::from_secs(30),
+            queue: 8192,
+            batch: 2048,
+        }
+    }
+}
+
+/// The migrations of the results database.
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+
+pub(crate) fn now_ms() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as i64)
+}
+
+pub(crate) fn options(path: &Path) -> SqliteConnectOptions {
+    SqliteConnectOptions::new()
+        .filename(path)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Normal)
+        .busy_timeout(Duration::from_secs(10))
+        .foreign_keys(true)
+}
+
+type Answer<T> = oneshot::Sender<Result<T, StoreError>>;
+
+/// A command for the writer task.
+pub(crate) enum Command {
+    Hello(WorkerHello, Answer<()>),
+    Lease {
+        worker_id: String,
+        max_jobs: u32,
+        answer: Answer<Vec<Lease>>,
+    },
+    Renew {
+        worker_id: String,
+        attempts: Vec<AttemptRef>,
+        answer: Answer<Vec<AttemptRef>>,
+    },
+    Deliver(Box<Delivery>, Answer<DeliveryAck>),
+    Metrics(MetricBatch),
+    Submit {
+        sweep: Box<Sweep>,
+        file_name: String,
+        source: String,
+        answer: Answer<SubmitReply>,
+    },
+    Cancel(String, Answer<u64>),
+    Retry {
+        sweep: String,
+        include_cancelled: bool,
+        answer: Answer<u64>,
+    },
+    Expire(i64, Answer<Vec<AttemptRef>>),
+    WorkerGone(String, Answer<Vec<AttemptRef>>),
+    WorkerAlive(String, bool, Answer<()>),
+    Recover(Answer<u64>),
+}
+
+/// The writer's handle: every write of the database goes through it.
+#[derive(Debug, Clone)]
+pub struct Store {
+    tx: mpsc::Sender<Command>,
+}
+
+/// The writer task; run it with [`WriterTask::run`] (it ends once every [`Store`] handle is
+/// dropped and the queue is drained).
+pub struct WriterTask {
+    inner: writer::Writer,
+    rx: mpsc::Receiver<Command>,
+}
+
+impl std::fmt::Debug for WriterTask {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WriterTask").finish_non_exhaustive()
+    }
+}
+
+impl WriterTask {
+    pub async fn run(self) {
+        self.inner.run(self.rx).await
+    }
+}
+
+/// Opens (creating if missing) and migrates the database at `path`, and returns the writer
+/// handle, its task (not yet running) and a read-only reader.
+pub async fn open(
+    path: &Path,
+    config: &StoreConfig,
+) -> Result<(Store, WriterTask, Reader), OpenError> {
+    let display = path.display().to_string();
+    let conn = options(path)
+        .create_if_missing(true)
+        .connect()
+        .await
+        .map_err(|source| OpenError::Open {
+            path: display.clone(),
+            source,
+        })?;
+    let mut conn = conn;
+    MIGRATOR
+        .run(&mut conn)
+        .await
+        .map_err(|source| OpenError::Migrate {
+            path: display.clone(),
+            source,
+        })?;
+    let reader = Reader::open(path).await.map_err(|source| OpenError::Open {
+        path: display.clone(),
+        source,
+    })?;
+    let (tx, rx) = mpsc::channel(config.queue.max(16));
+    let inner = writer::Writer::new(conn, config);
+    Ok((Store { tx }, WriterTask { inner, rx }, reader))
+}
+
+impl Store {
+    async fn call<T>(
+        &self,
+        make: impl FnOnce(Answer<T>) -> Command,
+    ) -> Result<T, StoreError> {
+        let (answer, rx) = oneshot::channel();
+        self.tx
+            .send(make(answer))
+            .await
+            .map_err(|_| StoreError::Closed)?;
+        rx.await.map_err(|_| StoreError::Closed)?
+    }
+
+    pub async fn hello(&self, hello: WorkerHello) -> Result<(), StoreError> {
+        self.call(|a| Command::Hello(hello, a)).await
+    }
+
+    pub async fn lease(&self, worker_id: &str, max_jobs: u32) -> Result<Vec<Lease>, StoreError> {
+        let worker_id = worker_id.to_owned();
+        self.call(|answer| Command::Lease {
+            worker_id,
+            max_jobs,
+            answer,
+        })
+        .await
+    }
+
+    pub async fn renew(
+        &self,
+        worker_id: &str,
+        attempts: Vec<AttemptRef>,
+    ) -> Result<Vec<AttemptRef>, StoreError> {
+        let worker_id = worker_id.to_owned();
+        self.call(|answer| Command::Renew {
+            worker_id,
+            attempts,
+            answer,
+        })
+        .await
+    }
+
+    pub async fn deliver(&self, delivery: Delivery) -> Result<DeliveryAck, StoreError> {
+        self.call(|a| Command::Deliver(Box::new(delivery), a)).await
+    }
+
+    /// Queues a metric batch without waiting; `false` if the queue is full (the batch is
+    /// dropped: the delivery's metric count will reveal the gap).
+    pub fn ingest(&self, batch: MetricBatch) -> bool {
+        self.tx.try_send(Command::Metrics(batch)).is_ok()
+    }
+
+    /// Queues a metric batch, waiting for room in the queue.
+    pub async fn ingest_wait(&self, batch: MetricBatch) -> Result<(), StoreError> {
+        self.tx
+            .send(Command::Metrics(batch))
+            .await
+            .map_err(|_| StoreError::Closed)
+    }
+
+    pub async fn submit(
+        &self,
+        sweep: Sweep,
+        file_name: &str,
+        source: &str,
+    ) -> Result<SubmitReply, StoreError> {
+        let (file_name, source) = (file_name.to_owned(), source.to_owned());
+        self.call(|answer| Command::Submit {
+            sweep: Box::new(sweep),
+            file_name,
+            source,
+            answer,
+        })
+        .await
+    }
+
+    pub async fn cancel(&self, sweep: &str) -> Result<u64, StoreError> {
+        let sweep = sweep.to_owned();
+        self.call(|a| Command::Cancel(sweep, a)).await
+    }
+
+    pub async fn retry(&self, sweep: &str, include_cancelled: bool) -> Result<u64, StoreError> {
+        let sweep = sweep.to_owned();
+        self.call(|answer| Command::Retry {
+            sweep,
+            include_cancelled,
+            answer,
+        })
+        .await
+    }
+
+    /// Ends the attempts whose deadline is before `now_ms` (unix milliseconds).
+    pub async fn expire(&self, now_ms: i64) -> Result<Vec<AttemptRef>, StoreError> {
+        self.call(|a| Command::Expire(now_ms, a)).await
+    }
+
+    pub async fn worker_gone(&self, worker_id: &str) -> Result<Vec<AttemptRef>, StoreError> {
+        let worker_id = worker_id.to_owned();
+        self.call(|a| Command::WorkerGone(worker_id, a)).await
+    }
+
+    pub async fn worker_alive(&self, worker_id: &str, alive: bool) -> Result<(), StoreError> {
+        let worker_id = worker_id.to_owned();
+        self.call(|a| Command::WorkerAlive(worker_id, alive, a)).await
+    }
+
+    pub async fn recover(&self) -> Result<u64, StoreError> {
+        self.call(Command::Recover).await
+    }
+}
+
+/// Opens an existing results database read-only (for `dha results` and the figures).
+pub async fn open_read_only(path: &Path) -> Result<Reader, OpenError> {
+    if !path.exists() {
+        return Err(OpenError::Open {
+            path: path.display().to_string(),
+            source: sqlx::Error::Configuration(
+                "no such file; run `dha run` or `dha coordinator --db FILE` to create it".into(),
+            ),
+        });
+    }
+    Reader::open(path).await.map_err(|source| OpenError::Open {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+#[cfg(test)]
+mod tests;

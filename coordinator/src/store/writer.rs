@@ -1,0 +1,853 @@
+//! The writer task: applies [`Command`]s in batched `BEGIN IMMEDIATE` transactions, one
+//! savepoint per command, and answers each command after the commit.
+
+use std::collections::HashMap;
+
+use dha_proto::{
+    AttemptRef, Delivery, DeliveryAck, JobResult, JobSpec, Lease, MetricBatch, MetricPoint,
+    Outcome, SubmitReply, Sweep, WorkerHello,
+};
+use sqlx::{Connection, Row, SqliteConnection};
+use tokio::sync::mpsc;
+use tracing::{debug, info, warn};
+
+use super::{Command, StoreConfig, StoreError, now_ms};
+
+type Finish = Box<dyn FnOnce(Option<&StoreError>) + Send>;
+
+fn finish<T: Send + 'static>(
+    result: Result<T, StoreError>,
+    answer: tokio::sync::oneshot::Sender<Result<T, StoreError>>,
+) -> (bool, Finish) {
+    let ok = result.is_ok();
+    let f: Finish = Box::new(move |commit_error| {
+        let result = match commit_error {
+            Some(e) => Err(e.clone()),
+            None => result,
+        };
+        let _ = answer.send(result);
+    });
+    (ok, f)
+}
+
+fn fail(command: Command, err: &StoreError) {
+    match command {
+        Command::Hello(_, a) | Command::WorkerAlive(_, _, a) => drop(a.send(Err(err.clone()))),
+        Command::Lease { answer, .. } => drop(answer.send(Err(err.clone()))),
+        Command::Renew { answer, .. } => drop(answer.send(Err(err.clone()))),
+        Command::Expire(_, a) | Command::WorkerGone(_, a) => drop(a.send(Err(err.clone()))),
+        Command::Deliver(_, a) => drop(a.send(Err(err.clone()))),
+        Command::Metrics(b) => warn!(
+            job_id = b.job_id,
+            attempt = b.attempt,
+            points = b.points.len(),
+            error = %err,
+            "metric batch not stored"
+        ),
+        Command::Submit { answer, .. } => drop(answer.send(Err(err.clone()))),
+        Command::Cancel(_, a) | Command::Recover(a) => drop(a.send(Err(err.clone()))),
+        Command::Retry { answer, .. } => drop(answer.send(Err(err.clone()))),
+    }
+}
+
+async fn exec(conn: &mut SqliteConnection, sql: &'static str) -> Result<(), StoreError> {
+    sqlx::query(sql).execute(&mut *conn).await?;
+    Ok(())
+}
+
+pub(crate) struct Writer {
+    conn: SqliteConnection,
+    lease_ms: i64,
+    batch: usize,
+    sweep_names: HashMap<i64, String>,
+}
+
+/// What an attempt of a job looks like when a delivery arrives.
+struct DeliveryState {
+    status: String,
+    holder: String,
+    outcome: Option<String>,
+}
+
+impl Writer {
+    pub(crate) fn new(conn: SqliteConnection, config: &StoreConfig) -> Writer {
+        Writer {
+            conn,
+            lease_ms: config.lease.as_millis() as i64,
+            batch: config.batch.max(1),
+            sweep_names: HashMap::new(),
+        }
+    }
+
+    pub(crate) async fn run(mut self, mut rx: mpsc::Receiver<Command>) {
+        let mut commands = Vec::with_capacity(self.batch);
+        while let Some(first) = rx.recv().await {
+            commands.push(first);
+            while commands.len() < self.batch {
+                match rx.try_recv() {
+                    Ok(c) => commands.push(c),
+                    Err(_) => break,
+                }
+            }
+            self.apply_batch(&mut commands).await;
+        }
+        if let Err(e) = exec(&mut self.conn, "PRAGMA optimize").await {
+            debug!(error = %e, "optimize on close failed");
+        }
+        if let Err(e) = self.conn.close().await {
+            warn!(error = %e, "closing the database failed");
+        }
+        debug!("writer stopped");
+    }
+
+    async fn apply_batch(&mut self, commands: &mut Vec<Command>) {
+        let n = commands.len();
+        if let Err(err) = exec(&mut self.conn, "BEGIN IMMEDIATE").await {
+            warn!(error = %err, commands = n, "cannot begin a transaction");
+            for c in commands.drain(..) {
+                fail(c, &err);
+            }
+            return;
+        }
+        let mut finishes: Vec<Finish> = Vec::with_capacity(n);
+        let mut broken: Option<StoreError> = None;
+        for command in commands.drain(..) {
+            if let Some(err) = &broken {
+                fail(command, err);
+                continue;
+            }
+            if let Err(err) = exec(&mut self.conn, "SAVEPOINT command").await {
+                fail(command, &err);
+                broken = Some(err);
+                continue;
+            }
+            let (ok, f) = self.apply(command).await;
+            finishes.push(f);
+            let end = if ok {
+                exec(&mut self.conn, "RELEASE command").await
+            } else {
+                match exec(&mut self.conn, "ROLLBACK TO command").await {
+                    Ok(()) => exec(&mut self.conn, "RELEASE command").await,
+                    Err(e) => Err(e),
+                }
+            };
+            if let Err(err) = end {
+                broken = Some(err);
+            }
+        }
+        let commit = match broken {
+            None => exec(&mut self.conn, "COMMIT").await,
+            Some(err) => Err(err),
+        };
+        match commit {
+            Ok(()) => {
+                for f in finishes {
+                    f(None);
+                }
+            }
+            Err(err) => {
+                warn!(error = %err, commands = n, "transaction rolled back");
+                let _ = exec(&mut self.conn, "ROLLBACK").await;
+                // Cached names may refer to rows that were rolled back.
+                self.sweep_names.clear();
+                for f in finishes {
+                    f(Some(&err));
+                }
+            }
+        }
+    }
+
+    async fn apply(&mut self, command: Command) -> (bool, Finish) {
+        match command {
+            Command::Hello(hello, answer) => finish(self.hello(&hello).await, answer),
+            Command::Lease {
+                worker_id,
+                max_jobs,
+                answer,
+            } => finish(self.lease(&worker_id, max_jobs).await, answer),
+            Command::Renew {
+                worker_id,
+                attempts,
+                answer,
+            } => finish(self.renew(&worker_id, &attempts).await, answer),
+            Command::Deliver(delivery, answer) => finish(self.deliver(&delivery).await, answer),
+            Command::Metrics(batch) => {
+                let result = self.metrics(&batch).await;
+                let ok = result.is_ok();
+                let f: Finish = Box::new(move |commit_error| {
+                    let err = commit_error.cloned().or(result.err());
+                    if let Some(err) = err {
+                        warn!(
+                            job_id = batch.job_id,
+                            attempt = batch.attempt,
+                            worker_id = %batch.worker_id,
+                            error = %err,
+                            "metric batch not stored"
+                        );
+                    }
+                });
+                (ok, f)
+            }
+            Command::Submit {
+                sweep,
+                file_name,
+                source,
+                answer,
+            } => finish(self.submit(&sweep, &file_name, &source).await, answer),
+            Command::Cancel(sweep, answer) => finish(self.cancel(&sweep).await, answer),
+            Command::Retry {
+                sweep,
+                include_cancelled,
+                answer,
+            } => finish(self.retry(&sweep, include_cancelled).await, answer),
+            Command::Expire(now, answer) => finish(self.expire(now).await, answer),
+            Command::WorkerGone(worker, answer) => finish(self.worker_gone(&worker).await, answer),
+            Command::WorkerAlive(worker, alive, answer) => {
+                finish(self.worker_alive(&worker, alive).await, answer)
+            }
+            Command::Recover(answer) => finish(self.recover().await, answer),
+        }
+    }
+
+    async fn hello(&mut self, h: &WorkerHello) -> Result<(), StoreError> {
+        let now = now_ms();
+        sqlx::query(
+            "INSERT INTO workers (id, host, pid, slots, release, first_seen, last_seen, alive)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?6, 1)
+             ON CONFLICT (id) DO UPDATE SET host = excluded.host, pid = excluded.pid,
+               slots = excluded.slots, release = excluded.release,
+               last_seen = excluded.last_seen, alive = 1",
+        )
+        .bind(&h.worker_id)
+        .bind(&h.host)
+        .bind(h.pid)
+        .bind(h.slots)
+        .bind(&h.release)
+        .bind(now)
+        .execute(&mut self.conn)
+        .await?;
+        Ok(())
+    }
+
+    async fn touch_worker(&mut self, worker_id: &str, now: i64) -> Result<bool, StoreError> {
+        let r = sqlx::query("UPDATE workers SET last_seen = ?1, alive = 1 WHERE id = ?2")
+            .bind(now)
+            .bind(worker_id)
+            .execute(&mut self.conn)
+            .await?;
+        Ok(r.rows_affected() > 0)
+    }
+
+    async fn sweep_name(&mut self, sweep_id: i64) -> Result<String, StoreError> {
+        if let Some(name) = self.sweep_names.get(&sweep_id) {
+            return Ok(name.clone());
+        }
+        let name: String = sqlx::query_scalar("SELECT name FROM sweeps WHERE id = ?1")
+            .bind(sweep_id)
+            .fetch_one(&mut self.conn)
+            .await?;
+        self.sweep_names.insert(sweep_id, name.clone());
+        Ok(name)
+    }
+
+    async fn lease(&mut self, worker_id: &str, max_jobs: u32) -> Result<Vec<Lease>, StoreError> {
+        let now = now_ms();
+        if !self.touch_worker(worker_id, now).await? {
+            return Err(StoreError::UnknownWorker(worker_id.to_owned()));
+        }
+        let max_jobs = max_jobs.clamp(1, 1024);
+        let mut rows = sqlx::query(
+            "UPDATE jobs SET status = 'running', attempts = attempts + 1, updated_at = ?1
+             WHERE id IN (SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT ?2)
+             RETURNING id, sweep_id, attempts, spec",
+        )
+        .bind(now)
+        .bind(max_jobs)
+        .fetch_all(&mut self.conn)
+        .await?;
+        rows.sort_by_key(|r| r.get::<i64, _>(0));
+        let deadline = now + self.lease_ms;
+        let mut leases = Vec::with_capacity(rows.len());
+        for row in rows {
+            let job_id: i64 = row.get(0);
+            let sweep_id: i64 = row.get(1);
+            let attempt: u32 = row.get(2);
+            let spec_text: String = row.get(3);
+            let spec: JobSpec = match serde_json::from_str(&spec_text) {
+                Ok(spec) => spec,
+                Err(e) => {
+                    // Only a hand-edited database gets here: fail the job rather than loop.
+                    warn!(job_id, error = %e, "stored job spec unreadable; failing the job");
+                    sqlx::query(
+                        "UPDATE jobs SET status = 'failed', attempts = attempts - 1,
+                           error = ?2 WHERE id = ?1",
+                    )
+                    .bind(job_id)
+                    .bind(format!("stored job spec unreadable: {e}"))
+                    .execute(&mut self.conn)
+                    .await?;
+                    continue;
+                }
+            };
+            sqlx::query(
+                "INSERT INTO attempts (job_id, attempt, worker_id, started_at, deadline)
+                 VALUES (?1, ?2, ?3, ?4, ?5)",
+            )
+            .bind(job_id)
+            .bind(attempt)
+            .bind(worker_id)
+            .bind(now)
+            .bind(deadline)
+            .execute(&mut self.conn)
+            .await?;
+            leases.push(Lease {
+                job_id,
+                attempt,
+                sweep: self.sweep_name(sweep_id).await?,
+                spec,
+                lease_ms: self.lease_ms as u64,
+            });
+        }
+        if !leases.is_empty() {
+            debug!(worker_id, jobs = leases.len(), "leased");
+        }
+        Ok(leases)
+    }
+
+    async fn renew(
+        &mut self,
+        worker_id: &str,
+        attempts: &[AttemptRef],
+    ) -> Result<Vec<AttemptRef>, StoreError> {
+        let now = now_ms();
+        self.touch_worker(worker_id, now).await?;
+        let mut revoked = Vec::new();
+        for a in attempts {
+            let r = sqlx::query(
+                "UPDATE attempts SET deadline = ?1
+                 WHERE job_id = ?2 AND attempt = ?3 AND worker_id = ?4 AND outcome IS NULL",
+            )
+            .bind(now + self.lease_ms)
+            .bind(a.job_id)
+            .bind(a.attempt)
+            .bind(worker_id)
+            .execute(&mut self.conn)
+            .await?;
+            if r.rows_affected() == 0 {
+                revoked.push(*a);
+            }
+        }
+        Ok(revoked)
+    }
+
+    async fn delivery_state(
+        &mut self,
+        job_id: i64,
+        attempt: u32,
+    ) -> Result<DeliveryState, StoreError> {
+        let status: Option<String> = sqlx::query_scalar("SELECT status FROM jobs WHERE id = ?1")
+            .bind(job_id)
+            .fetch_optional(&mut self.conn)
+            .await?;
+        let status = status.ok_or(StoreError::UnknownJob(job_id))?;
+        let row = sqlx::query(
+            "SELECT worker_id, outcome FROM attempts WHERE job_id = ?1 AND attempt = ?2",
+        )
+        .bind(job_id)
+        .bind(attempt)
+        .fetch_optional(&mut self.conn)
+        .await?
+        .ok_or(StoreError::UnknownAttempt { job_id, attempt })?;
+        Ok(DeliveryState {
+            status,
+            holder: row.get(0),
+            outcome: row.get(1),
+        })
+    }
+
+    async fn stored_points(&mut self, job_id: i64, attempt: u32) -> Result<u64, StoreError> {
+        let n: i64 =
+            sqlx::query_scalar("SELECT count(*) FROM metrics WHERE job_id = ?1 AND attempt = ?2")
+                .bind(job_id)
+                .bind(attempt)
+                .fetch_one(&mut self.conn)
+                .await?;
+        Ok(n as u64)
+    }
+
+    async fn insert_points(
+        &mut self,
+        job_id: i64,
+        attempt: u32,
+        worker_id: &str,
+        points: &[MetricPoint],
+    ) -> Result<u64, StoreError> {
+        let mut inserted = 0;
+        for chunk in points.chunks(4096) {
+            let triples: Vec<(u64, &str, f64)> = chunk
+                .iter()
+                .map(|p| (p.step, p.name.as_str(), p.value))
+                .collect();
+            let json = serde_json::to_string(&triples)
+                .map_err(|e| StoreError::Invalid(format!("metric points: {e}")))?;
+            let r = sqlx::query(
+                "INSERT OR IGNORE INTO metrics (job_id, attempt, step, name, value)
+                 SELECT ?1, ?2, value ->> 0, value ->> 1, value ->> 2 FROM json_each(?3)
+                 WHERE EXISTS (SELECT 1 FROM attempts
+                               WHERE job_id = ?1 AND attempt = ?2 AND worker_id = ?4)",
+            )
+            .bind(job_id)
+            .bind(attempt)
+            .bind(json)
+            .bind(worker_id)
+            .execute(&mut self.conn)
+            .await?;
+            inserted += r.rows_affected();
+        }
+        Ok(inserted)
+    }
+
+    async fn metrics(&mut self, b: &MetricBatch) -> Result<(), StoreError> {
+        if b.points.is_empty() {
+            return Ok(());
+        }
+        let inserted = self
+            .insert_points(b.job_id, b.attempt, &b.worker_id, &b.points)
+            .await?;
+        if inserted == 0 {
+            let held: Option<i64> = sqlx::query_scalar(
+                "SELECT 1 FROM attempts WHERE job_id = ?1 AND attempt = ?2 AND worker_id = ?3",
+            )
+            .bind(b.job_id)
+            .bind(b.attempt)
+            .bind(&b.worker_id)
+            .fetch_optional(&mut self.conn)
+            .await?;
+            if held.is_none() {
+                warn!(
+                    job_id = b.job_id,
+                    attempt = b.attempt,
+                    worker_id = %b.worker_id,
+                    "metrics for an attempt this worker does not hold: dropped"
+                );
+            }
+        }
+        Ok(())
+    }
+
+    async fn deliver(&mut self, d: &Delivery) -> Result<DeliveryAck, StoreError> {
+        let (job_id, attempt) = (d.job_id, d.attempt);
+        let state = self.delivery_state(job_id, attempt).await?;
+        if state.holder != d.worker_id {
+            return Err(StoreError::NotHolder {
+                job_id,
+                attempt,
+                holder: state.holder,
+                worker: d.worker_id.clone(),
+            });
+        }
+        if state.status == "done" {
+            let done_by: Option<u32> =
+                sqlx::query_scalar("SELECT attempt FROM results WHERE job_id = ?1")
+                    .bind(job_id)
+                    .fetch_optional(&mut self.conn)
+                    .await?;
+            return Ok(if done_by == Some(attempt) {
+                DeliveryAck::Duplicate
+            } else {
+                DeliveryAck::Stale
+            });
+        }
+        let done = matches!(d.outcome, Outcome::Done { .. });
+        let late = match state.outcome.as_deref() {
+            None => false,
+            Some("failed" | "released" | "done") => return Ok(DeliveryAck::Duplicate),
+            // A result of a lost attempt is as good as any other run of the same spec: take it
+            // while the job is not finished otherwise.
+            Some("expired" | "lost") if done && state.status != "cancelled" => true,
+            Some(_) => return Ok(DeliveryAck::Stale),
+        };
+        if matches!(d.outcome, Outcome::Released) {
+            sqlx::query(
+                "UPDATE attempts SET outcome = 'released', ended_at = ?3
+                 WHERE job_id = ?1 AND attempt = ?2",
+            )
+            .bind(job_id)
+            .bind(attempt)
+            .bind(now_ms())
+            .execute(&mut self.conn)
+            .await?;
+            sqlx::query(
+                "UPDATE jobs SET status = 'queued', updated_at = ?2
+                 WHERE id = ?1 AND status = 'running'",
+            )
+            .bind(job_id)
+            .bind(now_ms())
+            .execute(&mut self.conn)
+            .await?;
+            info!(job_id, attempt, worker_id = %d.worker_id, "released; re-queued");
+            return Ok(DeliveryAck::Committed);
+        }
+        if let Some(points) = &d.metrics {
+            self.insert_points(job_id, attempt, &d.worker_id, points)
+                .await?;
+        }
+        if d.metric_count > 0 {
+            let stored = self.stored_points(job_id, attempt).await?;
+            if stored < d.metric_count {
+                debug!(job_id, attempt, stored, expected = d.metric_count, "metric gap");
+                return Ok(DeliveryAck::NeedMetrics { stored });
+            }
+        }
+        let now = now_ms();
+        match &d.outcome {
+            Outcome::Done { result } => {
+                self.insert_result(job_id, attempt, &d.worker_id, result, now)
+                    .await?;
+                sqlx::query(
+                    "UPDATE jobs SET status = 'done', error = NULL, updated_at = ?2 WHERE id = ?1",
+                )
+                .bind(job_id)
+                .bind(now)
+                .execute(&mut self.conn)
+                .await?;
+                sqlx::query(
+                    "UPDATE attempts SET outcome = 'done', ended_at = ?3, error = NULL
+                     WHERE job_id = ?1 AND attempt = ?2",
+                )
+                .bind(job_id)
+                .bind(attempt)
+                .bind(now)
+                .execute(&mut self.conn)
+                .await?;
+                if late {
+                    sqlx::query(
+                        "UPDATE attempts SET outcome = 'superseded', ended_at = ?2
+                         WHERE job_id = ?1 AND outcome IS NULL",
+                    )
+                    .bind(job_id)
+                    .bind(now)
+                    .execute(&mut self.conn)
+                    .await?;
+                    info!(job_id, attempt, worker_id = %d.worker_id, "late result of a lost attempt accepted");
+                }
+                debug!(job_id, attempt, worker_id = %d.worker_id, "done");
+            }
+            Outcome::Failed { kind, error } => {
+                let message = format!("{}: {error}", kind.as_str());
+                sqlx::query(
+                    "UPDATE attempts SET outcome = 'failed', ended_at = ?3, error = ?4
+                     WHERE job_id = ?1 AND attempt = ?2",
+                )
+                .bind(job_id)
+                .bind(attempt)
+                .bind(now)
+                .bind(&message)
+                .execute(&mut self.conn)
+                .await?;
+                sqlx::query(
+                    "UPDATE jobs SET status = 'failed', error = ?2, updated_at = ?3 WHERE id = ?1",
+                )
+                .bind(job_id)
+                .bind(&message)
+                .bind(now)
+                .execute(&mut self.conn)
+                .await?;
+                info!(job_id, attempt, worker_id = %d.worker_id, error = %message, "job failed");
+            }
+            Outcome::Released => unreachable!("handled above"),
+        }
+        Ok(DeliveryAck::Committed)
+    }
+
+    async fn insert_result(
+        &mut self,
+        job_id: i64,
+        attempt: u32,
+        worker_id: &str,
+        r: &JobResult,
+        now: i64,
+    ) -> Result<(), StoreError> {
+        let json = |v: &dyn erased::Json| v.to_json();
+        sqlx::query(
+            "INSERT INTO results (job_id, attempt, worker_id, state_pred_loss, mse, epochs,
+               best_epoch, best_val_loss, train_seconds, params, state_dim, latent_dim, hidden,
+               dt, pred_loss_per_step, eigenvalues, observables, energy, result, completed_at)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17,
+               ?18, ?19, ?20)",
+        )
+        .bind(job_id)
+        .bind(attempt)
+        .bind(worker_id)
+        .bind(finite(r.state_pred_loss))
+        .bind(finite(r.mse))
+        .bind(r.epochs)
+        .bind(r.best_epoch)
+        .bind(finite(r.best_val_loss))
+        .bind(finite(r.train_seconds))
+        .bind(r.params as i64)
+        .bind(r.state_dim)
+        .bind(r.latent_dim)
+        .bind(r.hidden)
+        .bind(finite(r.dt))
+        .bind(json(&r.pred_loss_per_step))
+        .bind(json(&r.eigenvalues))
+        .bind(json(&r.observables))
+        .bind(r.energy.as_ref().map(|e| json(e)))
+        .bind(json(r))
+        .bind(now)
+        .execute(&mut self.conn)
+        .await?;
+        Ok(())
+    }
+
+    async fn submit(
+        &mut self,
+        sweep: &Sweep,
+        file_name: &str,
+        source: &str,
+    ) -> Result<SubmitReply, StoreError> {
+        if sweep.seeds.iter().any(|&s| s > i64::MAX as u64) {
+            return Err(StoreError::Invalid("seeds must be below 2^63".into()));
+        }
+        let now = now_ms();
+        let sweep_id: i64 = sqlx::query_scalar(
+            "INSERT INTO sweeps (name, description, file_name, source, max_attempts, created_at)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6)
+             ON CONFLICT (name) DO UPDATE SET description = excluded.description,
+               file_name = excluded.file_name, source = excluded.source,
+               max_attempts = excluded.max_attempts
+             RETURNING id",
+        )
+        .bind(&sweep.name)
+        .bind(&sweep.description)
+        .bind(file_name)
+        .bind(source)
+        .bind(sweep.max_attempts)
+        .bind(now)
+        .fetch_one(&mut self.conn)
+        .await?;
+        let mut added = 0;
+        for chunk in sweep.jobs.chunks(2000) {
+            let rows: Vec<(String, u64, String)> = chunk
+                .iter()
+                .map(|j| {
+                    (
+                        j.config_hash(),
+                        j.seed,
+                        serde_json::to_string(j).expect("a job spec always serialises"),
+                    )
+                })
+                .collect();
+            let json = serde_json::to_string(&rows).expect("plain data serialises");
+            let r = sqlx::query(
+                "INSERT OR IGNORE INTO jobs (sweep_id, config_hash, seed, spec, created_at, updated_at)
+                 SELECT ?1, value ->> 0, value ->> 1, value ->> 2, ?2, ?2 FROM json_each(?3)",
+            )
+            .bind(sweep_id)
+            .bind(now)
+            .bind(json)
+            .execute(&mut self.conn)
+            .await?;
+            added += r.rows_affected();
+        }
+        let total = sweep.jobs.len() as u64;
+        info!(sweep = %sweep.name, added, existing = total - added, "sweep submitted");
+        Ok(SubmitReply {
+            sweep: sweep.name.clone(),
+            added,
+            existing: total - added,
+        })
+    }
+
+    async fn sweep_id(&mut self, name: &str) -> Result<i64, StoreError> {
+        sqlx::query_scalar("SELECT id FROM sweeps WHERE name = ?1")
+            .bind(name)
+            .fetch_optional(&mut self.conn)
+            .await?
+            .ok_or_else(|| StoreError::UnknownSweep(name.to_owned()))
+    }
+
+    async fn cancel(&mut self, sweep: &str) -> Result<u64, StoreError> {
+        let id = self.sweep_id(sweep).await?;
+        let now = now_ms();
+        sqlx::query(
+            "UPDATE attempts SET outcome = 'cancelled', ended_at = ?2
+             WHERE outcome IS NULL
+               AND job_id IN (SELECT id FROM jobs WHERE sweep_id = ?1 AND status = 'running')",
+        )
+        .bind(id)
+        .bind(now)
+        .execute(&mut self.conn)
+        .await?;
+        let r = sqlx::query(
+            "UPDATE jobs SET status = 'cancelled', updated_at = ?2
+             WHERE sweep_id = ?1 AND status IN ('queued', 'running')",
+        )
+        .bind(id)
+        .bind(now)
+        .execute(&mut self.conn)
+        .await?;
+        info!(sweep, cancelled = r.rows_affected(), "sweep cancelled");
+        Ok(r.rows_affected())
+    }
+
+    async fn retry(&mut self, sweep: &str, include_cancelled: bool) -> Result<u64, StoreError> {
+        let id = self.sweep_id(sweep).await?;
+        let r = sqlx::query(
+            "UPDATE jobs SET status = 'queued', error = NULL, lost_attempts = 0, updated_at = ?2
+             WHERE sweep_id = ?1 AND (status = 'failed' OR (?3 AND status = 'cancelled'))",
+        )
+        .bind(id)
+        .bind(now_ms())
+        .bind(include_cancelled)
+        .execute(&mut self.conn)
+        .await?;
+        info!(sweep, requeued = r.rows_affected(), "sweep retried");
+        Ok(r.rows_affected())
+    }
+
+    /// Ends an open attempt as `expired` or `lost` and re-queues its job, or fails it when
+    /// the job has lost `max_attempts` attempts.
+    async fn requeue_lost(
+        &mut self,
+        a: AttemptRef,
+        worker_id: &str,
+        outcome: &'static str,
+        why: &str,
+    ) -> Result<(), StoreError> {
+        let now = now_ms();
+        sqlx::query(
+            "UPDATE attempts SET outcome = ?3, ended_at = ?4, error = ?5
+             WHERE job_id = ?1 AND attempt = ?2 AND outcome IS NULL",
+        )
+        .bind(a.job_id)
+        .bind(a.attempt)
+        .bind(outcome)
+        .bind(now)
+        .bind(why)
+        .execute(&mut self.conn)
+        .await?;
+        let row = sqlx::query(
+            "UPDATE jobs SET lost_attempts = lost_attempts + 1, updated_at = ?2,
+               status = CASE WHEN lost_attempts + 1 >= s.max_attempts THEN 'failed' ELSE 'queued' END,
+               error = CASE WHEN lost_attempts + 1 >= s.max_attempts
+                 THEN ?3 || '; gave up after ' || (lost_attempts + 1) || ' lost attempts (max_attempts = '
+                      || s.max_attempts || ')'
+                 ELSE error END
+             FROM sweeps s
+             WHERE jobs.id = ?1 AND jobs.status = 'running' AND s.id = jobs.sweep_id
+             RETURNING jobs.status",
+        )
+        .bind(a.job_id)
+        .bind(now)
+        .bind(why)
+        .fetch_optional(&mut self.conn)
+        .await?;
+        let status: Option<String> = row.map(|r| r.get(0));
+        info!(
+            job_id = a.job_id,
+            attempt = a.attempt,
+            worker_id,
+            reason = why,
+            status = status.as_deref().unwrap_or("-"),
+            "attempt {outcome}"
+        );
+        Ok(())
+    }
+
+    async fn expire(&mut self, now: i64) -> Result<Vec<AttemptRef>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT job_id, attempt, worker_id FROM attempts
+             WHERE outcome IS NULL AND deadline < ?1",
+        )
+        .bind(now)
+        .fetch_all(&mut self.conn)
+        .await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for row in rows {
+            let a = AttemptRef {
+                job_id: row.get(0),
+                attempt: row.get(1),
+            };
+            let worker: String = row.get(2);
+            let why = format!(
+                "lease expired on attempt {} (worker `{worker}` stopped renewing it)",
+                a.attempt
+            );
+            self.requeue_lost(a, &worker, "expired", &why).await?;
+            out.push(a);
+        }
+        Ok(out)
+    }
+
+    async fn worker_gone(&mut self, worker_id: &str) -> Result<Vec<AttemptRef>, StoreError> {
+        sqlx::query("UPDATE workers SET alive = 0 WHERE id = ?1")
+            .bind(worker_id)
+            .execute(&mut self.conn)
+            .await?;
+        let rows = sqlx::query(
+            "SELECT job_id, attempt FROM attempts WHERE worker_id = ?1 AND outcome IS NULL",
+        )
+        .bind(worker_id)
+        .fetch_all(&mut self.conn)
+        .await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for row in rows {
+            let a = AttemptRef {
+                job_id: row.get(0),
+                attempt: row.get(1),
+            };
+            let why = format!("worker `{worker_id}` disappeared during attempt {}", a.attempt);
+            self.requeue_lost(a, worker_id, "lost", &why).await?;
+            out.push(a);
+        }
+        Ok(out)
+    }
+
+    async fn worker_alive(&mut self, worker_id: &str, alive: bool) -> Result<(), StoreError> {
+        sqlx::query("UPDATE workers SET alive = ?2, last_seen = ?3 WHERE id = ?1")
+            .bind(worker_id)
+            .bind(alive)
+            .bind(now_ms())
+            .execute(&mut self.conn)
+            .await?;
+        Ok(())
+    }
+
+    async fn recover(&mut self) -> Result<u64, StoreError> {
+        let now = now_ms();
+        // Repairs a hand-edited database; a no-op otherwise.
+        sqlx::query(
+            "UPDATE jobs SET status = 'queued', updated_at = ?1 WHERE status = 'running'
+               AND NOT EXISTS (SELECT 1 FROM attempts a WHERE a.job_id = jobs.id AND a.outcome IS NULL)",
+        )
+        .bind(now)
+        .execute(&mut self.conn)
+        .await?;
+        let r = sqlx::query("UPDATE attempts SET deadline = ?1 WHERE outcome IS NULL")
+            .bind(now + self.lease_ms)
+            .execute(&mut self.conn)
+            .await?;
+        sqlx::query("UPDATE workers SET alive = 0")
+            .execute(&mut self.conn)
+            .await?;
+        Ok(r.rows_affected())
+    }
+}
+
+/// SQLite stores NaN as NULL anyway; be explicit about infinities too.
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+mod erased {
+    pub trait Json {
+        fn to_json(&self) -> String;
+    }
+    impl<T: serde::Serialize> Json for T {
+        fn to_json(&self) -> String {
+            serde_json::to_string(self).expect("result data serialises")
+        }
+    }
+}
