@@ -1,0 +1,29 @@
+//! Layers with hand-written backward passes, generic over `f32` (training) and `f64` (gradient
+//! checks).
+//!
+//! - [`IsoLayout`]: where each isotypic subspace of a feature space lives (component-major).
+//! - [`IsoLinear`]: an equivariant linear map computed block by block in the isotypic basis; a
+//!   dense layer is the trivial-group case.
+//! - [`RegularBasis`]: group-element basis <-> isotypic basis for copies of the regular
+//!   representation (hidden layers of the eDAE).
+//! - [`Activation`]: ELU and ReLU.
+//! - [`Net`]: a list of these operations with buffers for a whole batch.
+//!
+//! Conventions: a batch is a column-major `dim x n` buffer (one sample per column); every
+//! routine writes into caller-owned memory and takes the parallelism [`faer::Par`] explicitly.
+
+mod act;
+mod basis;
+mod layout;
+mod linear;
+pub(crate) mod mat;
+mod net;
+
+pub use act::Activation;
+pub use basis::RegularBasis;
+pub use layout::{IrrepInfo, IrrepTable, IsoBlock, IsoLayout};
+pub use linear::IsoLinear;
+pub use net::{Net, NetWork, Op};
+
+#[cfg(test)]
+pub(crate) mod tests;

@@ -1,0 +1,47 @@
+//! Adam (Kingma & Ba), as in PyTorch with its defaults: `beta = (0.9, 0.999)`, `eps = 1e-8`, no
+//! weight decay. The optimiser is separate from the model: it owns only its moment estimates.
+
+use crate::real::Real;
+
+#[derive(Clone, Debug)]
+pub struct Adam<T> {
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    step: u64,
+    m: Vec<T>,
+    v: Vec<T>,
+}
+
+impl<T: Real> Adam<T> {
+    pub fn new(n_params: usize, lr: f64) -> Adam<T> {
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, step: 0, m: vec![T::ZERO; n_params], v: vec![T::ZERO; n_params] }
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// One update of `params` from `grads`.
+    pub fn update(&mut self, params: &mut [T], grads: &[T]) {
+        assert_eq!(params.len(), self.m.len());
+        assert_eq!(grads.len(), self.m.len());
+        self.step += 1;
+        let t = self.step as i32;
+        let bc1 = 1.0 - self.beta1.powi(t);
+        let bc2 = 1.0 - self.beta2.powi(t);
+        // p -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps), PyTorch's formulation.
+        let step_size = T::of(self.lr / bc1);
+        let inv_sqrt_bc2 = T::of(1.0 / bc2.sqrt());
+        let (b1, b2) = (T::of(self.beta1), T::of(self.beta2));
+        let (c1, c2) = (T::of(1.0 - self.beta1), T::of(1.0 - self.beta2));
+        let eps = T::of(self.eps);
+        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(self.m.iter_mut()).zip(self.v.iter_mut()) {
+            *m = b1 * *m + c1 * g;
+            *v = b2 * *v + c2 * g * g;
+            *p -= step_size * *m / (v.root() * inv_sqrt_bc2 + eps);
+        }
+    }
+}
