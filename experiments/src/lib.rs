@@ -1,1 +1,233 @@
-//! placeholder
+//! The paper's figures, regenerated from the dha results database alone.
+//!
+//! [`render`] opens the SQLite database read-only (the coordinator is its only writer, and may
+//! still be running a sweep), re-parses every stored sweep file to learn what the sweep varies
+//! and how to plot it, and draws each sweep's done results as a PNG and an SVG with the same
+//! content, plus an `index.html` that shows them all with the sweep's parameters and job
+//! counts.
+//!
+//! What is drawn, per [`dha_proto::PlotSpec::kind`]:
+//! - `axis`: the metric against the sweep's `x` axis, one line per combination of the other
+//!   varied settings, the mean over seeds with a min-max or +-std band (paper Fig. 2, 3a, 3c);
+//! - `horizon`: the error against prediction time (Fig. 3b);
+//! - `observables`: per-observable errors in original units (Fig. 3d);
+//! - for every sweep with such results, the energy share per isotypic subspace over time
+//!   (Fig. 1c) and the Koopman eigenvalues of one eDAE by isotypic subspace (Fig. 3e).
+//!
+//! Different settings are never pooled into one point: runs are grouped by their whole job
+//! spec minus the seed, and configurations that the sweep's varied settings do not tell apart
+//! become separate, labelled series, reported in [`SweepReport::notes`].
+//!
+//! Deliberately absent: any writing to the database, any system font (DejaVu Sans is
+//! embedded), any network or JavaScript.
+
+mod data;
+mod db;
+mod draw;
+mod html;
+mod style;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+/// What [`render`] draws.
+#[derive(Debug, Clone, Default)]
+pub struct FigureOptions {
+    /// Render only these sweeps (by name); empty renders every sweep in the database. A name
+    /// that is not in the database is an error. `index.html` still lists every sweep.
+    pub sweeps: Vec<String>,
+}
+
+/// What [`render`] did.
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub db: PathBuf,
+    pub out_dir: PathBuf,
+    /// `out_dir/index.html`.
+    pub index: PathBuf,
+    /// Every sweep in the database, in creation order.
+    pub sweeps: Vec<SweepReport>,
+}
+
+/// What happened to one sweep.
+#[derive(Debug, Clone)]
+pub struct SweepReport {
+    pub name: String,
+    /// Whether this call rendered the sweep (see [`FigureOptions::sweeps`]).
+    pub selected: bool,
+    pub jobs: JobCounts,
+    /// Figures written by this call.
+    pub figures: Vec<Figure>,
+    /// Why no figure was drawn, when none was.
+    pub skipped: Option<String>,
+    /// What the figures leave out or had to work around: missing seeds and points, diverged
+    /// results, configurations drawn as extra series, unreadable rows.
+    pub notes: Vec<String>,
+}
+
+/// One figure, written twice with the same content.
+#[derive(Debug, Clone)]
+pub struct Figure {
+    /// File stem: `<sweep>` or `<sweep>_<what>`.
+    pub stem: String,
+    pub png: PathBuf,
+    pub svg: PathBuf,
+    /// One sentence saying what it shows.
+    pub caption: String,
+}
+
+/// Jobs of a sweep by status.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct JobCounts {
+    pub total: usize,
+    pub queued: usize,
+    pub running: usize,
+    pub done: usize,
+    pub failed: usize,
+    pub cancelled: usize,
+}
+
+impl JobCounts {
+    /// Jobs that may still complete: queued or running.
+    pub fn pending(&self) -> usize {
+        self.queued + self.running
+    }
+}
+
+impl fmt::Display for JobCounts {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} of {} jobs done", self.done, self.total)?;
+        let mut rest = Vec::new();
+        if self.failed > 0 {
+            rest.push(format!("{} failed", self.failed));
+        }
+        if self.pending() > 0 {
+            rest.push(format!("{} pending", self.pending()));
+        }
+        if self.cancelled > 0 {
+            rest.push(format!("{} cancelled", self.cancelled));
+        }
+        if !rest.is_empty() {
+            write!(f, " ({})", rest.join(", "))?;
+        }
+        Ok(())
+    }
+}
+
+impl fmt::Display for Report {
+    /// Plain lines for a terminal: where the figures are, then one line per sweep with what
+    /// was drawn or why it was skipped, then the notes.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let drawn: usize = self.sweeps.iter().map(|s| s.figures.len()).sum();
+        writeln!(
+            f,
+            "{drawn} figures (PNG and SVG) in {}; open {}",
+            self.out_dir.display(),
+            self.index.display()
+        )?;
+        for sweep in &self.sweeps {
+            if !sweep.selected {
+                continue;
+            }
+            write!(f, "{}: {}", sweep.name, sweep.jobs)?;
+            match &sweep.skipped {
+                Some(why) => writeln!(f, ", skipped: {why}")?,
+                None => {
+                    let stems: Vec<&str> = sweep.figures.iter().map(|g| g.stem.as_str()).collect();
+                    writeln!(f, ": {}", stems.join(", "))?;
+                }
+            }
+            for note in &sweep.notes {
+                writeln!(f, "  note: {note}")?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Draws the figures of every (selected) sweep in the database at `db` into `out_dir`
+/// (created if missing) and writes `out_dir/index.html`.
+///
+/// Reads the database in one read-only transaction, so a sweep that is still running is drawn
+/// as of that moment. Fails when the database cannot be read, a requested sweep does not exist
+/// or a file cannot be written; a sweep without done results, or whose stored sweep file no
+/// longer parses, is skipped and says why in its [`SweepReport`].
+pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Result<Report> {
+    let sweeps = db::load(db).await?;
+    let known: Vec<&str> = sweeps.iter().map(|s| s.name.as_str()).collect();
+    for wanted in &options.sweeps {
+        if !known.contains(&wanted.as_str()) {
+            anyhow::bail!(
+                "no sweep named `{wanted}` in {}; it holds: {}",
+                db.display(),
+                if known.is_empty() {
+                    "no sweeps".to_owned()
+                } else {
+                    known.join(", ")
+                }
+            );
+        }
+    }
+    std::fs::create_dir_all(out_dir)
+        .with_context(|| format!("cannot create the figure directory {}", out_dir.display()))?;
+    let db = db.to_path_buf();
+    let out_dir = out_dir.to_path_buf();
+    let options = options.clone();
+    tokio::task::spawn_blocking(move || draw_all(db, out_dir, &options, sweeps))
+        .await
+        .context("the figure drawing task panicked")?
+}
+
+fn draw_all(
+    db: PathBuf,
+    out_dir: PathBuf,
+    options: &FigureOptions,
+    sweeps: Vec<db::StoredSweep>,
+) -> Result<Report> {
+    style::register_fonts()?;
+    let mut reports = Vec::new();
+    let mut pages = Vec::new();
+    for stored in &sweeps {
+        let selected = options.sweeps.is_empty() || options.sweeps.contains(&stored.name);
+        let plan = data::plan(stored);
+        let mut report = SweepReport {
+            name: stored.name.clone(),
+            selected,
+            jobs: stored.counts,
+            figures: Vec::new(),
+            skipped: plan.skipped.clone(),
+            notes: plan.notes.clone(),
+        };
+        if selected {
+            for figure in &plan.figures {
+                let png = out_dir.join(format!("{}.png", figure.stem));
+                let svg = out_dir.join(format!("{}.svg", figure.stem));
+                draw::figure(figure, &png, &svg)
+                    .with_context(|| format!("cannot draw {}", figure.stem))?;
+                report.figures.push(Figure {
+                    stem: figure.stem.clone(),
+                    png,
+                    svg,
+                    caption: figure.caption.clone(),
+                });
+            }
+        }
+        pages.push(html::SweepPage {
+            stored,
+            plan,
+            selected,
+        });
+        reports.push(report);
+    }
+    let index = out_dir.join("index.html");
+    let text = html::index(&db, &out_dir, &pages);
+    std::fs::write(&index, text).with_context(|| format!("cannot write {}", index.display()))?;
+    Ok(Report {
+        db,
+        out_dir,
+        index,
+        sweeps: reports,
+    })
+}

@@ -1,0 +1,611 @@
+//! `dha_experiments::render` against real SQLite databases built with the coordinator's own
+//! migrations, holding the real sweep files and plausible results.
+//!
+//! Set `DHA_FIGURES_KEEP=DIR` to keep the figures of `renders_every_paper_sweep` in DIR.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use dha_experiments::{FigureOptions, Report, render};
+use dha_proto::{
+    Eigenvalue, EnergyDecomposition, EnergyShare, JobResult, JobSpec, ModelKind, ObservableError,
+    Sweep, SystemSpec,
+};
+use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection, SqliteJournalMode};
+use sqlx::{Connection, Executor};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn sweep_source(name: &str) -> String {
+    let path = repo().join("experiments/sweeps").join(format!("{name}.toml"));
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A results database with the coordinator's schema, in WAL mode like the coordinator's.
+async fn create_db(path: &Path) -> SqliteConnection {
+    let options = SqliteConnectOptions::new()
+        .filename(path)
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal);
+    let mut conn = SqliteConnection::connect_with(&options).await.unwrap();
+    let migrations = repo().join("coordinator/migrations");
+    let migrator = sqlx::migrate::Migrator::new(migrations.as_path())
+        .await
+        .unwrap_or_else(|e| panic!("{}: {e}", migrations.display()));
+    migrator.run(&mut conn).await.unwrap();
+    conn.execute(
+        "INSERT INTO workers (id, host, pid, slots, release, first_seen, last_seen)
+         VALUES ('w1', 'test', 1, 2, 'test', 0, 0)",
+    )
+    .await
+    .unwrap();
+    conn
+}
+
+/// What to store for one job of a sweep.
+enum Outcome {
+    Done(Box<JobResult>),
+    Failed(&'static str),
+    Queued,
+    Running,
+}
+
+async fn insert_sweep(
+    conn: &mut SqliteConnection,
+    name: &str,
+    source: &str,
+    jobs: &[JobSpec],
+    outcome: impl Fn(usize, &JobSpec) -> Outcome,
+) {
+    let sweep = Sweep::parse(&format!("{name}.toml"), source).unwrap();
+    let mut tx = conn.begin().await.unwrap();
+    let sweep_id: i64 = sqlx::query_scalar(
+        "INSERT INTO sweeps (name, description, file_name, source, max_attempts, created_at)
+         VALUES (?1, ?2, ?3, ?4, 3, 0) RETURNING id",
+    )
+    .bind(name)
+    .bind(&sweep.description)
+    .bind(format!("experiments/sweeps/{name}.toml"))
+    .bind(source)
+    .fetch_one(&mut *tx)
+    .await
+    .unwrap();
+    for (i, job) in jobs.iter().enumerate() {
+        let outcome = outcome(i, job);
+        let status = match &outcome {
+            Outcome::Done(_) => "done",
+            Outcome::Failed(_) => "failed",
+            Outcome::Queued => "queued",
+            Outcome::Running => "running",
+        };
+        let error = match &outcome {
+            Outcome::Failed(e) => Some(*e),
+            _ => None,
+        };
+        let job_id: i64 = sqlx::query_scalar(
+            "INSERT INTO jobs (sweep_id, config_hash, seed, status, attempts, error, spec,
+               created_at, updated_at)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, 0, 0) RETURNING id",
+        )
+        .bind(sweep_id)
+        .bind(job.config_hash())
+        .bind(job.seed as i64)
+        .bind(status)
+        .bind(i64::from(!matches!(outcome, Outcome::Queued)))
+        .bind(error)
+        .bind(serde_json::to_string(job).unwrap())
+        .fetch_one(&mut *tx)
+        .await
+        .unwrap();
+        if matches!(outcome, Outcome::Queued) {
+            continue;
+        }
+        sqlx::query(
+            "INSERT INTO attempts (job_id, attempt, worker_id, started_at, deadline, ended_at, outcome)
+             VALUES (?1, 1, 'w1', 0, 1, ?2, ?3)",
+        )
+        .bind(job_id)
+        .bind(if matches!(outcome, Outcome::Running) { None } else { Some(1_i64) })
+        .bind(match outcome {
+            Outcome::Done(_) => Some("done"),
+            Outcome::Failed(_) => Some("failed"),
+            _ => None,
+        })
+        .execute(&mut *tx)
+        .await
+        .unwrap();
+        if let Outcome::Done(r) = &outcome {
+            sqlx::query(
+                "INSERT INTO results (job_id, attempt, worker_id, state_pred_loss, mse, epochs,
+                   best_epoch, best_val_loss, train_seconds, params, state_dim, latent_dim, hidden,
+                   dt, pred_loss_per_step, eigenvalues, observables, energy, result, completed_at)
+                 VALUES (?1, 1, 'w1', ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14,
+                   ?15, ?16, ?17, 1)",
+            )
+            .bind(job_id)
+            .bind(r.state_pred_loss)
+            .bind(r.mse)
+            .bind(r.epochs)
+            .bind(r.best_epoch)
+            .bind(r.best_val_loss)
+            .bind(r.train_seconds)
+            .bind(r.params as i64)
+            .bind(r.state_dim)
+            .bind(r.latent_dim)
+            .bind(r.hidden)
+            .bind(r.dt)
+            .bind(json(&r.pred_loss_per_step))
+            .bind(json(&r.eigenvalues))
+            .bind(json(&r.observables))
+            .bind(r.energy.as_ref().map(json))
+            .bind(json(&**r))
+            .execute(&mut *tx)
+            .await
+            .unwrap();
+        }
+    }
+    tx.commit().await.unwrap();
+}
+
+fn json<T: serde::Serialize>(value: &T) -> String {
+    serde_json::to_string(value).unwrap()
+}
+
+/// A deterministic number in [-1, 1] from a job's settings and seed.
+fn jitter(job: &JobSpec, salt: u64) -> f64 {
+    let hash = job.config_hash();
+    let mut h: u64 = salt.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ job.seed.wrapping_mul(0xBF58_476D);
+    for b in hash.bytes() {
+        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01B3);
+    }
+    (h % 10_000) as f64 / 5_000.0 - 1.0
+}
+
+const ISOTYPIC_K4XC2: [&str; 8] = [
+    "trivial", "iso1", "iso2", "iso3", "iso4", "iso5", "iso6", "iso7",
+];
+const OBSERVABLES: [(&str, f64); 6] = [
+    ("joint_pos", 0.08),
+    ("joint_vel", 1.6),
+    ("base_z", 0.004),
+    ("base_vel", 0.07),
+    ("base_ori", 0.02),
+    ("base_ang_vel", 0.3),
+];
+
+/// Plausible numbers: eDAE beats DAE_aug beats DAE, more data and a bigger latent space help,
+/// noise and state dimension hurt; seeds scatter by about 10%.
+fn fake_result(job: &JobSpec) -> JobResult {
+    let model = match job.model.kind {
+        ModelKind::Dae => 1.0,
+        ModelKind::DaeAug => 0.75,
+        ModelKind::Edae => 0.45,
+    };
+    let group = match job.group() {
+        Some("C10") | Some("K4xC2") => 0.85,
+        Some("K4") => 0.92,
+        _ => 1.0,
+    };
+    let latent = (1.0 + 1.0 / job.model.latent_ratio) / 2.0;
+    let (state_dim, base, dt, train_ratio) = match &job.system {
+        SystemSpec::Linear {
+            state_dim,
+            noise_level,
+            train_ratio,
+            ..
+        } => (
+            *state_dim,
+            0.08 * (*state_dim as f64 / 30.0).powf(if job.model.kind == ModelKind::Edae {
+                0.2
+            } else {
+                0.7
+            }) * (1.0 + 0.25 * *noise_level as f64),
+            0.05,
+            *train_ratio,
+        ),
+        SystemSpec::MiniCheetah { train_ratio, .. } => (46, 1.2, 0.003, *train_ratio),
+        SystemSpec::Noop { .. } => (1, 1.0, 1.0, 1.0),
+    };
+    let error = base * model * group * latent * train_ratio.powf(-0.45)
+        * (1.0 + 0.12 * jitter(job, 1));
+    let steps = job.training.test_horizon + 1;
+    let per_step: Vec<f64> = (0..steps)
+        .map(|t| error * (0.35 + 1.3 * t as f64 / steps as f64) * (1.0 + 0.03 * jitter(job, t as u64)))
+        .collect();
+    let latent_dim = job.latent_dim(state_dim);
+    let eigenvalues = (0..latent_dim)
+        .map(|i| {
+            let r = 0.93 + 0.065 * (0.5 + 0.5 * jitter(job, 100 + i as u64));
+            let theta = 0.35 * jitter(job, 1000 + i as u64);
+            Eigenvalue {
+                re: r * theta.cos(),
+                im: r * theta.sin(),
+                isotypic: if job.model.kind == ModelKind::Edae {
+                    ISOTYPIC_K4XC2[i % 5].to_owned()
+                } else {
+                    "all".to_owned()
+                },
+            }
+        })
+        .collect();
+    let mini_cheetah = matches!(job.system, SystemSpec::MiniCheetah { .. });
+    let observables = if mini_cheetah {
+        OBSERVABLES
+            .iter()
+            .enumerate()
+            .map(|(k, (name, scale))| {
+                let e = scale * model * group * (1.0 + 0.1 * jitter(job, 50 + k as u64));
+                ObservableError {
+                    name: (*name).to_owned(),
+                    mse: e * e / 3.0,
+                    mean_error: e,
+                }
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let energy = mini_cheetah.then(|| {
+        let frames = 1700;
+        let n = 4;
+        let raw: Vec<Vec<f64>> = (0..n)
+            .map(|k| {
+                (0..frames)
+                    .map(|t| {
+                        let t = t as f64 * 0.003;
+                        let w = [3.0, 1.2, 0.4, 0.15][k];
+                        w * (1.0 + 0.6 * (t * (2.0 + k as f64) * 3.1).sin()).max(0.05)
+                    })
+                    .collect()
+            })
+            .collect();
+        let subspaces = (0..n)
+            .map(|k| EnergyShare {
+                isotypic: ISOTYPIC_K4XC2[k].to_owned(),
+                share: (0..frames)
+                    .map(|t| raw[k][t] / (0..n).map(|j| raw[j][t]).sum::<f64>())
+                    .collect(),
+            })
+            .collect();
+        EnergyDecomposition {
+            energy: "joint kinetic energy".to_owned(),
+            dt: 0.003,
+            subspaces,
+        }
+    });
+    JobResult {
+        state_pred_loss: error,
+        mse: error * error / state_dim as f64,
+        pred_loss_per_step: per_step,
+        dt,
+        epochs: 40,
+        best_epoch: 30,
+        best_val_loss: error * 0.9,
+        train_seconds: 12.5,
+        params: 12345,
+        state_dim: state_dim as u32,
+        latent_dim: latent_dim as u32,
+        hidden: job.effective_hidden(state_dim) as u32,
+        eigenvalues,
+        observables,
+        energy,
+    }
+}
+
+fn done(job: &JobSpec) -> Outcome {
+    Outcome::Done(Box::new(fake_result(job)))
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}: not a PNG", path.display());
+    // Walk the chunks: lengths consistent, IHDR first, IDAT present, IEND last.
+    let mut at = 8;
+    let mut kinds = Vec::new();
+    let mut idat = 0;
+    while at + 12 <= bytes.len() {
+        let len = u32::from_be_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+        let kind = String::from_utf8_lossy(&bytes[at + 4..at + 8]).into_owned();
+        assert!(at + 12 + len <= bytes.len(), "{}: truncated chunk", path.display());
+        if kind == "IDAT" {
+            idat += len;
+        }
+        kinds.push(kind);
+        at += 12 + len;
+    }
+    assert_eq!(at, bytes.len(), "{}: trailing bytes", path.display());
+    assert_eq!(kinds.first().map(String::as_str), Some("IHDR"));
+    assert_eq!(kinds.last().map(String::as_str), Some("IEND"));
+    // A white canvas compresses to almost nothing; a chart with text and lines does not.
+    assert!(idat > 20_000, "{}: only {idat} bytes of image data", path.display());
+    let w = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
+    let h = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
+    (w, h)
+}
+
+/// The SVG's text, checked to be one balanced `<svg>` element.
+fn svg_text(path: &Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut stack: Vec<String> = Vec::new();
+    let mut roots = 0;
+    let mut rest = text.as_str();
+    while let Some(open) = rest.find('<') {
+        let close = rest[open..].find('>').expect("unclosed tag") + open;
+        let tag = &rest[open + 1..close];
+        rest = &rest[close + 1..];
+        if tag.starts_with('?') || tag.starts_with('!') {
+            continue;
+        }
+        if let Some(name) = tag.strip_prefix('/') {
+            assert_eq!(stack.pop().as_deref(), Some(name.trim()), "{}", path.display());
+        } else if !tag.ends_with('/') {
+            let name = tag.split_whitespace().next().unwrap_or("").to_owned();
+            if stack.is_empty() {
+                roots += 1;
+                assert_eq!(name, "svg");
+            }
+            stack.push(name);
+        } else if stack.is_empty() {
+            panic!("{}: element outside <svg>", path.display());
+        }
+    }
+    assert!(stack.is_empty(), "{}: unclosed {stack:?}", path.display());
+    assert_eq!(roots, 1);
+    text
+}
+
+fn figure_names(report: &Report, sweep: &str) -> Vec<String> {
+    report
+        .sweeps
+        .iter()
+        .find(|s| s.name == sweep)
+        .unwrap_or_else(|| panic!("no {sweep} in the report"))
+        .figures
+        .iter()
+        .map(|f| f.stem.clone())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn renders_every_paper_sweep() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("results.db");
+    let out = match std::env::var_os("DHA_FIGURES_KEEP") {
+        Some(d) => PathBuf::from(d),
+        None => dir.path().join("figures"),
+    };
+    // The writer stays open during rendering, as a running coordinator would.
+    let mut writer = create_db(&db).await;
+    let mut jobs_of = BTreeMap::new();
+    for name in [
+        "quickstart",
+        "fig2a_sample_efficiency",
+        "fig2b_state_dimension",
+        "fig2c_latent_dimension",
+        "fig2d_noise",
+        "fig3a_sample_efficiency",
+        "fig3b_prediction_horizon",
+        "fig3c_latent_dimension",
+        "fig3d_observables",
+    ] {
+        let source = sweep_source(name);
+        let sweep = Sweep::parse(name, &source).unwrap();
+        jobs_of.insert(name, sweep.jobs.len());
+        match name {
+            // Nothing done yet.
+            "fig2b_state_dimension" => {
+                insert_sweep(&mut writer, name, &source, &sweep.jobs, |_, _| Outcome::Queued).await
+            }
+            // Half the seeds, and the largest latent ratio not started.
+            "fig2c_latent_dimension" => {
+                insert_sweep(&mut writer, name, &source, &sweep.jobs, |_, j| {
+                    if j.model.latent_ratio == 8.0 {
+                        Outcome::Queued
+                    } else if j.seed < 2 {
+                        done(j)
+                    } else {
+                        Outcome::Running
+                    }
+                })
+                .await
+            }
+            // Some failures and a few still queued.
+            "fig3a_sample_efficiency" => {
+                insert_sweep(&mut writer, name, &source, &sweep.jobs, |i, j| match i % 11 {
+                    3 => Outcome::Failed("training diverged: loss is NaN at epoch 12"),
+                    7 => Outcome::Queued,
+                    _ => done(j),
+                })
+                .await
+            }
+            _ => insert_sweep(&mut writer, name, &source, &sweep.jobs, |_, j| done(j)).await,
+        }
+    }
+
+    let report = render(&db, &out, &FigureOptions::default()).await.unwrap();
+    let text = report.to_string();
+    println!("{text}");
+    drop(writer);
+
+    let expect = [
+        ("quickstart", vec!["quickstart", "quickstart_eigenvalues"]),
+        (
+            "fig2a_sample_efficiency",
+            vec!["fig2a_sample_efficiency", "fig2a_sample_efficiency_eigenvalues"],
+        ),
+        ("fig2b_state_dimension", vec![]),
+        (
+            "fig2c_latent_dimension",
+            vec!["fig2c_latent_dimension", "fig2c_latent_dimension_eigenvalues"],
+        ),
+        (
+            "fig3a_sample_efficiency",
+            vec![
+                "fig3a_sample_efficiency",
+                "fig3a_sample_efficiency_energy",
+                "fig3a_sample_efficiency_eigenvalues",
+            ],
+        ),
+        (
+            "fig3b_prediction_horizon",
+            vec![
+                "fig3b_prediction_horizon",
+                "fig3b_prediction_horizon_energy",
+                "fig3b_prediction_horizon_eigenvalues",
+            ],
+        ),
+        (
+            "fig3d_observables",
+            vec![
+                "fig3d_observables",
+                "fig3d_observables_energy_flat",
+                "fig3d_observables_energy_uneven_hard_squares",
+                "fig3d_observables_eigenvalues",
+            ],
+        ),
+    ];
+    for (sweep, stems) in &expect {
+        assert_eq!(&figure_names(&report, sweep), stems, "{sweep}");
+    }
+    assert!(
+        text.contains("fig2b_state_dimension: 0 of 80 jobs done (80 pending), skipped: no done results yet"),
+        "{text}"
+    );
+
+    let index = std::fs::read_to_string(out.join("index.html")).unwrap();
+    let mut all = 0;
+    for sweep in &report.sweeps {
+        assert!(index.contains(&format!("<h2>{}</h2>", sweep.name)), "{}", sweep.name);
+        for figure in &sweep.figures {
+            all += 1;
+            let (w, h) = png_size(&figure.png);
+            assert!((900..=4000).contains(&w) && (500..=3000).contains(&h), "{}: {w}x{h}", figure.stem);
+            let svg = svg_text(&figure.svg);
+            assert!(svg.contains(&format!("width=\"{w}\"")) && svg.contains(&format!("height=\"{h}\"")));
+            assert!(index.contains(&format!("src=\"{}.png\"", figure.stem)), "{}", figure.stem);
+            assert!(index.contains(&format!("href=\"{}.svg\"", figure.stem)), "{}", figure.stem);
+        }
+    }
+    assert_eq!(all, 21);
+    assert!(index.contains("dha figures --db"));
+    assert!(index.contains("--sweep fig3a_sample_efficiency"));
+
+    // Axis labels and legend entries are text in the SVGs.
+    let fig2a = svg_text(&out.join("fig2a_sample_efficiency.svg"));
+    for needle in [
+        "fraction of the 119 training trajectories used (train_ratio)",
+        "test state prediction error",
+        "DAE C5",
+        "eDAE C10",
+        "band: min to max over seeds",
+        "Sample efficiency",
+    ] {
+        assert!(fig2a.contains(needle), "fig2a lacks {needle:?}");
+    }
+    let fig3a = svg_text(&out.join("fig3a_sample_efficiency.svg"));
+    for needle in [
+        "fraction of the training recording used (train_ratio)",
+        "DAE K4xC2",
+        "DAE_aug K4",
+        "eDAE C2",
+        "mean +- 1 sample std",
+        "partial: ",
+    ] {
+        assert!(fig3a.contains(needle), "fig3a lacks {needle:?}");
+    }
+    let fig3b = svg_text(&out.join("fig3b_prediction_horizon.svg"));
+    assert!(fig3b.contains("prediction time (s)") && fig3b.contains("eDAE K4xC2"));
+    let fig3d = svg_text(&out.join("fig3d_observables.svg"));
+    for needle in ["joint_pos [rad]", "terrain = uneven_hard_squares", "base_vel [m/s]", "DAE_aug C2"] {
+        assert!(fig3d.contains(needle), "fig3d lacks {needle:?}");
+    }
+    let energy = svg_text(&out.join("fig3b_prediction_horizon_energy.svg"));
+    assert!(energy.contains("joint kinetic energy") && energy.contains("iso3"));
+    assert!(energy.contains("eDAE, K4xC2, flat, seed 1"), "names its job");
+    let eigen = svg_text(&out.join("fig3d_observables_eigenvalues.svg"));
+    assert!(eigen.contains("Re(lambda)") && eigen.contains("trivial ("));
+
+    // Partial sweeps say what is missing.
+    let notes = |name: &str| {
+        report
+            .sweeps
+            .iter()
+            .find(|s| s.name == name)
+            .unwrap()
+            .notes
+            .join("\n")
+    };
+    let c = notes("fig2c_latent_dimension");
+    assert!(c.contains("4 of 24 points have no done run yet"), "{c}");
+    assert!(c.contains("20 points have fewer than 4 seeds done"), "{c}");
+    let a = notes("fig3a_sample_efficiency");
+    assert!(a.contains("failed jobs: job ") && a.contains("loss is NaN"), "{a}");
+    assert!(notes("fig2a_sample_efficiency").is_empty());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn configurations_a_sweep_does_not_tell_apart_are_never_pooled() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("results.db");
+    let mut writer = create_db(&db).await;
+    let source = sweep_source("quickstart");
+    let sweep = Sweep::parse("quickstart", &source).unwrap();
+    // The same grid twice, once with 80 epochs: two configurations per (model, train_ratio).
+    let mut jobs = sweep.jobs.clone();
+    jobs.extend(sweep.jobs.iter().map(|j| {
+        let mut j = j.clone();
+        j.training.epochs = 80;
+        j
+    }));
+    insert_sweep(&mut writer, "quickstart", &source, &jobs, |_, j| done(j)).await;
+    writer.close().await.unwrap();
+
+    let out = dir.path().join("figures");
+    let report = render(&db, &out, &FigureOptions::default()).await.unwrap();
+    let quick = &report.sweeps[0];
+    let notes = quick.notes.join("\n");
+    assert!(notes.contains("differ in epochs") && notes.contains("never pooled"), "{notes}");
+    assert!(notes.contains("12 done jobs are not in the stored sweep file"), "{notes}");
+    let svg = svg_text(&out.join("quickstart.svg"));
+    for label in ["DAE C5, epochs=40", "DAE C5, epochs=80", "eDAE C5, epochs=40", "eDAE C5, epochs=80"] {
+        assert!(svg.contains(label), "legend lacks {label}");
+    }
+    assert!(svg.contains("2 seeds per point"), "each point keeps its own two seeds");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn filters_name_existing_sweeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("results.db");
+    let mut writer = create_db(&db).await;
+    for name in ["quickstart", "fig2d_noise"] {
+        let source = sweep_source(name);
+        let jobs = Sweep::parse(name, &source).unwrap().jobs;
+        insert_sweep(&mut writer, name, &source, &jobs, |_, j| done(j)).await;
+    }
+    writer.close().await.unwrap();
+    let out = dir.path().join("figures");
+
+    let err = render(&db, &out, &FigureOptions { sweeps: vec!["fig9".into()] })
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("no sweep named `fig9`") && err.contains("quickstart, fig2d_noise"), "{err}");
+
+    let report = render(&db, &out, &FigureOptions { sweeps: vec!["quickstart".into()] })
+        .await
+        .unwrap();
+    assert!(out.join("quickstart.png").is_file());
+    assert!(!out.join("fig2d_noise.png").exists());
+    let index = std::fs::read_to_string(&report.index).unwrap();
+    assert!(index.contains("<h2>fig2d_noise</h2>") && index.contains("Not redrawn by this run"));
+    assert!(!index.contains("fig2d_noise.png"));
+
+    let missing = render(&dir.path().join("nope.db"), &out, &FigureOptions::default())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(missing.contains("no results database at"), "{missing}");
+}
