@@ -134,7 +134,7 @@ impl Client {
             file_name: file_name.to_owned(),
             source: source.to_owned(),
         };
-        self.request(&self.keys.submit(), &request, self.timeout.max(Duration::from_secs(60)))
+        self.request(&self.keys.submit(), &request, self.timeout.max(Duration::from_secs(30)))
             .await
     }
 

@@ -1,3 +1,15 @@
 //! The dha worker: connects to a coordinator over Zenoh, leases jobs and runs them.
+//!
+//! - [`run`]: the worker's tasks (lease loop, jobs on blocking threads, metric streaming,
+//!   lease renewal, delivery until acknowledged, graceful shutdown).
+//! - [`spool`]: outcomes on local disk until the coordinator acknowledges them.
+//! - [`execute`]: one job, synchronous (the numerics).
+//!
+//! The worker never touches SQLite; everything it knows about jobs comes in leases.
 
 pub mod execute;
+pub mod rpc;
+pub mod run;
+pub mod spool;
+
+pub use run::{WorkerConfig, WorkerError, run};

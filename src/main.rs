@@ -1,0 +1,67 @@
+//! `dha`: dynamics harmonic analysis of symmetric robots. This binary only parses arguments and
+//! calls the workspace crates; each subcommand lives in its own module.
+
+mod analyze;
+mod bench;
+mod figures;
+mod orchestrate;
+mod progress;
+mod results_cmd;
+mod run_cmd;
+mod table;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Dynamics harmonic analysis: finite symmetry groups, isotypic decompositions and equivariant
+/// Koopman models of symmetric robots.
+#[derive(Debug, Parser)]
+#[command(name = "dha", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print group and representation facts as JSON: irreps, multiplicities, isotypic
+    /// decompositions and their numerical error
+    Analyze(analyze::AnalyzeArgs),
+    /// Run a sweep on this machine: a coordinator and N local workers, progress, a summary
+    /// table (the embedded default)
+    Run(run_cmd::RunArgs),
+    Coordinator(orchestrate::CoordinatorArgs),
+    Worker(orchestrate::WorkerArgs),
+    Launch(orchestrate::LaunchArgs),
+    Status(orchestrate::StatusArgs),
+    Cancel(orchestrate::CancelArgs),
+    Retry(orchestrate::RetryArgs),
+    Results(results_cmd::ResultsArgs),
+    Figures(figures::FiguresArgs),
+    Bench(bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Analyze(args) => analyze::run(&args),
+        Command::Run(args) => run_cmd::run(&args),
+        Command::Coordinator(args) => orchestrate::coordinator(&args),
+        Command::Worker(args) => orchestrate::worker(&args),
+        Command::Launch(args) => orchestrate::launch(&args),
+        Command::Status(args) => orchestrate::status(&args),
+        Command::Cancel(args) => orchestrate::cancel(&args),
+        Command::Retry(args) => orchestrate::retry(&args),
+        Command::Results(args) => results_cmd::results(&args),
+        Command::Figures(args) => figures::figures(&args),
+        Command::Bench(args) => bench::bench(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

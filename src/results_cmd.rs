@@ -1,0 +1,165 @@
+//! `dha results`: jobs and their results from a results database, read-only.
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use dha_coordinator::store::{JobFilter, JobRecord, open_read_only};
+use serde_json::Value;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// Aligned columns: the parameters that differ between the jobs shown, and the metric
+    Table,
+    /// Every parameter and the scalar result fields
+    Csv,
+    /// One array, one object per job: its parameters, status and result (null until done)
+    Json,
+}
+
+/// List jobs and results from a results database (opened read-only; works while a
+/// coordinator runs)
+#[derive(Debug, Args)]
+pub struct ResultsArgs {
+    /// The results database
+    #[arg(long, value_name = "FILE")]
+    pub db: PathBuf,
+    /// Only this sweep
+    #[arg(long, value_name = "NAME")]
+    pub sweep: Option<String>,
+    /// Only jobs whose parameter equals a value, e.g. --filter group=C5 --filter
+    /// train_ratio=0.5 (keys: any job parameter such as model, group, state_dim, latent_ratio,
+    /// noise_level, train_ratio, seed, or a path like training.lr)
+    #[arg(long, value_name = "KEY=VALUE")]
+    pub filter: Vec<String>,
+    /// Only jobs in this state
+    #[arg(long, value_name = "STATUS", value_parser = ["queued", "running", "done", "failed", "cancelled"])]
+    pub status: Option<String>,
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+}
+
+pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
+    crate::orchestrate::init_tracing("warn");
+    let mut equals = Vec::new();
+    for f in &args.filter {
+        let Some((k, v)) = f.split_once('=') else {
+            bail!("--filter {f}: expected KEY=VALUE, e.g. --filter model=edae");
+        };
+        equals.push((k.trim().to_owned(), v.trim().to_owned()));
+    }
+    let filter = JobFilter {
+        sweep: args.sweep.clone(),
+        status: args.status.clone(),
+        equals,
+    };
+    let jobs = crate::orchestrate::runtime(2)?.block_on(async {
+        let reader = open_read_only(&args.db).await?;
+        let jobs = reader.jobs(&filter).await;
+        reader.close().await;
+        jobs.context("query")
+    })?;
+    let text = match args.format {
+        Format::Json => {
+            let all: Vec<Value> = jobs.iter().map(JobRecord::to_json).collect();
+            serde_json::to_string_pretty(&all)? + "\n"
+        }
+        Format::Csv => crate::table::csv(&rows(&jobs, false)),
+        Format::Table => {
+            if jobs.is_empty() {
+                "no jobs match\n".to_owned()
+            } else {
+                crate::table::render(&rows(&jobs, true))
+            }
+        }
+    };
+    print!("{text}");
+    Ok(())
+}
+
+fn cell(v: Option<&Value>) -> String {
+    match v {
+        None | Some(Value::Null) => String::new(),
+        Some(Value::String(s)) => s.clone(),
+        Some(Value::Number(n)) => match n.as_f64() {
+            Some(f) if n.is_f64() => format_float(f),
+            _ => n.to_string(),
+        },
+        Some(other) => other.to_string(),
+    }
+}
+
+fn format_float(f: f64) -> String {
+    if f != 0.0 && (f.abs() < 1e-3 || f.abs() >= 1e6) {
+        format!("{f:.4e}")
+    } else {
+        let s = format!("{f:.6}");
+        s.trim_end_matches('0').trim_end_matches('.').to_owned()
+    }
+}
+
+const RESULT_FIELDS: [&str; 7] = [
+    "state_pred_loss",
+    "mse",
+    "best_epoch",
+    "best_val_loss",
+    "train_seconds",
+    "params",
+    "latent_dim",
+];
+
+/// Header plus one row per job. `narrow`: only parameters that differ between the jobs.
+fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
+    let mut params: Vec<&'static str> = Vec::new();
+    for j in jobs {
+        for (k, _) in &j.params {
+            if !params.contains(k) {
+                params.push(k);
+            }
+        }
+    }
+    if narrow {
+        params.retain(|k| {
+            let distinct: BTreeSet<String> = jobs
+                .iter()
+                .map(|j| cell(j.params.iter().find(|(n, _)| n == k).map(|(_, v)| v)))
+                .collect();
+            distinct.len() > 1
+        });
+    }
+    let results: &[&str] = if narrow { &RESULT_FIELDS[..2] } else { &RESULT_FIELDS };
+    let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"]
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+    header.extend(params.iter().map(|p| (*p).to_owned()));
+    header.extend(results.iter().map(|r| (*r).to_owned()));
+    if !narrow {
+        header.push("attempts".into());
+        header.push("worker_id".into());
+    }
+    header.push("error".into());
+    let mut out = vec![header];
+    for j in jobs {
+        let mut row = vec![
+            j.id.to_string(),
+            j.sweep.clone(),
+            j.status.clone(),
+            j.seed.to_string(),
+        ];
+        for p in &params {
+            row.push(cell(j.params.iter().find(|(n, _)| n == p).map(|(_, v)| v)));
+        }
+        for r in results {
+            row.push(cell(j.result.as_ref().and_then(|v| v.get(*r))));
+        }
+        if !narrow {
+            row.push(j.attempts.to_string());
+            row.push(j.worker_id.clone().unwrap_or_default());
+        }
+        row.push(j.error.clone().unwrap_or_default());
+        out.push(row);
+    }
+    out
+}

@@ -1,0 +1,265 @@
+//! `dha run`: the embedded default. A coordinator in this process on a free loopback port, N
+//! worker child processes, a progress display, then the summary table (and, later, the
+//! figures of the sweep).
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use dha_coordinator::store::{Reader, SummaryRow};
+use dha_coordinator::{Coordinator, CoordinatorConfig};
+use dha_proto::Keys;
+use dha_proto::net::{Mode, NetSettings};
+use tokio::process::{Child, Command};
+
+use crate::orchestrate::{init_tracing, read_sweep, runtime, shutdown_signal};
+
+/// Run a sweep on this machine: coordinator plus local workers, progress, summary table. Run
+/// it again on the same database to resume an interrupted sweep; a finished one only prints
+/// its table
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The sweep file (TOML)
+    pub sweep: PathBuf,
+    /// Worker processes to start
+    #[arg(long, value_name = "N", default_value_t = 2)]
+    pub workers: usize,
+    /// Results database (SQLite); created if missing
+    #[arg(long, value_name = "FILE", default_value = "results.db")]
+    pub db: PathBuf,
+    /// Jobs each worker runs at once (default: the available parallelism / workers)
+    #[arg(long, value_name = "N")]
+    pub slots_per_worker: Option<usize>,
+    /// Threads each job may use
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub threads_per_job: usize,
+    /// Directory of the recorded datasets (mini_cheetah/<terrain>/*.npy)
+    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", default_value = "data")]
+    pub data_dir: PathBuf,
+    /// Lease length in seconds (a hung worker's job is re-queued after this long)
+    #[arg(long, value_name = "SECS", default_value_t = 30)]
+    pub lease_secs: u64,
+}
+
+/// A loopback port that was free a moment ago.
+pub fn free_port() -> anyhow::Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("no free loopback port")?;
+    Ok(l.local_addr()?.port())
+}
+
+/// A namespace (and so a spool) per database, stable across runs: an interrupted run's
+/// undelivered outcomes are delivered by the next run on the same database.
+fn namespace_for(db: &Path) -> String {
+    let abs = std::path::absolute(db).unwrap_or_else(|_| db.to_owned());
+    // FNV-1a: stable across releases, unlike DefaultHasher.
+    let mut h: u64 = 0xcbf29ce484222325;
+    for b in abs.to_string_lossy().bytes() {
+        h = (h ^ u64::from(b)).wrapping_mul(0x100000001b3);
+    }
+    format!("run-{:012x}", h & 0xffff_ffff_ffff)
+}
+
+/// Worker child processes, killed when dropped.
+pub struct Workers {
+    children: Vec<Child>,
+}
+
+impl Workers {
+    /// Starts `n` `dha worker` processes connected to `endpoint`.
+    pub fn spawn(n: usize, endpoint: &str, namespace: &str, extra: &[String]) -> anyhow::Result<Workers> {
+        let exe = std::env::current_exe().context("cannot find the dha executable")?;
+        let mut children = Vec::with_capacity(n);
+        for _ in 0..n {
+            let child = Command::new(&exe)
+                .arg("worker")
+                .args(["--connect", endpoint, "--namespace", namespace])
+                .args(extra)
+                .env("RUST_LOG", std::env::var("DHA_WORKER_LOG").unwrap_or_else(|_| "warn".into()))
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .kill_on_drop(true)
+                .spawn()
+                .context("cannot start a worker process")?;
+            children.push(child);
+        }
+        Ok(Workers { children })
+    }
+
+    /// How many are still running.
+    pub fn alive(&mut self) -> usize {
+        let mut n = 0;
+        for c in &mut self.children {
+            if matches!(c.try_wait(), Ok(None)) {
+                n += 1;
+            }
+        }
+        n
+    }
+
+    /// SIGTERM, then up to `grace` for a clean exit, then SIGKILL.
+    pub async fn stop(mut self, grace: Duration) {
+        for c in &self.children {
+            if let Some(pid) = c.id() {
+                terminate(pid);
+            }
+        }
+        let all = async {
+            for c in &mut self.children {
+                let _ = c.wait().await;
+            }
+        };
+        if tokio::time::timeout(grace, all).await.is_err() {
+            for c in &mut self.children {
+                let _ = c.start_kill();
+            }
+        }
+    }
+}
+
+/// SIGTERM through kill(1): the workspace denies unsafe code, so no libc::kill.
+#[cfg(unix)]
+fn terminate(pid: u32) {
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status();
+}
+
+#[cfg(not(unix))]
+fn terminate(_pid: u32) {}
+
+pub fn run(args: &RunArgs) -> anyhow::Result<()> {
+    init_tracing("warn");
+    if args.workers == 0 {
+        bail!("--workers must be at least 1");
+    }
+    let (file_name, source, sweep) = read_sweep(&args.sweep)?;
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let slots = args.slots_per_worker.unwrap_or((cores / args.workers).max(1));
+    runtime(4)?.block_on(async {
+        let port = free_port()?;
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let namespace = namespace_for(&args.db);
+        let mut net = NetSettings::new(Mode::Router);
+        net.listen = vec![endpoint.clone()];
+        let coordinator = Coordinator::start(CoordinatorConfig {
+            db: args.db.clone(),
+            keys: Keys::new(&namespace)?,
+            net,
+            zenoh_config: None,
+            lease: Duration::from_secs(args.lease_secs.max(1)),
+            grace: Duration::from_secs(5),
+        })
+        .await
+        .context("cannot start the embedded coordinator")?;
+        let outcome = drive(&coordinator, args, &file_name, &source, &sweep.name, &endpoint, &namespace, slots).await;
+        let reader = coordinator.reader().clone();
+        let summary = reader.summary(&sweep.name).await;
+        coordinator.shutdown().await;
+        outcome?;
+        print!("{}", summary_table(&summary.context("summary")?));
+        write_figures(&args.db, &sweep.name)?;
+        Ok(())
+    })
+}
+
+async fn drive(
+    coordinator: &Coordinator,
+    args: &RunArgs,
+    file_name: &str,
+    source: &str,
+    sweep: &str,
+    endpoint: &str,
+    namespace: &str,
+    slots: usize,
+) -> anyhow::Result<()> {
+    let reply = coordinator
+        .submit(file_name, source)
+        .await
+        .map_err(|e| anyhow::anyhow!("{}", e.message))
+        .context("submit")?;
+    let reader = coordinator.reader();
+    let before = counts(reader, sweep).await?;
+    if before.finished() {
+        eprintln!(
+            "sweep {sweep}: nothing to do ({} done, {} failed, {} cancelled); `dha retry` re-queues failed jobs",
+            before.done, before.failed, before.cancelled
+        );
+        return Ok(());
+    }
+    eprintln!(
+        "sweep {sweep}: {} jobs ({} new), {} workers x {slots} slots, database {}",
+        before.total(),
+        reply.added,
+        args.workers,
+        args.db.display()
+    );
+    let extra = vec![
+        "--slots".to_owned(),
+        slots.to_string(),
+        "--threads-per-job".to_owned(),
+        args.threads_per_job.to_string(),
+        "--data-dir".to_owned(),
+        args.data_dir.display().to_string(),
+    ];
+    let mut workers = Workers::spawn(args.workers, endpoint, namespace, &extra)?;
+    let mut progress = crate::progress::Progress::new(sweep);
+    let interrupted = tokio::select! {
+        r = async {
+            loop {
+                let c = counts(reader, sweep).await?;
+                progress.update(&c);
+                if c.finished() {
+                    progress.finish(&c);
+                    return anyhow::Ok(());
+                }
+                if workers.alive() == 0 {
+                    bail!("every worker process exited before the sweep finished (run with DHA_WORKER_LOG=info to see why)");
+                }
+                tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+        } => r,
+        _ = shutdown_signal() => Err(anyhow::anyhow!("interrupted: run the same command again to resume")),
+    };
+    workers.stop(Duration::from_secs(10)).await;
+    interrupted
+}
+
+async fn counts(reader: &Reader, sweep: &str) -> anyhow::Result<dha_proto::JobCounts> {
+    let status = reader.status(Some(sweep)).await.context("status")?;
+    Ok(status
+        .sweeps
+        .into_iter()
+        .next()
+        .map(|s| s.counts)
+        .unwrap_or_default())
+}
+
+/// Mean +- std over seeds of state_pred_loss per parameter combination.
+pub fn summary_table(rows: &[SummaryRow]) -> String {
+    let Some(first) = rows.first() else {
+        return "no jobs\n".to_owned();
+    };
+    let mut header: Vec<String> = first.params.iter().map(|(k, _)| k.clone()).collect();
+    header.extend(["seeds done".to_owned(), "failed".into(), "state_pred_loss (mean ± std)".into()]);
+    let mut out = vec![header];
+    for r in rows {
+        let mut row: Vec<String> = r.params.iter().map(|(_, v)| v.clone()).collect();
+        row.push(format!("{}/{}", r.done, r.jobs));
+        row.push(r.failed.to_string());
+        row.push(match (r.mean, r.std) {
+            (Some(m), Some(s)) => format!("{m:.6} ± {s:.6}"),
+            (Some(m), None) => format!("{m:.6}"),
+            _ => "-".to_owned(),
+        });
+        out.push(row);
+    }
+    crate::table::render(&out)
+}
+
+/// The hook for the sweep's figures at the end of `dha run`: one call, reading the database.
+/// (The renderer lives in dha-experiments; `--figures DIR` will pass its directory here.)
+fn write_figures(_db: &Path, _sweep: &str) -> anyhow::Result<()> {
+    Ok(())
+}

@@ -1,0 +1,589 @@
+//! The worker's life: connect, say hello, lease jobs into free slots, run each on a blocking
+//! thread while its metrics stream out and its lease is renewed, spool and deliver its
+//! outcome until acknowledged; on shutdown stop leasing, interrupt the running jobs and give
+//! them back (`Released`), then close the session.
+//!
+//! Tasks: the lease loop (this function), one task per job (with a metric forwarder next to
+//! its blocking thread), one delivery task per outcome, and the renewal task. They stop on the
+//! shutdown signal (a `watch` channel).
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use dha_proto::net::NetSettings;
+use dha_proto::{
+    AttemptRef, DecodeError, Delivery, DeliveryAck, ErrorCode, HelloAck, Keys, Lease, LeaseGrant,
+    LeaseRequest, MetricPoint, Outcome, RenewReply, RenewRequest, WorkerHello,
+};
+use serde::Serialize;
+use tokio::sync::{Semaphore, mpsc, watch};
+use tokio::task::JoinSet;
+use tracing::{Instrument, debug, error, info, info_span, warn};
+use zenoh::qos::CongestionControl;
+
+use crate::execute::{ExecContext, execute};
+use crate::rpc::{RpcError, request};
+use crate::spool::{Spool, SpoolEntry};
+
+/// How a worker runs.
+#[derive(Debug, Clone)]
+pub struct WorkerConfig {
+    pub keys: Keys,
+    pub net: NetSettings,
+    pub zenoh_config: Option<PathBuf>,
+    /// Unique among the workers of a namespace; a key chunk (no `/`, `*`, spaces).
+    pub worker_id: String,
+    /// Jobs run at once.
+    pub slots: usize,
+    /// Threads each job may use.
+    pub threads_per_job: usize,
+    /// Datasets (`mini_cheetah/<terrain>/*.npy`).
+    pub data_dir: PathBuf,
+    /// The spool root; this worker uses `<spool>/<worker_id>`.
+    pub spool: PathBuf,
+    /// Metric points per published batch at most.
+    pub metric_batch: usize,
+    /// A partial batch is published after this long.
+    pub metric_flush: Duration,
+}
+
+impl WorkerConfig {
+    /// `<host>-<pid>`, made a valid key chunk.
+    pub fn default_worker_id() -> String {
+        let host = gethostname::gethostname().to_string_lossy().into_owned();
+        let host: String = host
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        format!("{host}-{}", std::process::id())
+    }
+}
+
+/// Why a worker stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    #[error(transparent)]
+    Config(#[from] crate::rpc::ConfigError),
+    #[error("cannot open the Zenoh session: {0}")]
+    Zenoh(String),
+    #[error(
+        "the coordinator speaks another protocol version: {0}; run the same dha release everywhere"
+    )]
+    Version(String),
+    #[error("the coordinator refused this worker: {0}")]
+    Refused(String),
+    #[error("spool: {0}")]
+    Spool(#[from] std::io::Error),
+    #[error("invalid worker id `{0}`: use letters, digits, `-`, `_` and `.`")]
+    WorkerId(String),
+}
+
+impl WorkerError {
+    /// Whether restarting the worker unchanged may help.
+    pub fn retryable(&self) -> bool {
+        matches!(self, WorkerError::Zenoh(_) | WorkerError::Spool(_))
+    }
+}
+
+/// Control of one running attempt.
+struct Running {
+    cancel: Arc<AtomicBool>,
+    revoked: AtomicBool,
+}
+
+struct Shared {
+    config: WorkerConfig,
+    session: zenoh::Session,
+    spool: Spool,
+    running: Mutex<HashMap<AttemptRef, Arc<Running>>>,
+    shutdown: watch::Receiver<bool>,
+}
+
+impl Shared {
+    fn running_refs(&self) -> Vec<AttemptRef> {
+        self.running
+            .lock()
+            .map(|m| m.keys().copied().collect())
+            .unwrap_or_default()
+    }
+}
+
+const RPC_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Sleeps, returning early (`false`) on shutdown.
+async fn nap(shutdown: &mut watch::Receiver<bool>, d: Duration) -> bool {
+    if *shutdown.borrow() {
+        return false;
+    }
+    tokio::select! {
+        _ = tokio::time::sleep(d) => true,
+        _ = shutdown.changed() => false,
+    }
+}
+
+fn zerr(e: zenoh::Error) -> WorkerError {
+    WorkerError::Zenoh(e.to_string())
+}
+
+/// Runs a worker until `shutdown` becomes true (or an unrecoverable error).
+pub async fn run(config: WorkerConfig, shutdown: watch::Receiver<bool>) -> Result<(), WorkerError> {
+    if !dha_proto::keys::is_key_chunk(&config.worker_id) {
+        return Err(WorkerError::WorkerId(config.worker_id.clone()));
+    }
+    let span = info_span!("worker", worker_id = %config.worker_id);
+    run_inner(config, shutdown).instrument(span).await
+}
+
+async fn run_inner(
+    config: WorkerConfig,
+    mut shutdown: watch::Receiver<bool>,
+) -> Result<(), WorkerError> {
+    let spool = Spool::open(&config.spool, &config.worker_id)?;
+    spool.adopt_orphans()?;
+    let zconfig = crate::rpc::zenoh_config(&config.net, &config.keys, config.zenoh_config.as_deref())?;
+    info!(connect = ?config.net.connect, "connecting");
+    let session = tokio::select! {
+        s = zenoh::open(zconfig) => s.map_err(zerr)?,
+        _ = shutdown.changed() => return Ok(()),
+    };
+    let Some(ack) = say_hello(&session, &config, &mut shutdown).await? else {
+        let _ = tokio::time::timeout(Duration::from_secs(3), session.close()).await;
+        return Ok(());
+    };
+    let token = session
+        .liveliness()
+        .declare_token(config.keys.worker_alive(&config.worker_id))
+        .await
+        .map_err(zerr)?;
+    let publisher = session
+        .declare_publisher(config.keys.metrics(&config.worker_id))
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(zerr)?;
+    let publisher = Arc::new(publisher);
+    info!(slots = config.slots, lease_ms = ack.lease_ms, spool = %spool.dir().display(), "worker ready");
+
+    let slots = Arc::new(Semaphore::new(config.slots.max(1)));
+    let shared = Arc::new(Shared {
+        config,
+        session,
+        spool,
+        running: Mutex::new(HashMap::new()),
+        shutdown: shutdown.clone(),
+    });
+    let mut jobs: JoinSet<()> = JoinSet::new();
+    let deliveries = Arc::new(Mutex::new(JoinSet::new()));
+    for entry in shared.spool.pending()? {
+        info!(job_id = entry.delivery.job_id, attempt = entry.delivery.attempt, "delivering a spooled outcome");
+        spawn_delivery(&shared, &deliveries, entry);
+    }
+    let renewer = tokio::spawn(renew_loop(
+        shared.clone(),
+        Duration::from_millis(ack.renew_every_ms.max(20)),
+    ));
+
+    let mut backoff = Duration::from_millis(100);
+    'lease: loop {
+        let first = tokio::select! {
+            p = slots.clone().acquire_owned() => match p { Ok(p) => p, Err(_) => break },
+            _ = shutdown.changed() => break,
+        };
+        let mut permits = vec![first];
+        while let Ok(p) = slots.clone().try_acquire_owned() {
+            permits.push(p);
+        }
+        let req = LeaseRequest {
+            worker_id: shared.config.worker_id.clone(),
+            max_jobs: permits.len() as u32,
+        };
+        let lease_key = shared.config.keys.lease();
+        let grant: Result<LeaseGrant, RpcError> = tokio::select! {
+            r = request(&shared.session, &lease_key, &req, RPC_TIMEOUT) => r,
+            _ = shutdown.changed() => break,
+        };
+        match grant {
+            Ok(grant) => {
+                backoff = Duration::from_millis(100);
+                if grant.leases.is_empty() {
+                    drop(permits);
+                    let wait = Duration::from_millis(grant.retry_after_ms.clamp(10, 5000));
+                    if !nap(&mut shutdown, wait).await {
+                        break;
+                    }
+                    continue;
+                }
+                for lease in grant.leases {
+                    let Some(permit) = permits.pop() else {
+                        warn!(job_id = lease.job_id, "granted more jobs than asked; the lease will expire");
+                        continue;
+                    };
+                    let shared = shared.clone();
+                    let publisher = publisher.clone();
+                    let deliveries = deliveries.clone();
+                    let span = info_span!("job", job_id = lease.job_id, attempt = lease.attempt, sweep = %lease.sweep);
+                    jobs.spawn(
+                        async move {
+                            run_job(&shared, &publisher, &deliveries, lease).await;
+                            drop(permit);
+                        }
+                        .instrument(span),
+                    );
+                }
+                while jobs.try_join_next().is_some() {}
+            }
+            Err(RpcError::Refused(e)) if e.code == ErrorCode::Invalid && e.message.contains("unknown worker") => {
+                info!("the coordinator does not know this worker (new database?): saying hello again");
+                drop(permits);
+                if say_hello(&shared.session, &shared.config, &mut shutdown).await?.is_none() {
+                    break 'lease;
+                }
+            }
+            Err(RpcError::Refused(e)) if e.code == ErrorCode::Version => {
+                return Err(WorkerError::Version(e.message));
+            }
+            Err(RpcError::Decode(DecodeError::Version { got, expected })) => {
+                return Err(WorkerError::Version(format!("it speaks {got}, this worker {expected}")));
+            }
+            Err(e) => {
+                drop(permits);
+                debug!(error = %e, "no lease; backing off");
+                if !nap(&mut shutdown, backoff).await {
+                    break;
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+            }
+        }
+    }
+
+    info!("shutting down: interrupting running jobs");
+    if let Ok(running) = shared.running.lock() {
+        for r in running.values() {
+            r.cancel.store(true, Ordering::Relaxed);
+        }
+    }
+    let drained = tokio::time::timeout(Duration::from_secs(10), async {
+        while jobs.join_next().await.is_some() {}
+        loop {
+            let next = {
+                let Ok(mut set) = deliveries.lock() else { break };
+                if set.is_empty() {
+                    break;
+                }
+                // Take the set out to await it without holding the lock.
+                std::mem::take(&mut *set)
+            };
+            let mut next = next;
+            while next.join_next().await.is_some() {}
+        }
+    })
+    .await;
+    if drained.is_err() {
+        warn!("deliveries still pending at shutdown stay in the spool for the next start");
+    }
+    renewer.abort();
+    let _ = renewer.await;
+    drop(publisher);
+    drop(token);
+    if tokio::time::timeout(Duration::from_secs(3), shared.session.close())
+        .await
+        .is_err()
+    {
+        warn!("closing the Zenoh session timed out");
+    }
+    info!("worker stopped");
+    Ok(())
+}
+
+/// Says hello until the coordinator answers; `None` on shutdown.
+async fn say_hello(
+    session: &zenoh::Session,
+    config: &WorkerConfig,
+    shutdown: &mut watch::Receiver<bool>,
+) -> Result<Option<HelloAck>, WorkerError> {
+    let hello = WorkerHello {
+        worker_id: config.worker_id.clone(),
+        host: gethostname::gethostname().to_string_lossy().into_owned(),
+        pid: std::process::id(),
+        slots: config.slots as u32,
+        release: env!("CARGO_PKG_VERSION").to_owned(),
+    };
+    let mut backoff = Duration::from_millis(50);
+    let mut told = false;
+    let hello_key = config.keys.hello();
+    loop {
+        let result = tokio::select! {
+            r = request::<_, HelloAck>(session, &hello_key, &hello, Duration::from_secs(5)) => r,
+            _ = shutdown.changed() => return Ok(None),
+        };
+        match result {
+            Ok(ack) => return Ok(Some(ack)),
+            Err(RpcError::Refused(e)) if e.code == ErrorCode::Version => {
+                return Err(WorkerError::Version(e.message));
+            }
+            Err(RpcError::Decode(DecodeError::Version { got, expected })) => {
+                return Err(WorkerError::Version(format!("it speaks {got}, this worker {expected}")));
+            }
+            Err(RpcError::Refused(e)) if !e.code.retryable() => {
+                return Err(WorkerError::Refused(e.to_string()));
+            }
+            Err(e) => {
+                if !told {
+                    info!(error = %e, "waiting for the coordinator");
+                    told = true;
+                }
+                if !nap(shutdown, backoff).await {
+                    return Ok(None);
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+            }
+        }
+    }
+}
+
+/// The wire form of a [`dha_proto::MetricBatch`] without copying the points.
+#[derive(Serialize)]
+struct BatchRef<'a> {
+    worker_id: &'a str,
+    job_id: i64,
+    attempt: u32,
+    points: &'a [MetricPoint],
+}
+
+async fn publish(publisher: &zenoh::pubsub::Publisher<'static>, batch: &BatchRef<'_>) {
+    if let Err(e) = publisher.put(dha_proto::encode(batch)).await {
+        debug!(error = %e, points = batch.points.len(), "metric batch not published (the delivery will resend)");
+    }
+}
+
+/// Publishes the points of one attempt in batches (by count and time); returns them all.
+async fn forward_metrics(
+    mut rx: mpsc::UnboundedReceiver<MetricPoint>,
+    publisher: &zenoh::pubsub::Publisher<'static>,
+    config: &WorkerConfig,
+    job_id: i64,
+    attempt: u32,
+) -> Vec<MetricPoint> {
+    let mut all: Vec<MetricPoint> = Vec::new();
+    let mut sent = 0;
+    let mut tick = tokio::time::interval(config.metric_flush);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let batch = config.metric_batch.max(1);
+    loop {
+        tokio::select! {
+            p = rx.recv() => match p {
+                Some(p) => {
+                    all.push(p);
+                    while all.len() - sent < batch {
+                        match rx.try_recv() {
+                            Ok(p) => all.push(p),
+                            Err(_) => break,
+                        }
+                    }
+                    if all.len() - sent >= batch {
+                        publish(publisher, &BatchRef { worker_id: &config.worker_id, job_id, attempt, points: &all[sent..] }).await;
+                        sent = all.len();
+                    }
+                }
+                None => break,
+            },
+            _ = tick.tick() => {
+                if all.len() > sent {
+                    publish(publisher, &BatchRef { worker_id: &config.worker_id, job_id, attempt, points: &all[sent..] }).await;
+                    sent = all.len();
+                }
+            }
+        }
+    }
+    if all.len() > sent {
+        publish(publisher, &BatchRef { worker_id: &config.worker_id, job_id, attempt, points: &all[sent..] }).await;
+    }
+    all
+}
+
+async fn run_job(
+    shared: &Arc<Shared>,
+    publisher: &zenoh::pubsub::Publisher<'static>,
+    deliveries: &Arc<Mutex<JoinSet<()>>>,
+    lease: Lease,
+) {
+    let key = AttemptRef {
+        job_id: lease.job_id,
+        attempt: lease.attempt,
+    };
+    let control = Arc::new(Running {
+        cancel: Arc::new(AtomicBool::new(*shared.shutdown.borrow())),
+        revoked: AtomicBool::new(false),
+    });
+    if let Ok(mut running) = shared.running.lock() {
+        running.insert(key, control.clone());
+    }
+    info!(system = lease.spec.system_kind(), seed = lease.spec.seed, "job started");
+    let (tx, rx) = mpsc::unbounded_channel();
+    let ctx = ExecContext {
+        data_dir: shared.config.data_dir.clone(),
+        threads: shared.config.threads_per_job.max(1),
+        cancel: control.cancel.clone(),
+    };
+    let spec = lease.spec.clone();
+    let blocking = tokio::task::spawn_blocking(move || {
+        execute(&spec, &ctx, &mut |p| {
+            let _ = tx.send(p);
+        })
+    });
+    let points = forward_metrics(rx, publisher, &shared.config, key.job_id, key.attempt).await;
+    let result = blocking.await;
+    if let Ok(mut running) = shared.running.lock() {
+        running.remove(&key);
+    }
+    let outcome = match result {
+        Ok(Ok(result)) => Outcome::Done { result },
+        Ok(Err(f)) if f.interrupted => {
+            if control.revoked.load(Ordering::Relaxed) {
+                info!("job stopped: its lease was revoked");
+                return;
+            }
+            Outcome::Released
+        }
+        Ok(Err(f)) => {
+            warn!(kind = f.kind.as_str(), error = %f.message, "job failed");
+            Outcome::Failed {
+                kind: f.kind,
+                error: f.message,
+            }
+        }
+        Err(e) => Outcome::Failed {
+            kind: dha_proto::FailureKind::Internal,
+            error: format!("the job panicked: {e}"),
+        },
+    };
+    let released = matches!(outcome, Outcome::Released);
+    let entry = SpoolEntry {
+        delivery: Delivery {
+            worker_id: shared.config.worker_id.clone(),
+            job_id: key.job_id,
+            attempt: key.attempt,
+            outcome,
+            metric_count: points.len() as u64,
+            metrics: None,
+        },
+        metrics: points,
+    };
+    if released {
+        // Best effort: if it does not arrive, the lease expires and the job is re-queued.
+        let _ = request::<_, DeliveryAck>(
+            &shared.session,
+            &shared.config.keys.deliver(),
+            &entry.delivery,
+            Duration::from_secs(2),
+        )
+        .await;
+        info!("job released");
+        return;
+    }
+    let spool = &shared.spool;
+    let written = tokio::task::block_in_place(|| spool.write(&entry));
+    if let Err(e) = written {
+        error!(error = %e, "cannot spool the outcome; delivering from memory only");
+    }
+    spawn_delivery(shared, deliveries, entry);
+}
+
+fn spawn_delivery(shared: &Arc<Shared>, deliveries: &Arc<Mutex<JoinSet<()>>>, entry: SpoolEntry) {
+    let shared = shared.clone();
+    let span = info_span!("deliver", job_id = entry.delivery.job_id, attempt = entry.delivery.attempt);
+    if let Ok(mut set) = deliveries.lock() {
+        while set.try_join_next().is_some() {}
+        set.spawn(async move { deliver(&shared, entry).await }.instrument(span));
+    }
+}
+
+/// Delivers until acknowledged (or the coordinator refuses for good); then forgets the entry.
+async fn deliver(shared: &Shared, mut entry: SpoolEntry) {
+    let (job_id, attempt) = (entry.delivery.job_id, entry.delivery.attempt);
+    let mut shutdown = shared.shutdown.clone();
+    let mut backoff = Duration::from_millis(100);
+    let mut tries = 0u32;
+    loop {
+        tries += 1;
+        match request::<_, DeliveryAck>(&shared.session, &shared.config.keys.deliver(), &entry.delivery, RPC_TIMEOUT).await {
+            Ok(DeliveryAck::NeedMetrics { stored }) => {
+                info!(stored, expected = entry.metrics.len(), "coordinator lacks metric points: resending them all");
+                entry.delivery.metrics = Some(entry.metrics.clone());
+                continue;
+            }
+            Ok(ack) => {
+                match ack {
+                    DeliveryAck::Committed => info!(tries, "delivered"),
+                    other => info!(?other, "delivery not needed any more"),
+                }
+                let spool = &shared.spool;
+                if let Err(e) = tokio::task::block_in_place(|| spool.remove(job_id, attempt)) {
+                    warn!(error = %e, "cannot remove a delivered spool entry");
+                }
+                return;
+            }
+            Err(RpcError::Refused(e)) if !e.code.retryable() => {
+                error!(error = %e, "the coordinator refused this outcome; kept as .rejected in the spool");
+                let spool = &shared.spool;
+                let _ = tokio::task::block_in_place(|| spool.reject(job_id, attempt));
+                return;
+            }
+            Err(e) => {
+                if tries == 1 || tries.is_multiple_of(10) {
+                    warn!(error = %e, tries, "delivery not acknowledged; retrying");
+                }
+                let until_shutdown = if *shutdown.borrow() {
+                    // Shutting down: keep trying a little, the spool keeps the rest.
+                    tokio::time::sleep(backoff).await;
+                    tries < 5
+                } else {
+                    let _ = nap(&mut shutdown, backoff).await;
+                    true
+                };
+                if !until_shutdown {
+                    return;
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+            }
+        }
+    }
+}
+
+async fn renew_loop(shared: Arc<Shared>, every: Duration) {
+    let mut tick = tokio::time::interval(every);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        let attempts = shared.running_refs();
+        if attempts.is_empty() {
+            continue;
+        }
+        let req = RenewRequest {
+            worker_id: shared.config.worker_id.clone(),
+            attempts,
+        };
+        match request::<_, RenewReply>(&shared.session, &shared.config.keys.renew(), &req, every.max(Duration::from_secs(1))).await {
+            Ok(reply) => {
+                if let Ok(running) = shared.running.lock() {
+                    for a in reply.revoked {
+                        if let Some(r) = running.get(&a) {
+                            warn!(job_id = a.job_id, attempt = a.attempt, "lease revoked: stopping the job");
+                            r.revoked.store(true, Ordering::Relaxed);
+                            r.cancel.store(true, Ordering::Relaxed);
+                        }
+                    }
+                }
+            }
+            Err(e) => debug!(error = %e, "renewal not answered; the jobs go on"),
+        }
+    }
+}

@@ -1,0 +1,213 @@
+//! The local spool: every outcome is written here before it is delivered and removed once the
+//! coordinator has acknowledged it, so a worker restarted after a coordinator outage still
+//! delivers what it finished.
+//!
+//! Layout: `<root>/<worker_id>/job-<job>-a<attempt>.json`, plus a `.lock` file that the
+//! running worker holds locked. A worker starting up adopts the entries of every sibling
+//! directory whose lock is free (its worker is gone) and delivers them under their original
+//! worker id. Entries are written to a temporary name and renamed, so a reader never sees half
+//! a file; they are not fsynced (a process crash loses nothing, a power cut may).
+
+use std::fs::{self, File};
+use std::io;
+use std::path::{Path, PathBuf};
+
+use dha_proto::{Delivery, MetricPoint};
+use serde::{Deserialize, Serialize};
+use tracing::{info, warn};
+
+/// One outcome waiting for its acknowledgement, with every metric point of the attempt (sent
+/// only when the coordinator asks for them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpoolEntry {
+    pub delivery: Delivery,
+    pub metrics: Vec<MetricPoint>,
+}
+
+/// A worker's spool directory, locked while the worker lives.
+#[derive(Debug)]
+pub struct Spool {
+    root: PathBuf,
+    dir: PathBuf,
+    _lock: File,
+}
+
+fn entry_name(job_id: i64, attempt: u32) -> String {
+    format!("job-{job_id}-a{attempt}.json")
+}
+
+impl Spool {
+    /// The default root: `<temp dir>/dha-spool/<namespace>`.
+    pub fn default_root(namespace: &str) -> PathBuf {
+        std::env::temp_dir().join("dha-spool").join(namespace)
+    }
+
+    /// Creates and locks `<root>/<worker_id>`. Fails if another live worker holds it.
+    pub fn open(root: &Path, worker_id: &str) -> io::Result<Spool> {
+        let dir = root.join(worker_id);
+        fs::create_dir_all(&dir)?;
+        let lock = File::options()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(dir.join(".lock"))?;
+        lock.try_lock().map_err(|e| match e {
+            fs::TryLockError::WouldBlock => io::Error::new(
+                io::ErrorKind::WouldBlock,
+                format!(
+                    "spool {} is in use by another worker with the same id",
+                    dir.display()
+                ),
+            ),
+            fs::TryLockError::Error(e) => e,
+        })?;
+        Ok(Spool {
+            root: root.to_owned(),
+            dir,
+            _lock: lock,
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Writes an entry (replacing one of the same attempt).
+    pub fn write(&self, entry: &SpoolEntry) -> io::Result<PathBuf> {
+        let d = &entry.delivery;
+        let path = self.dir.join(entry_name(d.job_id, d.attempt));
+        let tmp = path.with_extension("tmp");
+        let bytes = serde_json::to_vec(entry).map_err(io::Error::other)?;
+        fs::write(&tmp, bytes)?;
+        fs::rename(&tmp, &path)?;
+        Ok(path)
+    }
+
+    /// Forgets an acknowledged entry (a missing one is fine).
+    pub fn remove(&self, job_id: i64, attempt: u32) -> io::Result<()> {
+        match fs::remove_file(self.dir.join(entry_name(job_id, attempt))) {
+            Err(e) if e.kind() != io::ErrorKind::NotFound => Err(e),
+            _ => Ok(()),
+        }
+    }
+
+    /// Keeps an entry the coordinator refused for good, renamed `.rejected`, for a human.
+    pub fn reject(&self, job_id: i64, attempt: u32) -> io::Result<()> {
+        let path = self.dir.join(entry_name(job_id, attempt));
+        fs::rename(&path, path.with_extension("rejected"))
+    }
+
+    /// Entries waiting in this spool; unreadable files are renamed `.rejected` and skipped.
+    pub fn pending(&self) -> io::Result<Vec<SpoolEntry>> {
+        let mut out = Vec::new();
+        for item in fs::read_dir(&self.dir)? {
+            let path = item?.path();
+            if path.extension().is_none_or(|e| e != "json") {
+                continue;
+            }
+            match fs::read(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|b| serde_json::from_slice(&b).map_err(|e| e.to_string()))
+            {
+                Ok(entry) => out.push(entry),
+                Err(e) => {
+                    warn!(path = %path.display(), error = %e, "unreadable spool entry set aside");
+                    let _ = fs::rename(&path, path.with_extension("rejected"));
+                }
+            }
+        }
+        out.sort_by_key(|e: &SpoolEntry| (e.delivery.job_id, e.delivery.attempt));
+        Ok(out)
+    }
+
+    /// Moves the entries of dead workers' spools (siblings whose lock is free) into this one
+    /// and removes their directories. Returns how many entries were adopted.
+    pub fn adopt_orphans(&self) -> io::Result<usize> {
+        let mut adopted = 0;
+        let Ok(siblings) = fs::read_dir(&self.root) else {
+            return Ok(0);
+        };
+        for item in siblings {
+            let dir = item?.path();
+            if dir == self.dir || !dir.is_dir() {
+                continue;
+            }
+            let Ok(lock) = File::options()
+                .create(true)
+                .truncate(false)
+                .write(true)
+                .open(dir.join(".lock"))
+            else {
+                continue;
+            };
+            if lock.try_lock().is_err() {
+                continue; // its worker is alive
+            }
+            for entry in fs::read_dir(&dir)? {
+                let path = entry?.path();
+                if path.extension().is_some_and(|e| e == "json")
+                    && let Some(name) = path.file_name()
+                {
+                    fs::rename(&path, self.dir.join(name))?;
+                    adopted += 1;
+                }
+            }
+            drop(lock);
+            if let Err(e) = fs::remove_dir_all(&dir) {
+                warn!(dir = %dir.display(), error = %e, "cannot remove an adopted spool");
+            }
+        }
+        if adopted > 0 {
+            info!(entries = adopted, "adopted undelivered outcomes of earlier workers");
+        }
+        Ok(adopted)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dha_proto::Outcome;
+
+    fn entry(worker: &str, job_id: i64) -> SpoolEntry {
+        SpoolEntry {
+            delivery: Delivery {
+                worker_id: worker.into(),
+                job_id,
+                attempt: 1,
+                outcome: Outcome::Released,
+                metric_count: 1,
+                metrics: None,
+            },
+            metrics: vec![MetricPoint {
+                step: 0,
+                name: "x".into(),
+                value: f64::NAN,
+            }],
+        }
+    }
+
+    #[test]
+    fn write_read_remove_and_adopt() {
+        let root = tempfile::tempdir().unwrap();
+        let a = Spool::open(root.path(), "a").unwrap();
+        assert!(Spool::open(root.path(), "a").is_err(), "locked while alive");
+        a.write(&entry("a", 1)).unwrap();
+        a.write(&entry("a", 2)).unwrap();
+        a.remove(1, 1).unwrap();
+        a.remove(1, 1).unwrap();
+        let pending = a.pending().unwrap();
+        assert_eq!(pending.len(), 1);
+        assert!(pending[0].metrics[0].value.is_nan());
+        let b = Spool::open(root.path(), "b").unwrap();
+        assert_eq!(b.adopt_orphans().unwrap(), 0, "a is alive");
+        drop(a);
+        assert_eq!(b.adopt_orphans().unwrap(), 1);
+        let adopted = b.pending().unwrap();
+        assert_eq!(adopted[0].delivery.worker_id, "a");
+        assert!(!root.path().join("a").exists());
+        fs::write(b.dir().join("job-9-a1.json"), b"{").unwrap();
+        assert_eq!(b.pending().unwrap().len(), 1);
+        assert!(b.dir().join("job-9-a1.rejected").exists());
+    }
+}
