@@ -1,0 +1,179 @@
+//! Datasets: trajectories split into train/validation/test, the group acting on the state, and
+//! what evaluation needs to report errors in original units.
+//!
+//! - [`linear`]: the synthetic constrained symmetric linear systems of SPEC 3.1 (generated).
+//! - [`mini_cheetah`]: the mini-cheetah recordings of SPEC 3.2; the only module that reads
+//!   files.
+
+pub mod linear;
+pub mod mini_cheetah;
+
+use std::ops::Range;
+
+use dha_harmonics::Representation;
+
+use crate::symmetry::StateSymmetry;
+
+/// A trajectory of states: `dim x len`, column-major (state `t` at `t dim ..`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    dim: usize,
+    data: Vec<f64>,
+}
+
+impl Trajectory {
+    pub fn new(dim: usize, data: Vec<f64>) -> Trajectory {
+        assert!(dim > 0 && data.len() % dim == 0, "a trajectory holds whole states");
+        Trajectory { dim, data }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of states.
+    pub fn len(&self) -> usize {
+        self.data.len() / self.dim
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    pub fn state(&self, t: usize) -> &[f64] {
+        &self.data[t * self.dim..(t + 1) * self.dim]
+    }
+
+    pub fn as_slice(&self) -> &[f64] {
+        &self.data
+    }
+
+    /// The first `len` states.
+    pub fn prefix(&self, len: usize) -> Trajectory {
+        Trajectory::new(self.dim, self.data[..len * self.dim].to_vec())
+    }
+
+    /// States `range`.
+    pub fn segment(&self, range: Range<usize>) -> Trajectory {
+        Trajectory::new(self.dim, self.data[range.start * self.dim..range.end * self.dim].to_vec())
+    }
+
+    /// Every state multiplied by the `dim x dim` matrix `m` (column-major).
+    pub fn mapped(&self, m: &[f64]) -> Trajectory {
+        let d = self.dim;
+        assert_eq!(m.len(), d * d);
+        let mut out = vec![0.0; self.data.len()];
+        for (x, y) in self.data.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+            for (j, &xj) in x.iter().enumerate() {
+                if xj != 0.0 {
+                    for (yi, &mij) in y.iter_mut().zip(&m[j * d..(j + 1) * d]) {
+                        *yi += mij * xj;
+                    }
+                }
+            }
+        }
+        Trajectory::new(d, out)
+    }
+}
+
+/// Every trajectory transformed by every group element (trajectory-major, elements in order;
+/// element 0, the identity, first).
+pub fn orbit(trajectories: &[Trajectory], rep: &Representation) -> Vec<Trajectory> {
+    let mats: Vec<&[f64]> = rep.matrices().iter().map(|m| m.as_slice()).collect();
+    trajectories.iter().flat_map(|t| mats.iter().map(move |m| t.mapped(m))).collect()
+}
+
+/// How an observable's error is measured in original units.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObservableKind {
+    /// Interleaved `[cos q, sin q]` pairs: errors are of the angles `q = atan2(sin, cos)`,
+    /// wrapped to `(-pi, pi]`.
+    AnglePairs,
+    /// Errors of the coordinates themselves.
+    Plain,
+}
+
+/// A named slice of a structured state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observable {
+    pub name: String,
+    pub range: Range<usize>,
+    pub kind: ObservableKind,
+}
+
+/// `x_model = (x - mean) / std` per coordinate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Standardization {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+impl Standardization {
+    pub fn apply(&self, t: &Trajectory) -> Trajectory {
+        let mut data = t.as_slice().to_vec();
+        for x in data.chunks_exact_mut(t.dim()) {
+            for ((v, m), s) in x.iter_mut().zip(&self.mean).zip(&self.std) {
+                *v = (*v - m) / s;
+            }
+        }
+        Trajectory::new(t.dim(), data)
+    }
+
+    /// Back to original units, in place, for one state.
+    pub fn undo(&self, x: &mut [f64]) {
+        for ((v, m), s) in x.iter_mut().zip(&self.mean).zip(&self.std) {
+            *v = *v * s + m;
+        }
+    }
+}
+
+/// The trajectory and quadratic energy of the DHA energy decomposition.
+#[derive(Clone, Debug)]
+pub struct EnergyProbe {
+    /// E.g. `"joint kinetic energy"`.
+    pub name: String,
+    /// The coordinates of the state whose energy `0.5 |v|^2` is decomposed.
+    pub range: Range<usize>,
+    /// The group's action on those coordinates.
+    pub rep: Representation,
+    /// A trajectory of full states in original units.
+    pub trajectory: Trajectory,
+}
+
+/// A dataset ready for training: trajectories in the coordinates the models read (before the
+/// eDAE's change to isotypic coordinates), validation and test already orbit-augmented.
+#[derive(Clone, Debug)]
+pub struct Dataset {
+    pub name: String,
+    /// Seconds between states.
+    pub dt: f64,
+    pub train: Vec<Trajectory>,
+    pub val: Vec<Trajectory>,
+    pub test: Vec<Trajectory>,
+    /// The group acting on the states (in these coordinates).
+    pub symmetry: StateSymmetry,
+    /// Structured states (mini-cheetah): per-observable errors are reported.
+    pub observables: Vec<Observable>,
+    /// Set when the states were standardised; undone for per-observable errors.
+    pub standardization: Option<Standardization>,
+    pub energy: EnergyProbe,
+}
+
+impl Dataset {
+    pub fn state_dim(&self) -> usize {
+        self.symmetry.representation().dim()
+    }
+}
+
+/// `(trajectory, first state)` of every window of `h + 1` states.
+pub fn windows(trajectories: &[Trajectory], h: usize) -> Vec<(u32, u32)> {
+    let mut out = Vec::new();
+    for (i, t) in trajectories.iter().enumerate() {
+        if t.len() > h {
+            for s in 0..t.len() - h {
+                out.push((i as u32, s as u32));
+            }
+        }
+    }
+    out
+}
