@@ -50,7 +50,10 @@ use sqlx::ConnectOptions;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqliteSynchronous};
 use tokio::sync::{mpsc, oneshot};
 
-pub use reader::{JobFilter, JobRecord, Reader, SummaryRow, FILTER_COLUMNS};
+pub use reader::{
+    AttemptRow, ColumnType, FILTER_COLUMNS, JobFilter, JobRecord, Reader, SummaryRow, TableCounts,
+    filter_column, mean_std,
+};
 
 /// Why a store call failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,0 +1,739 @@
+//! End-to-end tests of the orchestrator: real `dha coordinator` and `dha worker` processes on
+//! loopback, a real SQLite file, no-op jobs. Each test has its own port, namespace and
+//! temporary directory; every child process is killed when its test ends, pass or fail.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use dha_coordinator::store::{AttemptRow, TableCounts, open_read_only};
+use serde_json::Value;
+
+const DHA: &str = env!("CARGO_BIN_EXE_dha");
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A child process, killed (and reaped) when dropped.
+struct Proc {
+    name: String,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    fn signal(&self, sig: &str) {
+        let ok = Command::new("kill")
+            .args([&format!("-{sig}"), &self.pid().to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -{sig} {}", self.name);
+    }
+
+    fn kill9(&mut self) {
+        self.signal("KILL");
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+struct Cluster {
+    dir: tempfile::TempDir,
+    db: PathBuf,
+    port: u16,
+    namespace: String,
+    coordinator: Option<Proc>,
+    coordinator_args: Vec<String>,
+    workers: BTreeMap<String, Proc>,
+    rt: tokio::runtime::Runtime,
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            let logs = self.coordinator.iter().chain(self.workers.values());
+            for p in logs {
+                let text = fs::read_to_string(&p.log).unwrap_or_default();
+                let tail: Vec<&str> = text.lines().rev().take(40).collect();
+                eprintln!("----- {} (last lines) -----", p.name);
+                for line in tail.iter().rev() {
+                    eprintln!("{line}");
+                }
+            }
+        }
+    }
+}
+
+fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !cond() {
+        assert!(
+            start.elapsed() < timeout,
+            "timed out after {timeout:?} waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+impl Cluster {
+    fn new(test: &str) -> Cluster {
+        let dir = tempfile::tempdir().unwrap();
+        Cluster {
+            db: dir.path().join("results.db"),
+            dir,
+            port: free_port(),
+            namespace: format!("t-{test}-{}", std::process::id()),
+            coordinator: None,
+            coordinator_args: Vec::new(),
+            workers: BTreeMap::new(),
+            rt: tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()
+                .unwrap(),
+        }
+    }
+
+    fn endpoint(&self) -> String {
+        format!("tcp/127.0.0.1:{}", self.port)
+    }
+
+    fn spawn(&self, name: &str, args: &[String]) -> Proc {
+        let log = self.dir.path().join(format!("{name}.log"));
+        let file = fs::File::create(&log).unwrap();
+        let child = Command::new(DHA)
+            .args(args)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdin(Stdio::null())
+            .stdout(file.try_clone().unwrap())
+            .stderr(file)
+            .spawn()
+            .unwrap();
+        Proc {
+            name: name.to_owned(),
+            child,
+            log,
+        }
+    }
+
+    /// Starts (or restarts) the coordinator and waits until it answers `dha status`.
+    fn start_coordinator(&mut self, extra: &[&str]) {
+        if !extra.is_empty() || self.coordinator_args.is_empty() {
+            self.coordinator_args = extra.iter().map(|s| (*s).to_owned()).collect();
+        }
+        let mut args: Vec<String> = vec![
+            "coordinator".into(),
+            "--db".into(),
+            self.db.display().to_string(),
+            "--listen".into(),
+            self.endpoint(),
+            "--namespace".into(),
+            self.namespace.clone(),
+        ];
+        args.extend(self.coordinator_args.iter().cloned());
+        let proc = self.spawn("coordinator", &args);
+        self.coordinator = Some(proc);
+        wait_for("the coordinator's database", Duration::from_secs(20), || {
+            self.db.exists()
+        });
+    }
+
+    fn kill_coordinator(&mut self) {
+        if let Some(mut c) = self.coordinator.take() {
+            c.kill9();
+        }
+    }
+
+    fn start_worker(&mut self, id: &str, extra: &[&str]) {
+        let mut args: Vec<String> = vec![
+            "worker".into(),
+            "--connect".into(),
+            self.endpoint(),
+            "--namespace".into(),
+            self.namespace.clone(),
+            "--worker-id".into(),
+            id.into(),
+            "--spool".into(),
+            self.spool_root().display().to_string(),
+            "--metric-flush-ms".into(),
+            "50".into(),
+        ];
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        let proc = self.spawn(id, &args);
+        self.workers.insert(id.to_owned(), proc);
+    }
+
+    fn spool_root(&self) -> PathBuf {
+        self.dir.path().join("spool")
+    }
+
+    /// Spooled (undelivered) outcomes of every worker.
+    fn spooled(&self) -> usize {
+        let Ok(dirs) = fs::read_dir(self.spool_root()) else {
+            return 0;
+        };
+        dirs.flatten()
+            .filter_map(|d| fs::read_dir(d.path()).ok())
+            .flat_map(|files| files.flatten())
+            .filter(|f| f.path().extension().is_some_and(|e| e == "json"))
+            .count()
+    }
+
+    fn write(&self, name: &str, text: &str) -> PathBuf {
+        let path = self.dir.path().join(name);
+        fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// Runs a client command (`launch`, `status`, ...) against this cluster.
+    fn client(&self, command: &str, args: &[&str]) -> Output {
+        let mut cmd = Command::new(DHA);
+        cmd.arg(command)
+            .args(args)
+            .args(["--connect", &self.endpoint(), "--namespace", &self.namespace])
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null());
+        cmd.output().unwrap()
+    }
+
+    fn launch(&self, sweep: &Path, extra: &[&str]) -> Output {
+        let mut args = vec![sweep.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let out = self.client("launch", &args);
+        out
+    }
+
+    fn results_json(&self, extra: &[&str]) -> Vec<Value> {
+        let out = Command::new(DHA)
+            .args(["results", "--db", self.db.to_str().unwrap(), "--format", "json"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<Value>(&out.stdout)
+            .unwrap()
+            .as_array()
+            .unwrap()
+            .clone()
+    }
+
+    fn counts(&self) -> TableCounts {
+        self.rt.block_on(async {
+            let r = open_read_only(&self.db).await.unwrap();
+            let c = r.table_counts().await.unwrap();
+            r.close().await;
+            c
+        })
+    }
+
+    fn attempts(&self) -> Vec<AttemptRow> {
+        self.rt.block_on(async {
+            let r = open_read_only(&self.db).await.unwrap();
+            let a = r.attempts().await.unwrap();
+            r.close().await;
+            a
+        })
+    }
+
+    fn metric_counts(&self) -> BTreeMap<(i64, i64), i64> {
+        self.rt.block_on(async {
+            let r = open_read_only(&self.db).await.unwrap();
+            let m = r.metric_counts().await.unwrap();
+            r.close().await;
+            m.into_iter().map(|(j, a, n)| ((j, a), n)).collect()
+        })
+    }
+
+    fn status_counts(&self, sweep: &str) -> dha_proto::JobCounts {
+        self.rt.block_on(async {
+            let r = open_read_only(&self.db).await.unwrap();
+            let s = r.status(Some(sweep)).await;
+            r.close().await;
+            s.map(|s| s.sweeps[0].counts.clone()).unwrap_or_default()
+        })
+    }
+
+    fn wait_finished(&self, sweep: &str, timeout: Duration) -> dha_proto::JobCounts {
+        let mut last = Default::default();
+        wait_for(&format!("sweep {sweep} to finish"), timeout, || {
+            last = self.status_counts(sweep);
+            last.total() > 0 && last.finished()
+        });
+        last
+    }
+
+    fn open_attempts_of(&self, worker: &str) -> Vec<AttemptRow> {
+        self.attempts()
+            .into_iter()
+            .filter(|a| a.worker_id == worker && a.outcome.is_none())
+            .collect()
+    }
+}
+
+fn noop_sweep(name: &str, seeds: usize, sleep_ms: u64, points: u64, axis: &str) -> String {
+    let seeds: Vec<String> = (0..seeds).map(|s| s.to_string()).collect();
+    format!(
+        "name = \"{name}\"\nseeds = [{}]\n[base]\nsystem = {{ kind = \"noop\", sleep_ms = {sleep_ms}, metric_points = {points} }}\n{axis}",
+        seeds.join(", ")
+    )
+}
+
+/// Every job done once: one result, exactly one `done` attempt (the result's), every metric
+/// point of that attempt stored.
+fn assert_exactly_once(c: &Cluster, jobs: usize, points: i64) -> Vec<Value> {
+    let results = c.results_json(&[]);
+    assert_eq!(results.len(), jobs);
+    assert!(
+        results.iter().all(|j| j["status"] == "done"),
+        "{results:#?}"
+    );
+    let counts = c.counts();
+    assert_eq!(counts.results as usize, jobs);
+    let attempts = c.attempts();
+    let metrics = c.metric_counts();
+    for j in &results {
+        let id = j["job_id"].as_i64().unwrap();
+        let done: Vec<&AttemptRow> = attempts
+            .iter()
+            .filter(|a| a.job_id == id && a.outcome.as_deref() == Some("done"))
+            .collect();
+        assert_eq!(done.len(), 1, "job {id}: {attempts:#?}");
+        assert_eq!(done[0].attempt, j["result_attempt"].as_i64().unwrap());
+        assert_eq!(j["result"]["state_pred_loss"], j["seed"].as_f64().unwrap());
+        assert_eq!(
+            metrics.get(&(id, done[0].attempt)).copied().unwrap_or(0),
+            points,
+            "metric points of job {id}"
+        );
+    }
+    assert!(attempts.iter().all(|a| a.outcome.is_some()), "{attempts:#?}");
+    results
+}
+
+#[test]
+fn two_workers_complete_a_sweep_exactly_once() {
+    let mut c = Cluster::new("happy");
+    c.start_coordinator(&["--lease-secs", "10"]);
+    c.start_worker("w1", &["--slots", "2"]);
+    c.start_worker("w2", &["--slots", "2"]);
+    let sweep = c.write(
+        "happy.toml",
+        &noop_sweep("happy", 12, 40, 25, "[axes]\nhidden = [8, 16]\n"),
+    );
+    let out = c.launch(&sweep, &["--wait"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("24 jobs added"));
+    let results = assert_exactly_once(&c, 24, 25);
+    assert_eq!(c.counts().metrics, 24 * 25);
+    let by_worker: BTreeSet<&str> = results
+        .iter()
+        .map(|j| j["worker_id"].as_str().unwrap())
+        .collect();
+    assert_eq!(by_worker, BTreeSet::from(["w1", "w2"]));
+    assert!(results.iter().all(|j| j["attempts"] == 1));
+    // Submitting again adds nothing.
+    let out = c.launch(&sweep, &[]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("0 jobs added, 24 already known"));
+    // Filters, status and the other formats.
+    let c5 = c.results_json(&["--filter", "hidden=16", "--filter", "seed=3"]);
+    assert_eq!(c5.len(), 1);
+    let out = c.client("status", &["--json"]);
+    assert!(out.status.success());
+    let status: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(status["sweeps"][0]["done"], 24);
+    let csv = Command::new(DHA)
+        .args(["results", "--db", c.db.to_str().unwrap(), "--format", "csv"])
+        .output()
+        .unwrap();
+    assert_eq!(String::from_utf8_lossy(&csv.stdout).lines().count(), 25);
+    let bad = Command::new(DHA)
+        .args(["results", "--db", c.db.to_str().unwrap(), "--filter", "colour=red"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown filter key `colour`"));
+}
+
+#[test]
+fn a_third_worker_attached_mid_sweep_gets_jobs() {
+    let mut c = Cluster::new("third");
+    c.start_coordinator(&["--lease-secs", "10"]);
+    c.start_worker("w1", &["--slots", "1"]);
+    c.start_worker("w2", &["--slots", "1"]);
+    let sweep = c.write("third.toml", &noop_sweep("third", 30, 150, 3, ""));
+    assert!(c.launch(&sweep, &[]).status.success());
+    wait_for("a few jobs done", Duration::from_secs(30), || {
+        c.status_counts("third").done >= 3
+    });
+    c.start_worker("w3", &["--slots", "1"]);
+    c.wait_finished("third", Duration::from_secs(60));
+    let results = assert_exactly_once(&c, 30, 3);
+    let by_w3 = results.iter().filter(|j| j["worker_id"] == "w3").count();
+    assert!(by_w3 >= 1, "the third worker got no job");
+}
+
+#[test]
+fn a_killed_worker_s_job_is_requeued_and_completed_by_the_other() {
+    let mut c = Cluster::new("kill9");
+    c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "1"]);
+    c.start_worker("victim", &["--slots", "1"]);
+    let sweep = c.write("kill9.toml", &noop_sweep("kill9", 6, 800, 16, ""));
+    assert!(c.launch(&sweep, &[]).status.success());
+    wait_for("the victim to hold a job", Duration::from_secs(20), || {
+        !c.open_attempts_of("victim").is_empty()
+    });
+    c.start_worker("survivor", &["--slots", "1"]);
+    let held = c.open_attempts_of("victim")[0].clone();
+    c.workers.get_mut("victim").unwrap().kill9();
+    c.wait_finished("kill9", Duration::from_secs(60));
+    assert_exactly_once(&c, 6, 16);
+    let attempts = c.attempts();
+    let lost = attempts
+        .iter()
+        .find(|a| a.job_id == held.job_id && a.attempt == held.attempt)
+        .unwrap();
+    assert_eq!(lost.outcome.as_deref(), Some("lost"), "{attempts:#?}");
+    assert!(lost.error.as_deref().unwrap().contains("disappeared"));
+    let redone = attempts
+        .iter()
+        .find(|a| a.job_id == held.job_id && a.outcome.as_deref() == Some("done"))
+        .unwrap();
+    assert_eq!(redone.worker_id, "survivor");
+    assert_eq!(redone.attempt, held.attempt + 1);
+}
+
+#[test]
+fn a_hung_worker_is_detected_through_its_lease() {
+    let mut c = Cluster::new("sigstop");
+    c.start_coordinator(&["--lease-secs", "2", "--grace-secs", "1"]);
+    c.start_worker("hung", &["--slots", "1"]);
+    let sweep = c.write("stop.toml", &noop_sweep("stop", 4, 600, 6, ""));
+    assert!(c.launch(&sweep, &[]).status.success());
+    wait_for("the worker to hold a job", Duration::from_secs(20), || {
+        !c.open_attempts_of("hung").is_empty()
+    });
+    let held = c.open_attempts_of("hung")[0].clone();
+    c.workers["hung"].signal("STOP");
+    c.start_worker("healthy", &["--slots", "1"]);
+    c.wait_finished("stop", Duration::from_secs(60));
+    let attempts = c.attempts();
+    let expired = attempts
+        .iter()
+        .find(|a| a.job_id == held.job_id && a.attempt == held.attempt)
+        .unwrap();
+    assert_eq!(expired.outcome.as_deref(), Some("expired"), "{attempts:#?}");
+    assert!(expired.error.as_deref().unwrap().contains("lease expired"));
+    // Woken up, the hung worker learns its lease is gone; whatever it delivers is stale.
+    c.workers["hung"].signal("CONT");
+    wait_for("the woken worker's spool to drain", Duration::from_secs(20), || {
+        c.spooled() == 0
+    });
+    assert_exactly_once(&c, 4, 6);
+}
+
+#[test]
+fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
+    let mut c = Cluster::new("restart");
+    c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "3"]);
+    c.start_worker("w1", &["--slots", "2"]);
+    c.start_worker("w2", &["--slots", "2"]);
+    let sweep = c.write("restart.toml", &noop_sweep("restart", 16, 700, 10, ""));
+    assert!(c.launch(&sweep, &[]).status.success());
+    wait_for("jobs done and running", Duration::from_secs(30), || {
+        let s = c.status_counts("restart");
+        s.done >= 4 && s.running >= 2
+    });
+    c.kill_coordinator();
+    let running_at_kill: Vec<AttemptRow> = c
+        .attempts()
+        .into_iter()
+        .filter(|a| a.outcome.is_none())
+        .collect();
+    assert!(!running_at_kill.is_empty());
+    // Jobs finish while the coordinator is down: their outcomes wait in the spools.
+    wait_for("outcomes spooled during the outage", Duration::from_secs(20), || {
+        c.spooled() >= 2
+    });
+    c.start_coordinator(&[]);
+    c.wait_finished("restart", Duration::from_secs(60));
+    assert_exactly_once(&c, 16, 10);
+    let attempts = c.attempts();
+    let delivered_late = running_at_kill
+        .iter()
+        .filter(|r| {
+            attempts.iter().any(|a| {
+                a.job_id == r.job_id && a.attempt == r.attempt && a.outcome.as_deref() == Some("done")
+            })
+        })
+        .count();
+    assert!(
+        delivered_late >= 1,
+        "no attempt running at the kill was delivered after the restart: {attempts:#?}"
+    );
+    wait_for("the spools to drain", Duration::from_secs(20), || c.spooled() == 0);
+}
+
+#[test]
+fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
+    let mut c = Cluster::new("fail");
+    c.start_coordinator(&["--lease-secs", "10"]);
+    c.start_worker("w1", &["--slots", "1"]);
+    let mut src = "name = \"fail\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 20 }\n".to_owned();
+    for n in 1..=8 {
+        src.push_str(&format!("[[cases]]\nmetric_points = {n}\n"));
+    }
+    src.push_str("[[cases]]\nmetric_points = 2\nfail = \"nan\"\n");
+    let sweep = c.write("fail.toml", &src);
+    let out = c.launch(&sweep, &["--wait"]);
+    assert!(!out.status.success(), "a sweep with a failed job exits non-zero");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("1 failed"));
+    let before = c.results_json(&[]);
+    let failed: Vec<&Value> = before.iter().filter(|j| j["status"] == "failed").collect();
+    assert_eq!(failed.len(), 1);
+    assert_eq!(failed[0]["fail"], "nan");
+    let error = "diverged: training loss is NaN at epoch 1";
+    assert_eq!(failed[0]["error"], error);
+    assert_eq!(before.iter().filter(|j| j["status"] == "done").count(), 8);
+    let failed_id = failed[0]["job_id"].as_i64().unwrap();
+
+    let out = c.client("retry", &["fail"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("1 jobs re-queued"));
+    wait_for("the retried job to fail again", Duration::from_secs(30), || {
+        c.attempts().iter().filter(|a| a.job_id == failed_id).count() == 2
+            && c.status_counts("fail").finished()
+    });
+    let after = c.results_json(&[]);
+    for (b, a) in before.iter().zip(&after) {
+        if b["job_id"].as_i64() == Some(failed_id) {
+            assert_eq!(a["status"], "failed");
+            assert_eq!(a["error"], error);
+            assert_eq!(a["attempts"], 2);
+        } else {
+            assert_eq!(a, b, "a done job was touched by the retry");
+        }
+    }
+    let attempts = c.attempts();
+    let retried: Vec<&AttemptRow> = attempts.iter().filter(|a| a.job_id == failed_id).collect();
+    assert!(retried.iter().all(|a| a.outcome.as_deref() == Some("failed")
+        && a.error.as_deref() == Some(error)));
+    let out = c.client("retry", &["nope"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown sweep `nope`"));
+}
+
+#[test]
+fn bad_input_gets_clear_errors_and_changes_nothing() {
+    let mut c = Cluster::new("bad");
+    // Bad sweep files fail before anything is started or sent.
+    let typo = c.write(
+        "typo.toml",
+        "name = \"typo\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 1, nosie = 2 }\n",
+    );
+    let run = Command::new(DHA)
+        .args(["run", typo.to_str().unwrap(), "--db", c.db.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("typo.toml:4:") && err.contains("base.system.nosie"), "{err}");
+    assert!(!c.db.exists(), "dha run created a database for a bad sweep file");
+    let group = c.write(
+        "group.toml",
+        "name = \"g\"\nseeds = [0]\n[base]\nsystem = { kind = \"linear\", state_dim = 10 }\n[axes]\ngroup = [\"C5\", \"Q8\"]\n",
+    );
+    let out = c.launch(&group, &["--timeout", "2"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("group.toml:6:") && err.contains("axes.group") && err.contains("Q8"), "{err}");
+
+    c.start_coordinator(&[]);
+    let good = c.write("good.toml", &noop_sweep("good", 3, 1, 2, ""));
+    assert!(c.launch(&good, &[]).status.success());
+    let before = c.counts();
+    assert_eq!(before.jobs, 3);
+
+    let keys = dha_proto::Keys::new(&c.namespace).unwrap();
+    let endpoint = c.endpoint();
+    let typo_src = fs::read_to_string(&typo).unwrap();
+    c.rt.block_on(async move {
+        let session = session(&endpoint, None).await;
+        let other_version = br#"{"v": 999, "body": {"worker_id": "x", "max_jobs": 1}}"#.to_vec();
+        let e = ask::<dha_proto::LeaseGrant>(&session, &keys.lease(), other_version).await;
+        assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Version);
+        for key in [keys.deliver(), keys.submit(), keys.hello(), keys.renew()] {
+            let e = ask::<Value>(&session, &key, b"\xff\x00garbage".to_vec()).await;
+            assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Malformed, "{key}");
+        }
+        let bad_sweep = dha_proto::encode(&dha_proto::SubmitSweep {
+            file_name: "typo.toml".into(),
+            source: typo_src,
+        });
+        let e = ask::<dha_proto::SubmitReply>(&session, &keys.submit(), bad_sweep)
+            .await
+            .unwrap_err();
+        assert_eq!(e.code, dha_proto::ErrorCode::Invalid);
+        assert!(e.message.contains("typo.toml:4:") && e.message.contains("nosie"), "{e}");
+        let bad_id = dha_proto::encode(&dha_proto::WorkerHello {
+            worker_id: "a/b".into(),
+            host: "h".into(),
+            pid: 1,
+            slots: 1,
+            release: "x".into(),
+        });
+        let e = ask::<dha_proto::HelloAck>(&session, &keys.hello(), bad_id).await;
+        assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
+        let stranger = dha_proto::encode(&dha_proto::Delivery {
+            worker_id: "nobody".into(),
+            job_id: 1,
+            attempt: 1,
+            outcome: dha_proto::Outcome::Released,
+            metric_count: 0,
+            metrics: None,
+        });
+        let e = ask::<dha_proto::DeliveryAck>(&session, &keys.deliver(), stranger).await;
+        assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
+        // Garbage and strangers on the metrics keys are dropped.
+        session.put(keys.metrics("w1"), b"garbage".to_vec()).await.unwrap();
+        let orphan = dha_proto::encode(&dha_proto::MetricBatch {
+            worker_id: "w1".into(),
+            job_id: 1,
+            attempt: 1,
+            points: vec![dha_proto::MetricPoint { step: 0, name: "x".into(), value: 1.0 }],
+        });
+        session.put(keys.metrics("w1"), orphan.clone()).await.unwrap();
+        session.put(keys.metrics("w2"), orphan).await.unwrap();
+        // A request through the writer after the puts: they are processed by then.
+        let sync = dha_proto::encode(&dha_proto::CancelRequest { sweep: "missing".into() });
+        let e = ask::<dha_proto::ChangedReply>(&session, &keys.cancel(), sync).await;
+        assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
+        session.close().await.unwrap();
+    });
+    assert_eq!(c.counts(), before, "the database changed");
+    let log = fs::read_to_string(&c.coordinator.as_ref().unwrap().log).unwrap();
+    assert!(log.contains("unreadable metric batch dropped"), "{log}");
+}
+
+async fn session(endpoint: &str, user: Option<(&str, &str)>) -> zenoh::Session {
+    let mut config = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).unwrap();
+    set(&mut config, "mode", "\"client\"");
+    set(&mut config, "scouting/multicast/enabled", "false");
+    set(&mut config, "connect/endpoints", &format!("[\"{endpoint}\"]"));
+    if let Some((u, p)) = user {
+        set(
+            &mut config,
+            "transport/auth/usrpwd",
+            &format!("{{\"user\": \"{u}\", \"password\": \"{p}\"}}"),
+        );
+    }
+    zenoh::open(config).await.unwrap()
+}
+
+/// One query; `None` when nobody answers within a second.
+async fn ask_raw(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<Vec<u8>> {
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(Duration::from_secs(1))
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.ok()?;
+    Some(reply.result().ok()?.payload().to_bytes().into_owned())
+}
+
+async fn ask<T: serde::de::DeserializeOwned>(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Vec<u8>,
+) -> dha_proto::Reply<T> {
+    let bytes = ask_raw(session, key, payload)
+        .await
+        .unwrap_or_else(|| panic!("no reply on {key}"));
+    dha_proto::decode(&bytes).unwrap()
+}
+
+#[test]
+fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
+    let mut c = Cluster::new("auth");
+    let users = c.write("users.txt", "worker:w-secret\nclient:c-secret\n");
+    let users = users.to_str().unwrap().to_owned();
+    c.start_coordinator(&["--users", &users, "--lease-secs", "10"]);
+    let sweep = c.write("auth.toml", &noop_sweep("auth", 4, 20, 3, ""));
+    // The client user may submit; nobody else may.
+    let out = c.launch(&sweep, &["--timeout", "2"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot reach"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = c.launch(&sweep, &["--user", "worker", "--password", "w-secret", "--timeout", "2"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no coordinator answered"));
+    let creds = c.write("client.cred", "client:c-secret\n");
+    let out = c.launch(&sweep, &["--credentials", creds.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    c.start_worker("anonymous", &[]);
+    c.start_worker("wrong-password", &["--user", "worker", "--password", "nope"]);
+    c.start_worker("as-client", &["--user", "client", "--password", "c-secret"]);
+    let keys = dha_proto::Keys::new(&c.namespace).unwrap();
+    let endpoint = c.endpoint();
+    c.rt.block_on(async {
+        let delivery = dha_proto::encode(&dha_proto::Delivery {
+            worker_id: "intruder".into(),
+            job_id: 1,
+            attempt: 1,
+            outcome: dha_proto::Outcome::Released,
+            metric_count: 0,
+            metrics: None,
+        });
+        let batch = dha_proto::encode(&dha_proto::MetricBatch {
+            worker_id: "intruder".into(),
+            job_id: 1,
+            attempt: 1,
+            points: vec![dha_proto::MetricPoint { step: 0, name: "x".into(), value: 1.0 }],
+        });
+        // Authenticated but not authorised: the put is dropped, the query gets no reply.
+        let client = session(&endpoint, Some(("client", "c-secret"))).await;
+        client.put(keys.metrics("intruder"), batch).await.unwrap();
+        assert!(ask_raw(&client, &keys.deliver(), delivery.clone()).await.is_none());
+        let lease = dha_proto::encode(&dha_proto::LeaseRequest { worker_id: "intruder".into(), max_jobs: 4 });
+        assert!(ask_raw(&client, &keys.lease(), lease).await.is_none());
+        client.close().await.unwrap();
+        // The worker user is answered (here: no such attempt).
+        let worker = session(&endpoint, Some(("worker", "w-secret"))).await;
+        let e = ask::<dha_proto::DeliveryAck>(&worker, &keys.deliver(), delivery).await;
+        assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
+        worker.close().await.unwrap();
+    });
+    // The three unauthorised workers have had time to try (they retry every few hundred ms).
+    std::thread::sleep(Duration::from_secs(2));
+    let counts = c.counts();
+    assert_eq!((counts.workers, counts.attempts, counts.metrics), (0, 0, 0));
+    let log = fs::read_to_string(&c.workers["anonymous"].log).unwrap();
+    assert!(!log.contains("worker ready"), "{log}");
+
+    c.start_worker("authorised", &["--user", "worker", "--password", "w-secret", "--slots", "2"]);
+    c.wait_finished("auth", Duration::from_secs(30));
+    assert_exactly_once(&c, 4, 3);
+    assert!(c.attempts().iter().all(|a| a.worker_id == "authorised"));
+    let out = c.client("status", &["--user", "client", "--password", "c-secret"]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("authorised"));
+}
