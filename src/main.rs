@@ -17,7 +17,7 @@ use clap::{Parser, Subcommand};
 /// Dynamics harmonic analysis: finite symmetry groups, isotypic decompositions and equivariant
 /// Koopman models of symmetric robots.
 #[derive(Debug, Parser)]
-#[command(name = "dha", version, about)]
+#[command(name = "dha", version, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -20,6 +20,8 @@
 //! Everything is `f64` and dense ([`nalgebra::DMatrix`]); the crate does no I/O. Element `0` of
 //! every group is its identity and irrep `0` is the trivial irrep.
 
+#![warn(missing_docs)]
+
 mod error;
 pub mod group;
 pub mod hom;

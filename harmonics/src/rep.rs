@@ -10,9 +10,10 @@ use crate::error::{HarmonicsError, Result};
 use crate::group::Group;
 use crate::tol;
 
-/// The largest number of matrix entries (`|G| D^2`) a [`Representation`] stores: 2^25
-/// (256 MiB of `f64`). The regular representation of a group of order 322 is about this size.
-pub const MAX_ENTRIES: usize = 1 << 25;
+/// The largest number of matrix entries (`|G| D^2`) a [`Representation`] stores: 2^24
+/// (128 MiB of `f64`), e.g. the regular representation of a group of order 256, or 51 copies
+/// of the regular representation of `C10` (`D = 510`).
+pub const MAX_ENTRIES: usize = 1 << 24;
 
 /// An orthogonal representation of a group: `rho(g)` is a `D x D` orthogonal matrix for every
 /// element `g`, with `rho(g h) = rho(g) rho(h)`.
