@@ -668,14 +668,27 @@ fn missing(sweep: &Sweep, stored: &StoredSweep, runs: &[Run]) -> Vec<String> {
             "{foreign} done jobs are not in the stored sweep file's expansion; they are drawn as well"
         ));
     }
-    let failed: Vec<String> = stored
-        .jobs
-        .iter()
-        .filter(|j| j.status == Status::Failed)
-        .map(|j| format!("job {}: {}", j.id, j.error.as_deref().unwrap_or("no error recorded")))
-        .collect();
+    let mut failed: Vec<(&str, Vec<String>)> = Vec::new();
+    for job in stored.jobs.iter().filter(|j| j.status == Status::Failed) {
+        let error = job.error.as_deref().unwrap_or("no error recorded");
+        match failed.iter_mut().find(|(e, _)| *e == error) {
+            Some((_, ids)) => ids.push(job.id.to_string()),
+            None => failed.push((error, vec![job.id.to_string()])),
+        }
+    }
     if !failed.is_empty() {
-        notes.push(format!("{} failed jobs: {}", failed.len(), summarise(&failed, 3)));
+        let total: usize = failed.iter().map(|(_, ids)| ids.len()).sum();
+        let reasons: Vec<String> = failed
+            .iter()
+            .map(|(error, ids)| {
+                let mut shown = ids[..ids.len().min(4)].join(", ");
+                if ids.len() > 4 {
+                    shown.push_str(&format!(" and {} more", ids.len() - 4));
+                }
+                format!("\"{error}\" (jobs {shown})")
+            })
+            .collect();
+        notes.push(format!("{total} failed jobs: {}", summarise(&reasons, 3)));
     }
     notes
 }

@@ -68,7 +68,7 @@ where
     let (head, body) = root.split_vertically(header_height(spec));
     head.draw_text(
         &spec.title,
-        &TextStyle::from((FONT, TITLE_SIZE).into_font().style(FontStyle::Bold)).color(&BLACK),
+        &TextStyle::from(bold(TITLE_SIZE)).color(&BLACK),
         (24, 14),
     )?;
     for (i, line) in spec.subtitle.iter().enumerate() {
@@ -84,6 +84,12 @@ where
         Body::Energy(chart) => energy(&body, chart),
         Body::Eigen(chart) => eigen(&body, chart),
     }
+}
+
+/// DejaVu Sans Bold at `size`. (`FontDesc::style` keeps the regular face's glyphs: the face
+/// must be chosen when the font is made.)
+fn bold<'a>(size: f64) -> FontDesc<'a> {
+    FontDesc::new(FontFamily::Name(FONT), size, FontStyle::Bold)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -245,10 +251,12 @@ fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
         decades.iter().copied().step_by(k).collect()
     } else if one_two_five.len() >= 4 {
         one_two_five
-    } else if one_two_three_five.len() >= 3 {
+    } else if one_two_three_five.len() >= 4 {
         one_two_three_five
-    } else if all.len() >= 2 {
+    } else if (2..=12).contains(&all.len()) {
         all.clone()
+    } else if one_two_three_five.len() >= 2 {
+        one_two_three_five
     } else {
         nice_ticks(lo, hi, 4)
     };
@@ -345,7 +353,7 @@ where
         .x_label_area_size(frame.x_label_area)
         .y_label_area_size(frame.y_label_area);
     if let Some(caption) = frame.caption {
-        builder.caption(caption, (FONT, DESC_SIZE).into_font().style(FontStyle::Bold));
+        builder.caption(caption, bold(DESC_SIZE));
     }
     let mut chart = builder.build_cartesian_2d(frame.x.coord(), frame.y.coord())?;
     let x_fmt = |v: &f64| frame.x.label(*v);
@@ -486,7 +494,7 @@ where
     let mut y = 24;
     screen.draw_text(
         heading,
-        &TextStyle::from((FONT, LEGEND_SIZE).into_font().style(FontStyle::Bold)).color(&BLACK),
+        &TextStyle::from(bold(LEGEND_SIZE)).color(&BLACK),
         (x0, y),
     )?;
     y += 34;
@@ -650,7 +658,7 @@ where
             let (head, panels) = band.split_vertically(34);
             head.draw_text(
                 name,
-                &TextStyle::from((FONT, DESC_SIZE).into_font().style(FontStyle::Bold)).color(&BLACK),
+                &TextStyle::from(bold(DESC_SIZE)).color(&BLACK),
                 (12, 8),
             )?;
             panels

@@ -1,7 +1,8 @@
 //! `dha_experiments::render` against real SQLite databases built with the coordinator's own
 //! migrations, holding the real sweep files and plausible results.
 //!
-//! Set `DHA_FIGURES_KEEP=DIR` to keep the figures of `renders_every_paper_sweep` in DIR.
+//! Set `DHA_FIGURES_KEEP=DIR` to keep the figures of `renders_every_paper_sweep` in DIR and
+//! its database in DIR.db.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -248,7 +249,7 @@ fn fake_result(job: &JobSpec) -> JobResult {
         Vec::new()
     };
     let energy = mini_cheetah.then(|| {
-        let frames = 1700;
+        let frames = 600;
         let n = 4;
         let raw: Vec<Vec<f64>> = (0..n)
             .map(|k| {
@@ -371,10 +372,16 @@ fn figure_names(report: &Report, sweep: &str) -> Vec<String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn renders_every_paper_sweep() {
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("results.db");
-    let out = match std::env::var_os("DHA_FIGURES_KEEP") {
-        Some(d) => PathBuf::from(d),
-        None => dir.path().join("figures"),
+    let (db, out) = match std::env::var_os("DHA_FIGURES_KEEP") {
+        Some(d) => {
+            let out = PathBuf::from(d);
+            let db = out.with_extension("db");
+            for stale in [db.clone(), db.with_extension("db-wal"), db.with_extension("db-shm")] {
+                std::fs::remove_file(stale).ok();
+            }
+            (db, out)
+        }
+        None => (dir.path().join("results.db"), dir.path().join("figures")),
     };
     // The writer stays open during rendering, as a running coordinator would.
     let mut writer = create_db(&db).await;
@@ -417,6 +424,17 @@ async fn renders_every_paper_sweep() {
                     3 => Outcome::Failed("training diverged: loss is NaN at epoch 12"),
                     7 => Outcome::Queued,
                     _ => done(j),
+                })
+                .await
+            }
+            // One diverged run: its NaN metric is stored as null and left out of the mean.
+            "fig2d_noise" => {
+                insert_sweep(&mut writer, name, &source, &sweep.jobs, |i, j| {
+                    let mut r = fake_result(j);
+                    if i == 5 {
+                        r.state_pred_loss = f64::NAN;
+                    }
+                    Outcome::Done(Box::new(r))
                 })
                 .await
             }
@@ -541,8 +559,13 @@ async fn renders_every_paper_sweep() {
     assert!(c.contains("4 of 24 points have no done run yet"), "{c}");
     assert!(c.contains("20 points have fewer than 4 seeds done"), "{c}");
     let a = notes("fig3a_sample_efficiency");
-    assert!(a.contains("failed jobs: job ") && a.contains("loss is NaN"), "{a}");
+    assert!(
+        a.contains("15 failed jobs: \"training diverged: loss is NaN at epoch 12\" (jobs "),
+        "{a}"
+    );
     assert!(notes("fig2a_sample_efficiency").is_empty());
+    let d = notes("fig2d_noise");
+    assert!(d.contains("1 runs with a non-finite state_pred_loss (diverged) are left out"), "{d}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
