@@ -169,14 +169,19 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&namespace)?;
     let (coordinator, endpoint) = start(dir.path(), &namespace).await?;
     coordinator
-        .submit("bench-ingest.toml", &noop_sweep("bench-ingest", 1, a.points))
+        .submit(
+            "bench-ingest.toml",
+            &noop_sweep("bench-ingest", 1, a.points),
+        )
         .await
         .map_err(|e| anyhow::anyhow!("{}", e.message))?;
     // A stand-in worker in this process: hello, lease the job, publish its points.
     let mut settings = NetSettings::new(Mode::Client);
     settings.connect = vec![endpoint];
     let config = dha_coordinator::zconfig::zenoh_config(&settings, &keys, None)?;
-    let session = zenoh::open(config).await.map_err(anyhow::Error::from_boxed)?;
+    let session = zenoh::open(config)
+        .await
+        .map_err(anyhow::Error::from_boxed)?;
     let worker_id = "bench-worker".to_owned();
     let hello = WorkerHello {
         worker_id: worker_id.clone(),
@@ -185,11 +190,15 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
         slots: 1,
         release: env!("CARGO_PKG_VERSION").into(),
     };
-    let _: HelloAck = dha_worker::rpc::request(&session, &keys.hello(), &hello, Duration::from_secs(10)).await?;
+    let _: HelloAck =
+        dha_worker::rpc::request(&session, &keys.hello(), &hello, Duration::from_secs(10)).await?;
     let grant: LeaseGrant = dha_worker::rpc::request(
         &session,
         &keys.lease(),
-        &LeaseRequest { worker_id: worker_id.clone(), max_jobs: 1 },
+        &LeaseRequest {
+            worker_id: worker_id.clone(),
+            max_jobs: 1,
+        },
         Duration::from_secs(10),
     )
     .await?;
@@ -205,7 +214,11 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
     while step < a.points {
         let n = batch.min(a.points - step);
         let points: Vec<MetricPoint> = (step..step + n)
-            .map(|s| MetricPoint { step: s, name: "bench".into(), value: s as f64 })
+            .map(|s| MetricPoint {
+                step: s,
+                name: "bench".into(),
+                value: s as f64,
+            })
             .collect();
         let msg = MetricBatch {
             worker_id: worker_id.clone(),
@@ -213,7 +226,10 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
             attempt: lease.attempt,
             points,
         };
-        publisher.put(encode(&msg)).await.map_err(anyhow::Error::from_boxed)?;
+        publisher
+            .put(encode(&msg))
+            .await
+            .map_err(anyhow::Error::from_boxed)?;
         step += n;
     }
     let published = start.elapsed();

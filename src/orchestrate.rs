@@ -41,7 +41,7 @@ pub struct NetArgs {
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
     /// Client commands: how long to wait for the router and for the coordinator's answer, in
-    /// seconds
+    /// seconds (raise it to submit sweeps of hundreds of thousands of jobs)
     #[arg(long, value_name = "SECS", default_value = "10", value_parser = parse_secs)]
     pub timeout: Duration,
 }
@@ -56,10 +56,7 @@ impl NetArgs {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read the credentials file {}", path.display()))?;
             let pair = parse_credentials(&text).with_context(|| {
-                format!(
-                    "{}: expected a first line `user:password`",
-                    path.display()
-                )
+                format!("{}: expected a first line `user:password`", path.display())
             })?;
             return Ok(Some(pair));
         }
@@ -137,7 +134,9 @@ pub async fn shutdown_signal() {
 }
 
 fn parse_secs(s: &str) -> Result<Duration, String> {
-    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
     if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
         return Err(format!("`{s}`: expected seconds in (0, 86400]"));
     }
@@ -171,10 +170,20 @@ pub struct CoordinatorArgs {
     #[arg(long, value_name = "FILE")]
     pub users: Option<PathBuf>,
     /// With --users: the user workers authenticate as (hello, lease, renew, deliver, metrics)
-    #[arg(long, value_name = "NAME", default_value = "worker", requires = "users")]
+    #[arg(
+        long,
+        value_name = "NAME",
+        default_value = "worker",
+        requires = "users"
+    )]
     pub worker_user: String,
     /// With --users: the user of `dha launch/status/cancel/retry`
-    #[arg(long, value_name = "NAME", default_value = "client", requires = "users")]
+    #[arg(
+        long,
+        value_name = "NAME",
+        default_value = "client",
+        requires = "users"
+    )]
     pub client_user: String,
     /// TLS certificate (PEM) the router presents; use tls/HOST:PORT endpoints
     #[arg(long, value_name = "PEM", requires = "tls_key")]
@@ -293,9 +302,9 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
     let keys = args.net.keys()?;
     let mut net = args.net.client_settings(&args.connect)?;
     net.connect_timeout_ms = None;
-    let slots = args.slots.unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
-    });
+    let slots = args
+        .slots
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZero::get));
     if slots == 0 {
         bail!("--slots must be at least 1");
     }
@@ -324,7 +333,9 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
             tracing::info!("shutdown requested");
             let _ = tx.send(true);
         });
-        dha_worker::run(config, rx).await.context("the worker stopped")
+        dha_worker::run(config, rx)
+            .await
+            .context("the worker stopped")
     })
 }
 
@@ -363,7 +374,7 @@ async fn client(net: &NetArgs, connect: &[String]) -> anyhow::Result<Client> {
 }
 
 pub fn launch(args: &LaunchArgs) -> anyhow::Result<()> {
-    init_tracing("warn");
+    init_tracing("warn,zenoh=off");
     let (file_name, source, sweep) = read_sweep(&args.sweep)?;
     runtime(2)?.block_on(async {
         let client = client(&args.net, &args.connect).await?;
@@ -425,7 +436,7 @@ pub struct StatusArgs {
 }
 
 pub fn status(args: &StatusArgs) -> anyhow::Result<()> {
-    init_tracing("warn");
+    init_tracing("warn,zenoh=off");
     runtime(2)?.block_on(async {
         let client = client(&args.net, &args.connect).await?;
         let status = client.status(args.sweep.as_deref()).await;
@@ -510,7 +521,7 @@ pub struct CancelArgs {
 }
 
 pub fn cancel(args: &CancelArgs) -> anyhow::Result<()> {
-    init_tracing("warn");
+    init_tracing("warn,zenoh=off");
     runtime(2)?.block_on(async {
         let client = client(&args.net, &args.connect).await?;
         let reply = client.cancel(&args.sweep).await;
@@ -537,7 +548,7 @@ pub struct RetryArgs {
 }
 
 pub fn retry(args: &RetryArgs) -> anyhow::Result<()> {
-    init_tracing("warn");
+    init_tracing("warn,zenoh=off");
     runtime(2)?.block_on(async {
         let client = client(&args.net, &args.connect).await?;
         let reply = client.retry(&args.sweep, args.include_cancelled).await;

@@ -39,10 +39,7 @@ impl Progress {
         if let Some(bar) = &self.bar {
             bar.set_length(c.total());
             bar.set_position(finished);
-            bar.set_message(format!(
-                "running {} failed {}",
-                c.running, c.failed
-            ));
+            bar.set_message(format!("running {} failed {}", c.running, c.failed));
             return;
         }
         let due = match &self.last_line {

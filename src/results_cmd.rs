@@ -41,7 +41,7 @@ pub struct ResultsArgs {
 }
 
 pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
-    crate::orchestrate::init_tracing("warn");
+    crate::orchestrate::init_tracing("warn,zenoh=off");
     let mut equals = Vec::new();
     for f in &args.filter {
         let Some((k, v)) = f.split_once('=') else {
@@ -128,7 +128,11 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
             distinct.len() > 1
         });
     }
-    let results: &[&str] = if narrow { &RESULT_FIELDS[..2] } else { &RESULT_FIELDS };
+    let results: &[&str] = if narrow {
+        &RESULT_FIELDS[..2]
+    } else {
+        &RESULT_FIELDS
+    };
     let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"]
         .iter()
         .map(|s| (*s).to_owned())

@@ -68,7 +68,12 @@ pub struct Workers {
 
 impl Workers {
     /// Starts `n` `dha worker` processes connected to `endpoint`.
-    pub fn spawn(n: usize, endpoint: &str, namespace: &str, extra: &[String]) -> anyhow::Result<Workers> {
+    pub fn spawn(
+        n: usize,
+        endpoint: &str,
+        namespace: &str,
+        extra: &[String],
+    ) -> anyhow::Result<Workers> {
         let exe = std::env::current_exe().context("cannot find the dha executable")?;
         let mut children = Vec::with_capacity(n);
         for _ in 0..n {
@@ -76,7 +81,10 @@ impl Workers {
                 .arg("worker")
                 .args(["--connect", endpoint, "--namespace", namespace])
                 .args(extra)
-                .env("RUST_LOG", std::env::var("DHA_WORKER_LOG").unwrap_or_else(|_| "warn".into()))
+                .env(
+                    "RUST_LOG",
+                    std::env::var("DHA_WORKER_LOG").unwrap_or_else(|_| "warn".into()),
+                )
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
                 .kill_on_drop(true)
@@ -136,7 +144,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     }
     let (file_name, source, sweep) = read_sweep(&args.sweep)?;
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-    let slots = args.slots_per_worker.unwrap_or((cores / args.workers).max(1));
+    let slots = args
+        .slots_per_worker
+        .unwrap_or((cores / args.workers).max(1));
     runtime(4)?.block_on(async {
         let port = free_port()?;
         let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -153,7 +163,17 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         })
         .await
         .context("cannot start the embedded coordinator")?;
-        let outcome = drive(&coordinator, args, &file_name, &source, &sweep.name, &endpoint, &namespace, slots).await;
+        let outcome = drive(
+            &coordinator,
+            args,
+            &file_name,
+            &source,
+            &sweep.name,
+            &endpoint,
+            &namespace,
+            slots,
+        )
+        .await;
         let reader = coordinator.reader().clone();
         let summary = reader.summary(&sweep.name).await;
         coordinator.shutdown().await;
@@ -242,7 +262,11 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
         return "no jobs\n".to_owned();
     };
     let mut header: Vec<String> = first.params.iter().map(|(k, _)| k.clone()).collect();
-    header.extend(["seeds done".to_owned(), "failed".into(), "state_pred_loss (mean ± std)".into()]);
+    header.extend([
+        "seeds done".to_owned(),
+        "failed".into(),
+        "state_pred_loss (mean ± std)".into(),
+    ]);
     let mut out = vec![header];
     for r in rows {
         let mut row: Vec<String> = r.params.iter().map(|(_, v)| v.clone()).collect();

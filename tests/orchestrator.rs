@@ -151,9 +151,11 @@ impl Cluster {
         args.extend(self.coordinator_args.iter().cloned());
         let proc = self.spawn("coordinator", &args);
         self.coordinator = Some(proc);
-        wait_for("the coordinator's database", Duration::from_secs(20), || {
-            self.db.exists()
-        });
+        wait_for(
+            "the coordinator's database",
+            Duration::from_secs(20),
+            || self.db.exists(),
+        );
     }
 
     fn kill_coordinator(&mut self) {
@@ -208,7 +210,12 @@ impl Cluster {
         let mut cmd = Command::new(DHA);
         cmd.arg(command)
             .args(args)
-            .args(["--connect", &self.endpoint(), "--namespace", &self.namespace])
+            .args([
+                "--connect",
+                &self.endpoint(),
+                "--namespace",
+                &self.namespace,
+            ])
             .env("RUST_LOG", "warn")
             .stdin(Stdio::null());
         cmd.output().unwrap()
@@ -217,17 +224,26 @@ impl Cluster {
     fn launch(&self, sweep: &Path, extra: &[&str]) -> Output {
         let mut args = vec![sweep.to_str().unwrap()];
         args.extend_from_slice(extra);
-        let out = self.client("launch", &args);
-        out
+        self.client("launch", &args)
     }
 
     fn results_json(&self, extra: &[&str]) -> Vec<Value> {
         let out = Command::new(DHA)
-            .args(["results", "--db", self.db.to_str().unwrap(), "--format", "json"])
+            .args([
+                "results",
+                "--db",
+                self.db.to_str().unwrap(),
+                "--format",
+                "json",
+            ])
             .args(extra)
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         serde_json::from_slice::<Value>(&out.stdout)
             .unwrap()
             .as_array()
@@ -324,7 +340,10 @@ fn assert_exactly_once(c: &Cluster, jobs: usize, points: i64) -> Vec<Value> {
             "metric points of job {id}"
         );
     }
-    assert!(attempts.iter().all(|a| a.outcome.is_some()), "{attempts:#?}");
+    assert!(
+        attempts.iter().all(|a| a.outcome.is_some()),
+        "{attempts:#?}"
+    );
     results
 }
 
@@ -339,7 +358,11 @@ fn two_workers_complete_a_sweep_exactly_once() {
         &noop_sweep("happy", 12, 40, 25, "[axes]\nhidden = [8, 16]\n"),
     );
     let out = c.launch(&sweep, &["--wait"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stdout).contains("24 jobs added"));
     let results = assert_exactly_once(&c, 24, 25);
     assert_eq!(c.counts().metrics, 24 * 25);
@@ -365,7 +388,13 @@ fn two_workers_complete_a_sweep_exactly_once() {
         .unwrap();
     assert_eq!(String::from_utf8_lossy(&csv.stdout).lines().count(), 25);
     let bad = Command::new(DHA)
-        .args(["results", "--db", c.db.to_str().unwrap(), "--filter", "colour=red"])
+        .args([
+            "results",
+            "--db",
+            c.db.to_str().unwrap(),
+            "--filter",
+            "colour=red",
+        ])
         .output()
         .unwrap();
     assert!(!bad.status.success());
@@ -443,9 +472,11 @@ fn a_hung_worker_is_detected_through_its_lease() {
     assert!(expired.error.as_deref().unwrap().contains("lease expired"));
     // Woken up, the hung worker learns its lease is gone; whatever it delivers is stale.
     c.workers["hung"].signal("CONT");
-    wait_for("the woken worker's spool to drain", Duration::from_secs(20), || {
-        c.spooled() == 0
-    });
+    wait_for(
+        "the woken worker's spool to drain",
+        Duration::from_secs(20),
+        || c.spooled() == 0,
+    );
     assert_exactly_once(&c, 4, 6);
 }
 
@@ -469,9 +500,11 @@ fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
         .collect();
     assert!(!running_at_kill.is_empty());
     // Jobs finish while the coordinator is down: their outcomes wait in the spools.
-    wait_for("outcomes spooled during the outage", Duration::from_secs(20), || {
-        c.spooled() >= 2
-    });
+    wait_for(
+        "outcomes spooled during the outage",
+        Duration::from_secs(20),
+        || c.spooled() >= 2,
+    );
     c.start_coordinator(&[]);
     c.wait_finished("restart", Duration::from_secs(60));
     assert_exactly_once(&c, 16, 10);
@@ -480,7 +513,9 @@ fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
         .iter()
         .filter(|r| {
             attempts.iter().any(|a| {
-                a.job_id == r.job_id && a.attempt == r.attempt && a.outcome.as_deref() == Some("done")
+                a.job_id == r.job_id
+                    && a.attempt == r.attempt
+                    && a.outcome.as_deref() == Some("done")
             })
         })
         .count();
@@ -488,7 +523,9 @@ fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
         delivered_late >= 1,
         "no attempt running at the kill was delivered after the restart: {attempts:#?}"
     );
-    wait_for("the spools to drain", Duration::from_secs(20), || c.spooled() == 0);
+    wait_for("the spools to drain", Duration::from_secs(20), || {
+        c.spooled() == 0
+    });
 }
 
 #[test]
@@ -496,14 +533,19 @@ fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
     let mut c = Cluster::new("fail");
     c.start_coordinator(&["--lease-secs", "10"]);
     c.start_worker("w1", &["--slots", "1"]);
-    let mut src = "name = \"fail\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 20 }\n".to_owned();
+    let mut src =
+        "name = \"fail\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 20 }\n"
+            .to_owned();
     for n in 1..=8 {
         src.push_str(&format!("[[cases]]\nmetric_points = {n}\n"));
     }
     src.push_str("[[cases]]\nmetric_points = 2\nfail = \"nan\"\n");
     let sweep = c.write("fail.toml", &src);
     let out = c.launch(&sweep, &["--wait"]);
-    assert!(!out.status.success(), "a sweep with a failed job exits non-zero");
+    assert!(
+        !out.status.success(),
+        "a sweep with a failed job exits non-zero"
+    );
     assert!(String::from_utf8_lossy(&out.stderr).contains("1 failed"));
     let before = c.results_json(&[]);
     let failed: Vec<&Value> = before.iter().filter(|j| j["status"] == "failed").collect();
@@ -515,12 +557,24 @@ fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
     let failed_id = failed[0]["job_id"].as_i64().unwrap();
 
     let out = c.client("retry", &["fail"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stdout).contains("1 jobs re-queued"));
-    wait_for("the retried job to fail again", Duration::from_secs(30), || {
-        c.attempts().iter().filter(|a| a.job_id == failed_id).count() == 2
-            && c.status_counts("fail").finished()
-    });
+    wait_for(
+        "the retried job to fail again",
+        Duration::from_secs(30),
+        || {
+            c.attempts()
+                .iter()
+                .filter(|a| a.job_id == failed_id)
+                .count()
+                == 2
+                && c.status_counts("fail").finished()
+        },
+    );
     let after = c.results_json(&[]);
     for (b, a) in before.iter().zip(&after) {
         if b["job_id"].as_i64() == Some(failed_id) {
@@ -533,8 +587,11 @@ fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
     }
     let attempts = c.attempts();
     let retried: Vec<&AttemptRow> = attempts.iter().filter(|a| a.job_id == failed_id).collect();
-    assert!(retried.iter().all(|a| a.outcome.as_deref() == Some("failed")
-        && a.error.as_deref() == Some(error)));
+    assert!(
+        retried
+            .iter()
+            .all(|a| a.outcome.as_deref() == Some("failed") && a.error.as_deref() == Some(error))
+    );
     let out = c.client("retry", &["nope"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown sweep `nope`"));
@@ -549,13 +606,24 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
         "name = \"typo\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 1, nosie = 2 }\n",
     );
     let run = Command::new(DHA)
-        .args(["run", typo.to_str().unwrap(), "--db", c.db.to_str().unwrap()])
+        .args([
+            "run",
+            typo.to_str().unwrap(),
+            "--db",
+            c.db.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     assert!(!run.status.success());
     let err = String::from_utf8_lossy(&run.stderr);
-    assert!(err.contains("typo.toml:4:") && err.contains("base.system.nosie"), "{err}");
-    assert!(!c.db.exists(), "dha run created a database for a bad sweep file");
+    assert!(
+        err.contains("typo.toml:4:") && err.contains("base.system.nosie"),
+        "{err}"
+    );
+    assert!(
+        !c.db.exists(),
+        "dha run created a database for a bad sweep file"
+    );
     let group = c.write(
         "group.toml",
         "name = \"g\"\nseeds = [0]\n[base]\nsystem = { kind = \"linear\", state_dim = 10 }\n[axes]\ngroup = [\"C5\", \"Q8\"]\n",
@@ -563,7 +631,10 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
     let out = c.launch(&group, &["--timeout", "2"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("group.toml:6:") && err.contains("axes.group") && err.contains("Q8"), "{err}");
+    assert!(
+        err.contains("group.toml:6:") && err.contains("axes.group") && err.contains("Q8"),
+        "{err}"
+    );
 
     c.start_coordinator(&[]);
     let good = c.write("good.toml", &noop_sweep("good", 3, 1, 2, ""));
@@ -581,7 +652,11 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Version);
         for key in [keys.deliver(), keys.submit(), keys.hello(), keys.renew()] {
             let e = ask::<Value>(&session, &key, b"\xff\x00garbage".to_vec()).await;
-            assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Malformed, "{key}");
+            assert_eq!(
+                e.unwrap_err().code,
+                dha_proto::ErrorCode::Malformed,
+                "{key}"
+            );
         }
         let bad_sweep = dha_proto::encode(&dha_proto::SubmitSweep {
             file_name: "typo.toml".into(),
@@ -591,7 +666,10 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
             .await
             .unwrap_err();
         assert_eq!(e.code, dha_proto::ErrorCode::Invalid);
-        assert!(e.message.contains("typo.toml:4:") && e.message.contains("nosie"), "{e}");
+        assert!(
+            e.message.contains("typo.toml:4:") && e.message.contains("nosie"),
+            "{e}"
+        );
         let bad_id = dha_proto::encode(&dha_proto::WorkerHello {
             worker_id: "a/b".into(),
             host: "h".into(),
@@ -612,17 +690,29 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
         let e = ask::<dha_proto::DeliveryAck>(&session, &keys.deliver(), stranger).await;
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
         // Garbage and strangers on the metrics keys are dropped.
-        session.put(keys.metrics("w1"), b"garbage".to_vec()).await.unwrap();
+        session
+            .put(keys.metrics("w1"), b"garbage".to_vec())
+            .await
+            .unwrap();
         let orphan = dha_proto::encode(&dha_proto::MetricBatch {
             worker_id: "w1".into(),
             job_id: 1,
             attempt: 1,
-            points: vec![dha_proto::MetricPoint { step: 0, name: "x".into(), value: 1.0 }],
+            points: vec![dha_proto::MetricPoint {
+                step: 0,
+                name: "x".into(),
+                value: 1.0,
+            }],
         });
-        session.put(keys.metrics("w1"), orphan.clone()).await.unwrap();
+        session
+            .put(keys.metrics("w1"), orphan.clone())
+            .await
+            .unwrap();
         session.put(keys.metrics("w2"), orphan).await.unwrap();
         // A request through the writer after the puts: they are processed by then.
-        let sync = dha_proto::encode(&dha_proto::CancelRequest { sweep: "missing".into() });
+        let sync = dha_proto::encode(&dha_proto::CancelRequest {
+            sweep: "missing".into(),
+        });
         let e = ask::<dha_proto::ChangedReply>(&session, &keys.cancel(), sync).await;
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
         session.close().await.unwrap();
@@ -637,7 +727,11 @@ async fn session(endpoint: &str, user: Option<(&str, &str)>) -> zenoh::Session {
     let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).unwrap();
     set(&mut config, "mode", "\"client\"");
     set(&mut config, "scouting/multicast/enabled", "false");
-    set(&mut config, "connect/endpoints", &format!("[\"{endpoint}\"]"));
+    set(
+        &mut config,
+        "connect/endpoints",
+        &format!("[\"{endpoint}\"]"),
+    );
     if let Some((u, p)) = user {
         set(
             &mut config,
@@ -681,16 +775,37 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
     // The client user may submit; nobody else may.
     let out = c.launch(&sweep, &["--timeout", "2"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot reach"), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = c.launch(&sweep, &["--user", "worker", "--password", "w-secret", "--timeout", "2"]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("cannot reach"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = c.launch(
+        &sweep,
+        &[
+            "--user",
+            "worker",
+            "--password",
+            "w-secret",
+            "--timeout",
+            "2",
+        ],
+    );
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no coordinator answered"));
     let creds = c.write("client.cred", "client:c-secret\n");
     let out = c.launch(&sweep, &["--credentials", creds.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     c.start_worker("anonymous", &[]);
-    c.start_worker("wrong-password", &["--user", "worker", "--password", "nope"]);
+    c.start_worker(
+        "wrong-password",
+        &["--user", "worker", "--password", "nope"],
+    );
     c.start_worker("as-client", &["--user", "client", "--password", "c-secret"]);
     let keys = dha_proto::Keys::new(&c.namespace).unwrap();
     let endpoint = c.endpoint();
@@ -707,13 +822,24 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
             worker_id: "intruder".into(),
             job_id: 1,
             attempt: 1,
-            points: vec![dha_proto::MetricPoint { step: 0, name: "x".into(), value: 1.0 }],
+            points: vec![dha_proto::MetricPoint {
+                step: 0,
+                name: "x".into(),
+                value: 1.0,
+            }],
         });
         // Authenticated but not authorised: the put is dropped, the query gets no reply.
         let client = session(&endpoint, Some(("client", "c-secret"))).await;
         client.put(keys.metrics("intruder"), batch).await.unwrap();
-        assert!(ask_raw(&client, &keys.deliver(), delivery.clone()).await.is_none());
-        let lease = dha_proto::encode(&dha_proto::LeaseRequest { worker_id: "intruder".into(), max_jobs: 4 });
+        assert!(
+            ask_raw(&client, &keys.deliver(), delivery.clone())
+                .await
+                .is_none()
+        );
+        let lease = dha_proto::encode(&dha_proto::LeaseRequest {
+            worker_id: "intruder".into(),
+            max_jobs: 4,
+        });
         assert!(ask_raw(&client, &keys.lease(), lease).await.is_none());
         client.close().await.unwrap();
         // The worker user is answered (here: no such attempt).
@@ -729,11 +855,95 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
     let log = fs::read_to_string(&c.workers["anonymous"].log).unwrap();
     assert!(!log.contains("worker ready"), "{log}");
 
-    c.start_worker("authorised", &["--user", "worker", "--password", "w-secret", "--slots", "2"]);
+    c.start_worker(
+        "authorised",
+        &["--user", "worker", "--password", "w-secret", "--slots", "2"],
+    );
     c.wait_finished("auth", Duration::from_secs(30));
     assert_exactly_once(&c, 4, 3);
     assert!(c.attempts().iter().all(|a| a.worker_id == "authorised"));
     let out = c.client("status", &["--user", "client", "--password", "c-secret"]);
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stdout).contains("authorised"));
+}
+
+#[test]
+fn dha_run_completes_a_sweep_and_a_second_run_changes_nothing() {
+    let c = Cluster::new("run");
+    let sweep = c.write(
+        "run.toml",
+        &noop_sweep("run", 3, 20, 4, "[axes]\nhidden = [8, 16]\n"),
+    );
+    let run = || {
+        Command::new(DHA)
+            .args(["run", sweep.to_str().unwrap(), "--workers", "2"])
+            .args(["--db", c.db.to_str().unwrap(), "--slots-per-worker", "2"])
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .output()
+            .unwrap()
+    };
+    let first = run();
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let table = String::from_utf8_lossy(&first.stdout).into_owned();
+    assert!(table.contains("hidden") && table.contains("3/3"), "{table}");
+    // Seeds 0, 1, 2: mean 1, sample std 1.
+    assert!(table.contains("1.000000 ± 1.000000"), "{table}");
+    assert_exactly_once(&c, 6, 4);
+    let before = (c.counts(), c.attempts());
+    let second = run();
+    assert!(second.status.success());
+    assert_eq!(String::from_utf8_lossy(&second.stdout), table);
+    assert!(String::from_utf8_lossy(&second.stderr).contains("nothing to do"));
+    assert_eq!((c.counts(), c.attempts()), before);
+}
+
+#[test]
+fn a_coordinator_can_serve_through_an_existing_router_network() {
+    // A plain router (here: another coordinator, on a namespace of its own) stands in for
+    // zenohd; the coordinator under test connects to it as a client, and so do the workers.
+    let mut c = Cluster::new("routed");
+    let router_db = c.dir.path().join("router.db");
+    let router = c.spawn(
+        "router",
+        &[
+            "coordinator".into(),
+            "--db".into(),
+            router_db.display().to_string(),
+            "--listen".into(),
+            c.endpoint(),
+            "--namespace".into(),
+            "router-only".into(),
+        ],
+    );
+    wait_for("the router", Duration::from_secs(20), || router_db.exists());
+    let args: Vec<String> = vec![
+        "coordinator".into(),
+        "--db".into(),
+        c.db.display().to_string(),
+        "--connect".into(),
+        c.endpoint(),
+        "--namespace".into(),
+        c.namespace.clone(),
+    ];
+    c.coordinator = Some(c.spawn("coordinator", &args));
+    wait_for(
+        "the coordinator's database",
+        Duration::from_secs(20),
+        || c.db.exists(),
+    );
+    c.start_worker("w1", &["--slots", "2"]);
+    let sweep = c.write("routed.toml", &noop_sweep("routed", 6, 20, 5, ""));
+    let out = c.launch(&sweep, &["--wait"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_exactly_once(&c, 6, 5);
+    drop(router);
 }

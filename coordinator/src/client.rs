@@ -5,8 +5,8 @@ use std::time::{Duration, Instant};
 
 use dha_proto::net::NetSettings;
 use dha_proto::{
-    CancelRequest, ChangedReply, DecodeError, ErrorReply, Keys, Reply, RetryRequest,
-    StatusReply, StatusRequest, SubmitReply, SubmitSweep, decode, encode,
+    CancelRequest, ChangedReply, DecodeError, ErrorReply, Keys, Reply, RetryRequest, StatusReply,
+    StatusRequest, SubmitReply, SubmitSweep, decode, encode,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -134,7 +134,7 @@ impl Client {
             file_name: file_name.to_owned(),
             source: source.to_owned(),
         };
-        self.request(&self.keys.submit(), &request, self.timeout.max(Duration::from_secs(30)))
+        self.request(&self.keys.submit(), &request, self.timeout)
             .await
     }
 

@@ -183,13 +183,15 @@ impl Coordinator {
             .declare_subscriber(keys.workers_alive())
             .history(true)
             .callback(move |sample: Sample| {
-                let Some(worker) = live_keys.worker_of_alive_key(sample.key_expr().as_str())
-                else {
+                let Some(worker) = live_keys.worker_of_alive_key(sample.key_expr().as_str()) else {
                     return;
                 };
                 let alive = sample.kind() == SampleKind::Put;
                 if live_tx.try_send((worker.to_owned(), alive)).is_err() {
-                    warn!(worker_id = worker, alive, "liveliness queue full: event dropped");
+                    warn!(
+                        worker_id = worker,
+                        alive, "liveliness queue full: event dropped"
+                    );
                 }
             })
             .await
@@ -248,10 +250,13 @@ impl Coordinator {
 
     /// Parses and submits a sweep as the submit queryable would.
     pub async fn submit(&self, file_name: &str, source: &str) -> Reply<SubmitReply> {
-        submit(&self.ctx, SubmitSweep {
-            file_name: file_name.to_owned(),
-            source: source.to_owned(),
-        })
+        submit(
+            &self.ctx,
+            SubmitSweep {
+                file_name: file_name.to_owned(),
+                source: source.to_owned(),
+            },
+        )
         .await
     }
 
@@ -303,7 +308,12 @@ fn on_metrics(keys: &Keys, store: &Store, sample: &Sample) {
     }
     let (job_id, attempt, n) = (batch.job_id, batch.attempt, batch.points.len());
     if !store.ingest(batch) {
-        warn!(job_id, attempt, points = n, "writer queue full: metric batch dropped");
+        warn!(
+            job_id,
+            attempt,
+            points = n,
+            "writer queue full: metric batch dropped"
+        );
     }
 }
 
@@ -448,7 +458,8 @@ async fn renew(ctx: &Ctx, r: RenewRequest) -> Reply<RenewReply> {
 }
 
 async fn deliver(ctx: &Ctx, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
-    let span = info_span!("deliver", job_id = d.job_id, attempt = d.attempt, worker_id = %d.worker_id);
+    let span =
+        info_span!("deliver", job_id = d.job_id, attempt = d.attempt, worker_id = %d.worker_id);
     async {
         let ack = ctx.store.deliver(d).await.map_err(refuse)?;
         debug!(?ack, "delivery answered");
@@ -497,10 +508,8 @@ async fn liveliness_task(
     mut shutdown: watch::Receiver<bool>,
 ) {
     let mut suspects: HashMap<String, Instant> = HashMap::new();
-    let mut tick = tokio::time::interval((grace / 4).clamp(
-        Duration::from_millis(50),
-        Duration::from_secs(1),
-    ));
+    let mut tick =
+        tokio::time::interval((grace / 4).clamp(Duration::from_millis(50), Duration::from_secs(1)));
     loop {
         tokio::select! {
             event = rx.recv() => {

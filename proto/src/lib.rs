@@ -6,8 +6,8 @@
 
 pub mod job;
 pub mod keys;
-pub mod net;
 pub mod msg;
+pub mod net;
 pub mod result;
 pub mod sweep;
 

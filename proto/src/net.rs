@@ -107,7 +107,10 @@ impl NetSettings {
         if !self.connect.is_empty() {
             let timeout = self.connect_timeout_ms.map_or(-1, |t| t as i64);
             put("connect/timeout_ms", json!(timeout));
-            put("connect/exit_on_failure", json!(self.connect_timeout_ms.is_some()));
+            put(
+                "connect/exit_on_failure",
+                json!(self.connect_timeout_ms.is_some()),
+            );
             put(
                 "connect/retry",
                 json!({"period_init_ms": 100, "period_max_ms": 2000, "period_increase_factor": 2}),
@@ -202,7 +205,12 @@ mod tests {
         let mut s = NetSettings::new(Mode::Client);
         s.connect = vec!["tcp/127.0.0.1:7447".into()];
         let pairs = s.json5_pairs(&keys);
-        let get = |k: &str| pairs.iter().find(|(key, _)| key == k).map(|(_, v)| v.clone());
+        let get = |k: &str| {
+            pairs
+                .iter()
+                .find(|(key, _)| key == k)
+                .map(|(_, v)| v.clone())
+        };
         assert_eq!(get("mode").as_deref(), Some("\"client\""));
         assert_eq!(get("connect/timeout_ms").as_deref(), Some("-1"));
         assert_eq!(get("scouting/multicast/enabled").as_deref(), Some("false"));
@@ -221,7 +229,10 @@ mod tests {
         assert_eq!(acl["default_permission"], "deny");
         assert_eq!(acl["subjects"][0]["usernames"][0], "w");
         assert!(acl.to_string().contains("dha/t/coord/lease"));
-        let auth = pairs.iter().find(|(k, _)| k == "transport/auth/usrpwd").unwrap();
+        let auth = pairs
+            .iter()
+            .find(|(k, _)| k == "transport/auth/usrpwd")
+            .unwrap();
         assert!(auth.1.contains("/x/users"));
     }
 

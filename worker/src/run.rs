@@ -149,11 +149,18 @@ async fn run_inner(
 ) -> Result<(), WorkerError> {
     let spool = Spool::open(&config.spool, &config.worker_id)?;
     spool.adopt_orphans()?;
-    let zconfig = crate::rpc::zenoh_config(&config.net, &config.keys, config.zenoh_config.as_deref())?;
+    let zconfig =
+        crate::rpc::zenoh_config(&config.net, &config.keys, config.zenoh_config.as_deref())?;
     info!(connect = ?config.net.connect, "connecting");
+    let endpoints = config.net.connect.join(", ");
     let session = tokio::select! {
         s = zenoh::open(zconfig) => s.map_err(zerr)?,
         _ = shutdown.changed() => return Ok(()),
+        _ = async {
+            tokio::time::sleep(Duration::from_secs(5)).await;
+            warn!(%endpoints, "not connected yet: is the coordinator running there, and are the credentials right? still trying");
+            std::future::pending::<()>().await
+        } => unreachable!(),
     };
     let Some(ack) = say_hello(&session, &config, &mut shutdown).await? else {
         let _ = tokio::time::timeout(Duration::from_secs(3), session.close()).await;
@@ -183,7 +190,11 @@ async fn run_inner(
     let mut jobs: JoinSet<()> = JoinSet::new();
     let deliveries = Arc::new(Mutex::new(JoinSet::new()));
     for entry in shared.spool.pending()? {
-        info!(job_id = entry.delivery.job_id, attempt = entry.delivery.attempt, "delivering a spooled outcome");
+        info!(
+            job_id = entry.delivery.job_id,
+            attempt = entry.delivery.attempt,
+            "delivering a spooled outcome"
+        );
         spawn_delivery(&shared, &deliveries, entry);
     }
     let renewer = tokio::spawn(renew_loop(
@@ -223,7 +234,10 @@ async fn run_inner(
                 }
                 for lease in grant.leases {
                     let Some(permit) = permits.pop() else {
-                        warn!(job_id = lease.job_id, "granted more jobs than asked; the lease will expire");
+                        warn!(
+                            job_id = lease.job_id,
+                            "granted more jobs than asked; the lease will expire"
+                        );
                         continue;
                     };
                     let shared = shared.clone();
@@ -240,10 +254,17 @@ async fn run_inner(
                 }
                 while jobs.try_join_next().is_some() {}
             }
-            Err(RpcError::Refused(e)) if e.code == ErrorCode::Invalid && e.message.contains("unknown worker") => {
-                info!("the coordinator does not know this worker (new database?): saying hello again");
+            Err(RpcError::Refused(e))
+                if e.code == ErrorCode::Invalid && e.message.contains("unknown worker") =>
+            {
+                info!(
+                    "the coordinator does not know this worker (new database?): saying hello again"
+                );
                 drop(permits);
-                if say_hello(&shared.session, &shared.config, &mut shutdown).await?.is_none() {
+                if say_hello(&shared.session, &shared.config, &mut shutdown)
+                    .await?
+                    .is_none()
+                {
                     break 'lease;
                 }
             }
@@ -251,7 +272,9 @@ async fn run_inner(
                 return Err(WorkerError::Version(e.message));
             }
             Err(RpcError::Decode(DecodeError::Version { got, expected })) => {
-                return Err(WorkerError::Version(format!("it speaks {got}, this worker {expected}")));
+                return Err(WorkerError::Version(format!(
+                    "it speaks {got}, this worker {expected}"
+                )));
             }
             Err(e) => {
                 drop(permits);
@@ -274,7 +297,9 @@ async fn run_inner(
         while jobs.join_next().await.is_some() {}
         loop {
             let next = {
-                let Ok(mut set) = deliveries.lock() else { break };
+                let Ok(mut set) = deliveries.lock() else {
+                    break;
+                };
                 if set.is_empty() {
                     break;
                 }
@@ -298,6 +323,11 @@ async fn run_inner(
         .is_err()
     {
         warn!("closing the Zenoh session timed out");
+    }
+    if let Ok(shared) = Arc::try_unwrap(shared)
+        && let Err(e) = shared.spool.close()
+    {
+        warn!(error = %e, "cannot remove the spool directory");
     }
     info!("worker stopped");
     Ok(())
@@ -330,7 +360,9 @@ async fn say_hello(
                 return Err(WorkerError::Version(e.message));
             }
             Err(RpcError::Decode(DecodeError::Version { got, expected })) => {
-                return Err(WorkerError::Version(format!("it speaks {got}, this worker {expected}")));
+                return Err(WorkerError::Version(format!(
+                    "it speaks {got}, this worker {expected}"
+                )));
             }
             Err(RpcError::Refused(e)) if !e.code.retryable() => {
                 return Err(WorkerError::Refused(e.to_string()));
@@ -404,7 +436,16 @@ async fn forward_metrics(
         }
     }
     if all.len() > sent {
-        publish(publisher, &BatchRef { worker_id: &config.worker_id, job_id, attempt, points: &all[sent..] }).await;
+        publish(
+            publisher,
+            &BatchRef {
+                worker_id: &config.worker_id,
+                job_id,
+                attempt,
+                points: &all[sent..],
+            },
+        )
+        .await;
     }
     all
 }
@@ -426,7 +467,11 @@ async fn run_job(
     if let Ok(mut running) = shared.running.lock() {
         running.insert(key, control.clone());
     }
-    info!(system = lease.spec.system_kind(), seed = lease.spec.seed, "job started");
+    info!(
+        system = lease.spec.system_kind(),
+        seed = lease.spec.seed,
+        "job started"
+    );
     let (tx, rx) = mpsc::unbounded_channel();
     let ctx = ExecContext {
         data_dir: shared.config.data_dir.clone(),
@@ -499,7 +544,11 @@ async fn run_job(
 
 fn spawn_delivery(shared: &Arc<Shared>, deliveries: &Arc<Mutex<JoinSet<()>>>, entry: SpoolEntry) {
     let shared = shared.clone();
-    let span = info_span!("deliver", job_id = entry.delivery.job_id, attempt = entry.delivery.attempt);
+    let span = info_span!(
+        "deliver",
+        job_id = entry.delivery.job_id,
+        attempt = entry.delivery.attempt
+    );
     if let Ok(mut set) = deliveries.lock() {
         while set.try_join_next().is_some() {}
         set.spawn(async move { deliver(&shared, entry).await }.instrument(span));
@@ -514,9 +563,20 @@ async fn deliver(shared: &Shared, mut entry: SpoolEntry) {
     let mut tries = 0u32;
     loop {
         tries += 1;
-        match request::<_, DeliveryAck>(&shared.session, &shared.config.keys.deliver(), &entry.delivery, RPC_TIMEOUT).await {
+        match request::<_, DeliveryAck>(
+            &shared.session,
+            &shared.config.keys.deliver(),
+            &entry.delivery,
+            RPC_TIMEOUT,
+        )
+        .await
+        {
             Ok(DeliveryAck::NeedMetrics { stored }) => {
-                info!(stored, expected = entry.metrics.len(), "coordinator lacks metric points: resending them all");
+                info!(
+                    stored,
+                    expected = entry.metrics.len(),
+                    "coordinator lacks metric points: resending them all"
+                );
                 entry.delivery.metrics = Some(entry.metrics.clone());
                 continue;
             }
@@ -571,12 +631,23 @@ async fn renew_loop(shared: Arc<Shared>, every: Duration) {
             worker_id: shared.config.worker_id.clone(),
             attempts,
         };
-        match request::<_, RenewReply>(&shared.session, &shared.config.keys.renew(), &req, every.max(Duration::from_secs(1))).await {
+        match request::<_, RenewReply>(
+            &shared.session,
+            &shared.config.keys.renew(),
+            &req,
+            every.max(Duration::from_secs(1)),
+        )
+        .await
+        {
             Ok(reply) => {
                 if let Ok(running) = shared.running.lock() {
                     for a in reply.revoked {
                         if let Some(r) = running.get(&a) {
-                            warn!(job_id = a.job_id, attempt = a.attempt, "lease revoked: stopping the job");
+                            warn!(
+                                job_id = a.job_id,
+                                attempt = a.attempt,
+                                "lease revoked: stopping the job"
+                            );
                             r.revoked.store(true, Ordering::Relaxed);
                             r.cancel.store(true, Ordering::Relaxed);
                         }

@@ -120,6 +120,17 @@ impl Spool {
         Ok(out)
     }
 
+    /// Removes this worker's directory if nothing waits in it (a clean shutdown).
+    pub fn close(self) -> io::Result<()> {
+        let waiting = fs::read_dir(&self.dir)?
+            .flatten()
+            .any(|f| f.file_name() != ".lock");
+        if !waiting {
+            fs::remove_dir_all(&self.dir)?;
+        }
+        Ok(())
+    }
+
     /// Moves the entries of dead workers' spools (siblings whose lock is free) into this one
     /// and removes their directories. Returns how many entries were adopted.
     pub fn adopt_orphans(&self) -> io::Result<usize> {
@@ -158,7 +169,10 @@ impl Spool {
             }
         }
         if adopted > 0 {
-            info!(entries = adopted, "adopted undelivered outcomes of earlier workers");
+            info!(
+                entries = adopted,
+                "adopted undelivered outcomes of earlier workers"
+            );
         }
         Ok(adopted)
     }
@@ -209,5 +223,12 @@ mod tests {
         fs::write(b.dir().join("job-9-a1.json"), b"{").unwrap();
         assert_eq!(b.pending().unwrap().len(), 1);
         assert!(b.dir().join("job-9-a1.rejected").exists());
+        let dir = b.dir().to_owned();
+        b.close().unwrap();
+        assert!(dir.exists(), "entries wait in it");
+        let c = Spool::open(root.path(), "c").unwrap();
+        let dir = c.dir().to_owned();
+        c.close().unwrap();
+        assert!(!dir.exists());
     }
 }

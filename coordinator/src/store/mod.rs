@@ -240,10 +240,7 @@ pub async fn open(
 }
 
 impl Store {
-    async fn call<T>(
-        &self,
-        make: impl FnOnce(Answer<T>) -> Command,
-    ) -> Result<T, StoreError> {
+    async fn call<T>(&self, make: impl FnOnce(Answer<T>) -> Command) -> Result<T, StoreError> {
         let (answer, rx) = oneshot::channel();
         self.tx
             .send(make(answer))
@@ -341,7 +338,8 @@ impl Store {
 
     pub async fn worker_alive(&self, worker_id: &str, alive: bool) -> Result<(), StoreError> {
         let worker_id = worker_id.to_owned();
-        self.call(|a| Command::WorkerAlive(worker_id, alive, a)).await
+        self.call(|a| Command::WorkerAlive(worker_id, alive, a))
+            .await
     }
 
     pub async fn recover(&self) -> Result<u64, StoreError> {

@@ -382,12 +382,19 @@ impl Reader {
         .bind(sweep)
         .fetch_all(&self.pool)
         .await?;
+        #[derive(Default)]
+        struct Group {
+            params: Vec<(String, String)>,
+            jobs: u64,
+            done: u64,
+            failed: u64,
+            values: Vec<f64>,
+        }
         let mut order: Vec<String> = Vec::new();
-        let mut groups: BTreeMap<String, (Vec<(String, String)>, u64, u64, u64, Vec<f64>)> =
-            BTreeMap::new();
+        let mut groups: BTreeMap<String, Group> = BTreeMap::new();
         for row in rows {
             let hash: String = row.get(0);
-            let entry = groups.entry(hash.clone()).or_insert_with(|| {
+            let group = groups.entry(hash.clone()).or_insert_with(|| {
                 order.push(hash.clone());
                 let spec: Value = serde_json::from_str(row.get::<&str, _>(1)).unwrap_or_default();
                 let params = varied
@@ -400,31 +407,34 @@ impl Reader {
                         (dha_proto::sweep::short_name(path).to_owned(), v)
                     })
                     .collect();
-                (params, 0, 0, 0, Vec::new())
+                Group {
+                    params,
+                    ..Group::default()
+                }
             });
-            entry.1 += 1;
+            group.jobs += 1;
             let status: &str = row.get(2);
             match status {
                 "done" => {
-                    entry.2 += 1;
+                    group.done += 1;
                     if let Some(v) = row.get::<Option<f64>, _>(3) {
-                        entry.4.push(v);
+                        group.values.push(v);
                     }
                 }
-                "failed" => entry.3 += 1,
+                "failed" => group.failed += 1,
                 _ => {}
             }
         }
         Ok(order
             .into_iter()
             .filter_map(|h| groups.remove(&h))
-            .map(|(params, jobs, done, failed, values)| {
-                let (mean, std) = mean_std(&values);
+            .map(|g| {
+                let (mean, std) = mean_std(&g.values);
                 SummaryRow {
-                    params,
-                    jobs,
-                    done,
-                    failed,
+                    params: g.params,
+                    jobs: g.jobs,
+                    done: g.done,
+                    failed: g.failed,
                     mean,
                     std,
                 }

@@ -126,7 +126,11 @@ async fn submit_adds_jobs_once() {
     let r = f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
     assert_eq!((r.added, r.existing), (0, 6));
     let wider = SWEEP.replace("[0, 1, 2]", "[0, 1, 2, 3]");
-    let r = f.store.submit(sweep(&wider), "s.toml", &wider).await.unwrap();
+    let r = f
+        .store
+        .submit(sweep(&wider), "s.toml", &wider)
+        .await
+        .unwrap();
     assert_eq!((r.added, r.existing), (2, 6));
     let jobs = f.reader.jobs(&JobFilter::default()).await.unwrap();
     assert_eq!(jobs.len(), 8);
@@ -265,7 +269,10 @@ async fn failures_are_final_and_retry_requeues_only_them() {
         f.store.deliver(failed.clone()).await.unwrap(),
         DeliveryAck::Committed
     );
-    assert_eq!(f.store.deliver(failed).await.unwrap(), DeliveryAck::Duplicate);
+    assert_eq!(
+        f.store.deliver(failed).await.unwrap(),
+        DeliveryAck::Duplicate
+    );
     f.store.deliver(done("w1", b, 0)).await.unwrap();
     let filter = JobFilter {
         status: Some("failed".into()),
@@ -273,7 +280,10 @@ async fn failures_are_final_and_retry_requeues_only_them() {
     };
     let failed_jobs = f.reader.jobs(&filter).await.unwrap();
     assert_eq!(failed_jobs.len(), 1);
-    assert_eq!(failed_jobs[0].error.as_deref(), Some("diverged: loss is NaN"));
+    assert_eq!(
+        failed_jobs[0].error.as_deref(),
+        Some("diverged: loss is NaN")
+    );
     assert_eq!(
         f.store.retry("nope", false).await.unwrap_err(),
         StoreError::UnknownSweep("nope".into())
@@ -304,7 +314,10 @@ async fn expiry_requeues_then_fails_after_max_attempts() {
     let job = jobs.iter().find(|j| j.id == first.job_id).unwrap();
     assert_eq!(job.status, "failed");
     assert!(
-        job.error.as_deref().unwrap().contains("gave up after 2 lost attempts"),
+        job.error
+            .as_deref()
+            .unwrap()
+            .contains("gave up after 2 lost attempts"),
         "{:?}",
         job.error
     );
@@ -333,7 +346,10 @@ async fn late_result_supersedes_the_running_retry() {
         f.store.deliver(done("w1", first, 0)).await.unwrap(),
         DeliveryAck::Committed
     );
-    assert_eq!(f.store.renew("w2", vec![second]).await.unwrap(), vec![second]);
+    assert_eq!(
+        f.store.renew("w2", vec![second]).await.unwrap(),
+        vec![second]
+    );
     assert_eq!(
         f.store.deliver(done("w2", second, 0)).await.unwrap(),
         DeliveryAck::Stale
@@ -357,7 +373,10 @@ async fn release_requeues_without_using_the_budget() {
         outcome: Outcome::Released,
         ..done("w1", a, 5)
     };
-    assert_eq!(f.store.deliver(released).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(
+        f.store.deliver(released).await.unwrap(),
+        DeliveryAck::Committed
+    );
     let again = f.store.lease("w1", 1).await.unwrap();
     assert_eq!((again[0].job_id, again[0].attempt), (a.job_id, 2));
 }
@@ -410,7 +429,10 @@ async fn restart_keeps_running_attempts_deliverable() {
     );
     let summary = reader.summary("s").await.unwrap();
     assert_eq!(summary.len(), 2);
-    assert_eq!(summary[0].params, vec![("hidden".to_owned(), "8".to_owned())]);
+    assert_eq!(
+        summary[0].params,
+        vec![("hidden".to_owned(), "8".to_owned())]
+    );
     assert_eq!((summary[0].jobs, summary[0].done), (3, 1));
     assert_eq!(summary[0].mean, Some(1.0));
     assert_eq!(summary[0].std, None);
@@ -425,7 +447,10 @@ async fn filters_are_typed_and_checked() {
         ..JobFilter::default()
     };
     assert_eq!(f.reader.jobs(&by("hidden", "16")).await.unwrap().len(), 3);
-    assert_eq!(f.reader.jobs(&by("model.hidden", "8")).await.unwrap().len(), 3);
+    assert_eq!(
+        f.reader.jobs(&by("model.hidden", "8")).await.unwrap().len(),
+        3
+    );
     assert_eq!(f.reader.jobs(&by("lr", "0.001")).await.unwrap().len(), 6);
     assert_eq!(f.reader.jobs(&by("system", "noop")).await.unwrap().len(), 6);
     assert_eq!(f.reader.jobs(&by("seed", "1")).await.unwrap().len(), 2);
@@ -439,5 +464,9 @@ async fn filters_are_typed_and_checked() {
     ));
     let ro = open_read_only(&f.path).await.unwrap();
     assert_eq!(ro.table_counts().await.unwrap().jobs, 6);
-    assert!(open_read_only(&f.path.with_extension("nope")).await.is_err());
+    assert!(
+        open_read_only(&f.path.with_extension("nope"))
+            .await
+            .is_err()
+    );
 }

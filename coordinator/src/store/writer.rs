@@ -495,7 +495,13 @@ impl Writer {
         if d.metric_count > 0 {
             let stored = self.stored_points(job_id, attempt).await?;
             if stored < d.metric_count {
-                debug!(job_id, attempt, stored, expected = d.metric_count, "metric gap");
+                debug!(
+                    job_id,
+                    attempt,
+                    stored,
+                    expected = d.metric_count,
+                    "metric gap"
+                );
                 return Ok(DeliveryAck::NeedMetrics { stored });
             }
         }
@@ -798,7 +804,10 @@ impl Writer {
                 job_id: row.get(0),
                 attempt: row.get(1),
             };
-            let why = format!("worker `{worker_id}` disappeared during attempt {}", a.attempt);
+            let why = format!(
+                "worker `{worker_id}` disappeared during attempt {}",
+                a.attempt
+            );
             self.requeue_lost(a, worker_id, "lost", &why).await?;
             out.push(a);
         }
