@@ -947,3 +947,101 @@ fn a_coordinator_can_serve_through_an_existing_router_network() {
     assert_exactly_once(&c, 6, 5);
     drop(router);
 }
+
+/// A CA and a server certificate for `localhost`, generated for this test only.
+fn tls_files(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair};
+    let mut ca_params = CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    let ca = CertifiedIssuer::self_signed(ca_params, KeyPair::generate().unwrap()).unwrap();
+    let key = KeyPair::generate().unwrap();
+    let params = CertificateParams::new(vec!["localhost".to_owned()]).unwrap();
+    let cert = params.signed_by(&key, &ca).unwrap();
+    let paths = (
+        dir.join("ca.pem"),
+        dir.join("router.pem"),
+        dir.join("router.key"),
+    );
+    fs::write(&paths.0, ca.pem()).unwrap();
+    fs::write(&paths.1, cert.pem()).unwrap();
+    fs::write(&paths.2, key.serialize_pem()).unwrap();
+    paths
+}
+
+#[test]
+fn workers_and_clients_reach_the_coordinator_over_tls() {
+    let mut c = Cluster::new("tls");
+    let (ca, cert, key) = tls_files(c.dir.path());
+    let (ca, cert, key) = (
+        ca.display().to_string(),
+        cert.display().to_string(),
+        key.display().to_string(),
+    );
+    let listen = format!("tls/localhost:{}", c.port);
+    let args: Vec<String> = vec![
+        "coordinator".into(),
+        "--db".into(),
+        c.db.display().to_string(),
+        "--listen".into(),
+        listen.clone(),
+        "--namespace".into(),
+        c.namespace.clone(),
+        "--tls-cert".into(),
+        cert,
+        "--tls-key".into(),
+        key,
+    ];
+    c.coordinator = Some(c.spawn("coordinator", &args));
+    wait_for(
+        "the coordinator's database",
+        Duration::from_secs(20),
+        || c.db.exists(),
+    );
+    let sweep = c.write("tls.toml", &noop_sweep("tls", 4, 10, 3, ""));
+    let launch = |extra: &[&str]| {
+        Command::new(DHA)
+            .arg("launch")
+            .arg(&sweep)
+            .args([
+                "--connect",
+                &listen,
+                "--namespace",
+                &c.namespace,
+                "--timeout",
+                "3",
+            ])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // Without the CA the router's certificate is not trusted.
+    assert!(!launch(&[]).status.success());
+    let plain = c.launch(&sweep, &["--timeout", "2"]);
+    assert!(
+        !plain.status.success(),
+        "plain TCP reached a TLS-only router"
+    );
+    let out = launch(&["--tls-ca", &ca]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let worker: Vec<String> = vec![
+        "worker".into(),
+        "--connect".into(),
+        listen.clone(),
+        "--namespace".into(),
+        c.namespace.clone(),
+        "--worker-id".into(),
+        "tls-worker".into(),
+        "--spool".into(),
+        c.spool_root().display().to_string(),
+        "--tls-ca".into(),
+        ca.clone(),
+    ];
+    let w = c.spawn("tls-worker", &worker);
+    c.workers.insert("tls-worker".into(), w);
+    c.wait_finished("tls", Duration::from_secs(30));
+    assert_exactly_once(&c, 4, 3);
+}
