@@ -20,8 +20,7 @@
 use std::sync::Arc;
 
 use faer::{Accum, Par};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use rand::Rng;
 
 use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
 use crate::nn::{Activation, IsoLayout, IsoLinear, Net, NetWork, Op, RegularBasis};
@@ -202,16 +201,15 @@ impl<T: Real> Model<T> {
         (self.latent_dim() as f64 / self.state_dim() as f64).sqrt()
     }
 
-    /// Initial parameters: encoder and decoder layers random (seeded), `K` the identity with
-    /// zero bias.
-    pub fn init(&self, seed: u64) -> Vec<T> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    /// Initial parameters: encoder and decoder layers random (from `rng`), `K` the identity
+    /// with zero bias.
+    pub fn init(&self, rng: &mut impl Rng) -> Vec<T> {
         let mut params = vec![T::ZERO; self.n_params];
         for l in self.enc.linears() {
-            l.init_random(&mut params, &mut rng);
+            l.init_random(&mut params, rng);
         }
         for l in self.dec.linears() {
-            l.init_random(&mut params, &mut rng);
+            l.init_random(&mut params, rng);
         }
         self.k.init_identity(&mut params);
         params
@@ -439,7 +437,7 @@ mod tests {
             activation: Activation::Relu,
         };
         let model = Model::<f64>::new(&shape);
-        let params = model.init(3);
+        let params = model.init(&mut rng(3));
         let (b, h) = (2, 3);
         let one = randn(&mut rng(25), 3 * b);
         let x: Vec<f64> = (0..=h).flat_map(|_| one.iter().copied()).collect();

@@ -9,10 +9,9 @@
 //! permutation into the component-major [`IsoLayout`](super::IsoLayout). Cost per sample:
 //! `C G^2` multiply-adds, against `(C G)^2` for a dense layer of the same width.
 
-use faer::linalg::matmul::matmul;
 use faer::{Accum, Par};
 
-use super::mat::{mat, mat_mut};
+use super::mat::{gemm, mat, mat_mut};
 use crate::real::Real;
 
 #[derive(Clone, Debug)]
@@ -50,7 +49,7 @@ impl<T: Real> RegularBasis<T> {
     pub fn to_iso(&self, x: &[T], y: &mut [T], tmp: &mut [T], n: usize, par: Par) {
         let (g, d) = (self.order, self.dim());
         let q = mat(&self.q, g, g);
-        matmul(mat_mut(tmp, g, self.copies * n), Accum::Replace, q.transpose(), mat(x, g, self.copies * n), T::ONE, par);
+        gemm(mat_mut(tmp, g, self.copies * n), Accum::Replace, q.transpose(), mat(x, g, self.copies * n), T::ONE, par);
         for (src, dst) in tmp[..d * n].chunks_exact(d).zip(y[..d * n].chunks_exact_mut(d)) {
             for (r, &p) in self.perm.iter().enumerate() {
                 dst[p] = src[r];
@@ -67,6 +66,6 @@ impl<T: Real> RegularBasis<T> {
             }
         }
         let q = mat(&self.q, g, g);
-        matmul(mat_mut(x, g, self.copies * n), Accum::Replace, q, mat(tmp, g, self.copies * n), T::ONE, par);
+        gemm(mat_mut(x, g, self.copies * n), Accum::Replace, q, mat(tmp, g, self.copies * n), T::ONE, par);
     }
 }

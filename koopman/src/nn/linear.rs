@@ -14,12 +14,11 @@
 //! dense layer is the trivial-group case: one block, `Y = Theta X`. The bias lives only on the
 //! trivial isotypic subspace (every row for a dense layer).
 
-use faer::linalg::matmul::matmul;
 use faer::{Accum, Par};
 use rand::Rng;
 
 use super::layout::IsoLayout;
-use super::mat::{mat, mat_mut, rows, rows_mut};
+use super::mat::{gemm, mat, mat_mut, rows, rows_mut};
 use crate::real::Real;
 
 /// One irrep block of an equivariant map.
@@ -185,7 +184,7 @@ impl IsoLinear {
                 for &(s, j, v) in &b.by_out[i] {
                     let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
                     let xj = rows(x, di, b.off_in + j * b.m_in, b.m_in, n);
-                    matmul(yi.as_mut(), accum, theta, xj, T::of(v), par);
+                    gemm(yi.as_mut(), accum, theta, xj, T::of(v), par);
                     accum = Accum::Add;
                 }
                 if accum == Accum::Replace {
@@ -226,7 +225,7 @@ impl IsoLinear {
                 for &(s, j, v) in &b.by_out[i] {
                     let xj = rows(x, di, b.off_in + j * b.m_in, b.m_in, n);
                     let dtheta = mat_mut(&mut grads[b.thetas[s]..], b.m_out, b.m_in);
-                    matmul(dtheta, Accum::Add, dyi, xj.transpose(), T::of(v), par);
+                    gemm(dtheta, Accum::Add, dyi, xj.transpose(), T::of(v), par);
                 }
             }
         }
@@ -249,7 +248,7 @@ impl IsoLinear {
                 for &(s, i, v) in &b.by_in[j] {
                     let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
                     let dyi = rows(dy, dout, b.off_out + i * b.m_out, b.m_out, n);
-                    matmul(dxj.as_mut(), accum, theta.transpose(), dyi, T::of(v), par);
+                    gemm(dxj.as_mut(), accum, theta.transpose(), dyi, T::of(v), par);
                     accum = Accum::Add;
                 }
                 if accum == Accum::Replace {

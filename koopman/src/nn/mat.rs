@@ -4,7 +4,31 @@
 //! blocks of such a buffer are strided views (column stride `dim`), which faer multiplies
 //! without copying.
 
-use faer::{MatMut, MatRef};
+use faer::{Accum, MatMut, MatRef, Par};
+
+use crate::real::Real;
+
+/// `dst = [dst +] alpha lhs rhs` with faer, then [`clean_vector_state`]. Every product of the
+/// crate's hot path goes through here.
+#[inline]
+pub(crate) fn gemm<T: Real>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>, rhs: MatRef<'_, T>, alpha: T, par: Par) {
+    faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, par);
+    clean_vector_state();
+}
+
+/// Clears the upper halves of the vector registers (`vzeroupper`).
+///
+/// faer's x86 kernels use 256/512-bit registers and return with their upper halves dirty. The
+/// rest of this crate is compiled for baseline x86-64 (legacy SSE encoding), and on recent Intel
+/// cores SSE code running with a dirty upper state is penalised: we measured the scalar ELU
+/// loop 50 times slower after one matrix product. Clearing the state costs about a cycle.
+#[inline]
+pub(crate) fn clean_vector_state() {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(simd) = faer::traits::pulp::x86::V3::try_new() {
+        simd.avx._mm256_zeroupper();
+    }
+}
 
 /// Rows `r0 .. r0 + nr` of the `ld x n` column-major matrix stored in `s`.
 #[inline]

@@ -1,0 +1,243 @@
+//! Properties of whole models and runs: exact equivariance of the eDAE, the structure of its
+//! spectrum, learning on a toy problem, bitwise reproducibility.
+
+use dha_harmonics::{Group, Representation, Robot};
+use faer::Par;
+use rand::Rng;
+
+use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
+use crate::data::linear::LinearConfig;
+use crate::eval::koopman_eigenvalues;
+use crate::model::Model;
+use crate::nn::Activation;
+use crate::symmetry::StateSymmetry;
+use crate::testutil::rng;
+use crate::train::{Hooks, Stepper, stream};
+
+fn apply(m: &[f64], x: &[f32], d: usize) -> Vec<f32> {
+    let n = x.len() / d;
+    let mut out = vec![0.0f32; x.len()];
+    for c in 0..n {
+        for i in 0..d {
+            out[c * d + i] = (0..d).map(|j| m[j * d + i] * x[c * d + j] as f64).sum::<f64>() as f32;
+        }
+    }
+    out
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+fn edae_config(latent: usize, hidden: usize) -> ModelConfig {
+    ModelConfig { kind: ModelKind::Edae, latent_dim: latent, hidden, layers: 4, activation: Activation::Elu, latent_weight: 0.1 }
+}
+
+/// enc(g x) = g enc(x), dec(g z) = g dec(z), K g = g K and whole rollouts commute with g, in f32.
+fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], what: &str) {
+    let (dx, dz) = (model.state_dim(), model.latent_dim());
+    let n = 9;
+    let mut r = rng(41);
+    let x: Vec<f32> = (0..dx * n).map(|_| r.random_range(-2.0..2.0)).collect();
+    let z: Vec<f32> = (0..dz * n).map(|_| r.random_range(-2.0..2.0)).collect();
+    let mut ws_e = model.encoder().workspace(n);
+    let mut ws_d = model.decoder().workspace(n);
+    let enc = |x: &[f32], ws: &mut crate::nn::NetWork<f32>| {
+        let mut z = vec![0.0; dz * n];
+        model.encode(params, x, &mut z, n, ws, Par::Seq);
+        z
+    };
+    let dec = |z: &[f32], ws: &mut crate::nn::NetWork<f32>| {
+        let mut x = vec![0.0; dx * n];
+        model.decode(params, z, &mut x, n, ws, Par::Seq);
+        x
+    };
+    let step = |z: &[f32]| {
+        let mut y = vec![0.0; dz * n];
+        model.advance(params, z, &mut y, n, Par::Seq);
+        y
+    };
+    let ez = enc(&x, &mut ws_e);
+    let dxz = dec(&z, &mut ws_d);
+    let kz = step(&z);
+    let scale = ez.iter().chain(&dxz).chain(&kz).fold(1.0f32, |m, v| m.max(v.abs()));
+    let tol = 1e-5 * scale;
+    for g in sym.group().elements() {
+        let gx = sym.action_in_layout(model.state_layout(), g);
+        let gz = sym.action_in_layout(model.latent_layout(), g);
+        let e = max_diff(&enc(&apply(&gx, &x, dx), &mut ws_e), &apply(&gz, &ez, dz));
+        assert!(e <= tol, "{what}: encoder, g = {g}: {e} > {tol}");
+        let e = max_diff(&dec(&apply(&gz, &z, dz), &mut ws_d), &apply(&gx, &dxz, dx));
+        assert!(e <= tol, "{what}: decoder, g = {g}: {e} > {tol}");
+        let e = max_diff(&step(&apply(&gz, &z, dz)), &apply(&gz, &kz, dz));
+        assert!(e <= tol, "{what}: K, g = {g}: {e} > {tol}");
+        // A rollout of 5 steps from enc(g x), decoded, is g times the rollout from enc(x).
+        let (mut za, mut zb) = (enc(&apply(&gx, &x, dx), &mut ws_e), ez.clone());
+        for _ in 0..5 {
+            za = step(&za);
+            zb = step(&zb);
+        }
+        let e = max_diff(&dec(&za, &mut ws_d), &apply(&gx, &dec(&zb, &mut ws_d), dx));
+        assert!(e <= 4.0 * tol, "{what}: rollout, g = {g}: {e}");
+    }
+}
+
+fn trained_a_little(model: &Model<f32>, params: &mut [f32], steps: usize) {
+    let (b, h) = (16, 2);
+    let mut stepper = Stepper::new(model, b, h, 1e-2);
+    let mut r = rng(42);
+    for _ in 0..steps {
+        for v in stepper.batch_mut().iter_mut() {
+            *v = r.random_range(-1.0..1.0);
+        }
+        let l = stepper.step(model, params, b, 0.1, None, Par::Seq);
+        assert!(l.total.is_finite());
+    }
+}
+
+#[test]
+fn edae_is_exactly_equivariant_at_init_and_after_training() {
+    let robot = Robot::builtin("mini_cheetah").unwrap();
+    let cases: Vec<(String, Representation, usize, usize)> = vec![
+        ("C5".into(), regular_copies("C5", 2), 23, 20),
+        ("C10".into(), regular_copies("C10", 1), 30, 30),
+        ("K4xC2".into(), robot.representation("K4xC2").unwrap().clone(), 92, 32),
+    ];
+    for (name, rep, latent, hidden) in cases {
+        let sym = StateSymmetry::new(&rep).unwrap();
+        let model = build_model::<f32>(&edae_config(latent, hidden), &sym).unwrap();
+        assert_eq!(model.latent_dim() % rep.dim(), 0);
+        let mut params = model.init(&mut stream(7, 1));
+        // Random K too: identity would hide its structure.
+        let kr = model.koopman().param_range();
+        let mut r = rng(43);
+        for p in &mut params[kr] {
+            *p = r.random_range(-0.5..0.5);
+        }
+        check_equivariance(&sym, &model, &params, &format!("{name} at init"));
+        trained_a_little(&model, &mut params, 5);
+        check_equivariance(&sym, &model, &params, &format!("{name} after 5 Adam steps"));
+    }
+}
+
+fn regular_copies(group: &str, copies: usize) -> Representation {
+    let g = Group::parse(group).unwrap();
+    let reg = Representation::regular(&g).unwrap();
+    Representation::direct_sum(std::iter::repeat_n(&reg, copies)).unwrap()
+}
+
+#[test]
+fn koopman_spectrum_has_the_multiplicities_of_the_irreps() {
+    // Real-type irreps: every eigenvalue of a block repeats d_k times. Complex type (C5's
+    // 2-dim irreps): the block is Theta_1 (x) I + Theta_2 (x) J, whose spectrum is that of the
+    // complex matrix Theta_1 + i Theta_2 together with its conjugates.
+    let rep = regular_copies("D3", 2);
+    let sym = StateSymmetry::new(&rep).unwrap();
+    let model = build_model::<f32>(&edae_config(24, 12), &sym).unwrap();
+    let mut params = model.init(&mut stream(1, 1));
+    let mut r = rng(44);
+    for p in &mut params[model.koopman().param_range()] {
+        *p = r.random_range(-1.0..1.0);
+    }
+    let eig = koopman_eigenvalues(&model, &params).unwrap();
+    assert_eq!(eig.len(), model.latent_dim());
+    // D3's 2-dim irrep is real type: its block's eigenvalues come in equal pairs.
+    let e: Vec<(f64, f64)> = eig.iter().filter(|(_, _, id)| id == "D3:E1").map(|&(a, b, _)| (a, b)).collect();
+    assert_eq!(e.len(), 16);
+    for &(a, b) in &e {
+        let same = e.iter().filter(|&&(c, d)| (a - c).abs() + (b - d).abs() < 1e-4).count();
+        assert!(same >= 2 && same % 2 == 0, "eigenvalue {a}+{b}i appears {same} times");
+    }
+    // C5: the complex block's eigenvalues are those of Theta_1 + i Theta_2 and their conjugates.
+    let sym = StateSymmetry::new(&regular_copies("C5", 1)).unwrap();
+    let model = build_model::<f32>(&edae_config(10, 10), &sym).unwrap();
+    let mut params = model.init(&mut stream(2, 1));
+    for p in &mut params[model.koopman().param_range()] {
+        *p = r.random_range(-1.0..1.0);
+    }
+    let eig = koopman_eigenvalues(&model, &params).unwrap();
+    for id in ["C5:1", "C5:2"] {
+        let e: Vec<(f64, f64)> = eig.iter().filter(|(_, _, i)| i == id).map(|&(a, b, _)| (a, b)).collect();
+        assert_eq!(e.len(), 4, "{id}");
+        for &(a, b) in &e {
+            assert!(e.iter().any(|&(c, d)| (a - c).abs() < 1e-4 && (b + d).abs() < 1e-4), "{id}: no conjugate of {a}+{b}i");
+        }
+    }
+    // A DAE has one block labelled "all".
+    let dae = build_model::<f32>(&ModelConfig { kind: ModelKind::Dae, ..edae_config(7, 12) }, &sym).unwrap();
+    let p = dae.init(&mut stream(3, 1));
+    let eig = koopman_eigenvalues(&dae, &p).unwrap();
+    assert!(eig.len() == 7 && eig.iter().all(|(re, im, id)| id == "all" && (*re - 1.0).abs() < 1e-6 && im.abs() < 1e-6));
+}
+
+pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
+    RunConfig {
+        system: SystemConfig::Linear(LinearConfig {
+            order: 5,
+            state_dim: 10,
+            noise_level: 2,
+            n_constraints: 1,
+            train_ratio: 0.1,
+            data_seed: 1,
+        }),
+        model: ModelConfig {
+            kind,
+            latent_dim: 20,
+            hidden: 20,
+            layers: 3,
+            activation: Activation::Elu,
+            latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
+        },
+        train: TrainConfig {
+            epochs,
+            batch_size: 256,
+            lr: 3e-3,
+            horizon: 2,
+            eval_horizon: 10,
+            test_horizon: 20,
+            patience: 50,
+            val_every: 2,
+            seed,
+            threads: 1,
+        },
+    }
+}
+
+fn quiet() -> (impl FnMut(&crate::train::EpochReport), impl Fn() -> bool) {
+    (|_: &crate::train::EpochReport| {}, || false)
+}
+
+#[test]
+fn training_learns_and_repeats_bit_for_bit() {
+    let data = crate::experiment::load_dataset(&tiny_run(ModelKind::Dae, 0, 1).system, 2).unwrap();
+    for kind in [ModelKind::Dae, ModelKind::DaeAug, ModelKind::Edae] {
+        let cfg = tiny_run(kind, 5, 12);
+        let (mut on_epoch, cancelled) = quiet();
+        let a = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let first = a.history.first().unwrap().train_loss;
+        let last = a.history.last().unwrap().train_loss;
+        assert!(last < 0.5 * first, "{kind:?}: training loss {first} -> {last}");
+        assert!(a.best_val_loss.is_finite() && a.state_pred_loss.is_finite());
+        assert_eq!(a.pred_loss_per_step.len(), 21);
+        let b = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        assert_eq!(a.state_pred_loss.to_bits(), b.state_pred_loss.to_bits(), "{kind:?}");
+        let losses = |r: &crate::RunReport| r.history.iter().map(|h| (h.train_loss.to_bits(), h.val_loss.map(f64::to_bits))).collect::<Vec<_>>();
+        assert_eq!(losses(&a), losses(&b), "{kind:?}");
+        let other = crate::run_on(&data, &tiny_run(kind, 6, 12), &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        assert_ne!(a.state_pred_loss, other.state_pred_loss);
+    }
+}
+
+#[test]
+fn cancellation_stops_between_batches() {
+    let cfg = tiny_run(ModelKind::Dae, 0, 100);
+    let mut epochs = 0;
+    let mut on_epoch = |_: &crate::train::EpochReport| epochs += 1;
+    let count = std::cell::Cell::new(0);
+    let cancelled = || {
+        count.set(count.get() + 1);
+        count.get() > 3
+    };
+    let err = crate::run(&cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap_err();
+    assert!(matches!(err, crate::KoopmanError::Cancelled), "{err}");
+}
