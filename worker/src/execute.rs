@@ -7,7 +7,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use dha_proto::{FailureKind, JobResult, JobSpec, MetricPoint, NoopFailure, SystemSpec};
+use dha_koopman::data::linear::LinearConfig;
+use dha_koopman::data::mini_cheetah::MiniCheetahConfig;
+use dha_koopman::{Hooks, KoopmanError, ModelConfig, ModelKind, RunConfig, RunReport, SystemConfig, TrainConfig};
+use dha_proto::{
+    Activation, EnergyDecomposition, EnergyShare, Eigenvalue, FailureKind, JobResult, JobSpec, MetricPoint,
+    ModelKind as SpecModel, NoopFailure, ObservableError, SystemSpec,
+};
+use dha_proto::job::cyclic_order;
 
 /// Where and how a job runs.
 #[derive(Debug, Clone)]
@@ -65,10 +72,137 @@ pub fn execute(
         SystemSpec::Noop { sleep_ms, metric_points, fail } => {
             run_noop(spec.seed, *sleep_ms, *metric_points, *fail, ctx, metric)
         }
-        SystemSpec::Linear { .. } | SystemSpec::MiniCheetah { .. } => Err(JobFailure::new(
-            FailureKind::Internal,
-            format!("training {} systems is not available in this build", spec.system_kind()),
-        )),
+        SystemSpec::Linear { .. } | SystemSpec::MiniCheetah { .. } => run_training(spec, ctx, metric),
+    }
+}
+
+/// The koopman configuration of a training job. The sizes follow SPEC 7: `|Z| = ceil(ratio
+/// |X|)` and the hidden width raised to the next power of two below `|Z|`
+/// ([`JobSpec::latent_dim`], [`JobSpec::effective_hidden`]).
+pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFailure> {
+    let bad = |m: String| JobFailure::new(FailureKind::BadInput, m);
+    let (system, state_dim) = match &spec.system {
+        SystemSpec::Linear { group, state_dim, noise_level, n_constraints, train_ratio, data_seed } => {
+            let order = cyclic_order(group)
+                .ok_or_else(|| bad(format!("system.group: `{group}` is not a cyclic group C<n>")))?;
+            let system = SystemConfig::Linear(LinearConfig {
+                order,
+                state_dim: *state_dim,
+                noise_level: *noise_level,
+                n_constraints: *n_constraints,
+                train_ratio: *train_ratio,
+                data_seed: *data_seed,
+            });
+            (system, *state_dim)
+        }
+        SystemSpec::MiniCheetah { terrain, group, train_ratio } => (
+            SystemConfig::MiniCheetah(MiniCheetahConfig {
+                data_dir: ctx.data_dir.clone(),
+                terrain: terrain.clone(),
+                group: group.clone(),
+                train_ratio: *train_ratio,
+            }),
+            dha_proto::job::MINI_CHEETAH_STATE_DIM,
+        ),
+        SystemSpec::Noop { .. } => return Err(bad("a no-op job has no training configuration".to_owned())),
+    };
+    let m = &spec.model;
+    let t = &spec.training;
+    Ok(RunConfig {
+        system,
+        model: ModelConfig {
+            kind: match m.kind {
+                SpecModel::Dae => ModelKind::Dae,
+                SpecModel::DaeAug => ModelKind::DaeAug,
+                SpecModel::Edae => ModelKind::Edae,
+            },
+            latent_dim: spec.latent_dim(state_dim),
+            hidden: spec.effective_hidden(state_dim),
+            layers: m.layers,
+            activation: match m.activation {
+                Activation::Elu => dha_koopman::nn::Activation::Elu,
+                Activation::Relu => dha_koopman::nn::Activation::Relu,
+            },
+            latent_weight: m.latent_weight,
+        },
+        train: TrainConfig {
+            epochs: t.epochs,
+            batch_size: t.batch_size,
+            lr: t.lr,
+            horizon: t.horizon,
+            eval_horizon: t.eval_horizon,
+            test_horizon: t.test_horizon,
+            patience: t.patience,
+            val_every: t.val_every,
+            seed: spec.seed,
+            threads: ctx.threads,
+        },
+    })
+}
+
+/// Trains and evaluates a linear or mini-cheetah job, streaming `train_loss`,
+/// `train_reconstruction`, `train_prediction`, `train_latent` every epoch and `val_loss` at
+/// every validation check (step = epoch).
+fn run_training(
+    spec: &JobSpec,
+    ctx: &ExecContext,
+    metric: &mut dyn FnMut(MetricPoint),
+) -> Result<JobResult, JobFailure> {
+    let config = run_config(spec, ctx)?;
+    let mut on_epoch = |r: &dha_koopman::EpochReport| {
+        let step = u64::from(r.epoch);
+        let mut emit = |name: &str, value: f64| metric(MetricPoint { step, name: name.to_owned(), value });
+        emit("train_loss", r.train_loss);
+        emit("train_reconstruction", r.parts.reconstruction);
+        emit("train_prediction", r.parts.prediction);
+        emit("train_latent", r.parts.latent);
+        if let Some(v) = r.val_loss {
+            emit("val_loss", v);
+        }
+    };
+    let cancelled = || ctx.cancelled();
+    let report = dha_koopman::run(&config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled })
+        .map_err(failure)?;
+    Ok(job_result(report))
+}
+
+/// How a koopman error is reported.
+pub fn failure(e: KoopmanError) -> JobFailure {
+    let kind = match &e {
+        KoopmanError::Cancelled => return JobFailure::interrupted(),
+        KoopmanError::Diverged { .. } => FailureKind::Diverged,
+        KoopmanError::Data { .. } | KoopmanError::Config { .. } => FailureKind::BadInput,
+        KoopmanError::Symmetry(_) | KoopmanError::Numerics(_) => FailureKind::Internal,
+    };
+    JobFailure::new(kind, e.to_string())
+}
+
+/// The wire result of a run.
+pub fn job_result(r: RunReport) -> JobResult {
+    JobResult {
+        state_pred_loss: r.state_pred_loss,
+        mse: r.mse,
+        pred_loss_per_step: r.pred_loss_per_step,
+        dt: r.dt,
+        epochs: r.epochs,
+        best_epoch: r.best_epoch,
+        best_val_loss: r.best_val_loss,
+        train_seconds: r.train_seconds,
+        params: r.params as u64,
+        state_dim: r.state_dim as u32,
+        latent_dim: r.latent_dim as u32,
+        hidden: r.hidden as u32,
+        eigenvalues: r.eigenvalues.into_iter().map(|(re, im, isotypic)| Eigenvalue { re, im, isotypic }).collect(),
+        observables: r
+            .observables
+            .into_iter()
+            .map(|(name, mse, mean_error)| ObservableError { name, mse, mean_error })
+            .collect(),
+        energy: r.energy.map(|e| EnergyDecomposition {
+            energy: e.energy,
+            dt: e.dt,
+            subspaces: e.subspaces.into_iter().map(|(isotypic, share)| EnergyShare { isotypic, share }).collect(),
+        }),
     }
 }
 
@@ -152,6 +286,63 @@ mod tests {
 
         ctx.cancel.store(true, Ordering::Relaxed);
         let err = execute(&spec, &ctx, &mut |_| {}).unwrap_err();
+        assert!(err.interrupted);
+    }
+
+    fn data_dir() -> PathBuf {
+        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"))
+    }
+
+    #[test]
+    fn a_small_linear_job_trains_and_streams_its_losses() {
+        let spec = JobSpec::from_json(
+            r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10, "train_ratio": 0.1},
+                "model": {"kind": "edae", "hidden": 20, "layers": 3},
+                "training": {"epochs": 4, "batch_size": 256, "eval_horizon": 5, "test_horizon": 10}}"#,
+        )
+        .unwrap();
+        let ctx = ExecContext::new(data_dir(), 1);
+        let mut points = Vec::new();
+        let result = execute(&spec, &ctx, &mut |p| points.push(p)).unwrap();
+        assert_eq!(result.epochs, 4);
+        assert_eq!(result.state_dim, 10);
+        assert_eq!(result.latent_dim, 30);
+        // |Z| = 30 > 20 raises the width to 32; the eDAE fits 6 copies of C5's regular
+        // representation in it.
+        assert_eq!(result.hidden, 30);
+        assert_eq!(result.pred_loss_per_step.len(), 11);
+        assert!(result.state_pred_loss.is_finite() && result.state_pred_loss > 0.0);
+        assert_eq!(result.eigenvalues.len(), 30);
+        assert!(result.eigenvalues.iter().all(|e| e.isotypic.starts_with("C5:")));
+        let energy = result.energy.as_ref().unwrap();
+        assert_eq!(energy.subspaces.len(), 3);
+        let train: Vec<_> = points.iter().filter(|p| p.name == "train_loss").collect();
+        assert_eq!(train.iter().map(|p| p.step).collect::<Vec<_>>(), vec![1, 2, 3, 4]);
+        let val: Vec<_> = points.iter().filter(|p| p.name == "val_loss").map(|p| p.step).collect();
+        assert_eq!(val, vec![2, 4]);
+        // The same job repeats exactly.
+        let again = execute(&spec, &ctx, &mut |_| {}).unwrap();
+        assert_eq!(again.state_pred_loss.to_bits(), result.state_pred_loss.to_bits());
+    }
+
+    #[test]
+    fn training_failures_are_classified() {
+        let cheetah = JobSpec::from_json(r#"{"system": {"kind": "mini_cheetah"}, "training": {"epochs": 1}}"#).unwrap();
+        let err = execute(&cheetah, &ExecContext::new(PathBuf::from("/no/such/dir"), 1), &mut |_| {}).unwrap_err();
+        assert_eq!(err.kind, FailureKind::BadInput);
+        assert!(err.message.contains("/no/such/dir/mini_cheetah/flat"), "{}", err.message);
+        // A learning rate that blows up the loss.
+        let wild = JobSpec::from_json(
+            r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10, "train_ratio": 0.05},
+                "model": {"hidden": 16, "layers": 3},
+                "training": {"epochs": 30, "lr": 1e30, "eval_horizon": 5, "test_horizon": 5}}"#,
+        )
+        .unwrap();
+        let err = execute(&wild, &ExecContext::new(data_dir(), 1), &mut |_| {}).unwrap_err();
+        assert_eq!(err.kind, FailureKind::Diverged, "{}", err.message);
+        let ctx = ExecContext::new(data_dir(), 1);
+        ctx.cancel.store(true, Ordering::Relaxed);
+        let err = execute(&wild, &ctx, &mut |_| {}).unwrap_err();
         assert!(err.interrupted);
     }
 }
