@@ -185,12 +185,20 @@ pub struct CoordinatorArgs {
         requires = "users"
     )]
     pub client_user: String,
+    /// With --users: also allow this user everything under dha/<NS> (the coordinator's own
+    /// user, for a zenohd config made with --print-zenoh-config)
+    #[arg(long, value_name = "NAME", requires = "users")]
+    pub coordinator_user: Option<String>,
     /// TLS certificate (PEM) the router presents; use tls/HOST:PORT endpoints
     #[arg(long, value_name = "PEM", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
     /// Private key (PEM) of --tls-cert
     #[arg(long, value_name = "PEM", requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
+    /// Print the Zenoh settings this coordinator would use (endpoints, authentication, the
+    /// access-control list) as a JSON5 config and exit: a start for a zenohd router's config
+    #[arg(long)]
+    pub print_zenoh_config: bool,
     #[command(flatten)]
     pub net: NetArgs,
 }
@@ -230,6 +238,7 @@ impl CoordinatorArgs {
             net.access = Some(AccessPolicy {
                 worker_user: self.worker_user.clone(),
                 client_user: self.client_user.clone(),
+                coordinator_user: self.coordinator_user.clone(),
             });
         }
         if self.tls_cert.is_some() || self.net.tls_ca.is_some() {
@@ -250,9 +259,38 @@ impl CoordinatorArgs {
     }
 }
 
+/// Nests `a/b/c = value` pairs into one JSON object.
+fn nested_config(pairs: &[(String, String)]) -> serde_json::Value {
+    let mut root = serde_json::Value::Object(serde_json::Map::new());
+    for (key, value) in pairs {
+        let value: serde_json::Value =
+            serde_json::from_str(value).unwrap_or(serde_json::Value::String(value.clone()));
+        let mut node = &mut root;
+        let parts: Vec<&str> = key.split('/').collect();
+        for (i, part) in parts.iter().enumerate() {
+            let serde_json::Value::Object(map) = node else {
+                break;
+            };
+            if i + 1 == parts.len() {
+                map.insert((*part).to_owned(), value.clone());
+                break;
+            }
+            node = map
+                .entry((*part).to_owned())
+                .or_insert_with(|| serde_json::Value::Object(serde_json::Map::new()));
+        }
+    }
+    root
+}
+
 pub fn coordinator(args: &CoordinatorArgs) -> anyhow::Result<()> {
     init_tracing("info,zenoh=warn");
     let config = args.config()?;
+    if args.print_zenoh_config {
+        let pairs = config.net.json5_pairs(&config.keys);
+        println!("{}", serde_json::to_string_pretty(&nested_config(&pairs))?);
+        return Ok(());
+    }
     runtime(4)?.block_on(async {
         let coordinator = Coordinator::start(config)
             .await

@@ -1045,3 +1045,12 @@ fn workers_and_clients_reach_the_coordinator_over_tls() {
     c.wait_finished("tls", Duration::from_secs(30));
     assert_exactly_once(&c, 4, 3);
 }
+
+#[test]
+fn the_example_zenoh_configs_parse() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/cluster");
+    for name in ["tls-router.json5", "tls-client.json5"] {
+        let config = zenoh::Config::from_file(dir.join(name));
+        assert!(config.is_ok(), "{name}: {:?}", config.err());
+    }
+}

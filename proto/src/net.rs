@@ -48,6 +48,9 @@ pub struct TlsFiles {
 pub struct AccessPolicy {
     pub worker_user: String,
     pub client_user: String,
+    /// The coordinator's own user, when it is a client of a separate router (zenohd) that
+    /// enforces this list: it may do anything under `dha/<namespace>`.
+    pub coordinator_user: Option<String>,
 }
 
 /// Everything that shapes one session's configuration.
@@ -152,7 +155,7 @@ impl NetSettings {
 pub fn access_control(keys: &Keys, policy: &AccessPolicy) -> Value {
     let worker_queries = [keys.hello(), keys.lease(), keys.renew(), keys.deliver()];
     let client_queries = [keys.submit(), keys.status(), keys.cancel(), keys.retry()];
-    json!({
+    let mut acl = json!({
         "enabled": true,
         "default_permission": "deny",
         "rules": [
@@ -182,7 +185,25 @@ pub fn access_control(keys: &Keys, policy: &AccessPolicy) -> Value {
             {"id": "clients", "subjects": ["clients"],
              "rules": ["client_queries", "client_replies"]},
         ],
-    })
+    });
+    if let Some(user) = &policy.coordinator_user {
+        let all = format!("{}/**", keys.prefix());
+        let push = |acl: &mut Value, key: &str, item: Value| {
+            if let Some(list) = acl[key].as_array_mut() {
+                list.push(item);
+            }
+        };
+        push(&mut acl, "rules", json!({"id": "coordinator_all", "permission": "allow",
+            "flows": ["ingress", "egress"],
+            "messages": ["put", "delete", "declare_subscriber", "query", "reply",
+                         "declare_queryable", "liveliness_token", "liveliness_query",
+                         "declare_liveliness_subscriber"],
+            "key_exprs": [all]}));
+        push(&mut acl, "subjects", json!({"id": "coordinator", "usernames": [user]}));
+        push(&mut acl, "policies", json!({"id": "coordinator", "subjects": ["coordinator"],
+            "rules": ["coordinator_all"]}));
+    }
+    acl
 }
 
 /// Reads a credentials file: its first non-empty, non-comment line is `user:password`.
@@ -222,6 +243,7 @@ mod tests {
         r.access = Some(AccessPolicy {
             worker_user: "w".into(),
             client_user: "c".into(),
+            coordinator_user: Some("k".into()),
         });
         let pairs = r.json5_pairs(&keys);
         let acl = pairs.iter().find(|(k, _)| k == "access_control").unwrap();
@@ -229,6 +251,8 @@ mod tests {
         assert_eq!(acl["default_permission"], "deny");
         assert_eq!(acl["subjects"][0]["usernames"][0], "w");
         assert!(acl.to_string().contains("dha/t/coord/lease"));
+        assert_eq!(acl["policies"][2]["subjects"][0], "coordinator");
+        assert_eq!(acl["rules"][7]["key_exprs"][0], "dha/t/**");
         let auth = pairs
             .iter()
             .find(|(k, _)| k == "transport/auth/usrpwd")
