@@ -29,6 +29,9 @@ pub enum BenchWhat {
     /// Metric points ingested per second (published over Zenoh, stored in SQLite), checked by
     /// a count at the end
     Ingest(IngestArgs),
+    /// One training step of DAE and eDAE at the paper's sizes, against this machine's f32
+    /// matrix-product rate
+    Train(crate::bench_train::TrainBenchArgs),
 }
 
 #[derive(Debug, Args)]
@@ -65,6 +68,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     match &args.what {
         BenchWhat::Dispatch(a) => runtime(4)?.block_on(dispatch(a)),
         BenchWhat::Ingest(a) => runtime(4)?.block_on(ingest(a)),
+        BenchWhat::Train(a) => crate::bench_train::bench_train(a),
     }
 }
 
@@ -135,7 +139,7 @@ async fn dispatch(a: &DispatchArgs) -> anyhow::Result<()> {
         if c.failed > 0 || workers.alive() == 0 {
             bail!("benchmark jobs failed or the workers exited: {c:?}");
         }
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let elapsed = start.elapsed().as_secs_f64();
     let counts = coordinator.reader().table_counts().await?;

@@ -83,7 +83,7 @@ CREATE TABLE attempts (
     PRIMARY KEY (job_id, attempt)
 ) WITHOUT ROWID;
 CREATE INDEX attempts_open_by_deadline ON attempts (deadline) WHERE outcome IS NULL;
-CREATE INDEX attempts_open_by_worker ON attempts (worker_id) WHERE outcome IS NULL;
+CREATE INDEX attempts_by_worker ON attempts (worker_id, outcome);
 
 CREATE TABLE metrics (
     job_id  INTEGER NOT NULL,
