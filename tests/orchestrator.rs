@@ -1054,3 +1054,39 @@ fn the_example_zenoh_configs_parse() {
         assert!(config.is_ok(), "{name}: {:?}", config.err());
     }
 }
+
+#[test]
+fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
+    let mut c = Cluster::new("version");
+    let keys = dha_proto::Keys::new(&c.namespace).unwrap();
+    let endpoint = c.endpoint();
+    // A stand-in coordinator that speaks protocol version 2.
+    let _router = c.rt.block_on(async {
+        let mut config = zenoh::Config::default();
+        for (k, v) in [
+            ("mode", "\"router\"".to_owned()),
+            ("scouting/multicast/enabled", "false".to_owned()),
+            ("listen/endpoints", format!("[\"{endpoint}\"]")),
+        ] {
+            config.insert_json5(k, &v).unwrap();
+        }
+        let session = zenoh::open(config).await.unwrap();
+        let queryable = session.declare_queryable(keys.hello()).await.unwrap();
+        tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let future = br#"{"v": 2, "body": {"Ok": {"lease_ms": 1, "renew_every_ms": 1}}}"#;
+                let _ = query.reply(query.key_expr().clone(), future.to_vec()).await;
+            }
+        });
+        session
+    });
+    c.start_worker("old", &[]);
+    let mut status = None;
+    wait_for("the worker to exit", Duration::from_secs(20), || {
+        status = c.workers.get_mut("old").unwrap().child.try_wait().unwrap();
+        status.is_some()
+    });
+    assert!(!status.unwrap().success());
+    let log = fs::read_to_string(&c.workers["old"].log).unwrap();
+    assert!(log.contains("protocol version"), "{log}");
+}

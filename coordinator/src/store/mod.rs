@@ -17,7 +17,7 @@
 //!
 //! | call | returns | raises |
 //! | --- | --- | --- |
-//! | [`Store::hello`] | `()`: the worker row exists, alive | |
+//! | [`Store::hello`] | `()`: the worker row exists, alive; an id seen before with another host or pid is a restarted worker, whose running attempts end `lost` and are re-queued (or failed) | |
 //! | [`Store::lease`] | up to `max_jobs` queued jobs, oldest first, each now `running` on a new attempt held by the worker with a deadline `lease_ms` from now; empty when nothing is queued | `UnknownWorker` (no hello yet) |
 //! | [`Store::renew`] | the attempts the worker must stop (not its current lease any more: expired and re-queued, cancelled, finished elsewhere); the others' deadlines are pushed `lease_ms` from now | |
 //! | [`Store::deliver`] | a [`DeliveryAck`]: `Committed` (the outcome is stored), `Duplicate` (this attempt's outcome was stored before: nothing changed), `Stale` (the attempt is no longer current and its outcome is not wanted: nothing changed), `NeedMetrics` (fewer points stored than `metric_count`: nothing but the points sent along changed) | `UnknownJob`, `UnknownAttempt`, `NotHolder` (the attempt belongs to another worker) |

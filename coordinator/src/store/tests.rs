@@ -470,3 +470,25 @@ async fn filters_are_typed_and_checked() {
             .is_err()
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_worker_loses_its_running_attempts() {
+    let f = fixture().await;
+    f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
+    f.store.hello(hello("w1")).await.unwrap();
+    let a = aref(&f.store.lease("w1", 1).await.unwrap()[0]);
+    // The same process again changes nothing.
+    f.store.hello(hello("w1")).await.unwrap();
+    assert!(f.store.renew("w1", vec![a]).await.unwrap().is_empty());
+    let restarted = WorkerHello {
+        pid: 2,
+        ..hello("w1")
+    };
+    f.store.hello(restarted).await.unwrap();
+    assert_eq!(f.store.renew("w1", vec![a]).await.unwrap(), vec![a]);
+    let attempts = f.reader.attempts().await.unwrap();
+    assert_eq!(attempts[0].outcome.as_deref(), Some("lost"));
+    assert!(attempts[0].error.as_deref().unwrap().contains("restarted"));
+    let again = f.store.lease("w1", 1).await.unwrap();
+    assert_eq!((again[0].job_id, again[0].attempt), (a.job_id, 2));
+}

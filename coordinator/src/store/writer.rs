@@ -211,6 +211,33 @@ impl Writer {
 
     async fn hello(&mut self, h: &WorkerHello) -> Result<(), StoreError> {
         let now = now_ms();
+        let before: Option<(String, i64)> =
+            sqlx::query_as("SELECT host, pid FROM workers WHERE id = ?1")
+                .bind(&h.worker_id)
+                .fetch_optional(&mut self.conn)
+                .await?;
+        if let Some((host, pid)) = before
+            && (host != h.host || pid != i64::from(h.pid))
+        {
+            // The same id in a new process: the old one's running jobs are gone with it.
+            let rows = sqlx::query(
+                "SELECT job_id, attempt FROM attempts WHERE worker_id = ?1 AND outcome IS NULL",
+            )
+            .bind(&h.worker_id)
+            .fetch_all(&mut self.conn)
+            .await?;
+            for row in rows {
+                let a = AttemptRef {
+                    job_id: row.get(0),
+                    attempt: row.get(1),
+                };
+                let why = format!(
+                    "worker `{}` restarted (pid {pid} on {host}, now pid {} on {}) during attempt {}",
+                    h.worker_id, h.pid, h.host, a.attempt
+                );
+                self.requeue_lost(a, &h.worker_id, "lost", &why).await?;
+            }
+        }
         sqlx::query(
             "INSERT INTO workers (id, host, pid, slots, release, first_seen, last_seen, alive)
              VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?6, 1)
