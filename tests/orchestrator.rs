@@ -1090,3 +1090,49 @@ fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
     let log = fs::read_to_string(&c.workers["old"].log).unwrap();
     assert!(log.contains("protocol version"), "{log}");
 }
+
+#[test]
+fn sigterm_makes_a_worker_give_its_job_back_and_the_coordinator_stop_cleanly() {
+    let mut c = Cluster::new("sigterm");
+    c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "1"]);
+    c.start_worker("leaving", &["--slots", "1"]);
+    let sweep = c.write("term.toml", &noop_sweep("term", 3, 1500, 30, ""));
+    assert!(c.launch(&sweep, &[]).status.success());
+    wait_for("the worker to hold a job", Duration::from_secs(20), || {
+        !c.open_attempts_of("leaving").is_empty()
+    });
+    let held = c.open_attempts_of("leaving")[0].clone();
+    c.workers["leaving"].signal("TERM");
+    let mut status = None;
+    wait_for("the worker to exit", Duration::from_secs(20), || {
+        status = c
+            .workers
+            .get_mut("leaving")
+            .unwrap()
+            .child
+            .try_wait()
+            .unwrap();
+        status.is_some()
+    });
+    assert!(
+        status.unwrap().success(),
+        "a worker stopped by SIGTERM exits 0"
+    );
+    let released = c
+        .attempts()
+        .into_iter()
+        .find(|a| a.job_id == held.job_id && a.attempt == held.attempt)
+        .unwrap();
+    assert_eq!(released.outcome.as_deref(), Some("released"));
+    c.start_worker("staying", &["--slots", "3"]);
+    c.wait_finished("term", Duration::from_secs(30));
+    assert_exactly_once(&c, 3, 30);
+    let coordinator = c.coordinator.as_mut().unwrap();
+    coordinator.signal("TERM");
+    let mut status = None;
+    wait_for("the coordinator to exit", Duration::from_secs(20), || {
+        status = coordinator.child.try_wait().unwrap();
+        status.is_some()
+    });
+    assert!(status.unwrap().success());
+}
