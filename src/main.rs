@@ -3,12 +3,14 @@
 
 mod analyze;
 mod bench;
+mod bench_train;
 mod figures;
 mod orchestrate;
 mod progress;
 mod results_cmd;
 mod run_cmd;
 mod table;
+mod train;
 
 use std::process::ExitCode;
 
@@ -40,6 +42,7 @@ enum Command {
     Results(results_cmd::ResultsArgs),
     Figures(figures::FiguresArgs),
     Bench(bench::BenchArgs),
+    Train(train::TrainArgs),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +59,7 @@ fn main() -> ExitCode {
         Command::Results(args) => results_cmd::results(&args),
         Command::Figures(args) => figures::figures(&args),
         Command::Bench(args) => bench::bench(&args),
+        Command::Train(args) => train::train(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -77,7 +77,7 @@ pub struct RunConfig {
 impl TrainConfig {
     /// The parallelism of the matrix products.
     pub fn par(&self) -> faer::Par {
-        if self.threads <= 1 { faer::Par::Seq } else { faer::Par::rayon(self.threads) }
+        crate::perf::parallelism(self.threads)
     }
 }
 

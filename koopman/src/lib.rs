@@ -10,6 +10,7 @@ pub mod loss;
 pub mod model;
 pub mod nn;
 pub mod optim;
+pub mod perf;
 pub mod real;
 pub mod symmetry;
 pub mod train;

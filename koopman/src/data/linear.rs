@@ -42,7 +42,7 @@ pub const TRAIN_TRAJECTORIES: usize = 119;
 pub const VAL_TRAJECTORIES: usize = 25;
 pub const TEST_TRAJECTORIES: usize = 26;
 /// Seed of the choice of the training subset, the same for every model, seed and system.
-pub const SUBSET_SEED: u64 = 0x5EED_0F_7A41;
+pub const SUBSET_SEED: u64 = 0x5EED_0F7A;
 /// How far outside a constraint (along its unit normal) a state may be and count as feasible.
 pub const FEASIBILITY_TOLERANCE: f64 = 1e-10;
 /// Projections per step (or per initial state) before giving up on feasibility.
@@ -88,7 +88,7 @@ impl LinearSystem {
     /// Samples a system from `rng` (see the module documentation).
     pub fn sample(config: &LinearConfig, rng: &mut ChaCha8Rng) -> Result<LinearSystem, KoopmanError> {
         let n = config.order;
-        if n == 0 || config.state_dim == 0 || config.state_dim % n != 0 {
+        if n == 0 || config.state_dim == 0 || !config.state_dim.is_multiple_of(n) {
             return Err(KoopmanError::config(
                 "system.state_dim",
                 format!("must be a positive multiple of |C{n}|, got {}", config.state_dim),

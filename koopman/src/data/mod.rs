@@ -23,7 +23,7 @@ pub struct Trajectory {
 
 impl Trajectory {
     pub fn new(dim: usize, data: Vec<f64>) -> Trajectory {
-        assert!(dim > 0 && data.len() % dim == 0, "a trajectory holds whole states");
+        assert!(dim > 0 && data.len().is_multiple_of(dim), "a trajectory holds whole states");
         Trajectory { dim, data }
     }
 

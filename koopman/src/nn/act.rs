@@ -20,14 +20,14 @@ impl Activation {
         match self {
             Activation::Elu => {
                 for x in v {
-                    if !(*x > T::ZERO) {
+                    if *x <= T::ZERO {
                         *x = x.expo() - T::ONE;
                     }
                 }
             }
             Activation::Relu => {
                 for x in v {
-                    if !(*x > T::ZERO) {
+                    if *x <= T::ZERO {
                         *x = T::ZERO;
                     }
                 }
@@ -41,14 +41,14 @@ impl Activation {
         match self {
             Activation::Elu => {
                 for (g, &y) in g.iter_mut().zip(y) {
-                    if !(y > T::ZERO) {
+                    if y <= T::ZERO {
                         *g *= y + T::ONE;
                     }
                 }
             }
             Activation::Relu => {
                 for (g, &y) in g.iter_mut().zip(y) {
-                    if !(y > T::ZERO) {
+                    if y <= T::ZERO {
                         *g = T::ZERO;
                     }
                 }

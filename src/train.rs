@@ -1,0 +1,74 @@
+//! `dha train JOB.json`: one job on this machine, no network. The job file is the same
+//! `JobSpec` the orchestrator sends (partial specs get the paper's defaults); the result is the
+//! same `JobResult` a worker delivers.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use dha_proto::JobSpec;
+use dha_worker::execute::{ExecContext, execute};
+
+/// Train and evaluate one job locally and print its result as JSON
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The job: {"system": {...}, "model": {...}, "training": {...}, "seed": n}
+    #[arg(value_name = "JOB.json")]
+    pub job: PathBuf,
+    /// Write the result JSON here instead of stdout
+    #[arg(long, value_name = "RESULT.json")]
+    pub out: Option<PathBuf>,
+    /// Threads for the matrix products
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub threads: usize,
+    /// Directory holding the recorded datasets (mini_cheetah/<terrain>/); default ../shared/data
+    /// when it exists
+    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR")]
+    pub data_dir: Option<PathBuf>,
+}
+
+fn data_dir(arg: &Option<PathBuf>) -> PathBuf {
+    match arg {
+        Some(d) => d.clone(),
+        None => {
+            let shared = PathBuf::from("../shared/data");
+            if shared.is_dir() { shared } else { PathBuf::from("data") }
+        }
+    }
+}
+
+pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&args.job).with_context(|| format!("cannot read {}", args.job.display()))?;
+    let spec = JobSpec::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.job.display()))?;
+    if args.threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    let ctx = ExecContext::new(data_dir(&args.data_dir), args.threads);
+    let mut last_train = f64::NAN;
+    let mut best = f64::INFINITY;
+    let epochs = spec.training.epochs;
+    let mut progress = |p: dha_proto::MetricPoint| match p.name.as_str() {
+        "train_loss" => last_train = p.value,
+        "val_loss" => {
+            best = best.min(p.value);
+            eprintln!(
+                "epoch {:>4}/{epochs}  train_loss {:.6}  val_loss {:.6}  best {:.6}",
+                p.step, last_train, p.value, best
+            );
+        }
+        _ => {}
+    };
+    let result = execute(&spec, &ctx, &mut progress)
+        .map_err(|f| anyhow::anyhow!("{}: training failed ({}): {}", args.job.display(), f.kind.as_str(), f.message))?;
+    let json = serde_json::to_string_pretty(&result)?;
+    match &args.out {
+        Some(path) => std::fs::write(path, json + "\n").with_context(|| format!("cannot write {}", path.display()))?,
+        None => writeln!(std::io::stdout().lock(), "{json}")?,
+    }
+    eprintln!(
+        "state_pred_loss {:.6}  mse {:.6}  epochs {} (best {})  {:.1}s",
+        result.state_pred_loss, result.mse, result.epochs, result.best_epoch, result.train_seconds
+    );
+    Ok(())
+}

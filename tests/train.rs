@@ -1,0 +1,131 @@
+//! End-to-end tests of `dha train`: real (small) jobs on a synthetic system and on the
+//! mini-cheetah recordings, the result JSON, and one-line errors for bad job files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn data_dir() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data"))
+}
+
+fn dha(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dha"))
+        .args(args)
+        .current_dir(dir)
+        .env_remove("DHA_DATA_DIR")
+        .output()
+        .expect("the dha binary runs")
+}
+
+fn train(job: &str, extra: &[&str]) -> (Value, String) {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("job.json"), job).unwrap();
+    let data = data_dir();
+    let mut args = vec!["train", "job.json", "--out", "result.json", "--data-dir", data.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let out = dha(dir.path(), &args);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "dha train failed: {stderr}");
+    let text = std::fs::read_to_string(dir.path().join("result.json")).unwrap();
+    (serde_json::from_str(&text).unwrap(), stderr)
+}
+
+fn num(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+#[test]
+fn linear_c5_job() {
+    let job = r#"{
+        "system": {"kind": "linear", "group": "C5", "state_dim": 10, "train_ratio": 0.1, "data_seed": 2},
+        "model": {"kind": "edae", "hidden": 32, "layers": 3},
+        "training": {"epochs": 6, "batch_size": 256, "eval_horizon": 10, "test_horizon": 30},
+        "seed": 1
+    }"#;
+    let (r, stderr) = train(job, &["--threads", "1"]);
+    // One progress line per validation check (epochs 2, 4, 6), then the summary.
+    assert_eq!(stderr.lines().filter(|l| l.contains("val_loss")).count(), 3, "{stderr}");
+    assert!(num(&r, "state_pred_loss") > 0.0 && num(&r, "mse") > 0.0);
+    assert_eq!(r["pred_loss_per_step"].as_array().unwrap().len(), 31);
+    assert_eq!(num(&r, "epochs"), 6.0);
+    assert!((1.0..=6.0).contains(&num(&r, "best_epoch")));
+    assert!(num(&r, "train_seconds") > 0.0 && num(&r, "params") > 0.0);
+    assert_eq!(num(&r, "state_dim"), 10.0);
+    assert_eq!(num(&r, "latent_dim"), 30.0);
+    let eig = r["eigenvalues"].as_array().unwrap();
+    assert_eq!(eig.len(), 30);
+    for id in ["C5:0", "C5:1", "C5:2"] {
+        assert!(eig.iter().any(|e| e["isotypic"] == id), "no eigenvalue of {id}");
+    }
+    let energy = &r["energy"];
+    let subspaces = energy["subspaces"].as_array().unwrap();
+    assert_eq!(subspaces.len(), 3);
+    let frames = subspaces[0]["share"].as_array().unwrap().len();
+    assert_eq!(frames, 201);
+    for t in 0..frames {
+        let total: f64 = subspaces.iter().map(|s| s["share"][t].as_f64().unwrap()).sum();
+        assert!((total - 1.0).abs() < 1e-9);
+    }
+    assert!(r["observables"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn mini_cheetah_flat_tiny_job() {
+    let job = r#"{
+        "system": {"kind": "mini_cheetah", "terrain": "flat", "group": "K4xC2", "train_ratio": 0.1},
+        "model": {"kind": "dae_aug", "latent_ratio": 1, "hidden": 32, "layers": 3},
+        "training": {"epochs": 2, "batch_size": 256, "horizon": 5, "eval_horizon": 5, "test_horizon": 10}
+    }"#;
+    let (r, _) = train(job, &["--threads", "2"]);
+    assert_eq!(num(&r, "state_dim"), 46.0);
+    assert_eq!(num(&r, "latent_dim"), 46.0);
+    assert!((num(&r, "dt") - 0.003).abs() < 1e-12);
+    let names: Vec<&str> = r["observables"].as_array().unwrap().iter().map(|o| o["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["joint_pos", "joint_vel", "base_z", "base_vel", "base_ori", "base_ang_vel"]);
+    for o in r["observables"].as_array().unwrap() {
+        assert!(num(o, "mse") >= 0.0 && num(o, "mean_error") >= 0.0 && num(o, "mse").is_finite());
+    }
+    // Joint angle errors are angles: at most pi per joint.
+    let joint = &r["observables"][0];
+    assert!(num(joint, "mse") <= std::f64::consts::PI.powi(2));
+    let energy = &r["energy"];
+    assert!(energy["energy"].as_str().unwrap().contains("kinetic"));
+    assert!(r["eigenvalues"].as_array().unwrap().iter().all(|e| e["isotypic"] == "all"));
+}
+
+fn bad_job(job: &str) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("job.json"), job).unwrap();
+    let out = dha(dir.path(), &["train", "job.json"]);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "{job} was accepted");
+    assert!(out.stdout.is_empty());
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "one-line error expected, got {stderr:?}");
+    assert!(lines[0].starts_with("error: job.json: "), "{stderr}");
+    lines[0].to_owned()
+}
+
+#[test]
+fn bad_job_files_name_the_field() {
+    let line = bad_job(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "model": {"hidden": "wide"}}"#);
+    assert!(line.contains("model.hidden"), "{line}");
+    let line = bad_job(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 12}}"#);
+    assert!(line.contains("system.state_dim"), "{line}");
+    let line = bad_job(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "training": {"epochs": 3, "lr": -1}}"#);
+    assert!(line.contains("training.lr"), "{line}");
+    let line = bad_job(r#"{"system": {"kind": "mini_cheetah"}, "model": {"kind": "edae", "dropout": 0.5}}"#);
+    assert!(line.contains("model") && line.contains("dropout"), "{line}");
+}
+
+#[test]
+fn missing_data_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("job.json"), r#"{"system": {"kind": "mini_cheetah"}, "training": {"epochs": 1}}"#).unwrap();
+    let out = dha(dir.path(), &["train", "job.json", "--data-dir", "/nonexistent/data"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("bad_input") && stderr.contains("/nonexistent/data/mini_cheetah/flat"), "{stderr}");
+}
