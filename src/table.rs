@@ -57,7 +57,7 @@ mod tests {
             vec!["a".to_owned(), "bb".to_owned()],
             vec!["ccc".to_owned(), "d,\"e\"".to_owned()],
         ];
-        assert_eq!(render(&rows), "a    bb\n---  ------\nccc  d,\"e\"\n");
+        assert_eq!(render(&rows), "a    bb\n---  -----\nccc  d,\"e\"\n");
         assert_eq!(csv(&rows), "a,bb\nccc,\"d,\"\"e\"\"\"\n");
     }
 }
