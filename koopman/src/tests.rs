@@ -241,3 +241,22 @@ fn cancellation_stops_between_batches() {
     let err = crate::run(&cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap_err();
     assert!(matches!(err, crate::KoopmanError::Cancelled), "{err}");
 }
+
+#[test]
+fn edae_beats_dae_with_little_data() {
+    // C5, |X| = 10, 12 training trajectories (train_ratio 0.1), 30 epochs: the equivariant
+    // model generalises to the orbit-augmented test set better than the DAE, seed after seed
+    // (measured: 0.105 vs 0.133 and 0.104 vs 0.133 for seeds 0 and 1).
+    let data = crate::experiment::load_dataset(&tiny_run(ModelKind::Dae, 0, 1).system, 2).unwrap();
+    for seed in 0..2 {
+        let mut loss = Vec::new();
+        for kind in [ModelKind::Dae, ModelKind::Edae] {
+            let mut cfg = tiny_run(kind, seed, 30);
+            cfg.train.lr = 1e-3;
+            let (mut on_epoch, cancelled) = quiet();
+            let r = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+            loss.push(r.state_pred_loss);
+        }
+        assert!(loss[1] < 0.9 * loss[0], "seed {seed}: eDAE {} vs DAE {}", loss[1], loss[0]);
+    }
+}
