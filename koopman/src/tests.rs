@@ -260,3 +260,34 @@ fn edae_beats_dae_with_little_data() {
         assert!(loss[1] < 0.9 * loss[0], "seed {seed}: eDAE {} vs DAE {}", loss[1], loss[0]);
     }
 }
+
+#[test]
+fn trajectory_evaluation_matches_the_batch_loss() {
+    // The validation loss over every window of a trajectory (each state encoded once, windows
+    // rolled out together) equals the training loss of the same windows as one batch.
+    let sym = StateSymmetry::new(&regular_copies("C5", 2)).unwrap();
+    for kind in [ModelKind::Dae, ModelKind::Edae] {
+        let model = build_model::<f32>(&ModelConfig { kind, ..edae_config(20, 20) }, &sym).unwrap();
+        let mut params = model.init(&mut stream(4, 1));
+        let mut r = rng(45);
+        for p in &mut params[model.koopman().param_range()] {
+            *p += r.random_range(-0.05..0.05);
+        }
+        let (dx, len, h) = (model.state_dim(), 23, 4);
+        let traj = crate::eval::Series { len, data: (0..dx * len).map(|_| r.random_range(-1.0..1.0)).collect::<Vec<f32>>() };
+        let mut eval = crate::eval::EvalWork::new(&model, 7, len);
+        let v = crate::eval::window_loss(&model, &params, std::slice::from_ref(&traj), h, 0.3, &mut eval, Par::Seq);
+        let windows = crate::train::windows(std::slice::from_ref(&traj), h);
+        let b = windows.len();
+        let mut stepper = Stepper::new(&model, b, h, 1e-3);
+        crate::train::fill_batch(dx, std::slice::from_ref(&traj), &windows, h, stepper.batch_mut());
+        let mut work = model.step_work(b, h);
+        let l = model.loss(&params, None, stepper.batch_mut(), b, 0.3, &mut work, Par::Seq);
+        assert!((v - l.total).abs() < 1e-5 * l.total, "{kind:?}: {v} vs {}", l.total);
+        // The test metric is the batch's prediction term.
+        let units = crate::eval::Units { to_dataset: None, standardization: None, observables: &[] };
+        let m = crate::eval::test_metrics(&model, &params, std::slice::from_ref(&traj), h, &units, &mut eval, Par::Seq);
+        assert!((m.state_pred_loss - l.prediction).abs() < 1e-5 * l.prediction, "{kind:?}");
+        assert_eq!(m.windows, b);
+    }
+}
