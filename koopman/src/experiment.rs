@@ -33,6 +33,7 @@ pub struct RunReport {
     pub observables: Vec<(String, f64, f64)>,
     pub energy: Option<EnergyShares>,
     pub history: Vec<EpochReport>,
+    /// Windows of the (orbit-augmented) test set.
     pub test_windows: usize,
 }
 
@@ -61,7 +62,14 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
     let series = |ts: &[crate::data::Trajectory]| -> Vec<Series<f32>> {
         ts.iter().map(|t| Series::from_f64(dim, t.as_slice(), map)).collect()
     };
-    let (train_s, val_s, test_s) = (series(&data.train), series(&data.val), series(&data.test));
+    // The eDAE is exactly equivariant and every error it is scored by is invariant under the
+    // group (orthogonal actions, observables mapped to themselves), so on an orbit-augmented
+    // set each transformed copy scores what its original scores, up to float rounding: the eDAE
+    // is evaluated on the originals only, |G| times cheaper.
+    let originals = |ts: &[crate::data::Trajectory]| -> Vec<crate::data::Trajectory> {
+        if edae { ts.iter().step_by(data.orbit.max(1)).cloned().collect() } else { ts.to_vec() }
+    };
+    let (train_s, val_s, test_s) = (series(&data.train), series(&originals(&data.val)), series(&originals(&data.test)));
     let test_h = config.train.test_horizon;
     if let Some(short) = test_s.iter().find(|t| t.len <= test_h) {
         return Err(KoopmanError::config(
@@ -114,6 +122,6 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
         observables: metrics.observables,
         energy: Some(energy),
         history: trained.history,
-        test_windows: metrics.windows,
+        test_windows: metrics.windows * if edae { data.orbit } else { 1 },
     })
 }

@@ -291,3 +291,55 @@ fn trajectory_evaluation_matches_the_batch_loss() {
         assert_eq!(m.windows, b);
     }
 }
+
+#[test]
+fn edae_scores_every_orbit_copy_like_its_original() {
+    // What lets `run_on` evaluate the eDAE on the original trajectories only: on the
+    // orbit-augmented mini-cheetah validation set (8 copies), every metric, per-observable errors
+    // in original units included, equals the metric on the originals up to rounding.
+    let config = crate::data::mini_cheetah::MiniCheetahConfig {
+        data_dir: std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data")),
+        terrain: "flat".into(),
+        group: "K4xC2".into(),
+        train_ratio: 0.05,
+    };
+    let data = crate::data::mini_cheetah::dataset(&config, 5).unwrap();
+    let sym = &data.symmetry;
+    let model = build_model::<f32>(&edae_config(92, 16), sym).unwrap();
+    let mut params = model.init(&mut stream(5, 1));
+    let mut r = rng(46);
+    for p in &mut params[model.koopman().param_range()] {
+        *p += r.random_range(-0.02..0.02);
+    }
+    let dim = data.state_dim();
+    let series = |ts: &[crate::data::Trajectory]| -> Vec<crate::eval::Series<f32>> {
+        ts.iter().map(|t| crate::eval::Series::from_f64(dim, &t.as_slice()[..300 * dim], Some(sym.to_model()))).collect()
+    };
+    let all = series(&data.val);
+    let originals: Vec<_> = all.iter().step_by(data.orbit).cloned().collect();
+    assert_eq!(data.orbit, 8);
+    let mut to_dataset = vec![0.0; dim * dim];
+    for j in 0..dim {
+        for i in 0..dim {
+            to_dataset[i * dim + j] = sym.to_model()[j * dim + i];
+        }
+    }
+    let units = crate::eval::Units {
+        to_dataset: Some(&to_dataset),
+        standardization: data.standardization.as_ref(),
+        observables: &data.observables,
+    };
+    let mut eval = crate::eval::EvalWork::new(&model, 512, 300);
+    let h = 10;
+    let full = crate::eval::test_metrics(&model, &params, &all, h, &units, &mut eval, Par::Seq);
+    let reduced = crate::eval::test_metrics(&model, &params, &originals, h, &units, &mut eval, Par::Seq);
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * a.abs().max(1e-9);
+    assert!(close(full.state_pred_loss, reduced.state_pred_loss), "{} vs {}", full.state_pred_loss, reduced.state_pred_loss);
+    assert!(close(full.mse, reduced.mse));
+    for (a, b) in full.observables.iter().zip(&reduced.observables) {
+        assert!(close(a.1, b.1) && close(a.2, b.2), "{}: {a:?} vs {b:?}", a.0);
+    }
+    let vf = crate::eval::window_loss(&model, &params, &all, h, 0.1, &mut eval, Par::Seq);
+    let vr = crate::eval::window_loss(&model, &params, &originals, h, 0.1, &mut eval, Par::Seq);
+    assert!(close(vf, vr), "{vf} vs {vr}");
+}

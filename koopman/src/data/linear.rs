@@ -354,6 +354,7 @@ pub fn dataset(config: &LinearConfig) -> Result<Dataset, KoopmanError> {
         symmetry,
         observables: Vec::new(),
         standardization: None,
+        orbit: system.rep.group().order(),
         energy,
     })
 }

@@ -217,6 +217,7 @@ pub fn dataset(config: &MiniCheetahConfig, train_horizon: usize) -> Result<Datas
         symmetry: StateSymmetry::new(&rep)?,
         observables,
         standardization: Some(standardization),
+        orbit: rep.group().order(),
         energy,
     })
 }

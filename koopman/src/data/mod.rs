@@ -156,6 +156,9 @@ pub struct Dataset {
     pub observables: Vec<Observable>,
     /// Set when the states were standardised; undone for per-observable errors.
     pub standardization: Option<Standardization>,
+    /// Validation and test hold, for each original trajectory, its `orbit` transformed copies
+    /// in a row (identity first): `val[i * orbit + g]` is `rho(g)` times trajectory `i`.
+    pub orbit: usize,
     pub energy: EnergyProbe,
 }
 
