@@ -272,6 +272,10 @@ mod tests {
         assert!(data.test.iter().all(|v| v.len() == t - n_train - n_val));
         assert_eq!(data.dt, 0.003);
         assert_eq!(data.energy.range, 24..36);
+        // Every window of 31 states of the training split is a training window.
+        let series: Vec<crate::eval::Series<f32>> =
+            data.train.iter().map(|t| crate::eval::Series::from_f64(46, t.as_slice(), None)).collect();
+        assert_eq!(crate::train::windows(&series, 30).len(), n_train - 30);
         // Standardised joint velocities have unit second moment per irrep copy on the whole
         // recording; on the training split they are of order one.
         let jv: f64 = (0..n_train).map(|s| data.train[0].state(s)[24..36].iter().map(|v| v * v).sum::<f64>()).sum::<f64>()

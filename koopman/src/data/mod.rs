@@ -167,16 +167,3 @@ impl Dataset {
         self.symmetry.representation().dim()
     }
 }
-
-/// `(trajectory, first state)` of every window of `h + 1` states.
-pub fn windows(trajectories: &[Trajectory], h: usize) -> Vec<(u32, u32)> {
-    let mut out = Vec::new();
-    for (i, t) in trajectories.iter().enumerate() {
-        if t.len() > h {
-            for s in 0..t.len() - h {
-                out.push((i as u32, s as u32));
-            }
-        }
-    }
-    out
-}
