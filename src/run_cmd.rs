@@ -85,6 +85,11 @@ impl Workers {
                     "RUST_LOG",
                     std::env::var("DHA_WORKER_LOG").unwrap_or_else(|_| "warn".into()),
                 )
+                // The embedded router has no users: credentials meant for a cluster would only
+                // confuse the handshake.
+                .env_remove("DHA_USER")
+                .env_remove("DHA_PASSWORD")
+                .env_remove("DHA_CONNECT")
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
                 .kill_on_drop(true)

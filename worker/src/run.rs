@@ -109,6 +109,25 @@ struct Shared {
 }
 
 impl Shared {
+    /// Stops renewing an attempt.
+    fn forget(&self, key: AttemptRef) {
+        if let Ok(mut running) = self.running.lock() {
+            running.remove(&key);
+        }
+    }
+
+    /// Renews an attempt of this worker until it is forgotten.
+    fn hold(&self, key: AttemptRef) {
+        if let Ok(mut running) = self.running.lock() {
+            running.entry(key).or_insert_with(|| {
+                Arc::new(Running {
+                    cancel: Arc::new(AtomicBool::new(false)),
+                    revoked: AtomicBool::new(false),
+                })
+            });
+        }
+    }
+
     fn running_refs(&self) -> Vec<AttemptRef> {
         self.running
             .lock()
@@ -486,12 +505,12 @@ async fn run_job(
     });
     let points = forward_metrics(rx, publisher, &shared.config, key.job_id, key.attempt).await;
     let result = blocking.await;
-    if let Ok(mut running) = shared.running.lock() {
-        running.remove(&key);
-    }
+    // The attempt stays in the renewal set until its outcome is acknowledged: a slow delivery
+    // (coordinator restarting, metrics resent) must not let the lease expire.
     let outcome = match result {
         Ok(Ok(result)) => Outcome::Done { result },
         Ok(Err(f)) if f.interrupted => {
+            shared.forget(key);
             if control.revoked.load(Ordering::Relaxed) {
                 info!("job stopped: its lease was revoked");
                 return;
@@ -556,7 +575,20 @@ fn spawn_delivery(shared: &Arc<Shared>, deliveries: &Arc<Mutex<JoinSet<()>>>, en
 }
 
 /// Delivers until acknowledged (or the coordinator refuses for good); then forgets the entry.
-async fn deliver(shared: &Shared, mut entry: SpoolEntry) {
+async fn deliver(shared: &Shared, entry: SpoolEntry) {
+    let key = AttemptRef {
+        job_id: entry.delivery.job_id,
+        attempt: entry.delivery.attempt,
+    };
+    // Outcomes adopted from another worker's spool are not ours to renew.
+    if entry.delivery.worker_id == shared.config.worker_id {
+        shared.hold(key);
+    }
+    deliver_until_acked(shared, entry).await;
+    shared.forget(key);
+}
+
+async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry) {
     let (job_id, attempt) = (entry.delivery.job_id, entry.delivery.attempt);
     let mut shutdown = shared.shutdown.clone();
     let mut backoff = Duration::from_millis(100);
