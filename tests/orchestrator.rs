@@ -1136,3 +1136,47 @@ fn sigterm_makes_a_worker_give_its_job_back_and_the_coordinator_stop_cleanly() {
     });
     assert!(status.unwrap().success());
 }
+
+#[test]
+fn a_worker_restarted_after_a_coordinator_outage_delivers_from_its_spool() {
+    let mut c = Cluster::new("respool");
+    c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "1"]);
+    c.start_worker("w1", &["--slots", "2"]);
+    let sweep = c.write("respool.toml", &noop_sweep("respool", 6, 500, 5, ""));
+    assert!(c.launch(&sweep, &[]).status.success());
+    wait_for("two jobs running", Duration::from_secs(20), || {
+        c.open_attempts_of("w1").len() == 2
+    });
+    c.kill_coordinator();
+    wait_for(
+        "outcomes spooled during the outage",
+        Duration::from_secs(20),
+        || c.spooled() >= 2,
+    );
+    let spooled: Vec<(i64, i64)> = c
+        .open_attempts_of("w1")
+        .iter()
+        .map(|a| (a.job_id, a.attempt))
+        .collect();
+    // The worker dies too; its spool stays on disk.
+    c.workers.get_mut("w1").unwrap().kill9();
+    c.start_coordinator(&[]);
+    c.start_worker("w1", &["--slots", "2"]);
+    c.wait_finished("respool", Duration::from_secs(60));
+    assert_exactly_once(&c, 6, 5);
+    let attempts = c.attempts();
+    for (job, attempt) in spooled {
+        let a = attempts
+            .iter()
+            .find(|a| a.job_id == job && a.attempt == attempt)
+            .unwrap();
+        assert_eq!(
+            a.outcome.as_deref(),
+            Some("done"),
+            "spooled {job}/{attempt}: {attempts:#?}"
+        );
+    }
+    wait_for("the spool to drain", Duration::from_secs(20), || {
+        c.spooled() == 0
+    });
+}
