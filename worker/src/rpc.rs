@@ -22,6 +22,17 @@ pub enum RpcError {
     Zenoh(String),
 }
 
+impl RpcError {
+    /// Whether sending the same request again may succeed.
+    pub fn retryable(&self) -> bool {
+        match self {
+            RpcError::NoAnswer(_) | RpcError::Zenoh(_) => true,
+            RpcError::Refused(e) => e.code.retryable(),
+            RpcError::Decode(_) => false,
+        }
+    }
+}
+
 /// Why a Zenoh configuration could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {

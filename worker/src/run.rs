@@ -623,7 +623,7 @@ async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry) {
                 }
                 return;
             }
-            Err(RpcError::Refused(e)) if !e.code.retryable() => {
+            Err(e @ RpcError::Refused(_)) if !e.retryable() => {
                 error!(error = %e, "the coordinator refused this outcome; kept as .rejected in the spool");
                 let spool = &shared.spool;
                 let _ = tokio::task::block_in_place(|| spool.reject(job_id, attempt));
