@@ -63,11 +63,12 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
         ts.iter().map(|t| Series::from_f64(dim, t.as_slice(), map)).collect()
     };
     // The eDAE is exactly equivariant and every error it is scored by is invariant under the
-    // group (orthogonal actions, observables mapped to themselves), so on an orbit-augmented
-    // set each transformed copy scores what its original scores, up to float rounding: the eDAE
-    // is evaluated on the originals only, |G| times cheaper.
+    // group (orthogonal actions, observables mapped to themselves), so on a set augmented with
+    // the orbit of the model's own group each transformed copy scores what its original scores,
+    // up to float rounding: the eDAE is then evaluated on the originals only, |G| times cheaper.
+    let reduce = edae && data.orbit == sym.order();
     let originals = |ts: &[crate::data::Trajectory]| -> Vec<crate::data::Trajectory> {
-        if edae { ts.iter().step_by(data.orbit.max(1)).cloned().collect() } else { ts.to_vec() }
+        if reduce { ts.iter().step_by(data.orbit.max(1)).cloned().collect() } else { ts.to_vec() }
     };
     let (train_s, val_s, test_s) = (series(&data.train), series(&originals(&data.val)), series(&originals(&data.test)));
     let test_h = config.train.test_horizon;
@@ -122,6 +123,6 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
         observables: metrics.observables,
         energy: Some(energy),
         history: trained.history,
-        test_windows: metrics.windows * if edae { data.orbit } else { 1 },
+        test_windows: metrics.windows * if reduce { data.orbit } else { 1 },
     })
 }

@@ -9,7 +9,8 @@
 //! mini-cheetah description.
 //!
 //! - Split along time 70/15/15 into train/validation/test; validation and test are augmented
-//!   with every group element.
+//!   with all 8 elements of K4xC2, whatever group the model uses, so models of the full group
+//!   and of its subgroups are scored on the same data.
 //! - Standardisation with symmetric moments: `metadata.json`'s `obs_moments` (mean, variance per
 //!   observable) are moments of the whole recording with the mean projected onto the invariant
 //!   subspace and one variance per irrep copy (joint_pos is left as is: mean 0, variance 1).
@@ -174,11 +175,14 @@ pub fn dataset(config: &MiniCheetahConfig, train_horizon: usize) -> Result<Datas
     if !layout_ok {
         return Err(KoopmanError::Numerics("the built-in mini-cheetah description does not have the expected state layout".into()));
     }
+    // The model's group (K4xC2 or a subgroup) and the robot's full symmetry group, whose orbit
+    // augments validation and test for every model alike.
     let rep = robot.representation(&config.group)?.clone();
+    let full = robot.representation(GROUPS[0])?.clone();
     let rec = load_recording(&recording_dir(config))?;
     let dim = rec.state.dim();
     let std: Vec<f64> = rec.var.iter().map(|v| v.sqrt()).collect();
-    check_symmetric_moments(&rep, &rec, &std)?;
+    check_symmetric_moments(&full, &rec, &std)?;
     let standardization = Standardization { mean: rec.mean.clone(), std };
     let t = rec.state.len();
     let n_train = (SPLIT.0 * t as f64).floor() as usize;
@@ -212,12 +216,12 @@ pub fn dataset(config: &MiniCheetahConfig, train_horizon: usize) -> Result<Datas
         name: format!("mini_cheetah {} {}", config.terrain, config.group),
         dt: rec.dt,
         train: vec![train],
-        val: orbit(&[val], &rep),
-        test: orbit(&[test], &rep),
+        val: orbit(&[val], &full),
+        test: orbit(&[test], &full),
         symmetry: StateSymmetry::new(&rep)?,
         observables,
         standardization: Some(standardization),
-        orbit: rep.group().order(),
+        orbit: full.group().order(),
         energy,
     })
 }
@@ -285,9 +289,10 @@ mod tests {
         let small = dataset(&MiniCheetahConfig { train_ratio: 0.1, ..config.clone() }, 30).unwrap();
         assert_eq!(small.train[0].len(), (0.1 * (n_train - 30) as f64).ceil() as usize + 30);
         assert_eq!(small.train[0].as_slice(), &data.train[0].as_slice()[..small.train[0].len() * 46]);
-        // Subgroups give smaller orbits.
+        // A subgroup changes the model's group, not the test data.
         let c2 = dataset(&MiniCheetahConfig { group: "C2".into(), ..config }, 30).unwrap();
-        assert_eq!(c2.val.len(), 2);
+        assert_eq!(c2.val, data.val);
+        assert_eq!(c2.symmetry.order(), 2);
     }
 
     #[test]

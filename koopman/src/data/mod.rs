@@ -157,7 +157,8 @@ pub struct Dataset {
     /// Set when the states were standardised; undone for per-observable errors.
     pub standardization: Option<Standardization>,
     /// Validation and test hold, for each original trajectory, its `orbit` transformed copies
-    /// in a row (identity first): `val[i * orbit + g]` is `rho(g)` times trajectory `i`.
+    /// in a row (identity first), under the system's full symmetry group (which may be larger
+    /// than the model's group [`Dataset::symmetry`]).
     pub orbit: usize,
     pub energy: EnergyProbe,
 }
