@@ -4,6 +4,7 @@
 mod analyze;
 mod bench;
 mod bench_train;
+mod data_dir;
 mod figures;
 mod orchestrate;
 mod progress;

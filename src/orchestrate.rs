@@ -315,9 +315,8 @@ pub struct WorkerArgs {
     /// Threads each job may use for its matrix products
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads_per_job: usize,
-    /// Directory of the recorded datasets (mini_cheetah/<terrain>/*.npy)
-    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", default_value = "data")]
-    pub data_dir: PathBuf,
+    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::data_dir::HELP)]
+    pub data_dir: Option<PathBuf>,
     /// Outcomes are kept here until the coordinator acknowledges them (default: under the
     /// temporary directory, per namespace)
     #[arg(long, value_name = "DIR")]
@@ -360,7 +359,7 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
             .unwrap_or_else(WorkerConfig::default_worker_id),
         slots,
         threads_per_job: args.threads_per_job,
-        data_dir: args.data_dir.clone(),
+        data_dir: crate::data_dir::resolve(args.data_dir.as_deref()),
         metric_batch: args.metric_batch,
         metric_flush: Duration::from_millis(args.metric_flush_ms.max(1)),
     };

@@ -35,9 +35,14 @@ pub struct RunArgs {
     /// Threads each job may use
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads_per_job: usize,
-    /// Directory of the recorded datasets (mini_cheetah/<terrain>/*.npy)
-    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", default_value = "data")]
-    pub data_dir: PathBuf,
+    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::data_dir::HELP)]
+    pub data_dir: Option<PathBuf>,
+    /// Directory for the sweep's figures (PNG, SVG, index.html), written at the end
+    #[arg(long, value_name = "DIR", default_value = "figures")]
+    pub figures: PathBuf,
+    /// Do not write figures
+    #[arg(long, conflicts_with = "figures")]
+    pub no_figures: bool,
     /// Lease length in seconds (a hung worker's job is re-queued after this long)
     #[arg(long, value_name = "SECS", default_value_t = 30)]
     pub lease_secs: u64,
@@ -184,7 +189,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         coordinator.shutdown().await;
         outcome?;
         print!("{}", summary_table(&summary.context("summary")?));
-        write_figures(&args.db, &sweep.name)?;
+        if !args.no_figures {
+            write_figures(&args.db, &args.figures, &sweep.name).await?;
+        }
         Ok(())
     })
 }
@@ -226,7 +233,7 @@ async fn drive(
         "--threads-per-job".to_owned(),
         args.threads_per_job.to_string(),
         "--data-dir".to_owned(),
-        args.data_dir.display().to_string(),
+        crate::data_dir::resolve(args.data_dir.as_deref()).display().to_string(),
     ];
     let mut workers = Workers::spawn(args.workers, endpoint, namespace, &extra)?;
     let mut progress = crate::progress::Progress::new(sweep);
@@ -287,8 +294,12 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
     crate::table::render(&out)
 }
 
-/// The hook for the sweep's figures at the end of `dha run`: one call, reading the database.
-/// (The renderer lives in dha-experiments; `--figures DIR` will pass its directory here.)
-fn write_figures(_db: &Path, _sweep: &str) -> anyhow::Result<()> {
+/// The sweep's figures at the end of `dha run`, from the database alone, and where they are.
+async fn write_figures(db: &Path, dir: &Path, sweep: &str) -> anyhow::Result<()> {
+    let options = dha_experiments::FigureOptions { sweeps: vec![sweep.to_owned()] };
+    let report = dha_experiments::render(db, dir, &options)
+        .await
+        .with_context(|| format!("cannot write the figures to {}", dir.display()))?;
+    eprint!("{report}");
     Ok(())
 }

@@ -22,20 +22,8 @@ pub struct TrainArgs {
     /// Threads for the matrix products
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads: usize,
-    /// Directory holding the recorded datasets (mini_cheetah/<terrain>/); default ../shared/data
-    /// when it exists
-    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR")]
+    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::data_dir::HELP)]
     pub data_dir: Option<PathBuf>,
-}
-
-fn data_dir(arg: &Option<PathBuf>) -> PathBuf {
-    match arg {
-        Some(d) => d.clone(),
-        None => {
-            let shared = PathBuf::from("../shared/data");
-            if shared.is_dir() { shared } else { PathBuf::from("data") }
-        }
-    }
 }
 
 pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
@@ -44,7 +32,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     if args.threads == 0 {
         bail!("--threads must be at least 1");
     }
-    let ctx = ExecContext::new(data_dir(&args.data_dir), args.threads);
+    let ctx = ExecContext::new(crate::data_dir::resolve(args.data_dir.as_deref()), args.threads);
     let mut last_train = f64::NAN;
     let mut best = f64::INFINITY;
     let epochs = spec.training.epochs;

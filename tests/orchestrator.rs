@@ -878,6 +878,7 @@ fn dha_run_completes_a_sweep_and_a_second_run_changes_nothing() {
         Command::new(DHA)
             .args(["run", sweep.to_str().unwrap(), "--workers", "2"])
             .args(["--db", c.db.to_str().unwrap(), "--slots-per-worker", "2"])
+            .arg("--no-figures")
             .env("RUST_LOG", "warn")
             .stdin(Stdio::null())
             .output()
