@@ -10,7 +10,8 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dha_harmonics::{Group, Representation, Robot};
 use dha_koopman::nn::Activation;
-use dha_koopman::perf::{matmul_gflops, parallelism, step_flops, time_step};
+use dha_koopman::par::Threads;
+use dha_koopman::perf::{matmul_gflops, step_flops, time_step};
 use dha_koopman::symmetry::StateSymmetry;
 use dha_koopman::{ModelConfig, ModelKind, build_model};
 use serde::Serialize;
@@ -94,8 +95,8 @@ fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
 
 pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
-    let par = parallelism(args.threads);
-    let machine = matmul_gflops(par, 1.0);
+    let threads = Threads::new(args.threads)?;
+    let machine = threads.install(|par| matmul_gflops(par, 1.0));
     if !args.json {
         println!("f32 matmul (512 x 512 x 2048, faer, {} thread(s)): {machine:.1} GFLOP/s", args.threads);
     }
@@ -117,7 +118,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
             };
             let model = build_model::<f32>(&config, &sym)?;
             let flops = step_flops(&model, case.batch, case.horizon);
-            let t = time_step(&model, case.batch, case.horizon, config.latent_weight, par, args.seconds);
+            let t = time_step(&model, case.batch, case.horizon, config.latent_weight, &threads, args.seconds);
             let gflops = flops / t.seconds / 1e9;
             let row = Row {
                 case: case.name,
@@ -133,7 +134,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 params: model.n_params(),
                 batch: case.batch,
                 horizon: case.horizon,
-                steps_timed: t.steps,
+                steps_timed: t.reps,
             };
             if args.json {
                 println!("{}", serde_json::to_string(&row)?);

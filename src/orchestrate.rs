@@ -309,10 +309,12 @@ pub struct WorkerArgs {
     /// for it and reconnects if it goes away
     #[arg(long, value_name = "ENDPOINT", env = "DHA_CONNECT")]
     pub connect: Vec<String>,
-    /// Jobs run at once (default: the available parallelism)
+    /// Jobs run at once (default: the available cores / threads per job, so that the machine
+    /// is busy and not oversubscribed)
     #[arg(long, value_name = "N")]
     pub slots: Option<usize>,
-    /// Threads each job may use for its matrix products
+    /// Threads each job uses (a job's numbers do not depend on it; one job on 2 threads runs
+    /// about 1.9x faster, 2 jobs on 1 thread each 2x)
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads_per_job: usize,
     #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::data_dir::HELP)]
@@ -339,11 +341,18 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
     let keys = args.net.keys()?;
     let mut net = args.net.client_settings(&args.connect)?;
     net.connect_timeout_ms = None;
+    if args.threads_per_job == 0 {
+        bail!("--threads-per-job must be at least 1");
+    }
+    let cores = dha_worker::policy::available_cores();
     let slots = args
         .slots
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZero::get));
+        .unwrap_or_else(|| dha_worker::policy::default_slots(cores, 1, args.threads_per_job));
     if slots == 0 {
         bail!("--slots must be at least 1");
+    }
+    if let Some(warning) = dha_worker::policy::oversubscription(cores, slots, args.threads_per_job) {
+        tracing::warn!("{warning}");
     }
     let config = WorkerConfig {
         spool: args

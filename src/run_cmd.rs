@@ -29,10 +29,11 @@ pub struct RunArgs {
     /// Results database (SQLite); created if missing
     #[arg(long, value_name = "FILE", default_value = "results.db")]
     pub db: PathBuf,
-    /// Jobs each worker runs at once (default: the available parallelism / workers)
+    /// Jobs each worker runs at once (default: the available cores / (workers x threads per
+    /// job), at least 1)
     #[arg(long, value_name = "N")]
     pub slots_per_worker: Option<usize>,
-    /// Threads each job may use
+    /// Threads each job uses (never changes a job's numbers)
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads_per_job: usize,
     #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::data_dir::HELP)]
@@ -153,10 +154,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         bail!("--workers must be at least 1");
     }
     let (file_name, source, sweep) = read_sweep(&args.sweep)?;
-    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    if args.threads_per_job == 0 {
+        bail!("--threads-per-job must be at least 1");
+    }
+    let cores = dha_worker::policy::available_cores();
     let slots = args
         .slots_per_worker
-        .unwrap_or((cores / args.workers).max(1));
+        .unwrap_or_else(|| dha_worker::policy::default_slots(cores, args.workers, args.threads_per_job));
+    if let Some(warning) = dha_worker::policy::oversubscription(cores, args.workers * slots, args.threads_per_job) {
+        eprintln!("warning: {warning}");
+    }
     runtime(4)?.block_on(async {
         let port = free_port()?;
         let endpoint = format!("tcp/127.0.0.1:{port}");

@@ -3,17 +3,30 @@
 //!
 //! Every window of `H + 1` consecutive states of a trajectory is evaluated (stride 1, as the
 //! reference's context windows). Windows overlap, so each state is encoded and reconstructed
-//! once per trajectory; only the predictions `dec(K^t z_s (+ affine terms))`, one per window and
-//! step, are computed per window, all windows of a chunk advancing together.
+//! once; only the predictions `dec(K^t z_s (+ affine terms))`, one per window and step, are
+//! computed per window, all windows of a task advancing together.
+//!
+//! The work is split into tasks of [`EVAL_WINDOWS`] windows of one trajectory (a task encodes
+//! the `EVAL_WINDOWS + H` states its windows touch and reconstructs the states it owns). Tasks
+//! run in parallel when asked, each into its own partial sums, which are added in task order:
+//! the result does not depend on the thread count (see [`crate::par`]).
 
-use faer::Par;
+use std::sync::Mutex;
+
+use faer::{MatRef, Par};
 
 use crate::data::{Observable, ObservableKind, Standardization};
 use crate::model::Model;
-use crate::nn::NetWork;
+use crate::nn::mat::{fm, fm_mut, row_of, to_feature_major};
+use crate::nn::{NetWork, Weights};
+use crate::par::{run_tasks, workers};
 use crate::real::Real;
 
-/// A trajectory in model coordinates and precision: `dim x len`, column-major.
+/// Windows per evaluation task.
+pub const EVAL_WINDOWS: usize = 256;
+
+/// A trajectory in model coordinates and precision: `dim x len`, column-major (sample-major:
+/// state `f` at `f dim ..`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Series<T> {
     pub len: usize,
@@ -40,105 +53,157 @@ impl<T: Real> Series<T> {
     }
 }
 
-/// Buffers for evaluating trajectories of up to `max_len` states, `cap` columns at a time.
+/// The buffers of one evaluation worker (a task of up to `EVAL_WINDOWS` windows of horizon `h`).
 #[derive(Clone, Debug)]
-pub struct EvalWork<T> {
-    cap: usize,
-    z_all: Vec<T>,
+struct EvalBufs<T> {
+    x: Vec<T>,
+    z: Vec<T>,
     za: Vec<T>,
     zb: Vec<T>,
     xhat: Vec<T>,
+    dist: Vec<f64>,
+    latent: Vec<f64>,
     enc: NetWork<T>,
     dec: NetWork<T>,
 }
 
+/// Buffers for evaluating windows of horizon `h` (per worker, made on first use).
+#[derive(Clone, Debug)]
+pub struct EvalWork<T> {
+    h: usize,
+    dense: Vec<T>,
+    bufs: Vec<EvalBufs<T>>,
+}
+
 impl<T: Real> EvalWork<T> {
-    pub fn new(model: &Model<T>, cap: usize, max_len: usize) -> EvalWork<T> {
+    pub fn new(model: &Model<T>, h: usize) -> EvalWork<T> {
+        EvalWork { h, dense: vec![T::ZERO; model.n_dense()], bufs: Vec::new() }
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.h
+    }
+
+    fn ensure(&mut self, model: &Model<T>, n: usize) {
         let (dx, dz) = (model.state_dim(), model.latent_dim());
-        EvalWork {
-            cap,
-            z_all: vec![T::ZERO; dz * max_len],
-            za: vec![T::ZERO; dz * cap],
-            zb: vec![T::ZERO; dz * cap],
-            xhat: vec![T::ZERO; dx * cap],
-            enc: model.encoder().workspace(cap),
-            dec: model.decoder().workspace(cap),
+        let nf = EVAL_WINDOWS + self.h;
+        while self.bufs.len() < n {
+            self.bufs.push(EvalBufs {
+                x: vec![T::ZERO; dx * nf],
+                z: vec![T::ZERO; dz * nf],
+                za: vec![T::ZERO; dz * EVAL_WINDOWS],
+                zb: vec![T::ZERO; dz * EVAL_WINDOWS],
+                xhat: vec![T::ZERO; dx * nf],
+                dist: vec![0.0; nf],
+                latent: vec![0.0; nf],
+                enc: model.encoder().workspace(nf),
+                dec: model.decoder().workspace(nf),
+            });
         }
     }
 }
 
-/// One evaluated state of a trajectory.
+/// A block of evaluated states of one trajectory (feature-major, one state per column).
 pub enum Visit<'a, T> {
-    /// The reconstruction `dec(enc(x_f))` of frame `f`.
-    Reconstruction { frame: usize, truth: &'a [T], estimate: &'a [T] },
-    /// The prediction of window `window` (first state `window`) at step `t >= 1`, and the latent
-    /// error `||z_{window + t} - z_hat_t||`.
-    Prediction { window: usize, t: usize, truth: &'a [T], estimate: &'a [T], latent_error: f64 },
+    /// The reconstructions `dec(enc(x_f))` of frames `first ..`; `dist[j]` is the error norm of
+    /// column `j`.
+    Reconstruction { traj: usize, first: usize, truth: MatRef<'a, T>, estimate: MatRef<'a, T>, dist: &'a [f64] },
+    /// The predictions at step `t >= 1` of windows `first ..` (window = its first state), with
+    /// error norms `dist` and latent errors `latent[j] = ||z_{first + j + t} - z_hat_t||`.
+    Prediction { traj: usize, first: usize, t: usize, truth: MatRef<'a, T>, estimate: MatRef<'a, T>, dist: &'a [f64], latent: &'a [f64] },
 }
 
-/// Evaluates every window of `h + 1` states of `traj` (`len > h`), calling `visit` for every
-/// reconstruction (frames in order) and then every prediction (windows in chunks, steps in order).
-pub fn visit_trajectory<T: Real>(
+/// `out[j] = ||a_j - b_j||` in f64.
+fn col_dist<T: Real>(a: MatRef<'_, T>, b: MatRef<'_, T>, out: &mut [f64]) {
+    let out = &mut out[..a.ncols()];
+    out.fill(0.0);
+    for f in 0..a.nrows() {
+        for ((o, &x), &y) in out.iter_mut().zip(row_of(a, f)).zip(row_of(b, f)) {
+            *o += (x - y).f64().powi(2);
+        }
+    }
+    for o in out {
+        *o = o.sqrt();
+    }
+}
+
+/// One task: windows `s0 .. s1` of `traj`, and the reconstruction of frames `s0 .. s1` (of all
+/// remaining frames when `last`).
+fn run_task<T: Real>(
     model: &Model<T>,
-    params: &[T],
-    traj: &Series<T>,
+    w: Weights<'_, T>,
+    trajs: &[Series<T>],
     h: usize,
-    work: &mut EvalWork<T>,
-    par: Par,
+    (i, s0, s1, last): (usize, usize, usize, bool),
+    b: &mut EvalBufs<T>,
     visit: &mut dyn FnMut(Visit<'_, T>),
 ) {
     let (dx, dz) = (model.state_dim(), model.latent_dim());
-    let len = traj.len;
-    assert!(len > h && work.z_all.len() >= dz * len, "trajectory longer than the evaluation buffers");
-    let cap = work.cap;
-    let mut f0 = 0;
-    while f0 < len {
-        let n = cap.min(len - f0);
-        let x = &traj.data[f0 * dx..(f0 + n) * dx];
-        model.encode(params, x, &mut work.z_all[f0 * dz..(f0 + n) * dz], n, &mut work.enc, par);
-        model.decode(params, &work.z_all[f0 * dz..(f0 + n) * dz], &mut work.xhat[..n * dx], n, &mut work.dec, par);
-        for j in 0..n {
-            visit(Visit::Reconstruction {
-                frame: f0 + j,
-                truth: &x[j * dx..(j + 1) * dx],
-                estimate: &work.xhat[j * dx..(j + 1) * dx],
-            });
+    let nf = s1 + h - s0;
+    let nw = s1 - s0;
+    let traj = &trajs[i];
+    to_feature_major(&traj.data[s0 * dx..(s0 + nf) * dx], fm_mut(&mut b.x, dx, nf));
+    let x = fm(&b.x, dx, nf);
+    model.encode(w, x, fm_mut(&mut b.z, dz, nf), &mut b.enc, Par::Seq);
+    let z = fm(&b.z, dz, nf);
+    let nr = if last { nf } else { nw };
+    model.decode(w, z.subcols(0, nr), fm_mut(&mut b.xhat, dx, nr), &mut b.dec, Par::Seq);
+    col_dist(x.subcols(0, nr), fm(&b.xhat, dx, nr), &mut b.dist);
+    visit(Visit::Reconstruction { traj: i, first: s0, truth: x.subcols(0, nr), estimate: fm(&b.xhat, dx, nr), dist: &b.dist[..nr] });
+    for t in 1..=h {
+        if t == 1 {
+            model.advance(w, z.subcols(0, nw), fm_mut(&mut b.za, dz, nw), Par::Seq);
+        } else {
+            model.advance(w, fm(&b.zb, dz, nw), fm_mut(&mut b.za, dz, nw), Par::Seq);
         }
-        f0 += n;
-    }
-    let windows = len - h;
-    let mut s0 = 0;
-    while s0 < windows {
-        let nw = cap.min(windows - s0);
-        work.za[..nw * dz].copy_from_slice(&work.z_all[s0 * dz..(s0 + nw) * dz]);
-        for t in 1..=h {
-            model.advance(params, &work.za[..nw * dz], &mut work.zb[..nw * dz], nw, par);
-            std::mem::swap(&mut work.za, &mut work.zb);
-            model.decode(params, &work.za[..nw * dz], &mut work.xhat[..nw * dx], nw, &mut work.dec, par);
-            for w in 0..nw {
-                let f = s0 + w + t;
-                let zt = &work.z_all[f * dz..(f + 1) * dz];
-                let zh = &work.za[w * dz..(w + 1) * dz];
-                let latent_error = zt.iter().zip(zh).map(|(&a, &b)| (a - b).f64().powi(2)).sum::<f64>().sqrt();
-                visit(Visit::Prediction {
-                    window: s0 + w,
-                    t,
-                    truth: &traj.data[f * dx..(f + 1) * dx],
-                    estimate: &work.xhat[w * dx..(w + 1) * dx],
-                    latent_error,
-                });
-            }
-        }
-        s0 += nw;
+        let zh = fm(&b.za, dz, nw);
+        model.decode(w, zh, fm_mut(&mut b.xhat, dx, nw), &mut b.dec, Par::Seq);
+        let (truth, est) = (x.subcols(t, nw), fm(&b.xhat, dx, nw));
+        col_dist(truth, est, &mut b.dist);
+        col_dist(z.subcols(t, nw), zh, &mut b.latent);
+        visit(Visit::Prediction { traj: i, first: s0, t, truth, estimate: est, dist: &b.dist[..nw], latent: &b.latent[..nw] });
+        std::mem::swap(&mut b.za, &mut b.zb);
     }
 }
 
-pub(crate) fn dist<T: Real>(a: &[T], b: &[T]) -> f64 {
-    a.iter().zip(b).map(|(&x, &y)| (x - y).f64().powi(2)).sum::<f64>().sqrt()
+/// Evaluates every window of `h + 1` states of every trajectory (each `len > h`): per task, a
+/// fresh accumulator from `init`, fed by `visit` (reconstructions first, then predictions by
+/// step); returns the accumulators in task order (trajectories in order, windows in order).
+pub fn visit_trajectories<T: Real, A: Send>(
+    model: &Model<T>,
+    params: &[T],
+    trajs: &[Series<T>],
+    work: &mut EvalWork<T>,
+    par: Par,
+    init: impl Fn() -> A + Sync,
+    visit: impl Fn(&mut A, Visit<'_, T>) + Sync,
+) -> Vec<A> {
+    let h = work.h;
+    let mut tasks = Vec::new();
+    for (i, traj) in trajs.iter().enumerate() {
+        assert!(traj.len > h, "a trajectory of {} states for windows of {}", traj.len, h + 1);
+        let windows = traj.len - h;
+        let mut s0 = 0;
+        while s0 < windows {
+            let s1 = (s0 + EVAL_WINDOWS).min(windows);
+            tasks.push((i, s0, s1, s1 == windows));
+            s0 = s1;
+        }
+    }
+    work.ensure(model, workers(par, tasks.len()));
+    model.expand(params, &mut work.dense);
+    let w = Weights { params, dense: &work.dense };
+    let results: Vec<Mutex<Option<A>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
+    run_tasks(par, &mut work.bufs, tasks.len(), |k, bufs| {
+        let mut acc = init();
+        run_task(model, w, trajs, h, tasks[k], bufs, &mut |v| visit(&mut acc, v));
+        *results[k].lock().expect("no task panicked") = Some(acc);
+    });
+    results.into_iter().map(|m| m.into_inner().expect("no task panicked").expect("every task ran")).collect()
 }
 
 /// The training loss of SPEC 2 averaged over every window of `h + 1` states of every
-/// trajectory (the validation loss).
+/// trajectory (the validation loss); `work` is for horizon `h`.
 pub fn window_loss<T: Real>(
     model: &Model<T>,
     params: &[T],
@@ -148,27 +213,27 @@ pub fn window_loss<T: Real>(
     work: &mut EvalWork<T>,
     par: Par,
 ) -> f64 {
+    assert_eq!(work.h, h, "evaluation buffers for another horizon");
     let coef = latent_weight * model.gamma();
-    let mut total = 0.0;
-    let mut count = 0usize;
-    for traj in trajs {
-        let windows = traj.len - h;
-        let mut sum = 0.0;
-        visit_trajectory(model, params, traj, h, work, par, &mut |v| match v {
-            Visit::Reconstruction { frame, truth, estimate } => {
-                // Frame f is state t = f - s of the windows s in [f - h, f]; window f counts its
-                // reconstruction twice (t = 0 of both terms).
+    let parts = visit_trajectories(model, params, trajs, work, par, || 0.0f64, |sum, v| match v {
+        Visit::Reconstruction { traj, first, dist, .. } => {
+            // Frame f is state t = f - s of the windows s in [f - h, f]; window f counts its
+            // reconstruction twice (t = 0 of both terms).
+            let windows = trajs[traj].len - h;
+            for (j, &d) in dist.iter().enumerate() {
+                let frame = first + j;
                 let uses = frame.min(windows - 1) + 1 - frame.saturating_sub(h) + usize::from(frame < windows);
-                sum += uses as f64 * dist(truth, estimate);
+                *sum += uses as f64 * d;
             }
-            Visit::Prediction { truth, estimate, latent_error, .. } => {
-                sum += dist(truth, estimate) + coef * latent_error;
+        }
+        Visit::Prediction { dist, latent, .. } => {
+            for (&d, &l) in dist.iter().zip(latent) {
+                *sum += d + coef * l;
             }
-        });
-        total += sum;
-        count += windows * (h + 1);
-    }
-    total / count as f64
+        }
+    });
+    let count: usize = trajs.iter().map(|t| (t.len - h) * (h + 1)).sum();
+    parts.iter().sum::<f64>() / count as f64
 }
 
 /// The Koopman eigenvalues `(re, im, isotypic subspace)`, one block of `K` per isotypic
@@ -269,42 +334,75 @@ pub fn test_metrics<T: Real>(
     work: &mut EvalWork<T>,
     par: Par,
 ) -> TestMetrics {
+    assert_eq!(work.h, h, "evaluation buffers for another horizon");
     let dx = model.state_dim();
+    let n_obs = units.observables.len();
+    /// One task's sums.
+    struct Acc<T> {
+        norm: Vec<f64>,
+        sq: f64,
+        obs_sq: Vec<f64>,
+        obs_norm: Vec<f64>,
+        obs_coords: Vec<usize>,
+        col: (Vec<T>, Vec<T>),
+        orig: (Vec<f64>, Vec<f64>),
+    }
+    let init = || Acc {
+        norm: vec![0.0; h + 1],
+        sq: 0.0,
+        obs_sq: vec![0.0; n_obs],
+        obs_norm: vec![0.0; n_obs],
+        obs_coords: vec![0; n_obs],
+        col: (vec![T::ZERO; dx], vec![T::ZERO; dx]),
+        orig: (vec![0.0; dx], vec![0.0; dx]),
+    };
+    let record = |acc: &mut Acc<T>, t: usize, truth: MatRef<'_, T>, est: MatRef<'_, T>, dist: &[f64], cols: std::ops::Range<usize>| {
+        for j in cols {
+            let e = dist[j];
+            acc.norm[t] += e;
+            acc.sq += e * e;
+            if n_obs > 0 {
+                for f in 0..dx {
+                    acc.col.0[f] = truth[(f, j)];
+                    acc.col.1[f] = est[(f, j)];
+                }
+                units.original(&acc.col.0, &mut acc.orig.0);
+                units.original(&acc.col.1, &mut acc.orig.1);
+                for (i, o) in units.observables.iter().enumerate() {
+                    let (s, c, n) = observable_error(o, &acc.orig.0, &acc.orig.1);
+                    acc.obs_sq[i] += s;
+                    acc.obs_coords[i] = c;
+                    acc.obs_norm[i] += n;
+                }
+            }
+        }
+    };
+    let parts = visit_trajectories(model, params, trajs, work, par, init, |acc, v| match v {
+        Visit::Reconstruction { traj, first, truth, estimate, dist } => {
+            // Frames from the first window on; the trajectory's last h frames start no window.
+            let windows = trajs[traj].len - h;
+            let n = dist.len().min(windows.saturating_sub(first));
+            record(acc, 0, truth, estimate, dist, 0..n);
+        }
+        Visit::Prediction { t, truth, estimate, dist, .. } => record(acc, t, truth, estimate, dist, 0..dist.len()),
+    });
     let mut norm = vec![0.0; h + 1];
     let mut sq = 0.0;
-    let n_obs = units.observables.len();
     let mut obs_sq = vec![0.0; n_obs];
     let mut obs_norm = vec![0.0; n_obs];
     let mut obs_coords = vec![0usize; n_obs];
-    let mut windows = 0;
-    let (mut a, mut b) = (vec![0.0; dx], vec![0.0; dx]);
-    for traj in trajs {
-        let w = traj.len - h;
-        windows += w;
-        let mut record = |t: usize, truth: &[T], est: &[T]| {
-            let e = dist(truth, est);
-            norm[t] += e;
-            sq += e * e;
-            if n_obs > 0 {
-                units.original(truth, &mut a);
-                units.original(est, &mut b);
-                for (i, o) in units.observables.iter().enumerate() {
-                    let (s, c, n) = observable_error(o, &a, &b);
-                    obs_sq[i] += s;
-                    obs_coords[i] = c;
-                    obs_norm[i] += n;
-                }
-            }
-        };
-        visit_trajectory(model, params, traj, h, work, par, &mut |v| match v {
-            Visit::Reconstruction { frame, truth, estimate } => {
-                if frame < w {
-                    record(0, truth, estimate);
-                }
-            }
-            Visit::Prediction { t, truth, estimate, .. } => record(t, truth, estimate),
-        });
+    for p in &parts {
+        for (a, b) in norm.iter_mut().zip(&p.norm) {
+            *a += b;
+        }
+        sq += p.sq;
+        for i in 0..n_obs {
+            obs_sq[i] += p.obs_sq[i];
+            obs_norm[i] += p.obs_norm[i];
+            obs_coords[i] = obs_coords[i].max(p.obs_coords[i]);
+        }
     }
+    let windows: usize = trajs.iter().map(|t| t.len - h).sum();
     let per_window = windows as f64;
     let samples = per_window * (h + 1) as f64;
     TestMetrics {

@@ -5,7 +5,8 @@ use crate::data::{Dataset, linear, mini_cheetah};
 use crate::dha::{EnergyShares, energy_shares};
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, Units, koopman_eigenvalues, test_metrics};
-use crate::train::{EVAL_CHUNK, EpochReport, Hooks, train};
+use crate::par::Threads;
+use crate::train::{EpochReport, Hooks, train};
 
 /// Everything a run reports.
 #[derive(Clone, Debug)]
@@ -101,9 +102,8 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
         standardization: data.standardization.as_ref(),
         observables: &data.observables,
     };
-    let max_len = test_s.iter().map(|t| t.len).max().unwrap_or(0);
-    let mut eval = EvalWork::new(&model, EVAL_CHUNK, max_len);
-    let metrics = test_metrics(&model, &trained.params, &test_s, test_h, &units, &mut eval, config.train.par());
+    let mut eval = EvalWork::new(&model, test_h);
+    let metrics = Threads::new(config.train.threads)?.install(|par| test_metrics(&model, &trained.params, &test_s, test_h, &units, &mut eval, par));
     let eigenvalues = koopman_eigenvalues(&model, &trained.params).map_err(KoopmanError::Numerics)?;
     let energy = energy_shares(&data.energy, data.dt)?;
     Ok(RunReport {

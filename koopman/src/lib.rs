@@ -50,6 +50,7 @@ pub mod loss;
 pub mod model;
 pub mod nn;
 pub mod optim;
+pub mod par;
 pub mod perf;
 pub mod real;
 pub mod symmetry;

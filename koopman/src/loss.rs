@@ -1,37 +1,58 @@
 //! Column-wise Euclidean error norms and their gradients: the building blocks of the loss.
 //!
 //! The loss uses norms, not squared norms (SPEC 2): `d ||a - b|| / d b = -(a - b) / ||a - b||`,
-//! taken as zero where `a = b` (a subgradient).
+//! taken as zero where `a = b` (a subgradient). The matrices are feature-major (`d x n`, one
+//! sample per column); the per-column sums of squares accumulate row by row in `acc` (one value
+//! per column), in the same order as a per-sample loop.
 
+use faer::reborrow::ReborrowMut;
+use faer::{MatMut, MatRef};
+
+use crate::nn::mat::{row_of, row_of_mut};
 use crate::real::Real;
 
-/// `sum_j ||a_j - b_j||` over the `n` columns of two `dim x n` buffers, in f64.
-pub(crate) fn norm_sum<T: Real>(a: &[T], b: &[T], dim: usize, n: usize) -> f64 {
+/// `acc[j] = ||a_j - b_j||`.
+fn column_norms<T: Real>(a: MatRef<'_, T>, b: MatRef<'_, T>, acc: &mut [T]) {
+    let n = a.ncols();
+    let acc = &mut acc[..n];
+    acc.fill(T::ZERO);
+    for f in 0..a.nrows() {
+        for ((s, &x), &y) in acc.iter_mut().zip(row_of(a, f)).zip(row_of(b, f)) {
+            let e = x - y;
+            *s += e * e;
+        }
+    }
+    for s in acc {
+        *s = s.root();
+    }
+}
+
+/// `sum_j ||a_j - b_j||` over the columns of two `d x n` matrices, in f64; `acc` holds `n`.
+pub(crate) fn norm_sum<T: Real>(a: MatRef<'_, T>, b: MatRef<'_, T>, acc: &mut [T]) -> f64 {
+    column_norms(a, b, acc);
+    acc[..a.ncols()].iter().map(|v| v.f64()).sum()
+}
+
+/// Turns the norms in `acc` into the factors `scale / ||a_j - b_j||` (zero where the norm is),
+/// returning the sum of the norms.
+fn factors<T: Real>(acc: &mut [T], scale: f64) -> f64 {
+    let s = T::of(scale);
     let mut total = 0.0;
-    for (ca, cb) in a[..dim * n].chunks_exact(dim).zip(b[..dim * n].chunks_exact(dim)) {
-        total += sq_dist(ca, cb).root().f64();
+    for v in acc {
+        total += v.f64();
+        *v = if *v > T::ZERO { s / *v } else { T::ZERO };
     }
     total
 }
 
 /// As [`norm_sum`], and writes `grad_b = scale * d/db sum_j ||a_j - b_j||` (replacing).
-pub(crate) fn norm_sum_grad<T: Real>(a: &[T], b: &[T], dim: usize, n: usize, scale: f64, grad_b: &mut [T]) -> f64 {
-    let mut total = 0.0;
-    let s = T::of(scale);
-    for ((ca, cb), g) in a[..dim * n]
-        .chunks_exact(dim)
-        .zip(b[..dim * n].chunks_exact(dim))
-        .zip(grad_b[..dim * n].chunks_exact_mut(dim))
-    {
-        let norm = sq_dist(ca, cb).root();
-        total += norm.f64();
-        if norm > T::ZERO {
-            let f = s / norm;
-            for ((g, &x), &y) in g.iter_mut().zip(ca).zip(cb) {
-                *g = f * (y - x);
-            }
-        } else {
-            g.fill(T::ZERO);
+pub(crate) fn norm_sum_grad<T: Real>(a: MatRef<'_, T>, b: MatRef<'_, T>, scale: f64, mut grad_b: MatMut<'_, T>, acc: &mut [T]) -> f64 {
+    let n = a.ncols();
+    column_norms(a, b, acc);
+    let total = factors(&mut acc[..n], scale);
+    for f in 0..a.nrows() {
+        for (((g, &x), &y), &k) in row_of_mut(grad_b.rb_mut(), f).iter_mut().zip(row_of(a, f)).zip(row_of(b, f)).zip(&acc[..n]) {
+            *g = k * (y - x);
         }
     }
     total
@@ -39,42 +60,23 @@ pub(crate) fn norm_sum_grad<T: Real>(a: &[T], b: &[T], dim: usize, n: usize, sca
 
 /// As [`norm_sum`], and adds `scale * d/da` into `grad_a` and `scale * d/db` into `grad_b`.
 pub(crate) fn norm_sum_grad_both<T: Real>(
-    a: &[T],
-    b: &[T],
-    dim: usize,
-    n: usize,
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
     scale: f64,
-    grad_a: &mut [T],
-    grad_b: &mut [T],
+    mut grad_a: MatMut<'_, T>,
+    mut grad_b: MatMut<'_, T>,
+    acc: &mut [T],
 ) -> f64 {
-    let mut total = 0.0;
-    let s = T::of(scale);
-    for (((ca, cb), ga), gb) in a[..dim * n]
-        .chunks_exact(dim)
-        .zip(b[..dim * n].chunks_exact(dim))
-        .zip(grad_a[..dim * n].chunks_exact_mut(dim))
-        .zip(grad_b[..dim * n].chunks_exact_mut(dim))
-    {
-        let norm = sq_dist(ca, cb).root();
-        total += norm.f64();
-        if norm > T::ZERO {
-            let f = s / norm;
-            for (((ga, gb), &x), &y) in ga.iter_mut().zip(gb.iter_mut()).zip(ca).zip(cb) {
-                let u = f * (x - y);
-                *ga += u;
-                *gb -= u;
-            }
+    let n = a.ncols();
+    column_norms(a, b, acc);
+    let total = factors(&mut acc[..n], scale);
+    for f in 0..a.nrows() {
+        let (ga, gb) = (row_of_mut(grad_a.rb_mut(), f), row_of_mut(grad_b.rb_mut(), f));
+        for ((((ga, gb), &x), &y), &k) in ga.iter_mut().zip(gb.iter_mut()).zip(row_of(a, f)).zip(row_of(b, f)).zip(&acc[..n]) {
+            let u = k * (x - y);
+            *ga += u;
+            *gb -= u;
         }
     }
     total
-}
-
-#[inline]
-fn sq_dist<T: Real>(a: &[T], b: &[T]) -> T {
-    let mut s = T::ZERO;
-    for (&x, &y) in a.iter().zip(b) {
-        let e = x - y;
-        s += e * e;
-    }
-    s
 }

@@ -2,11 +2,12 @@
 //! its multi-step loss with a fused forward/backward pass over a batch of windows.
 //!
 //! # Batch layout
-//! A batch of `B` windows of `H + 1` states is one `|X| x B(H+1)` buffer, time-major: column
-//! `t B + b` is `x_t` of window `b`. The encoder runs once on all `B(H+1)` columns, writing
-//! `z_0..z_H` into blocks `0..=H` of the latent buffer; the rollout `z_hat_t = K z_hat_{t-1} + b`
-//! (`z_hat_0 = z_0`) writes blocks `H+1..=2H`; the decoder then runs once on all `B(2H+1)`
-//! latent columns (`dec(z_hat_0) = dec(z_0)` is computed once and counted in both terms).
+//! A batch of `B` windows of `H + 1` states is one feature-major `|X| x B(H+1)` matrix,
+//! time-major in its columns: column `t B + b` is `x_t` of window `b`. The encoder runs once on
+//! all `B(H+1)` columns, writing `z_0..z_H` into column blocks `0..=H` of the latent matrix;
+//! the rollout `z_hat_t = K z_hat_{t-1} + b` (`z_hat_0 = z_0`) writes blocks `H+1..=2H`; the
+//! decoder then runs once on all `B(2H+1)` latent columns (`dec(z_hat_0) = dec(z_0)` is
+//! computed once and counted in both terms).
 //!
 //! # Loss (SPEC 2)
 //! ```text
@@ -16,14 +17,20 @@
 //! as in the reference implementation (the paper's text writes `sqrt(|X| / |Z|)`). Gradients
 //! flow through both sides of every difference, through the rollout into `K`, `b` and the
 //! encoder.
+//!
+//! A training step splits its batch into chunks of windows ([`crate::train::Stepper`]); one
+//! chunk is one call of [`Model::loss_sums`], which returns the un-normalised sums and scales
+//! its gradient by the whole batch's mean.
 
 use std::sync::Arc;
 
-use faer::{Accum, Par};
+use faer::reborrow::{Reborrow, ReborrowMut};
+use faer::{Accum, MatMut, MatRef, Par};
 use rand::Rng;
 
 use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
-use crate::nn::{Activation, IsoLayout, IsoLinear, Net, NetWork, Op, RegularBasis};
+use crate::nn::mat::{fm, fm_mut};
+use crate::nn::{Activation, IsoLayout, IsoLinear, Net, NetWork, Offsets, Op, RegularBasis, Weights};
 use crate::real::Real;
 
 /// The hidden layers of the encoder and decoder.
@@ -59,7 +66,9 @@ pub struct ModelShape<T> {
 }
 
 /// An affine Koopman autoencoder. Parameters live in one flat vector (encoder, then `K` and its
-/// bias, then decoder), owned by the caller, so the optimiser and checkpoints are plain vectors.
+/// bias, then decoder), owned by the caller, so the optimiser and checkpoints are plain vectors;
+/// the products read them through [`Weights`] together with the dense blocks expanded from them
+/// ([`Model::expand`]).
 #[derive(Clone, Debug)]
 pub struct Model<T> {
     enc: Net<T>,
@@ -69,6 +78,7 @@ pub struct Model<T> {
     latent: IsoLayout,
     hidden: usize,
     n_params: usize,
+    n_dense: usize,
 }
 
 /// The parts of the loss of one batch (already averaged).
@@ -83,7 +93,34 @@ pub struct LossParts {
     pub latent: f64,
 }
 
-/// Buffers for one training step of up to `windows` windows of horizon `horizon`.
+/// The sums behind [`LossParts`] over some windows (over `b` and `t = 0..=H`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LossSums {
+    pub reconstruction: f64,
+    pub prediction: f64,
+    pub latent: f64,
+}
+
+impl LossSums {
+    pub fn add(&mut self, other: &LossSums) {
+        self.reconstruction += other.reconstruction;
+        self.prediction += other.prediction;
+        self.latent += other.latent;
+    }
+
+    /// The means over `windows` windows of horizon `h`; `coef` = `w gamma`.
+    pub fn parts(&self, windows: usize, h: usize, coef: f64) -> LossParts {
+        let inv = 1.0 / (windows * (h + 1)) as f64;
+        LossParts {
+            total: self.reconstruction * inv + self.prediction * inv + self.latent * coef * inv,
+            reconstruction: self.reconstruction * inv,
+            prediction: self.prediction * inv,
+            latent: self.latent * inv,
+        }
+    }
+}
+
+/// Buffers for the loss of up to `windows` windows of horizon `horizon`.
 #[derive(Clone, Debug)]
 pub struct StepWork<T> {
     windows: usize,
@@ -92,6 +129,9 @@ pub struct StepWork<T> {
     dz: Vec<T>,
     xhat: Vec<T>,
     dxhat: Vec<T>,
+    norms: Vec<T>,
+    scratch: Vec<T>,
+    dense: Vec<T>,
     enc: NetWork<T>,
     dec: NetWork<T>,
 }
@@ -112,7 +152,7 @@ fn mlp<T: Real>(
     hidden: &Hidden<T>,
     layers: usize,
     activation: Activation,
-    offset: &mut usize,
+    at: &mut Offsets,
 ) -> Net<T> {
     assert!(layers >= 1);
     let (hid, basis) = match hidden {
@@ -123,18 +163,12 @@ fn mlp<T: Real>(
     let mut prev = input.clone();
     for l in 0..layers {
         let out = if l + 1 == layers { output.clone() } else { hid.clone() };
-        let lin = IsoLinear::new(&prev, &out, true, *offset);
-        *offset += lin.param_range().len();
-        ops.push(Op::Linear(lin));
+        ops.push(Op::Linear(IsoLinear::new(&prev, &out, true, at)));
         if l + 1 < layers {
-            match &basis {
-                Some(b) => {
-                    ops.push(Op::FromIso(b.clone()));
-                    ops.push(Op::Act(activation));
-                    ops.push(Op::ToIso(b.clone()));
-                }
-                None => ops.push(Op::Act(activation)),
-            }
+            ops.push(match &basis {
+                Some(b) => Op::RegularAct(b.clone(), activation),
+                None => Op::Act(activation),
+            });
         }
         prev = out;
     }
@@ -143,11 +177,10 @@ fn mlp<T: Real>(
 
 impl<T: Real> Model<T> {
     pub fn new(shape: &ModelShape<T>) -> Model<T> {
-        let mut offset = 0;
-        let enc = mlp(&shape.state, &shape.latent, &shape.hidden, shape.layers, shape.activation, &mut offset);
-        let k = IsoLinear::new(&shape.latent, &shape.latent, true, offset);
-        offset += k.param_range().len();
-        let dec = mlp(&shape.latent, &shape.state, &shape.hidden, shape.layers, shape.activation, &mut offset);
+        let mut at = Offsets::default();
+        let enc = mlp(&shape.state, &shape.latent, &shape.hidden, shape.layers, shape.activation, &mut at);
+        let k = IsoLinear::new(&shape.latent, &shape.latent, true, &mut at);
+        let dec = mlp(&shape.latent, &shape.state, &shape.hidden, shape.layers, shape.activation, &mut at);
         Model {
             enc,
             k,
@@ -155,7 +188,8 @@ impl<T: Real> Model<T> {
             state: shape.state.clone(),
             latent: shape.latent.clone(),
             hidden: shape.hidden.width(),
-            n_params: offset,
+            n_params: at.params,
+            n_dense: at.dense,
         }
     }
 
@@ -183,6 +217,11 @@ impl<T: Real> Model<T> {
         self.n_params
     }
 
+    /// Length of the dense weights ([`Model::expand`]).
+    pub fn n_dense(&self) -> usize {
+        self.n_dense
+    }
+
     pub fn encoder(&self) -> &Net<T> {
         &self.enc
     }
@@ -194,6 +233,10 @@ impl<T: Real> Model<T> {
     /// The Koopman operator `K` (with its bias).
     pub fn koopman(&self) -> &IsoLinear {
         &self.k
+    }
+
+    fn linears(&self) -> impl Iterator<Item = &IsoLinear> {
+        self.enc.linears().chain(std::iter::once(&self.k)).chain(self.dec.linears())
     }
 
     /// `gamma = sqrt(|Z| / |X|)`.
@@ -215,6 +258,13 @@ impl<T: Real> Model<T> {
         params
     }
 
+    /// Fills the dense weights (`n_dense` values) from `params`.
+    pub fn expand(&self, params: &[T], dense: &mut [T]) {
+        for l in self.linears() {
+            l.expand(params, dense);
+        }
+    }
+
     /// Multiply-adds per sample of one encoder (or decoder) forward pass, counting the changes of
     /// basis: `(linear maps, changes of basis)`.
     pub fn macs_per_sample(net: &Net<T>) -> (usize, usize) {
@@ -223,14 +273,14 @@ impl<T: Real> Model<T> {
         for op in net.ops() {
             match op {
                 Op::Linear(l) => lin += l.macs_per_sample(),
-                Op::ToIso(b) | Op::FromIso(b) => basis += b.macs_per_sample(),
+                Op::RegularAct(b, _) => basis += 2 * b.macs_per_sample(),
                 Op::Act(_) => {}
             }
         }
         (lin, basis)
     }
 
-    /// Buffers for steps of up to `windows` windows of horizon `horizon`.
+    /// Buffers for losses of up to `windows` windows of horizon `horizon`.
     pub fn step_work(&self, windows: usize, horizon: usize) -> StepWork<T> {
         let ne = windows * (horizon + 1);
         let nd = windows * (2 * horizon + 1);
@@ -241,28 +291,33 @@ impl<T: Real> Model<T> {
             dz: vec![T::ZERO; self.latent_dim() * nd],
             xhat: vec![T::ZERO; self.state_dim() * nd],
             dxhat: vec![T::ZERO; self.state_dim() * nd],
+            norms: vec![T::ZERO; windows],
+            scratch: vec![T::ZERO; self.k.scratch_len()],
+            dense: vec![T::ZERO; self.n_dense],
             enc: self.enc.workspace(ne),
             dec: self.dec.workspace(nd),
         }
     }
 
-    /// Encodes `n` states (`|X| x n`) into `z` (`|Z| x n`).
-    pub fn encode(&self, params: &[T], x: &[T], z: &mut [T], n: usize, ws: &mut NetWork<T>, par: Par) {
-        self.enc.forward(params, x, z, n, ws, par);
+    /// Encodes the states of the feature-major `x` (`|X| x n`) into `z` (`|Z| x n`).
+    pub fn encode(&self, w: Weights<'_, T>, x: MatRef<'_, T>, z: MatMut<'_, T>, ws: &mut NetWork<T>, par: Par) {
+        self.enc.forward(w, x, z, ws, par);
     }
 
-    /// Decodes `n` latent states.
-    pub fn decode(&self, params: &[T], z: &[T], x: &mut [T], n: usize, ws: &mut NetWork<T>, par: Par) {
-        self.dec.forward(params, z, x, n, ws, par);
+    /// Decodes latent states.
+    pub fn decode(&self, w: Weights<'_, T>, z: MatRef<'_, T>, x: MatMut<'_, T>, ws: &mut NetWork<T>, par: Par) {
+        self.dec.forward(w, z, x, ws, par);
     }
 
-    /// One Koopman step `z_next = K z + b` for `n` latent states.
-    pub fn advance(&self, params: &[T], z: &[T], z_next: &mut [T], n: usize, par: Par) {
-        self.k.forward(params, z, z_next, n, par);
+    /// One Koopman step `z_next = K z + b`.
+    pub fn advance(&self, w: Weights<'_, T>, z: MatRef<'_, T>, z_next: MatMut<'_, T>, par: Par) {
+        self.k.forward(w, z, z_next, par);
     }
 
-    /// The loss of a batch of `b` windows (`x`: `|X| x b(H+1)`, time-major), and with `grads`
-    /// its gradient, which is *added* to `grads` (zero it first for a fresh gradient).
+    /// The loss of a batch of `b` windows (`x`: feature-major `|X| x b(H+1)`, time-major
+    /// columns), and with `grads` its gradient, which is *added* to `grads` (zero it first for a
+    /// fresh gradient). Expands the dense weights itself; the training step uses
+    /// [`Model::loss_sums`] per chunk instead.
     pub fn loss(
         &self,
         params: &[T],
@@ -273,102 +328,92 @@ impl<T: Real> Model<T> {
         work: &mut StepWork<T>,
         par: Par,
     ) -> LossParts {
+        let mut dense = std::mem::take(&mut work.dense);
+        self.expand(params, &mut dense);
+        let sums = self.loss_sums(Weights { params, dense: &dense }, grads, x, b, b, latent_weight, work, par);
+        work.dense = dense;
+        sums.parts(b, work.horizon, latent_weight * self.gamma())
+    }
+
+    /// The loss sums of `b` windows (`x` as in [`Model::loss`]) that belong to a batch of `total`
+    /// windows: the gradient (added to `grads`) is that of the batch's mean loss.
+    pub fn loss_sums(
+        &self,
+        w: Weights<'_, T>,
+        grads: Option<&mut [T]>,
+        x: &[T],
+        b: usize,
+        total: usize,
+        latent_weight: f64,
+        work: &mut StepWork<T>,
+        par: Par,
+    ) -> LossSums {
         let h = work.horizon;
         assert!(b <= work.windows && b >= 1);
         let (dx, dz) = (self.state_dim(), self.latent_dim());
         let ne = b * (h + 1);
         let nd = b * (2 * h + 1);
-        // Block `t` of a latent or decoded buffer: columns t b .. (t + 1) b.
+        // Column block `t` of the latent and decoded matrices: z_t for t <= H, z_hat_t at H + t.
         let zb = |t: usize| if t == 0 { 0 } else { h + t };
-        let (sx, sz) = (dx * b, dz * b);
+        let xm = fm(&x[..dx * ne], dx, ne);
+        let xt = |t: usize| xm.subcols(t * b, b);
 
-        self.enc.forward(params, &x[..dx * ne], &mut work.z[..dz * ne], ne, &mut work.enc, par);
+        self.enc.forward(w, xm, fm_mut(&mut work.z, dz, nd).subcols_mut(0, ne), &mut work.enc, par);
         for t in 1..=h {
-            let (src, dst) = (zb(t - 1), zb(t));
-            let (lo, hi) = work.z.split_at_mut(dst * sz);
-            self.k.forward(params, &lo[src * sz..(src + 1) * sz], &mut hi[..sz], b, par);
+            let (lo, hi) = fm_mut(&mut work.z, dz, nd).split_at_col_mut(zb(t) * b);
+            self.k.forward(w, lo.rb().subcols(zb(t - 1) * b, b), hi.subcols_mut(0, b), par);
         }
-        self.dec.forward(params, &work.z[..dz * nd], &mut work.xhat[..dx * nd], nd, &mut work.dec, par);
+        self.dec.forward(w, fm(&work.z, dz, nd), fm_mut(&mut work.xhat, dx, nd), &mut work.dec, par);
 
-        let inv = 1.0 / ne as f64;
+        let inv = 1.0 / (total * (h + 1)) as f64;
         let coef = latent_weight * self.gamma() * inv;
-        let xt = |t: usize| &x[t * sx..(t + 1) * sx];
-        let mut recon = 0.0;
-        let mut pred = 0.0;
-        let mut lat = 0.0;
+        let zm = fm(&work.z, dz, nd);
+        let xh = fm(&work.xhat, dx, nd);
+        let norms = &mut work.norms[..b];
+        let mut sums = LossSums::default();
         let Some(grads) = grads else {
             for t in 0..=h {
-                let r = norm_sum(xt(t), &work.xhat[t * sx..(t + 1) * sx], dx, b);
-                recon += r;
+                let r = norm_sum(xt(t), xh.subcols(t * b, b), norms);
+                sums.reconstruction += r;
                 if t == 0 {
-                    pred += r;
+                    sums.prediction += r;
                 } else {
-                    pred += norm_sum(xt(t), &work.xhat[(h + t) * sx..(h + t + 1) * sx], dx, b);
-                    lat += norm_sum(&work.z[t * sz..(t + 1) * sz], &work.z[(h + t) * sz..(h + t + 1) * sz], dz, b);
+                    sums.prediction += norm_sum(xt(t), xh.subcols((h + t) * b, b), norms);
+                    sums.latent += norm_sum(zm.subcols(t * b, b), zm.subcols((h + t) * b, b), norms);
                 }
             }
-            return parts(recon, pred, lat, inv, coef);
+            return sums;
         };
 
         // dL/dx_hat: block 0 serves both the reconstruction and the prediction term.
+        let mut dxh = fm_mut(&mut work.dxhat, dx, nd);
         for t in 0..=h {
             let scale = if t == 0 { 2.0 * inv } else { inv };
-            let r = norm_sum_grad(xt(t), &work.xhat[t * sx..(t + 1) * sx], dx, b, scale, &mut work.dxhat[t * sx..(t + 1) * sx]);
-            recon += r;
+            let r = norm_sum_grad(xt(t), xh.subcols(t * b, b), scale, dxh.rb_mut().subcols_mut(t * b, b), norms);
+            sums.reconstruction += r;
             if t == 0 {
-                pred += r;
+                sums.prediction += r;
             } else {
-                let blk = (h + t) * sx..(h + t + 1) * sx;
-                pred += norm_sum_grad(xt(t), &work.xhat[blk.clone()], dx, b, inv, &mut work.dxhat[blk]);
+                let c = (h + t) * b;
+                sums.prediction += norm_sum_grad(xt(t), xh.subcols(c, b), inv, dxh.rb_mut().subcols_mut(c, b), norms);
             }
         }
-        self.dec.backward(
-            params,
-            grads,
-            &work.z[..dz * nd],
-            &work.dxhat[..dx * nd],
-            Some(&mut work.dz[..dz * nd]),
-            nd,
-            &mut work.dec,
-            par,
-        );
+        let mut dzm = fm_mut(&mut work.dz, dz, nd);
+        self.dec.backward(w, grads, zm, fm(&work.dxhat, dx, nd), Some(dzm.rb_mut()), &mut work.dec, par);
         for t in 1..=h {
-            let (lo, hi) = work.dz.split_at_mut((h + t) * sz);
-            lat += norm_sum_grad_both(
-                &work.z[t * sz..(t + 1) * sz],
-                &work.z[(h + t) * sz..(h + t + 1) * sz],
-                dz,
-                b,
-                coef,
-                &mut lo[t * sz..(t + 1) * sz],
-                &mut hi[..sz],
-            );
+            let (lo, hi) = dzm.rb_mut().split_at_col_mut((h + t) * b);
+            let (za, zh) = (zm.subcols(t * b, b), zm.subcols((h + t) * b, b));
+            sums.latent += norm_sum_grad_both(za, zh, coef, lo.subcols_mut(t * b, b), hi.subcols_mut(0, b), norms);
         }
         // Back through the rollout: dz_hat_{t-1} += K^T dz_hat_t, dK += dz_hat_t z_hat_{t-1}^T.
         for t in (1..=h).rev() {
             let (src, dst) = (zb(t - 1), zb(t));
-            let (lo, hi) = work.dz.split_at_mut(dst * sz);
-            self.k.backward(
-                params,
-                grads,
-                &work.z[src * sz..(src + 1) * sz],
-                &hi[..sz],
-                Some((&mut lo[src * sz..(src + 1) * sz], Accum::Add)),
-                b,
-                par,
-            );
+            let (lo, hi) = dzm.rb_mut().split_at_col_mut(dst * b);
+            let dprev = lo.subcols_mut(src * b, b);
+            self.k.backward(w, grads, zm.subcols(src * b, b), hi.rb().subcols(0, b), Some((dprev, Accum::Add)), &mut work.scratch, true, par);
         }
-        self.enc.backward(params, grads, &x[..dx * ne], &work.dz[..dz * ne], None, ne, &mut work.enc, par);
-        parts(recon, pred, lat, inv, coef)
-    }
-}
-
-fn parts(recon: f64, pred: f64, lat: f64, inv: f64, coef: f64) -> LossParts {
-    LossParts {
-        total: recon * inv + pred * inv + lat * coef,
-        reconstruction: recon * inv,
-        prediction: pred * inv,
-        latent: lat * inv,
+        self.enc.backward(w, grads, xm, dzm.rb().subcols(0, ne), None, &mut work.enc, par);
+        sums
     }
 }
 
@@ -439,8 +484,9 @@ mod tests {
         let model = Model::<f64>::new(&shape);
         let params = model.init(&mut rng(3));
         let (b, h) = (2, 3);
+        // Feature-major, time-major columns: row f is [x_f of every window] repeated H + 1 times.
         let one = randn(&mut rng(25), 3 * b);
-        let x: Vec<f64> = (0..=h).flat_map(|_| one.iter().copied()).collect();
+        let x: Vec<f64> = one.chunks_exact(b).flat_map(|row| (0..=h).flat_map(move |_| row.iter().copied())).collect();
         let mut work = model.step_work(b, h);
         let l = model.loss(&params, None, &x, b, 1.0, &mut work, Par::Seq);
         assert!((l.reconstruction - l.prediction).abs() < 1e-12);

@@ -26,8 +26,17 @@ impl<T: Real> Adam<T> {
 
     /// One update of `params` from `grads`.
     pub fn update(&mut self, params: &mut [T], grads: &[T]) {
-        assert_eq!(params.len(), self.m.len());
         assert_eq!(grads.len(), self.m.len());
+        self.update_with(params, faer::Par::Seq, |start, out| out.copy_from_slice(&grads[start..start + out.len()]));
+    }
+
+    /// One update, the gradient supplied piece by piece: `grad(start, out)` writes the gradient
+    /// of `params[start .. start + out.len()]` into `out`. With `Par::Rayon` the pieces are
+    /// spread over the current rayon pool; every element's arithmetic is the same either way.
+    pub fn update_with(&mut self, params: &mut [T], par: faer::Par, grad: impl Fn(usize, &mut [T]) + Sync) {
+        use rayon::prelude::*;
+        const PIECE: usize = 4096;
+        assert_eq!(params.len(), self.m.len());
         self.step += 1;
         let t = self.step as i32;
         let bc1 = 1.0 - self.beta1.powi(t);
@@ -38,10 +47,29 @@ impl<T: Real> Adam<T> {
         let (b1, b2) = (T::of(self.beta1), T::of(self.beta2));
         let (c1, c2) = (T::of(1.0 - self.beta1), T::of(1.0 - self.beta2));
         let eps = T::of(self.eps);
-        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(self.m.iter_mut()).zip(self.v.iter_mut()) {
-            *m = b1 * *m + c1 * g;
-            *v = b2 * *v + c2 * g * g;
-            *p -= step_size * *m / (v.root() * inv_sqrt_bc2 + eps);
+        let piece = |i: usize, p: &mut [T], m: &mut [T], v: &mut [T]| {
+            let mut g = [T::ZERO; PIECE];
+            let g = &mut g[..p.len()];
+            grad(i * PIECE, g);
+            for (((p, &g), m), v) in p.iter_mut().zip(g.iter()).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m = b1 * *m + c1 * g;
+                *v = b2 * *v + c2 * g * g;
+                *p -= step_size * *m / (v.root() * inv_sqrt_bc2 + eps);
+            }
+        };
+        let (m, v) = (&mut self.m, &mut self.v);
+        match par {
+            faer::Par::Seq => {
+                for (i, ((p, m), v)) in params.chunks_mut(PIECE).zip(m.chunks_mut(PIECE)).zip(v.chunks_mut(PIECE)).enumerate() {
+                    piece(i, p, m, v);
+                }
+            }
+            _ => params
+                .par_chunks_mut(PIECE)
+                .zip(m.par_chunks_mut(PIECE))
+                .zip(v.par_chunks_mut(PIECE))
+                .enumerate()
+                .for_each(|(i, ((p, m), v))| piece(i, p, m, v)),
         }
     }
 }

@@ -1,46 +1,74 @@
-//! Measuring the training step: its floating-point operation count, this machine's f32
-//! matrix-product rate, and the step's speed (for `dha bench train`).
+//! Measuring the training step and the evaluation: their floating-point operation counts, this
+//! machine's f32 matrix-product rate, and their speed (for `dha bench train`).
+//!
+//! # What is counted
+//! Matrix products only, 2 FLOPs per multiply-add, at the multiply-adds the products really do:
+//! a linear map costs `sum_k M_out M_in nnz(Psi_k)` per sample (`(width_out)(width_in)` for a
+//! dense layer; the real form of a complex block is one `2M x 2M` product, the same count as its
+//! four `M x M` products), a change of basis of copies of the regular representation
+//! `copies G^2` (two per activation of the eDAE: to the group-element basis and back).
+//! Training step: encoder on `B(H+1)` states, `H` Koopman steps on `B`, decoder on `B(2H+1)`;
+//! the backward pass costs two products per linear map (weights and inputs) except the
+//! encoder's first map (no input gradient), and two changes of basis per activation again.
+//! Not counted: activations (the ELU's `exp`), biases, norms, the fold of dense-block gradients
+//! into `Theta_1, Theta_2`, the sum of the gradient groups and Adam, batch gathering.
 
 use std::time::Instant;
 
 use faer::{Accum, Mat, Par};
 use rand::Rng;
 
+use crate::eval::{EvalWork, Series, window_loss};
 use crate::model::Model;
 use crate::nn::Op;
 use crate::nn::mat::gemm;
+use crate::par::Threads;
 use crate::train::{Stepper, stream};
 
-/// `Par::Seq` for one thread, faer's rayon parallelism for more.
+/// `Par::Seq` for one thread, `Par::rayon(threads)` (on the current pool) for more.
 pub fn parallelism(threads: usize) -> Par {
     if threads <= 1 { Par::Seq } else { Par::rayon(threads) }
 }
 
-/// Floating-point operations (2 per multiply-add) of the matrix products of one training step of
-/// `windows` windows of horizon `horizon`: encoder on `B(H+1)` states, `H` Koopman steps on `B`,
-/// decoder on `B(2H+1)`; backward passes cost two products per linear map (weights and inputs)
-/// except the encoder's first map (no input gradient), one per change of basis. Elementwise work
-/// (activations, norms, Adam) is not counted.
+/// Multiply-adds of a forward pass of `net` on one sample: `(linear maps, changes of basis)`.
+fn net_macs(ops: &[Op<f32>]) -> Vec<(f64, bool)> {
+    ops.iter()
+        .filter_map(|op| match op {
+            Op::Linear(l) => Some((l.macs_per_sample() as f64, true)),
+            Op::RegularAct(b, _) => Some((2.0 * b.macs_per_sample() as f64, false)),
+            Op::Act(_) => None,
+        })
+        .collect()
+}
+
+/// Floating-point operations of the matrix products of one training step of `windows` windows
+/// of horizon `horizon` (see the module documentation).
 pub fn step_flops(model: &Model<f32>, windows: usize, horizon: usize) -> f64 {
     let (b, h) = (windows as f64, horizon as f64);
     let net = |ops: &[Op<f32>], n: f64, first_needs_dx: bool| -> f64 {
-        let mut macs = 0.0;
-        for (i, op) in ops.iter().enumerate() {
-            match op {
-                Op::Linear(l) => {
-                    let m = l.macs_per_sample() as f64 * n;
-                    macs += m * if i == 0 && !first_needs_dx { 2.0 } else { 3.0 };
-                }
-                Op::ToIso(basis) | Op::FromIso(basis) => macs += 2.0 * basis.macs_per_sample() as f64 * n,
-                Op::Act(_) => {}
-            }
-        }
-        macs
+        net_macs(ops)
+            .iter()
+            .enumerate()
+            .map(|(i, &(m, linear))| {
+                let passes = if linear && (i > 0 || first_needs_dx) { 3.0 } else { 2.0 };
+                m * n * passes
+            })
+            .sum()
     };
     let enc = net(model.encoder().ops(), b * (h + 1.0), false);
     let dec = net(model.decoder().ops(), b * (2.0 * h + 1.0), true);
     let k = 3.0 * model.koopman().macs_per_sample() as f64 * b * h;
     2.0 * (enc + dec + k)
+}
+
+/// Floating-point operations of the matrix products of the evaluation of every window of
+/// horizon `h` of trajectories of these lengths: every state encoded and decoded once, every
+/// window rolled out and decoded `h` times.
+pub fn eval_flops(model: &Model<f32>, lens: &[usize], h: usize) -> f64 {
+    let fwd = |ops: &[Op<f32>]| net_macs(ops).iter().map(|&(m, _)| m).sum::<f64>();
+    let (enc, dec) = (fwd(model.encoder().ops()), fwd(model.decoder().ops()));
+    let k = model.koopman().macs_per_sample() as f64;
+    lens.iter().map(|&l| 2.0 * (l as f64 * (enc + dec) + ((l - h) * h) as f64 * (k + dec))).sum()
 }
 
 /// This machine's f32 matrix-product rate in GFLOP/s with faer at parallelism `par`: the best of
@@ -64,33 +92,61 @@ pub fn matmul_gflops(par: Par, seconds: f64) -> f64 {
     flops / best / 1e9
 }
 
-/// Timing of the training step.
+/// Timing of a repeated operation.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct StepTiming {
-    /// Median seconds per step.
+pub struct Timing {
+    /// Median seconds per repetition.
     pub seconds: f64,
-    pub steps: usize,
+    /// Fastest repetition.
+    pub best: f64,
+    pub reps: usize,
 }
 
-/// Times optimisation steps on random windows (the cost does not depend on the data): two
-/// warm-up steps, then at least 5 steps and about `seconds`; reports the median.
-pub fn time_step(model: &Model<f32>, windows: usize, horizon: usize, latent_weight: f64, par: Par, seconds: f64) -> StepTiming {
-    let mut params = model.init(&mut stream(0, 1));
-    let mut stepper = Stepper::new(model, windows, horizon, 1e-4);
-    let mut rng = stream(0, 8);
-    for v in stepper.batch_mut().iter_mut() {
-        *v = rng.random_range(-1.0..1.0);
-    }
-    for _ in 0..2 {
-        stepper.step(model, &mut params, windows, latent_weight, None, par);
-    }
+fn timed(min_reps: usize, seconds: f64, mut f: impl FnMut()) -> Timing {
     let mut times = Vec::new();
     let start = Instant::now();
-    while times.len() < 5 || start.elapsed().as_secs_f64() < seconds {
+    while times.len() < min_reps || start.elapsed().as_secs_f64() < seconds {
         let t = Instant::now();
-        stepper.step(model, &mut params, windows, latent_weight, None, par);
+        f();
         times.push(t.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
-    StepTiming { seconds: times[times.len() / 2], steps: times.len() }
+    Timing { seconds: times[times.len() / 2], best: times[0], reps: times.len() }
+}
+
+/// Times optimisation steps on random windows (the cost does not depend on the data) on
+/// `threads` threads, as a job would run them: two warm-up steps, then at least 5 steps and
+/// about `seconds`.
+pub fn time_step(model: &Model<f32>, windows: usize, horizon: usize, latent_weight: f64, threads: &Threads, seconds: f64) -> Timing {
+    threads.install(|par| {
+        let mut params = model.init(&mut stream(0, 1));
+        let mut stepper = Stepper::new(model, windows, horizon, 1e-4);
+        let mut rng = stream(0, 8);
+        for v in stepper.batch_mut().iter_mut() {
+            *v = rng.random_range(-1.0..1.0);
+        }
+        for _ in 0..2 {
+            stepper.step(model, &mut params, windows, latent_weight, None, par);
+        }
+        timed(5, seconds, || {
+            stepper.step(model, &mut params, windows, latent_weight, None, par);
+        })
+    })
+}
+
+/// Times the validation loss over every window of horizon `h` of `trajectories` random
+/// trajectories of `len` states (the evaluation of a job), on `threads` threads.
+pub fn time_eval(model: &Model<f32>, trajectories: usize, len: usize, h: usize, threads: &Threads, seconds: f64) -> Timing {
+    let mut rng = stream(0, 10);
+    let trajs: Vec<Series<f32>> = (0..trajectories)
+        .map(|_| Series { len, data: (0..len * model.state_dim()).map(|_| rng.random_range(-1.0..1.0)).collect() })
+        .collect();
+    let params = model.init(&mut stream(0, 1));
+    threads.install(|par| {
+        let mut work = EvalWork::new(model, h);
+        window_loss(model, &params, &trajs, h, 1.0, &mut work, par);
+        timed(3, seconds, || {
+            window_loss(model, &params, &trajs, h, 1.0, &mut work, par);
+        })
+    })
 }

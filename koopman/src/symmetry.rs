@@ -229,14 +229,13 @@ mod tests {
             let layout = sym.regular_layout(copies);
             let d = layout.dim();
             let x: Vec<f64> = (0..d).map(|i| ((i * 7919) % 13) as f64 - 6.0).collect();
-            let mut tmp = vec![0.0; d];
             for g in group.elements() {
                 let p = sym.regular_action(copies, g);
                 let gx: Vec<f64> = (0..d).map(|i| (0..d).map(|j| p[j * d + i] * x[j]).sum()).collect();
                 let mut a = vec![0.0; d];
-                basis.to_iso(&gx, &mut a, &mut tmp, 1, faer::Par::Seq);
+                basis.to_iso(&gx, &mut a, 1);
                 let mut iso = vec![0.0; d];
-                basis.to_iso(&x, &mut iso, &mut tmp, 1, faer::Par::Seq);
+                basis.to_iso(&x, &mut iso, 1);
                 let blk = sym.action_in_layout(&layout, g);
                 let b: Vec<f64> = (0..d).map(|i| (0..d).map(|j| blk[j * d + i] * iso[j]).sum()).collect();
                 let err = a.iter().zip(&b).map(|(u, v)| (u - v).abs()).fold(0.0, f64::max);

@@ -9,7 +9,8 @@ use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig
 use crate::data::linear::LinearConfig;
 use crate::eval::koopman_eigenvalues;
 use crate::model::Model;
-use crate::nn::Activation;
+use crate::nn::mat::{fm, fm_mut};
+use crate::nn::{Activation, Weights};
 use crate::symmetry::StateSymmetry;
 use crate::testutil::rng;
 use crate::train::{Hooks, Stepper, stream};
@@ -20,6 +21,29 @@ fn apply(m: &[f64], x: &[f32], d: usize) -> Vec<f32> {
     for c in 0..n {
         for i in 0..d {
             out[c * d + i] = (0..d).map(|j| m[j * d + i] * x[c * d + j] as f64).sum::<f64>() as f32;
+        }
+    }
+    out
+}
+
+/// Sample-major (`n` states of dimension `d`, one after the other) to feature-major.
+fn feature_major(x: &[f32], d: usize) -> Vec<f32> {
+    let n = x.len() / d;
+    let mut out = vec![0.0; x.len()];
+    for j in 0..n {
+        for f in 0..d {
+            out[f * n + j] = x[j * d + f];
+        }
+    }
+    out
+}
+
+fn sample_major(x: &[f32], d: usize) -> Vec<f32> {
+    let n = x.len() / d;
+    let mut out = vec![0.0; x.len()];
+    for j in 0..n {
+        for f in 0..d {
+            out[j * d + f] = x[f * n + j];
         }
     }
     out
@@ -42,20 +66,24 @@ fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], w
     let z: Vec<f32> = (0..dz * n).map(|_| r.random_range(-2.0..2.0)).collect();
     let mut ws_e = model.encoder().workspace(n);
     let mut ws_d = model.decoder().workspace(n);
+    let mut dense = vec![0.0; model.n_dense()];
+    model.expand(params, &mut dense);
+    let w = Weights { params, dense: &dense };
+    // The helpers take and return sample-major states; the model runs feature-major.
     let enc = |x: &[f32], ws: &mut crate::nn::NetWork<f32>| {
-        let mut z = vec![0.0; dz * n];
-        model.encode(params, x, &mut z, n, ws, Par::Seq);
-        z
+        let (xf, mut z) = (feature_major(x, dx), vec![0.0; dz * n]);
+        model.encode(w, fm(&xf, dx, n), fm_mut(&mut z, dz, n), ws, Par::Seq);
+        sample_major(&z, dz)
     };
     let dec = |z: &[f32], ws: &mut crate::nn::NetWork<f32>| {
-        let mut x = vec![0.0; dx * n];
-        model.decode(params, z, &mut x, n, ws, Par::Seq);
-        x
+        let (zf, mut x) = (feature_major(z, dz), vec![0.0; dx * n]);
+        model.decode(w, fm(&zf, dz, n), fm_mut(&mut x, dx, n), ws, Par::Seq);
+        sample_major(&x, dx)
     };
     let step = |z: &[f32]| {
-        let mut y = vec![0.0; dz * n];
-        model.advance(params, z, &mut y, n, Par::Seq);
-        y
+        let (zf, mut y) = (feature_major(z, dz), vec![0.0; dz * n]);
+        model.advance(w, fm(&zf, dz, n), fm_mut(&mut y, dz, n), Par::Seq);
+        sample_major(&y, dz)
     };
     let ez = enc(&x, &mut ws_e);
     let dxz = dec(&z, &mut ws_d);
@@ -229,6 +257,29 @@ fn training_learns_and_repeats_bit_for_bit() {
 }
 
 #[test]
+fn results_do_not_depend_on_the_thread_count() {
+    // The batch (256 windows, H = 2) splits into two gradient groups, so two threads really run
+    // in parallel; the reductions have a fixed order, so every number must agree bit for bit.
+    let data = crate::experiment::load_dataset(&tiny_run(ModelKind::Dae, 0, 1).system, 2).unwrap();
+    for kind in [ModelKind::Dae, ModelKind::DaeAug, ModelKind::Edae] {
+        let (mut on_epoch, cancelled) = quiet();
+        let one = tiny_run(kind, 3, 6);
+        let mut two = one.clone();
+        two.train.threads = 2;
+        let a = crate::run_on(&data, &one, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let b = crate::run_on(&data, &two, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let bits = |r: &crate::RunReport| {
+            let mut v: Vec<u64> = r.history.iter().flat_map(|h| [h.train_loss.to_bits(), h.val_loss.unwrap_or(-1.0).to_bits()]).collect();
+            v.push(r.state_pred_loss.to_bits());
+            v.push(r.mse.to_bits());
+            v.extend(r.pred_loss_per_step.iter().map(|x| x.to_bits()));
+            v
+        };
+        assert_eq!(bits(&a), bits(&b), "{kind:?}: 1 and 2 threads differ");
+    }
+}
+
+#[test]
 fn cancellation_stops_between_batches() {
     let cfg = tiny_run(ModelKind::Dae, 0, 100);
     let mut epochs = 0;
@@ -275,7 +326,7 @@ fn trajectory_evaluation_matches_the_batch_loss() {
         }
         let (dx, len, h) = (model.state_dim(), 23, 4);
         let traj = crate::eval::Series { len, data: (0..dx * len).map(|_| r.random_range(-1.0..1.0)).collect::<Vec<f32>>() };
-        let mut eval = crate::eval::EvalWork::new(&model, 7, len);
+        let mut eval = crate::eval::EvalWork::new(&model, h);
         let v = crate::eval::window_loss(&model, &params, std::slice::from_ref(&traj), h, 0.3, &mut eval, Par::Seq);
         let windows = crate::train::windows(std::slice::from_ref(&traj), h);
         let b = windows.len();
@@ -329,8 +380,8 @@ fn edae_scores_every_orbit_copy_like_its_original() {
         standardization: data.standardization.as_ref(),
         observables: &data.observables,
     };
-    let mut eval = crate::eval::EvalWork::new(&model, 512, 300);
     let h = 10;
+    let mut eval = crate::eval::EvalWork::new(&model, h);
     let full = crate::eval::test_metrics(&model, &params, &all, h, &units, &mut eval, Par::Seq);
     let reduced = crate::eval::test_metrics(&model, &params, &originals, h, &units, &mut eval, Par::Seq);
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * a.abs().max(1e-9);

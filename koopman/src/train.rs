@@ -3,12 +3,20 @@
 //! best validation check returned.
 //!
 //! Reproducible: the initialisation, the batch order and the augmentation draws come from
-//! `seed` (three ChaCha8 streams), every reduction has a fixed order, and the matrix products
-//! are deterministic for a given thread count, so a run repeats bit for bit on one machine.
+//! `seed` (three ChaCha8 streams), and every reduction has a fixed order that does not depend
+//! on the thread count (see [`crate::par`]), so a run repeats bit for bit on one machine at any
+//! number of threads.
 //!
-//! The training step ([`Stepper::step`]) allocates nothing: every buffer is sized once for the
-//! largest batch.
+//! # The step
+//! [`Stepper::step`] splits a batch of `b` windows into chunks of `chunk_windows(B, H)` windows
+//! (about [`CHUNK_COLUMNS`] decoder columns, so a layer's input and output stay in L2), and the
+//! chunks into at most [`MAX_GROUPS`] contiguous gradient groups. A group is a task: it runs the
+//! fused forward/backward pass of its chunks one after the other, accumulating their gradient
+//! into its own buffer. The batch gradient is then the sum of the group buffers in group order,
+//! computed piecewise inside the Adam update. Chunks and groups depend on `B`, `H` and `b` only.
+//! Nothing is allocated after the first step at a given parallelism.
 
+use std::sync::RwLock;
 use std::time::Instant;
 
 use faer::{Accum, Par};
@@ -19,71 +27,234 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::TrainConfig;
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, window_loss};
-use crate::model::{LossParts, Model, StepWork};
-use crate::nn::mat::{gemm, mat, mat_mut};
+use crate::model::{LossParts, LossSums, Model, StepWork};
+use crate::nn::Weights;
+use crate::nn::mat::{fm, fm_mut, gemm, mat};
 use crate::optim::Adam;
+use crate::par::{Progress, Threads, run_tasks, workers};
 use crate::real::Real;
 
-/// Columns evaluated at once during validation and test.
-pub const EVAL_CHUNK: usize = 2048;
+/// Decoder columns (windows times `2H + 1`) a chunk of a training batch aims at.
+pub const CHUNK_COLUMNS: usize = 640;
+/// Most gradient groups of a batch, hence most threads one step can use.
+pub const MAX_GROUPS: usize = 8;
 
-/// Everything one optimisation step needs, allocated once.
+/// Windows per chunk for batches of up to `windows` windows of horizon `h`.
+pub fn chunk_windows(windows: usize, h: usize) -> usize {
+    (CHUNK_COLUMNS / (2 * h + 1)).clamp(1, windows.max(1))
+}
+
+/// Chunks and groups of a step of `b` windows.
+#[derive(Clone, Copy, Debug)]
+struct Plan {
+    b: usize,
+    chunk: usize,
+    chunks: usize,
+    groups: usize,
+}
+
+impl Plan {
+    fn new(b: usize, chunk: usize) -> Plan {
+        let chunks = b.div_ceil(chunk);
+        Plan { b, chunk, chunks, groups: chunks.min(MAX_GROUPS) }
+    }
+
+    /// Chunks of group `g`.
+    fn group(&self, g: usize) -> std::ops::Range<usize> {
+        g * self.chunks / self.groups..(g + 1) * self.chunks / self.groups
+    }
+
+    /// Windows of chunk `c`.
+    fn windows(&self, c: usize) -> std::ops::Range<usize> {
+        c * self.chunk..((c + 1) * self.chunk).min(self.b)
+    }
+}
+
+/// The gradient and loss sums of one group.
+#[derive(Debug)]
+struct Slot<T> {
+    grads: Vec<T>,
+    sums: LossSums,
+}
+
+/// The buffers of one worker.
 #[derive(Clone, Debug)]
-pub struct Stepper<T> {
-    work: StepWork<T>,
+struct Work<T> {
+    step: StepWork<T>,
+    /// A chunk's batch (filled from windows, or transformed by an augmentation).
     x: Vec<T>,
     xg: Vec<T>,
-    grads: Vec<T>,
+}
+
+/// Everything one optimisation step needs, allocated once.
+#[derive(Debug)]
+pub struct Stepper<T> {
+    dim: usize,
+    windows: usize,
+    horizon: usize,
+    chunk: usize,
+    x: Vec<T>,
+    dense: Vec<T>,
+    slots: Vec<RwLock<Slot<T>>>,
+    works: Vec<Work<T>>,
     adam: Adam<T>,
+}
+
+/// Where a step's windows come from.
+#[derive(Clone, Copy)]
+enum Source<'a, T> {
+    /// [`Stepper::batch_mut`], already filled.
+    Buffer,
+    /// Windows `(trajectory, first state)` of these trajectories, gathered chunk by chunk.
+    Windows(&'a [Series<T>], &'a [(u32, u32)]),
 }
 
 impl<T: Real> Stepper<T> {
     pub fn new(model: &Model<T>, windows: usize, horizon: usize, lr: f64) -> Stepper<T> {
-        let n = model.state_dim() * windows * (horizon + 1);
-        Stepper {
-            work: model.step_work(windows, horizon),
-            x: vec![T::ZERO; n],
-            xg: vec![T::ZERO; n],
-            grads: vec![T::ZERO; model.n_params()],
+        let chunk = chunk_windows(windows, horizon);
+        let plan = Plan::new(windows, chunk);
+        let per_chunk = model.state_dim() * chunk * (horizon + 1);
+        let mut s = Stepper {
+            dim: model.state_dim(),
+            windows,
+            horizon,
+            chunk,
+            x: vec![T::ZERO; per_chunk * plan.chunks],
+            dense: vec![T::ZERO; model.n_dense()],
+            slots: (0..plan.groups).map(|_| RwLock::new(Slot { grads: vec![T::ZERO; model.n_params()], sums: LossSums::default() })).collect(),
+            works: Vec::new(),
             adam: Adam::new(model.n_params(), lr),
+        };
+        s.ensure_workers(model, 1);
+        s
+    }
+
+    fn ensure_workers(&mut self, model: &Model<T>, n: usize) {
+        let per_chunk = model.state_dim() * self.chunk * (self.horizon + 1);
+        while self.works.len() < n {
+            self.works.push(Work {
+                step: model.step_work(self.chunk, self.horizon),
+                x: vec![T::ZERO; per_chunk],
+                xg: vec![T::ZERO; per_chunk],
+            });
         }
     }
 
-    /// The batch buffer: `|X| x B(H+1)`, time-major (column `t B + b` is `x_t` of window `b`).
+    /// Windows per chunk.
+    pub fn chunk_windows(&self) -> usize {
+        self.chunk
+    }
+
+    /// The batch buffer for [`Stepper::step`], filled by [`Stepper::fill`] (or with anything,
+    /// for benchmarks): chunk `c` (windows `c C .. (c + 1) C`, `C` = [`Stepper::chunk_windows`])
+    /// at offset `c |X| C (H + 1)`, a feature-major `|X| x b_c(H+1)` matrix, time-major in its
+    /// columns (column `t b_c + j` is `x_t` of the chunk's window `j`).
     pub fn batch_mut(&mut self) -> &mut [T] {
         &mut self.x
     }
 
-    /// One Adam step on the first `b` windows of the batch buffer, first transformed by the
-    /// `|X| x |X|` matrix `g` (column-major) when given. Returns the batch loss (before the
-    /// update).
+    /// Fills the batch buffer with windows `(trajectory, first state)` of `trajs`.
+    pub fn fill(&mut self, trajs: &[Series<T>], windows: &[(u32, u32)]) {
+        let plan = Plan::new(windows.len(), self.chunk);
+        let dim = self.dim;
+        let per_chunk = dim * self.chunk * (self.horizon + 1);
+        for c in 0..plan.chunks {
+            fill_batch(dim, trajs, &windows[plan.windows(c)], self.horizon, &mut self.x[c * per_chunk..(c + 1) * per_chunk]);
+        }
+    }
+
+    /// One Adam step on the first `b` windows of the batch buffer, every state first
+    /// transformed by the `|X| x |X|` matrix `g` (column-major) when given. Returns the batch
+    /// loss (before the update). `par`: the current rayon pool's threads to use.
     pub fn step(&mut self, model: &Model<T>, params: &mut [T], b: usize, latent_weight: f64, g: Option<&[T]>, par: Par) -> LossParts {
-        let dx = model.state_dim();
-        let n = b * (self.work.horizon() + 1);
-        let x: &[T] = match g {
-            Some(g) => {
-                gemm(mat_mut(&mut self.xg, dx, n), Accum::Replace, mat(g, dx, dx), mat(&self.x, dx, n), T::ONE, par);
-                &self.xg
+        self.run(model, params, b, Source::Buffer, latent_weight, g, par)
+    }
+
+    /// As [`Stepper::step`] on the windows `(trajectory, first state)` of `trajs`, gathered by
+    /// the chunks' tasks themselves.
+    pub fn step_on(
+        &mut self,
+        model: &Model<T>,
+        params: &mut [T],
+        trajs: &[Series<T>],
+        windows: &[(u32, u32)],
+        latent_weight: f64,
+        g: Option<&[T]>,
+        par: Par,
+    ) -> LossParts {
+        self.run(model, params, windows.len(), Source::Windows(trajs, windows), latent_weight, g, par)
+    }
+
+    fn run(&mut self, model: &Model<T>, params: &mut [T], b: usize, source: Source<'_, T>, latent_weight: f64, g: Option<&[T]>, par: Par) -> LossParts {
+        assert!(b >= 1 && b <= self.windows, "a step of {b} windows on a stepper for {}", self.windows);
+        let (h, dx) = (self.horizon, model.state_dim());
+        let plan = Plan::new(b, self.chunk);
+        self.ensure_workers(model, workers(par, plan.groups));
+        model.expand(params, &mut self.dense);
+        let per_chunk = dx * self.chunk * (h + 1);
+        let Stepper { x, dense, slots, works, adam, .. } = &mut *self;
+        let (x, slots) = (&*x, &*slots);
+        let w = Weights { params: &*params, dense };
+        run_tasks(par, works, plan.groups, |gi, work| {
+            let mut slot = slots[gi].write().expect("no task panicked");
+            let Slot { grads, sums } = &mut *slot;
+            grads.fill(T::ZERO);
+            *sums = LossSums::default();
+            let Work { step, x: xbuf, xg } = work;
+            for c in plan.group(gi) {
+                let wins = plan.windows(c);
+                let (bc, n) = (wins.len(), wins.len() * (h + 1));
+                let xc: &[T] = match source {
+                    Source::Buffer => &x[c * per_chunk..c * per_chunk + dx * n],
+                    Source::Windows(trajs, windows) => {
+                        fill_batch(dx, trajs, &windows[wins], h, xbuf);
+                        &xbuf[..dx * n]
+                    }
+                };
+                let xc = match g {
+                    Some(g) => {
+                        gemm(fm_mut(xg, dx, n), Accum::Replace, mat(g, dx, dx), fm(xc, dx, n), T::ONE, Par::Seq);
+                        &xg[..dx * n]
+                    }
+                    None => xc,
+                };
+                sums.add(&model.loss_sums(w, Some(grads), xc, bc, b, latent_weight, step, Par::Seq));
             }
-            None => &self.x,
-        };
-        self.grads.fill(T::ZERO);
-        let loss = model.loss(params, Some(&mut self.grads), x, b, latent_weight, &mut self.work, par);
+        });
+        let mut total = LossSums::default();
+        for s in slots.iter() {
+            total.add(&s.read().expect("no task panicked").sums);
+        }
+        let loss = total.parts(b, h, latent_weight * model.gamma());
         if loss.total.is_finite() {
-            self.adam.update(params, &self.grads);
+            let groups = &slots[..plan.groups];
+            adam.update_with(params, par, |start, out| {
+                let n = out.len();
+                out.copy_from_slice(&groups[0].read().expect("no task panicked").grads[start..start + n]);
+                for s in &groups[1..] {
+                    for (o, &v) in out.iter_mut().zip(&s.read().expect("no task panicked").grads[start..start + n]) {
+                        *o += v;
+                    }
+                }
+            });
         }
         loss
     }
 }
 
-/// Copies windows `(trajectory, first state)` of `h + 1` states into `out`, time-major.
+/// Copies windows `(trajectory, first state)` of `h + 1` states into `out` as one feature-major
+/// `dim x b(H+1)` matrix, time-major in its columns (the layout of [`Model::loss`]).
 pub fn fill_batch<T: Real>(dim: usize, trajs: &[Series<T>], windows: &[(u32, u32)], h: usize, out: &mut [T]) {
     let b = windows.len();
+    let n = b * (h + 1);
     for t in 0..=h {
         for (j, &(i, s)) in windows.iter().enumerate() {
             let f = s as usize + t;
             let src = &trajs[i as usize].data[f * dim..(f + 1) * dim];
-            out[(t * b + j) * dim..(t * b + j + 1) * dim].copy_from_slice(src);
+            let col = t * b + j;
+            for (r, &v) in src.iter().enumerate() {
+                out[r * n + col] = v;
+            }
         }
     }
 }
@@ -152,7 +323,9 @@ pub(crate) fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
 }
 
 /// Trains `model` on `train`, validating on `val`; `augment` holds the group's matrices in
-/// model coordinates (column-major, identity first) for DAE_aug, empty otherwise.
+/// model coordinates (column-major, identity first) for DAE_aug, empty otherwise. Runs on
+/// `config.threads` threads (a pool of its own when more than one; the hooks are still called
+/// on the calling thread).
 pub fn train<T: Real>(
     model: &Model<T>,
     train: &[Series<T>],
@@ -161,6 +334,20 @@ pub fn train<T: Real>(
     latent_weight: f64,
     augment: &[Vec<T>],
     hooks: &mut Hooks<'_>,
+) -> Result<Trained<T>, KoopmanError> {
+    let threads = Threads::new(config.threads)?;
+    threads.run_with_hooks(hooks, |progress, par| train_loop(model, train, val, config, latent_weight, augment, progress, par))
+}
+
+fn train_loop<T: Real>(
+    model: &Model<T>,
+    train: &[Series<T>],
+    val: &[Series<T>],
+    config: &TrainConfig,
+    latent_weight: f64,
+    augment: &[Vec<T>],
+    progress: &mut dyn Progress,
+    par: Par,
 ) -> Result<Trained<T>, KoopmanError> {
     let start = Instant::now();
     let h = config.horizon;
@@ -174,14 +361,12 @@ pub fn train<T: Real>(
             format!("a validation trajectory has {} states, too few for windows of {}", short.len, config.eval_horizon + 1),
         ));
     }
-    let par = config.par();
     let batch = config.batch_size.min(all.len()).max(1);
     let mut params = model.init(&mut stream(config.seed, 1));
     let mut order_rng = stream(config.seed, 2);
     let mut aug_rng = stream(config.seed, 3);
     let mut stepper = Stepper::new(model, batch, h, config.lr);
-    let max_len = val.iter().map(|v| v.len).max().unwrap_or(0);
-    let mut eval = EvalWork::new(model, EVAL_CHUNK, max_len);
+    let mut eval = EvalWork::new(model, config.eval_horizon);
     let mut best = params.clone();
     let mut best_val = f64::INFINITY;
     let mut best_epoch = 0;
@@ -194,11 +379,10 @@ pub fn train<T: Real>(
         let mut sum = LossParts::default();
         let mut seen = 0usize;
         for chunk in all.chunks(batch) {
-            if (hooks.cancelled)() {
+            if progress.cancelled() {
                 return Err(KoopmanError::Cancelled);
             }
             let b = chunk.len();
-            fill_batch(model.state_dim(), train, chunk, h, stepper.batch_mut());
             let g = if augment.is_empty() {
                 None
             } else {
@@ -206,7 +390,7 @@ pub fn train<T: Real>(
                 // The identity changes nothing: skip its product, as the reference does.
                 (i != 0).then(|| augment[i].as_slice())
             };
-            let loss = stepper.step(model, &mut params, b, latent_weight, g, par);
+            let loss = stepper.step_on(model, &mut params, train, chunk, latent_weight, g, par);
             if !loss.total.is_finite() {
                 return Err(KoopmanError::Diverged { epoch, what: "training loss", value: loss.total });
             }
@@ -227,7 +411,7 @@ pub fn train<T: Real>(
         let validate = epoch % config.val_every == 0 || epoch == config.epochs;
         let mut val_loss = None;
         if validate {
-            if (hooks.cancelled)() {
+            if progress.cancelled() {
                 return Err(KoopmanError::Cancelled);
             }
             let v = window_loss(model, &params, val, config.eval_horizon, latent_weight, &mut eval, par);
@@ -252,7 +436,7 @@ pub fn train<T: Real>(
             best_val_loss: best_val,
             elapsed: start.elapsed().as_secs_f64(),
         };
-        (hooks.on_epoch)(&report);
+        progress.epoch(&report);
         history.push(report);
         if validate && bad_checks >= config.patience {
             break;

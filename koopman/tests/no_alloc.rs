@@ -1,5 +1,6 @@
 //! The training step allocates nothing after warm-up (issue 6): a counting global allocator
-//! around `Stepper::step` for the DAE and the eDAE, with and without augmentation.
+//! around `Stepper::step` for the DAE and the eDAE, with and without augmentation, on one
+//! thread and inside a two-thread pool.
 
 // A global allocator is an `unsafe impl`; this test binary is the only place that needs one.
 #![allow(unsafe_code)]
@@ -10,6 +11,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use dha_harmonics::{Group, Representation};
 use dha_koopman::nn::Activation;
 use dha_koopman::symmetry::StateSymmetry;
+use dha_koopman::par::Threads;
 use dha_koopman::train::Stepper;
 use dha_koopman::{ModelConfig, ModelKind, build_model};
 
@@ -34,32 +36,50 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-#[test]
-fn training_step_allocates_nothing_after_warm_up() {
+/// Allocations in 5 training steps after 2 warm-up steps, on `threads` threads with a batch of
+/// `b` windows of horizon 3.
+fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usize {
     let group = Group::parse("C5").unwrap();
     let reg = Representation::regular(&group).unwrap();
     let rep = Representation::direct_sum([&reg, &reg]).unwrap();
     let sym = StateSymmetry::new(&rep).unwrap();
     let g: Vec<f32> = rep.matrix(2).iter().map(|&v| v as f32).collect();
-    for kind in [ModelKind::Dae, ModelKind::Edae] {
-        let config = ModelConfig { kind, latent_dim: 30, hidden: 40, layers: 4, activation: Activation::Elu, latent_weight: 0.5 };
-        let model = build_model::<f32>(&config, &sym).unwrap();
-        let (b, h) = (64, 3);
-        let mut params = model.init(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1));
-        let mut stepper = Stepper::new(&model, b, h, 1e-3);
-        for (i, v) in stepper.batch_mut().iter_mut().enumerate() {
-            *v = ((i * 7919) % 17) as f32 / 17.0 - 0.5;
-        }
+    let config = ModelConfig { kind, latent_dim: 30, hidden: 40, layers: 4, activation: Activation::Elu, latent_weight: 0.5 };
+    let model = build_model::<f32>(&config, &sym).unwrap();
+    let h = 3;
+    let mut params = model.init(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1));
+    let mut stepper = Stepper::new(&model, b, h, 1e-3);
+    for (i, v) in stepper.batch_mut().iter_mut().enumerate() {
+        *v = ((i * 7919) % 17) as f32 / 17.0 - 0.5;
+    }
+    let pool = Threads::new(threads).unwrap();
+    pool.install(|par| {
         for _ in 0..2 {
-            stepper.step(&model, &mut params, b, 0.5, Some(&g), faer::Par::Seq);
+            stepper.step(&model, &mut params, b, 0.5, Some(&g), par);
         }
         let before = ALLOCATIONS.load(Ordering::Relaxed);
         for step in 0..5 {
             let aug = (step % 2 == 0).then_some(g.as_slice());
-            let l = stepper.step(&model, &mut params, b - step, 0.5, aug, faer::Par::Seq);
+            let l = stepper.step(&model, &mut params, b - step, 0.5, aug, par);
             assert!(l.total.is_finite());
         }
-        let after = ALLOCATIONS.load(Ordering::Relaxed);
-        assert_eq!(after - before, 0, "{kind:?}: {} allocations in 5 training steps", after - before);
+        ALLOCATIONS.load(Ordering::Relaxed) - before
+    })
+}
+
+#[test]
+fn training_step_allocates_nothing_after_warm_up() {
+    for kind in [ModelKind::Dae, ModelKind::Edae] {
+        let n = allocations_per_five_steps(kind, 1, 64);
+        assert_eq!(n, 0, "{kind:?}: {n} allocations in 5 training steps");
+    }
+}
+
+#[test]
+fn training_step_allocates_nothing_on_two_threads() {
+    // 400 windows of horizon 3 make 5 chunks in 5 gradient groups, so both threads take tasks.
+    for kind in [ModelKind::Dae, ModelKind::Edae] {
+        let n = allocations_per_five_steps(kind, 2, 400);
+        assert_eq!(n, 0, "{kind:?}: {n} allocations in 5 training steps on 2 threads");
     }
 }

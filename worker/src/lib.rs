@@ -8,6 +8,7 @@
 //! The worker never touches SQLite; everything it knows about jobs comes in leases.
 
 pub mod execute;
+pub mod policy;
 pub mod rpc;
 pub mod run;
 pub mod spool;

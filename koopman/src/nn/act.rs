@@ -1,8 +1,12 @@
 //! Pointwise activations. In the group-element basis of copies of the regular representation a
 //! group element permutes coordinates, so any pointwise function is equivariant there.
+//!
+//! `f32` runs the SIMD kernels of [`super::simd`] (polynomial `exp`, see there for its
+//! accuracy); `f64` (gradient checks) the scalar code below with the standard library's `exp`.
 
 use serde::{Deserialize, Serialize};
 
+use super::simd;
 use crate::real::Real;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -15,43 +19,82 @@ pub enum Activation {
 }
 
 impl Activation {
-    /// Applies the activation in place.
-    pub fn forward<T: Real>(self, v: &mut [T]) {
+    /// The activation of one value (scalar reference).
+    #[inline]
+    pub(crate) fn apply<T: Real>(self, x: T) -> T {
         match self {
             Activation::Elu => {
-                for x in v {
-                    if *x <= T::ZERO {
-                        *x = x.expo() - T::ONE;
-                    }
+                if x > T::ZERO {
+                    x
+                } else {
+                    x.expo() - T::ONE
                 }
             }
             Activation::Relu => {
-                for x in v {
-                    if *x <= T::ZERO {
-                        *x = T::ZERO;
-                    }
+                if x <= T::ZERO {
+                    T::ZERO
+                } else {
+                    x
                 }
             }
         }
     }
 
-    /// Multiplies the gradient `g` in place by the derivative, computed from the activation's
-    /// output `y` (ELU: `1` where `y > 0`, else `y + 1 = exp(x)`; ReLU: `1` where `y > 0`).
-    pub fn backward<T: Real>(self, y: &[T], g: &mut [T]) {
-        match self {
-            Activation::Elu => {
-                for (g, &y) in g.iter_mut().zip(y) {
-                    if y <= T::ZERO {
-                        *g *= y + T::ONE;
-                    }
-                }
+    /// `g` times the derivative, from the activation's output `y` (ELU: `1` where `y > 0`, else
+    /// `y + 1 = exp(x)`; ReLU: `1` where `y > 0`, else `0`).
+    #[inline]
+    pub(crate) fn grad<T: Real>(self, y: T, g: T) -> T {
+        if y > T::ZERO {
+            g
+        } else {
+            match self {
+                Activation::Elu => g * (y + T::ONE),
+                Activation::Relu => T::ZERO,
             }
-            Activation::Relu => {
-                for (g, &y) in g.iter_mut().zip(y) {
-                    if y <= T::ZERO {
-                        *g = T::ZERO;
-                    }
-                }
+        }
+    }
+
+    /// Applies the activation in place.
+    pub fn forward<T: Real>(self, v: &mut [T]) {
+        let n = v.len();
+        self.forward_rows(v, n, None);
+    }
+
+    /// Multiplies the gradient `g` in place by the derivative, computed from the activation's
+    /// output `y`.
+    pub fn backward<T: Real>(self, y: &[T], g: &mut [T]) {
+        let n = g.len();
+        self.backward_rows(y, g, n, None);
+    }
+
+    /// `v = act(v + bias)` on a dense feature-major `rows x n` buffer, `bias` one value per row.
+    pub fn forward_rows<T: Real>(self, v: &mut [T], n: usize, bias: Option<&[T]>) {
+        if let Some(v32) = T::as_f32_mut(v) {
+            return simd::act_rows(self, v32, n, bias.map(|b| T::as_f32(b).expect("same type")));
+        }
+        for (r, row) in v.chunks_exact_mut(n.max(1)).enumerate() {
+            let b = bias.map_or(T::ZERO, |b| b[r]);
+            for x in row {
+                *x = self.apply(*x + b);
+            }
+        }
+    }
+
+    /// `g *= act'(y)` on dense `rows x n` buffers; adds the row sums of the result to `db` (the
+    /// bias gradient of the layer before) when given.
+    pub fn backward_rows<T: Real>(self, y: &[T], g: &mut [T], n: usize, db: Option<&mut [T]>) {
+        if let (Some(g32), Some(y32)) = (T::as_f32_mut(g), T::as_f32(y)) {
+            return simd::act_rows_backward(self, y32, g32, n, db.map(|d| T::as_f32_mut(d).expect("same type")));
+        }
+        let mut db = db;
+        for (r, (gr, yr)) in g.chunks_exact_mut(n.max(1)).zip(y.chunks_exact(n.max(1))).enumerate() {
+            let mut sum = T::ZERO;
+            for (g, &y) in gr.iter_mut().zip(yr) {
+                *g = self.grad(y, *g);
+                sum += *g;
+            }
+            if let Some(db) = db.as_deref_mut() {
+                db[r] += sum;
             }
         }
     }

@@ -9,17 +9,42 @@
 //! Y_{k,i} = sum_s sum_j Psi_{k,s}[i, j] Theta_{k,s} X_{k,j}        (X_{k,j}: M_in x N rows)
 //! ```
 //!
-//! so a batch of `N` samples costs `sum_k M_out M_in d_k S_k N` multiply-adds in a few matrix
-//! products (`Theta_1 (x) I + Theta_2 (x) J` is a complex product done as four real ones). A
-//! dense layer is the trivial-group case: one block, `Y = Theta X`. The bias lives only on the
+//! so a batch of `N` samples costs `sum_k M_out M_in d_k S_k N` multiply-adds. How the products
+//! are issued, per block (all on feature-major batches, so every product is tall in samples):
+//! - real type (`Psi = {I}`): `d_k` products `Theta X_{k,i}`, `Theta` read in place;
+//! - complex type (`Theta_1 (x) I + Theta_2 (x) J`, and quaternionic type): the real form of the
+//!   block, `[[Theta_1, -Theta_2], [Theta_2, Theta_1]]` in component-major order, has no
+//!   structural zero, so it is expanded once per parameter update ([`IsoLinear::expand`]) and
+//!   the block is ONE `2M_out x 2M_in` product over the contiguous rows `[X_0; X_1]`: the same
+//!   multiply-adds as four `M x M` products in one call with a larger inner dimension; its
+//!   weight gradient is one product too, folded back into `Theta_1`, `Theta_2`;
+//! - other endomorphism patterns: one product per nonzero `Psi_s[i, j]`.
+//!
+//! A dense layer is the trivial-group case: one block, `Y = Theta X`. The bias lives only on the
 //! trivial isotypic subspace (every row for a dense layer).
 
-use faer::{Accum, Par};
+use faer::reborrow::ReborrowMut;
+use faer::{Accum, MatMut, MatRef, Par};
 use rand::Rng;
 
 use super::layout::IsoLayout;
-use super::mat::{gemm, mat, mat_mut, rows, rows_mut};
+use super::mat::{gemm, mat, mat_mut, row_of, row_of_mut};
 use crate::real::Real;
+
+/// How the products of one irrep block are computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    /// `Psi = {I}` (real type): `Y_i = Theta X_i` for every component `i`, `Theta` read from the
+    /// parameters.
+    Diagonal,
+    /// `sum_s nnz(Psi_s) = d^2` (complex type `I, J`; quaternionic type): the real form
+    /// `W = sum_s Psi_s (x) Theta_s` (component-major rows and columns) has no structural zero,
+    /// so the block is one `d M_out x d M_in` product with `W` expanded at offset `at` of the
+    /// dense weights.
+    Dense { at: usize },
+    /// Anything else: one product per nonzero `Psi_s[i, j]`.
+    General,
+}
 
 /// One irrep block of an equivariant map.
 #[derive(Clone, Debug)]
@@ -29,14 +54,41 @@ struct LinBlock {
     m_in: usize,
     off_out: usize,
     off_in: usize,
+    kind: Kind,
     /// Parameter offset of `Theta_s` (`m_out x m_in`, column-major), per endomorphism `s`.
     thetas: Vec<usize>,
+    /// Per endomorphism `s`: the nonzero entries `(i, j, Psi_s[i, j])`.
+    psi: Vec<Vec<(usize, usize, f64)>>,
     /// Per output component `i`: the `(s, j, Psi_s[i, j])` with a nonzero entry.
     by_out: Vec<Vec<(usize, usize, f64)>>,
     /// Per input component `j`: the `(s, i, Psi_s[i, j])` with a nonzero entry.
     by_in: Vec<Vec<(usize, usize, f64)>>,
     /// Which `s` is the identity (for identity initialisation).
     identity: Option<usize>,
+}
+
+impl LinBlock {
+    fn dense_len(&self) -> usize {
+        self.d * self.m_out * self.d * self.m_in
+    }
+}
+
+/// Where the next layer's parameters and expanded dense blocks start.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Offsets {
+    /// In the model's parameter vector.
+    pub params: usize,
+    /// In the model's dense weights (see [`Weights`]).
+    pub dense: usize,
+}
+
+/// A model's parameters as the products read them: the flat parameter vector and the expanded
+/// real forms of the blocks computed as one dense product (filled by [`IsoLinear::expand`]
+/// after every change of the parameters).
+#[derive(Clone, Copy, Debug)]
+pub struct Weights<'a, T> {
+    pub params: &'a [T],
+    pub dense: &'a [T],
 }
 
 /// An equivariant linear map (with optional bias on the trivial subspace) between two
@@ -52,38 +104,57 @@ pub struct IsoLinear {
     dead_in: Vec<(usize, usize)>,
     offset: usize,
     len: usize,
+    dense: std::ops::Range<usize>,
+}
+
+fn is_identity(e: &[(usize, usize, f64)], d: usize) -> bool {
+    e.len() == d && e.iter().all(|&(i, j, v)| i == j && v == 1.0) && (0..d).all(|i| e.iter().any(|&(a, _, _)| a == i))
 }
 
 impl IsoLinear {
-    /// The map from `input` to `output` (layouts of the same group), with parameters starting at
-    /// `offset`. `bias` adds a bias on the trivial isotypic subspace of the output.
-    pub fn new(input: &IsoLayout, output: &IsoLayout, bias: bool, offset: usize) -> IsoLinear {
+    /// The map from `input` to `output` (layouts of the same group), its parameters and dense
+    /// blocks placed at `at` (advanced past them). `bias` adds a bias on the trivial isotypic
+    /// subspace of the output.
+    pub fn new(input: &IsoLayout, output: &IsoLayout, bias: bool, at: &mut Offsets) -> IsoLinear {
         assert!(
             std::sync::Arc::ptr_eq(input.irreps(), output.irreps()) || input.irreps() == output.irreps(),
             "layouts of different groups"
         );
         let table = input.irreps();
+        let offset = at.params;
+        let dense_start = at.dense;
         let mut blocks = Vec::new();
-        let mut next = offset;
         for ob in output.blocks() {
             let info = &table.irreps[ob.irrep];
             let ib = input.block(ob.irrep);
             let m_in = ib.map_or(0, |b| b.mult);
             let d = ob.irrep_dim;
             let mut thetas = Vec::new();
+            let mut psi = Vec::new();
             let mut by_out = vec![Vec::new(); d];
             let mut by_in = vec![Vec::new(); d];
+            let mut kind = Kind::Diagonal;
             if m_in > 0 {
                 for (s, e) in info.endomorphisms.iter().enumerate() {
-                    thetas.push(next);
-                    next += ob.mult * m_in;
-                    for &(i, j, v) in e {
-                        if v != 0.0 {
-                            by_out[i].push((s, j, v));
-                            by_in[j].push((s, i, v));
-                        }
+                    thetas.push(at.params);
+                    at.params += ob.mult * m_in;
+                    let nz: Vec<_> = e.iter().copied().filter(|&(_, _, v)| v != 0.0).collect();
+                    for &(i, j, v) in &nz {
+                        by_out[i].push((s, j, v));
+                        by_in[j].push((s, i, v));
                     }
+                    psi.push(nz);
                 }
+                let nnz: usize = psi.iter().map(Vec::len).sum();
+                kind = if psi.len() == 1 && is_identity(&psi[0], d) {
+                    Kind::Diagonal
+                } else if nnz == d * d {
+                    let k = Kind::Dense { at: at.dense };
+                    at.dense += d * ob.mult * d * m_in;
+                    k
+                } else {
+                    Kind::General
+                };
             }
             blocks.push(LinBlock {
                 d,
@@ -91,7 +162,9 @@ impl IsoLinear {
                 m_in,
                 off_out: ob.offset,
                 off_in: ib.map_or(0, |b| b.offset),
+                kind,
                 thetas,
+                psi,
                 by_out,
                 by_in,
                 identity: info.identity_index(),
@@ -102,8 +175,8 @@ impl IsoLinear {
             if r.is_empty() {
                 None
             } else {
-                let b = (r.start, r.len(), next);
-                next += r.len();
+                let b = (r.start, r.len(), at.params);
+                at.params += r.len();
                 Some(b)
             }
         } else {
@@ -115,7 +188,16 @@ impl IsoLinear {
             .filter(|ib| output.block(ib.irrep).is_none())
             .map(|ib| (ib.offset, ib.dim()))
             .collect();
-        IsoLinear { dim_in: input.dim(), dim_out: output.dim(), blocks, bias, dead_in, offset, len: next - offset }
+        IsoLinear {
+            dim_in: input.dim(),
+            dim_out: output.dim(),
+            blocks,
+            bias,
+            dead_in,
+            offset,
+            len: at.params - offset,
+            dense: dense_start..at.dense,
+        }
     }
 
     pub fn dim_in(&self) -> usize {
@@ -131,7 +213,23 @@ impl IsoLinear {
         self.offset..self.offset + self.len
     }
 
-    /// Multiply-adds per sample of the forward product (`sum_k M_out M_in d_k S_k`).
+    /// Its expanded dense blocks in the dense weights.
+    pub fn dense_range(&self) -> std::ops::Range<usize> {
+        self.dense.clone()
+    }
+
+    /// `(first row, rows, parameter offset)` of the bias on the output.
+    pub fn bias(&self) -> Option<(usize, usize, usize)> {
+        self.bias
+    }
+
+    /// Scratch that [`IsoLinear::backward`] needs (the gradient of the largest dense block).
+    pub fn scratch_len(&self) -> usize {
+        self.blocks.iter().filter(|b| matches!(b.kind, Kind::Dense { .. })).map(LinBlock::dense_len).max().unwrap_or(0)
+    }
+
+    /// Multiply-adds per sample of the forward product (`sum_k M_out M_in d_k S_k` for
+    /// endomorphism bases with `d_k` nonzeros each, as the products compute it).
     pub fn macs_per_sample(&self) -> usize {
         self.blocks.iter().map(|b| b.m_out * b.m_in * b.by_out.iter().map(Vec::len).sum::<usize>()).sum()
     }
@@ -174,28 +272,81 @@ impl IsoLinear {
         }
     }
 
-    /// `y = W x + bias` for `n` samples: `x` is `dim_in x n`, `y` is `dim_out x n` (column-major).
-    pub fn forward<T: Real>(&self, params: &[T], x: &[T], y: &mut [T], n: usize, par: Par) {
-        let (di, dout) = (self.dim_in, self.dim_out);
+    /// Writes the dense real forms `W = sum_s Psi_s (x) Theta_s` of this map's dense blocks
+    /// into `dense` (the model's dense weights), from `params`.
+    pub fn expand<T: Real>(&self, params: &[T], dense: &mut [T]) {
         for b in &self.blocks {
-            for i in 0..b.d {
-                let mut yi = rows_mut(y, dout, b.off_out + i * b.m_out, b.m_out, n);
-                let mut accum = Accum::Replace;
-                for &(s, j, v) in &b.by_out[i] {
-                    let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
-                    let xj = rows(x, di, b.off_in + j * b.m_in, b.m_in, n);
-                    gemm(yi.as_mut(), accum, theta, xj, T::of(v), par);
-                    accum = Accum::Add;
-                }
-                if accum == Accum::Replace {
-                    yi.fill(T::ZERO);
+            let Kind::Dense { at } = b.kind else { continue };
+            let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
+            let w = &mut dense[at..at + ro * ri];
+            w.fill(T::ZERO);
+            for (s, e) in b.psi.iter().enumerate() {
+                let theta = &params[b.thetas[s]..b.thetas[s] + b.m_out * b.m_in];
+                for &(i, j, v) in e {
+                    let v = T::of(v);
+                    for bb in 0..b.m_in {
+                        let col = &mut w[(j * b.m_in + bb) * ro + i * b.m_out..][..b.m_out];
+                        for (o, &t) in col.iter_mut().zip(&theta[bb * b.m_out..(bb + 1) * b.m_out]) {
+                            *o += v * t;
+                        }
+                    }
                 }
             }
         }
+    }
+
+    /// `y = W x + bias` for the samples (columns) of the feature-major `x` (`dim_in x n`) into
+    /// `y` (`dim_out x n`).
+    pub fn forward<T: Real>(&self, w: Weights<'_, T>, x: MatRef<'_, T>, mut y: MatMut<'_, T>, par: Par) {
+        self.products(w, x, y.rb_mut(), par);
+        self.add_bias(w.params, y);
+    }
+
+    /// `y = W x` (no bias).
+    pub fn products<T: Real>(&self, w: Weights<'_, T>, x: MatRef<'_, T>, mut y: MatMut<'_, T>, par: Par) {
+        assert_eq!((x.nrows(), y.nrows(), x.ncols()), (self.dim_in, self.dim_out, y.ncols()), "dimensions");
+        let params = w.params;
+        for b in &self.blocks {
+            if b.m_in == 0 {
+                y.rb_mut().subrows_mut(b.off_out, b.d * b.m_out).fill(T::ZERO);
+                continue;
+            }
+            match b.kind {
+                Kind::Diagonal => {
+                    let theta = mat(&params[b.thetas[0]..], b.m_out, b.m_in);
+                    for i in 0..b.d {
+                        let yi = y.rb_mut().subrows_mut(b.off_out + i * b.m_out, b.m_out);
+                        gemm(yi, Accum::Replace, theta, x.subrows(b.off_in + i * b.m_in, b.m_in), T::ONE, par);
+                    }
+                }
+                Kind::Dense { at } => {
+                    let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
+                    let yk = y.rb_mut().subrows_mut(b.off_out, ro);
+                    gemm(yk, Accum::Replace, mat(&w.dense[at..], ro, ri), x.subrows(b.off_in, ri), T::ONE, par);
+                }
+                Kind::General => {
+                    for i in 0..b.d {
+                        let mut yi = y.rb_mut().subrows_mut(b.off_out + i * b.m_out, b.m_out);
+                        let mut accum = Accum::Replace;
+                        for &(s, j, v) in &b.by_out[i] {
+                            let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
+                            gemm(yi.rb_mut(), accum, theta, x.subrows(b.off_in + j * b.m_in, b.m_in), T::of(v), par);
+                            accum = Accum::Add;
+                        }
+                        if accum == Accum::Replace {
+                            yi.fill(T::ZERO);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Adds the bias to the rows of the trivial subspace of `y` (feature-major).
+    pub fn add_bias<T: Real>(&self, params: &[T], mut y: MatMut<'_, T>) {
         if let Some((r0, len, off)) = self.bias {
-            let bias = &params[off..off + len];
-            for col in y[..dout * n].chunks_exact_mut(dout) {
-                for (o, &bv) in col[r0..r0 + len].iter_mut().zip(bias) {
+            for (r, &bv) in params[off..off + len].iter().enumerate() {
+                for o in row_of_mut(y.rb_mut(), r0 + r) {
                     *o += bv;
                 }
             }
@@ -203,62 +354,114 @@ impl IsoLinear {
     }
 
     /// Accumulates the parameter gradients of `L` into `grads` given `dy = dL/dy` and the input
-    /// `x` of the forward pass, and writes (`Accum::Replace`) or adds (`Accum::Add`) `dL/dx`
-    /// into `dx` when asked.
+    /// `x` of the forward pass (feature-major), and writes (`Accum::Replace`) or adds
+    /// (`Accum::Add`) `dL/dx` into `dx` when asked. The bias gradient is included when
+    /// `bias_grad` (callers that fuse it into the activation's backward pass say no). `scratch`
+    /// holds [`IsoLinear::scratch_len`] values.
     pub fn backward<T: Real>(
         &self,
-        params: &[T],
+        w: Weights<'_, T>,
         grads: &mut [T],
-        x: &[T],
-        dy: &[T],
-        dx: Option<(&mut [T], Accum)>,
-        n: usize,
+        x: MatRef<'_, T>,
+        dy: MatRef<'_, T>,
+        dx: Option<(MatMut<'_, T>, Accum)>,
+        scratch: &mut [T],
+        bias_grad: bool,
         par: Par,
     ) {
-        let (di, dout) = (self.dim_in, self.dim_out);
+        assert_eq!((x.nrows(), dy.nrows(), x.ncols()), (self.dim_in, self.dim_out, dy.ncols()), "dimensions");
+        let params = w.params;
         for b in &self.blocks {
             if b.m_in == 0 {
                 continue;
             }
-            for i in 0..b.d {
-                let dyi = rows(dy, dout, b.off_out + i * b.m_out, b.m_out, n);
-                for &(s, j, v) in &b.by_out[i] {
-                    let xj = rows(x, di, b.off_in + j * b.m_in, b.m_in, n);
-                    let dtheta = mat_mut(&mut grads[b.thetas[s]..], b.m_out, b.m_in);
-                    gemm(dtheta, Accum::Add, dyi, xj.transpose(), T::of(v), par);
+            match b.kind {
+                Kind::Diagonal => {
+                    for i in 0..b.d {
+                        let dtheta = mat_mut(&mut grads[b.thetas[0]..], b.m_out, b.m_in);
+                        let dyi = dy.subrows(b.off_out + i * b.m_out, b.m_out);
+                        let xi = x.subrows(b.off_in + i * b.m_in, b.m_in);
+                        gemm(dtheta, Accum::Add, dyi, xi.transpose(), T::ONE, par);
+                    }
+                }
+                Kind::Dense { .. } => {
+                    let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
+                    let dw = &mut scratch[..ro * ri];
+                    let (dyk, xk) = (dy.subrows(b.off_out, ro), x.subrows(b.off_in, ri));
+                    gemm(mat_mut(dw, ro, ri), Accum::Replace, dyk, xk.transpose(), T::ONE, par);
+                    // dTheta_s[a, b] = sum_{i, j} Psi_s[i, j] dW[(i, a), (j, b)].
+                    for (s, e) in b.psi.iter().enumerate() {
+                        let dtheta = &mut grads[b.thetas[s]..b.thetas[s] + b.m_out * b.m_in];
+                        for &(i, j, v) in e {
+                            let v = T::of(v);
+                            for bb in 0..b.m_in {
+                                let col = &dw[(j * b.m_in + bb) * ro + i * b.m_out..][..b.m_out];
+                                for (g, &d) in dtheta[bb * b.m_out..(bb + 1) * b.m_out].iter_mut().zip(col) {
+                                    *g += v * d;
+                                }
+                            }
+                        }
+                    }
+                }
+                Kind::General => {
+                    for i in 0..b.d {
+                        let dyi = dy.subrows(b.off_out + i * b.m_out, b.m_out);
+                        for &(s, j, v) in &b.by_out[i] {
+                            let xj = x.subrows(b.off_in + j * b.m_in, b.m_in);
+                            let dtheta = mat_mut(&mut grads[b.thetas[s]..], b.m_out, b.m_in);
+                            gemm(dtheta, Accum::Add, dyi, xj.transpose(), T::of(v), par);
+                        }
+                    }
                 }
             }
         }
-        if let Some((r0, len, off)) = self.bias {
-            let db = &mut grads[off..off + len];
-            for col in dy[..dout * n].chunks_exact(dout) {
-                for (g, &v) in db.iter_mut().zip(&col[r0..r0 + len]) {
-                    *g += v;
+        if bias_grad && let Some((r0, len, off)) = self.bias {
+            for (r, g) in grads[off..off + len].iter_mut().enumerate() {
+                let mut sum = T::ZERO;
+                for &v in row_of(dy, r0 + r) {
+                    sum += v;
                 }
+                *g += sum;
             }
         }
-        let Some((dx, mode)) = dx else { return };
+        let Some((mut dx, mode)) = dx else { return };
         for b in &self.blocks {
             if b.m_in == 0 {
                 continue;
             }
-            for j in 0..b.d {
-                let mut dxj = rows_mut(dx, di, b.off_in + j * b.m_in, b.m_in, n);
-                let mut accum = mode;
-                for &(s, i, v) in &b.by_in[j] {
-                    let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
-                    let dyi = rows(dy, dout, b.off_out + i * b.m_out, b.m_out, n);
-                    gemm(dxj.as_mut(), accum, theta.transpose(), dyi, T::of(v), par);
-                    accum = Accum::Add;
+            match b.kind {
+                Kind::Diagonal => {
+                    let theta = mat(&params[b.thetas[0]..], b.m_out, b.m_in);
+                    for j in 0..b.d {
+                        let dxj = dx.rb_mut().subrows_mut(b.off_in + j * b.m_in, b.m_in);
+                        gemm(dxj, mode, theta.transpose(), dy.subrows(b.off_out + j * b.m_out, b.m_out), T::ONE, par);
+                    }
                 }
-                if accum == Accum::Replace {
-                    dxj.fill(T::ZERO);
+                Kind::Dense { at } => {
+                    let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
+                    let dxk = dx.rb_mut().subrows_mut(b.off_in, ri);
+                    gemm(dxk, mode, mat(&w.dense[at..], ro, ri).transpose(), dy.subrows(b.off_out, ro), T::ONE, par);
+                }
+                Kind::General => {
+                    for j in 0..b.d {
+                        let mut dxj = dx.rb_mut().subrows_mut(b.off_in + j * b.m_in, b.m_in);
+                        let mut accum = mode;
+                        for &(s, i, v) in &b.by_in[j] {
+                            let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
+                            let dyi = dy.subrows(b.off_out + i * b.m_out, b.m_out);
+                            gemm(dxj.rb_mut(), accum, theta.transpose(), dyi, T::of(v), par);
+                            accum = Accum::Add;
+                        }
+                        if accum == Accum::Replace {
+                            dxj.fill(T::ZERO);
+                        }
+                    }
                 }
             }
         }
         if mode == Accum::Replace {
             for &(r0, len) in &self.dead_in {
-                rows_mut(dx, di, r0, len, n).fill(T::ZERO);
+                dx.rb_mut().subrows_mut(r0, len).fill(T::ZERO);
             }
         }
     }

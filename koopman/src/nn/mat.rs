@@ -1,8 +1,10 @@
-//! Views of flat column-major buffers as faer matrices.
+//! Views of flat buffers as faer matrices.
 //!
-//! Every activation buffer holds `dim x n` values, column `j` (one sample) at `j dim ..`. Row
-//! blocks of such a buffer are strided views (column stride `dim`), which faer multiplies
-//! without copying.
+//! A batch is *feature-major*: the `d x n` matrix of `n` samples (columns) of a `d`-dimensional
+//! space is stored row by row with leading dimension `ld >= n`, element `(f, j)` at `f ld + j`,
+//! so one feature of all samples is contiguous. Row blocks (an isotypic component) and column
+//! blocks (one time step of a batch of windows) are strided views that faer multiplies without
+//! copying. Weights (`Theta`, dense blocks) are column-major.
 
 use faer::{Accum, MatMut, MatRef, Par};
 
@@ -21,7 +23,8 @@ pub(crate) fn gemm<T: Real>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>
 /// faer's x86 kernels use 256/512-bit registers and return with their upper halves dirty. The
 /// rest of this crate is compiled for baseline x86-64 (legacy SSE encoding), and on recent Intel
 /// cores SSE code running with a dirty upper state is penalised: we measured the scalar ELU
-/// loop 50 times slower after one matrix product. Clearing the state costs about a cycle.
+/// loop 50 times slower after one matrix product. Clearing the state costs about a cycle. (The
+/// crate's own SIMD kernels in [`super::simd`] are compiled code, which clears it on return.)
 #[inline]
 pub(crate) fn clean_vector_state() {
     #[cfg(target_arch = "x86_64")]
@@ -30,47 +33,54 @@ pub(crate) fn clean_vector_state() {
     }
 }
 
-/// Rows `r0 .. r0 + nr` of the `ld x n` column-major matrix stored in `s`.
+/// The dense (`ld = n`) feature-major `d x n` matrix at the start of `s`.
 #[inline]
-pub(crate) fn rows<T>(s: &[T], ld: usize, r0: usize, nr: usize, n: usize) -> MatRef<'_, T> {
-    if nr == 0 || n == 0 {
-        return MatRef::from_column_major_slice(&s[..0], nr, n);
+pub(crate) fn fm<T>(s: &[T], d: usize, n: usize) -> MatRef<'_, T> {
+    MatRef::from_row_major_slice(&s[..d * n], d, n)
+}
+
+/// The mutable dense feature-major `d x n` matrix at the start of `s`.
+#[inline]
+pub(crate) fn fm_mut<T>(s: &mut [T], d: usize, n: usize) -> MatMut<'_, T> {
+    MatMut::from_row_major_slice_mut(&mut s[..d * n], d, n)
+}
+
+/// Row `r` of a feature-major matrix (column stride 1) as a slice.
+#[inline]
+pub(crate) fn row_of<T>(m: MatRef<'_, T>, r: usize) -> &[T] {
+    if m.ncols() == 0 {
+        return &[];
     }
-    debug_assert!(r0 + nr <= ld && s.len() >= ld * (n - 1) + r0 + nr);
-    MatRef::from_column_major_slice_with_stride(&s[r0..], nr, n, ld)
+    m.row(r).try_as_row_major().expect("a feature-major matrix has contiguous rows").as_slice()
 }
 
-/// Mutable rows `r0 .. r0 + nr` of the `ld x n` column-major matrix stored in `s`.
+/// Row `r` of a mutable feature-major matrix as a slice.
 #[inline]
-pub(crate) fn rows_mut<T>(s: &mut [T], ld: usize, r0: usize, nr: usize, n: usize) -> MatMut<'_, T> {
-    if nr == 0 || n == 0 {
-        return MatMut::from_column_major_slice_mut(&mut s[..0], nr, n);
+pub(crate) fn row_of_mut<T>(m: MatMut<'_, T>, r: usize) -> &mut [T] {
+    if m.ncols() == 0 {
+        return &mut [];
     }
-    debug_assert!(r0 + nr <= ld && s.len() >= ld * (n - 1) + r0 + nr);
-    MatMut::from_column_major_slice_with_stride_mut(&mut s[r0..], nr, n, ld)
+    m.row_mut(r).try_as_row_major_mut().expect("a feature-major matrix has contiguous rows").as_slice_mut()
 }
 
-/// The whole `nr x n` matrix at the start of `s`.
+/// The whole `nr x nc` column-major matrix at the start of `s` (a weight).
 #[inline]
-pub(crate) fn mat<T>(s: &[T], nr: usize, n: usize) -> MatRef<'_, T> {
-    MatRef::from_column_major_slice(&s[..nr * n], nr, n)
+pub(crate) fn mat<T>(s: &[T], nr: usize, nc: usize) -> MatRef<'_, T> {
+    MatRef::from_column_major_slice(&s[..nr * nc], nr, nc)
 }
 
-/// The whole mutable `nr x n` matrix at the start of `s`.
+/// The whole mutable `nr x nc` column-major matrix at the start of `s`.
 #[inline]
-pub(crate) fn mat_mut<T>(s: &mut [T], nr: usize, n: usize) -> MatMut<'_, T> {
-    MatMut::from_column_major_slice_mut(&mut s[..nr * n], nr, n)
+pub(crate) fn mat_mut<T>(s: &mut [T], nr: usize, nc: usize) -> MatMut<'_, T> {
+    MatMut::from_column_major_slice_mut(&mut s[..nr * nc], nr, nc)
 }
 
-/// Two distinct elements of a slice of buffers, one shared and one mutable.
-#[inline]
-pub(crate) fn pair<T>(v: &mut [Vec<T>], a: usize, b: usize) -> (&[T], &mut [T]) {
-    assert_ne!(a, b);
-    if a < b {
-        let (l, r) = v.split_at_mut(b);
-        (&l[a], &mut r[0])
-    } else {
-        let (l, r) = v.split_at_mut(a);
-        (&r[0], &mut l[b])
+/// The feature-major `out` (`d x n`) of the `n` sample-major samples in `x`.
+pub(crate) fn to_feature_major<T: Copy>(x: &[T], mut out: MatMut<'_, T>) {
+    let (d, n) = (out.nrows(), out.ncols());
+    for (j, s) in x[..d * n].chunks_exact(d).enumerate() {
+        for (f, &v) in s.iter().enumerate() {
+            out[(f, j)] = v;
+        }
     }
 }

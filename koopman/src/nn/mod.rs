@@ -5,12 +5,14 @@
 //! - [`IsoLinear`]: an equivariant linear map computed block by block in the isotypic basis; a
 //!   dense layer is the trivial-group case.
 //! - [`RegularBasis`]: group-element basis <-> isotypic basis for copies of the regular
-//!   representation (hidden layers of the eDAE).
+//!   representation (hidden layers of the eDAE), fused with the activation.
 //! - [`Activation`]: ELU and ReLU.
 //! - [`Net`]: a list of these operations with buffers for a whole batch.
+//! - `simd`: the `f32` kernels of the activations and the fused changes of basis.
 //!
-//! Conventions: a batch is a column-major `dim x n` buffer (one sample per column); every
-//! routine writes into caller-owned memory and takes the parallelism [`faer::Par`] explicitly.
+//! Conventions: a batch is a feature-major `dim x n` buffer (row `f` holds feature `f` of the
+//! `n` samples, see `mat`); every routine writes into caller-owned memory and takes the
+//! parallelism [`faer::Par`] explicitly.
 
 mod act;
 mod basis;
@@ -18,11 +20,12 @@ mod layout;
 mod linear;
 pub(crate) mod mat;
 mod net;
+mod simd;
 
 pub use act::Activation;
 pub use basis::RegularBasis;
 pub use layout::{IrrepInfo, IrrepTable, IsoBlock, IsoLayout};
-pub use linear::IsoLinear;
+pub use linear::{IsoLinear, Offsets, Weights};
 pub use net::{Net, NetWork, Op};
 
 #[cfg(test)]

@@ -1,14 +1,15 @@
 //! A feed-forward network as a list of operations with hand-written backward passes, run on a
-//! whole batch (`n` columns) at once in caller-owned buffers.
+//! whole batch (`n` feature-major columns) at once in caller-owned buffers.
 
 use std::sync::Arc;
 
-use faer::{Accum, Par};
+use faer::reborrow::ReborrowMut;
+use faer::{Accum, MatMut, MatRef, Par};
 
 use super::act::Activation;
 use super::basis::RegularBasis;
-use super::linear::IsoLinear;
-use super::mat::pair;
+use super::linear::{IsoLinear, Weights};
+use super::mat::{fm, fm_mut};
 use crate::real::Real;
 
 /// One operation of a [`Net`].
@@ -16,36 +17,47 @@ use crate::real::Real;
 pub enum Op<T> {
     /// An equivariant (or, for the trivial group, dense) linear map with bias.
     Linear(IsoLinear),
-    /// A pointwise activation, in place.
+    /// A pointwise activation, in place (after a linear map; a bias covering every row is
+    /// fused into the same pass, forward and backward).
     Act(Activation),
-    /// Copies of the regular representation: group-element basis to isotypic basis.
-    ToIso(Arc<RegularBasis<T>>),
-    /// Copies of the regular representation: isotypic basis to group-element basis.
-    FromIso(Arc<RegularBasis<T>>),
+    /// Copies of the regular representation: to the group-element basis, the activation, back
+    /// to the isotypic basis, fused (after a linear map).
+    RegularAct(Arc<RegularBasis<T>>, Activation),
 }
 
-/// A network: operations applied in order. The input and the output live in caller buffers;
-/// every intermediate value lives in a [`NetWork`] buffer and is kept for the backward pass
-/// (activations overwrite their input: their derivative is a function of their output).
+/// What follows a linear map.
+#[derive(Clone, Debug)]
+enum After<T> {
+    Head,
+    Act(Activation),
+    Regular(Arc<RegularBasis<T>>, Activation),
+}
+
+/// A network: linear maps, each followed by an activation except the last. The input and the
+/// output live in caller buffers; every intermediate value lives in a [`NetWork`] buffer and is
+/// kept for the backward pass (an activation's derivative is a function of its output).
 #[derive(Clone, Debug)]
 pub struct Net<T> {
     ops: Vec<Op<T>>,
-    /// Dimension of value `i` (value 0 = input, value `ops.len()` = output).
-    dims: Vec<usize>,
-    /// Buffer holding value `i`, `None` for the caller's input and output.
-    buf: Vec<Option<usize>>,
-    buf_dims: Vec<usize>,
-    tmp_dim: usize,
+    stages: Vec<(IsoLinear, After<T>)>,
+    input_dim: usize,
+    output_dim: usize,
 }
 
 /// The buffers of one [`Net`] for batches of at most `cap` samples. Allocated once; a forward
 /// or backward pass allocates nothing.
 #[derive(Clone, Debug)]
 pub struct NetWork<T> {
-    bufs: Vec<Vec<T>>,
+    /// Per hidden stage: its output (the next stage's input).
+    vals: Vec<Vec<T>>,
+    /// Per hidden stage with a regular activation: the activation's output in the
+    /// group-element basis (empty otherwise).
+    grps: Vec<Vec<T>>,
+    /// The pre-activation of a regular stage (not kept).
+    pre: Vec<T>,
     ga: Vec<T>,
     gb: Vec<T>,
-    tmp: Vec<T>,
+    scratch: Vec<T>,
     cap: usize,
 }
 
@@ -55,56 +67,41 @@ impl<T> NetWork<T> {
     }
 }
 
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Grad {
-    Caller,
-    A,
-    B,
-}
-
 impl<T: Real> Net<T> {
-    /// `ops` must start and end with a linear map and have consistent dimensions.
+    /// `ops`: linear maps, each but the last followed by one activation, with consistent
+    /// dimensions.
     pub fn new(input_dim: usize, ops: Vec<Op<T>>) -> Net<T> {
-        assert!(matches!(ops.first(), Some(Op::Linear(_))), "a net starts with a linear map");
-        assert!(matches!(ops.last(), Some(Op::Linear(_))), "a net ends with a linear map");
-        let mut dims = vec![input_dim];
-        let mut buf = vec![None];
-        let mut buf_dims = Vec::new();
-        let mut tmp_dim = 0;
-        let last = ops.len();
-        for (i, op) in ops.iter().enumerate() {
-            let d = *dims.last().unwrap();
-            let out = match op {
-                Op::Linear(l) => {
-                    assert_eq!(l.dim_in(), d, "op {i}: input dimension");
-                    l.dim_out()
-                }
-                Op::Act(_) => d,
-                Op::ToIso(b) | Op::FromIso(b) => {
-                    assert_eq!(b.dim(), d, "op {i}: input dimension");
-                    tmp_dim = tmp_dim.max(d);
-                    d
+        let mut stages = Vec::new();
+        let mut d = input_dim;
+        let mut i = 0;
+        while i < ops.len() {
+            let Op::Linear(l) = &ops[i] else { panic!("op {i}: an activation must follow a linear map") };
+            assert_eq!(l.dim_in(), d, "op {i}: input dimension");
+            d = l.dim_out();
+            let after = match ops.get(i + 1) {
+                None => After::Head,
+                Some(Op::Linear(_)) => panic!("op {}: two linear maps in a row", i + 1),
+                Some(Op::Act(a)) => After::Act(*a),
+                Some(Op::RegularAct(b, a)) => {
+                    assert_eq!(b.dim(), d, "op {}: dimension of the regular copies", i + 1);
+                    After::Regular(b.clone(), *a)
                 }
             };
-            dims.push(out);
-            if i + 1 == last {
-                buf.push(None);
-            } else if matches!(op, Op::Act(_)) {
-                buf.push(buf[i]);
-            } else {
-                buf.push(Some(buf_dims.len()));
-                buf_dims.push(out);
-            }
+            i += if matches!(after, After::Head) { 1 } else { 2 };
+            let last = i >= ops.len();
+            assert_eq!(last, matches!(after, After::Head), "a net ends with a linear map");
+            stages.push((l.clone(), after));
         }
-        Net { ops, dims, buf, buf_dims, tmp_dim }
+        assert!(!stages.is_empty(), "a net needs a linear map");
+        Net { ops, stages, input_dim, output_dim: d }
     }
 
     pub fn input_dim(&self) -> usize {
-        self.dims[0]
+        self.input_dim
     }
 
     pub fn output_dim(&self) -> usize {
-        *self.dims.last().unwrap()
+        self.output_dim
     }
 
     pub fn ops(&self) -> &[Op<T>] {
@@ -113,47 +110,58 @@ impl<T: Real> Net<T> {
 
     /// The linear maps, in order.
     pub fn linears(&self) -> impl Iterator<Item = &IsoLinear> {
-        self.ops.iter().filter_map(|op| match op {
-            Op::Linear(l) => Some(l),
-            _ => None,
-        })
+        self.stages.iter().map(|(l, _)| l)
     }
 
     /// Buffers for batches of up to `cap` samples.
     pub fn workspace(&self, cap: usize) -> NetWork<T> {
-        let gdim = self.dims.iter().copied().max().unwrap_or(0);
+        let hidden = &self.stages[..self.stages.len() - 1];
+        let gdim = self.stages.iter().map(|(l, _)| l.dim_in().max(l.dim_out())).max().unwrap_or(0);
+        let pre = hidden.iter().filter(|(_, a)| matches!(a, After::Regular(..))).map(|(l, _)| l.dim_out()).max().unwrap_or(0);
         NetWork {
-            bufs: self.buf_dims.iter().map(|&d| vec![T::ZERO; d * cap]).collect(),
+            vals: hidden.iter().map(|(l, _)| vec![T::ZERO; l.dim_out() * cap]).collect(),
+            grps: hidden
+                .iter()
+                .map(|(l, a)| if matches!(a, After::Regular(..)) { vec![T::ZERO; l.dim_out() * cap] } else { Vec::new() })
+                .collect(),
+            pre: vec![T::ZERO; pre * cap],
             ga: vec![T::ZERO; gdim * cap],
             gb: vec![T::ZERO; gdim * cap],
-            tmp: vec![T::ZERO; self.tmp_dim * cap],
+            scratch: vec![T::ZERO; self.stages.iter().map(|(l, _)| l.scratch_len()).max().unwrap_or(0)],
             cap,
         }
     }
 
-    /// Forward pass of `n <= cap` samples: `x` is `input_dim x n`, `y` receives
-    /// `output_dim x n`.
-    pub fn forward(&self, params: &[T], x: &[T], y: &mut [T], n: usize, ws: &mut NetWork<T>, par: Par) {
+    /// Forward pass of the `n <= cap` samples of the feature-major `x` (`input_dim x n`) into
+    /// `y` (`output_dim x n`).
+    pub fn forward(&self, w: Weights<'_, T>, x: MatRef<'_, T>, y: MatMut<'_, T>, ws: &mut NetWork<T>, par: Par) {
+        let n = x.ncols();
         assert!(n <= ws.cap, "batch of {n} exceeds the workspace capacity {}", ws.cap);
-        let NetWork { bufs, tmp, .. } = ws;
-        for (i, op) in self.ops.iter().enumerate() {
-            let dout = self.dims[i + 1];
-            if let Op::Act(a) = op {
-                let b = self.buf[i + 1].expect("activations act on internal buffers");
-                a.forward(&mut bufs[b][..dout * n]);
-                continue;
-            }
-            let (inp, out): (&[T], &mut [T]) = match (self.buf[i], self.buf[i + 1]) {
-                (None, None) => (x, &mut *y),
-                (None, Some(bo)) => (x, &mut bufs[bo]),
-                (Some(bi), None) => (&bufs[bi], &mut *y),
-                (Some(bi), Some(bo)) => pair(bufs, bi, bo),
-            };
-            match op {
-                Op::Linear(l) => l.forward(params, inp, out, n, par),
-                Op::ToIso(b) => b.to_iso(inp, out, tmp, n, par),
-                Op::FromIso(b) => b.from_iso(inp, out, tmp, n, par),
-                Op::Act(_) => unreachable!(),
+        let NetWork { vals, grps, pre, .. } = ws;
+        let mut y = Some(y);
+        for (l, (lin, after)) in self.stages.iter().enumerate() {
+            let dout = lin.dim_out();
+            let (prev, rest) = vals.split_at_mut(l);
+            let inp = if l == 0 { x } else { fm(&prev[l - 1], lin.dim_in(), n) };
+            match after {
+                After::Head => lin.forward(w, inp, y.take().expect("one head"), par),
+                After::Act(a) => {
+                    let out = &mut rest[0][..dout * n];
+                    lin.products(w, inp, fm_mut(out, dout, n), par);
+                    match full_bias(lin, w.params) {
+                        Some(b) => a.forward_rows(out, n, Some(b)),
+                        None => {
+                            lin.add_bias(w.params, fm_mut(out, dout, n));
+                            a.forward_rows(out, n, None);
+                        }
+                    }
+                }
+                After::Regular(basis, a) => {
+                    let p = &mut pre[..dout * n];
+                    lin.products(w, inp, fm_mut(p, dout, n), par);
+                    lin.add_bias(w.params, fm_mut(p, dout, n));
+                    basis.act_forward(*a, p, &mut grps[l], &mut rest[0], n);
+                }
             }
         }
     }
@@ -162,64 +170,84 @@ impl<T: Real> Net<T> {
     /// gradients into `grads` from `dy = dL/dy` and writes `dL/dx` into `dx` when given.
     pub fn backward(
         &self,
-        params: &[T],
+        w: Weights<'_, T>,
         grads: &mut [T],
-        x: &[T],
-        dy: &[T],
-        mut dx: Option<&mut [T]>,
-        n: usize,
+        x: MatRef<'_, T>,
+        dy: MatRef<'_, T>,
+        mut dx: Option<MatMut<'_, T>>,
         ws: &mut NetWork<T>,
         par: Par,
     ) {
-        assert!(n <= ws.cap);
-        let NetWork { bufs, ga, gb, tmp, .. } = ws;
-        let mut cur = Grad::Caller;
-        for (i, op) in self.ops.iter().enumerate().rev() {
-            let din = self.dims[i];
-            if let Op::Act(a) = op {
-                let y = &bufs[self.buf[i + 1].unwrap()][..din * n];
-                let g = match cur {
-                    Grad::A => &mut ga[..din * n],
-                    Grad::B => &mut gb[..din * n],
-                    Grad::Caller => unreachable!("a net ends with a linear map"),
-                };
-                a.backward(y, g);
-                continue;
-            }
-            let (gout, gdst): (&[T], Option<&mut [T]>) = {
-                let to_caller = i == 0;
-                match cur {
-                    Grad::Caller => (dy, if to_caller { dx.as_deref_mut() } else { Some(&mut ga[..]) }),
-                    Grad::A => (&ga[..], if to_caller { dx.as_deref_mut() } else { Some(&mut gb[..]) }),
-                    Grad::B => (&gb[..], if to_caller { dx.as_deref_mut() } else { Some(&mut ga[..]) }),
+        let n = x.ncols();
+        assert!(n <= ws.cap && dy.ncols() == n);
+        let NetWork { vals, grps, ga, gb, scratch, .. } = ws;
+        // Where the gradient at the output of the stage being processed lives.
+        let mut loc = Loc::Caller;
+        for (l, (lin, after)) in self.stages.iter().enumerate().rev() {
+            let (din, dout) = (lin.dim_in(), lin.dim_out());
+            let inp = if l == 0 { x } else { fm(&vals[l - 1], din, n) };
+            // 1. The gradient at the linear map's output (`at`), and whether its bias gradient
+            // is done.
+            let mut fused = false;
+            let at = match after {
+                After::Head => Loc::Caller,
+                After::Act(a) => {
+                    let g = &mut loc.get_mut(ga, gb)[..dout * n];
+                    let y = &vals[l][..dout * n];
+                    match lin.bias() {
+                        Some((0, len, off)) if len == dout => {
+                            a.backward_rows(y, g, n, Some(&mut grads[off..off + len]));
+                            fused = true;
+                        }
+                        _ => a.backward_rows(y, g, n, None),
+                    }
+                    loc
+                }
+                After::Regular(basis, a) => {
+                    let (src, dst) = if loc == Loc::A { (&*ga, &mut *gb) } else { (&*gb, &mut *ga) };
+                    basis.act_backward(*a, &grps[l], &src[..dout * n], &mut dst[..dout * n], n);
+                    loc.other()
                 }
             };
-            let next = match cur {
-                Grad::Caller | Grad::B => Grad::A,
-                Grad::A => Grad::B,
+            // 2. The linear map, its input gradient into the other buffer.
+            let next = at.other();
+            let (glin, free): (MatRef<'_, T>, &mut Vec<T>) = match at {
+                Loc::Caller => (dy, &mut *ga),
+                Loc::A => (fm(ga, dout, n), &mut *gb),
+                Loc::B => (fm(gb, dout, n), &mut *ga),
             };
-            match op {
-                Op::Linear(l) => {
-                    let xin: &[T] = match self.buf[i] {
-                        None => x,
-                        Some(b) => &bufs[b],
-                    };
-                    l.backward(params, grads, xin, gout, gdst.map(|d| (d, Accum::Replace)), n, par);
-                }
-                // The changes of basis are orthogonal: the gradient moves back with the inverse.
-                Op::ToIso(b) => {
-                    if let Some(d) = gdst {
-                        b.from_iso(gout, d, tmp, n, par);
-                    }
-                }
-                Op::FromIso(b) => {
-                    if let Some(d) = gdst {
-                        b.to_iso(gout, d, tmp, n, par);
-                    }
-                }
-                Op::Act(_) => unreachable!(),
-            }
-            cur = next;
+            let target = if l == 0 { dx.as_mut().map(|d| (d.rb_mut(), Accum::Replace)) } else { Some((fm_mut(free, din, n), Accum::Replace)) };
+            lin.backward(w, grads, inp, glin, target, scratch, !fused, par);
+            loc = next;
         }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Loc {
+    Caller,
+    A,
+    B,
+}
+
+impl Loc {
+    fn other(self) -> Loc {
+        if self == Loc::A { Loc::B } else { Loc::A }
+    }
+
+    fn get_mut<'a, T>(self, a: &'a mut Vec<T>, b: &'a mut Vec<T>) -> &'a mut Vec<T> {
+        match self {
+            Loc::A => a,
+            Loc::B => b,
+            Loc::Caller => unreachable!("an activation's gradient lives in a net buffer"),
+        }
+    }
+}
+
+/// The bias of `lin` when it covers every output row (a dense layer).
+fn full_bias<'a, T>(lin: &IsoLinear, params: &'a [T]) -> Option<&'a [T]> {
+    match lin.bias() {
+        Some((0, len, off)) if len == lin.dim_out() => Some(&params[off..off + len]),
+        _ => None,
     }
 }

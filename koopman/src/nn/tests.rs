@@ -4,6 +4,7 @@ use std::sync::Arc;
 
 use faer::{Accum, Par};
 
+use super::mat::{fm, fm_mut};
 use super::*;
 use crate::testutil::{check_grad, randn, rng};
 
@@ -42,30 +43,41 @@ pub(crate) fn random_orthogonal(n: usize, seed: u64) -> Vec<f64> {
     q
 }
 
+fn expanded(lin: &IsoLinear, p: &[f64]) -> Vec<f64> {
+    let mut dense = vec![0.0; lin.dense_range().end];
+    lin.expand(p, &mut dense);
+    dense
+}
+
 fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let n = 7;
-    let lin = IsoLinear::new(input, output, bias, 3);
+    let lin = IsoLinear::new(input, output, bias, &mut Offsets { params: 3, dense: 5 });
     let np = 3 + lin.param_range().len();
+    let (di, dout) = (input.dim(), output.dim());
     let mut r = rng(seed);
     let params = randn(&mut r, np);
-    let x = randn(&mut r, input.dim() * n);
-    let weights = randn(&mut r, output.dim() * n);
+    let x = randn(&mut r, di * n);
+    let weights = randn(&mut r, dout * n);
     let objective = |p: &[f64], x: &[f64]| {
-        let mut y = vec![0.0; output.dim() * n];
-        lin.forward(p, x, &mut y, n, Par::Seq);
+        let mut y = vec![0.0; dout * n];
+        let dense = expanded(&lin, p);
+        lin.forward(Weights { params: p, dense: &dense }, fm(x, di, n), fm_mut(&mut y, dout, n), Par::Seq);
         y.iter().zip(&weights).map(|(a, b)| a * b).sum::<f64>()
     };
+    let dense = expanded(&lin, &params);
+    let w = Weights { params: &params, dense: &dense };
+    let mut scratch = vec![0.0; lin.scratch_len()];
     let mut grads = vec![0.0; np];
-    let mut dx = vec![f64::NAN; input.dim() * n];
-    lin.backward(&params, &mut grads, &x, &weights, Some((&mut dx, Accum::Replace)), n, Par::Seq);
+    let mut dx = vec![f64::NAN; di * n];
+    lin.backward(w, &mut grads, fm(&x, di, n), fm(&weights, dout, n), Some((fm_mut(&mut dx, di, n), Accum::Replace)), &mut scratch, true, Par::Seq);
     check_grad("linear params", &params, &grads, |p| objective(p, &x), 1e-7);
     check_grad("linear input", &x, &dx, |xx| objective(&params, xx), 1e-7);
     assert!(grads[..3].iter().all(|&g| g == 0.0), "gradient outside the layer's parameters");
     // Accumulating mode adds to what is there.
-    let base = randn(&mut r, input.dim() * n);
+    let base = randn(&mut r, di * n);
     let mut acc = base.clone();
     let mut g2 = vec![0.0; np];
-    lin.backward(&params, &mut g2, &x, &weights, Some((&mut acc, Accum::Add)), n, Par::Seq);
+    lin.backward(w, &mut g2, fm(&x, di, n), fm(&weights, dout, n), Some((fm_mut(&mut acc, di, n), Accum::Add)), &mut scratch, true, Par::Seq);
     for ((a, b), d) in acc.iter().zip(&base).zip(&dx) {
         assert!((a - b - d).abs() < 1e-12);
     }
@@ -92,7 +104,7 @@ fn equivariant_layer_has_the_block_structure() {
     // zero between different irreps.
     let t = toy_table();
     let (li, lo) = (IsoLayout::new(t.clone(), &[1, 1, 2]), IsoLayout::new(t.clone(), &[2, 1, 3]));
-    let lin = IsoLinear::new(&li, &lo, false, 0);
+    let lin = IsoLinear::new(&li, &lo, false, &mut Offsets::default());
     let params = randn(&mut rng(5), lin.param_range().len());
     let w = lin.dense_matrix(&params);
     let (di, dout) = (li.dim(), lo.dim());
@@ -121,12 +133,13 @@ fn equivariant_layer_has_the_block_structure() {
 fn identity_init_is_the_identity() {
     let t = toy_table();
     let l = IsoLayout::new(t, &[2, 1, 3]);
-    let lin = IsoLinear::new(&l, &l, true, 0);
+    let lin = IsoLinear::new(&l, &l, true, &mut Offsets::default());
     let mut params = vec![7.0; lin.param_range().len()];
     lin.init_identity(&mut params);
     let x = randn(&mut rng(6), l.dim() * 3);
     let mut y = vec![0.0; l.dim() * 3];
-    lin.forward(&params, &x, &mut y, 3, Par::Seq);
+    let dense = expanded(&lin, &params);
+    lin.forward(Weights { params: &params, dense: &dense }, fm(&x, l.dim(), 3), fm_mut(&mut y, l.dim(), 3), Par::Seq);
     assert_eq!(x, y);
 }
 
@@ -165,9 +178,8 @@ fn change_of_basis_is_orthogonal_and_a_permutation_of_blocks() {
     let x = randn(&mut rng(10), layout.dim() * n);
     let mut y = vec![0.0; x.len()];
     let mut back = vec![0.0; x.len()];
-    let mut tmp = vec![0.0; x.len()];
-    basis.to_iso(&x, &mut y, &mut tmp, n, Par::Seq);
-    basis.from_iso(&y, &mut back, &mut tmp, n, Par::Seq);
+    basis.to_iso(&x, &mut y, n);
+    basis.from_iso(&y, &mut back, n);
     for (a, b) in x.iter().zip(&back) {
         assert!((a - b).abs() < 1e-12);
     }
@@ -176,51 +188,192 @@ fn change_of_basis_is_orthogonal_and_a_permutation_of_blocks() {
 }
 
 /// A small eDAE-like network: iso -> (regular hidden, activation in the group basis) -> iso.
-pub(crate) fn toy_net(act: Activation) -> (Net<f64>, usize) {
+pub(crate) fn toy_net(act: Activation) -> (Net<f64>, usize, usize) {
     let t = toy_table();
     let input = IsoLayout::new(t.clone(), &[1, 2, 1]);
     let output = IsoLayout::new(t, &[2, 0, 1]);
     let (hid, basis) = toy_regular(2, 11);
-    let mut off = 0;
+    let mut at = Offsets::default();
     let mut ops = Vec::new();
     let mut prev = input.clone();
     for l in 0..3 {
         let out = if l == 2 { output.clone() } else { hid.clone() };
-        let lin = IsoLinear::new(&prev, &out, true, off);
-        off += lin.param_range().len();
-        ops.push(Op::Linear(lin));
+        ops.push(Op::Linear(IsoLinear::new(&prev, &out, true, &mut at)));
         if l < 2 {
-            ops.push(Op::FromIso(basis.clone()));
-            ops.push(Op::Act(act));
-            ops.push(Op::ToIso(basis.clone()));
+            ops.push(Op::RegularAct(basis.clone(), act));
         }
         prev = out;
     }
-    (Net::new(input.dim(), ops), off)
+    (Net::new(input.dim(), ops), at.params, at.dense)
+}
+
+fn net_dense(net: &Net<f64>, p: &[f64], nd: usize) -> Vec<f64> {
+    let mut dense = vec![0.0; nd];
+    for l in net.linears() {
+        l.expand(p, &mut dense);
+    }
+    dense
 }
 
 #[test]
 fn network_gradients() {
     for (seed, act) in [(12, Activation::Elu), (13, Activation::Relu)] {
-        let (net, np) = toy_net(act);
+        let (net, np, nd) = toy_net(act);
         let n = 6;
+        let (di, dout) = (net.input_dim(), net.output_dim());
         let mut r = rng(seed);
         let params = randn(&mut r, np);
-        let x = randn(&mut r, net.input_dim() * n);
-        let w = randn(&mut r, net.output_dim() * n);
+        let x = randn(&mut r, di * n);
+        let w = randn(&mut r, dout * n);
         let mut ws = net.workspace(n);
         let mut ws2 = net.workspace(n);
         let mut objective = |p: &[f64], x: &[f64]| {
-            let mut y = vec![0.0; net.output_dim() * n];
-            net.forward(p, x, &mut y, n, &mut ws2, Par::Seq);
+            let mut y = vec![0.0; dout * n];
+            let dense = net_dense(&net, p, nd);
+            net.forward(Weights { params: p, dense: &dense }, fm(x, di, n), fm_mut(&mut y, dout, n), &mut ws2, Par::Seq);
             y.iter().zip(&w).map(|(a, b)| a * b).sum::<f64>()
         };
-        let mut y = vec![0.0; net.output_dim() * n];
-        net.forward(&params, &x, &mut y, n, &mut ws, Par::Seq);
+        let dense = net_dense(&net, &params, nd);
+        let wt = Weights { params: &params, dense: &dense };
+        let mut y = vec![0.0; dout * n];
+        net.forward(wt, fm(&x, di, n), fm_mut(&mut y, dout, n), &mut ws, Par::Seq);
         let mut grads = vec![0.0; np];
         let mut dx = vec![0.0; x.len()];
-        net.backward(&params, &mut grads, &x, &w, Some(&mut dx), n, &mut ws, Par::Seq);
+        net.backward(wt, &mut grads, fm(&x, di, n), fm(&w, dout, n), Some(fm_mut(&mut dx, di, n)), &mut ws, Par::Seq);
         check_grad("net params", &params, &grads, |p| objective(p, &x), 1e-6);
         check_grad("net input", &x, &dx, |xx| objective(&params, xx), 1e-6);
+    }
+}
+
+#[test]
+fn dense_network_gradients_with_the_fused_bias() {
+    // A plain MLP: the bias is added in the activation's pass and its gradient summed in the
+    // activation's backward pass.
+    let mut at = Offsets::default();
+    let (a, b, c) = (IsoLayout::plain(3), IsoLayout::plain(5), IsoLayout::plain(2));
+    let ops = vec![
+        Op::Linear(IsoLinear::new(&a, &b, true, &mut at)),
+        Op::Act(Activation::Elu),
+        Op::Linear(IsoLinear::new(&b, &b, true, &mut at)),
+        Op::Act(Activation::Relu),
+        Op::Linear(IsoLinear::new(&b, &c, true, &mut at)),
+    ];
+    let net = Net::<f64>::new(3, ops);
+    let n = 5;
+    let mut r = rng(14);
+    let params = randn(&mut r, at.params);
+    let x = randn(&mut r, 3 * n);
+    let w = randn(&mut r, 2 * n);
+    let mut ws = net.workspace(n);
+    let mut ws2 = net.workspace(n);
+    let mut objective = |p: &[f64], x: &[f64]| {
+        let mut y = vec![0.0; 2 * n];
+        net.forward(Weights { params: p, dense: &[] }, fm(x, 3, n), fm_mut(&mut y, 2, n), &mut ws2, Par::Seq);
+        y.iter().zip(&w).map(|(a, b)| a * b).sum::<f64>()
+    };
+    let wt = Weights { params: &params, dense: &[] };
+    let mut y = vec![0.0; 2 * n];
+    net.forward(wt, fm(&x, 3, n), fm_mut(&mut y, 2, n), &mut ws, Par::Seq);
+    let mut grads = vec![0.0; at.params];
+    let mut dx = vec![0.0; x.len()];
+    net.backward(wt, &mut grads, fm(&x, 3, n), fm(&w, 2, n), Some(fm_mut(&mut dx, 3, n)), &mut ws, Par::Seq);
+    check_grad("mlp params", &params, &grads, |p| objective(p, &x), 1e-6);
+    check_grad("mlp input", &x, &dx, |xx| objective(&params, xx), 1e-6);
+}
+
+/// Values in `[-4, 4]`, and exact zeros and tiny values where the activations bend.
+fn awkward(n: usize, seed: u64) -> Vec<f64> {
+    randn(&mut rng(seed), n)
+        .into_iter()
+        .enumerate()
+        .map(|(i, v)| match i % 11 {
+            0 => 0.0,
+            1 => v * 1e-6,
+            2 => -90.0 + v,
+            _ => 4.0 * v,
+        })
+        .collect()
+}
+
+#[test]
+fn simd_activations_match_the_scalar_reference() {
+    // f32 runs the SIMD kernels (polynomial exp), f64 the scalar code: they agree to f32
+    // rounding, tails (n not a multiple of the vector width) included.
+    for act in [Activation::Elu, Activation::Relu] {
+        for n in [1, 7, 16, 37, 64] {
+            let rows = 3;
+            let x = awkward(rows * n, n as u64);
+            let bias = [0.25, -0.5, 0.0];
+            let mut v64 = x.clone();
+            act.forward_rows(&mut v64, n, Some(&bias));
+            let mut v32: Vec<f32> = x.iter().map(|&v| v as f32).collect();
+            let b32: Vec<f32> = bias.iter().map(|&v| v as f32).collect();
+            act.forward_rows(&mut v32, n, Some(&b32));
+            for (a, b) in v32.iter().zip(&v64) {
+                assert!((*a as f64 - b).abs() <= 1e-6 * (1.0 + b.abs()), "{act:?} forward n={n}: {a} vs {b}");
+            }
+            let g = awkward(rows * n, 100 + n as u64);
+            let (mut g64, mut db64) = (g.clone(), vec![0.5; rows]);
+            act.backward_rows(&v64, &mut g64, n, Some(&mut db64));
+            let mut g32: Vec<f32> = g.iter().map(|&v| v as f32).collect();
+            let mut db32 = vec![0.5f32; rows];
+            act.backward_rows(&v32, &mut g32, n, Some(&mut db32));
+            for (a, b) in g32.iter().zip(&g64).chain(db32.iter().zip(&db64)) {
+                assert!((*a as f64 - b).abs() <= 1e-5 * (1.0 + b.abs()), "{act:?} backward n={n}: {a} vs {b}");
+            }
+        }
+    }
+    // NaN propagates through both.
+    let mut v = [f32::NAN, -1.0];
+    Activation::Elu.forward(&mut v);
+    assert!(v[0].is_nan());
+    let mut v = [f32::NAN, -1.0];
+    Activation::Relu.forward(&mut v);
+    assert!(v[0].is_nan());
+}
+
+#[test]
+fn fused_change_of_basis_matches_the_separate_steps() {
+    // act_forward = to_iso(act(from_iso(x))) with the group-element activations kept, and its
+    // backward = to_iso(act'(y) from_iso(dout)); f32 (SIMD, G = 4) against f64 (scalar).
+    for act in [Activation::Elu, Activation::Relu] {
+        for n in [3, 16, 21] {
+            let (layout, b64) = toy_regular(3, 15);
+            let d = layout.dim();
+            let q = random_orthogonal(4, 15);
+            let perm = layout.permutation_from_copy_major(&[1, 1, 1], 3);
+            let b32 = RegularBasis::<f32>::new(4, 3, &q, perm);
+            let x = awkward(d * n, 16);
+            let dout = randn(&mut rng(17), d * n);
+            // Separate steps in f64.
+            let mut grp = vec![0.0; d * n];
+            b64.from_iso(&x, &mut grp, n);
+            act.forward(&mut grp);
+            let mut want = vec![0.0; d * n];
+            b64.to_iso(&grp, &mut want, n);
+            let mut gg = vec![0.0; d * n];
+            b64.from_iso(&dout, &mut gg, n);
+            act.backward(&grp, &mut gg);
+            let mut want_back = vec![0.0; d * n];
+            b64.to_iso(&gg, &mut want_back, n);
+            // Fused, both precisions.
+            let (mut y64, mut out64, mut din64) = (vec![0.0; d * n], vec![0.0; d * n], vec![0.0; d * n]);
+            b64.act_forward(act, &x, &mut y64, &mut out64, n);
+            b64.act_backward(act, &y64, &dout, &mut din64, n);
+            let f32s = |v: &[f64]| v.iter().map(|&a| a as f32).collect::<Vec<f32>>();
+            let (mut y32, mut out32, mut din32) = (vec![0.0f32; d * n], vec![0.0f32; d * n], vec![0.0f32; d * n]);
+            b32.act_forward(act, &f32s(&x), &mut y32, &mut out32, n);
+            b32.act_backward(act, &y32, &f32s(&dout), &mut din32, n);
+            for (what, got, want) in [("forward", &out64, &want), ("activations", &y64, &grp), ("backward", &din64, &want_back)] {
+                for (a, b) in got.iter().zip(want.iter()) {
+                    assert!((a - b).abs() < 1e-12, "{act:?} f64 {what}: {a} vs {b}");
+                }
+            }
+            for (what, got, want) in [("forward", &out32, &want), ("activations", &y32, &grp), ("backward", &din32, &want_back)] {
+                for (a, b) in got.iter().zip(want.iter()) {
+                    assert!((*a as f64 - b).abs() < 1e-4 * (1.0 + b.abs()), "{act:?} f32 {what} n={n}: {a} vs {b}");
+                }
+            }
+        }
     }
 }

@@ -1,0 +1,294 @@
+//! Explicit SIMD kernels for the `f32` training path: the activations (with the bias of a dense
+//! layer fused in), their derivatives (with the bias gradient fused in), and the change of basis
+//! of copies of the regular representation fused with the activation.
+//!
+//! Written once against [`pulp::Simd`] and dispatched at run time to AVX-512, AVX2+FMA or
+//! scalar code ([`pulp::Arch`]), so the crate stays compiled for baseline x86-64. Everything
+//! operates on feature-major batches (row `f` holds the `n` samples of feature `f`), vectorised
+//! over samples, so every lane is used whatever the layer sizes. The `f64` path (gradient
+//! checks) uses the scalar reference code of the callers instead.
+//!
+//! - `exp` for the ELU: `x = k ln2 + r` (two-part `ln2`), `exp(r)` by its degree-6 Taylor
+//!   polynomial on `|r| <= ln2 / 2`, `2^k` built in the exponent bits; inputs clamped to
+//!   `[-87, 0]` (below, `exp(x) - 1` is `-1` in `f32` anyway). Measured maximal relative error
+//!   of `exp` on `[-87, 0]`: 2.2e-7 (about 2 ulp); the ELU then subtracts 1 as before. NaN
+//!   propagates (clamping by comparison and select, not `max`).
+//! - The fused change of basis keeps the `G` coordinates of one regular copy for a vector of
+//!   samples in registers: `G^2` FMAs into the group-element basis, the pointwise step, `G^2`
+//!   FMAs back, one load and one or two stores per coordinate. Orders up to 16 are compiled for
+//!   their exact `G`; larger groups take the scalar path.
+//!
+//! The kernels are compiled with AVX instructions; the compiler clears the upper register
+//! halves (`vzeroupper`) when they return, so the baseline code after them runs at full speed
+//! (see [`super::mat::clean_vector_state`] for what happens otherwise).
+
+use pulp::{Arch, Simd, WithSimd};
+
+use super::act::Activation;
+
+#[inline(always)]
+fn load<S: Simd>(s: S, x: &[f32], len: usize) -> S::f32s {
+    if len == S::F32_LANES { S::as_simd_f32s(&x[..len]).0[0] } else { s.partial_load_f32s(&x[..len]) }
+}
+
+#[inline(always)]
+fn store<S: Simd>(s: S, x: &mut [f32], len: usize, v: S::f32s) {
+    if len == S::F32_LANES {
+        S::as_mut_simd_f32s(&mut x[..len]).0[0] = v;
+    } else {
+        s.partial_store_f32s(&mut x[..len], v);
+    }
+}
+
+/// `exp(x)` for `x <= 0` (see the module documentation).
+#[inline(always)]
+fn exp_neg<S: Simd>(s: S, x: S::f32s) -> S::f32s {
+    let lo = s.splat_f32s(-87.0);
+    let x = s.select_f32s(s.less_than_f32s(x, lo), lo, x);
+    let magic = s.splat_f32s(12_582_912.0); // 1.5 * 2^23: rounds to an integer in the low bits
+    let t = s.mul_add_f32s(x, s.splat_f32s(std::f32::consts::LOG2_E), magic);
+    let k = s.sub_f32s(t, magic);
+    let r = s.mul_add_f32s(k, s.splat_f32s(-0.693_145_75), x);
+    let r = s.mul_add_f32s(k, s.splat_f32s(-1.428_606_8e-6), r);
+    let mut p = s.splat_f32s(1.0 / 720.0);
+    p = s.mul_add_f32s(p, r, s.splat_f32s(1.0 / 120.0));
+    p = s.mul_add_f32s(p, r, s.splat_f32s(1.0 / 24.0));
+    p = s.mul_add_f32s(p, r, s.splat_f32s(1.0 / 6.0));
+    p = s.mul_add_f32s(p, r, s.splat_f32s(0.5));
+    p = s.mul_add_f32s(p, r, s.splat_f32s(1.0));
+    p = s.mul_add_f32s(p, r, s.splat_f32s(1.0));
+    // 2^k: the low bits of t hold k; shifted into the exponent field and biased.
+    let bits = s.wrapping_dyn_shl_u32s(s.transmute_u32s_f32s(t), s.splat_u32s(23));
+    let scale = s.transmute_f32s_u32s(s.add_u32s(bits, s.splat_u32s(0x3f80_0000)));
+    s.mul_f32s(p, scale)
+}
+
+#[inline(always)]
+fn act<S: Simd>(s: S, a: Activation, x: S::f32s) -> S::f32s {
+    let zero = s.splat_f32s(0.0);
+    match a {
+        Activation::Elu => {
+            let e = s.sub_f32s(exp_neg(s, x), s.splat_f32s(1.0));
+            s.select_f32s(s.greater_than_f32s(x, zero), x, e)
+        }
+        // NaN stays NaN: it is not <= 0.
+        Activation::Relu => s.select_f32s(s.less_than_or_equal_f32s(x, zero), zero, x),
+    }
+}
+
+/// `g` times the derivative at the activation's output `y`.
+#[inline(always)]
+fn act_grad<S: Simd>(s: S, a: Activation, y: S::f32s, g: S::f32s) -> S::f32s {
+    let zero = s.splat_f32s(0.0);
+    let pos = s.greater_than_f32s(y, zero);
+    match a {
+        Activation::Elu => s.select_f32s(pos, g, s.mul_f32s(g, s.add_f32s(y, s.splat_f32s(1.0)))),
+        Activation::Relu => s.select_f32s(pos, g, zero),
+    }
+}
+
+struct ActRows<'a> {
+    act: Activation,
+    v: &'a mut [f32],
+    n: usize,
+    bias: Option<&'a [f32]>,
+}
+
+impl WithSimd for ActRows<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, s: S) {
+        let ActRows { act: a, v, n, bias } = self;
+        let lanes = S::F32_LANES;
+        for (r, row) in v.chunks_exact_mut(n).enumerate() {
+            let b = s.splat_f32s(bias.map_or(0.0, |b| b[r]));
+            let mut j = 0;
+            while j < n {
+                let len = lanes.min(n - j);
+                let x = s.add_f32s(load(s, &row[j..], len), b);
+                store(s, &mut row[j..], len, act(s, a, x));
+                j += len;
+            }
+        }
+    }
+}
+
+/// `v = act(v + bias)` on the rows of a dense `rows x n` feature-major buffer (`bias`: one
+/// value per row).
+pub(crate) fn act_rows(a: Activation, v: &mut [f32], n: usize, bias: Option<&[f32]>) {
+    if n == 0 {
+        return;
+    }
+    Arch::new().dispatch(ActRows { act: a, v, n, bias });
+}
+
+struct ActRowsBack<'a> {
+    act: Activation,
+    y: &'a [f32],
+    g: &'a mut [f32],
+    n: usize,
+    db: Option<&'a mut [f32]>,
+}
+
+impl WithSimd for ActRowsBack<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, s: S) {
+        let ActRowsBack { act: a, y, g, n, mut db } = self;
+        let lanes = S::F32_LANES;
+        for (r, (gr, yr)) in g.chunks_exact_mut(n).zip(y.chunks_exact(n)).enumerate() {
+            let mut acc = s.splat_f32s(0.0);
+            let mut j = 0;
+            while j < n {
+                let len = lanes.min(n - j);
+                let t = act_grad(s, a, load(s, &yr[j..], len), load(s, &gr[j..], len));
+                store(s, &mut gr[j..], len, t);
+                acc = s.add_f32s(acc, t);
+                j += len;
+            }
+            if let Some(db) = db.as_deref_mut() {
+                db[r] += s.reduce_sum_f32s(acc);
+            }
+        }
+    }
+}
+
+/// `g *= act'(y)` on dense `rows x n` buffers, adding the row sums of the result to `db`.
+pub(crate) fn act_rows_backward(a: Activation, y: &[f32], g: &mut [f32], n: usize, db: Option<&mut [f32]>) {
+    if n == 0 {
+        return;
+    }
+    Arch::new().dispatch(ActRowsBack { act: a, y, g, n, db });
+}
+
+/// What happens between the two changes of basis.
+#[derive(Clone, Copy)]
+enum Pointwise {
+    /// `y = act(a)`, stored in the group-element buffer.
+    Forward(Activation),
+    /// `a = act'(y) a`, `y` read from the group-element buffer.
+    Backward(Activation),
+}
+
+struct BasisAct<'a, const G: usize> {
+    /// `Q[g][r]` at `q[r G + g]`.
+    q: &'a [f32],
+    /// `perm[c G + r]`: the isotypic row of coordinate `r` of copy `c`.
+    perm: &'a [usize],
+    n: usize,
+    step: Pointwise,
+    src: &'a [f32],
+    grp: GrpBuf<'a>,
+    dst: &'a mut [f32],
+}
+
+enum GrpBuf<'a> {
+    Write(&'a mut [f32]),
+    Read(&'a [f32]),
+}
+
+impl<const G: usize> WithSimd for BasisAct<'_, G> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, s: S) {
+        let BasisAct { q, perm, n, step, src, mut grp, dst } = self;
+        let lanes = S::F32_LANES;
+        let q = &q[..G * G];
+        let zero = s.splat_f32s(0.0);
+        for (c, p) in perm.chunks_exact(G).enumerate() {
+            let mut rows = [0usize; G];
+            for r in 0..G {
+                rows[r] = p[r] * n;
+            }
+            let g0 = c * G * n;
+            let mut j = 0;
+            while j < n {
+                let len = lanes.min(n - j);
+                let mut v = [zero; G];
+                for r in 0..G {
+                    v[r] = load(s, &src[rows[r] + j..], len);
+                }
+                // Into the group-element basis: a = Q v.
+                let mut a = [zero; G];
+                for r in 0..G {
+                    for g in 0..G {
+                        a[g] = s.mul_add_f32s(s.splat_f32s(q[r * G + g]), v[r], a[g]);
+                    }
+                }
+                match (step, &mut grp) {
+                    (Pointwise::Forward(f), GrpBuf::Write(y)) => {
+                        for g in 0..G {
+                            a[g] = act(s, f, a[g]);
+                            store(s, &mut y[g0 + g * n + j..], len, a[g]);
+                        }
+                    }
+                    (Pointwise::Backward(f), GrpBuf::Read(y)) => {
+                        for g in 0..G {
+                            a[g] = act_grad(s, f, load(s, &y[g0 + g * n + j..], len), a[g]);
+                        }
+                    }
+                    _ => unreachable!("forward writes the group-element values, backward reads them"),
+                }
+                // Back to the isotypic basis: o = Q^T a.
+                let mut o = [zero; G];
+                for g in 0..G {
+                    for r in 0..G {
+                        o[r] = s.mul_add_f32s(s.splat_f32s(q[r * G + g]), a[g], o[r]);
+                    }
+                }
+                for r in 0..G {
+                    store(s, &mut dst[rows[r] + j..], len, o[r]);
+                }
+                j += len;
+            }
+        }
+    }
+}
+
+fn basis_act<const G: usize>(q: &[f32], perm: &[usize], n: usize, step: Pointwise, src: &[f32], grp: GrpBuf<'_>, dst: &mut [f32]) {
+    Arch::new().dispatch(BasisAct::<G> { q, perm, n, step, src, grp, dst });
+}
+
+/// Largest group order with a compiled kernel.
+pub(crate) const MAX_ORDER: usize = 16;
+
+macro_rules! by_order {
+    ($g:expr, $($args:expr),*) => {
+        match $g {
+            1 => basis_act::<1>($($args),*),
+            2 => basis_act::<2>($($args),*),
+            3 => basis_act::<3>($($args),*),
+            4 => basis_act::<4>($($args),*),
+            5 => basis_act::<5>($($args),*),
+            6 => basis_act::<6>($($args),*),
+            7 => basis_act::<7>($($args),*),
+            8 => basis_act::<8>($($args),*),
+            9 => basis_act::<9>($($args),*),
+            10 => basis_act::<10>($($args),*),
+            11 => basis_act::<11>($($args),*),
+            12 => basis_act::<12>($($args),*),
+            13 => basis_act::<13>($($args),*),
+            14 => basis_act::<14>($($args),*),
+            15 => basis_act::<15>($($args),*),
+            16 => basis_act::<16>($($args),*),
+            _ => unreachable!("no kernel for order {}", $g),
+        }
+    };
+}
+
+/// Forward of "to the group-element basis, activation, back to the isotypic basis" for `n`
+/// samples: `x` isotypic (input), `y` the activation's output in the group-element basis
+/// (copy-major, kept for the backward pass), `out` isotypic. `order <= MAX_ORDER`.
+pub(crate) fn basis_act_forward(order: usize, q: &[f32], perm: &[usize], n: usize, a: Activation, x: &[f32], y: &mut [f32], out: &mut [f32]) {
+    if n > 0 {
+        by_order!(order, q, perm, n, Pointwise::Forward(a), x, GrpBuf::Write(y), out);
+    }
+}
+
+/// Backward of [`basis_act_forward`]: `dout` the gradient at its isotypic output, `y` the
+/// stored group-element activations, `din` receives the gradient at its isotypic input.
+pub(crate) fn basis_act_backward(order: usize, q: &[f32], perm: &[usize], n: usize, a: Activation, y: &[f32], dout: &[f32], din: &mut [f32]) {
+    if n > 0 {
+        by_order!(order, q, perm, n, Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
+    }
+}

@@ -1,0 +1,158 @@
+//! The threads of one job, and how work is spread over them without changing any number.
+//!
+//! The thread count is worker configuration, not part of a job: a job's results must be the
+//! same bit for bit at 1 and at N threads. So parallel work is always split into *tasks fixed by
+//! the job's sizes alone* (chunks of a batch, pieces of the parameter vector, windows of a
+//! trajectory); every task runs sequentially (`Par::Seq` products) into its own output, and the
+//! outputs are combined in task order. Threads only decide who runs which task.
+//!
+//! A job with `N > 1` threads owns a rayon pool of `N` threads ([`Threads`]); its parallel
+//! regions run inside that pool, where rayon's fork-join allocates nothing (jobs live on the
+//! stack and in the workers' pre-grown deques), so the training step stays allocation-free
+//! with threads too. One thread means no pool at all.
+
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{RecvTimeoutError, sync_channel};
+use std::time::Duration;
+
+use faer::Par;
+use rayon::prelude::*;
+
+use crate::error::KoopmanError;
+use crate::train::{EpochReport, Hooks};
+
+/// The threads a job runs on.
+#[derive(Debug)]
+pub struct Threads {
+    pool: Option<rayon::ThreadPool>,
+    count: usize,
+}
+
+impl Threads {
+    /// `count` threads (1: the calling thread alone).
+    pub fn new(count: usize) -> Result<Threads, KoopmanError> {
+        let count = count.max(1);
+        let pool = if count == 1 {
+            None
+        } else {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(count)
+                    .thread_name(|i| format!("koopman-{i}"))
+                    .build()
+                    .map_err(|e| KoopmanError::Numerics(format!("cannot start {count} threads: {e}")))?,
+            )
+        };
+        Ok(Threads { pool, count })
+    }
+
+    pub fn count(&self) -> usize {
+        self.count
+    }
+
+    /// The parallelism to hand to the crate's routines when running inside [`Threads::install`].
+    pub fn par(&self) -> Par {
+        crate::perf::parallelism(self.count)
+    }
+
+    /// Runs `f` on the job's threads: inside the pool, or on the calling thread for one thread.
+    pub fn install<R: Send>(&self, f: impl FnOnce(Par) -> R + Send) -> R {
+        let par = self.par();
+        match &self.pool {
+            None => f(par),
+            Some(pool) => pool.install(|| f(par)),
+        }
+    }
+
+    /// Runs `f` inside the pool while the calling thread serves `hooks` (which need not be
+    /// `Send`): epoch reports are forwarded as they come, and `cancelled` is polled every 20 ms
+    /// and handed to `f` through [`Progress::cancelled`].
+    pub(crate) fn run_with_hooks<R: Send>(&self, hooks: &mut Hooks<'_>, f: impl FnOnce(&mut dyn Progress, Par) -> R + Send) -> R {
+        let par = self.par();
+        let Some(pool) = &self.pool else {
+            return f(&mut Direct(hooks), par);
+        };
+        let (tx, rx) = sync_channel::<EpochReport>(64);
+        let cancel = AtomicBool::new((hooks.cancelled)());
+        let mut out = None;
+        pool.in_place_scope(|s| {
+            let (cancel, out) = (&cancel, &mut out);
+            s.spawn(move |_| {
+                let mut proxy = Proxy { tx, cancel };
+                *out = Some(f(&mut proxy, par));
+            });
+            loop {
+                match rx.recv_timeout(Duration::from_millis(20)) {
+                    Ok(report) => (hooks.on_epoch)(&report),
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) => break,
+                }
+                if (hooks.cancelled)() {
+                    cancel.store(true, Ordering::Relaxed);
+                }
+            }
+        });
+        out.expect("the training task ran")
+    }
+}
+
+/// What the training loop sees of its caller.
+pub(crate) trait Progress {
+    fn epoch(&mut self, report: &EpochReport);
+    fn cancelled(&mut self) -> bool;
+}
+
+struct Direct<'a, 'b>(&'a mut Hooks<'b>);
+
+impl Progress for Direct<'_, '_> {
+    fn epoch(&mut self, report: &EpochReport) {
+        (self.0.on_epoch)(report);
+    }
+    fn cancelled(&mut self) -> bool {
+        (self.0.cancelled)()
+    }
+}
+
+struct Proxy<'a> {
+    tx: std::sync::mpsc::SyncSender<EpochReport>,
+    cancel: &'a AtomicBool,
+}
+
+impl Progress for Proxy<'_> {
+    fn epoch(&mut self, report: &EpochReport) {
+        // The receiver lives until this sender is dropped.
+        let _ = self.tx.send(report.clone());
+    }
+    fn cancelled(&mut self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
+}
+
+/// Runs `task(i, work)` for every `i` in `0..tasks`, at most `par.degree()` at a time on the
+/// current rayon pool (in order on the calling thread for `Par::Seq`), each call with one of
+/// `works` to itself. Tasks must write only their own outputs for the result to be independent
+/// of the thread count.
+pub(crate) fn run_tasks<W: Send>(par: Par, works: &mut [W], tasks: usize, task: impl Fn(usize, &mut W) + Sync) {
+    let workers = par.degree().min(tasks).min(works.len()).max(1);
+    if workers == 1 {
+        for i in 0..tasks {
+            task(i, &mut works[0]);
+        }
+        return;
+    }
+    let next = AtomicUsize::new(0);
+    works[..workers].par_iter_mut().for_each(|w| {
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= tasks {
+                break;
+            }
+            task(i, w);
+        }
+    });
+}
+
+/// How many workspaces [`run_tasks`] uses for `tasks` tasks.
+pub(crate) fn workers(par: Par, tasks: usize) -> usize {
+    par.degree().min(tasks).max(1)
+}
