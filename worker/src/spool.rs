@@ -11,6 +11,8 @@
 use std::fs::{self, File};
 use std::io;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use dha_proto::{Delivery, MetricPoint};
 use serde::{Deserialize, Serialize};
@@ -42,30 +44,50 @@ impl Spool {
         std::env::temp_dir().join("dha-spool").join(namespace)
     }
 
-    /// Creates and locks `<root>/<worker_id>`. Fails if another live worker holds it.
+    /// Creates and locks `<root>/<worker_id>`, or takes over the directory of a dead worker of
+    /// the same id (its entries stay). Fails if another live worker holds it.
+    ///
+    /// Race-free against workers starting at the same time and adopting orphans: a new
+    /// directory is created under a hidden temporary name (which adopters skip), locked, and
+    /// only then renamed into place; an existing one counts as ours only if, after locking, its
+    /// `.lock` is still the file we locked (an adopter may have removed the directory
+    /// meanwhile). An adopter holds a dead worker's lock for a moment, so a failed lock is
+    /// retried for about two seconds before it is reported.
     pub fn open(root: &Path, worker_id: &str) -> io::Result<Spool> {
+        fs::create_dir_all(root)?;
         let dir = root.join(worker_id);
-        fs::create_dir_all(&dir)?;
-        let lock = File::options()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(dir.join(".lock"))?;
-        lock.try_lock().map_err(|e| match e {
-            fs::TryLockError::WouldBlock => io::Error::new(
-                io::ErrorKind::WouldBlock,
-                format!(
-                    "spool {} is in use by another worker with the same id",
-                    dir.display()
-                ),
-            ),
-            fs::TryLockError::Error(e) => e,
-        })?;
-        Ok(Spool {
-            root: root.to_owned(),
-            dir,
-            _lock: lock,
-        })
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            match try_take(&dir)? {
+                Take::Ours(lock) => {
+                    return Ok(Spool { root: root.to_owned(), dir, _lock: lock });
+                }
+                Take::Missing => {
+                    let tmp = root.join(format!(".new-{worker_id}-{}-{}", std::process::id(), unique()));
+                    fs::create_dir(&tmp)?;
+                    let lock = lock_file(&tmp)?;
+                    lock.try_lock().map_err(io::Error::other)?;
+                    match fs::rename(&tmp, &dir) {
+                        Ok(()) => return Ok(Spool { root: root.to_owned(), dir, _lock: lock }),
+                        // Somebody created it first: look again.
+                        Err(_) if dir.exists() => {
+                            let _ = fs::remove_dir_all(&tmp);
+                        }
+                        Err(e) => {
+                            let _ = fs::remove_dir_all(&tmp);
+                            return Err(e);
+                        }
+                    }
+                }
+                Take::Busy if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+                Take::Busy => {
+                    return Err(io::Error::new(
+                        io::ErrorKind::WouldBlock,
+                        format!("spool {} is in use by another worker with the same id", dir.display()),
+                    ));
+                }
+            }
+        }
     }
 
     pub fn dir(&self) -> &Path {
@@ -139,21 +161,14 @@ impl Spool {
             return Ok(0);
         };
         for item in siblings {
-            let dir = item?.path();
-            if dir == self.dir || !dir.is_dir() {
-                continue;
+            let item = item?;
+            let dir = item.path();
+            if dir == self.dir || !dir.is_dir() || item.file_name().to_string_lossy().starts_with('.') {
+                continue; // ours, not a spool, or one being created
             }
-            let Ok(lock) = File::options()
-                .create(true)
-                .truncate(false)
-                .write(true)
-                .open(dir.join(".lock"))
-            else {
-                continue;
+            let Ok(Take::Ours(lock)) = try_take(&dir) else {
+                continue; // its worker is alive (or it is gone already)
             };
-            if lock.try_lock().is_err() {
-                continue; // its worker is alive
-            }
             for entry in fs::read_dir(&dir)? {
                 let path = entry?.path();
                 if path.extension().is_some_and(|e| e == "json")
@@ -163,10 +178,11 @@ impl Spool {
                     adopted += 1;
                 }
             }
-            drop(lock);
+            // Removed while still locked, so a worker of that id starting now waits for it.
             if let Err(e) = fs::remove_dir_all(&dir) {
                 warn!(dir = %dir.display(), error = %e, "cannot remove an adopted spool");
             }
+            drop(lock);
         }
         if adopted > 0 {
             info!(
@@ -176,6 +192,69 @@ impl Spool {
         }
         Ok(adopted)
     }
+}
+
+/// What locking an existing spool directory found.
+enum Take {
+    /// Locked by us, and still the directory's lock file.
+    Ours(File),
+    /// Locked by a live worker (or an adopter, for a moment).
+    Busy,
+    /// No such directory (or it went away while we looked).
+    Missing,
+}
+
+fn lock_file(dir: &Path) -> io::Result<File> {
+    File::options().create(true).truncate(false).write(true).open(dir.join(".lock"))
+}
+
+/// Locks `dir/.lock` if the directory exists, without creating the directory.
+fn try_take(dir: &Path) -> io::Result<Take> {
+    let lock = match File::options().write(true).open(dir.join(".lock")) {
+        Ok(f) => f,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => {
+            if !dir.is_dir() {
+                return Ok(Take::Missing);
+            }
+            // A directory without a lock file (created by hand, or its creator died at once).
+            match lock_file(dir) {
+                Ok(f) => f,
+                Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Take::Missing),
+                Err(e) => return Err(e),
+            }
+        }
+        Err(e) => return Err(e),
+    };
+    match lock.try_lock() {
+        Ok(()) => {}
+        Err(fs::TryLockError::WouldBlock) => return Ok(Take::Busy),
+        Err(fs::TryLockError::Error(e)) => return Err(e),
+    }
+    // The lock counts only if the path still names the file we locked.
+    match fs::metadata(dir.join(".lock")) {
+        Ok(m) if same_file(&m, &lock.metadata()?) => Ok(Take::Ours(lock)),
+        Ok(_) => Ok(Take::Busy),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(Take::Missing),
+        Err(e) => Err(e),
+    }
+}
+
+#[cfg(unix)]
+fn same_file(a: &fs::Metadata, b: &fs::Metadata) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    a.dev() == b.dev() && a.ino() == b.ino()
+}
+
+#[cfg(not(unix))]
+fn same_file(_: &fs::Metadata, _: &fs::Metadata) -> bool {
+    true
+}
+
+/// A number that differs between calls in this process.
+fn unique() -> u64 {
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    (NEXT.fetch_add(1, Ordering::Relaxed) << 32) | u64::from(nanos)
 }
 
 #[cfg(test)]
@@ -230,5 +309,40 @@ mod tests {
         let dir = c.dir().to_owned();
         c.close().unwrap();
         assert!(!dir.exists());
+    }
+
+    #[test]
+    fn workers_starting_together_never_take_each_others_spool() {
+        // Eight workers start at once in one namespace, each adopting orphans while the others
+        // create their directories; a dead worker's entry must be adopted exactly once.
+        for round in 0..20 {
+            let root = tempfile::tempdir().unwrap();
+            {
+                let dead = Spool::open(root.path(), "dead").unwrap();
+                dead.write(&entry("dead", 7)).unwrap();
+            }
+            let spools: Vec<Spool> = std::thread::scope(|s| {
+                let handles: Vec<_> = (0..8)
+                    .map(|i| {
+                        let root = root.path();
+                        s.spawn(move || {
+                            let spool = Spool::open(root, &format!("w{i}")).unwrap();
+                            spool.adopt_orphans().unwrap();
+                            spool
+                        })
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap()).collect()
+            });
+            let mut adopted = 0;
+            for (i, spool) in spools.iter().enumerate() {
+                assert_eq!(spool.dir(), root.path().join(format!("w{i}")), "round {round}");
+                assert!(spool.dir().join(".lock").exists(), "round {round}: w{i} lost its directory");
+                spool.write(&entry(&format!("w{i}"), 1)).unwrap();
+                adopted += spool.pending().unwrap().iter().filter(|e| e.delivery.worker_id == "dead").count();
+            }
+            assert_eq!(adopted, 1, "round {round}");
+            assert!(!root.path().join("dead").exists());
+        }
     }
 }
