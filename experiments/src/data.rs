@@ -1003,7 +1003,7 @@ fn energy_figures(stem: &str, runs: &[Run]) -> Vec<FigureSpec> {
             "{}; {} frames of {} s; shares stacked, they sum to 1",
             describe_run(run),
             frames,
-            energy.dt
+            seconds(energy.dt)
         )];
         let worst = (0..frames)
             .map(|t| {
@@ -1077,7 +1077,7 @@ fn eigen_figure(stem: &str, runs: &[Run]) -> Option<FigureSpec> {
         "{}; {} eigenvalues of K (discrete time, dt = {} s); unit circle drawn",
         describe_run(run),
         values.len(),
-        run.result.dt
+        seconds(run.result.dt)
     )];
     if dropped > 0 {
         subtitle.push(format!("{dropped} non-finite eigenvalues left out"));
@@ -1122,5 +1122,27 @@ mod tests {
         assert_eq!(l.get("model.kind"), Some(&Value::from("dae")));
         assert!(l.contains_key("training.epochs"));
         assert!(!l.contains_key("seed"));
+    }
+}
+
+/// A time step for a caption: four significant digits (`0.05527`, `0.003`, `12.5`).
+fn seconds(dt: f64) -> String {
+    if !dt.is_finite() || dt <= 0.0 {
+        return format!("{dt}");
+    }
+    let digits = (3 - dt.log10().floor() as i32).max(0) as usize;
+    let s = format!("{dt:.digits$}");
+    if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_owned() } else { s }
+}
+
+#[cfg(test)]
+mod caption_tests {
+    #[test]
+    fn time_steps_are_printed_with_four_significant_digits() {
+        assert_eq!(super::seconds(0.055265203006453_98), "0.05527");
+        assert_eq!(super::seconds(0.003), "0.003");
+        assert_eq!(super::seconds(12.5), "12.5");
+        assert_eq!(super::seconds(1.0), "1");
+        assert_eq!(super::seconds(1234.0), "1234");
     }
 }
