@@ -110,7 +110,8 @@ async fn dispatch(a: &DispatchArgs) -> anyhow::Result<()> {
         "--spool".to_owned(),
         spool,
     ];
-    let mut workers = Workers::spawn(a.workers, &endpoint, &namespace, &extra)?;
+    // No-op jobs sleep: many slots per core are the point here, not oversubscription.
+    let mut workers = Workers::spawn(a.workers, &endpoint, &namespace, &extra, "error")?;
     // Wait for every worker's hello, so process start-up is not measured.
     let ready = Instant::now();
     loop {

@@ -73,12 +73,14 @@ pub struct Workers {
 }
 
 impl Workers {
-    /// Starts `n` `dha worker` processes connected to `endpoint`.
+    /// Starts `n` `dha worker` processes connected to `endpoint`, logging at `log` (a
+    /// `RUST_LOG` filter) unless `DHA_WORKER_LOG` says otherwise.
     pub fn spawn(
         n: usize,
         endpoint: &str,
         namespace: &str,
         extra: &[String],
+        log: &str,
     ) -> anyhow::Result<Workers> {
         let exe = std::env::current_exe().context("cannot find the dha executable")?;
         let mut children = Vec::with_capacity(n);
@@ -89,7 +91,7 @@ impl Workers {
                 .args(extra)
                 .env(
                     "RUST_LOG",
-                    std::env::var("DHA_WORKER_LOG").unwrap_or_else(|_| "warn".into()),
+                    std::env::var("DHA_WORKER_LOG").unwrap_or_else(|_| log.into()),
                 )
                 // The embedded router has no users: credentials meant for a cluster would only
                 // confuse the handshake.
@@ -242,7 +244,7 @@ async fn drive(
         "--data-dir".to_owned(),
         crate::data_dir::resolve(args.data_dir.as_deref()).display().to_string(),
     ];
-    let mut workers = Workers::spawn(args.workers, endpoint, namespace, &extra)?;
+    let mut workers = Workers::spawn(args.workers, endpoint, namespace, &extra, "warn")?;
     let mut progress = crate::progress::Progress::new(sweep);
     let interrupted = tokio::select! {
         r = async {
