@@ -302,6 +302,18 @@ impl Cluster {
             .filter(|a| a.worker_id == worker && a.outcome.is_none())
             .collect()
     }
+
+    /// Starts a one-slot worker `worker`, launches the no-op sweep `name` and waits until the
+    /// worker holds one of its jobs; returns that attempt.
+    fn worker_holding_a_job(&mut self, worker: &str, name: &str, seeds: usize, sleep_ms: u64, points: u64) -> AttemptRow {
+        self.start_worker(worker, &["--slots", "1"]);
+        let sweep = self.write(&format!("{name}.toml"), &noop_sweep(name, seeds, sleep_ms, points, ""));
+        assert!(self.launch(&sweep, &[]).status.success());
+        wait_for(&format!("{worker} to hold a job"), Duration::from_secs(20), || {
+            !self.open_attempts_of(worker).is_empty()
+        });
+        self.open_attempts_of(worker)[0].clone()
+    }
 }
 
 fn noop_sweep(name: &str, seeds: usize, sleep_ms: u64, points: u64, axis: &str) -> String {
@@ -423,14 +435,8 @@ fn a_third_worker_attached_mid_sweep_gets_jobs() {
 fn a_killed_worker_s_job_is_requeued_and_completed_by_the_other() {
     let mut c = Cluster::new("kill9");
     c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "1"]);
-    c.start_worker("victim", &["--slots", "1"]);
-    let sweep = c.write("kill9.toml", &noop_sweep("kill9", 6, 800, 16, ""));
-    assert!(c.launch(&sweep, &[]).status.success());
-    wait_for("the victim to hold a job", Duration::from_secs(20), || {
-        !c.open_attempts_of("victim").is_empty()
-    });
+    let held = c.worker_holding_a_job("victim", "kill9", 6, 800, 16);
     c.start_worker("survivor", &["--slots", "1"]);
-    let held = c.open_attempts_of("victim")[0].clone();
     c.workers.get_mut("victim").unwrap().kill9();
     c.wait_finished("kill9", Duration::from_secs(60));
     assert_exactly_once(&c, 6, 16);
@@ -453,13 +459,7 @@ fn a_killed_worker_s_job_is_requeued_and_completed_by_the_other() {
 fn a_hung_worker_is_detected_through_its_lease() {
     let mut c = Cluster::new("sigstop");
     c.start_coordinator(&["--lease-secs", "2", "--grace-secs", "1"]);
-    c.start_worker("hung", &["--slots", "1"]);
-    let sweep = c.write("stop.toml", &noop_sweep("stop", 4, 600, 6, ""));
-    assert!(c.launch(&sweep, &[]).status.success());
-    wait_for("the worker to hold a job", Duration::from_secs(20), || {
-        !c.open_attempts_of("hung").is_empty()
-    });
-    let held = c.open_attempts_of("hung")[0].clone();
+    let held = c.worker_holding_a_job("hung", "stop", 4, 600, 6);
     c.workers["hung"].signal("STOP");
     c.start_worker("healthy", &["--slots", "1"]);
     c.wait_finished("stop", Duration::from_secs(60));
@@ -1096,13 +1096,7 @@ fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
 fn sigterm_makes_a_worker_give_its_job_back_and_the_coordinator_stop_cleanly() {
     let mut c = Cluster::new("sigterm");
     c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "1"]);
-    c.start_worker("leaving", &["--slots", "1"]);
-    let sweep = c.write("term.toml", &noop_sweep("term", 3, 1500, 30, ""));
-    assert!(c.launch(&sweep, &[]).status.success());
-    wait_for("the worker to hold a job", Duration::from_secs(20), || {
-        !c.open_attempts_of("leaving").is_empty()
-    });
-    let held = c.open_attempts_of("leaving")[0].clone();
+    let held = c.worker_holding_a_job("leaving", "term", 3, 1500, 30);
     c.workers["leaving"].signal("TERM");
     let mut status = None;
     wait_for("the worker to exit", Duration::from_secs(20), || {
