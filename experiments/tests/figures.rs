@@ -575,11 +575,13 @@ async fn configurations_a_sweep_does_not_tell_apart_are_never_pooled() {
     let mut writer = create_db(&db).await;
     let source = sweep_source("quickstart");
     let sweep = Sweep::parse("quickstart", &source).unwrap();
-    // The same grid twice, once with 80 epochs: two configurations per (model, train_ratio).
+    // The same grid twice, once with twice the epochs: two configurations per (model,
+    // train_ratio).
+    let epochs = sweep.jobs[0].training.epochs;
     let mut jobs = sweep.jobs.clone();
     jobs.extend(sweep.jobs.iter().map(|j| {
         let mut j = j.clone();
-        j.training.epochs = 80;
+        j.training.epochs = 2 * epochs;
         j
     }));
     insert_sweep(&mut writer, "quickstart", &source, &jobs, |_, j| done(j)).await;
@@ -592,8 +594,11 @@ async fn configurations_a_sweep_does_not_tell_apart_are_never_pooled() {
     assert!(notes.contains("differ in epochs") && notes.contains("never pooled"), "{notes}");
     assert!(notes.contains("12 done jobs are not in the stored sweep file"), "{notes}");
     let svg = svg_text(&out.join("quickstart.svg"));
-    for label in ["DAE C5, epochs=40", "DAE C5, epochs=80", "eDAE C5, epochs=40", "eDAE C5, epochs=80"] {
-        assert!(svg.contains(label), "legend lacks {label}");
+    for model in ["DAE", "eDAE"] {
+        for e in [epochs, 2 * epochs] {
+            let label = format!("{model} C5, epochs={e}");
+            assert!(svg.contains(&label), "legend lacks {label}");
+        }
     }
     assert!(svg.contains("2 seeds per point"), "each point keeps its own two seeds");
 }
