@@ -7,9 +7,7 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use dha_coordinator::{Coordinator, CoordinatorConfig};
 use dha_proto::net::{Mode, NetSettings};
-use dha_proto::{
-    HelloAck, Keys, LeaseGrant, LeaseRequest, MetricBatch, MetricPoint, WorkerHello, encode,
-};
+use dha_proto::{HelloAck, Keys, LeaseGrant, LeaseRequest, MetricBatch, MetricPoint, WorkerHello, encode};
 use zenoh::qos::CongestionControl;
 
 use crate::orchestrate::{init_tracing, runtime};
@@ -104,12 +102,7 @@ async fn dispatch(a: &DispatchArgs) -> anyhow::Result<()> {
     let namespace = format!("bench-{}", std::process::id());
     let (coordinator, endpoint) = start(dir.path(), &namespace).await?;
     let spool = dir.path().join("spool").display().to_string();
-    let extra = vec![
-        "--slots".to_owned(),
-        a.slots.to_string(),
-        "--spool".to_owned(),
-        spool,
-    ];
+    let extra = vec!["--slots".to_owned(), a.slots.to_string(), "--spool".to_owned(), spool];
     // No-op jobs sleep: many slots per core are the point here, not oversubscription.
     let mut workers = Workers::spawn(a.workers, &endpoint, &namespace, &extra, "error")?;
     // Wait for every worker's hello, so process start-up is not measured.
@@ -126,10 +119,7 @@ async fn dispatch(a: &DispatchArgs) -> anyhow::Result<()> {
     }
     let source = noop_sweep("bench-dispatch", a.jobs, 0);
     let start = Instant::now();
-    coordinator
-        .submit("bench-dispatch.toml", &source)
-        .await
-        .map_err(|e| anyhow::anyhow!("{}", e.message))?;
+    coordinator.submit("bench-dispatch.toml", &source).await.map_err(|e| anyhow::anyhow!("{}", e.message))?;
     let submitted = start.elapsed();
     loop {
         let s = coordinator.reader().status(Some("bench-dispatch")).await?;
@@ -174,19 +164,14 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&namespace)?;
     let (coordinator, endpoint) = start(dir.path(), &namespace).await?;
     coordinator
-        .submit(
-            "bench-ingest.toml",
-            &noop_sweep("bench-ingest", 1, a.points),
-        )
+        .submit("bench-ingest.toml", &noop_sweep("bench-ingest", 1, a.points))
         .await
         .map_err(|e| anyhow::anyhow!("{}", e.message))?;
     // A stand-in worker in this process: hello, lease the job, publish its points.
     let mut settings = NetSettings::new(Mode::Client);
     settings.connect = vec![endpoint];
     let config = dha_coordinator::zconfig::zenoh_config(&settings, &keys, None)?;
-    let session = zenoh::open(config)
-        .await
-        .map_err(anyhow::Error::from_boxed)?;
+    let session = zenoh::open(config).await.map_err(anyhow::Error::from_boxed)?;
     let worker_id = "bench-worker".to_owned();
     let hello = WorkerHello {
         worker_id: worker_id.clone(),
@@ -195,15 +180,11 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
         slots: 1,
         release: env!("CARGO_PKG_VERSION").into(),
     };
-    let _: HelloAck =
-        dha_worker::rpc::request(&session, &keys.hello(), &hello, Duration::from_secs(10)).await?;
+    let _: HelloAck = dha_worker::rpc::request(&session, &keys.hello(), &hello, Duration::from_secs(10)).await?;
     let grant: LeaseGrant = dha_worker::rpc::request(
         &session,
         &keys.lease(),
-        &LeaseRequest {
-            worker_id: worker_id.clone(),
-            max_jobs: 1,
-        },
+        &LeaseRequest { worker_id: worker_id.clone(), max_jobs: 1 },
         Duration::from_secs(10),
     )
     .await?;
@@ -218,23 +199,10 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
     let mut step = 0;
     while step < a.points {
         let n = batch.min(a.points - step);
-        let points: Vec<MetricPoint> = (step..step + n)
-            .map(|s| MetricPoint {
-                step: s,
-                name: "bench".into(),
-                value: s as f64,
-            })
-            .collect();
-        let msg = MetricBatch {
-            worker_id: worker_id.clone(),
-            job_id: lease.job_id,
-            attempt: lease.attempt,
-            points,
-        };
-        publisher
-            .put(encode(&msg))
-            .await
-            .map_err(anyhow::Error::from_boxed)?;
+        let points: Vec<MetricPoint> =
+            (step..step + n).map(|s| MetricPoint { step: s, name: "bench".into(), value: s as f64 }).collect();
+        let msg = MetricBatch { worker_id: worker_id.clone(), job_id: lease.job_id, attempt: lease.attempt, points };
+        publisher.put(encode(&msg)).await.map_err(anyhow::Error::from_boxed)?;
         step += n;
     }
     let published = start.elapsed();

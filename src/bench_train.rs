@@ -83,12 +83,28 @@ fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
             let g = Group::parse(group)?;
             let reg = Representation::regular(&g)?;
             let rep = Representation::direct_sum(std::iter::repeat_n(&reg, 50 / g.order()))?;
-            out.push(Case { name: "synthetic", group, rep, latent: 150, batch: 1024, horizon: 2, activation: Activation::Elu });
+            out.push(Case {
+                name: "synthetic",
+                group,
+                rep,
+                latent: 150,
+                batch: 1024,
+                horizon: 2,
+                activation: Activation::Elu,
+            });
         }
     }
     if matches!(which, BenchCase::MiniCheetah | BenchCase::All) {
         let rep = Robot::builtin("mini_cheetah")?.representation("K4xC2")?.clone();
-        out.push(Case { name: "mini_cheetah", group: "K4xC2", rep, latent: 230, batch: 512, horizon: 30, activation: Activation::Relu });
+        out.push(Case {
+            name: "mini_cheetah",
+            group: "K4xC2",
+            rep,
+            latent: 230,
+            batch: 512,
+            horizon: 30,
+            activation: Activation::Relu,
+        });
     }
     Ok(out)
 }

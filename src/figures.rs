@@ -38,8 +38,6 @@ pub fn write(db: &Path, out: &Path, sweeps: &[String]) -> anyhow::Result<Report>
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let options = FigureOptions {
-        sweeps: sweeps.to_vec(),
-    };
+    let options = FigureOptions { sweeps: sweeps.to_vec() };
     runtime.block_on(dha_experiments::render(db, out, &options))
 }

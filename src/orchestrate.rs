@@ -55,9 +55,8 @@ impl NetArgs {
         if let Some(path) = &self.credentials {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read the credentials file {}", path.display()))?;
-            let pair = parse_credentials(&text).with_context(|| {
-                format!("{}: expected a first line `user:password`", path.display())
-            })?;
+            let pair = parse_credentials(&text)
+                .with_context(|| format!("{}: expected a first line `user:password`", path.display()))?;
             return Ok(Some(pair));
         }
         Ok(self.user.clone().zip(self.password.clone()))
@@ -74,10 +73,7 @@ impl NetArgs {
         };
         s.credentials = self.credentials()?;
         if let Some(ca) = &self.tls_ca {
-            s.tls = Some(TlsFiles {
-                ca: Some(path_string(ca)?),
-                ..TlsFiles::default()
-            });
+            s.tls = Some(TlsFiles { ca: Some(path_string(ca)?), ..TlsFiles::default() });
         }
         Ok(s)
     }
@@ -85,20 +81,15 @@ impl NetArgs {
 
 fn path_string(p: &Path) -> anyhow::Result<String> {
     let abs = std::path::absolute(p).with_context(|| format!("path {}", p.display()))?;
-    abs.to_str()
-        .map(str::to_owned)
-        .with_context(|| format!("path {} is not UTF-8", p.display()))
+    abs.to_str().map(str::to_owned).with_context(|| format!("path {} is not UTF-8", p.display()))
 }
 
 /// Starts tracing on stderr: `RUST_LOG` if set, else `default`.
 pub fn init_tracing(default: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
+    let _ =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
 }
 
 /// A multi-threaded runtime (Zenoh needs one).
@@ -134,9 +125,7 @@ pub async fn shutdown_signal() {
 }
 
 fn parse_secs(s: &str) -> Result<Duration, String> {
-    let v: f64 = s
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number of seconds"))?;
     if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
         return Err(format!("`{s}`: expected seconds in (0, 86400]"));
     }
@@ -170,20 +159,10 @@ pub struct CoordinatorArgs {
     #[arg(long, value_name = "FILE")]
     pub users: Option<PathBuf>,
     /// With --users: the user workers authenticate as (hello, lease, renew, deliver, metrics)
-    #[arg(
-        long,
-        value_name = "NAME",
-        default_value = "worker",
-        requires = "users"
-    )]
+    #[arg(long, value_name = "NAME", default_value = "worker", requires = "users")]
     pub worker_user: String,
     /// With --users: the user of `dha launch/status/cancel/retry`
-    #[arg(
-        long,
-        value_name = "NAME",
-        default_value = "client",
-        requires = "users"
-    )]
+    #[arg(long, value_name = "NAME", default_value = "client", requires = "users")]
     pub client_user: String,
     /// With --users: also allow this user everything under dha/<NS> (the coordinator's own
     /// user, for a zenohd config made with --print-zenoh-config)
@@ -206,11 +185,7 @@ pub struct CoordinatorArgs {
 impl CoordinatorArgs {
     pub fn config(&self) -> anyhow::Result<CoordinatorConfig> {
         let keys = self.net.keys()?;
-        let mode = if !self.connect.is_empty() && self.listen.is_empty() {
-            Mode::Client
-        } else {
-            Mode::Router
-        };
+        let mode = if !self.connect.is_empty() && self.listen.is_empty() { Mode::Client } else { Mode::Router };
         let mut net = NetSettings::new(mode);
         net.deterministic = self.net.zenoh_config.is_none();
         net.listen = if self.listen.is_empty() && self.connect.is_empty() && net.deterministic {
@@ -224,14 +199,9 @@ impl CoordinatorArgs {
             let text = std::fs::read_to_string(users)
                 .with_context(|| format!("cannot read the users file {}", users.display()))?;
             for user in [&self.worker_user, &self.client_user] {
-                let listed = text
-                    .lines()
-                    .any(|l| l.split_once(':').is_some_and(|(u, _)| u.trim() == user));
+                let listed = text.lines().any(|l| l.split_once(':').is_some_and(|(u, _)| u.trim() == user));
                 if !listed {
-                    bail!(
-                        "{}: user `{user}` is not listed (expected `{user}:PASSWORD` lines)",
-                        users.display()
-                    );
+                    bail!("{}: user `{user}` is not listed (expected `{user}:PASSWORD` lines)", users.display());
                 }
             }
             net.users_file = Some(path_string(users)?);
@@ -263,8 +233,7 @@ impl CoordinatorArgs {
 fn nested_config(pairs: &[(String, String)]) -> serde_json::Value {
     let mut root = serde_json::Value::Object(serde_json::Map::new());
     for (key, value) in pairs {
-        let value: serde_json::Value =
-            serde_json::from_str(value).unwrap_or(serde_json::Value::String(value.clone()));
+        let value: serde_json::Value = serde_json::from_str(value).unwrap_or(serde_json::Value::String(value.clone()));
         let mut node = &mut root;
         let parts: Vec<&str> = key.split('/').collect();
         for (i, part) in parts.iter().enumerate() {
@@ -275,9 +244,7 @@ fn nested_config(pairs: &[(String, String)]) -> serde_json::Value {
                 map.insert((*part).to_owned(), value.clone());
                 break;
             }
-            node = map
-                .entry((*part).to_owned())
-                .or_insert_with(|| serde_json::Value::Object(serde_json::Map::new()));
+            node = map.entry((*part).to_owned()).or_insert_with(|| serde_json::Value::Object(serde_json::Map::new()));
         }
     }
     root
@@ -292,9 +259,7 @@ pub fn coordinator(args: &CoordinatorArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     runtime(4)?.block_on(async {
-        let coordinator = Coordinator::start(config)
-            .await
-            .context("the coordinator could not start")?;
+        let coordinator = Coordinator::start(config).await.context("the coordinator could not start")?;
         shutdown_signal().await;
         tracing::info!("shutdown requested");
         coordinator.shutdown().await;
@@ -345,9 +310,7 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
         bail!("--threads-per-job must be at least 1");
     }
     let cores = dha_worker::policy::available_cores();
-    let slots = args
-        .slots
-        .unwrap_or_else(|| dha_worker::policy::default_slots(cores, 1, args.threads_per_job));
+    let slots = args.slots.unwrap_or_else(|| dha_worker::policy::default_slots(cores, 1, args.threads_per_job));
     if slots == 0 {
         bail!("--slots must be at least 1");
     }
@@ -355,17 +318,11 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
         tracing::warn!("{warning}");
     }
     let config = WorkerConfig {
-        spool: args
-            .spool
-            .clone()
-            .unwrap_or_else(|| Spool::default_root(&args.net.namespace)),
+        spool: args.spool.clone().unwrap_or_else(|| Spool::default_root(&args.net.namespace)),
         keys,
         net,
         zenoh_config: args.net.zenoh_config.clone(),
-        worker_id: args
-            .worker_id
-            .clone()
-            .unwrap_or_else(WorkerConfig::default_worker_id),
+        worker_id: args.worker_id.clone().unwrap_or_else(WorkerConfig::default_worker_id),
         slots,
         threads_per_job: args.threads_per_job,
         data_dir: crate::data_dir::resolve(args.data_dir.as_deref()),
@@ -379,9 +336,7 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
             tracing::info!("shutdown requested");
             let _ = tx.send(true);
         });
-        dha_worker::run(config, rx)
-            .await
-            .context("the worker stopped")
+        dha_worker::run(config, rx).await.context("the worker stopped")
     })
 }
 
@@ -402,12 +357,10 @@ pub struct LaunchArgs {
 
 /// Reads and checks a sweep file locally; errors name the file, line and key.
 pub fn read_sweep(path: &Path) -> anyhow::Result<(String, String, Sweep)> {
-    let source = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the sweep file {}", path.display()))?;
+    let source =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read the sweep file {}", path.display()))?;
     let file_name = path.display().to_string();
-    let sweep = Sweep::parse(&file_name, &source)
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .context("invalid sweep file")?;
+    let sweep = Sweep::parse(&file_name, &source).map_err(|e| anyhow::anyhow!("{e}")).context("invalid sweep file")?;
     Ok((file_name, source, sweep))
 }
 
@@ -432,11 +385,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<()> {
             reply.existing,
             sweep.jobs.len()
         );
-        let result = if args.wait {
-            wait_for(&client, &reply.sweep).await
-        } else {
-            Ok(())
-        };
+        let result = if args.wait { wait_for(&client, &reply.sweep).await } else { Ok(()) };
         client.close().await;
         result
     })

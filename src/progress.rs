@@ -19,19 +19,13 @@ impl Progress {
         let bar = std::io::stderr().is_terminal().then(|| {
             let bar = ProgressBar::new(0);
             bar.set_style(
-                ProgressStyle::with_template(
-                    "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} {msg} (eta {eta})",
-                )
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+                ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} {msg} (eta {eta})")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
             );
             bar.set_prefix(sweep.to_owned());
             bar
         });
-        Progress {
-            sweep: sweep.to_owned(),
-            bar,
-            last_line: None,
-        }
+        Progress { sweep: sweep.to_owned(), bar, last_line: None }
     }
 
     pub fn update(&mut self, c: &JobCounts) {

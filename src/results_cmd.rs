@@ -49,11 +49,7 @@ pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
         };
         equals.push((k.trim().to_owned(), v.trim().to_owned()));
     }
-    let filter = JobFilter {
-        sweep: args.sweep.clone(),
-        status: args.status.clone(),
-        equals,
-    };
+    let filter = JobFilter { sweep: args.sweep.clone(), status: args.status.clone(), equals };
     let jobs = crate::orchestrate::runtime(2)?.block_on(async {
         let reader = open_read_only(&args.db).await?;
         let jobs = reader.jobs(&filter).await;
@@ -99,15 +95,8 @@ fn format_float(f: f64) -> String {
     }
 }
 
-const RESULT_FIELDS: [&str; 7] = [
-    "state_pred_loss",
-    "mse",
-    "best_epoch",
-    "best_val_loss",
-    "train_seconds",
-    "params",
-    "latent_dim",
-];
+const RESULT_FIELDS: [&str; 7] =
+    ["state_pred_loss", "mse", "best_epoch", "best_val_loss", "train_seconds", "params", "latent_dim"];
 
 /// Header plus one row per job. `narrow`: only parameters that differ between the jobs.
 fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
@@ -121,22 +110,13 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
     }
     if narrow {
         params.retain(|k| {
-            let distinct: BTreeSet<String> = jobs
-                .iter()
-                .map(|j| cell(j.params.iter().find(|(n, _)| n == k).map(|(_, v)| v)))
-                .collect();
+            let distinct: BTreeSet<String> =
+                jobs.iter().map(|j| cell(j.params.iter().find(|(n, _)| n == k).map(|(_, v)| v))).collect();
             distinct.len() > 1
         });
     }
-    let results: &[&str] = if narrow {
-        &RESULT_FIELDS[..2]
-    } else {
-        &RESULT_FIELDS
-    };
-    let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"]
-        .iter()
-        .map(|s| (*s).to_owned())
-        .collect();
+    let results: &[&str] = if narrow { &RESULT_FIELDS[..2] } else { &RESULT_FIELDS };
+    let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"].iter().map(|s| (*s).to_owned()).collect();
     header.extend(params.iter().map(|p| (*p).to_owned()));
     header.extend(results.iter().map(|r| (*r).to_owned()));
     if !narrow {
@@ -146,12 +126,7 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
     header.push("error".into());
     let mut out = vec![header];
     for j in jobs {
-        let mut row = vec![
-            j.id.to_string(),
-            j.sweep.clone(),
-            j.status.clone(),
-            j.seed.to_string(),
-        ];
+        let mut row = vec![j.id.to_string(), j.sweep.clone(), j.status.clone(), j.seed.to_string()];
         for p in &params {
             row.push(cell(j.params.iter().find(|(n, _)| n == p).map(|(_, v)| v)));
         }

@@ -75,13 +75,7 @@ pub struct Workers {
 impl Workers {
     /// Starts `n` `dha worker` processes connected to `endpoint`, logging at `log` (a
     /// `RUST_LOG` filter) unless `DHA_WORKER_LOG` says otherwise.
-    pub fn spawn(
-        n: usize,
-        endpoint: &str,
-        namespace: &str,
-        extra: &[String],
-        log: &str,
-    ) -> anyhow::Result<Workers> {
+    pub fn spawn(n: usize, endpoint: &str, namespace: &str, extra: &[String], log: &str) -> anyhow::Result<Workers> {
         let exe = std::env::current_exe().context("cannot find the dha executable")?;
         let mut children = Vec::with_capacity(n);
         for _ in 0..n {
@@ -89,10 +83,7 @@ impl Workers {
                 .arg("worker")
                 .args(["--connect", endpoint, "--namespace", namespace])
                 .args(extra)
-                .env(
-                    "RUST_LOG",
-                    std::env::var("DHA_WORKER_LOG").unwrap_or_else(|_| log.into()),
-                )
+                .env("RUST_LOG", std::env::var("DHA_WORKER_LOG").unwrap_or_else(|_| log.into()))
                 // The embedded router has no users: credentials meant for a cluster would only
                 // confuse the handshake.
                 .env_remove("DHA_USER")
@@ -142,9 +133,7 @@ impl Workers {
 /// SIGTERM through kill(1): the workspace denies unsafe code, so no libc::kill.
 #[cfg(unix)]
 fn terminate(pid: u32) {
-    let _ = std::process::Command::new("kill")
-        .args(["-TERM", &pid.to_string()])
-        .status();
+    let _ = std::process::Command::new("kill").args(["-TERM", &pid.to_string()]).status();
 }
 
 #[cfg(not(unix))]
@@ -182,17 +171,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         })
         .await
         .context("cannot start the embedded coordinator")?;
-        let outcome = drive(
-            &coordinator,
-            args,
-            &file_name,
-            &source,
-            &sweep.name,
-            &endpoint,
-            &namespace,
-            slots,
-        )
-        .await;
+        let outcome = drive(&coordinator, args, &file_name, &source, &sweep.name, &endpoint, &namespace, slots).await;
         let reader = coordinator.reader().clone();
         let summary = reader.summary(&sweep.name).await;
         coordinator.shutdown().await;
@@ -215,11 +194,8 @@ async fn drive(
     namespace: &str,
     slots: usize,
 ) -> anyhow::Result<()> {
-    let reply = coordinator
-        .submit(file_name, source)
-        .await
-        .map_err(|e| anyhow::anyhow!("{}", e.message))
-        .context("submit")?;
+    let reply =
+        coordinator.submit(file_name, source).await.map_err(|e| anyhow::anyhow!("{}", e.message)).context("submit")?;
     let reader = coordinator.reader();
     let before = counts(reader, sweep).await?;
     if before.finished() {
@@ -269,12 +245,7 @@ async fn drive(
 
 async fn counts(reader: &Reader, sweep: &str) -> anyhow::Result<dha_proto::JobCounts> {
     let status = reader.status(Some(sweep)).await.context("status")?;
-    Ok(status
-        .sweeps
-        .into_iter()
-        .next()
-        .map(|s| s.counts)
-        .unwrap_or_default())
+    Ok(status.sweeps.into_iter().next().map(|s| s.counts).unwrap_or_default())
 }
 
 /// Mean +- std over seeds of state_pred_loss per parameter combination.
@@ -283,11 +254,7 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
         return "no jobs\n".to_owned();
     };
     let mut header: Vec<String> = first.params.iter().map(|(k, _)| k.clone()).collect();
-    header.extend([
-        "seeds done".to_owned(),
-        "failed".into(),
-        "state_pred_loss (mean ± std)".into(),
-    ]);
+    header.extend(["seeds done".to_owned(), "failed".into(), "state_pred_loss (mean ± std)".into()]);
     let mut out = vec![header];
     for r in rows {
         let mut row: Vec<String> = r.params.iter().map(|(_, v)| v.clone()).collect();

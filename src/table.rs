@@ -11,11 +11,7 @@ pub fn render(rows: &[Vec<String>]) -> String {
     }
     let mut out = String::new();
     for (r, row) in rows.iter().enumerate() {
-        let line: Vec<String> = row
-            .iter()
-            .enumerate()
-            .map(|(i, c)| format!("{c:<w$}", w = widths[i]))
-            .collect();
+        let line: Vec<String> = row.iter().enumerate().map(|(i, c)| format!("{c:<w$}", w = widths[i])).collect();
         out.push_str(line.join("  ").trim_end());
         out.push('\n');
         if r == 0 {
@@ -31,16 +27,16 @@ pub fn render(rows: &[Vec<String>]) -> String {
 pub fn csv(rows: &[Vec<String>]) -> String {
     let mut out = String::new();
     for row in rows {
-        let cells: Vec<String> = row
-            .iter()
-            .map(|c| {
-                if c.contains([',', '"', '\n', '\r']) {
-                    format!("\"{}\"", c.replace('"', "\"\""))
-                } else {
-                    c.clone()
-                }
-            })
-            .collect();
+        let cells: Vec<String> =
+            row.iter()
+                .map(|c| {
+                    if c.contains([',', '"', '\n', '\r']) {
+                        format!("\"{}\"", c.replace('"', "\"\""))
+                    } else {
+                        c.clone()
+                    }
+                })
+                .collect();
         out.push_str(&cells.join(","));
         out.push('\n');
     }
@@ -53,10 +49,7 @@ mod tests {
 
     #[test]
     fn tables_and_csv() {
-        let rows = vec![
-            vec!["a".to_owned(), "bb".to_owned()],
-            vec!["ccc".to_owned(), "d,\"e\"".to_owned()],
-        ];
+        let rows = vec![vec!["a".to_owned(), "bb".to_owned()], vec!["ccc".to_owned(), "d,\"e\"".to_owned()]];
         assert_eq!(render(&rows), "a    bb\n---  -----\nccc  d,\"e\"\n");
         assert_eq!(csv(&rows), "a,bb\nccc,\"d,\"\"e\"\"\"\n");
     }

@@ -82,9 +82,7 @@ fn isotypic(report: &Value) -> Vec<(String, u64, u64)> {
         .as_array()
         .unwrap()
         .iter()
-        .map(|s| {
-            (s["irrep"].as_str().unwrap().into(), s["multiplicity"].as_u64().unwrap(), s["dim"].as_u64().unwrap())
-        })
+        .map(|s| (s["irrep"].as_str().unwrap().into(), s["multiplicity"].as_u64().unwrap(), s["dim"].as_u64().unwrap()))
         .collect()
 }
 
@@ -157,7 +155,9 @@ fn usage_errors_and_help() {
     assert!(!out.status.success(), "a robot source is required");
     let out = dha(&["analyze", "rep", "--robot", "mini_cheetah", "--robot-file", "x.json", "--group", "K4"]);
     assert!(!out.status.success(), "--robot and --robot-file conflict");
-    for args in [&["--help"][..], &["analyze", "--help"], &["analyze", "group", "--help"], &["analyze", "rep", "--help"]] {
+    for args in
+        [&["--help"][..], &["analyze", "--help"], &["analyze", "group", "--help"], &["analyze", "rep", "--help"]]
+    {
         let out = dha(args);
         assert!(out.status.success(), "{args:?}");
         assert!(String::from_utf8_lossy(&out.stdout).contains("Usage"), "{args:?}");

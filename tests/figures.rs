@@ -7,17 +7,8 @@ use std::process::{Command, Output, Stdio};
 const DHA: &str = env!("CARGO_BIN_EXE_dha");
 
 fn dha(args: &[&str]) -> Output {
-    let out = Command::new(DHA)
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "dha {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = Command::new(DHA).args(args).env("RUST_LOG", "warn").stdin(Stdio::null()).output().unwrap();
+    assert!(out.status.success(), "dha {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
     out
 }
 
@@ -43,8 +34,7 @@ fn png_size(path: &Path) -> (u32, u32) {
 }
 
 fn figure_files(dir: &Path) -> Vec<PathBuf> {
-    let mut files: Vec<_> =
-        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    let mut files: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
     files.sort();
     files
 }
@@ -91,8 +81,7 @@ log_y = true
     dha(&["figures", "--db", db.to_str().unwrap(), "--out", regenerated.to_str().unwrap()]);
     for dir in [&run_figures, &regenerated] {
         let files = figure_files(dir);
-        let names: Vec<_> =
-            files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        let names: Vec<_> = files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
         for expected in ["index.html", "tiny.png", "tiny.svg"] {
             assert!(names.iter().any(|n| n == expected), "{expected} missing from {names:?}");
         }

@@ -14,11 +14,7 @@ use serde_json::Value;
 const DHA: &str = env!("CARGO_BIN_EXE_dha");
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 /// A child process, killed (and reaped) when dropped.
@@ -34,11 +30,7 @@ impl Proc {
     }
 
     fn signal(&self, sig: &str) {
-        let ok = Command::new("kill")
-            .args([&format!("-{sig}"), &self.pid().to_string()])
-            .status()
-            .unwrap()
-            .success();
+        let ok = Command::new("kill").args([&format!("-{sig}"), &self.pid().to_string()]).status().unwrap().success();
         assert!(ok, "kill -{sig} {}", self.name);
     }
 
@@ -85,10 +77,7 @@ impl Drop for Cluster {
 fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
     let start = Instant::now();
     while !cond() {
-        assert!(
-            start.elapsed() < timeout,
-            "timed out after {timeout:?} waiting for {what}"
-        );
+        assert!(start.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -104,11 +93,7 @@ impl Cluster {
             coordinator: None,
             coordinator_args: Vec::new(),
             workers: BTreeMap::new(),
-            rt: tokio::runtime::Builder::new_multi_thread()
-                .worker_threads(2)
-                .enable_all()
-                .build()
-                .unwrap(),
+            rt: tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap(),
         }
     }
 
@@ -127,11 +112,7 @@ impl Cluster {
             .stderr(file)
             .spawn()
             .unwrap();
-        Proc {
-            name: name.to_owned(),
-            child,
-            log,
-        }
+        Proc { name: name.to_owned(), child, log }
     }
 
     /// Starts (or restarts) the coordinator and waits until it answers `dha status`.
@@ -151,11 +132,7 @@ impl Cluster {
         args.extend(self.coordinator_args.iter().cloned());
         let proc = self.spawn("coordinator", &args);
         self.coordinator = Some(proc);
-        wait_for(
-            "the coordinator's database",
-            Duration::from_secs(20),
-            || self.db.exists(),
-        );
+        wait_for("the coordinator's database", Duration::from_secs(20), || self.db.exists());
     }
 
     fn kill_coordinator(&mut self) {
@@ -210,12 +187,7 @@ impl Cluster {
         let mut cmd = Command::new(DHA);
         cmd.arg(command)
             .args(args)
-            .args([
-                "--connect",
-                &self.endpoint(),
-                "--namespace",
-                &self.namespace,
-            ])
+            .args(["--connect", &self.endpoint(), "--namespace", &self.namespace])
             .env("RUST_LOG", "warn")
             .stdin(Stdio::null());
         cmd.output().unwrap()
@@ -229,26 +201,12 @@ impl Cluster {
 
     fn results_json(&self, extra: &[&str]) -> Vec<Value> {
         let out = Command::new(DHA)
-            .args([
-                "results",
-                "--db",
-                self.db.to_str().unwrap(),
-                "--format",
-                "json",
-            ])
+            .args(["results", "--db", self.db.to_str().unwrap(), "--format", "json"])
             .args(extra)
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice::<Value>(&out.stdout)
-            .unwrap()
-            .as_array()
-            .unwrap()
-            .clone()
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<Value>(&out.stdout).unwrap().as_array().unwrap().clone()
     }
 
     fn counts(&self) -> TableCounts {
@@ -297,15 +255,19 @@ impl Cluster {
     }
 
     fn open_attempts_of(&self, worker: &str) -> Vec<AttemptRow> {
-        self.attempts()
-            .into_iter()
-            .filter(|a| a.worker_id == worker && a.outcome.is_none())
-            .collect()
+        self.attempts().into_iter().filter(|a| a.worker_id == worker && a.outcome.is_none()).collect()
     }
 
     /// Starts a one-slot worker `worker`, launches the no-op sweep `name` and waits until the
     /// worker holds one of its jobs; returns that attempt.
-    fn worker_holding_a_job(&mut self, worker: &str, name: &str, seeds: usize, sleep_ms: u64, points: u64) -> AttemptRow {
+    fn worker_holding_a_job(
+        &mut self,
+        worker: &str,
+        name: &str,
+        seeds: usize,
+        sleep_ms: u64,
+        points: u64,
+    ) -> AttemptRow {
         self.start_worker(worker, &["--slots", "1"]);
         let sweep = self.write(&format!("{name}.toml"), &noop_sweep(name, seeds, sleep_ms, points, ""));
         assert!(self.launch(&sweep, &[]).status.success());
@@ -329,33 +291,21 @@ fn noop_sweep(name: &str, seeds: usize, sleep_ms: u64, points: u64, axis: &str) 
 fn assert_exactly_once(c: &Cluster, jobs: usize, points: i64) -> Vec<Value> {
     let results = c.results_json(&[]);
     assert_eq!(results.len(), jobs);
-    assert!(
-        results.iter().all(|j| j["status"] == "done"),
-        "{results:#?}"
-    );
+    assert!(results.iter().all(|j| j["status"] == "done"), "{results:#?}");
     let counts = c.counts();
     assert_eq!(counts.results as usize, jobs);
     let attempts = c.attempts();
     let metrics = c.metric_counts();
     for j in &results {
         let id = j["job_id"].as_i64().unwrap();
-        let done: Vec<&AttemptRow> = attempts
-            .iter()
-            .filter(|a| a.job_id == id && a.outcome.as_deref() == Some("done"))
-            .collect();
+        let done: Vec<&AttemptRow> =
+            attempts.iter().filter(|a| a.job_id == id && a.outcome.as_deref() == Some("done")).collect();
         assert_eq!(done.len(), 1, "job {id}: {attempts:#?}");
         assert_eq!(done[0].attempt, j["result_attempt"].as_i64().unwrap());
         assert_eq!(j["result"]["state_pred_loss"], j["seed"].as_f64().unwrap());
-        assert_eq!(
-            metrics.get(&(id, done[0].attempt)).copied().unwrap_or(0),
-            points,
-            "metric points of job {id}"
-        );
+        assert_eq!(metrics.get(&(id, done[0].attempt)).copied().unwrap_or(0), points, "metric points of job {id}");
     }
-    assert!(
-        attempts.iter().all(|a| a.outcome.is_some()),
-        "{attempts:#?}"
-    );
+    assert!(attempts.iter().all(|a| a.outcome.is_some()), "{attempts:#?}");
     results
 }
 
@@ -365,23 +315,13 @@ fn two_workers_complete_a_sweep_exactly_once() {
     c.start_coordinator(&["--lease-secs", "10"]);
     c.start_worker("w1", &["--slots", "2"]);
     c.start_worker("w2", &["--slots", "2"]);
-    let sweep = c.write(
-        "happy.toml",
-        &noop_sweep("happy", 12, 40, 25, "[axes]\nhidden = [8, 16]\n"),
-    );
+    let sweep = c.write("happy.toml", &noop_sweep("happy", 12, 40, 25, "[axes]\nhidden = [8, 16]\n"));
     let out = c.launch(&sweep, &["--wait"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("24 jobs added"));
     let results = assert_exactly_once(&c, 24, 25);
     assert_eq!(c.counts().metrics, 24 * 25);
-    let by_worker: BTreeSet<&str> = results
-        .iter()
-        .map(|j| j["worker_id"].as_str().unwrap())
-        .collect();
+    let by_worker: BTreeSet<&str> = results.iter().map(|j| j["worker_id"].as_str().unwrap()).collect();
     assert_eq!(by_worker, BTreeSet::from(["w1", "w2"]));
     assert!(results.iter().all(|j| j["attempts"] == 1));
     // Submitting again adds nothing.
@@ -394,21 +334,10 @@ fn two_workers_complete_a_sweep_exactly_once() {
     assert!(out.status.success());
     let status: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(status["sweeps"][0]["done"], 24);
-    let csv = Command::new(DHA)
-        .args(["results", "--db", c.db.to_str().unwrap(), "--format", "csv"])
-        .output()
-        .unwrap();
+    let csv = Command::new(DHA).args(["results", "--db", c.db.to_str().unwrap(), "--format", "csv"]).output().unwrap();
     assert_eq!(String::from_utf8_lossy(&csv.stdout).lines().count(), 25);
-    let bad = Command::new(DHA)
-        .args([
-            "results",
-            "--db",
-            c.db.to_str().unwrap(),
-            "--filter",
-            "colour=red",
-        ])
-        .output()
-        .unwrap();
+    let bad =
+        Command::new(DHA).args(["results", "--db", c.db.to_str().unwrap(), "--filter", "colour=red"]).output().unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown filter key `colour`"));
 }
@@ -421,9 +350,7 @@ fn a_third_worker_attached_mid_sweep_gets_jobs() {
     c.start_worker("w2", &["--slots", "1"]);
     let sweep = c.write("third.toml", &noop_sweep("third", 30, 150, 3, ""));
     assert!(c.launch(&sweep, &[]).status.success());
-    wait_for("a few jobs done", Duration::from_secs(30), || {
-        c.status_counts("third").done >= 3
-    });
+    wait_for("a few jobs done", Duration::from_secs(30), || c.status_counts("third").done >= 3);
     c.start_worker("w3", &["--slots", "1"]);
     c.wait_finished("third", Duration::from_secs(60));
     let results = assert_exactly_once(&c, 30, 3);
@@ -441,16 +368,10 @@ fn a_killed_worker_s_job_is_requeued_and_completed_by_the_other() {
     c.wait_finished("kill9", Duration::from_secs(60));
     assert_exactly_once(&c, 6, 16);
     let attempts = c.attempts();
-    let lost = attempts
-        .iter()
-        .find(|a| a.job_id == held.job_id && a.attempt == held.attempt)
-        .unwrap();
+    let lost = attempts.iter().find(|a| a.job_id == held.job_id && a.attempt == held.attempt).unwrap();
     assert_eq!(lost.outcome.as_deref(), Some("lost"), "{attempts:#?}");
     assert!(lost.error.as_deref().unwrap().contains("disappeared"));
-    let redone = attempts
-        .iter()
-        .find(|a| a.job_id == held.job_id && a.outcome.as_deref() == Some("done"))
-        .unwrap();
+    let redone = attempts.iter().find(|a| a.job_id == held.job_id && a.outcome.as_deref() == Some("done")).unwrap();
     assert_eq!(redone.worker_id, "survivor");
     assert_eq!(redone.attempt, held.attempt + 1);
 }
@@ -464,19 +385,12 @@ fn a_hung_worker_is_detected_through_its_lease() {
     c.start_worker("healthy", &["--slots", "1"]);
     c.wait_finished("stop", Duration::from_secs(60));
     let attempts = c.attempts();
-    let expired = attempts
-        .iter()
-        .find(|a| a.job_id == held.job_id && a.attempt == held.attempt)
-        .unwrap();
+    let expired = attempts.iter().find(|a| a.job_id == held.job_id && a.attempt == held.attempt).unwrap();
     assert_eq!(expired.outcome.as_deref(), Some("expired"), "{attempts:#?}");
     assert!(expired.error.as_deref().unwrap().contains("lease expired"));
     // Woken up, the hung worker learns its lease is gone; whatever it delivers is stale.
     c.workers["hung"].signal("CONT");
-    wait_for(
-        "the woken worker's spool to drain",
-        Duration::from_secs(20),
-        || c.spooled() == 0,
-    );
+    wait_for("the woken worker's spool to drain", Duration::from_secs(20), || c.spooled() == 0);
     assert_exactly_once(&c, 4, 6);
 }
 
@@ -493,18 +407,10 @@ fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
         s.done >= 4 && s.running >= 2
     });
     c.kill_coordinator();
-    let running_at_kill: Vec<AttemptRow> = c
-        .attempts()
-        .into_iter()
-        .filter(|a| a.outcome.is_none())
-        .collect();
+    let running_at_kill: Vec<AttemptRow> = c.attempts().into_iter().filter(|a| a.outcome.is_none()).collect();
     assert!(!running_at_kill.is_empty());
     // Jobs finish while the coordinator is down: their outcomes wait in the spools.
-    wait_for(
-        "outcomes spooled during the outage",
-        Duration::from_secs(20),
-        || c.spooled() >= 2,
-    );
+    wait_for("outcomes spooled during the outage", Duration::from_secs(20), || c.spooled() >= 2);
     c.start_coordinator(&[]);
     c.wait_finished("restart", Duration::from_secs(60));
     assert_exactly_once(&c, 16, 10);
@@ -512,20 +418,13 @@ fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
     let delivered_late = running_at_kill
         .iter()
         .filter(|r| {
-            attempts.iter().any(|a| {
-                a.job_id == r.job_id
-                    && a.attempt == r.attempt
-                    && a.outcome.as_deref() == Some("done")
-            })
+            attempts
+                .iter()
+                .any(|a| a.job_id == r.job_id && a.attempt == r.attempt && a.outcome.as_deref() == Some("done"))
         })
         .count();
-    assert!(
-        delivered_late >= 1,
-        "no attempt running at the kill was delivered after the restart: {attempts:#?}"
-    );
-    wait_for("the spools to drain", Duration::from_secs(20), || {
-        c.spooled() == 0
-    });
+    assert!(delivered_late >= 1, "no attempt running at the kill was delivered after the restart: {attempts:#?}");
+    wait_for("the spools to drain", Duration::from_secs(20), || c.spooled() == 0);
 }
 
 #[test]
@@ -533,19 +432,14 @@ fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
     let mut c = Cluster::new("fail");
     c.start_coordinator(&["--lease-secs", "10"]);
     c.start_worker("w1", &["--slots", "1"]);
-    let mut src =
-        "name = \"fail\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 20 }\n"
-            .to_owned();
+    let mut src = "name = \"fail\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 20 }\n".to_owned();
     for n in 1..=8 {
         src.push_str(&format!("[[cases]]\nmetric_points = {n}\n"));
     }
     src.push_str("[[cases]]\nmetric_points = 2\nfail = \"nan\"\n");
     let sweep = c.write("fail.toml", &src);
     let out = c.launch(&sweep, &["--wait"]);
-    assert!(
-        !out.status.success(),
-        "a sweep with a failed job exits non-zero"
-    );
+    assert!(!out.status.success(), "a sweep with a failed job exits non-zero");
     assert!(String::from_utf8_lossy(&out.stderr).contains("1 failed"));
     let before = c.results_json(&[]);
     let failed: Vec<&Value> = before.iter().filter(|j| j["status"] == "failed").collect();
@@ -557,24 +451,11 @@ fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
     let failed_id = failed[0]["job_id"].as_i64().unwrap();
 
     let out = c.client("retry", &["fail"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("1 jobs re-queued"));
-    wait_for(
-        "the retried job to fail again",
-        Duration::from_secs(30),
-        || {
-            c.attempts()
-                .iter()
-                .filter(|a| a.job_id == failed_id)
-                .count()
-                == 2
-                && c.status_counts("fail").finished()
-        },
-    );
+    wait_for("the retried job to fail again", Duration::from_secs(30), || {
+        c.attempts().iter().filter(|a| a.job_id == failed_id).count() == 2 && c.status_counts("fail").finished()
+    });
     let after = c.results_json(&[]);
     for (b, a) in before.iter().zip(&after) {
         if b["job_id"].as_i64() == Some(failed_id) {
@@ -587,11 +468,7 @@ fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
     }
     let attempts = c.attempts();
     let retried: Vec<&AttemptRow> = attempts.iter().filter(|a| a.job_id == failed_id).collect();
-    assert!(
-        retried
-            .iter()
-            .all(|a| a.outcome.as_deref() == Some("failed") && a.error.as_deref() == Some(error))
-    );
+    assert!(retried.iter().all(|a| a.outcome.as_deref() == Some("failed") && a.error.as_deref() == Some(error)));
     let out = c.client("retry", &["nope"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown sweep `nope`"));
@@ -605,25 +482,11 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
         "typo.toml",
         "name = \"typo\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 1, nosie = 2 }\n",
     );
-    let run = Command::new(DHA)
-        .args([
-            "run",
-            typo.to_str().unwrap(),
-            "--db",
-            c.db.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let run = Command::new(DHA).args(["run", typo.to_str().unwrap(), "--db", c.db.to_str().unwrap()]).output().unwrap();
     assert!(!run.status.success());
     let err = String::from_utf8_lossy(&run.stderr);
-    assert!(
-        err.contains("typo.toml:4:") && err.contains("base.system.nosie"),
-        "{err}"
-    );
-    assert!(
-        !c.db.exists(),
-        "dha run created a database for a bad sweep file"
-    );
+    assert!(err.contains("typo.toml:4:") && err.contains("base.system.nosie"), "{err}");
+    assert!(!c.db.exists(), "dha run created a database for a bad sweep file");
     let group = c.write(
         "group.toml",
         "name = \"g\"\nseeds = [0]\n[base]\nsystem = { kind = \"linear\", state_dim = 10 }\n[axes]\ngroup = [\"C5\", \"Q8\"]\n",
@@ -631,10 +494,7 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
     let out = c.launch(&group, &["--timeout", "2"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("group.toml:6:") && err.contains("axes.group") && err.contains("Q8"),
-        "{err}"
-    );
+    assert!(err.contains("group.toml:6:") && err.contains("axes.group") && err.contains("Q8"), "{err}");
 
     c.start_coordinator(&[]);
     let good = c.write("good.toml", &noop_sweep("good", 3, 1, 2, ""));
@@ -652,24 +512,12 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Version);
         for key in [keys.deliver(), keys.submit(), keys.hello(), keys.renew()] {
             let e = ask::<Value>(&session, &key, b"\xff\x00garbage".to_vec()).await;
-            assert_eq!(
-                e.unwrap_err().code,
-                dha_proto::ErrorCode::Malformed,
-                "{key}"
-            );
+            assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Malformed, "{key}");
         }
-        let bad_sweep = dha_proto::encode(&dha_proto::SubmitSweep {
-            file_name: "typo.toml".into(),
-            source: typo_src,
-        });
-        let e = ask::<dha_proto::SubmitReply>(&session, &keys.submit(), bad_sweep)
-            .await
-            .unwrap_err();
+        let bad_sweep = dha_proto::encode(&dha_proto::SubmitSweep { file_name: "typo.toml".into(), source: typo_src });
+        let e = ask::<dha_proto::SubmitReply>(&session, &keys.submit(), bad_sweep).await.unwrap_err();
         assert_eq!(e.code, dha_proto::ErrorCode::Invalid);
-        assert!(
-            e.message.contains("typo.toml:4:") && e.message.contains("nosie"),
-            "{e}"
-        );
+        assert!(e.message.contains("typo.toml:4:") && e.message.contains("nosie"), "{e}");
         let bad_id = dha_proto::encode(&dha_proto::WorkerHello {
             worker_id: "a/b".into(),
             host: "h".into(),
@@ -690,29 +538,17 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
         let e = ask::<dha_proto::DeliveryAck>(&session, &keys.deliver(), stranger).await;
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
         // Garbage and strangers on the metrics keys are dropped.
-        session
-            .put(keys.metrics("w1"), b"garbage".to_vec())
-            .await
-            .unwrap();
+        session.put(keys.metrics("w1"), b"garbage".to_vec()).await.unwrap();
         let orphan = dha_proto::encode(&dha_proto::MetricBatch {
             worker_id: "w1".into(),
             job_id: 1,
             attempt: 1,
-            points: vec![dha_proto::MetricPoint {
-                step: 0,
-                name: "x".into(),
-                value: 1.0,
-            }],
+            points: vec![dha_proto::MetricPoint { step: 0, name: "x".into(), value: 1.0 }],
         });
-        session
-            .put(keys.metrics("w1"), orphan.clone())
-            .await
-            .unwrap();
+        session.put(keys.metrics("w1"), orphan.clone()).await.unwrap();
         session.put(keys.metrics("w2"), orphan).await.unwrap();
         // A request through the writer after the puts: they are processed by then.
-        let sync = dha_proto::encode(&dha_proto::CancelRequest {
-            sweep: "missing".into(),
-        });
+        let sync = dha_proto::encode(&dha_proto::CancelRequest { sweep: "missing".into() });
         let e = ask::<dha_proto::ChangedReply>(&session, &keys.cancel(), sync).await;
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
         session.close().await.unwrap();
@@ -727,29 +563,16 @@ async fn session(endpoint: &str, user: Option<(&str, &str)>) -> zenoh::Session {
     let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).unwrap();
     set(&mut config, "mode", "\"client\"");
     set(&mut config, "scouting/multicast/enabled", "false");
-    set(
-        &mut config,
-        "connect/endpoints",
-        &format!("[\"{endpoint}\"]"),
-    );
+    set(&mut config, "connect/endpoints", &format!("[\"{endpoint}\"]"));
     if let Some((u, p)) = user {
-        set(
-            &mut config,
-            "transport/auth/usrpwd",
-            &format!("{{\"user\": \"{u}\", \"password\": \"{p}\"}}"),
-        );
+        set(&mut config, "transport/auth/usrpwd", &format!("{{\"user\": \"{u}\", \"password\": \"{p}\"}}"));
     }
     zenoh::open(config).await.unwrap()
 }
 
 /// One query; `None` when nobody answers within a second.
 async fn ask_raw(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<Vec<u8>> {
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .timeout(Duration::from_secs(1))
-        .await
-        .unwrap();
+    let replies = session.get(key).payload(payload).timeout(Duration::from_secs(1)).await.unwrap();
     let reply = replies.recv_async().await.ok()?;
     Some(reply.result().ok()?.payload().to_bytes().into_owned())
 }
@@ -759,9 +582,7 @@ async fn ask<T: serde::de::DeserializeOwned>(
     key: &str,
     payload: Vec<u8>,
 ) -> dha_proto::Reply<T> {
-    let bytes = ask_raw(session, key, payload)
-        .await
-        .unwrap_or_else(|| panic!("no reply on {key}"));
+    let bytes = ask_raw(session, key, payload).await.unwrap_or_else(|| panic!("no reply on {key}"));
     dha_proto::decode(&bytes).unwrap()
 }
 
@@ -775,37 +596,16 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
     // The client user may submit; nobody else may.
     let out = c.launch(&sweep, &["--timeout", "2"]);
     assert!(!out.status.success());
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("cannot reach"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let out = c.launch(
-        &sweep,
-        &[
-            "--user",
-            "worker",
-            "--password",
-            "w-secret",
-            "--timeout",
-            "2",
-        ],
-    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot reach"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = c.launch(&sweep, &["--user", "worker", "--password", "w-secret", "--timeout", "2"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no coordinator answered"));
     let creds = c.write("client.cred", "client:c-secret\n");
     let out = c.launch(&sweep, &["--credentials", creds.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 
     c.start_worker("anonymous", &[]);
-    c.start_worker(
-        "wrong-password",
-        &["--user", "worker", "--password", "nope"],
-    );
+    c.start_worker("wrong-password", &["--user", "worker", "--password", "nope"]);
     c.start_worker("as-client", &["--user", "client", "--password", "c-secret"]);
     let keys = dha_proto::Keys::new(&c.namespace).unwrap();
     let endpoint = c.endpoint();
@@ -822,24 +622,13 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
             worker_id: "intruder".into(),
             job_id: 1,
             attempt: 1,
-            points: vec![dha_proto::MetricPoint {
-                step: 0,
-                name: "x".into(),
-                value: 1.0,
-            }],
+            points: vec![dha_proto::MetricPoint { step: 0, name: "x".into(), value: 1.0 }],
         });
         // Authenticated but not authorised: the put is dropped, the query gets no reply.
         let client = session(&endpoint, Some(("client", "c-secret"))).await;
         client.put(keys.metrics("intruder"), batch).await.unwrap();
-        assert!(
-            ask_raw(&client, &keys.deliver(), delivery.clone())
-                .await
-                .is_none()
-        );
-        let lease = dha_proto::encode(&dha_proto::LeaseRequest {
-            worker_id: "intruder".into(),
-            max_jobs: 4,
-        });
+        assert!(ask_raw(&client, &keys.deliver(), delivery.clone()).await.is_none());
+        let lease = dha_proto::encode(&dha_proto::LeaseRequest { worker_id: "intruder".into(), max_jobs: 4 });
         assert!(ask_raw(&client, &keys.lease(), lease).await.is_none());
         client.close().await.unwrap();
         // The worker user is answered (here: no such attempt).
@@ -855,10 +644,7 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
     let log = fs::read_to_string(&c.workers["anonymous"].log).unwrap();
     assert!(!log.contains("worker ready"), "{log}");
 
-    c.start_worker(
-        "authorised",
-        &["--user", "worker", "--password", "w-secret", "--slots", "2"],
-    );
+    c.start_worker("authorised", &["--user", "worker", "--password", "w-secret", "--slots", "2"]);
     c.wait_finished("auth", Duration::from_secs(30));
     assert_exactly_once(&c, 4, 3);
     assert!(c.attempts().iter().all(|a| a.worker_id == "authorised"));
@@ -870,10 +656,7 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
 #[test]
 fn dha_run_completes_a_sweep_and_a_second_run_changes_nothing() {
     let c = Cluster::new("run");
-    let sweep = c.write(
-        "run.toml",
-        &noop_sweep("run", 3, 20, 4, "[axes]\nhidden = [8, 16]\n"),
-    );
+    let sweep = c.write("run.toml", &noop_sweep("run", 3, 20, 4, "[axes]\nhidden = [8, 16]\n"));
     let run = || {
         Command::new(DHA)
             .args(["run", sweep.to_str().unwrap(), "--workers", "2"])
@@ -885,11 +668,7 @@ fn dha_run_completes_a_sweep_and_a_second_run_changes_nothing() {
             .unwrap()
     };
     let first = run();
-    assert!(
-        first.status.success(),
-        "{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
     let table = String::from_utf8_lossy(&first.stdout).into_owned();
     assert!(table.contains("hidden") && table.contains("3/3"), "{table}");
     // Seeds 0, 1, 2: mean 1, sample std 1.
@@ -932,19 +711,11 @@ fn a_coordinator_can_serve_through_an_existing_router_network() {
         c.namespace.clone(),
     ];
     c.coordinator = Some(c.spawn("coordinator", &args));
-    wait_for(
-        "the coordinator's database",
-        Duration::from_secs(20),
-        || c.db.exists(),
-    );
+    wait_for("the coordinator's database", Duration::from_secs(20), || c.db.exists());
     c.start_worker("w1", &["--slots", "2"]);
     let sweep = c.write("routed.toml", &noop_sweep("routed", 6, 20, 5, ""));
     let out = c.launch(&sweep, &["--wait"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_exactly_once(&c, 6, 5);
     drop(router);
 }
@@ -958,11 +729,7 @@ fn tls_files(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     let key = KeyPair::generate().unwrap();
     let params = CertificateParams::new(vec!["localhost".to_owned()]).unwrap();
     let cert = params.signed_by(&key, &ca).unwrap();
-    let paths = (
-        dir.join("ca.pem"),
-        dir.join("router.pem"),
-        dir.join("router.key"),
-    );
+    let paths = (dir.join("ca.pem"), dir.join("router.pem"), dir.join("router.key"));
     fs::write(&paths.0, ca.pem()).unwrap();
     fs::write(&paths.1, cert.pem()).unwrap();
     fs::write(&paths.2, key.serialize_pem()).unwrap();
@@ -973,11 +740,7 @@ fn tls_files(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
 fn workers_and_clients_reach_the_coordinator_over_tls() {
     let mut c = Cluster::new("tls");
     let (ca, cert, key) = tls_files(c.dir.path());
-    let (ca, cert, key) = (
-        ca.display().to_string(),
-        cert.display().to_string(),
-        key.display().to_string(),
-    );
+    let (ca, cert, key) = (ca.display().to_string(), cert.display().to_string(), key.display().to_string());
     let listen = format!("tls/localhost:{}", c.port);
     let args: Vec<String> = vec![
         "coordinator".into(),
@@ -993,24 +756,13 @@ fn workers_and_clients_reach_the_coordinator_over_tls() {
         key,
     ];
     c.coordinator = Some(c.spawn("coordinator", &args));
-    wait_for(
-        "the coordinator's database",
-        Duration::from_secs(20),
-        || c.db.exists(),
-    );
+    wait_for("the coordinator's database", Duration::from_secs(20), || c.db.exists());
     let sweep = c.write("tls.toml", &noop_sweep("tls", 4, 10, 3, ""));
     let launch = |extra: &[&str]| {
         Command::new(DHA)
             .arg("launch")
             .arg(&sweep)
-            .args([
-                "--connect",
-                &listen,
-                "--namespace",
-                &c.namespace,
-                "--timeout",
-                "3",
-            ])
+            .args(["--connect", &listen, "--namespace", &c.namespace, "--timeout", "3"])
             .args(extra)
             .output()
             .unwrap()
@@ -1018,16 +770,9 @@ fn workers_and_clients_reach_the_coordinator_over_tls() {
     // Without the CA the router's certificate is not trusted.
     assert!(!launch(&[]).status.success());
     let plain = c.launch(&sweep, &["--timeout", "2"]);
-    assert!(
-        !plain.status.success(),
-        "plain TCP reached a TLS-only router"
-    );
+    assert!(!plain.status.success(), "plain TCP reached a TLS-only router");
     let out = launch(&["--tls-ca", &ca]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let worker: Vec<String> = vec![
         "worker".into(),
         "--connect".into(),
@@ -1100,24 +845,11 @@ fn sigterm_makes_a_worker_give_its_job_back_and_the_coordinator_stop_cleanly() {
     c.workers["leaving"].signal("TERM");
     let mut status = None;
     wait_for("the worker to exit", Duration::from_secs(20), || {
-        status = c
-            .workers
-            .get_mut("leaving")
-            .unwrap()
-            .child
-            .try_wait()
-            .unwrap();
+        status = c.workers.get_mut("leaving").unwrap().child.try_wait().unwrap();
         status.is_some()
     });
-    assert!(
-        status.unwrap().success(),
-        "a worker stopped by SIGTERM exits 0"
-    );
-    let released = c
-        .attempts()
-        .into_iter()
-        .find(|a| a.job_id == held.job_id && a.attempt == held.attempt)
-        .unwrap();
+    assert!(status.unwrap().success(), "a worker stopped by SIGTERM exits 0");
+    let released = c.attempts().into_iter().find(|a| a.job_id == held.job_id && a.attempt == held.attempt).unwrap();
     assert_eq!(released.outcome.as_deref(), Some("released"));
     c.start_worker("staying", &["--slots", "3"]);
     c.wait_finished("term", Duration::from_secs(30));
@@ -1139,20 +871,10 @@ fn a_worker_restarted_after_a_coordinator_outage_delivers_from_its_spool() {
     c.start_worker("w1", &["--slots", "2"]);
     let sweep = c.write("respool.toml", &noop_sweep("respool", 6, 500, 5, ""));
     assert!(c.launch(&sweep, &[]).status.success());
-    wait_for("two jobs running", Duration::from_secs(20), || {
-        c.open_attempts_of("w1").len() == 2
-    });
+    wait_for("two jobs running", Duration::from_secs(20), || c.open_attempts_of("w1").len() == 2);
     c.kill_coordinator();
-    wait_for(
-        "outcomes spooled during the outage",
-        Duration::from_secs(20),
-        || c.spooled() >= 2,
-    );
-    let spooled: Vec<(i64, i64)> = c
-        .open_attempts_of("w1")
-        .iter()
-        .map(|a| (a.job_id, a.attempt))
-        .collect();
+    wait_for("outcomes spooled during the outage", Duration::from_secs(20), || c.spooled() >= 2);
+    let spooled: Vec<(i64, i64)> = c.open_attempts_of("w1").iter().map(|a| (a.job_id, a.attempt)).collect();
     // The worker dies too; its spool stays on disk.
     c.workers.get_mut("w1").unwrap().kill9();
     c.start_coordinator(&[]);
@@ -1161,17 +883,8 @@ fn a_worker_restarted_after_a_coordinator_outage_delivers_from_its_spool() {
     assert_exactly_once(&c, 6, 5);
     let attempts = c.attempts();
     for (job, attempt) in spooled {
-        let a = attempts
-            .iter()
-            .find(|a| a.job_id == job && a.attempt == attempt)
-            .unwrap();
-        assert_eq!(
-            a.outcome.as_deref(),
-            Some("done"),
-            "spooled {job}/{attempt}: {attempts:#?}"
-        );
+        let a = attempts.iter().find(|a| a.job_id == job && a.attempt == attempt).unwrap();
+        assert_eq!(a.outcome.as_deref(), Some("done"), "spooled {job}/{attempt}: {attempts:#?}");
     }
-    wait_for("the spool to drain", Duration::from_secs(20), || {
-        c.spooled() == 0
-    });
+    wait_for("the spool to drain", Duration::from_secs(20), || c.spooled() == 0);
 }

@@ -110,11 +110,14 @@ fn bad_job(job: &str) -> String {
 
 #[test]
 fn bad_job_files_name_the_field() {
-    let line = bad_job(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "model": {"hidden": "wide"}}"#);
+    let line =
+        bad_job(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "model": {"hidden": "wide"}}"#);
     assert!(line.contains("model.hidden"), "{line}");
     let line = bad_job(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 12}}"#);
     assert!(line.contains("system.state_dim"), "{line}");
-    let line = bad_job(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "training": {"epochs": 3, "lr": -1}}"#);
+    let line = bad_job(
+        r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "training": {"epochs": 3, "lr": -1}}"#,
+    );
     assert!(line.contains("training.lr"), "{line}");
     let line = bad_job(r#"{"system": {"kind": "mini_cheetah"}, "model": {"kind": "edae", "dropout": 0.5}}"#);
     assert!(line.contains("model") && line.contains("dropout"), "{line}");
@@ -123,7 +126,8 @@ fn bad_job_files_name_the_field() {
 #[test]
 fn missing_data_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("job.json"), r#"{"system": {"kind": "mini_cheetah"}, "training": {"epochs": 1}}"#).unwrap();
+    std::fs::write(dir.path().join("job.json"), r#"{"system": {"kind": "mini_cheetah"}, "training": {"epochs": 1}}"#)
+        .unwrap();
     let out = dha(dir.path(), &["train", "job.json", "--data-dir", "/nonexistent/data"]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());

@@ -5,8 +5,8 @@ use std::time::{Duration, Instant};
 
 use dha_proto::net::NetSettings;
 use dha_proto::{
-    CancelRequest, ChangedReply, DecodeError, ErrorReply, Keys, Reply, RetryRequest, StatusReply,
-    StatusRequest, SubmitReply, SubmitSweep, decode, encode,
+    CancelRequest, ChangedReply, DecodeError, ErrorReply, Keys, Reply, RetryRequest, StatusReply, StatusRequest,
+    SubmitReply, SubmitSweep, decode, encode,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -67,17 +67,9 @@ impl Client {
         }
         let endpoints = settings.connect.join(", ");
         let config = zenoh_config(&settings, &keys, zenoh_file)?;
-        let session = zenoh::open(config)
-            .await
-            .map_err(|e| ClientError::Connect {
-                endpoints,
-                message: e.to_string(),
-            })?;
-        Ok(Client {
-            session,
-            keys,
-            timeout: Duration::from_secs(10),
-        })
+        let session =
+            zenoh::open(config).await.map_err(|e| ClientError::Connect { endpoints, message: e.to_string() })?;
+        Ok(Client { session, keys, timeout: Duration::from_secs(10) })
     }
 
     pub fn session(&self) -> &zenoh::Session {
@@ -119,10 +111,7 @@ impl Client {
                 }
             }
             if start.elapsed() + backoff >= timeout {
-                return Err(ClientError::NoAnswer {
-                    key: key.to_owned(),
-                    seconds: timeout.as_secs().max(1),
-                });
+                return Err(ClientError::NoAnswer { key: key.to_owned(), seconds: timeout.as_secs().max(1) });
             }
             tokio::time::sleep(backoff).await;
             backoff = (backoff * 2).min(Duration::from_secs(1));
@@ -130,41 +119,23 @@ impl Client {
     }
 
     pub async fn submit(&self, file_name: &str, source: &str) -> Result<SubmitReply, ClientError> {
-        let request = SubmitSweep {
-            file_name: file_name.to_owned(),
-            source: source.to_owned(),
-        };
-        self.request(&self.keys.submit(), &request, self.timeout)
-            .await
+        let request = SubmitSweep { file_name: file_name.to_owned(), source: source.to_owned() };
+        self.request(&self.keys.submit(), &request, self.timeout).await
     }
 
     pub async fn status(&self, sweep: Option<&str>) -> Result<StatusReply, ClientError> {
-        let request = StatusRequest {
-            sweep: sweep.map(str::to_owned),
-        };
-        self.request(&self.keys.status(), &request, self.timeout)
-            .await
+        let request = StatusRequest { sweep: sweep.map(str::to_owned) };
+        self.request(&self.keys.status(), &request, self.timeout).await
     }
 
     pub async fn cancel(&self, sweep: &str) -> Result<ChangedReply, ClientError> {
-        let request = CancelRequest {
-            sweep: sweep.to_owned(),
-        };
-        self.request(&self.keys.cancel(), &request, self.timeout)
-            .await
+        let request = CancelRequest { sweep: sweep.to_owned() };
+        self.request(&self.keys.cancel(), &request, self.timeout).await
     }
 
-    pub async fn retry(
-        &self,
-        sweep: &str,
-        include_cancelled: bool,
-    ) -> Result<ChangedReply, ClientError> {
-        let request = RetryRequest {
-            sweep: sweep.to_owned(),
-            include_cancelled,
-        };
-        self.request(&self.keys.retry(), &request, self.timeout)
-            .await
+    pub async fn retry(&self, sweep: &str, include_cancelled: bool) -> Result<ChangedReply, ClientError> {
+        let request = RetryRequest { sweep: sweep.to_owned(), include_cancelled };
+        self.request(&self.keys.retry(), &request, self.timeout).await
     }
 
     pub async fn close(self) {

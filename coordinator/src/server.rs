@@ -24,9 +24,9 @@ use std::time::{Duration, Instant};
 
 use dha_proto::net::NetSettings;
 use dha_proto::{
-    CancelRequest, ChangedReply, DecodeError, Delivery, ErrorCode, ErrorReply, HelloAck, Keys,
-    LeaseGrant, LeaseRequest, MetricBatch, RenewReply, RenewRequest, Reply, RetryRequest,
-    StatusRequest, SubmitReply, SubmitSweep, Sweep, WorkerHello, decode, encode,
+    CancelRequest, ChangedReply, DecodeError, Delivery, ErrorCode, ErrorReply, HelloAck, Keys, LeaseGrant,
+    LeaseRequest, MetricBatch, RenewReply, RenewRequest, Reply, RetryRequest, StatusRequest, SubmitReply, SubmitSweep,
+    Sweep, WorkerHello, decode, encode,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -114,10 +114,7 @@ impl Coordinator {
     /// Opens the database (creating and migrating it), gives every running attempt a fresh
     /// deadline, opens the Zenoh session and serves.
     pub async fn start(config: CoordinatorConfig) -> Result<Coordinator, StartError> {
-        let store_config = StoreConfig {
-            lease: config.lease,
-            ..StoreConfig::default()
-        };
+        let store_config = StoreConfig { lease: config.lease, ..StoreConfig::default() };
         let (store, writer_task, reader) = store::open(&config.db, &store_config).await?;
         let writer = tokio::spawn(writer_task.run());
         let resumed = store.recover().await.map_err(StartError::Recover)?;
@@ -135,11 +132,8 @@ impl Coordinator {
         let zconfig = zenoh_config(&config.net, &keys, config.zenoh_config.as_deref())?;
         let session = zenoh::open(zconfig).await.map_err(zerr)?;
         let (shutdown, shutdown_rx) = watch::channel(false);
-        let ctx = Arc::new(Ctx {
-            store: store.clone(),
-            reader: reader.clone(),
-            lease_ms: config.lease.as_millis() as u64,
-        });
+        let ctx =
+            Arc::new(Ctx { store: store.clone(), reader: reader.clone(), lease_ms: config.lease.as_millis() as u64 });
         let mut declarations: Vec<Box<dyn Send>> = Vec::new();
 
         let (req_tx, req_rx) = mpsc::channel::<(Kind, Query)>(4096);
@@ -188,36 +182,19 @@ impl Coordinator {
                 };
                 let alive = sample.kind() == SampleKind::Put;
                 if live_tx.try_send((worker.to_owned(), alive)).is_err() {
-                    warn!(
-                        worker_id = worker,
-                        alive, "liveliness queue full: event dropped"
-                    );
+                    warn!(worker_id = worker, alive, "liveliness queue full: event dropped");
                 }
             })
             .await
             .map_err(zerr)?;
         declarations.push(Box::new(liveliness));
-        let token = session
-            .liveliness()
-            .declare_token(keys.coordinator_alive())
-            .await
-            .map_err(zerr)?;
+        let token = session.liveliness().declare_token(keys.coordinator_alive()).await.map_err(zerr)?;
         declarations.push(Box::new(token));
 
         let in_flight = Arc::new(Semaphore::new(MAX_IN_FLIGHT));
         let tasks = vec![
-            tokio::spawn(dispatch(
-                req_rx,
-                ctx.clone(),
-                in_flight.clone(),
-                shutdown_rx.clone(),
-            )),
-            tokio::spawn(liveliness_task(
-                live_rx,
-                store.clone(),
-                config.grace,
-                shutdown_rx.clone(),
-            )),
+            tokio::spawn(dispatch(req_rx, ctx.clone(), in_flight.clone(), shutdown_rx.clone())),
+            tokio::spawn(liveliness_task(live_rx, store.clone(), config.grace, shutdown_rx.clone())),
             tokio::spawn(deadline_task(store.clone(), config.lease, shutdown_rx)),
         ];
         info!(
@@ -228,15 +205,7 @@ impl Coordinator {
             lease_ms = ctx.lease_ms,
             "coordinator ready"
         );
-        Ok(Coordinator {
-            shutdown,
-            tasks,
-            writer,
-            ctx,
-            session,
-            in_flight,
-            declarations,
-        })
+        Ok(Coordinator { shutdown, tasks, writer, ctx, session, in_flight, declarations })
     }
 
     /// The writer handle (for in-process submission and benchmarks).
@@ -250,14 +219,7 @@ impl Coordinator {
 
     /// Parses and submits a sweep as the submit queryable would.
     pub async fn submit(&self, file_name: &str, source: &str) -> Reply<SubmitReply> {
-        submit(
-            &self.ctx,
-            SubmitSweep {
-                file_name: file_name.to_owned(),
-                source: source.to_owned(),
-            },
-        )
-        .await
+        submit(&self.ctx, SubmitSweep { file_name: file_name.to_owned(), source: source.to_owned() }).await
     }
 
     /// Stops serving, waits for the requests in flight, closes the session and lets the
@@ -267,11 +229,7 @@ impl Coordinator {
         for task in self.tasks {
             let _ = task.await;
         }
-        let _ = tokio::time::timeout(
-            Duration::from_secs(10),
-            self.in_flight.acquire_many(MAX_IN_FLIGHT as u32),
-        )
-        .await;
+        let _ = tokio::time::timeout(Duration::from_secs(10), self.in_flight.acquire_many(MAX_IN_FLIGHT as u32)).await;
         drop(self.declarations);
         match tokio::time::timeout(Duration::from_secs(5), self.session.close()).await {
             Ok(Err(e)) => warn!(error = %e, "closing the Zenoh session failed"),
@@ -281,10 +239,7 @@ impl Coordinator {
         drop(self.session);
         let reader = self.ctx.reader.clone();
         drop(self.ctx);
-        if tokio::time::timeout(Duration::from_secs(10), self.writer)
-            .await
-            .is_err()
-        {
+        if tokio::time::timeout(Duration::from_secs(10), self.writer).await.is_err() {
             warn!("the database writer did not stop in time");
         }
         reader.close().await;
@@ -308,12 +263,7 @@ fn on_metrics(keys: &Keys, store: &Store, sample: &Sample) {
     }
     let (job_id, attempt, n) = (batch.job_id, batch.attempt, batch.points.len());
     if !store.ingest(batch) {
-        warn!(
-            job_id,
-            attempt,
-            points = n,
-            "writer queue full: metric batch dropped"
-        );
+        warn!(job_id, attempt, points = n, "writer queue full: metric batch dropped");
     }
 }
 
@@ -347,10 +297,7 @@ async fn dispatch(
 }
 
 async fn handle(kind: Kind, query: Query, ctx: &Ctx) {
-    let payload = query
-        .payload()
-        .map(|p| p.to_bytes().into_owned())
-        .unwrap_or_default();
+    let payload = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
     let reply = match kind {
         Kind::Hello => answer(&payload, |h| hello(ctx, h)).await,
         Kind::Lease => answer(&payload, |r| lease(ctx, r)).await,
@@ -383,40 +330,25 @@ where
                 DecodeError::Malformed(_) => ErrorCode::Malformed,
             };
             warn!(error = %e, "bad request");
-            Err(ErrorReply {
-                code,
-                message: e.to_string(),
-            })
+            Err(ErrorReply { code, message: e.to_string() })
         }
     };
     encode(&reply)
 }
 
 fn refuse(e: StoreError) -> ErrorReply {
-    ErrorReply {
-        code: if e.retryable() {
-            ErrorCode::Unavailable
-        } else {
-            ErrorCode::Invalid
-        },
-        message: e.to_string(),
-    }
+    ErrorReply { code: if e.retryable() { ErrorCode::Unavailable } else { ErrorCode::Invalid }, message: e.to_string() }
 }
 
 fn invalid(message: String) -> ErrorReply {
-    ErrorReply {
-        code: ErrorCode::Invalid,
-        message,
-    }
+    ErrorReply { code: ErrorCode::Invalid, message }
 }
 
 fn check_worker_id(worker_id: &str) -> Result<(), ErrorReply> {
     if dha_proto::keys::is_key_chunk(worker_id) {
         Ok(())
     } else {
-        Err(invalid(format!(
-            "invalid worker id `{worker_id}`: no `/`, `*`, `$`, `?`, `#` or spaces"
-        )))
+        Err(invalid(format!("invalid worker id `{worker_id}`: no `/`, `*`, `$`, `?`, `#` or spaces")))
     }
 }
 
@@ -424,33 +356,19 @@ async fn hello(ctx: &Ctx, h: WorkerHello) -> Reply<HelloAck> {
     check_worker_id(&h.worker_id)?;
     info!(worker_id = %h.worker_id, host = %h.host, pid = h.pid, slots = h.slots, release = %h.release, "worker hello");
     ctx.store.hello(h).await.map_err(refuse)?;
-    Ok(HelloAck {
-        lease_ms: ctx.lease_ms,
-        renew_every_ms: (ctx.lease_ms / 3).max(50),
-    })
+    Ok(HelloAck { lease_ms: ctx.lease_ms, renew_every_ms: (ctx.lease_ms / 3).max(50) })
 }
 
 async fn lease(ctx: &Ctx, r: LeaseRequest) -> Reply<LeaseGrant> {
-    let leases = ctx
-        .store
-        .lease(&r.worker_id, r.max_jobs)
-        .await
-        .map_err(refuse)?;
+    let leases = ctx.store.lease(&r.worker_id, r.max_jobs).await.map_err(refuse)?;
     for l in &leases {
         debug!(job_id = l.job_id, attempt = l.attempt, worker_id = %r.worker_id, "lease granted");
     }
-    Ok(LeaseGrant {
-        retry_after_ms: if leases.is_empty() { 250 } else { 0 },
-        leases,
-    })
+    Ok(LeaseGrant { retry_after_ms: if leases.is_empty() { 250 } else { 0 }, leases })
 }
 
 async fn renew(ctx: &Ctx, r: RenewRequest) -> Reply<RenewReply> {
-    let revoked = ctx
-        .store
-        .renew(&r.worker_id, r.attempts)
-        .await
-        .map_err(refuse)?;
+    let revoked = ctx.store.renew(&r.worker_id, r.attempts).await.map_err(refuse)?;
     for a in &revoked {
         info!(job_id = a.job_id, attempt = a.attempt, worker_id = %r.worker_id, "lease revoked");
     }
@@ -458,8 +376,7 @@ async fn renew(ctx: &Ctx, r: RenewRequest) -> Reply<RenewReply> {
 }
 
 async fn deliver(ctx: &Ctx, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
-    let span =
-        info_span!("deliver", job_id = d.job_id, attempt = d.attempt, worker_id = %d.worker_id);
+    let span = info_span!("deliver", job_id = d.job_id, attempt = d.attempt, worker_id = %d.worker_id);
     async {
         let ack = ctx.store.deliver(d).await.map_err(refuse)?;
         debug!(?ack, "delivery answered");
@@ -471,10 +388,7 @@ async fn deliver(ctx: &Ctx, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
 
 async fn submit(ctx: &Ctx, s: SubmitSweep) -> Reply<SubmitReply> {
     let sweep = Sweep::parse(&s.file_name, &s.source).map_err(|e| invalid(e.to_string()))?;
-    ctx.store
-        .submit(sweep, &s.file_name, &s.source)
-        .await
-        .map_err(refuse)
+    ctx.store.submit(sweep, &s.file_name, &s.source).await.map_err(refuse)
 }
 
 async fn status(ctx: &Ctx, s: StatusRequest) -> Reply<dha_proto::StatusReply> {
@@ -483,22 +397,12 @@ async fn status(ctx: &Ctx, s: StatusRequest) -> Reply<dha_proto::StatusReply> {
 
 async fn cancel(ctx: &Ctx, c: CancelRequest) -> Reply<ChangedReply> {
     let changed = ctx.store.cancel(&c.sweep).await.map_err(refuse)?;
-    Ok(ChangedReply {
-        sweep: c.sweep,
-        changed,
-    })
+    Ok(ChangedReply { sweep: c.sweep, changed })
 }
 
 async fn retry(ctx: &Ctx, r: RetryRequest) -> Reply<ChangedReply> {
-    let changed = ctx
-        .store
-        .retry(&r.sweep, r.include_cancelled)
-        .await
-        .map_err(refuse)?;
-    Ok(ChangedReply {
-        sweep: r.sweep,
-        changed,
-    })
+    let changed = ctx.store.retry(&r.sweep, r.include_cancelled).await.map_err(refuse)?;
+    Ok(ChangedReply { sweep: r.sweep, changed })
 }
 
 async fn liveliness_task(
@@ -508,8 +412,7 @@ async fn liveliness_task(
     mut shutdown: watch::Receiver<bool>,
 ) {
     let mut suspects: HashMap<String, Instant> = HashMap::new();
-    let mut tick =
-        tokio::time::interval((grace / 4).clamp(Duration::from_millis(50), Duration::from_secs(1)));
+    let mut tick = tokio::time::interval((grace / 4).clamp(Duration::from_millis(50), Duration::from_secs(1)));
     loop {
         tokio::select! {
             event = rx.recv() => {

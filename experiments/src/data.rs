@@ -77,11 +77,7 @@ pub(crate) fn stat(values: &[f64], band: Band) -> Option<Stat> {
             finite.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         ),
         Band::Std => {
-            let var = if n > 1 {
-                finite.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64
-            } else {
-                0.0
-            };
+            let var = if n > 1 { finite.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
             (mean - var.sqrt(), mean + var.sqrt())
         }
     };
@@ -159,11 +155,7 @@ pub(crate) fn leaves(spec: &JobSpec) -> BTreeMap<String, Value> {
         match value {
             Value::Object(map) => {
                 for (key, v) in map {
-                    let path = if prefix.is_empty() {
-                        key.clone()
-                    } else {
-                        format!("{prefix}.{key}")
-                    };
+                    let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
                     walk(&path, v, out);
                 }
             }
@@ -190,15 +182,7 @@ pub(crate) fn show(value: &Value) -> String {
 }
 
 fn file_safe(text: &str) -> String {
-    text.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
+    text.chars().map(|c| if c.is_ascii_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect()
 }
 
 /// One series of runs, grouped by every setting that tells configurations apart except x.
@@ -229,11 +213,7 @@ fn value_key(v: &Value) -> String {
 /// `x_path`) and points (one per x value). Configurations (spec minus seed) that the varied
 /// settings do not tell apart are split on the settings that differ and reported in
 /// [`Grouping::extra`]; two configurations never share a point (checked, an error otherwise).
-pub(crate) fn group<'a>(
-    sweep: &Sweep,
-    runs: &'a [Run],
-    x_path: Option<&str>,
-) -> Result<Grouping<'a>, String> {
+pub(crate) fn group<'a>(sweep: &Sweep, runs: &'a [Run], x_path: Option<&str>) -> Result<Grouping<'a>, String> {
     let varied: Vec<String> = sweep.varied.clone();
     let get = |run: &Run, path: &str| run.leaves.get(path).cloned().unwrap_or(Value::Null);
 
@@ -241,10 +221,7 @@ pub(crate) fn group<'a>(
     let mut by_varied: BTreeMap<Vec<String>, BTreeMap<&str, &Run>> = BTreeMap::new();
     for run in runs {
         let key = varied.iter().map(|p| value_key(&get(run, p))).collect();
-        by_varied
-            .entry(key)
-            .or_default()
-            .insert(run.hash.as_str(), run);
+        by_varied.entry(key).or_default().insert(run.hash.as_str(), run);
     }
     let mut extra = BTreeSet::new();
     for configs in by_varied.values() {
@@ -261,12 +238,8 @@ pub(crate) fn group<'a>(
         }
     }
     let extra: Vec<String> = extra.into_iter().collect();
-    let key_paths: Vec<String> = varied
-        .iter()
-        .filter(|p| Some(p.as_str()) != x_path)
-        .chain(extra.iter())
-        .cloned()
-        .collect();
+    let key_paths: Vec<String> =
+        varied.iter().filter(|p| Some(p.as_str()) != x_path).chain(extra.iter()).cloned().collect();
 
     // Orders from the sweep's own expansion: series, groups, x values.
     let sweep_leaves: Vec<BTreeMap<String, Value>> = sweep.jobs.iter().map(leaves).collect();
@@ -317,10 +290,7 @@ pub(crate) fn group<'a>(
             .push(run);
     }
 
-    let numeric_x = x_path.is_some()
-        && runs
-            .iter()
-            .all(|r| x_path.is_some_and(|p| get(r, p).is_number()));
+    let numeric_x = x_path.is_some() && runs.iter().all(|r| x_path.is_some_and(|p| get(r, p).is_number()));
     let mut x_values: Vec<Value> = Vec::new();
     let mut groups = Vec::new();
     for (id, (key, points)) in series {
@@ -344,29 +314,16 @@ pub(crate) fn group<'a>(
         let first = pts.first().and_then(|(_, r)| r.first()).map(|r| &r.spec);
         let model = first.map_or(ModelKind::Dae, |s| s.model.kind);
         let group_name = first.and_then(|s| s.group()).unwrap_or("").to_owned();
-        let order = series_order
-            .iter()
-            .position(|k| k[..] == id[..id.len() - extra.len()])
-            .unwrap_or(usize::MAX);
+        let order = series_order.iter().position(|k| k[..] == id[..id.len() - extra.len()]).unwrap_or(usize::MAX);
         groups.push((order, id, key, model, group_name, pts));
     }
     groups.sort_by(|a, b| (a.0, &a.1).cmp(&(b.0, &b.1)));
 
     let x_rank = |x: &Value| -> (usize, String) {
-        (
-            x_order
-                .iter()
-                .position(|k| *k == value_key(x))
-                .unwrap_or(usize::MAX),
-            value_key(x),
-        )
+        (x_order.iter().position(|k| *k == value_key(x)).unwrap_or(usize::MAX), value_key(x))
     };
     if numeric_x {
-        x_values.sort_by(|a, b| {
-            a.as_f64()
-                .unwrap_or(0.0)
-                .total_cmp(&b.as_f64().unwrap_or(0.0))
-        });
+        x_values.sort_by(|a, b| a.as_f64().unwrap_or(0.0).total_cmp(&b.as_f64().unwrap_or(0.0)));
     } else {
         x_values.sort_by_key(|x| x_rank(x));
     }
@@ -375,22 +332,12 @@ pub(crate) fn group<'a>(
     let mut out = Vec::new();
     for (_, _, key, model, group_name, mut pts) in groups {
         if numeric_x {
-            pts.sort_by(|a, b| {
-                a.0.as_f64()
-                    .unwrap_or(0.0)
-                    .total_cmp(&b.0.as_f64().unwrap_or(0.0))
-            });
+            pts.sort_by(|a, b| a.0.as_f64().unwrap_or(0.0).total_cmp(&b.0.as_f64().unwrap_or(0.0)));
         } else {
             pts.sort_by_key(|p| x_rank(&p.0));
         }
-        let group_rank = group_order
-            .iter()
-            .position(|g| *g == group_name)
-            .unwrap_or(group_order.len());
-        let variant = seen
-            .iter()
-            .filter(|(m, g)| *m == model && *g == group_name)
-            .count();
+        let group_rank = group_order.iter().position(|g| *g == group_name).unwrap_or(group_order.len());
+        let variant = seen.iter().filter(|(m, g)| *m == model && *g == group_name).count();
         seen.push((model, group_name.clone()));
         let mut label = style::model_name(model).to_owned();
         if !group_name.is_empty() {
@@ -402,24 +349,13 @@ pub(crate) fn group<'a>(
                 label.push_str(&format!(", {}={}", short_name(path), show(value)));
             }
         }
-        out.push(Group {
-            label,
-            style: style::series_style(model, group_rank, variant),
-            points: pts,
-        });
+        out.push(Group { label, style: style::series_style(model, group_rank, variant), points: pts });
     }
-    Ok(Grouping {
-        groups: out,
-        extra,
-        x_values,
-    })
+    Ok(Grouping { groups: out, extra, x_values })
 }
 
 fn describe_key(key: &[(String, Value)]) -> String {
-    key.iter()
-        .map(|(p, v)| format!("{}={}", short_name(p), show(v)))
-        .collect::<Vec<_>>()
-        .join(", ")
+    key.iter().map(|(p, v)| format!("{}={}", short_name(p), show(v))).collect::<Vec<_>>().join(", ")
 }
 
 /// What a metric is called on axes: honest about what is measured, with the paper's name.
@@ -440,12 +376,8 @@ fn metric_value(metric: &str, result: &JobResult) -> f64 {
 fn x_label(path: &str, sweep: &Sweep) -> String {
     let mini_cheetah = sweep.jobs.iter().any(|j| j.system_kind() == "mini_cheetah");
     match path {
-        "system.train_ratio" if mini_cheetah => {
-            "fraction of the training recording used (train_ratio)".to_owned()
-        }
-        "system.train_ratio" => {
-            "fraction of the 119 training trajectories used (train_ratio)".to_owned()
-        }
+        "system.train_ratio" if mini_cheetah => "fraction of the training recording used (train_ratio)".to_owned(),
+        "system.train_ratio" => "fraction of the 119 training trajectories used (train_ratio)".to_owned(),
         "system.state_dim" => "state dimension |X|".to_owned(),
         "model.latent_ratio" => "latent ratio |Z| / |X|".to_owned(),
         "system.noise_level" => "noise level (sigma = 0.0025 T x level)".to_owned(),
@@ -552,19 +484,13 @@ pub(crate) fn plan(stored: &StoredSweep) -> Plan {
     let counts = stored.counts;
     let mut status_line = Vec::new();
     if counts.done < counts.total {
-        status_line.push(format!(
-            "partial: {counts}; only done jobs are drawn",
-        ));
+        status_line.push(format!("partial: {counts}; only done jobs are drawn",));
     }
     let band = match sweep.plot.band.as_deref() {
         Some("std") => Band::Std,
         _ => Band::MinMax,
     };
-    let metric = sweep
-        .plot
-        .metric
-        .clone()
-        .unwrap_or_else(|| "state_pred_loss".to_owned());
+    let metric = sweep.plot.metric.clone().unwrap_or_else(|| "state_pred_loss".to_owned());
     let kind = sweep.plot.kind.clone().unwrap_or_else(|| "axis".to_owned());
     let title = sweep.plot.title.clone().unwrap_or_else(|| stored.name.clone());
     let stem = file_safe(&stored.name);
@@ -578,13 +504,7 @@ pub(crate) fn plan(stored: &StoredSweep) -> Plan {
     match main {
         Ok(Some((body, mut subtitle, caption))) => {
             subtitle.extend(status_line.iter().cloned());
-            figures.push(FigureSpec {
-                stem: stem.clone(),
-                caption,
-                title: title.clone(),
-                subtitle,
-                body,
-            });
+            figures.push(FigureSpec { stem: stem.clone(), caption, title: title.clone(), subtitle, body });
         }
         Ok(None) => {}
         Err(e) => notes.push(format!("main figure not drawn: {e}")),
@@ -592,15 +512,8 @@ pub(crate) fn plan(stored: &StoredSweep) -> Plan {
     figures.extend(energy_figures(&stem, &runs));
     figures.extend(eigen_figure(&stem, &runs));
 
-    let skipped = figures
-        .is_empty()
-        .then(|| "no drawable results (see the notes)".to_owned());
-    Plan {
-        sweep: Some(sweep),
-        figures,
-        skipped,
-        notes,
-    }
+    let skipped = figures.is_empty().then(|| "no drawable results (see the notes)".to_owned());
+    Plan { sweep: Some(sweep), figures, skipped, notes }
 }
 
 fn summarise(items: &[String], max: usize) -> String {
@@ -664,9 +577,7 @@ fn missing(sweep: &Sweep, stored: &StoredSweep, runs: &[Run]) -> Vec<String> {
     let known: BTreeSet<&str> = expected.iter().map(|(h, _, _)| h.as_str()).collect();
     let foreign = runs.iter().filter(|r| !known.contains(r.hash.as_str())).count();
     if foreign > 0 {
-        notes.push(format!(
-            "{foreign} done jobs are not in the stored sweep file's expansion; they are drawn as well"
-        ));
+        notes.push(format!("{foreign} done jobs are not in the stored sweep file's expansion; they are drawn as well"));
     }
     let mut failed: Vec<(&str, Vec<String>)> = Vec::new();
     for job in stored.jobs.iter().filter(|j| j.status == Status::Failed) {
@@ -724,11 +635,7 @@ fn axis_figure(
         if numeric {
             x.as_f64().unwrap_or(f64::NAN)
         } else {
-            grouping
-                .x_values
-                .iter()
-                .position(|v| v == x)
-                .map_or(f64::NAN, |i| i as f64)
+            grouping.x_values.iter().position(|v| v == x).map_or(f64::NAN, |i| i as f64)
         }
     };
     let mut diverged = Vec::new();
@@ -746,11 +653,7 @@ fn axis_figure(
                 points.push((position(x), s));
             }
         }
-        series.push(SeriesLine {
-            label: g.label.clone(),
-            style: g.style,
-            points,
-        });
+        series.push(SeriesLine { label: g.label.clone(), style: g.style, points });
     }
     if !diverged.is_empty() {
         notes.push(format!(
@@ -759,15 +662,9 @@ fn axis_figure(
             summarise(&diverged, 3)
         ));
     }
-    let x_ticks = if numeric {
-        grouping.x_values.iter().filter_map(Value::as_f64).collect()
-    } else {
-        Vec::new()
-    };
+    let x_ticks = if numeric { grouping.x_values.iter().filter_map(Value::as_f64).collect() } else { Vec::new() };
     let chart = LinesChart {
-        x_label: x_path
-            .as_deref()
-            .map_or_else(|| "configuration".to_owned(), |p| x_label(p, sweep)),
+        x_label: x_path.as_deref().map_or_else(|| "configuration".to_owned(), |p| x_label(p, sweep)),
         y_label: metric_label(metric).to_owned(),
         log_x: sweep.plot.log_x.unwrap_or(false) && numeric,
         log_y: sweep.plot.log_y.unwrap_or(false),
@@ -776,11 +673,7 @@ fn axis_figure(
         marker_every: 1,
         series,
     };
-    let subtitle = vec![format!(
-        "line: mean over seeds; {}; {}",
-        band.describe(),
-        seeds_line(sweep)
-    )];
+    let subtitle = vec![format!("line: mean over seeds; {}; {}", band.describe(), seeds_line(sweep))];
     let caption = format!(
         "{} against {}, one line per {}; mean over seeds with a {} band.",
         chart.y_label,
@@ -795,55 +688,30 @@ fn axis_figure(
 }
 
 fn series_name(sweep: &Sweep, x_path: Option<&str>) -> String {
-    let names: Vec<&str> = sweep
-        .varied
-        .iter()
-        .filter(|p| Some(p.as_str()) != x_path)
-        .map(|p| short_name(p))
-        .collect();
-    if names.is_empty() {
-        "configuration".to_owned()
-    } else {
-        names.join(" x ")
-    }
+    let names: Vec<&str> = sweep.varied.iter().filter(|p| Some(p.as_str()) != x_path).map(|p| short_name(p)).collect();
+    if names.is_empty() { "configuration".to_owned() } else { names.join(" x ") }
 }
 
-fn horizon_figure(
-    sweep: &Sweep,
-    runs: &[Run],
-    band: Band,
-    notes: &mut Vec<String>,
-) -> Result<MainFigure, String> {
+fn horizon_figure(sweep: &Sweep, runs: &[Run], band: Band, notes: &mut Vec<String>) -> Result<MainFigure, String> {
     let grouping = group(sweep, runs, None)?;
     note_extra(&grouping, notes);
     let mut series = Vec::new();
     let mut dts = BTreeSet::new();
     for g in &grouping.groups {
         let runs: Vec<&Run> = g.points.iter().flat_map(|(_, r)| r.iter().copied()).collect();
-        let steps = runs
-            .iter()
-            .map(|r| r.result.pred_loss_per_step.len())
-            .max()
-            .unwrap_or(0);
+        let steps = runs.iter().map(|r| r.result.pred_loss_per_step.len()).max().unwrap_or(0);
         let dt = runs.first().map_or(1.0, |r| r.result.dt);
         for r in &runs {
             dts.insert(format!("{}", r.result.dt));
         }
         let mut points = Vec::new();
         for t in 0..steps {
-            let values: Vec<f64> = runs
-                .iter()
-                .filter_map(|r| r.result.pred_loss_per_step.get(t).copied())
-                .collect();
+            let values: Vec<f64> = runs.iter().filter_map(|r| r.result.pred_loss_per_step.get(t).copied()).collect();
             if let Some(s) = stat(&values, band) {
                 points.push((t as f64 * dt, s));
             }
         }
-        series.push(SeriesLine {
-            label: g.label.clone(),
-            style: g.style,
-            points,
-        });
+        series.push(SeriesLine { label: g.label.clone(), style: g.style, points });
     }
     if dts.len() > 1 {
         notes.push(format!(
@@ -862,11 +730,7 @@ fn horizon_figure(
         marker_every: (steps / 8).max(1),
         series,
     };
-    let subtitle = vec![format!(
-        "line: mean over seeds; {}; {}",
-        band.describe(),
-        seeds_line(sweep)
-    )];
+    let subtitle = vec![format!("line: mean over seeds; {}; {}", band.describe(), seeds_line(sweep))];
     let caption = format!(
         "Test state prediction error against prediction time (step x dt), one line per {}; mean over seeds with a {} band.",
         series_name(sweep, None),
@@ -900,11 +764,7 @@ fn observables_figure(
         notes.push("no result carries per-observable errors: no observables figure".to_owned());
         return Ok(None);
     }
-    let rows: Vec<Value> = if x_path.is_some() {
-        grouping.x_values.clone()
-    } else {
-        vec![Value::Null]
-    };
+    let rows: Vec<Value> = if x_path.is_some() { grouping.x_values.clone() } else { vec![Value::Null] };
     let mut values = Vec::new();
     for row in &rows {
         let mut per_column = Vec::new();
@@ -933,17 +793,9 @@ fn observables_figure(
             })
             .collect(),
         columns: columns.iter().map(|c| (c.clone(), unit(c))).collect(),
-        series: grouping
-            .groups
-            .iter()
-            .map(|g| (g.label.clone(), g.style))
-            .collect(),
+        series: grouping.groups.iter().map(|g| (g.label.clone(), g.style)).collect(),
         values,
-        y_label: if metric == "mse" {
-            "mean squared error".to_owned()
-        } else {
-            "mean ||error||".to_owned()
-        },
+        y_label: if metric == "mse" { "mean squared error".to_owned() } else { "mean ||error||".to_owned() },
         log_y: sweep.plot.log_y.unwrap_or(false),
     };
     let subtitle = vec![format!(
@@ -959,9 +811,7 @@ fn observables_figure(
         "Per-observable test errors in original units ({}), one bar per {}{}.",
         chart.y_label,
         series_name(sweep, x_path.as_deref()),
-        x_path
-            .as_deref()
-            .map_or(String::new(), |p| format!(", one row of panels per {}", short_name(p)))
+        x_path.as_deref().map_or(String::new(), |p| format!(", one row of panels per {}", short_name(p)))
     );
     Ok(Some((Body::Bars(chart), subtitle, caption)))
 }
@@ -985,9 +835,8 @@ fn energy_figures(stem: &str, runs: &[Run]) -> Vec<FigureSpec> {
     }
     let mut out = Vec::new();
     for terrain in &terrains {
-        let candidates = runs
-            .iter()
-            .filter(|r| r.result.energy.is_some() && r.leaves.get("system.terrain") == terrain.as_ref());
+        let candidates =
+            runs.iter().filter(|r| r.result.energy.is_some() && r.leaves.get("system.terrain") == terrain.as_ref());
         let Some(run) = representative(candidates) else {
             continue;
         };
@@ -1007,18 +856,13 @@ fn energy_figures(stem: &str, runs: &[Run]) -> Vec<FigureSpec> {
         )];
         let worst = (0..frames)
             .map(|t| {
-                let sum: f64 = energy
-                    .subspaces
-                    .iter()
-                    .map(|s| s.share.get(t).copied().unwrap_or(f64::NAN))
-                    .sum();
+                let sum: f64 = energy.subspaces.iter().map(|s| s.share.get(t).copied().unwrap_or(f64::NAN)).sum();
                 (sum - 1.0).abs()
             })
             .fold(0.0_f64, |a, b| if b.is_nan() { f64::INFINITY } else { a.max(b) });
         if worst > 1e-6 {
-            subtitle.push(format!(
-                "warning: the stored shares do not sum to 1 (off by up to {worst:.3}); drawn as stored"
-            ));
+            subtitle
+                .push(format!("warning: the stored shares do not sum to 1 (off by up to {worst:.3}); drawn as stored"));
         }
         out.push(FigureSpec {
             stem: name,
@@ -1032,11 +876,7 @@ fn energy_figures(stem: &str, runs: &[Run]) -> Vec<FigureSpec> {
             body: Body::Energy(EnergyChart {
                 dt: energy.dt,
                 energy: energy.energy.clone(),
-                subspaces: energy
-                    .subspaces
-                    .iter()
-                    .map(|s| (s.isotypic.clone(), s.share.clone()))
-                    .collect(),
+                subspaces: energy.subspaces.iter().map(|s| (s.isotypic.clone(), s.share.clone())).collect(),
             }),
         });
     }
@@ -1113,10 +953,8 @@ mod tests {
 
     #[test]
     fn leaves_are_dotted_paths_without_the_seed() {
-        let spec = JobSpec::from_json(
-            r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "seed": 3}"#,
-        )
-        .unwrap();
+        let spec =
+            JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "seed": 3}"#).unwrap();
         let l = leaves(&spec);
         assert_eq!(l.get("system.group"), Some(&Value::from("C5")));
         assert_eq!(l.get("model.kind"), Some(&Value::from("dae")));

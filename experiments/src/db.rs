@@ -90,21 +90,17 @@ pub(crate) async fn load(path: &Path) -> Result<Vec<StoredSweep>> {
     if !path.is_file() {
         anyhow::bail!("no results database at {}", path.display());
     }
-    let options = SqliteConnectOptions::new()
-        .filename(path)
-        .read_only(true)
-        .busy_timeout(Duration::from_secs(10));
+    let options = SqliteConnectOptions::new().filename(path).read_only(true).busy_timeout(Duration::from_secs(10));
     let mut conn = SqliteConnection::connect_with(&options)
         .await
         .with_context(|| format!("cannot open the results database {}", path.display()))?;
     let context = || format!("cannot read the results database {}", path.display());
     let mut tx = conn.begin().await.with_context(context)?;
-    let sweep_rows: Vec<SweepRow> = sqlx::query_as(
-        "SELECT id, name, description, file_name, source FROM sweeps ORDER BY id",
-    )
-    .fetch_all(&mut *tx)
-    .await
-    .with_context(context)?;
+    let sweep_rows: Vec<SweepRow> =
+        sqlx::query_as("SELECT id, name, description, file_name, source FROM sweeps ORDER BY id")
+            .fetch_all(&mut *tx)
+            .await
+            .with_context(context)?;
     let job_rows: Vec<JobRow> = sqlx::query_as(
         "SELECT j.id, j.sweep_id, j.seed, j.status, j.error, j.spec, r.result \
          FROM jobs j LEFT JOIN results r ON r.job_id = j.id ORDER BY j.id",
@@ -153,17 +149,12 @@ pub(crate) async fn load(path: &Path) -> Result<Vec<StoredSweep>> {
 
 fn decode(row: JobRow) -> StoredJob {
     let spec = serde_json::from_str::<JobSpec>(&row.spec).map_err(|e| e.to_string());
-    let result = row
-        .result
-        .map(|text| serde_json::from_str::<JobResult>(&text).map_err(|e| e.to_string()));
+    let result = row.result.map(|text| serde_json::from_str::<JobResult>(&text).map_err(|e| e.to_string()));
     StoredJob {
         id: row.id,
         // Seeds are u64 in specs; SQLite stores i64. A negative value cannot come from a
         // valid spec: keep the spec's own seed then.
-        seed: u64::try_from(row.seed)
-            .ok()
-            .or_else(|| spec.as_ref().ok().map(|s| s.seed))
-            .unwrap_or(0),
+        seed: u64::try_from(row.seed).ok().or_else(|| spec.as_ref().ok().map(|s| s.seed)).unwrap_or(0),
         status: Status::parse(&row.status),
         error: row.error,
         spec,

@@ -14,7 +14,7 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 use crate::data::{BarsChart, Body, EigenChart, EnergyChart, FigureSpec, LinesChart, Stat};
-use crate::style::{Stroke, FONT, Marker, SeriesStyle, category_color};
+use crate::style::{FONT, Marker, SeriesStyle, Stroke, category_color};
 
 type DrawResult<T = ()> = std::result::Result<T, Box<dyn std::error::Error + Send + Sync>>;
 
@@ -32,14 +32,12 @@ pub(crate) fn figure(spec: &FigureSpec, png: &Path, svg: &Path) -> Result<()> {
     {
         let root = BitMapBackend::new(png, size).into_drawing_area();
         draw(&root, spec).map_err(|e| anyhow!("{}: {e}", png.display()))?;
-        root.present()
-            .map_err(|e| anyhow!("cannot write {}: {e}", png.display()))?;
+        root.present().map_err(|e| anyhow!("cannot write {}: {e}", png.display()))?;
     }
     {
         let root = SVGBackend::new(svg, size).into_drawing_area();
         draw(&root, spec).map_err(|e| anyhow!("{}: {e}", svg.display()))?;
-        root.present()
-            .map_err(|e| anyhow!("cannot write {}: {e}", svg.display()))?;
+        root.present().map_err(|e| anyhow!("cannot write {}: {e}", svg.display()))?;
     }
     Ok(())
 }
@@ -48,10 +46,9 @@ fn canvas_size(spec: &FigureSpec) -> (u32, u32) {
     let header = header_height(spec);
     match &spec.body {
         Body::Lines(_) | Body::Energy(_) => (1280, 720 + header),
-        Body::Bars(b) => (
-            LEGEND_WIDTH + 60 + 290 * b.columns.len().max(1) as u32,
-            360 * b.rows.len().max(1) as u32 + header,
-        ),
+        Body::Bars(b) => {
+            (LEGEND_WIDTH + 60 + 290 * b.columns.len().max(1) as u32, 360 * b.rows.len().max(1) as u32 + header)
+        }
         Body::Eigen(_) => (LEGEND_WIDTH + 2 * 640, 660 + header),
     }
 }
@@ -66,11 +63,7 @@ where
 {
     root.fill(&WHITE)?;
     let (head, body) = root.split_vertically(header_height(spec));
-    head.draw_text(
-        &spec.title,
-        &TextStyle::from(bold(TITLE_SIZE)).color(&BLACK),
-        (24, 14),
-    )?;
+    head.draw_text(&spec.title, &TextStyle::from(bold(TITLE_SIZE)).color(&BLACK), (24, 14))?;
     for (i, line) in spec.subtitle.iter().enumerate() {
         head.draw_text(
             line,
@@ -107,11 +100,7 @@ struct Axis {
 
 impl Axis {
     fn to_display(&self, v: f64) -> Option<f64> {
-        if self.log {
-            (v > 0.0 && v.is_finite()).then(|| v.log10())
-        } else {
-            v.is_finite().then_some(v)
-        }
+        if self.log { (v > 0.0 && v.is_finite()).then(|| v.log10()) } else { v.is_finite().then_some(v) }
     }
 
     fn clamp(&self, d: f64) -> f64 {
@@ -138,11 +127,8 @@ impl Axis {
             .filter(|v| v.is_finite() && (!log || **v > 0.0))
             .map(|v| if log { v.log10() } else { *v })
             .collect();
-        let (mut lo, mut hi) = shown
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-                (a.min(*v), b.max(*v))
-            });
+        let (mut lo, mut hi) =
+            shown.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
         if !lo.is_finite() {
             (lo, hi) = if log { (-1.0, 1.0) } else { (0.0, 1.0) };
         }
@@ -154,26 +140,14 @@ impl Axis {
         let span = hi - lo;
         lo -= pad * span;
         hi += pad * span;
-        let (ticks, minor) = if log {
-            log_ticks(lo, hi)
-        } else {
-            (nice_ticks(lo, hi, 6), Vec::new())
-        };
-        let mut axis = Axis {
-            log,
-            lo,
-            hi,
-            ticks,
-            minor,
-            categories: None,
-        };
+        let (ticks, minor) = if log { log_ticks(lo, hi) } else { (nice_ticks(lo, hi, 6), Vec::new()) };
+        let mut axis = Axis { log, lo, hi, ticks, minor, categories: None };
         let preferred: Vec<f64> = preferred.iter().filter_map(|v| axis.to_display(*v)).collect();
         if preferred.len() >= 2 {
             let per_unit = pixels / (axis.hi - axis.lo);
             let fits = preferred.windows(2).all(|w| {
                 let room = (w[1] - w[0]) * per_unit;
-                let need = (axis.label(w[0]).len() + axis.label(w[1]).len()) as f64 * 0.5 * TICK_SIZE * 0.62
-                    + 10.0;
+                let need = (axis.label(w[0]).len() + axis.label(w[1]).len()) as f64 * 0.5 * TICK_SIZE * 0.62 + 10.0;
                 room >= need
             });
             if fits {
@@ -203,11 +177,7 @@ impl Axis {
 fn nice_ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
     let raw = (hi - lo) / target.max(1) as f64;
     let magnitude = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 2.5, 5.0, 10.0]
-        .iter()
-        .map(|m| m * magnitude)
-        .find(|s| *s >= raw)
-        .unwrap_or(10.0 * magnitude);
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0].iter().map(|m| m * magnitude).find(|s| *s >= raw).unwrap_or(10.0 * magnitude);
     let mut ticks = Vec::new();
     let mut t = (lo / step).ceil() * step;
     while t <= hi + step * 1e-9 && ticks.len() < 50 {
@@ -276,11 +246,7 @@ pub(crate) fn format_number(v: f64) -> String {
     }
     let decimals = (3 - a.log10().floor() as i32).clamp(0, 6) as usize;
     let text = format!("{v:.decimals$}");
-    if text.contains('.') {
-        text.trim_end_matches('0').trim_end_matches('.').to_owned()
-    } else {
-        text
-    }
+    if text.contains('.') { text.trim_end_matches('0').trim_end_matches('.').to_owned() } else { text }
 }
 
 /// A linear f64 axis with tick positions given, not computed.
@@ -301,11 +267,7 @@ impl Ranged for Ticked {
     }
 
     fn key_points<H: KeyPointHint>(&self, hint: H) -> Vec<f64> {
-        if hint.weight().allow_light_points() {
-            self.light.clone()
-        } else {
-            self.bold.clone()
-        }
+        if hint.weight().allow_light_points() { self.light.clone() } else { self.bold.clone() }
     }
 
     fn range(&self) -> std::ops::Range<f64> {
@@ -315,12 +277,7 @@ impl Ranged for Ticked {
 
 impl Axis {
     fn coord(&self) -> Ticked {
-        Ticked {
-            lo: self.lo,
-            hi: self.hi,
-            bold: self.ticks.clone(),
-            light: self.minor.clone(),
-        }
+        Ticked { lo: self.lo, hi: self.hi, bold: self.ticks.clone(), light: self.minor.clone() }
     }
 }
 
@@ -337,10 +294,7 @@ struct Frame<'l> {
     tick_size: f64,
 }
 
-fn build_chart<'a, DB: DrawingBackend>(
-    area: &'a DrawingArea<DB, Shift>,
-    frame: &Frame<'_>,
-) -> DrawResult<Chart<'a, DB>>
+fn build_chart<'a, DB: DrawingBackend>(area: &'a DrawingArea<DB, Shift>, frame: &Frame<'_>) -> DrawResult<Chart<'a, DB>>
 where
     DB::ErrorType: 'static,
 {
@@ -380,11 +334,7 @@ fn line_style(style: &SeriesStyle, width: u32) -> ShapeStyle {
     style.color.stroke_width(width)
 }
 
-fn draw_line<DB: DrawingBackend>(
-    chart: &mut Chart<'_, DB>,
-    points: &[(f64, f64)],
-    style: &SeriesStyle,
-) -> DrawResult
+fn draw_line<DB: DrawingBackend>(chart: &mut Chart<'_, DB>, points: &[(f64, f64)], style: &SeriesStyle) -> DrawResult
 where
     DB::ErrorType: 'static,
 {
@@ -411,12 +361,7 @@ where
 }
 
 /// A marker at a pixel position of `area` (screen coordinates).
-fn marker<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    at: (i32, i32),
-    style: &SeriesStyle,
-    r: i32,
-) -> DrawResult
+fn marker<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, at: (i32, i32), style: &SeriesStyle, r: i32) -> DrawResult
 where
     DB::ErrorType: 'static,
 {
@@ -437,28 +382,17 @@ where
                     ))?;
                 } else {
                     area.draw(&PathElement::new(
-                        vec![
-                            (at.0, at.1 - h),
-                            (at.0 + h, at.1 + h - 2),
-                            (at.0 - h, at.1 + h - 2),
-                            (at.0, at.1 - h),
-                        ],
+                        vec![(at.0, at.1 - h), (at.0 + h, at.1 + h - 2), (at.0 - h, at.1 + h - 2), (at.0, at.1 - h)],
                         fill,
                     ))?;
                 }
             }
-            Marker::Square => area.draw(&Rectangle::new(
-                [(at.0 - r + 1, at.1 - r + 1), (at.0 + r - 1, at.1 + r - 1)],
-                fill,
-            ))?,
+            Marker::Square => {
+                area.draw(&Rectangle::new([(at.0 - r + 1, at.1 - r + 1), (at.0 + r - 1, at.1 + r - 1)], fill))?
+            }
             Marker::Diamond => {
                 let h = r + 1;
-                let pts = vec![
-                    (at.0, at.1 - h),
-                    (at.0 + h, at.1),
-                    (at.0, at.1 + h),
-                    (at.0 - h, at.1),
-                ];
+                let pts = vec![(at.0, at.1 - h), (at.0 + h, at.1), (at.0, at.1 + h), (at.0 - h, at.1)];
                 if fill.filled {
                     area.draw(&Polygon::new(pts, fill))?;
                 } else {
@@ -492,21 +426,14 @@ where
     let screen = area;
     let x0 = 16;
     let mut y = 24;
-    screen.draw_text(
-        heading,
-        &TextStyle::from(bold(LEGEND_SIZE)).color(&BLACK),
-        (x0, y),
-    )?;
+    screen.draw_text(heading, &TextStyle::from(bold(LEGEND_SIZE)).color(&BLACK), (x0, y))?;
     y += 34;
     let text = TextStyle::from((FONT, LEGEND_SIZE).into_font()).color(&BLACK);
     for (label, mark) in entries {
         let mid = y + 10;
         match mark {
             LegendMark::Series(style) => {
-                screen.draw(&Rectangle::new(
-                    [(x0, mid - 8), (x0 + 52, mid + 8)],
-                    style.color.mix(0.18).filled(),
-                ))?;
+                screen.draw(&Rectangle::new([(x0, mid - 8), (x0 + 52, mid + 8)], style.color.mix(0.18).filled()))?;
                 let shape = line_style(style, 3);
                 let pts = vec![(x0, mid), (x0 + 52, mid)];
                 match style.dash {
@@ -533,9 +460,7 @@ where
     Ok(())
 }
 
-fn split_legend<DB: DrawingBackend>(
-    body: &DrawingArea<DB, Shift>,
-) -> (DrawingArea<DB, Shift>, DrawingArea<DB, Shift>) {
+fn split_legend<DB: DrawingBackend>(body: &DrawingArea<DB, Shift>) -> (DrawingArea<DB, Shift>, DrawingArea<DB, Shift>) {
     let (w, _) = body.dim_in_pixel();
     body.split_horizontally(w.saturating_sub(LEGEND_WIDTH))
 }
@@ -556,11 +481,8 @@ where
             Axis::fit(&xs, c.log_x, 0.04, &c.x_ticks, w as f64 - 140.0)
         }
     };
-    let ys: Vec<f64> = c
-        .series
-        .iter()
-        .flat_map(|s| s.points.iter().flat_map(|(_, st)| [st.mean, st.lo, st.hi]))
-        .collect();
+    let ys: Vec<f64> =
+        c.series.iter().flat_map(|s| s.points.iter().flat_map(|(_, st)| [st.mean, st.lo, st.hi])).collect();
     let y_axis = Axis::fit(&ys, c.log_y, 0.05, &[], h as f64 - 100.0);
     let mut chart = build_chart(
         &plot,
@@ -589,10 +511,7 @@ where
         if pts.len() >= 2 {
             let mut poly: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.3)).collect();
             poly.extend(pts.iter().rev().map(|p| (p.0, p.2)));
-            chart.draw_series(std::iter::once(Polygon::new(
-                poly,
-                s.style.color.mix(0.16).filled(),
-            )))?;
+            chart.draw_series(std::iter::once(Polygon::new(poly, s.style.color.mix(0.16).filled())))?;
         }
     }
     for s in &c.series {
@@ -617,11 +536,8 @@ where
             }
         }
     }
-    let entries: Vec<(String, LegendMark)> = c
-        .series
-        .iter()
-        .map(|s| (s.label.clone(), LegendMark::Series(s.style)))
-        .collect();
+    let entries: Vec<(String, LegendMark)> =
+        c.series.iter().map(|s| (s.label.clone(), LegendMark::Series(s.style))).collect();
     let seeds = c
         .series
         .iter()
@@ -656,11 +572,7 @@ where
             band
         } else {
             let (head, panels) = band.split_vertically(34);
-            head.draw_text(
-                name,
-                &TextStyle::from(bold(DESC_SIZE)).color(&BLACK),
-                (12, 8),
-            )?;
+            head.draw_text(name, &TextStyle::from(bold(DESC_SIZE)).color(&BLACK), (12, 8))?;
             panels
         };
         cells.extend(panels.split_evenly((1, cols)));
@@ -668,11 +580,8 @@ where
     let n = c.series.len();
     for (col, (name, unit)) in c.columns.iter().enumerate() {
         // One scale per observable, shared by its rows (terrains) so they compare.
-        let vals: Vec<f64> = c
-            .values
-            .iter()
-            .flat_map(|row| row[col].iter().flatten().flat_map(|s| [s.mean, s.lo, s.hi]))
-            .collect();
+        let vals: Vec<f64> =
+            c.values.iter().flat_map(|row| row[col].iter().flatten().flat_map(|s| [s.mean, s.lo, s.hi])).collect();
         let mut with_zero = vals.clone();
         if !c.log_y {
             with_zero.push(0.0);
@@ -681,20 +590,10 @@ where
         let y_axis = if c.log_y {
             y_axis
         } else {
-            Axis {
-                lo: 0.0,
-                ticks: y_axis.ticks.into_iter().filter(|t| *t >= 0.0).collect(),
-                ..y_axis
-            }
+            Axis { lo: 0.0, ticks: y_axis.ticks.into_iter().filter(|t| *t >= 0.0).collect(), ..y_axis }
         };
-        let x_axis = Axis {
-            log: false,
-            lo: -0.7,
-            hi: n as f64 - 0.3,
-            ticks: Vec::new(),
-            minor: Vec::new(),
-            categories: None,
-        };
+        let x_axis =
+            Axis { log: false, lo: -0.7, hi: n as f64 - 0.3, ticks: Vec::new(), minor: Vec::new(), categories: None };
         for row in 0..c.rows.len() {
             let cell = &cells[row * cols + col];
             let caption = match unit {
@@ -724,11 +623,7 @@ where
                     continue;
                 };
                 let x = i as f64;
-                let fill = if style.hollow {
-                    style.color.mix(0.35).filled()
-                } else {
-                    style.color.filled()
-                };
+                let fill = if style.hollow { style.color.mix(0.35).filled() } else { style.color.filled() };
                 chart.draw_series(std::iter::once(Rectangle::new(
                     [(x - 0.4, base), (x + 0.4, y_axis.clamp(m))],
                     fill,
@@ -748,17 +643,9 @@ where
             }
         }
     }
-    let entries: Vec<(String, LegendMark)> = c
-        .series
-        .iter()
-        .map(|(label, style)| (label.clone(), LegendMark::Swatch(style.color)))
-        .collect();
-    legend(
-        &side,
-        "series (bars left to right)",
-        &entries,
-        &["bar: mean; whisker: band".to_owned()],
-    )
+    let entries: Vec<(String, LegendMark)> =
+        c.series.iter().map(|(label, style)| (label.clone(), LegendMark::Swatch(style.color))).collect();
+    legend(&side, "series (bars left to right)", &entries, &["bar: mean; whisker: band".to_owned()])
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -777,22 +664,13 @@ where
         let s = &c.subspaces[k].1;
         let range = b * block..((b + 1) * block).min(frames);
         let len = range.len().max(1) as f64;
-        range
-            .map(|t| s.get(t).copied().filter(|v| v.is_finite()).unwrap_or(0.0))
-            .sum::<f64>()
-            / len
+        range.map(|t| s.get(t).copied().filter(|v| v.is_finite()).unwrap_or(0.0)).sum::<f64>() / len
     };
     let dt = if c.dt.is_finite() && c.dt > 0.0 { c.dt } else { 1.0 };
     let time = |b: usize| (b * block) as f64 * dt;
     let end = (frames.max(2) - 1) as f64 * dt;
-    let x_axis = Axis {
-        log: false,
-        lo: 0.0,
-        hi: end,
-        ticks: nice_ticks(0.0, end, 8),
-        minor: Vec::new(),
-        categories: None,
-    };
+    let x_axis =
+        Axis { log: false, lo: 0.0, hi: end, ticks: nice_ticks(0.0, end, 8), minor: Vec::new(), categories: None };
     let y_axis = Axis {
         log: false,
         lo: 0.0,
@@ -831,10 +709,7 @@ where
         .map(|(k, (name, s))| {
             let finite: Vec<f64> = s.iter().copied().filter(|v| v.is_finite()).collect();
             let mean = finite.iter().sum::<f64>() / finite.len().max(1) as f64;
-            (
-                format!("{name} (mean {:.0}%)", 100.0 * mean),
-                LegendMark::Swatch(category_color(k)),
-            )
+            (format!("{name} (mean {:.0}%)", 100.0 * mean), LegendMark::Swatch(category_color(k)))
         })
         .collect();
     let mut footer = vec!["stacked bottom to top".to_owned()];
@@ -853,10 +728,12 @@ where
     let (left, right) = panels.split_horizontally(w / 2);
 
     let full = (-1.15, 1.15, -1.15, 1.15);
-    let (mut x0, mut x1, mut y0, mut y1) = c.values.iter().fold(
-        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY),
-        |(a, b, p, q), (re, im, _)| (a.min(*re), b.max(*re), p.min(*im), q.max(*im)),
-    );
+    let (mut x0, mut x1, mut y0, mut y1) = c
+        .values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |(a, b, p, q), (re, im, _)| {
+            (a.min(*re), b.max(*re), p.min(*im), q.max(*im))
+        });
     if !x0.is_finite() {
         (x0, x1, y0, y1) = full;
     }
@@ -864,10 +741,7 @@ where
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
     let zoom = (cx - half, cx + half, cy - half, cy + half);
 
-    for (area, (a, b, p, q), title) in [
-        (&left, full, "complex plane"),
-        (&right, zoom, "zoom on the eigenvalues"),
-    ] {
+    for (area, (a, b, p, q), title) in [(&left, full, "complex plane"), (&right, zoom, "zoom on the eigenvalues")] {
         // Equal scales on both axes: widen the shorter side to the pixel aspect ratio.
         let (pw, ph) = area.dim_in_pixel();
         let (inner_w, inner_h) = (pw as f64 - 80.0 - 32.0, ph as f64 - 60.0 - 50.0);
@@ -883,22 +757,8 @@ where
             a -= extra;
             b += extra;
         }
-        let x_axis = Axis {
-            log: false,
-            lo: a,
-            hi: b,
-            ticks: nice_ticks(a, b, 5),
-            minor: Vec::new(),
-            categories: None,
-        };
-        let y_axis = Axis {
-            log: false,
-            lo: p,
-            hi: q,
-            ticks: nice_ticks(p, q, 6),
-            minor: Vec::new(),
-            categories: None,
-        };
+        let x_axis = Axis { log: false, lo: a, hi: b, ticks: nice_ticks(a, b, 5), minor: Vec::new(), categories: None };
+        let y_axis = Axis { log: false, lo: p, hi: q, ticks: nice_ticks(p, q, 6), minor: Vec::new(), categories: None };
         let mut chart = build_chart(
             area,
             &Frame {
@@ -953,12 +813,7 @@ where
             (format!("{name} ({count})"), LegendMark::Swatch(category_color(k)))
         })
         .collect();
-    legend(
-        &side,
-        "isotypic subspace",
-        &entries,
-        &["black: unit circle |lambda| = 1".to_owned()],
-    )
+    legend(&side, "isotypic subspace", &entries, &["black: unit circle |lambda| = 1".to_owned()])
 }
 
 #[cfg(test)]

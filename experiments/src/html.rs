@@ -35,11 +35,7 @@ fn esc(text: &str) -> String {
 
 /// Quotes a word for a POSIX shell when it needs it.
 fn shell_word(text: &str) -> String {
-    if !text.is_empty()
-        && text
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || "-_./=:+,@".contains(c))
-    {
+    if !text.is_empty() && text.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:+,@".contains(c)) {
         text.to_owned()
     } else {
         format!("'{}'", text.replace('\'', r"'\''"))
@@ -123,13 +119,8 @@ pub(crate) fn index(db: &Path, out: &Path, pages: &[SweepPage<'_>]) -> String {
     h.push_str("<ul>\n");
     for page in pages {
         let s = page.stored;
-        let _ = writeln!(
-            h,
-            "<li><a href=\"#{}\">{}</a>: {}</li>",
-            esc(&s.name),
-            esc(&s.name),
-            esc(&s.counts.to_string())
-        );
+        let _ =
+            writeln!(h, "<li><a href=\"#{}\">{}</a>: {}</li>", esc(&s.name), esc(&s.name), esc(&s.counts.to_string()));
     }
     h.push_str("</ul>\n");
 
@@ -211,11 +202,7 @@ pub(crate) fn index(db: &Path, out: &Path, pages: &[SweepPage<'_>]) -> String {
             esc(&s.file_name),
             esc(&s.source)
         );
-        let _ = writeln!(
-            h,
-            "<p>Regenerate: <code>{}</code></p>\n</section>",
-            esc(&command(db, out, Some(&s.name)))
-        );
+        let _ = writeln!(h, "<p>Regenerate: <code>{}</code></p>\n</section>", esc(&command(db, out, Some(&s.name))));
     }
     h.push_str("</body>\n</html>\n");
     h

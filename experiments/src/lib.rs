@@ -121,12 +121,7 @@ impl fmt::Display for Report {
     /// was drawn or why it was skipped, then the notes.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let drawn: usize = self.sweeps.iter().map(|s| s.figures.len()).sum();
-        writeln!(
-            f,
-            "{drawn} figures (PNG and SVG) in {}; open {}",
-            self.out_dir.display(),
-            self.index.display()
-        )?;
+        writeln!(f, "{drawn} figures (PNG and SVG) in {}; open {}", self.out_dir.display(), self.index.display())?;
         for sweep in &self.sweeps {
             if !sweep.selected {
                 continue;
@@ -162,11 +157,7 @@ pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Resul
             anyhow::bail!(
                 "no sweep named `{wanted}` in {}; it holds: {}",
                 db.display(),
-                if known.is_empty() {
-                    "no sweeps".to_owned()
-                } else {
-                    known.join(", ")
-                }
+                if known.is_empty() { "no sweeps".to_owned() } else { known.join(", ") }
             );
         }
     }
@@ -180,12 +171,7 @@ pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Resul
         .context("the figure drawing task panicked")?
 }
 
-fn draw_all(
-    db: PathBuf,
-    out_dir: PathBuf,
-    options: &FigureOptions,
-    sweeps: Vec<db::StoredSweep>,
-) -> Result<Report> {
+fn draw_all(db: PathBuf, out_dir: PathBuf, options: &FigureOptions, sweeps: Vec<db::StoredSweep>) -> Result<Report> {
     style::register_fonts()?;
     let mut reports = Vec::new();
     let mut pages = Vec::new();
@@ -204,30 +190,15 @@ fn draw_all(
             for figure in &plan.figures {
                 let png = out_dir.join(format!("{}.png", figure.stem));
                 let svg = out_dir.join(format!("{}.svg", figure.stem));
-                draw::figure(figure, &png, &svg)
-                    .with_context(|| format!("cannot draw {}", figure.stem))?;
-                report.figures.push(Figure {
-                    stem: figure.stem.clone(),
-                    png,
-                    svg,
-                    caption: figure.caption.clone(),
-                });
+                draw::figure(figure, &png, &svg).with_context(|| format!("cannot draw {}", figure.stem))?;
+                report.figures.push(Figure { stem: figure.stem.clone(), png, svg, caption: figure.caption.clone() });
             }
         }
-        pages.push(html::SweepPage {
-            stored,
-            plan,
-            selected,
-        });
+        pages.push(html::SweepPage { stored, plan, selected });
         reports.push(report);
     }
     let index = out_dir.join("index.html");
     let text = html::index(&db, &out_dir, &pages);
     std::fs::write(&index, text).with_context(|| format!("cannot write {}", index.display()))?;
-    Ok(Report {
-        db,
-        out_dir,
-        index,
-        sweeps: reports,
-    })
+    Ok(Report { db, out_dir, index, sweeps: reports })
 }

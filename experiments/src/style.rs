@@ -96,17 +96,8 @@ pub(crate) fn series_style(kind: ModelKind, group_rank: usize, variant: usize) -
         2 => (Stroke::Dotted, Marker::Square),
         _ => (Stroke::LongDashed, Marker::Diamond),
     };
-    let color = if variant >= 2 {
-        mix(color, RGBColor(128, 128, 128), 0.3 * (variant - 1) as f64)
-    } else {
-        color
-    };
-    SeriesStyle {
-        color,
-        dash,
-        marker,
-        hollow: variant % 2 == 1,
-    }
+    let color = if variant >= 2 { mix(color, RGBColor(128, 128, 128), 0.3 * (variant - 1) as f64) } else { color };
+    SeriesStyle { color, dash, marker, hollow: variant % 2 == 1 }
 }
 
 /// Colours of isotypic subspaces (and other categories without a model), in order.

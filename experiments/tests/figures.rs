@@ -9,8 +9,7 @@ use std::path::{Path, PathBuf};
 
 use dha_experiments::{FigureOptions, Report, render};
 use dha_proto::{
-    Eigenvalue, EnergyDecomposition, EnergyShare, JobResult, JobSpec, ModelKind, ObservableError,
-    Sweep, SystemSpec,
+    Eigenvalue, EnergyDecomposition, EnergyShare, JobResult, JobSpec, ModelKind, ObservableError, Sweep, SystemSpec,
 };
 use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection, SqliteJournalMode};
 use sqlx::{Connection, Executor};
@@ -26,10 +25,8 @@ fn sweep_source(name: &str) -> String {
 
 /// A results database with the coordinator's schema, in WAL mode like the coordinator's.
 async fn create_db(path: &Path) -> SqliteConnection {
-    let options = SqliteConnectOptions::new()
-        .filename(path)
-        .create_if_missing(true)
-        .journal_mode(SqliteJournalMode::Wal);
+    let options =
+        SqliteConnectOptions::new().filename(path).create_if_missing(true).journal_mode(SqliteJournalMode::Wal);
     let mut conn = SqliteConnection::connect_with(&options).await.unwrap();
     let migrations = repo().join("coordinator/migrations");
     let migrator = sqlx::migrate::Migrator::new(migrations.as_path())
@@ -164,9 +161,7 @@ fn jitter(job: &JobSpec, salt: u64) -> f64 {
     (h % 10_000) as f64 / 5_000.0 - 1.0
 }
 
-const ISOTYPIC_K4XC2: [&str; 8] = [
-    "trivial", "iso1", "iso2", "iso3", "iso4", "iso5", "iso6", "iso7",
-];
+const ISOTYPIC_K4XC2: [&str; 8] = ["trivial", "iso1", "iso2", "iso3", "iso4", "iso5", "iso6", "iso7"];
 const OBSERVABLES: [(&str, f64); 6] = [
     ("joint_pos", 0.08),
     ("joint_vel", 1.6),
@@ -191,26 +186,17 @@ fn fake_result(job: &JobSpec) -> JobResult {
     };
     let latent = (1.0 + 1.0 / job.model.latent_ratio) / 2.0;
     let (state_dim, base, dt, train_ratio) = match &job.system {
-        SystemSpec::Linear {
-            state_dim,
-            noise_level,
-            train_ratio,
-            ..
-        } => (
+        SystemSpec::Linear { state_dim, noise_level, train_ratio, .. } => (
             *state_dim,
-            0.08 * (*state_dim as f64 / 30.0).powf(if job.model.kind == ModelKind::Edae {
-                0.2
-            } else {
-                0.7
-            }) * (1.0 + 0.25 * *noise_level as f64),
+            0.08 * (*state_dim as f64 / 30.0).powf(if job.model.kind == ModelKind::Edae { 0.2 } else { 0.7 })
+                * (1.0 + 0.25 * *noise_level as f64),
             0.05,
             *train_ratio,
         ),
         SystemSpec::MiniCheetah { train_ratio, .. } => (46, 1.2, 0.003, *train_ratio),
         SystemSpec::Noop { .. } => (1, 1.0, 1.0, 1.0),
     };
-    let error = base * model * group * latent * train_ratio.powf(-0.45)
-        * (1.0 + 0.12 * jitter(job, 1));
+    let error = base * model * group * latent * train_ratio.powf(-0.45) * (1.0 + 0.12 * jitter(job, 1));
     let steps = job.training.test_horizon + 1;
     let per_step: Vec<f64> = (0..steps)
         .map(|t| error * (0.35 + 1.3 * t as f64 / steps as f64) * (1.0 + 0.03 * jitter(job, t as u64)))
@@ -238,11 +224,7 @@ fn fake_result(job: &JobSpec) -> JobResult {
             .enumerate()
             .map(|(k, (name, scale))| {
                 let e = scale * model * group * (1.0 + 0.1 * jitter(job, 50 + k as u64));
-                ObservableError {
-                    name: (*name).to_owned(),
-                    mse: e * e / 3.0,
-                    mean_error: e,
-                }
+                ObservableError { name: (*name).to_owned(), mse: e * e / 3.0, mean_error: e }
             })
             .collect()
     } else {
@@ -265,16 +247,10 @@ fn fake_result(job: &JobSpec) -> JobResult {
         let subspaces = (0..n)
             .map(|k| EnergyShare {
                 isotypic: ISOTYPIC_K4XC2[k].to_owned(),
-                share: (0..frames)
-                    .map(|t| raw[k][t] / (0..n).map(|j| raw[j][t]).sum::<f64>())
-                    .collect(),
+                share: (0..frames).map(|t| raw[k][t] / (0..n).map(|j| raw[j][t]).sum::<f64>()).collect(),
             })
             .collect();
-        EnergyDecomposition {
-            energy: "joint kinetic energy".to_owned(),
-            dt: 0.003,
-            subspaces,
-        }
+        EnergyDecomposition { energy: "joint kinetic energy".to_owned(), dt: 0.003, subspaces }
     });
     JobResult {
         state_pred_loss: error,
@@ -449,30 +425,16 @@ async fn renders_every_paper_sweep() {
 
     let expect = [
         ("quickstart", vec!["quickstart", "quickstart_eigenvalues"]),
-        (
-            "fig2a_sample_efficiency",
-            vec!["fig2a_sample_efficiency", "fig2a_sample_efficiency_eigenvalues"],
-        ),
+        ("fig2a_sample_efficiency", vec!["fig2a_sample_efficiency", "fig2a_sample_efficiency_eigenvalues"]),
         ("fig2b_state_dimension", vec![]),
-        (
-            "fig2c_latent_dimension",
-            vec!["fig2c_latent_dimension", "fig2c_latent_dimension_eigenvalues"],
-        ),
+        ("fig2c_latent_dimension", vec!["fig2c_latent_dimension", "fig2c_latent_dimension_eigenvalues"]),
         (
             "fig3a_sample_efficiency",
-            vec![
-                "fig3a_sample_efficiency",
-                "fig3a_sample_efficiency_energy",
-                "fig3a_sample_efficiency_eigenvalues",
-            ],
+            vec!["fig3a_sample_efficiency", "fig3a_sample_efficiency_energy", "fig3a_sample_efficiency_eigenvalues"],
         ),
         (
             "fig3b_prediction_horizon",
-            vec![
-                "fig3b_prediction_horizon",
-                "fig3b_prediction_horizon_energy",
-                "fig3b_prediction_horizon_eigenvalues",
-            ],
+            vec!["fig3b_prediction_horizon", "fig3b_prediction_horizon_energy", "fig3b_prediction_horizon_eigenvalues"],
         ),
         (
             "fig3d_observables",
@@ -546,23 +508,12 @@ async fn renders_every_paper_sweep() {
     assert!(eigen.contains("Re(lambda)") && eigen.contains("trivial ("));
 
     // Partial sweeps say what is missing.
-    let notes = |name: &str| {
-        report
-            .sweeps
-            .iter()
-            .find(|s| s.name == name)
-            .unwrap()
-            .notes
-            .join("\n")
-    };
+    let notes = |name: &str| report.sweeps.iter().find(|s| s.name == name).unwrap().notes.join("\n");
     let c = notes("fig2c_latent_dimension");
     assert!(c.contains("4 of 24 points have no done run yet"), "{c}");
     assert!(c.contains("20 points have fewer than 4 seeds done"), "{c}");
     let a = notes("fig3a_sample_efficiency");
-    assert!(
-        a.contains("15 failed jobs: \"training diverged: loss is NaN at epoch 12\" (jobs "),
-        "{a}"
-    );
+    assert!(a.contains("15 failed jobs: \"training diverged: loss is NaN at epoch 12\" (jobs "), "{a}");
     assert!(notes("fig2a_sample_efficiency").is_empty());
     let d = notes("fig2d_noise");
     assert!(d.contains("1 runs with a non-finite state_pred_loss (diverged) are left out"), "{d}");
@@ -616,24 +567,16 @@ async fn filters_name_existing_sweeps() {
     writer.close().await.unwrap();
     let out = dir.path().join("figures");
 
-    let err = render(&db, &out, &FigureOptions { sweeps: vec!["fig9".into()] })
-        .await
-        .unwrap_err()
-        .to_string();
+    let err = render(&db, &out, &FigureOptions { sweeps: vec!["fig9".into()] }).await.unwrap_err().to_string();
     assert!(err.contains("no sweep named `fig9`") && err.contains("quickstart, fig2d_noise"), "{err}");
 
-    let report = render(&db, &out, &FigureOptions { sweeps: vec!["quickstart".into()] })
-        .await
-        .unwrap();
+    let report = render(&db, &out, &FigureOptions { sweeps: vec!["quickstart".into()] }).await.unwrap();
     assert!(out.join("quickstart.png").is_file());
     assert!(!out.join("fig2d_noise.png").exists());
     let index = std::fs::read_to_string(&report.index).unwrap();
     assert!(index.contains("<h2>fig2d_noise</h2>") && index.contains("Not redrawn by this run"));
     assert!(!index.contains("fig2d_noise.png"));
 
-    let missing = render(&dir.path().join("nope.db"), &out, &FigureOptions::default())
-        .await
-        .unwrap_err()
-        .to_string();
+    let missing = render(&dir.path().join("nope.db"), &out, &FigureOptions::default()).await.unwrap_err().to_string();
     assert!(missing.contains("no results database at"), "{missing}");
 }

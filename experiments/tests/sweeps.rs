@@ -6,9 +6,7 @@ use std::path::Path;
 use dha_proto::{ModelKind, Sweep, SystemSpec};
 
 fn load(name: &str) -> Sweep {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("sweeps")
-        .join(name);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("sweeps").join(name);
     let source = std::fs::read_to_string(&path).unwrap();
     Sweep::parse(&path.display().to_string(), &source).unwrap_or_else(|e| panic!("{e}"))
 }
@@ -29,10 +27,7 @@ fn every_sweep_file_parses_and_says_what_it_costs() {
     assert!(names.len() >= 9, "{names:?}");
     for name in names {
         let source = std::fs::read_to_string(dir.join(&name)).unwrap();
-        assert!(
-            source.contains("CPU-hours"),
-            "{name} does not say what it costs"
-        );
+        assert!(source.contains("CPU-hours"), "{name} does not say what it costs");
         let sweep = load(&name);
         assert_eq!(format!("{}.toml", sweep.name), name);
         assert!(!sweep.jobs.is_empty());
@@ -41,12 +36,9 @@ fn every_sweep_file_parses_and_says_what_it_costs() {
 
 fn linear_fields(job: &dha_proto::JobSpec) -> (usize, u32, String) {
     match &job.system {
-        SystemSpec::Linear {
-            state_dim,
-            noise_level,
-            train_ratio,
-            ..
-        } => (*state_dim, *noise_level, train_ratio.to_string()),
+        SystemSpec::Linear { state_dim, noise_level, train_ratio, .. } => {
+            (*state_dim, *noise_level, train_ratio.to_string())
+        }
         other => panic!("{other:?}"),
     }
 }
@@ -58,32 +50,20 @@ fn figure_2_grids_match_the_paper() {
     assert_eq!(distinct(&a, |j| linear_fields(j).0), BTreeSet::from([50]));
     assert_eq!(distinct(&a, |j| linear_fields(j).2).len(), 7);
     let b = load("fig2b_state_dimension.toml");
-    assert_eq!(
-        distinct(&b, |j| linear_fields(j).0),
-        BTreeSet::from([10, 30, 50, 70, 100])
-    );
+    assert_eq!(distinct(&b, |j| linear_fields(j).0), BTreeSet::from([10, 30, 50, 70, 100]));
     assert_eq!(b.jobs.len(), 80);
     let c = load("fig2c_latent_dimension.toml");
     assert_eq!(c.jobs.len(), 96);
-    assert_eq!(
-        distinct(&c, |j| j.latent_dim(30)),
-        BTreeSet::from([30, 60, 90, 120, 180, 240])
-    );
+    assert_eq!(distinct(&c, |j| j.latent_dim(30)), BTreeSet::from([30, 60, 90, 120, 180, 240]));
     let d = load("fig2d_noise.toml");
-    assert_eq!(
-        distinct(&d, |j| linear_fields(j).1),
-        BTreeSet::from([0, 2, 4, 6, 8, 9])
-    );
+    assert_eq!(distinct(&d, |j| linear_fields(j).1), BTreeSet::from([0, 2, 4, 6, 8, 9]));
     for sweep in [&a, &b, &c, &d] {
         assert_eq!(sweep.seeds, [0, 1, 2, 3]);
         assert_eq!(
             distinct(sweep, |j| j.group().unwrap().to_owned()),
             BTreeSet::from(["C10".to_owned(), "C5".to_owned()])
         );
-        assert_eq!(
-            distinct(sweep, |j| j.model.kind.as_str()),
-            BTreeSet::from(["dae", "edae"])
-        );
+        assert_eq!(distinct(sweep, |j| j.model.kind.as_str()), BTreeSet::from(["dae", "edae"]));
         // SPEC 7: synthetic runs use ELU, batch 1024, H = 2, 300 epochs, patience 50, test H 99.
         for job in &sweep.jobs {
             assert_eq!(job.training.epochs, 300);
@@ -115,20 +95,14 @@ fn figure_3_grids_match_the_paper() {
         let sweep = load(file);
         assert_eq!(sweep.jobs.len(), jobs, "{file}");
         assert_eq!(sweep.seeds, [1, 2, 3, 4]);
-        let found = distinct(&sweep, |j| {
-            (j.model.kind.as_str(), j.group().unwrap().to_owned())
-        });
+        let found = distinct(&sweep, |j| (j.model.kind.as_str(), j.group().unwrap().to_owned()));
         let found: BTreeSet<_> = found.iter().map(|(m, g)| (*m, g.as_str())).collect();
         assert_eq!(found, cases, "{file}");
         for job in &sweep.jobs {
             assert_eq!(job.training.horizon, 30);
             assert_eq!(job.training.test_horizon, 100);
             assert_eq!(job.model.hidden, 256);
-            let w = if job.model.kind == ModelKind::Edae {
-                0.1
-            } else {
-                1.0
-            };
+            let w = if job.model.kind == ModelKind::Edae { 0.1 } else { 1.0 };
             assert_eq!(job.model.latent_weight, w);
         }
     }

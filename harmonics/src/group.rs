@@ -246,9 +246,7 @@ impl Group {
                 inverses[a] = b;
             }
         }
-        Group {
-            inner: Arc::new(Inner { name, order, table, inverses, generators, factors, irreps: OnceLock::new() }),
-        }
+        Group { inner: Arc::new(Inner { name, order, table, inverses, generators, factors, irreps: OnceLock::new() }) }
     }
 }
 

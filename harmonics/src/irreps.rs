@@ -219,10 +219,8 @@ fn of_factor(factor: Factor) -> Vec<Partial> {
         Factor::Dihedral(n) => {
             // element e = k + n f is r^k s^f
             let (rk, sf) = (move |e: usize| e % n, move |e: usize| e / n);
-            let mut irreps = vec![
-                one("A1".into(), &|_| scalar(1.0), false),
-                one("A2".into(), &|e| scalar(sign(sf(e) == 1)), false),
-            ];
+            let mut irreps =
+                vec![one("A1".into(), &|_| scalar(1.0), false), one("A2".into(), &|e| scalar(sign(sf(e) == 1)), false)];
             if n % 2 == 0 {
                 irreps.push(one("B1".into(), &|e| scalar(sign(rk(e) % 2 == 1)), false));
                 irreps.push(one("B2".into(), &|e| scalar(sign((rk(e) + sf(e)) % 2 == 1)), false));

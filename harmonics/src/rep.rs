@@ -103,10 +103,8 @@ impl Representation {
                 }
             }
         }
-        let matrices = matrices
-            .into_iter()
-            .collect::<Option<Vec<_>>>()
-            .ok_or_else(|| HarmonicsError::NotARepresentation {
+        let matrices =
+            matrices.into_iter().collect::<Option<Vec<_>>>().ok_or_else(|| HarmonicsError::NotARepresentation {
                 group: group.name().to_string(),
                 reason: "the group's generators do not reach every element".into(),
             })?;
@@ -141,9 +139,8 @@ impl Representation {
         for (i, m) in matrices.iter().enumerate() {
             check_orthogonal(m, || format!("generator matrix {i}"), tol)?;
         }
-        let find = |elements: &[DMatrix<f64>], m: &DMatrix<f64>| {
-            elements.iter().position(|e| tol::max_abs_diff(e, m) <= tol)
-        };
+        let find =
+            |elements: &[DMatrix<f64>], m: &DMatrix<f64>| elements.iter().position(|e| tol::max_abs_diff(e, m) <= tol);
         let mut elements = vec![DMatrix::identity(dim, dim)];
         // right[a][i] = index of elements[a] * matrices[i]; parent[b] = (a, i) with a < b and
         // elements[b] = elements[a] * matrices[i] (the search tree; parent[0] is unused).
@@ -345,11 +342,7 @@ fn check_square(matrices: &[DMatrix<f64>]) -> Result<usize> {
         return Err(HarmonicsError::Shape("representation matrices must be at least 1x1".into()));
     }
     if let Some((i, m)) = matrices.iter().enumerate().find(|(_, m)| m.shape() != (dim, dim)) {
-        return Err(HarmonicsError::Shape(format!(
-            "matrix {i} is {}x{}, expected {dim}x{dim}",
-            m.nrows(),
-            m.ncols()
-        )));
+        return Err(HarmonicsError::Shape(format!("matrix {i} is {}x{}, expected {dim}x{dim}", m.nrows(), m.ncols())));
     }
     Ok(dim)
 }

@@ -214,11 +214,11 @@ impl Robot {
                 let generators = names
                     .iter()
                     .map(|n| {
-                        generator_index(n).ok_or_else(|| invalid(format!("subgroup {label:?}: unknown generator {n:?}")))
+                        generator_index(n)
+                            .ok_or_else(|| invalid(format!("subgroup {label:?}: unknown generator {n:?}")))
                     })
                     .collect::<Result<Vec<_>>>()?;
-                subgroup(label, generators, &state_actions)
-                    .map_err(|e| invalid(format!("subgroup {label:?}: {e}")))
+                subgroup(label, generators, &state_actions).map_err(|e| invalid(format!("subgroup {label:?}: {e}")))
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(Robot { generators: file.generators, observables, subgroups })

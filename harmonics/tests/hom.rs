@@ -41,7 +41,8 @@ fn check(rep_in: &Representation, rep_out: &Representation, rng: &mut impl Rng) 
     // dimension: the formula over blocks, and the character inner product
     let irreps = g.irreps().unwrap();
     let (mi, mo) = (rep_in.multiplicities().unwrap(), rep_out.multiplicities().unwrap());
-    let formula: usize = irreps.iter().enumerate().map(|(k, irrep)| mi[k] * mo[k] * irrep.kind().endomorphism_dim()).sum();
+    let formula: usize =
+        irreps.iter().enumerate().map(|(k, irrep)| mi[k] * mo[k] * irrep.kind().endomorphism_dim()).sum();
     assert_eq!(hom.num_params(), formula);
     let (ci, co) = (rep_in.character(), rep_out.character());
     let inner = ci.iter().zip(&co).map(|(a, b)| a * b).sum::<f64>() / g.order() as f64;
@@ -134,9 +135,8 @@ fn documented_parameter_layout() {
         let irrep = &irreps[block.irrep()];
         let (d, mi, mo) = (block.irrep_dim(), block.multiplicity_in(), block.multiplicity_out());
         assert_eq!((mi, mo), (2 * d / irrep.kind().endomorphism_dim(), 3 * d / irrep.kind().endomorphism_dim()));
-        let theta_s = |s: usize| {
-            DMatrix::from_row_slice(mo, mi, &theta[block.param_offset() + s * mo * mi..][..mo * mi])
-        };
+        let theta_s =
+            |s: usize| DMatrix::from_row_slice(mo, mi, &theta[block.param_offset() + s * mo * mi..][..mo * mi]);
         let sub = match block.kind() {
             IrrepType::Real => theta_s(0).kronecker(&DMatrix::identity(d, d)),
             IrrepType::Complex => {
@@ -145,9 +145,7 @@ fn documented_parameter_layout() {
             }
             IrrepType::Quaternionic => unreachable!(),
         };
-        expected
-            .view_mut((block.offset_out(), block.offset_in()), (mo * d, mi * d))
-            .copy_from(&sub);
+        expected.view_mut((block.offset_out(), block.offset_in()), (mo * d, mi * d)).copy_from(&sub);
     }
     assert_eq!(b, expected);
     let total: usize = hom.blocks().iter().map(|b| b.num_params()).sum();

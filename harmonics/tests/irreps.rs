@@ -118,10 +118,7 @@ fn owned(v: &[(&str, usize, &'static str)]) -> Vec<(String, usize, &'static str)
 fn documented_ids_and_types() {
     assert_eq!(summary("C1"), owned(&[("C1:0", 1, "real")]));
     assert_eq!(summary("C5"), owned(&[("C5:0", 1, "real"), ("C5:1", 2, "complex"), ("C5:2", 2, "complex")]));
-    assert_eq!(
-        summary("C4"),
-        owned(&[("C4:0", 1, "real"), ("C4:1", 2, "complex"), ("C4:2", 1, "real")])
-    );
+    assert_eq!(summary("C4"), owned(&[("C4:0", 1, "real"), ("C4:1", 2, "complex"), ("C4:2", 1, "real")]));
     assert_eq!(summary("D1"), owned(&[("D1:A1", 1, "real"), ("D1:A2", 1, "real")]));
     assert_eq!(
         summary("D2"),

@@ -146,8 +146,7 @@ fn a_large_representation_decomposes_exactly() {
     let g = Group::parse("C5").unwrap();
     let regular = Representation::regular(&g).unwrap();
     let trivial = Representation::irrep(&g, 0).unwrap();
-    let parts: Vec<&Representation> =
-        std::iter::repeat_n(&regular, 25).chain([&trivial, &trivial]).collect();
+    let parts: Vec<&Representation> = std::iter::repeat_n(&regular, 25).chain([&trivial, &trivial]).collect();
     let sum = Representation::direct_sum(parts).unwrap();
     assert_eq!(sum.dim(), 127);
     let rep = sum.conjugated(&common::random_orthogonal(127, &mut rng)).unwrap();

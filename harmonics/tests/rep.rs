@@ -2,7 +2,7 @@
 
 mod common;
 
-use dha_harmonics::{Group, HarmonicsError, Representation, SignedPermutation, MAX_ENTRIES};
+use dha_harmonics::{Group, HarmonicsError, MAX_ENTRIES, Representation, SignedPermutation};
 use nalgebra::DMatrix;
 use proptest::prelude::*;
 use rand::SeedableRng;
@@ -11,7 +11,8 @@ use rand_chacha::ChaCha8Rng;
 fn is_homomorphism(rep: &Representation) -> bool {
     let g = rep.group();
     g.elements().all(|a| {
-        g.elements().all(|b| common::max_abs_diff(&(rep.matrix(a) * rep.matrix(b)), rep.matrix(g.compose(a, b))) < 1e-12)
+        g.elements()
+            .all(|b| common::max_abs_diff(&(rep.matrix(a) * rep.matrix(b)), rep.matrix(g.compose(a, b))) < 1e-12)
     })
 }
 

@@ -1,6 +1,6 @@
 //! Robot symmetry descriptions: the built-in mini-cheetah and user-supplied JSON.
 
-use dha_harmonics::{HarmonicsError, IsotypicDecomposition, Representation, Robot, BUILTIN_ROBOTS};
+use dha_harmonics::{BUILTIN_ROBOTS, HarmonicsError, IsotypicDecomposition, Representation, Robot};
 use nalgebra::DMatrix;
 
 #[test]
@@ -8,7 +8,8 @@ fn mini_cheetah_layout() {
     let robot = Robot::builtin("mini_cheetah").unwrap();
     assert_eq!(robot.state_dim(), 46);
     assert_eq!(robot.generators(), ["sagittal", "transversal", "frontal"]);
-    let slices: Vec<(&str, std::ops::Range<usize>)> = robot.observables().iter().map(|o| (o.name(), o.range())).collect();
+    let slices: Vec<(&str, std::ops::Range<usize>)> =
+        robot.observables().iter().map(|o| (o.name(), o.range())).collect();
     assert_eq!(
         slices,
         [
@@ -46,7 +47,9 @@ fn mini_cheetah_subgroups_are_the_named_groups() {
             let mut expected = DMatrix::zeros(46, 46);
             for o in robot.observables() {
                 let r = o.range();
-                expected.view_mut((r.start, r.start), (r.len(), r.len())).copy_from(&o.actions()[robot_generator].matrix());
+                expected
+                    .view_mut((r.start, r.start), (r.len(), r.len()))
+                    .copy_from(&o.actions()[robot_generator].matrix());
             }
             assert_eq!(rep.matrix(s), &expected, "{label}");
         }
@@ -136,7 +139,10 @@ fn invalid_descriptions_are_errors() {
         (edit(r#""perm": [1, 0], "sign": [1, 1]"#, r#""perm": [2, 0], "sign": [1, 1]"#), "out of range"),
         (edit(r#""perm": [1, 0], "sign": [1, 1]"#, r#""perm": [1, 0], "sign": [1, 2]"#), "not 1 or -1"),
         (edit(r#""perm": [1, 0], "sign": [1, 1]"#, r#""perm": [1, 0, 2], "sign": [1, 1, 1]"#), "dimension 3"),
-        (edit(r#""mirror": {"perm": [1, 0], "sign": [1, 1]}"#, r#""flip": {"perm": [1, 0], "sign": [1, 1]}"#), "unknown generator \"flip\""),
+        (
+            edit(r#""mirror": {"perm": [1, 0], "sign": [1, 1]}"#, r#""flip": {"perm": [1, 0], "sign": [1, 1]}"#),
+            "unknown generator \"flip\"",
+        ),
         (edit(r#""state_layout": ["q", "dq"]"#, r#""state_layout": ["q"]"#), "not in state_layout"),
         (edit(r#""state_layout": ["q", "dq"]"#, r#""state_layout": ["q", "dq", "dq"]"#), "twice"),
         (edit(r#""state_layout": ["q", "dq"]"#, r#""state_layout": ["q", "dq", "x"]"#), "not an observable"),

@@ -105,7 +105,10 @@ pub fn build_model<T: Real>(config: &ModelConfig, symmetry: &StateSymmetry) -> R
             if copies == 0 {
                 return Err(KoopmanError::config(
                     "model.hidden",
-                    format!("{} is smaller than |G| = {order}: no copy of the regular representation fits", config.hidden),
+                    format!(
+                        "{} is smaller than |G| = {order}: no copy of the regular representation fits",
+                        config.hidden
+                    ),
                 ));
             }
             let latent_copies = config.latent_dim.div_ceil(state_dim);

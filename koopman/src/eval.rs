@@ -110,7 +110,15 @@ pub enum Visit<'a, T> {
     Reconstruction { traj: usize, first: usize, truth: MatRef<'a, T>, estimate: MatRef<'a, T>, dist: &'a [f64] },
     /// The predictions at step `t >= 1` of windows `first ..` (window = its first state), with
     /// error norms `dist` and latent errors `latent[j] = ||z_{first + j + t} - z_hat_t||`.
-    Prediction { traj: usize, first: usize, t: usize, truth: MatRef<'a, T>, estimate: MatRef<'a, T>, dist: &'a [f64], latent: &'a [f64] },
+    Prediction {
+        traj: usize,
+        first: usize,
+        t: usize,
+        truth: MatRef<'a, T>,
+        estimate: MatRef<'a, T>,
+        dist: &'a [f64],
+        latent: &'a [f64],
+    },
 }
 
 /// `out[j] = ||a_j - b_j||` in f64.
@@ -149,7 +157,13 @@ fn run_task<T: Real>(
     let nr = if last { nf } else { nw };
     model.decode(w, z.subcols(0, nr), fm_mut(&mut b.xhat, dx, nr), &mut b.dec, Par::Seq);
     col_dist(x.subcols(0, nr), fm(&b.xhat, dx, nr), &mut b.dist);
-    visit(Visit::Reconstruction { traj: i, first: s0, truth: x.subcols(0, nr), estimate: fm(&b.xhat, dx, nr), dist: &b.dist[..nr] });
+    visit(Visit::Reconstruction {
+        traj: i,
+        first: s0,
+        truth: x.subcols(0, nr),
+        estimate: fm(&b.xhat, dx, nr),
+        dist: &b.dist[..nr],
+    });
     for t in 1..=h {
         if t == 1 {
             model.advance(w, z.subcols(0, nw), fm_mut(&mut b.za, dz, nw), Par::Seq);
@@ -161,7 +175,15 @@ fn run_task<T: Real>(
         let (truth, est) = (x.subcols(t, nw), fm(&b.xhat, dx, nw));
         col_dist(truth, est, &mut b.dist);
         col_dist(z.subcols(t, nw), zh, &mut b.latent);
-        visit(Visit::Prediction { traj: i, first: s0, t, truth, estimate: est, dist: &b.dist[..nw], latent: &b.latent[..nw] });
+        visit(Visit::Prediction {
+            traj: i,
+            first: s0,
+            t,
+            truth,
+            estimate: est,
+            dist: &b.dist[..nw],
+            latent: &b.latent[..nw],
+        });
         std::mem::swap(&mut b.za, &mut b.zb);
     }
 }
@@ -215,23 +237,31 @@ pub fn window_loss<T: Real>(
 ) -> f64 {
     assert_eq!(work.h, h, "evaluation buffers for another horizon");
     let coef = latent_weight * model.gamma();
-    let parts = visit_trajectories(model, params, trajs, work, par, || 0.0f64, |sum, v| match v {
-        Visit::Reconstruction { traj, first, dist, .. } => {
-            // Frame f is state t = f - s of the windows s in [f - h, f]; window f counts its
-            // reconstruction twice (t = 0 of both terms).
-            let windows = trajs[traj].len - h;
-            for (j, &d) in dist.iter().enumerate() {
-                let frame = first + j;
-                let uses = frame.min(windows - 1) + 1 - frame.saturating_sub(h) + usize::from(frame < windows);
-                *sum += uses as f64 * d;
+    let parts = visit_trajectories(
+        model,
+        params,
+        trajs,
+        work,
+        par,
+        || 0.0f64,
+        |sum, v| match v {
+            Visit::Reconstruction { traj, first, dist, .. } => {
+                // Frame f is state t = f - s of the windows s in [f - h, f]; window f counts its
+                // reconstruction twice (t = 0 of both terms).
+                let windows = trajs[traj].len - h;
+                for (j, &d) in dist.iter().enumerate() {
+                    let frame = first + j;
+                    let uses = frame.min(windows - 1) + 1 - frame.saturating_sub(h) + usize::from(frame < windows);
+                    *sum += uses as f64 * d;
+                }
             }
-        }
-        Visit::Prediction { dist, latent, .. } => {
-            for (&d, &l) in dist.iter().zip(latent) {
-                *sum += d + coef * l;
+            Visit::Prediction { dist, latent, .. } => {
+                for (&d, &l) in dist.iter().zip(latent) {
+                    *sum += d + coef * l;
+                }
             }
-        }
-    });
+        },
+    );
     let count: usize = trajs.iter().map(|t| (t.len - h) * (h + 1)).sum();
     parts.iter().sum::<f64>() / count as f64
 }
@@ -247,7 +277,9 @@ pub fn koopman_eigenvalues<T: Real>(model: &Model<T>, params: &[T]) -> Result<Ve
     for b in layout.blocks() {
         let n = b.dim();
         let block = faer::Mat::<f64>::from_fn(n, n, |i, j| w[(b.offset + j) * dz + b.offset + i]);
-        let eig = block.eigenvalues().map_err(|e| format!("eigenvalues of the {} block of K: {e:?}", layout.irreps().irreps[b.irrep].id))?;
+        let eig = block
+            .eigenvalues()
+            .map_err(|e| format!("eigenvalues of the {} block of K: {e:?}", layout.irreps().irreps[b.irrep].id))?;
         let id = &layout.irreps().irreps[b.irrep].id;
         out.extend(eig.into_iter().map(|c| (c.re, c.im, id.clone())));
     }
@@ -356,7 +388,12 @@ pub fn test_metrics<T: Real>(
         col: (vec![T::ZERO; dx], vec![T::ZERO; dx]),
         orig: (vec![0.0; dx], vec![0.0; dx]),
     };
-    let record = |acc: &mut Acc<T>, t: usize, truth: MatRef<'_, T>, est: MatRef<'_, T>, dist: &[f64], cols: std::ops::Range<usize>| {
+    let record = |acc: &mut Acc<T>,
+                  t: usize,
+                  truth: MatRef<'_, T>,
+                  est: MatRef<'_, T>,
+                  dist: &[f64],
+                  cols: std::ops::Range<usize>| {
         for j in cols {
             let e = dist[j];
             acc.norm[t] += e;

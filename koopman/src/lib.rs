@@ -62,6 +62,6 @@ pub use experiment::{RunReport, run, run_on};
 pub use train::{EpochReport, Hooks};
 
 #[cfg(test)]
-mod testutil;
-#[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod testutil;

@@ -46,12 +46,20 @@ fn factors<T: Real>(acc: &mut [T], scale: f64) -> f64 {
 }
 
 /// As [`norm_sum`], and writes `grad_b = scale * d/db sum_j ||a_j - b_j||` (replacing).
-pub(crate) fn norm_sum_grad<T: Real>(a: MatRef<'_, T>, b: MatRef<'_, T>, scale: f64, mut grad_b: MatMut<'_, T>, acc: &mut [T]) -> f64 {
+pub(crate) fn norm_sum_grad<T: Real>(
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
+    scale: f64,
+    mut grad_b: MatMut<'_, T>,
+    acc: &mut [T],
+) -> f64 {
     let n = a.ncols();
     column_norms(a, b, acc);
     let total = factors(&mut acc[..n], scale);
     for f in 0..a.nrows() {
-        for (((g, &x), &y), &k) in row_of_mut(grad_b.rb_mut(), f).iter_mut().zip(row_of(a, f)).zip(row_of(b, f)).zip(&acc[..n]) {
+        for (((g, &x), &y), &k) in
+            row_of_mut(grad_b.rb_mut(), f).iter_mut().zip(row_of(a, f)).zip(row_of(b, f)).zip(&acc[..n])
+        {
             *g = k * (y - x);
         }
     }
@@ -72,7 +80,9 @@ pub(crate) fn norm_sum_grad_both<T: Real>(
     let total = factors(&mut acc[..n], scale);
     for f in 0..a.nrows() {
         let (ga, gb) = (row_of_mut(grad_a.rb_mut(), f), row_of_mut(grad_b.rb_mut(), f));
-        for ((((ga, gb), &x), &y), &k) in ga.iter_mut().zip(gb.iter_mut()).zip(row_of(a, f)).zip(row_of(b, f)).zip(&acc[..n]) {
+        for ((((ga, gb), &x), &y), &k) in
+            ga.iter_mut().zip(gb.iter_mut()).zip(row_of(a, f)).zip(row_of(b, f)).zip(&acc[..n])
+        {
             let u = k * (x - y);
             *ga += u;
             *gb -= u;

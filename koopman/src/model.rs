@@ -410,7 +410,16 @@ impl<T: Real> Model<T> {
             let (src, dst) = (zb(t - 1), zb(t));
             let (lo, hi) = dzm.rb_mut().split_at_col_mut(dst * b);
             let dprev = lo.subcols_mut(src * b, b);
-            self.k.backward(w, grads, zm.subcols(src * b, b), hi.rb().subcols(0, b), Some((dprev, Accum::Add)), &mut work.scratch, true, par);
+            self.k.backward(
+                w,
+                grads,
+                zm.subcols(src * b, b),
+                hi.rb().subcols(0, b),
+                Some((dprev, Accum::Add)),
+                &mut work.scratch,
+                true,
+                par,
+            );
         }
         self.enc.backward(w, grads, xm, dzm.rb().subcols(0, ne), None, &mut work.enc, par);
         sums

@@ -16,7 +16,15 @@ pub struct Adam<T> {
 
 impl<T: Real> Adam<T> {
     pub fn new(n_params: usize, lr: f64) -> Adam<T> {
-        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, step: 0, m: vec![T::ZERO; n_params], v: vec![T::ZERO; n_params] }
+        Adam {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            step: 0,
+            m: vec![T::ZERO; n_params],
+            v: vec![T::ZERO; n_params],
+        }
     }
 
     /// Steps taken so far.
@@ -60,7 +68,9 @@ impl<T: Real> Adam<T> {
         let (m, v) = (&mut self.m, &mut self.v);
         match par {
             faer::Par::Seq => {
-                for (i, ((p, m), v)) in params.chunks_mut(PIECE).zip(m.chunks_mut(PIECE)).zip(v.chunks_mut(PIECE)).enumerate() {
+                for (i, ((p, m), v)) in
+                    params.chunks_mut(PIECE).zip(m.chunks_mut(PIECE)).zip(v.chunks_mut(PIECE)).enumerate()
+                {
                     piece(i, p, m, v);
                 }
             }

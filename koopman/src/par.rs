@@ -67,7 +67,11 @@ impl Threads {
     /// Runs `f` inside the pool while the calling thread serves `hooks` (which need not be
     /// `Send`): epoch reports are forwarded as they come, and `cancelled` is polled every 20 ms
     /// and handed to `f` through [`Progress::cancelled`].
-    pub(crate) fn run_with_hooks<R: Send>(&self, hooks: &mut Hooks<'_>, f: impl FnOnce(&mut dyn Progress, Par) -> R + Send) -> R {
+    pub(crate) fn run_with_hooks<R: Send>(
+        &self,
+        hooks: &mut Hooks<'_>,
+        f: impl FnOnce(&mut dyn Progress, Par) -> R + Send,
+    ) -> R {
         let par = self.par();
         let Some(pool) = &self.pool else {
             return f(&mut Direct(hooks), par);

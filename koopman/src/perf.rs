@@ -117,7 +117,14 @@ fn timed(min_reps: usize, seconds: f64, mut f: impl FnMut()) -> Timing {
 /// Times optimisation steps on random windows (the cost does not depend on the data) on
 /// `threads` threads, as a job would run them: two warm-up steps, then at least 5 steps and
 /// about `seconds`.
-pub fn time_step(model: &Model<f32>, windows: usize, horizon: usize, latent_weight: f64, threads: &Threads, seconds: f64) -> Timing {
+pub fn time_step(
+    model: &Model<f32>,
+    windows: usize,
+    horizon: usize,
+    latent_weight: f64,
+    threads: &Threads,
+    seconds: f64,
+) -> Timing {
     threads.install(|par| {
         let mut params = model.init(&mut stream(0, 1));
         let mut stepper = Stepper::new(model, windows, horizon, 1e-4);
@@ -136,7 +143,14 @@ pub fn time_step(model: &Model<f32>, windows: usize, horizon: usize, latent_weig
 
 /// Times the validation loss over every window of horizon `h` of `trajectories` random
 /// trajectories of `len` states (the evaluation of a job), on `threads` threads.
-pub fn time_eval(model: &Model<f32>, trajectories: usize, len: usize, h: usize, threads: &Threads, seconds: f64) -> Timing {
+pub fn time_eval(
+    model: &Model<f32>,
+    trajectories: usize,
+    len: usize,
+    h: usize,
+    threads: &Threads,
+    seconds: f64,
+) -> Timing {
     let mut rng = stream(0, 10);
     let trajs: Vec<Series<f32>> = (0..trajectories)
         .map(|_| Series { len, data: (0..len * model.state_dim()).map(|_| rng.random_range(-1.0..1.0)).collect() })

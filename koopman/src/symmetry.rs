@@ -72,16 +72,7 @@ impl StateSymmetry {
         let regular = IsotypicDecomposition::new(&Representation::regular(&group)?)?;
         let regular_q = regular.q().as_slice().to_vec();
         let regular_mults = regular.multiplicities().to_vec();
-        Ok(StateSymmetry {
-            group,
-            rep: rep.clone(),
-            decomposition,
-            irreps,
-            layout,
-            to_model,
-            regular_q,
-            regular_mults,
-        })
+        Ok(StateSymmetry { group, rep: rep.clone(), decomposition, irreps, layout, to_model, regular_q, regular_mults })
     }
 
     pub fn group(&self) -> &Group {

@@ -54,7 +54,14 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 }
 
 fn edae_config(latent: usize, hidden: usize) -> ModelConfig {
-    ModelConfig { kind: ModelKind::Edae, latent_dim: latent, hidden, layers: 4, activation: Activation::Elu, latent_weight: 0.1 }
+    ModelConfig {
+        kind: ModelKind::Edae,
+        latent_dim: latent,
+        hidden,
+        layers: 4,
+        activation: Activation::Elu,
+        latent_weight: 0.1,
+    }
 }
 
 /// enc(g x) = g enc(x), dec(g z) = g dec(z), K g = g K and whole rollouts commute with g, in f32.
@@ -188,14 +195,19 @@ fn koopman_spectrum_has_the_multiplicities_of_the_irreps() {
         let e: Vec<(f64, f64)> = eig.iter().filter(|(_, _, i)| i == id).map(|&(a, b, _)| (a, b)).collect();
         assert_eq!(e.len(), 4, "{id}");
         for &(a, b) in &e {
-            assert!(e.iter().any(|&(c, d)| (a - c).abs() < 1e-4 && (b + d).abs() < 1e-4), "{id}: no conjugate of {a}+{b}i");
+            assert!(
+                e.iter().any(|&(c, d)| (a - c).abs() < 1e-4 && (b + d).abs() < 1e-4),
+                "{id}: no conjugate of {a}+{b}i"
+            );
         }
     }
     // A DAE has one block labelled "all".
     let dae = build_model::<f32>(&ModelConfig { kind: ModelKind::Dae, ..edae_config(7, 12) }, &sym).unwrap();
     let p = dae.init(&mut stream(3, 1));
     let eig = koopman_eigenvalues(&dae, &p).unwrap();
-    assert!(eig.len() == 7 && eig.iter().all(|(re, im, id)| id == "all" && (*re - 1.0).abs() < 1e-6 && im.abs() < 1e-6));
+    assert!(
+        eig.len() == 7 && eig.iter().all(|(re, im, id)| id == "all" && (*re - 1.0).abs() < 1e-6 && im.abs() < 1e-6)
+    );
 }
 
 pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
@@ -249,9 +261,13 @@ fn training_learns_and_repeats_bit_for_bit() {
         assert_eq!(a.pred_loss_per_step.len(), 21);
         let b = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
         assert_eq!(a.state_pred_loss.to_bits(), b.state_pred_loss.to_bits(), "{kind:?}");
-        let losses = |r: &crate::RunReport| r.history.iter().map(|h| (h.train_loss.to_bits(), h.val_loss.map(f64::to_bits))).collect::<Vec<_>>();
+        let losses = |r: &crate::RunReport| {
+            r.history.iter().map(|h| (h.train_loss.to_bits(), h.val_loss.map(f64::to_bits))).collect::<Vec<_>>()
+        };
         assert_eq!(losses(&a), losses(&b), "{kind:?}");
-        let other = crate::run_on(&data, &tiny_run(kind, 6, 12), &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let other =
+            crate::run_on(&data, &tiny_run(kind, 6, 12), &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled })
+                .unwrap();
         assert_ne!(a.state_pred_loss, other.state_pred_loss);
     }
 }
@@ -269,7 +285,8 @@ fn results_do_not_depend_on_the_thread_count() {
         let a = crate::run_on(&data, &one, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
         let b = crate::run_on(&data, &two, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
         let bits = |r: &crate::RunReport| {
-            let mut v: Vec<u64> = r.history.iter().flat_map(|h| [h.train_loss.to_bits(), h.val_loss.unwrap_or(-1.0).to_bits()]).collect();
+            let mut v: Vec<u64> =
+                r.history.iter().flat_map(|h| [h.train_loss.to_bits(), h.val_loss.unwrap_or(-1.0).to_bits()]).collect();
             v.push(r.state_pred_loss.to_bits());
             v.push(r.mse.to_bits());
             v.extend(r.pred_loss_per_step.iter().map(|x| x.to_bits()));
@@ -325,7 +342,8 @@ fn trajectory_evaluation_matches_the_batch_loss() {
             *p += r.random_range(-0.05..0.05);
         }
         let (dx, len, h) = (model.state_dim(), 23, 4);
-        let traj = crate::eval::Series { len, data: (0..dx * len).map(|_| r.random_range(-1.0..1.0)).collect::<Vec<f32>>() };
+        let traj =
+            crate::eval::Series { len, data: (0..dx * len).map(|_| r.random_range(-1.0..1.0)).collect::<Vec<f32>>() };
         let mut eval = crate::eval::EvalWork::new(&model, h);
         let v = crate::eval::window_loss(&model, &params, std::slice::from_ref(&traj), h, 0.3, &mut eval, Par::Seq);
         let windows = crate::train::windows(std::slice::from_ref(&traj), h);
@@ -364,7 +382,9 @@ fn edae_scores_every_orbit_copy_like_its_original() {
     }
     let dim = data.state_dim();
     let series = |ts: &[crate::data::Trajectory]| -> Vec<crate::eval::Series<f32>> {
-        ts.iter().map(|t| crate::eval::Series::from_f64(dim, &t.as_slice()[..300 * dim], Some(sym.to_model()))).collect()
+        ts.iter()
+            .map(|t| crate::eval::Series::from_f64(dim, &t.as_slice()[..300 * dim], Some(sym.to_model())))
+            .collect()
     };
     let all = series(&data.val);
     let originals: Vec<_> = all.iter().step_by(data.orbit).cloned().collect();
@@ -385,7 +405,12 @@ fn edae_scores_every_orbit_copy_like_its_original() {
     let full = crate::eval::test_metrics(&model, &params, &all, h, &units, &mut eval, Par::Seq);
     let reduced = crate::eval::test_metrics(&model, &params, &originals, h, &units, &mut eval, Par::Seq);
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * a.abs().max(1e-9);
-    assert!(close(full.state_pred_loss, reduced.state_pred_loss), "{} vs {}", full.state_pred_loss, reduced.state_pred_loss);
+    assert!(
+        close(full.state_pred_loss, reduced.state_pred_loss),
+        "{} vs {}",
+        full.state_pred_loss,
+        reduced.state_pred_loss
+    );
     assert!(close(full.mse, reduced.mse));
     for (a, b) in full.observables.iter().zip(&reduced.observables) {
         assert!(close(a.1, b.1) && close(a.2, b.2), "{}: {a:?} vs {b:?}", a.0);

@@ -121,7 +121,9 @@ impl<T: Real> Stepper<T> {
             chunk,
             x: vec![T::ZERO; per_chunk * plan.chunks],
             dense: vec![T::ZERO; model.n_dense()],
-            slots: (0..plan.groups).map(|_| RwLock::new(Slot { grads: vec![T::ZERO; model.n_params()], sums: LossSums::default() })).collect(),
+            slots: (0..plan.groups)
+                .map(|_| RwLock::new(Slot { grads: vec![T::ZERO; model.n_params()], sums: LossSums::default() }))
+                .collect(),
             works: Vec::new(),
             adam: Adam::new(model.n_params(), lr),
         };
@@ -159,14 +161,28 @@ impl<T: Real> Stepper<T> {
         let dim = self.dim;
         let per_chunk = dim * self.chunk * (self.horizon + 1);
         for c in 0..plan.chunks {
-            fill_batch(dim, trajs, &windows[plan.windows(c)], self.horizon, &mut self.x[c * per_chunk..(c + 1) * per_chunk]);
+            fill_batch(
+                dim,
+                trajs,
+                &windows[plan.windows(c)],
+                self.horizon,
+                &mut self.x[c * per_chunk..(c + 1) * per_chunk],
+            );
         }
     }
 
     /// One Adam step on the first `b` windows of the batch buffer, every state first
     /// transformed by the `|X| x |X|` matrix `g` (column-major) when given. Returns the batch
     /// loss (before the update). `par`: the current rayon pool's threads to use.
-    pub fn step(&mut self, model: &Model<T>, params: &mut [T], b: usize, latent_weight: f64, g: Option<&[T]>, par: Par) -> LossParts {
+    pub fn step(
+        &mut self,
+        model: &Model<T>,
+        params: &mut [T],
+        b: usize,
+        latent_weight: f64,
+        g: Option<&[T]>,
+        par: Par,
+    ) -> LossParts {
         self.run(model, params, b, Source::Buffer, latent_weight, g, par)
     }
 
@@ -185,7 +201,16 @@ impl<T: Real> Stepper<T> {
         self.run(model, params, windows.len(), Source::Windows(trajs, windows), latent_weight, g, par)
     }
 
-    fn run(&mut self, model: &Model<T>, params: &mut [T], b: usize, source: Source<'_, T>, latent_weight: f64, g: Option<&[T]>, par: Par) -> LossParts {
+    fn run(
+        &mut self,
+        model: &Model<T>,
+        params: &mut [T],
+        b: usize,
+        source: Source<'_, T>,
+        latent_weight: f64,
+        g: Option<&[T]>,
+        par: Par,
+    ) -> LossParts {
         assert!(b >= 1 && b <= self.windows, "a step of {b} windows on a stepper for {}", self.windows);
         let (h, dx) = (self.horizon, model.state_dim());
         let plan = Plan::new(b, self.chunk);
@@ -336,7 +361,9 @@ pub fn train<T: Real>(
     hooks: &mut Hooks<'_>,
 ) -> Result<Trained<T>, KoopmanError> {
     let threads = Threads::new(config.threads)?;
-    threads.run_with_hooks(hooks, |progress, par| train_loop(model, train, val, config, latent_weight, augment, progress, par))
+    threads.run_with_hooks(hooks, |progress, par| {
+        train_loop(model, train, val, config, latent_weight, augment, progress, par)
+    })
 }
 
 fn train_loop<T: Real>(
@@ -353,12 +380,19 @@ fn train_loop<T: Real>(
     let h = config.horizon;
     let mut all = windows(train, h);
     if all.is_empty() {
-        return Err(KoopmanError::config("training.horizon", format!("no training window of {} states fits the data", h + 1)));
+        return Err(KoopmanError::config(
+            "training.horizon",
+            format!("no training window of {} states fits the data", h + 1),
+        ));
     }
     if let Some(short) = val.iter().find(|v| v.len <= config.eval_horizon) {
         return Err(KoopmanError::config(
             "training.eval_horizon",
-            format!("a validation trajectory has {} states, too few for windows of {}", short.len, config.eval_horizon + 1),
+            format!(
+                "a validation trajectory has {} states, too few for windows of {}",
+                short.len,
+                config.eval_horizon + 1
+            ),
         ));
     }
     let batch = config.batch_size.min(all.len()).max(1);
@@ -442,5 +476,12 @@ fn train_loop<T: Real>(
             break;
         }
     }
-    Ok(Trained { params: best, epochs: epoch, best_epoch, best_val_loss: best_val, seconds: start.elapsed().as_secs_f64(), history })
+    Ok(Trained {
+        params: best,
+        epochs: epoch,
+        best_epoch,
+        best_val_loss: best_val,
+        seconds: start.elapsed().as_secs_f64(),
+        history,
+    })
 }

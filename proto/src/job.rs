@@ -222,10 +222,7 @@ pub struct SpecError {
 
 impl SpecError {
     fn new(field: &str, message: impl Into<String>) -> Self {
-        SpecError {
-            field: field.to_owned(),
-            message: message.into(),
-        }
+        SpecError { field: field.to_owned(), message: message.into() }
     }
 }
 
@@ -243,10 +240,7 @@ impl JobDraft {
         serde_path_to_error::deserialize(de).map_err(|e| {
             let path = e.path().to_string();
             let field = if path == "." { "job".to_owned() } else { path };
-            SpecError {
-                field,
-                message: e.into_inner().to_string(),
-            }
+            SpecError { field, message: e.into_inner().to_string() }
         })
     }
 
@@ -256,10 +250,7 @@ impl JobDraft {
     /// batch 512, H = 30, 200 epochs, patience 30, test H = 100, latent ratio 5; latent weight 1.0
     /// for DAE and DAE_aug, 0.1 for eDAE; 5 layers, lr 1e-3, validation every 2 epochs.
     pub fn resolve(&self) -> Result<JobSpec, SpecError> {
-        let system = self
-            .system
-            .as_ref()
-            .ok_or_else(|| SpecError::new("system", "missing (set system.kind)"))?;
+        let system = self.system.as_ref().ok_or_else(|| SpecError::new("system", "missing (set system.kind)"))?;
         let (system, family) = resolve_system(system)?;
         let m = &self.model;
         let kind = m.kind.unwrap_or(ModelKind::Dae);
@@ -306,33 +297,19 @@ impl JobDraft {
                 val_every: t.val_every.unwrap_or(2),
             },
         };
-        let spec = JobSpec {
-            system,
-            model,
-            training,
-            seed: self.seed.unwrap_or(0),
-        };
+        let spec = JobSpec { system, model, training, seed: self.seed.unwrap_or(0) };
         spec.validate()?;
         Ok(spec)
     }
 }
 
 fn required<T: Clone>(value: &Option<T>, field: &str) -> Result<T, SpecError> {
-    value
-        .clone()
-        .ok_or_else(|| SpecError::new(field, "missing"))
+    value.clone().ok_or_else(|| SpecError::new(field, "missing"))
 }
 
 fn resolve_system(draft: &SystemDraft) -> Result<(SystemSpec, Family), SpecError> {
     Ok(match draft {
-        SystemDraft::Linear {
-            group,
-            state_dim,
-            noise_level,
-            n_constraints,
-            train_ratio,
-            data_seed,
-        } => (
+        SystemDraft::Linear { group, state_dim, noise_level, n_constraints, train_ratio, data_seed } => (
             SystemSpec::Linear {
                 group: required(group, "system.group")?,
                 state_dim: required(state_dim, "system.state_dim")?,
@@ -343,11 +320,7 @@ fn resolve_system(draft: &SystemDraft) -> Result<(SystemSpec, Family), SpecError
             },
             Family::Synthetic,
         ),
-        SystemDraft::MiniCheetah {
-            terrain,
-            group,
-            train_ratio,
-        } => (
+        SystemDraft::MiniCheetah { terrain, group, train_ratio } => (
             SystemSpec::MiniCheetah {
                 terrain: terrain.clone().unwrap_or_else(|| "flat".to_owned()),
                 group: group.clone().unwrap_or_else(|| "K4xC2".to_owned()),
@@ -355,11 +328,7 @@ fn resolve_system(draft: &SystemDraft) -> Result<(SystemSpec, Family), SpecError
             },
             Family::MiniCheetah,
         ),
-        SystemDraft::Noop {
-            sleep_ms,
-            metric_points,
-            fail,
-        } => (
+        SystemDraft::Noop { sleep_ms, metric_points, fail } => (
             SystemSpec::Noop {
                 sleep_ms: sleep_ms.unwrap_or(0),
                 metric_points: metric_points.unwrap_or(0),
@@ -380,31 +349,18 @@ pub fn cyclic_order(name: &str) -> Option<usize> {
 }
 
 fn check(ok: bool, field: &str, message: impl FnOnce() -> String) -> Result<(), SpecError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(SpecError::new(field, message()))
-    }
+    if ok { Ok(()) } else { Err(SpecError::new(field, message())) }
 }
 
 fn check_ratio(value: f64, field: &str) -> Result<(), SpecError> {
-    check(value > 0.0 && value <= 1.0, field, || {
-        format!("must be in (0, 1], got {value}")
-    })
+    check(value > 0.0 && value <= 1.0, field, || format!("must be in (0, 1], got {value}"))
 }
 
 impl JobSpec {
     /// Checks every field against what a run can do; the error names the field.
     pub fn validate(&self) -> Result<(), SpecError> {
         let state_dim = match &self.system {
-            SystemSpec::Linear {
-                group,
-                state_dim,
-                noise_level,
-                n_constraints,
-                train_ratio,
-                ..
-            } => {
+            SystemSpec::Linear { group, state_dim, noise_level, n_constraints, train_ratio, .. } => {
                 let order = cyclic_order(group).ok_or_else(|| {
                     SpecError::new(
                         "system.group",
@@ -413,65 +369,36 @@ impl JobSpec {
                         ),
                     )
                 })?;
-                check(
-                    *state_dim > 0 && state_dim % order == 0,
-                    "system.state_dim",
-                    || {
-                        format!(
-                            "must be a positive multiple of |{group}| = {order} (copies of the regular representation), got {state_dim}"
-                        )
-                    },
-                )?;
-                check(*noise_level <= 9, "system.noise_level", || {
-                    format!("must be in 0..=9, got {noise_level}")
+                check(*state_dim > 0 && state_dim % order == 0, "system.state_dim", || {
+                    format!(
+                        "must be a positive multiple of |{group}| = {order} (copies of the regular representation), got {state_dim}"
+                    )
                 })?;
+                check(*noise_level <= 9, "system.noise_level", || format!("must be in 0..=9, got {noise_level}"))?;
                 check(*n_constraints <= 16, "system.n_constraints", || {
                     format!("must be in 0..=16, got {n_constraints}")
                 })?;
                 check_ratio(*train_ratio, "system.train_ratio")?;
                 Some(*state_dim)
             }
-            SystemSpec::MiniCheetah {
-                terrain,
-                group,
-                train_ratio,
-            } => {
-                check(
-                    MINI_CHEETAH_TERRAINS.contains(&terrain.as_str()),
-                    "system.terrain",
-                    || {
-                        format!(
-                            "unknown terrain `{terrain}`: expected one of {}",
-                            MINI_CHEETAH_TERRAINS.join(", ")
-                        )
-                    },
-                )?;
-                check(
-                    MINI_CHEETAH_GROUPS.contains(&group.as_str()),
-                    "system.group",
-                    || {
-                        format!(
-                            "unknown group `{group}` for the mini-cheetah: expected one of {}",
-                            MINI_CHEETAH_GROUPS.join(", ")
-                        )
-                    },
-                )?;
+            SystemSpec::MiniCheetah { terrain, group, train_ratio } => {
+                check(MINI_CHEETAH_TERRAINS.contains(&terrain.as_str()), "system.terrain", || {
+                    format!("unknown terrain `{terrain}`: expected one of {}", MINI_CHEETAH_TERRAINS.join(", "))
+                })?;
+                check(MINI_CHEETAH_GROUPS.contains(&group.as_str()), "system.group", || {
+                    format!(
+                        "unknown group `{group}` for the mini-cheetah: expected one of {}",
+                        MINI_CHEETAH_GROUPS.join(", ")
+                    )
+                })?;
                 check_ratio(*train_ratio, "system.train_ratio")?;
                 Some(MINI_CHEETAH_STATE_DIM)
             }
-            SystemSpec::Noop {
-                sleep_ms,
-                metric_points,
-                ..
-            } => {
-                check(*sleep_ms <= 24 * 3600 * 1000, "system.sleep_ms", || {
-                    format!("at most one day, got {sleep_ms}")
+            SystemSpec::Noop { sleep_ms, metric_points, .. } => {
+                check(*sleep_ms <= 24 * 3600 * 1000, "system.sleep_ms", || format!("at most one day, got {sleep_ms}"))?;
+                check(*metric_points <= 100_000_000, "system.metric_points", || {
+                    format!("at most 1e8, got {metric_points}")
                 })?;
-                check(
-                    *metric_points <= 100_000_000,
-                    "system.metric_points",
-                    || format!("at most 1e8, got {metric_points}"),
-                )?;
                 None
             }
         };
@@ -481,42 +408,21 @@ impl JobSpec {
             "model.latent_ratio",
             || format!("must be in (0, 64], got {}", m.latent_ratio),
         )?;
-        check((1..=65536).contains(&m.hidden), "model.hidden", || {
-            format!("must be in 1..=65536, got {}", m.hidden)
-        })?;
+        check((1..=65536).contains(&m.hidden), "model.hidden", || format!("must be in 1..=65536, got {}", m.hidden))?;
         check((2..=32).contains(&m.layers), "model.layers", || {
-            format!(
-                "must be in 2..=32 (hidden layers plus a linear head), got {}",
-                m.layers
-            )
+            format!("must be in 2..=32 (hidden layers plus a linear head), got {}", m.layers)
         })?;
-        check(
-            m.latent_weight.is_finite() && m.latent_weight >= 0.0,
-            "model.latent_weight",
-            || format!("must be finite and >= 0, got {}", m.latent_weight),
-        )?;
+        check(m.latent_weight.is_finite() && m.latent_weight >= 0.0, "model.latent_weight", || {
+            format!("must be finite and >= 0, got {}", m.latent_weight)
+        })?;
         let t = &self.training;
-        check(t.epochs >= 1, "training.epochs", || {
-            "must be >= 1".to_owned()
-        })?;
-        check(t.batch_size >= 1, "training.batch_size", || {
-            "must be >= 1".to_owned()
-        })?;
-        check(t.lr.is_finite() && t.lr > 0.0, "training.lr", || {
-            format!("must be finite and > 0, got {}", t.lr)
-        })?;
-        check(t.horizon >= 1, "training.horizon", || {
-            "must be >= 1".to_owned()
-        })?;
-        check(t.eval_horizon >= 1, "training.eval_horizon", || {
-            "must be >= 1".to_owned()
-        })?;
-        check(t.test_horizon >= 1, "training.test_horizon", || {
-            "must be >= 1".to_owned()
-        })?;
-        check(t.val_every >= 1, "training.val_every", || {
-            "must be >= 1".to_owned()
-        })?;
+        check(t.epochs >= 1, "training.epochs", || "must be >= 1".to_owned())?;
+        check(t.batch_size >= 1, "training.batch_size", || "must be >= 1".to_owned())?;
+        check(t.lr.is_finite() && t.lr > 0.0, "training.lr", || format!("must be finite and > 0, got {}", t.lr))?;
+        check(t.horizon >= 1, "training.horizon", || "must be >= 1".to_owned())?;
+        check(t.eval_horizon >= 1, "training.eval_horizon", || "must be >= 1".to_owned())?;
+        check(t.test_horizon >= 1, "training.test_horizon", || "must be >= 1".to_owned())?;
+        check(t.val_every >= 1, "training.val_every", || "must be >= 1".to_owned())?;
         if let SystemSpec::Linear { .. } = self.system {
             for (h, field) in [
                 (t.horizon, "training.horizon"),
@@ -542,20 +448,14 @@ impl JobSpec {
 
     /// |Z| = ceil(latent_ratio |X|).
     pub fn latent_dim(&self, state_dim: usize) -> usize {
-        (self.model.latent_ratio * state_dim as f64 - 1e-9)
-            .ceil()
-            .max(1.0) as usize
+        (self.model.latent_ratio * state_dim as f64 - 1e-9).ceil().max(1.0) as usize
     }
 
     /// The hidden width actually used: `model.hidden`, raised to the next power of two when
     /// |Z| exceeds it (|Z| = 150 with hidden 128 gives 256).
     pub fn effective_hidden(&self, state_dim: usize) -> usize {
         let latent = self.latent_dim(state_dim);
-        if latent > self.model.hidden {
-            latent.next_power_of_two()
-        } else {
-            self.model.hidden
-        }
+        if latent > self.model.hidden { latent.next_power_of_two() } else { self.model.hidden }
     }
 
     /// Canonical hash of everything but the seed: two jobs with the same hash and seed are the
@@ -596,9 +496,7 @@ mod tests {
     use super::*;
 
     fn linear(extra: &str) -> Result<JobSpec, SpecError> {
-        JobSpec::from_json(&format!(
-            r#"{{"system": {{"kind": "linear", "group": "C10", "state_dim": 30 {extra}}}}}"#
-        ))
+        JobSpec::from_json(&format!(r#"{{"system": {{"kind": "linear", "group": "C10", "state_dim": 30 {extra}}}}}"#))
     }
 
     #[test]
@@ -609,10 +507,8 @@ mod tests {
         assert_eq!(spec.training.batch_size, 1024);
         assert_eq!(spec.training.test_horizon, 99);
         assert_eq!(spec.latent_dim(30), 90);
-        let edae = JobSpec::from_json(
-            r#"{"system": {"kind": "mini_cheetah"}, "model": {"kind": "edae"}, "seed": 3}"#,
-        )
-        .unwrap();
+        let edae = JobSpec::from_json(r#"{"system": {"kind": "mini_cheetah"}, "model": {"kind": "edae"}, "seed": 3}"#)
+            .unwrap();
         assert_eq!(edae.model.latent_weight, 0.1);
         assert_eq!(edae.model.hidden, 256);
         assert_eq!(edae.training.horizon, 30);
@@ -623,9 +519,7 @@ mod tests {
 
     #[test]
     fn hidden_width_rule() {
-        let spec =
-            JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 50}}"#)
-                .unwrap();
+        let spec = JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 50}}"#).unwrap();
         assert_eq!(spec.latent_dim(50), 150);
         assert_eq!(spec.effective_hidden(50), 256);
     }
@@ -637,21 +531,16 @@ mod tests {
         assert!(err.message.contains("nosie_level"), "{err}");
         let err = linear(r#", "noise_level": 12"#).unwrap_err();
         assert_eq!(err.field, "system.noise_level");
-        let err =
-            JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "D4", "state_dim": 8}}"#)
-                .unwrap_err();
+        let err = JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "D4", "state_dim": 8}}"#).unwrap_err();
         assert_eq!(err.field, "system.group");
-        let err =
-            JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 12}}"#)
-                .unwrap_err();
+        let err = JobSpec::from_json(r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 12}}"#).unwrap_err();
         assert_eq!(err.field, "system.state_dim");
         let err = JobSpec::from_json(
             r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 10}, "model": {"hidden": "x"}}"#,
         )
         .unwrap_err();
         assert_eq!(err.field, "model.hidden");
-        let err = JobSpec::from_json(r#"{"system": {"kind": "mini_cheetah", "group": "C3"}}"#)
-            .unwrap_err();
+        let err = JobSpec::from_json(r#"{"system": {"kind": "mini_cheetah", "group": "C3"}}"#).unwrap_err();
         assert_eq!(err.field, "system.group");
     }
 

@@ -16,16 +16,12 @@ impl Keys {
     pub const DEFAULT_NAMESPACE: &'static str = "default";
 
     pub fn new(namespace: &str) -> Result<Keys, NamespaceError> {
-        let ok = !namespace.is_empty()
-            && namespace
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+        let ok =
+            !namespace.is_empty() && namespace.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
         if !ok {
             return Err(NamespaceError(namespace.to_owned()));
         }
-        Ok(Keys {
-            prefix: format!("dha/{namespace}"),
-        })
+        Ok(Keys { prefix: format!("dha/{namespace}") })
     }
 
     /// `dha/<ns>`.
@@ -83,9 +79,7 @@ impl Keys {
     }
     /// The worker id of a [`Keys::worker_alive`] key.
     pub fn worker_of_alive_key<'a>(&self, key: &'a str) -> Option<&'a str> {
-        key.strip_prefix(&self.prefix)?
-            .strip_prefix("/alive/workers/")
-            .filter(|w| !w.is_empty())
+        key.strip_prefix(&self.prefix)?.strip_prefix("/alive/workers/").filter(|w| !w.is_empty())
     }
     /// Publications of one worker's [`crate::MetricBatch`]es.
     pub fn metrics(&self, worker_id: &str) -> String {

@@ -11,13 +11,8 @@ pub mod net;
 pub mod result;
 pub mod sweep;
 
-pub use job::{
-    Activation, JobDraft, JobSpec, ModelKind, ModelSpec, NoopFailure, SpecError, SystemSpec,
-    TrainingSpec,
-};
+pub use job::{Activation, JobDraft, JobSpec, ModelKind, ModelSpec, NoopFailure, SpecError, SystemSpec, TrainingSpec};
 pub use keys::Keys;
 pub use msg::*;
-pub use result::{
-    Eigenvalue, EnergyDecomposition, EnergyShare, JobResult, MetricPoint, ObservableError,
-};
+pub use result::{Eigenvalue, EnergyDecomposition, EnergyShare, JobResult, MetricPoint, ObservableError};
 pub use sweep::{PlotSpec, Sweep, SweepError};

@@ -41,25 +41,17 @@ struct VersionProbe {
 
 /// Serialises a message with the current protocol version.
 pub fn encode<T: Serialize>(body: &T) -> Vec<u8> {
-    serde_json::to_vec(&Envelope {
-        v: PROTOCOL_VERSION,
-        body,
-    })
-    .expect("protocol messages always serialise")
+    serde_json::to_vec(&Envelope { v: PROTOCOL_VERSION, body }).expect("protocol messages always serialise")
 }
 
 /// Reads a message, checking the protocol version first.
 pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
-    let probe: VersionProbe = serde_json::from_slice(bytes)
-        .map_err(|e| DecodeError::Malformed(format!("no protocol envelope ({e})")))?;
+    let probe: VersionProbe =
+        serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(format!("no protocol envelope ({e})")))?;
     if probe.v != PROTOCOL_VERSION {
-        return Err(DecodeError::Version {
-            got: probe.v,
-            expected: PROTOCOL_VERSION,
-        });
+        return Err(DecodeError::Version { got: probe.v, expected: PROTOCOL_VERSION });
     }
-    let envelope: Envelope<T> =
-        serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+    let envelope: Envelope<T> = serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
     Ok(envelope.body)
 }
 
@@ -351,39 +343,24 @@ mod tests {
 
     #[test]
     fn round_trip_and_version_check() {
-        let msg = LeaseRequest {
-            worker_id: "w1".into(),
-            max_jobs: 2,
-        };
+        let msg = LeaseRequest { worker_id: "w1".into(), max_jobs: 2 };
         let bytes = encode(&msg);
         assert_eq!(decode::<LeaseRequest>(&bytes).unwrap(), msg);
         let other = br#"{"v": 2, "body": {"worker_id": "w1", "max_jobs": 2}}"#;
         assert_eq!(
             decode::<LeaseRequest>(other).unwrap_err(),
-            DecodeError::Version {
-                got: 2,
-                expected: PROTOCOL_VERSION
-            }
+            DecodeError::Version { got: 2, expected: PROTOCOL_VERSION }
         );
-        assert!(matches!(
-            decode::<LeaseRequest>(b"\x00garbage"),
-            Err(DecodeError::Malformed(_))
-        ));
+        assert!(matches!(decode::<LeaseRequest>(b"\x00garbage"), Err(DecodeError::Malformed(_))));
         let wrong_shape = br#"{"v": 1, "body": {"worker": "w1"}}"#;
-        assert!(matches!(
-            decode::<LeaseRequest>(wrong_shape),
-            Err(DecodeError::Malformed(_))
-        ));
+        assert!(matches!(decode::<LeaseRequest>(wrong_shape), Err(DecodeError::Malformed(_))));
     }
 
     #[test]
     fn replies_round_trip() {
         let ok: Reply<DeliveryAck> = Ok(DeliveryAck::NeedMetrics { stored: 3 });
         assert_eq!(decode::<Reply<DeliveryAck>>(&encode(&ok)).unwrap(), ok);
-        let err: Reply<DeliveryAck> = Err(ErrorReply {
-            code: ErrorCode::Invalid,
-            message: "no".into(),
-        });
+        let err: Reply<DeliveryAck> = Err(ErrorReply { code: ErrorCode::Invalid, message: "no".into() });
         assert_eq!(decode::<Reply<DeliveryAck>>(&encode(&err)).unwrap(), err);
     }
 
@@ -394,10 +371,7 @@ mod tests {
             worker_id: "w".into(),
             job_id: 4,
             attempt: 1,
-            outcome: Outcome::Failed {
-                kind: FailureKind::Diverged,
-                error: "NaN".into(),
-            },
+            outcome: Outcome::Failed { kind: FailureKind::Diverged, error: "NaN".into() },
             metric_count: 2,
             metrics: None,
         };

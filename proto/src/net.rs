@@ -110,14 +110,8 @@ impl NetSettings {
         if !self.connect.is_empty() {
             let timeout = self.connect_timeout_ms.map_or(-1, |t| t as i64);
             put("connect/timeout_ms", json!(timeout));
-            put(
-                "connect/exit_on_failure",
-                json!(self.connect_timeout_ms.is_some()),
-            );
-            put(
-                "connect/retry",
-                json!({"period_init_ms": 100, "period_max_ms": 2000, "period_increase_factor": 2}),
-            );
+            put("connect/exit_on_failure", json!(self.connect_timeout_ms.is_some()));
+            put("connect/retry", json!({"period_init_ms": 100, "period_max_ms": 2000, "period_increase_factor": 2}));
         }
         if self.credentials.is_some() || self.users_file.is_some() {
             let (user, password) = match &self.credentials {
@@ -193,25 +187,30 @@ pub fn access_control(keys: &Keys, policy: &AccessPolicy) -> Value {
                 list.push(item);
             }
         };
-        push(&mut acl, "rules", json!({"id": "coordinator_all", "permission": "allow",
+        push(
+            &mut acl,
+            "rules",
+            json!({"id": "coordinator_all", "permission": "allow",
             "flows": ["ingress", "egress"],
             "messages": ["put", "delete", "declare_subscriber", "query", "reply",
                          "declare_queryable", "liveliness_token", "liveliness_query",
                          "declare_liveliness_subscriber"],
-            "key_exprs": [all]}));
+            "key_exprs": [all]}),
+        );
         push(&mut acl, "subjects", json!({"id": "coordinator", "usernames": [user]}));
-        push(&mut acl, "policies", json!({"id": "coordinator", "subjects": ["coordinator"],
-            "rules": ["coordinator_all"]}));
+        push(
+            &mut acl,
+            "policies",
+            json!({"id": "coordinator", "subjects": ["coordinator"],
+            "rules": ["coordinator_all"]}),
+        );
     }
     acl
 }
 
 /// Reads a credentials file: its first non-empty, non-comment line is `user:password`.
 pub fn parse_credentials(text: &str) -> Option<(String, String)> {
-    let line = text
-        .lines()
-        .map(str::trim)
-        .find(|l| !l.is_empty() && !l.starts_with('#'))?;
+    let line = text.lines().map(str::trim).find(|l| !l.is_empty() && !l.starts_with('#'))?;
     let (user, password) = line.split_once(':')?;
     (!user.is_empty() && !password.is_empty()).then(|| (user.to_owned(), password.to_owned()))
 }
@@ -226,12 +225,7 @@ mod tests {
         let mut s = NetSettings::new(Mode::Client);
         s.connect = vec!["tcp/127.0.0.1:7447".into()];
         let pairs = s.json5_pairs(&keys);
-        let get = |k: &str| {
-            pairs
-                .iter()
-                .find(|(key, _)| key == k)
-                .map(|(_, v)| v.clone())
-        };
+        let get = |k: &str| pairs.iter().find(|(key, _)| key == k).map(|(_, v)| v.clone());
         assert_eq!(get("mode").as_deref(), Some("\"client\""));
         assert_eq!(get("connect/timeout_ms").as_deref(), Some("-1"));
         assert_eq!(get("scouting/multicast/enabled").as_deref(), Some("false"));
@@ -240,11 +234,8 @@ mod tests {
         let mut r = NetSettings::new(Mode::Router);
         r.listen = vec!["tcp/127.0.0.1:0".into()];
         r.users_file = Some("/x/users".into());
-        r.access = Some(AccessPolicy {
-            worker_user: "w".into(),
-            client_user: "c".into(),
-            coordinator_user: Some("k".into()),
-        });
+        r.access =
+            Some(AccessPolicy { worker_user: "w".into(), client_user: "c".into(), coordinator_user: Some("k".into()) });
         let pairs = r.json5_pairs(&keys);
         let acl = pairs.iter().find(|(k, _)| k == "access_control").unwrap();
         let acl: Value = serde_json::from_str(&acl.1).unwrap();
@@ -253,19 +244,13 @@ mod tests {
         assert!(acl.to_string().contains("dha/t/coord/lease"));
         assert_eq!(acl["policies"][2]["subjects"][0], "coordinator");
         assert_eq!(acl["rules"][7]["key_exprs"][0], "dha/t/**");
-        let auth = pairs
-            .iter()
-            .find(|(k, _)| k == "transport/auth/usrpwd")
-            .unwrap();
+        let auth = pairs.iter().find(|(k, _)| k == "transport/auth/usrpwd").unwrap();
         assert!(auth.1.contains("/x/users"));
     }
 
     #[test]
     fn credentials_files() {
-        assert_eq!(
-            parse_credentials("# who\n\nworker:s3cret\n"),
-            Some(("worker".into(), "s3cret".into()))
-        );
+        assert_eq!(parse_credentials("# who\n\nworker:s3cret\n"), Some(("worker".into(), "s3cret".into())));
         assert_eq!(parse_credentials("nopassword"), None);
         assert_eq!(parse_credentials(":x"), None);
     }

@@ -12,10 +12,7 @@ fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
 }
 
 fn f64s_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
-    Ok(Vec::<Option<f64>>::deserialize(d)?
-        .into_iter()
-        .map(|v| v.unwrap_or(f64::NAN))
-        .collect())
+    Ok(Vec::<Option<f64>>::deserialize(d)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
 }
 
 /// One streamed measurement, keyed by (job, attempt, step, name) once stored.
@@ -125,11 +122,7 @@ mod tests {
 
     #[test]
     fn nan_survives_the_wire_as_null() {
-        let p = MetricPoint {
-            step: 3,
-            name: "train_loss".into(),
-            value: f64::NAN,
-        };
+        let p = MetricPoint { step: 3, name: "train_loss".into(), value: f64::NAN };
         let text = serde_json::to_string(&p).unwrap();
         assert_eq!(text, r#"{"step":3,"name":"train_loss","value":null}"#);
         let back: MetricPoint = serde_json::from_str(&text).unwrap();

@@ -91,16 +91,7 @@ pub const DEFAULT_MAX_ATTEMPTS: u32 = 3;
 /// A sweep may not expand to more jobs than this.
 pub const MAX_JOBS: usize = 1_000_000;
 
-const TOP_KEYS: [&str; 8] = [
-    "name",
-    "description",
-    "seeds",
-    "max_attempts",
-    "base",
-    "axes",
-    "cases",
-    "plot",
-];
+const TOP_KEYS: [&str; 8] = ["name", "description", "seeds", "max_attempts", "base", "axes", "cases", "plot"];
 const SYSTEM_KEYS: [&str; 11] = [
     "kind",
     "group",
@@ -114,24 +105,9 @@ const SYSTEM_KEYS: [&str; 11] = [
     "metric_points",
     "fail",
 ];
-const MODEL_KEYS: [&str; 6] = [
-    "kind",
-    "latent_ratio",
-    "hidden",
-    "layers",
-    "activation",
-    "latent_weight",
-];
-const TRAINING_KEYS: [&str; 8] = [
-    "epochs",
-    "batch_size",
-    "lr",
-    "horizon",
-    "eval_horizon",
-    "test_horizon",
-    "patience",
-    "val_every",
-];
+const MODEL_KEYS: [&str; 6] = ["kind", "latent_ratio", "hidden", "layers", "activation", "latent_weight"];
+const TRAINING_KEYS: [&str; 8] =
+    ["epochs", "batch_size", "lr", "horizon", "eval_horizon", "test_horizon", "patience", "val_every"];
 
 /// The job path a short axis name stands for (`group` -> `system.group`, `model` ->
 /// `model.kind`, `lr` -> `training.lr`); dotted paths map to themselves when they exist.
@@ -151,11 +127,8 @@ pub fn axis_path(key: &str) -> Option<String> {
     if key == "kind" {
         return None;
     }
-    for (section, known) in [
-        ("system", &SYSTEM_KEYS[..]),
-        ("model", &MODEL_KEYS[..]),
-        ("training", &TRAINING_KEYS[..]),
-    ] {
+    for (section, known) in [("system", &SYSTEM_KEYS[..]), ("model", &MODEL_KEYS[..]), ("training", &TRAINING_KEYS[..])]
+    {
         if known.contains(&key) {
             return Some(format!("{section}.{key}"));
         }
@@ -201,11 +174,8 @@ impl Spans {
     fn collect(root: &DeTable<'_>) -> Spans {
         fn walk(prefix: &str, table: &DeTable<'_>, out: &mut BTreeMap<String, Range<usize>>) {
             for (key, value) in table {
-                let path = if prefix.is_empty() {
-                    key.get_ref().to_string()
-                } else {
-                    format!("{prefix}.{}", key.get_ref())
-                };
+                let path =
+                    if prefix.is_empty() { key.get_ref().to_string() } else { format!("{prefix}.{}", key.get_ref()) };
                 out.insert(path.clone(), key.span());
                 match value.get_ref() {
                     DeValue::Table(t) => walk(&path, t, out),
@@ -224,17 +194,11 @@ impl Spans {
         }
         let mut keys = BTreeMap::new();
         walk("", root, &mut keys);
-        Spans {
-            source_len: 0,
-            keys,
-        }
+        Spans { source_len: 0, keys }
     }
 
     fn get(&self, path: &str) -> Range<usize> {
-        self.keys
-            .get(path)
-            .cloned()
-            .unwrap_or(0..self.source_len.min(1))
+        self.keys.get(path).cloned().unwrap_or(0..self.source_len.min(1))
     }
 }
 
@@ -254,13 +218,7 @@ impl Locator<'_> {
         let before = &self.source[..offset];
         let line = before.matches('\n').count() + 1;
         let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
-        SweepError {
-            file: self.file.to_owned(),
-            line,
-            column,
-            key: key.to_owned(),
-            message: message.into(),
-        }
+        SweepError { file: self.file.to_owned(), line, column, key: key.to_owned(), message: message.into() }
     }
 }
 
@@ -276,14 +234,7 @@ impl Sweep {
     /// Parses and expands a sweep file. `file` names it in errors.
     pub fn parse(file: &str, source: &str) -> Result<Sweep, SweepError> {
         let toml_error = |e: toml::de::Error| {
-            let locator = Locator {
-                file,
-                source,
-                spans: Spans {
-                    source_len: source.len(),
-                    keys: BTreeMap::new(),
-                },
-            };
+            let locator = Locator { file, source, spans: Spans { source_len: source.len(), keys: BTreeMap::new() } };
             let span = e.span().unwrap_or(0..0);
             let key = key_near(source, span.start);
             locator.at(span, &key, e.message().trim().to_owned())
@@ -291,28 +242,16 @@ impl Sweep {
         let doc: Spanned<DeTable<'_>> = DeTable::parse(source).map_err(toml_error)?;
         let mut spans = Spans::collect(doc.get_ref());
         spans.source_len = source.len();
-        let loc = Locator {
-            file,
-            source,
-            spans,
-        };
+        let loc = Locator { file, source, spans };
 
         for key in doc.get_ref().keys() {
             if !TOP_KEYS.contains(&key.get_ref().as_ref()) {
-                return Err(loc.error(
-                    key.get_ref(),
-                    format!("unknown key; expected one of {}", TOP_KEYS.join(", ")),
-                ));
+                return Err(loc.error(key.get_ref(), format!("unknown key; expected one of {}", TOP_KEYS.join(", "))));
             }
         }
         let raw: RawSweep = toml::from_str(source).map_err(toml_error)?;
 
-        if raw.name.is_empty()
-            || !raw
-                .name
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
-        {
+        if raw.name.is_empty() || !raw.name.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b)) {
             return Err(loc.error("name", "use letters, digits, `-`, `_` and `.` only"));
         }
         if raw.seeds.is_empty() {
@@ -335,30 +274,22 @@ impl Sweep {
             let path = axis_path(key).ok_or_else(|| {
                 loc.error(&origin, "unknown axis; use a job field such as group, model, train_ratio, state_dim, noise_level, latent_ratio, or a path like training.lr")
             })?;
-            let values = values.as_array().ok_or_else(|| {
-                loc.error(
-                    &origin,
-                    "an axis is a list of values, e.g. [\"C5\", \"C10\"]",
-                )
-            })?;
+            let values = values
+                .as_array()
+                .ok_or_else(|| loc.error(&origin, "an axis is a list of values, e.g. [\"C5\", \"C10\"]"))?;
             if values.is_empty() {
                 return Err(loc.error(&origin, "an axis needs at least one value"));
             }
             let mut seen = Vec::new();
             let mut settings = Vec::new();
             for value in values {
-                let json = scalar_json(value).ok_or_else(|| {
-                    loc.error(&origin, "axis values are strings, numbers or booleans")
-                })?;
+                let json = scalar_json(value)
+                    .ok_or_else(|| loc.error(&origin, "axis values are strings, numbers or booleans"))?;
                 if seen.contains(&json) {
                     return Err(loc.error(&origin, format!("the value {json} is listed twice")));
                 }
                 seen.push(json.clone());
-                settings.push(Setting {
-                    path: path.clone(),
-                    value: json,
-                    origin: origin.clone(),
-                });
+                settings.push(Setting { path: path.clone(), value: json, origin: origin.clone() });
             }
             if varied.contains(&path) {
                 return Err(loc.error(&origin, format!("`{path}` is set by another axis too")));
@@ -372,36 +303,31 @@ impl Sweep {
             for (key, value) in case {
                 let origin = format!("cases[{i}].{key}");
                 let path = axis_path(key).ok_or_else(|| {
-                    loc.error(&origin, "unknown key; use a job field such as group or model, or a path like training.lr")
+                    loc.error(
+                        &origin,
+                        "unknown key; use a job field such as group or model, or a path like training.lr",
+                    )
                 })?;
                 if axes.iter().any(|a| a[0].path == path) {
                     return Err(loc.error(&origin, format!("`{path}` is an axis already")));
                 }
-                let json = scalar_json(value).ok_or_else(|| {
-                    loc.error(&origin, "case values are strings, numbers or booleans")
-                })?;
+                let json = scalar_json(value)
+                    .ok_or_else(|| loc.error(&origin, "case values are strings, numbers or booleans"))?;
                 if !varied.contains(&path) {
                     varied.push(path.clone());
                 }
-                settings.push(Setting {
-                    path,
-                    value: json,
-                    origin,
-                });
+                settings.push(Setting { path, value: json, origin });
             }
             cases.push(settings);
         }
         if cases.is_empty() {
             cases.push(Vec::new());
         }
-        let combos = axes.iter().try_fold(cases.len() * raw.seeds.len(), |n, a| {
-            n.checked_mul(a.len()).filter(|&n| n <= MAX_JOBS)
-        });
+        let combos = axes
+            .iter()
+            .try_fold(cases.len() * raw.seeds.len(), |n, a| n.checked_mul(a.len()).filter(|&n| n <= MAX_JOBS));
         if combos.is_none() {
-            return Err(loc.error(
-                "axes",
-                format!("the sweep expands to more than {MAX_JOBS} jobs"),
-            ));
+            return Err(loc.error("axes", format!("the sweep expands to more than {MAX_JOBS} jobs")));
         }
 
         let mut jobs = Vec::new();
@@ -433,10 +359,7 @@ impl Sweep {
         if let Some(kind) = &raw.plot.kind
             && !PLOT_KINDS.contains(&kind.as_str())
         {
-            return Err(loc.error(
-                "plot.kind",
-                format!("expected one of {}", PLOT_KINDS.join(", ")),
-            ));
+            return Err(loc.error("plot.kind", format!("expected one of {}", PLOT_KINDS.join(", "))));
         }
         if let Some(x) = &raw.plot.x
             && !axis_path(x).is_some_and(|p| varied.contains(&p))
@@ -479,30 +402,18 @@ fn base_settings(base: &toml::Table, loc: &Locator<'_>) -> Result<Vec<Setting>, 
                 return Err(loc.error(&origin, "seeds are set by the top-level `seeds` list"));
             }
             _ => {
-                return Err(loc.error(
-                    &origin,
-                    "unknown section; expected system, model or training",
-                ));
+                return Err(loc.error(&origin, "unknown section; expected system, model or training"));
             }
         };
-        let table = value
-            .as_table()
-            .ok_or_else(|| loc.error(&origin, "expected a table, e.g. { kind = \"linear\" }"))?;
+        let table =
+            value.as_table().ok_or_else(|| loc.error(&origin, "expected a table, e.g. { kind = \"linear\" }"))?;
         for (field, value) in table {
             let origin = format!("{origin}.{field}");
             if !known.contains(&field.as_str()) {
-                return Err(loc.error(
-                    &origin,
-                    format!("unknown key; expected one of {}", known.join(", ")),
-                ));
+                return Err(loc.error(&origin, format!("unknown key; expected one of {}", known.join(", "))));
             }
-            let json = scalar_json(value)
-                .ok_or_else(|| loc.error(&origin, "expected a string, number or boolean"))?;
-            out.push(Setting {
-                path: format!("{section}.{field}"),
-                value: json,
-                origin,
-            });
+            let json = scalar_json(value).ok_or_else(|| loc.error(&origin, "expected a string, number or boolean"))?;
+            out.push(Setting { path: format!("{section}.{field}"), value: json, origin });
         }
     }
     Ok(out)
@@ -524,20 +435,12 @@ fn build_job(settings: &[Setting], loc: &Locator<'_>) -> Result<JobSpec, SweepEr
     let mut root = Map::new();
     for s in settings {
         let (section, field) = s.path.split_once('.').expect("paths are section.field");
-        let entry = root
-            .entry(section.to_owned())
-            .or_insert_with(|| Value::Object(Map::new()));
+        let entry = root.entry(section.to_owned()).or_insert_with(|| Value::Object(Map::new()));
         if let Value::Object(map) = entry {
             map.insert(field.to_owned(), s.value.clone());
         }
     }
-    let origin_of = |path: &str| {
-        settings
-            .iter()
-            .rev()
-            .find(|s| s.path == path)
-            .map(|s| s.origin.clone())
-    };
+    let origin_of = |path: &str| settings.iter().rev().find(|s| s.path == path).map(|s| s.origin.clone());
     let locate = |e: SpecError| {
         let key = origin_of(&e.field)
             .or_else(|| {
@@ -547,10 +450,7 @@ fn build_job(settings: &[Setting], loc: &Locator<'_>) -> Result<JobSpec, SweepEr
             })
             .or_else(|| {
                 let section = e.field.split('.').next().unwrap_or("");
-                settings
-                    .iter()
-                    .find(|s| s.path.starts_with(section))
-                    .map(|s| s.origin.clone())
+                settings.iter().find(|s| s.path.starts_with(section)).map(|s| s.origin.clone())
             })
             .unwrap_or_else(|| "base".to_owned());
         let value = settings
@@ -572,11 +472,7 @@ fn key_near(source: &str, offset: usize) -> String {
     let start = source[..offset].rfind('\n').map_or(0, |i| i + 1);
     let line = source[start..].lines().next().unwrap_or("");
     let key = line.split('=').next().unwrap_or("").trim();
-    if key.is_empty() || key.len() > 64 {
-        "(document)".to_owned()
-    } else {
-        key.to_owned()
-    }
+    if key.is_empty() || key.len() > 64 { "(document)".to_owned() } else { key.to_owned() }
 }
 
 #[cfg(test)]
@@ -602,27 +498,14 @@ train_ratio = [0.05, 0.1, 1.0]
     fn expands_the_cartesian_product() {
         let sweep = Sweep::parse("fig2a.toml", FIG2A).unwrap();
         assert_eq!(sweep.jobs.len(), 2 * 2 * 3 * 4);
-        assert_eq!(
-            sweep.varied,
-            ["system.group", "model.kind", "system.train_ratio"]
-        );
-        let edae_c10 = sweep
-            .jobs
-            .iter()
-            .filter(|j| j.model.kind == ModelKind::Edae && j.group() == Some("C10"))
-            .count();
+        assert_eq!(sweep.varied, ["system.group", "model.kind", "system.train_ratio"]);
+        let edae_c10 =
+            sweep.jobs.iter().filter(|j| j.model.kind == ModelKind::Edae && j.group() == Some("C10")).count();
         assert_eq!(edae_c10, 12);
-        assert!(sweep.jobs.iter().all(|j| j.model.latent_weight
-            == if j.model.kind == ModelKind::Edae {
-                0.1
-            } else {
-                1.0
-            }));
-        let hashes: BTreeSet<_> = sweep
-            .jobs
-            .iter()
-            .map(|j| (j.config_hash(), j.seed))
-            .collect();
+        assert!(
+            sweep.jobs.iter().all(|j| j.model.latent_weight == if j.model.kind == ModelKind::Edae { 0.1 } else { 1.0 })
+        );
+        let hashes: BTreeSet<_> = sweep.jobs.iter().map(|j| (j.config_hash(), j.seed)).collect();
         assert_eq!(hashes.len(), sweep.jobs.len());
     }
 
@@ -646,12 +529,7 @@ group = "K4"
         assert_eq!(sweep.jobs.len(), 2 * 2 * 2);
         assert!(sweep.jobs.iter().any(|j| j.model.kind == ModelKind::Edae
             && matches!(&j.system, SystemSpec::MiniCheetah { group, .. } if group == "K4")));
-        assert!(
-            !sweep
-                .jobs
-                .iter()
-                .any(|j| j.model.kind == ModelKind::Dae && j.group() == Some("K4"))
-        );
+        assert!(!sweep.jobs.iter().any(|j| j.model.kind == ModelKind::Dae && j.group() == Some("K4")));
     }
 
     fn err(src: &str) -> SweepError {
@@ -661,10 +539,7 @@ group = "K4"
     #[test]
     fn errors_name_file_line_and_key() {
         let e = err(&FIG2A.replace("state_dim = 50", "state_dim = 50, nosie_level = 2"));
-        assert_eq!(
-            (e.file.as_str(), e.line, e.key.as_str()),
-            ("bad.toml", 6, "base.system.nosie_level")
-        );
+        assert_eq!((e.file.as_str(), e.line, e.key.as_str()), ("bad.toml", 6, "base.system.nosie_level"));
         let e = err(&FIG2A.replace("\"C10\"]", "\"Q8\"]"));
         assert_eq!((e.line, e.key.as_str()), (10, "axes.group"));
         assert!(e.message.contains("Q8"), "{e}");
@@ -680,10 +555,7 @@ group = "K4"
         assert_eq!(e.line, 2);
         let e = err(&FIG2A.replace("seeds = [0, 1, 2, 3]", "seeds = [0, 0]"));
         assert_eq!(e.key, "seeds");
-        let e = err(&FIG2A.replace(
-            "model = [\"dae\", \"edae\"]",
-            "model = [\"dae\", \"transformer\"]",
-        ));
+        let e = err(&FIG2A.replace("model = [\"dae\", \"edae\"]", "model = [\"dae\", \"transformer\"]"));
         assert_eq!((e.line, e.key.as_str()), (11, "axes.model"));
         let e = err(&(FIG2A.to_owned() + "[plot]\nx = \"noise_level\"\n"));
         assert_eq!(e.key, "plot.x");
@@ -691,8 +563,7 @@ group = "K4"
 
     #[test]
     fn a_sweep_without_axes_is_its_seeds() {
-        let src =
-            "name = \"one\"\nseeds = [5]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 1 }\n";
+        let src = "name = \"one\"\nseeds = [5]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 1 }\n";
         let sweep = Sweep::parse("one.toml", src).unwrap();
         assert_eq!(sweep.jobs.len(), 1);
         assert_eq!(sweep.jobs[0].seed, 5);

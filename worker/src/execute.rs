@@ -10,11 +10,11 @@ use std::time::{Duration, Instant};
 use dha_koopman::data::linear::LinearConfig;
 use dha_koopman::data::mini_cheetah::MiniCheetahConfig;
 use dha_koopman::{Hooks, KoopmanError, ModelConfig, ModelKind, RunConfig, RunReport, SystemConfig, TrainConfig};
+use dha_proto::job::cyclic_order;
 use dha_proto::{
-    Activation, EnergyDecomposition, EnergyShare, Eigenvalue, FailureKind, JobResult, JobSpec, MetricPoint,
+    Activation, Eigenvalue, EnergyDecomposition, EnergyShare, FailureKind, JobResult, JobSpec, MetricPoint,
     ModelKind as SpecModel, NoopFailure, ObservableError, SystemSpec,
 };
-use dha_proto::job::cyclic_order;
 
 /// Where and how a job runs.
 #[derive(Debug, Clone)]
@@ -54,11 +54,7 @@ impl JobFailure {
     }
 
     pub fn interrupted() -> JobFailure {
-        JobFailure {
-            kind: FailureKind::Internal,
-            message: "interrupted".to_owned(),
-            interrupted: true,
-        }
+        JobFailure { kind: FailureKind::Internal, message: "interrupted".to_owned(), interrupted: true }
     }
 }
 
@@ -161,8 +157,8 @@ fn run_training(
         }
     };
     let cancelled = || ctx.cancelled();
-    let report = dha_koopman::run(&config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled })
-        .map_err(failure)?;
+    let report =
+        dha_koopman::run(&config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).map_err(failure)?;
     Ok(job_result(report))
 }
 
@@ -266,10 +262,8 @@ mod tests {
 
     #[test]
     fn noop_emits_its_points_and_fails_on_request() {
-        let spec = JobSpec::from_json(
-            r#"{"system": {"kind": "noop", "sleep_ms": 20, "metric_points": 5}, "seed": 7}"#,
-        )
-        .unwrap();
+        let spec = JobSpec::from_json(r#"{"system": {"kind": "noop", "sleep_ms": 20, "metric_points": 5}, "seed": 7}"#)
+            .unwrap();
         let ctx = ExecContext::new(PathBuf::from("/nonexistent"), 1);
         let mut points = Vec::new();
         let result = execute(&spec, &ctx, &mut |p| points.push(p)).unwrap();
@@ -277,10 +271,7 @@ mod tests {
         assert_eq!(points[4].step, 4);
         assert_eq!(result.state_pred_loss, 7.0);
 
-        let failing = JobSpec::from_json(
-            r#"{"system": {"kind": "noop", "metric_points": 2, "fail": "nan"}}"#,
-        )
-        .unwrap();
+        let failing = JobSpec::from_json(r#"{"system": {"kind": "noop", "metric_points": 2, "fail": "nan"}}"#).unwrap();
         let err = execute(&failing, &ctx, &mut |_| {}).unwrap_err();
         assert_eq!(err.kind, FailureKind::Diverged);
 

@@ -44,7 +44,10 @@ mod tests {
                     assert!(slots >= 1);
                     if workers * threads <= cores {
                         assert!(workers * slots * threads <= cores, "{cores} {workers} {threads}");
-                        assert!(workers * (slots + 1) * threads > cores, "{cores} {workers} {threads}: cores left idle");
+                        assert!(
+                            workers * (slots + 1) * threads > cores,
+                            "{cores} {workers} {threads}: cores left idle"
+                        );
                     }
                 }
             }

@@ -39,34 +39,22 @@ pub enum ConfigError {
     #[error("cannot read the Zenoh config file {path}: {message}")]
     File { path: String, message: String },
     #[error("invalid Zenoh setting `{key}` = {value}: {message}")]
-    Setting {
-        key: String,
-        value: String,
-        message: String,
-    },
+    Setting { key: String, value: String, message: String },
 }
 
 /// The configuration of one session: the file (if any), then the settings on top.
-pub fn zenoh_config(
-    settings: &NetSettings,
-    keys: &Keys,
-    file: Option<&Path>,
-) -> Result<zenoh::Config, ConfigError> {
+pub fn zenoh_config(settings: &NetSettings, keys: &Keys, file: Option<&Path>) -> Result<zenoh::Config, ConfigError> {
     let mut config = match file {
-        Some(path) => zenoh::Config::from_file(path).map_err(|e| ConfigError::File {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?,
+        Some(path) => zenoh::Config::from_file(path)
+            .map_err(|e| ConfigError::File { path: path.display().to_string(), message: e.to_string() })?,
         None => zenoh::Config::default(),
     };
     for (key, value) in settings.json5_pairs(keys) {
-        config
-            .insert_json5(&key, &value)
-            .map_err(|e| ConfigError::Setting {
-                key: key.clone(),
-                value: value.clone(),
-                message: e.to_string(),
-            })?;
+        config.insert_json5(&key, &value).map_err(|e| ConfigError::Setting {
+            key: key.clone(),
+            value: value.clone(),
+            message: e.to_string(),
+        })?;
     }
     Ok(config)
 }
@@ -78,24 +66,14 @@ pub async fn request<Req: Serialize, Resp: DeserializeOwned>(
     request: &Req,
     timeout: Duration,
 ) -> Result<Resp, RpcError> {
-    let replies = session
-        .get(key)
-        .payload(encode(request))
-        .timeout(timeout)
-        .await
-        .map_err(|e| RpcError::Zenoh(e.to_string()))?;
-    let reply = replies
-        .recv_async()
-        .await
-        .map_err(|_| RpcError::NoAnswer(key.to_owned()))?;
+    let replies =
+        session.get(key).payload(encode(request)).timeout(timeout).await.map_err(|e| RpcError::Zenoh(e.to_string()))?;
+    let reply = replies.recv_async().await.map_err(|_| RpcError::NoAnswer(key.to_owned()))?;
     match reply.result() {
         Ok(sample) => {
             let reply: Reply<Resp> = decode(&sample.payload().to_bytes())?;
             reply.map_err(RpcError::Refused)
         }
-        Err(e) => Err(RpcError::Zenoh(format!(
-            "error reply: {}",
-            String::from_utf8_lossy(&e.payload().to_bytes())
-        ))),
+        Err(e) => Err(RpcError::Zenoh(format!("error reply: {}", String::from_utf8_lossy(&e.payload().to_bytes())))),
     }
 }

@@ -15,8 +15,8 @@ use std::time::Duration;
 
 use dha_proto::net::NetSettings;
 use dha_proto::{
-    AttemptRef, DecodeError, Delivery, DeliveryAck, ErrorCode, HelloAck, Keys, Lease, LeaseGrant,
-    LeaseRequest, MetricPoint, Outcome, RenewReply, RenewRequest, WorkerHello,
+    AttemptRef, DecodeError, Delivery, DeliveryAck, ErrorCode, HelloAck, Keys, Lease, LeaseGrant, LeaseRequest,
+    MetricPoint, Outcome, RenewReply, RenewRequest, WorkerHello,
 };
 use serde::Serialize;
 use tokio::sync::{Semaphore, mpsc, watch};
@@ -56,13 +56,7 @@ impl WorkerConfig {
         let host = gethostname::gethostname().to_string_lossy().into_owned();
         let host: String = host
             .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' {
-                    c
-                } else {
-                    '_'
-                }
-            })
+            .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' })
             .collect();
         format!("{host}-{}", std::process::id())
     }
@@ -75,9 +69,7 @@ pub enum WorkerError {
     Config(#[from] crate::rpc::ConfigError),
     #[error("cannot open the Zenoh session: {0}")]
     Zenoh(String),
-    #[error(
-        "the coordinator speaks another protocol version: {0}; run the same dha release everywhere"
-    )]
+    #[error("the coordinator speaks another protocol version: {0}; run the same dha release everywhere")]
     Version(String),
     #[error("the coordinator refused this worker: {0}")]
     Refused(String),
@@ -120,19 +112,13 @@ impl Shared {
     fn hold(&self, key: AttemptRef) {
         if let Ok(mut running) = self.running.lock() {
             running.entry(key).or_insert_with(|| {
-                Arc::new(Running {
-                    cancel: Arc::new(AtomicBool::new(false)),
-                    revoked: AtomicBool::new(false),
-                })
+                Arc::new(Running { cancel: Arc::new(AtomicBool::new(false)), revoked: AtomicBool::new(false) })
             });
         }
     }
 
     fn running_refs(&self) -> Vec<AttemptRef> {
-        self.running
-            .lock()
-            .map(|m| m.keys().copied().collect())
-            .unwrap_or_default()
+        self.running.lock().map(|m| m.keys().copied().collect()).unwrap_or_default()
     }
 }
 
@@ -162,14 +148,10 @@ pub async fn run(config: WorkerConfig, shutdown: watch::Receiver<bool>) -> Resul
     run_inner(config, shutdown).instrument(span).await
 }
 
-async fn run_inner(
-    config: WorkerConfig,
-    mut shutdown: watch::Receiver<bool>,
-) -> Result<(), WorkerError> {
+async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) -> Result<(), WorkerError> {
     let spool = Spool::open(&config.spool, &config.worker_id)?;
     spool.adopt_orphans()?;
-    let zconfig =
-        crate::rpc::zenoh_config(&config.net, &config.keys, config.zenoh_config.as_deref())?;
+    let zconfig = crate::rpc::zenoh_config(&config.net, &config.keys, config.zenoh_config.as_deref())?;
     info!(connect = ?config.net.connect, "connecting");
     let endpoints = config.net.connect.join(", ");
     let session = tokio::select! {
@@ -185,11 +167,7 @@ async fn run_inner(
         let _ = tokio::time::timeout(Duration::from_secs(3), session.close()).await;
         return Ok(());
     };
-    let token = session
-        .liveliness()
-        .declare_token(config.keys.worker_alive(&config.worker_id))
-        .await
-        .map_err(zerr)?;
+    let token = session.liveliness().declare_token(config.keys.worker_alive(&config.worker_id)).await.map_err(zerr)?;
     let publisher = session
         .declare_publisher(config.keys.metrics(&config.worker_id))
         .congestion_control(CongestionControl::Block)
@@ -199,27 +177,15 @@ async fn run_inner(
     info!(slots = config.slots, lease_ms = ack.lease_ms, spool = %spool.dir().display(), "worker ready");
 
     let slots = Arc::new(Semaphore::new(config.slots.max(1)));
-    let shared = Arc::new(Shared {
-        config,
-        session,
-        spool,
-        running: Mutex::new(HashMap::new()),
-        shutdown: shutdown.clone(),
-    });
+    let shared =
+        Arc::new(Shared { config, session, spool, running: Mutex::new(HashMap::new()), shutdown: shutdown.clone() });
     let mut jobs: JoinSet<()> = JoinSet::new();
     let deliveries = Arc::new(Mutex::new(JoinSet::new()));
     for entry in shared.spool.pending()? {
-        info!(
-            job_id = entry.delivery.job_id,
-            attempt = entry.delivery.attempt,
-            "delivering a spooled outcome"
-        );
+        info!(job_id = entry.delivery.job_id, attempt = entry.delivery.attempt, "delivering a spooled outcome");
         spawn_delivery(&shared, &deliveries, entry);
     }
-    let renewer = tokio::spawn(renew_loop(
-        shared.clone(),
-        Duration::from_millis(ack.renew_every_ms.max(20)),
-    ));
+    let renewer = tokio::spawn(renew_loop(shared.clone(), Duration::from_millis(ack.renew_every_ms.max(20))));
 
     let mut backoff = Duration::from_millis(100);
     'lease: loop {
@@ -231,10 +197,7 @@ async fn run_inner(
         while let Ok(p) = slots.clone().try_acquire_owned() {
             permits.push(p);
         }
-        let req = LeaseRequest {
-            worker_id: shared.config.worker_id.clone(),
-            max_jobs: permits.len() as u32,
-        };
+        let req = LeaseRequest { worker_id: shared.config.worker_id.clone(), max_jobs: permits.len() as u32 };
         let lease_key = shared.config.keys.lease();
         let grant: Result<LeaseGrant, RpcError> = tokio::select! {
             r = request(&shared.session, &lease_key, &req, RPC_TIMEOUT) => r,
@@ -253,10 +216,7 @@ async fn run_inner(
                 }
                 for lease in grant.leases {
                     let Some(permit) = permits.pop() else {
-                        warn!(
-                            job_id = lease.job_id,
-                            "granted more jobs than asked; the lease will expire"
-                        );
+                        warn!(job_id = lease.job_id, "granted more jobs than asked; the lease will expire");
                         continue;
                     };
                     let shared = shared.clone();
@@ -273,17 +233,10 @@ async fn run_inner(
                 }
                 while jobs.try_join_next().is_some() {}
             }
-            Err(RpcError::Refused(e))
-                if e.code == ErrorCode::Invalid && e.message.contains("unknown worker") =>
-            {
-                info!(
-                    "the coordinator does not know this worker (new database?): saying hello again"
-                );
+            Err(RpcError::Refused(e)) if e.code == ErrorCode::Invalid && e.message.contains("unknown worker") => {
+                info!("the coordinator does not know this worker (new database?): saying hello again");
                 drop(permits);
-                if say_hello(&shared.session, &shared.config, &mut shutdown)
-                    .await?
-                    .is_none()
-                {
+                if say_hello(&shared.session, &shared.config, &mut shutdown).await?.is_none() {
                     break 'lease;
                 }
             }
@@ -291,9 +244,7 @@ async fn run_inner(
                 return Err(WorkerError::Version(e.message));
             }
             Err(RpcError::Decode(DecodeError::Version { got, expected })) => {
-                return Err(WorkerError::Version(format!(
-                    "it speaks {got}, this worker {expected}"
-                )));
+                return Err(WorkerError::Version(format!("it speaks {got}, this worker {expected}")));
             }
             Err(e) => {
                 drop(permits);
@@ -337,10 +288,7 @@ async fn run_inner(
     let _ = renewer.await;
     drop(publisher);
     drop(token);
-    if tokio::time::timeout(Duration::from_secs(3), shared.session.close())
-        .await
-        .is_err()
-    {
+    if tokio::time::timeout(Duration::from_secs(3), shared.session.close()).await.is_err() {
         warn!("closing the Zenoh session timed out");
     }
     if let Ok(shared) = Arc::try_unwrap(shared)
@@ -379,9 +327,7 @@ async fn say_hello(
                 return Err(WorkerError::Version(e.message));
             }
             Err(RpcError::Decode(DecodeError::Version { got, expected })) => {
-                return Err(WorkerError::Version(format!(
-                    "it speaks {got}, this worker {expected}"
-                )));
+                return Err(WorkerError::Version(format!("it speaks {got}, this worker {expected}")));
             }
             Err(RpcError::Refused(e)) if !e.code.retryable() => {
                 return Err(WorkerError::Refused(e.to_string()));
@@ -455,16 +401,7 @@ async fn forward_metrics(
         }
     }
     if all.len() > sent {
-        publish(
-            publisher,
-            &BatchRef {
-                worker_id: &config.worker_id,
-                job_id,
-                attempt,
-                points: &all[sent..],
-            },
-        )
-        .await;
+        publish(publisher, &BatchRef { worker_id: &config.worker_id, job_id, attempt, points: &all[sent..] }).await;
     }
     all
 }
@@ -475,10 +412,7 @@ async fn run_job(
     deliveries: &Arc<Mutex<JoinSet<()>>>,
     lease: Lease,
 ) {
-    let key = AttemptRef {
-        job_id: lease.job_id,
-        attempt: lease.attempt,
-    };
+    let key = AttemptRef { job_id: lease.job_id, attempt: lease.attempt };
     let control = Arc::new(Running {
         cancel: Arc::new(AtomicBool::new(*shared.shutdown.borrow())),
         revoked: AtomicBool::new(false),
@@ -486,11 +420,7 @@ async fn run_job(
     if let Ok(mut running) = shared.running.lock() {
         running.insert(key, control.clone());
     }
-    info!(
-        system = lease.spec.system_kind(),
-        seed = lease.spec.seed,
-        "job started"
-    );
+    info!(system = lease.spec.system_kind(), seed = lease.spec.seed, "job started");
     let (tx, rx) = mpsc::unbounded_channel();
     let ctx = ExecContext {
         data_dir: shared.config.data_dir.clone(),
@@ -519,15 +449,9 @@ async fn run_job(
         }
         Ok(Err(f)) => {
             warn!(kind = f.kind.as_str(), error = %f.message, "job failed");
-            Outcome::Failed {
-                kind: f.kind,
-                error: f.message,
-            }
+            Outcome::Failed { kind: f.kind, error: f.message }
         }
-        Err(e) => Outcome::Failed {
-            kind: dha_proto::FailureKind::Internal,
-            error: format!("the job panicked: {e}"),
-        },
+        Err(e) => Outcome::Failed { kind: dha_proto::FailureKind::Internal, error: format!("the job panicked: {e}") },
     };
     let released = matches!(outcome, Outcome::Released);
     let entry = SpoolEntry {
@@ -563,11 +487,7 @@ async fn run_job(
 
 fn spawn_delivery(shared: &Arc<Shared>, deliveries: &Arc<Mutex<JoinSet<()>>>, entry: SpoolEntry) {
     let shared = shared.clone();
-    let span = info_span!(
-        "deliver",
-        job_id = entry.delivery.job_id,
-        attempt = entry.delivery.attempt
-    );
+    let span = info_span!("deliver", job_id = entry.delivery.job_id, attempt = entry.delivery.attempt);
     if let Ok(mut set) = deliveries.lock() {
         while set.try_join_next().is_some() {}
         set.spawn(async move { deliver(&shared, entry).await }.instrument(span));
@@ -576,10 +496,7 @@ fn spawn_delivery(shared: &Arc<Shared>, deliveries: &Arc<Mutex<JoinSet<()>>>, en
 
 /// Delivers until acknowledged (or the coordinator refuses for good); then forgets the entry.
 async fn deliver(shared: &Shared, entry: SpoolEntry) {
-    let key = AttemptRef {
-        job_id: entry.delivery.job_id,
-        attempt: entry.delivery.attempt,
-    };
+    let key = AttemptRef { job_id: entry.delivery.job_id, attempt: entry.delivery.attempt };
     // Outcomes adopted from another worker's spool are not ours to renew.
     if entry.delivery.worker_id == shared.config.worker_id {
         shared.hold(key);
@@ -595,20 +512,11 @@ async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry) {
     let mut tries = 0u32;
     loop {
         tries += 1;
-        match request::<_, DeliveryAck>(
-            &shared.session,
-            &shared.config.keys.deliver(),
-            &entry.delivery,
-            RPC_TIMEOUT,
-        )
-        .await
+        match request::<_, DeliveryAck>(&shared.session, &shared.config.keys.deliver(), &entry.delivery, RPC_TIMEOUT)
+            .await
         {
             Ok(DeliveryAck::NeedMetrics { stored }) => {
-                info!(
-                    stored,
-                    expected = entry.metrics.len(),
-                    "coordinator lacks metric points: resending them all"
-                );
+                info!(stored, expected = entry.metrics.len(), "coordinator lacks metric points: resending them all");
                 entry.delivery.metrics = Some(entry.metrics.clone());
                 continue;
             }
@@ -659,10 +567,7 @@ async fn renew_loop(shared: Arc<Shared>, every: Duration) {
         if attempts.is_empty() {
             continue;
         }
-        let req = RenewRequest {
-            worker_id: shared.config.worker_id.clone(),
-            attempts,
-        };
+        let req = RenewRequest { worker_id: shared.config.worker_id.clone(), attempts };
         match request::<_, RenewReply>(
             &shared.session,
             &shared.config.keys.renew(),
@@ -675,11 +580,7 @@ async fn renew_loop(shared: Arc<Shared>, every: Duration) {
                 if let Ok(running) = shared.running.lock() {
                     for a in reply.revoked {
                         if let Some(r) = running.get(&a) {
-                            warn!(
-                                job_id = a.job_id,
-                                attempt = a.attempt,
-                                "lease revoked: stopping the job"
-                            );
+                            warn!(job_id = a.job_id, attempt = a.attempt, "lease revoked: stopping the job");
                             r.revoked.store(true, Ordering::Relaxed);
                             r.cancel.store(true, Ordering::Relaxed);
                         }

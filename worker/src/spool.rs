@@ -144,9 +144,7 @@ impl Spool {
 
     /// Removes this worker's directory if nothing waits in it (a clean shutdown).
     pub fn close(self) -> io::Result<()> {
-        let waiting = fs::read_dir(&self.dir)?
-            .flatten()
-            .any(|f| f.file_name() != ".lock");
+        let waiting = fs::read_dir(&self.dir)?.flatten().any(|f| f.file_name() != ".lock");
         if !waiting {
             fs::remove_dir_all(&self.dir)?;
         }
@@ -185,10 +183,7 @@ impl Spool {
             drop(lock);
         }
         if adopted > 0 {
-            info!(
-                entries = adopted,
-                "adopted undelivered outcomes of earlier workers"
-            );
+            info!(entries = adopted, "adopted undelivered outcomes of earlier workers");
         }
         Ok(adopted)
     }
@@ -272,11 +267,7 @@ mod tests {
                 metric_count: 1,
                 metrics: None,
             },
-            metrics: vec![MetricPoint {
-                step: 0,
-                name: "x".into(),
-                value: f64::NAN,
-            }],
+            metrics: vec![MetricPoint { step: 0, name: "x".into(), value: f64::NAN }],
         }
     }
 

@@ -43,16 +43,14 @@ mod writer;
 use std::path::Path;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use dha_proto::{
-    AttemptRef, Delivery, DeliveryAck, Lease, MetricBatch, SubmitReply, Sweep, WorkerHello,
-};
+use dha_proto::{AttemptRef, Delivery, DeliveryAck, Lease, MetricBatch, SubmitReply, Sweep, WorkerHello};
 use sqlx::ConnectOptions;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqliteSynchronous};
 use tokio::sync::{mpsc, oneshot};
 
 pub use reader::{
-    AttemptRow, ColumnType, FILTER_COLUMNS, JobFilter, JobRecord, Reader, SummaryRow, TableCounts,
-    filter_column, mean_std,
+    AttemptRow, ColumnType, FILTER_COLUMNS, JobFilter, JobRecord, Reader, SummaryRow, TableCounts, filter_column,
+    mean_std,
 };
 
 /// Why a store call failed.
@@ -65,12 +63,7 @@ pub enum StoreError {
     #[error("job {job_id} has no attempt {attempt}")]
     UnknownAttempt { job_id: i64, attempt: u32 },
     #[error("attempt {attempt} of job {job_id} is held by worker `{holder}`, not `{worker}`")]
-    NotHolder {
-        job_id: i64,
-        attempt: u32,
-        holder: String,
-        worker: String,
-    },
+    NotHolder { job_id: i64, attempt: u32, holder: String, worker: String },
     #[error("unknown sweep `{0}`")]
     UnknownSweep(String),
     #[error("{0}")]
@@ -100,10 +93,7 @@ pub enum OpenError {
     #[error("cannot open the database {path}: {source}")]
     Open { path: String, source: sqlx::Error },
     #[error("cannot migrate the database {path}: {source}")]
-    Migrate {
-        path: String,
-        source: sqlx::migrate::MigrateError,
-    },
+    Migrate { path: String, source: sqlx::migrate::MigrateError },
     #[error("cannot recover the database {path}: {source}")]
     Recover { path: String, source: StoreError },
 }
@@ -121,11 +111,7 @@ pub struct StoreConfig {
 
 impl Default for StoreConfig {
     fn default() -> Self {
-        StoreConfig {
-            lease: Duration::from_secs(30),
-            queue: 8192,
-            batch: 2048,
-        }
+        StoreConfig { lease: Duration::from_secs(30), queue: 8192, batch: 2048 }
     }
 }
 
@@ -133,9 +119,7 @@ impl Default for StoreConfig {
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
 
 pub(crate) fn now_ms() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64)
 }
 
 pub(crate) fn options(path: &Path) -> SqliteConnectOptions {
@@ -152,30 +136,13 @@ type Answer<T> = oneshot::Sender<Result<T, StoreError>>;
 /// A command for the writer task.
 pub(crate) enum Command {
     Hello(WorkerHello, Answer<()>),
-    Lease {
-        worker_id: String,
-        max_jobs: u32,
-        answer: Answer<Vec<Lease>>,
-    },
-    Renew {
-        worker_id: String,
-        attempts: Vec<AttemptRef>,
-        answer: Answer<Vec<AttemptRef>>,
-    },
+    Lease { worker_id: String, max_jobs: u32, answer: Answer<Vec<Lease>> },
+    Renew { worker_id: String, attempts: Vec<AttemptRef>, answer: Answer<Vec<AttemptRef>> },
     Deliver(Box<Delivery>, Answer<DeliveryAck>),
     Metrics(MetricBatch),
-    Submit {
-        sweep: Box<Sweep>,
-        file_name: String,
-        source: String,
-        answer: Answer<SubmitReply>,
-    },
+    Submit { sweep: Box<Sweep>, file_name: String, source: String, answer: Answer<SubmitReply> },
     Cancel(String, Answer<u64>),
-    Retry {
-        sweep: String,
-        include_cancelled: bool,
-        answer: Answer<u64>,
-    },
+    Retry { sweep: String, include_cancelled: bool, answer: Answer<u64> },
     Expire(i64, Answer<Vec<AttemptRef>>),
     WorkerGone(String, Answer<Vec<AttemptRef>>),
     WorkerAlive(String, bool, Answer<()>),
@@ -209,31 +176,16 @@ impl WriterTask {
 
 /// Opens (creating if missing) and migrates the database at `path`, and returns the writer
 /// handle, its task (not yet running) and a read-only reader.
-pub async fn open(
-    path: &Path,
-    config: &StoreConfig,
-) -> Result<(Store, WriterTask, Reader), OpenError> {
+pub async fn open(path: &Path, config: &StoreConfig) -> Result<(Store, WriterTask, Reader), OpenError> {
     let display = path.display().to_string();
     let conn = options(path)
         .create_if_missing(true)
         .connect()
         .await
-        .map_err(|source| OpenError::Open {
-            path: display.clone(),
-            source,
-        })?;
+        .map_err(|source| OpenError::Open { path: display.clone(), source })?;
     let mut conn = conn;
-    MIGRATOR
-        .run(&mut conn)
-        .await
-        .map_err(|source| OpenError::Migrate {
-            path: display.clone(),
-            source,
-        })?;
-    let reader = Reader::open(path).await.map_err(|source| OpenError::Open {
-        path: display.clone(),
-        source,
-    })?;
+    MIGRATOR.run(&mut conn).await.map_err(|source| OpenError::Migrate { path: display.clone(), source })?;
+    let reader = Reader::open(path).await.map_err(|source| OpenError::Open { path: display.clone(), source })?;
     let (tx, rx) = mpsc::channel(config.queue.max(16));
     let inner = writer::Writer::new(conn, config);
     Ok((Store { tx }, WriterTask { inner, rx }, reader))
@@ -242,10 +194,7 @@ pub async fn open(
 impl Store {
     async fn call<T>(&self, make: impl FnOnce(Answer<T>) -> Command) -> Result<T, StoreError> {
         let (answer, rx) = oneshot::channel();
-        self.tx
-            .send(make(answer))
-            .await
-            .map_err(|_| StoreError::Closed)?;
+        self.tx.send(make(answer)).await.map_err(|_| StoreError::Closed)?;
         rx.await.map_err(|_| StoreError::Closed)?
     }
 
@@ -255,26 +204,12 @@ impl Store {
 
     pub async fn lease(&self, worker_id: &str, max_jobs: u32) -> Result<Vec<Lease>, StoreError> {
         let worker_id = worker_id.to_owned();
-        self.call(|answer| Command::Lease {
-            worker_id,
-            max_jobs,
-            answer,
-        })
-        .await
+        self.call(|answer| Command::Lease { worker_id, max_jobs, answer }).await
     }
 
-    pub async fn renew(
-        &self,
-        worker_id: &str,
-        attempts: Vec<AttemptRef>,
-    ) -> Result<Vec<AttemptRef>, StoreError> {
+    pub async fn renew(&self, worker_id: &str, attempts: Vec<AttemptRef>) -> Result<Vec<AttemptRef>, StoreError> {
         let worker_id = worker_id.to_owned();
-        self.call(|answer| Command::Renew {
-            worker_id,
-            attempts,
-            answer,
-        })
-        .await
+        self.call(|answer| Command::Renew { worker_id, attempts, answer }).await
     }
 
     pub async fn deliver(&self, delivery: Delivery) -> Result<DeliveryAck, StoreError> {
@@ -289,26 +224,12 @@ impl Store {
 
     /// Queues a metric batch, waiting for room in the queue.
     pub async fn ingest_wait(&self, batch: MetricBatch) -> Result<(), StoreError> {
-        self.tx
-            .send(Command::Metrics(batch))
-            .await
-            .map_err(|_| StoreError::Closed)
+        self.tx.send(Command::Metrics(batch)).await.map_err(|_| StoreError::Closed)
     }
 
-    pub async fn submit(
-        &self,
-        sweep: Sweep,
-        file_name: &str,
-        source: &str,
-    ) -> Result<SubmitReply, StoreError> {
+    pub async fn submit(&self, sweep: Sweep, file_name: &str, source: &str) -> Result<SubmitReply, StoreError> {
         let (file_name, source) = (file_name.to_owned(), source.to_owned());
-        self.call(|answer| Command::Submit {
-            sweep: Box::new(sweep),
-            file_name,
-            source,
-            answer,
-        })
-        .await
+        self.call(|answer| Command::Submit { sweep: Box::new(sweep), file_name, source, answer }).await
     }
 
     pub async fn cancel(&self, sweep: &str) -> Result<u64, StoreError> {
@@ -318,12 +239,7 @@ impl Store {
 
     pub async fn retry(&self, sweep: &str, include_cancelled: bool) -> Result<u64, StoreError> {
         let sweep = sweep.to_owned();
-        self.call(|answer| Command::Retry {
-            sweep,
-            include_cancelled,
-            answer,
-        })
-        .await
+        self.call(|answer| Command::Retry { sweep, include_cancelled, answer }).await
     }
 
     /// Ends the attempts whose deadline is before `now_ms` (unix milliseconds).
@@ -338,8 +254,7 @@ impl Store {
 
     pub async fn worker_alive(&self, worker_id: &str, alive: bool) -> Result<(), StoreError> {
         let worker_id = worker_id.to_owned();
-        self.call(|a| Command::WorkerAlive(worker_id, alive, a))
-            .await
+        self.call(|a| Command::WorkerAlive(worker_id, alive, a)).await
     }
 
     pub async fn recover(&self) -> Result<u64, StoreError> {
@@ -357,10 +272,7 @@ pub async fn open_read_only(path: &Path) -> Result<Reader, OpenError> {
             ),
         });
     }
-    Reader::open(path).await.map_err(|source| OpenError::Open {
-        path: path.display().to_string(),
-        source,
-    })
+    Reader::open(path).await.map_err(|source| OpenError::Open { path: path.display().to_string(), source })
 }
 
 #[cfg(test)]

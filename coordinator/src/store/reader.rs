@@ -190,24 +190,14 @@ pub struct AttemptRow {
 
 impl Reader {
     pub(crate) async fn open(path: &Path) -> Result<Reader, sqlx::Error> {
-        let options = SqliteConnectOptions::new()
-            .filename(path)
-            .read_only(true)
-            .busy_timeout(Duration::from_secs(10));
-        let pool = SqlitePoolOptions::new()
-            .max_connections(4)
-            .min_connections(0)
-            .connect_with(options)
-            .await?;
-        let migrated: Option<i64> = sqlx::query_scalar(
-            "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'jobs'",
-        )
-        .fetch_optional(&pool)
-        .await?;
+        let options = SqliteConnectOptions::new().filename(path).read_only(true).busy_timeout(Duration::from_secs(10));
+        let pool = SqlitePoolOptions::new().max_connections(4).min_connections(0).connect_with(options).await?;
+        let migrated: Option<i64> =
+            sqlx::query_scalar("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'jobs'")
+                .fetch_optional(&pool)
+                .await?;
         if migrated.is_none() {
-            return Err(sqlx::Error::Configuration(
-                "not a dha results database (no jobs table)".into(),
-            ));
+            return Err(sqlx::Error::Configuration("not a dha results database (no jobs table)".into()));
         }
         Ok(Reader { pool })
     }
@@ -234,10 +224,7 @@ impl Reader {
             let status: Option<String> = row.get(1);
             let n: i64 = row.get(2);
             if sweeps.last().is_none_or(|s| s.name != name) {
-                sweeps.push(SweepStatus {
-                    name: name.clone(),
-                    counts: JobCounts::default(),
-                });
+                sweeps.push(SweepStatus { name: name.clone(), counts: JobCounts::default() });
             }
             let counts = &mut sweeps.last_mut().expect("pushed above").counts;
             let n = n as u64;
@@ -284,11 +271,7 @@ impl Reader {
                r.result, r.state_pred_loss, r.worker_id, r.attempt
              FROM jobs j JOIN sweeps s ON s.id = j.sweep_id
              LEFT JOIN results r ON r.job_id = j.id WHERE 1",
-            PARAM_COLUMNS
-                .iter()
-                .map(|c| format!("j.{c}"))
-                .collect::<Vec<_>>()
-                .join(", ")
+            PARAM_COLUMNS.iter().map(|c| format!("j.{c}")).collect::<Vec<_>>().join(", ")
         ));
         if let Some(sweep) = &filter.sweep {
             q.push(" AND s.name = ").push_bind(sweep.clone());
@@ -300,20 +283,13 @@ impl Reader {
             let (column, ty) = filter_column(key).ok_or_else(|| {
                 StoreError::Invalid(format!(
                     "unknown filter key `{key}`; use one of {}",
-                    FILTER_COLUMNS
-                        .iter()
-                        .map(|(c, _)| *c)
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                    FILTER_COLUMNS.iter().map(|(c, _)| *c).collect::<Vec<_>>().join(", ")
                 ))
             })?;
-            let bad = |what: &str| {
-                StoreError::Invalid(format!("filter {key}={value}: `{column}` is {what}"))
-            };
+            let bad = |what: &str| StoreError::Invalid(format!("filter {key}={value}: `{column}` is {what}"));
             match ty {
                 ColumnType::Text => {
-                    q.push(format!(" AND j.{column} = "))
-                        .push_bind(value.clone());
+                    q.push(format!(" AND j.{column} = ")).push_bind(value.clone());
                 }
                 ColumnType::Integer => {
                     let v: i64 = value.parse().map_err(|_| bad("an integer"))?;
@@ -364,16 +340,12 @@ impl Reader {
     /// Mean +- std over seeds of `state_pred_loss` for each parameter combination of a sweep
     /// (the parameters the sweep file varies), in job order. Raises `UnknownSweep`.
     pub async fn summary(&self, sweep: &str) -> Result<Vec<SummaryRow>, StoreError> {
-        let source: Option<(String, String)> =
-            sqlx::query_as("SELECT file_name, source FROM sweeps WHERE name = ?1")
-                .bind(sweep)
-                .fetch_optional(&self.pool)
-                .await?;
-        let (file_name, source) =
-            source.ok_or_else(|| StoreError::UnknownSweep(sweep.to_owned()))?;
-        let varied = Sweep::parse(&file_name, &source)
-            .map(|s| s.varied)
-            .unwrap_or_default();
+        let source: Option<(String, String)> = sqlx::query_as("SELECT file_name, source FROM sweeps WHERE name = ?1")
+            .bind(sweep)
+            .fetch_optional(&self.pool)
+            .await?;
+        let (file_name, source) = source.ok_or_else(|| StoreError::UnknownSweep(sweep.to_owned()))?;
+        let varied = Sweep::parse(&file_name, &source).map(|s| s.varied).unwrap_or_default();
         let rows = sqlx::query(
             "SELECT j.config_hash, j.spec, j.status, r.state_pred_loss FROM jobs j
              JOIN sweeps s ON s.id = j.sweep_id LEFT JOIN results r ON r.job_id = j.id
@@ -400,17 +372,11 @@ impl Reader {
                 let params = varied
                     .iter()
                     .map(|path| {
-                        let v = path
-                            .split('.')
-                            .try_fold(&spec, |v, k| v.get(k))
-                            .map_or("-".to_owned(), display_value);
+                        let v = path.split('.').try_fold(&spec, |v, k| v.get(k)).map_or("-".to_owned(), display_value);
                         (dha_proto::sweep::short_name(path).to_owned(), v)
                     })
                     .collect();
-                Group {
-                    params,
-                    ..Group::default()
-                }
+                Group { params, ..Group::default() }
             });
             group.jobs += 1;
             let status: &str = row.get(2);
@@ -430,14 +396,7 @@ impl Reader {
             .filter_map(|h| groups.remove(&h))
             .map(|g| {
                 let (mean, std) = mean_std(&g.values);
-                SummaryRow {
-                    params: g.params,
-                    jobs: g.jobs,
-                    done: g.done,
-                    failed: g.failed,
-                    mean,
-                    std,
-                }
+                SummaryRow { params: g.params, jobs: g.jobs, done: g.done, failed: g.failed, mean, std }
             })
             .collect())
     }

@@ -3,8 +3,7 @@
 use std::time::Duration;
 
 use dha_proto::{
-    AttemptRef, Delivery, DeliveryAck, FailureKind, JobResult, MetricBatch, MetricPoint, Outcome,
-    Sweep, WorkerHello,
+    AttemptRef, Delivery, DeliveryAck, FailureKind, JobResult, MetricBatch, MetricPoint, Outcome, Sweep, WorkerHello,
 };
 
 use super::*;
@@ -24,19 +23,10 @@ async fn fixture() -> Fixture {
 async fn fixture_with(lease: Duration) -> Fixture {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.db");
-    let config = StoreConfig {
-        lease,
-        ..StoreConfig::default()
-    };
+    let config = StoreConfig { lease, ..StoreConfig::default() };
     let (store, task, reader) = open(&path, &config).await.unwrap();
     let writer = tokio::spawn(task.run());
-    Fixture {
-        _dir: dir,
-        store,
-        reader,
-        writer,
-        path,
-    }
+    Fixture { _dir: dir, store, reader, writer, path }
 }
 
 const SWEEP: &str = r#"
@@ -54,13 +44,7 @@ fn sweep(src: &str) -> Sweep {
 }
 
 fn hello(id: &str) -> WorkerHello {
-    WorkerHello {
-        worker_id: id.into(),
-        host: "h".into(),
-        pid: 1,
-        slots: 2,
-        release: "test".into(),
-    }
+    WorkerHello { worker_id: id.into(), host: "h".into(), pid: 1, slots: 2, release: "test".into() }
 }
 
 fn result(seed: f64) -> JobResult {
@@ -84,13 +68,7 @@ fn result(seed: f64) -> JobResult {
 }
 
 fn points(n: u64) -> Vec<MetricPoint> {
-    (0..n)
-        .map(|i| MetricPoint {
-            step: i,
-            name: "noop_value".into(),
-            value: i as f64,
-        })
-        .collect()
+    (0..n).map(|i| MetricPoint { step: i, name: "noop_value".into(), value: i as f64 }).collect()
 }
 
 fn done(worker: &str, a: AttemptRef, metric_count: u64) -> Delivery {
@@ -98,19 +76,14 @@ fn done(worker: &str, a: AttemptRef, metric_count: u64) -> Delivery {
         worker_id: worker.into(),
         job_id: a.job_id,
         attempt: a.attempt,
-        outcome: Outcome::Done {
-            result: result(1.0),
-        },
+        outcome: Outcome::Done { result: result(1.0) },
         metric_count,
         metrics: None,
     }
 }
 
 fn aref(l: &dha_proto::Lease) -> AttemptRef {
-    AttemptRef {
-        job_id: l.job_id,
-        attempt: l.attempt,
-    }
+    AttemptRef { job_id: l.job_id, attempt: l.attempt }
 }
 
 /// Lets the writer apply what is queued (ingest does not wait).
@@ -126,11 +99,7 @@ async fn submit_adds_jobs_once() {
     let r = f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
     assert_eq!((r.added, r.existing), (0, 6));
     let wider = SWEEP.replace("[0, 1, 2]", "[0, 1, 2, 3]");
-    let r = f
-        .store
-        .submit(sweep(&wider), "s.toml", &wider)
-        .await
-        .unwrap();
+    let r = f.store.submit(sweep(&wider), "s.toml", &wider).await.unwrap();
     assert_eq!((r.added, r.existing), (2, 6));
     let jobs = f.reader.jobs(&JobFilter::default()).await.unwrap();
     assert_eq!(jobs.len(), 8);
@@ -147,10 +116,7 @@ async fn submit_adds_jobs_once() {
 async fn lease_needs_hello_and_hands_out_each_job_once() {
     let f = fixture().await;
     f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
-    assert_eq!(
-        f.store.lease("w1", 4).await.unwrap_err(),
-        StoreError::UnknownWorker("w1".into())
-    );
+    assert_eq!(f.store.lease("w1", 4).await.unwrap_err(), StoreError::UnknownWorker("w1".into()));
     f.store.hello(hello("w1")).await.unwrap();
     f.store.hello(hello("w2")).await.unwrap();
     let a = f.store.lease("w1", 4).await.unwrap();
@@ -175,34 +141,13 @@ async fn deliver_is_exactly_once() {
     f.store.hello(hello("w2")).await.unwrap();
     let leases = f.store.lease("w1", 2).await.unwrap();
     let a = aref(&leases[0]);
-    assert!(matches!(
-        f.store.deliver(done("w2", a, 0)).await.unwrap_err(),
-        StoreError::NotHolder { .. }
-    ));
-    assert_eq!(
-        f.store.deliver(done("w1", a, 0)).await.unwrap(),
-        DeliveryAck::Committed
-    );
-    assert_eq!(
-        f.store.deliver(done("w1", a, 0)).await.unwrap(),
-        DeliveryAck::Duplicate
-    );
-    let unknown = AttemptRef {
-        job_id: 999,
-        attempt: 1,
-    };
-    assert_eq!(
-        f.store.deliver(done("w1", unknown, 0)).await.unwrap_err(),
-        StoreError::UnknownJob(999)
-    );
-    let never = AttemptRef {
-        job_id: a.job_id,
-        attempt: 7,
-    };
-    assert!(matches!(
-        f.store.deliver(done("w1", never, 0)).await.unwrap_err(),
-        StoreError::UnknownAttempt { .. }
-    ));
+    assert!(matches!(f.store.deliver(done("w2", a, 0)).await.unwrap_err(), StoreError::NotHolder { .. }));
+    assert_eq!(f.store.deliver(done("w1", a, 0)).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(done("w1", a, 0)).await.unwrap(), DeliveryAck::Duplicate);
+    let unknown = AttemptRef { job_id: 999, attempt: 1 };
+    assert_eq!(f.store.deliver(done("w1", unknown, 0)).await.unwrap_err(), StoreError::UnknownJob(999));
+    let never = AttemptRef { job_id: a.job_id, attempt: 7 };
+    assert!(matches!(f.store.deliver(done("w1", never, 0)).await.unwrap_err(), StoreError::UnknownAttempt { .. }));
     let jobs = f.reader.jobs(&JobFilter::default()).await.unwrap();
     let job = jobs.iter().find(|j| j.id == a.job_id).unwrap();
     assert_eq!(job.status, "done");
@@ -234,21 +179,12 @@ async fn metric_gaps_ask_for_a_resend() {
         points: all.clone(),
     }));
     settle(&f.store).await;
-    assert_eq!(
-        f.store.deliver(done("w1", a, 10)).await.unwrap(),
-        DeliveryAck::NeedMetrics { stored: 4 }
-    );
-    assert_eq!(
-        f.reader.jobs(&JobFilter::default()).await.unwrap()[0].status,
-        "running"
-    );
+    assert_eq!(f.store.deliver(done("w1", a, 10)).await.unwrap(), DeliveryAck::NeedMetrics { stored: 4 });
+    assert_eq!(f.reader.jobs(&JobFilter::default()).await.unwrap()[0].status, "running");
     let mut full = done("w1", a, 10);
     full.metrics = Some(all);
     assert_eq!(f.store.deliver(full).await.unwrap(), DeliveryAck::Committed);
-    assert_eq!(
-        f.reader.metric_counts().await.unwrap(),
-        vec![(a.job_id, 1, 10)]
-    );
+    assert_eq!(f.reader.metric_counts().await.unwrap(), vec![(a.job_id, 1, 10)]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -259,35 +195,17 @@ async fn failures_are_final_and_retry_requeues_only_them() {
     let leases = f.store.lease("w1", 2).await.unwrap();
     let (a, b) = (aref(&leases[0]), aref(&leases[1]));
     let failed = Delivery {
-        outcome: Outcome::Failed {
-            kind: FailureKind::Diverged,
-            error: "loss is NaN".into(),
-        },
+        outcome: Outcome::Failed { kind: FailureKind::Diverged, error: "loss is NaN".into() },
         ..done("w1", a, 0)
     };
-    assert_eq!(
-        f.store.deliver(failed.clone()).await.unwrap(),
-        DeliveryAck::Committed
-    );
-    assert_eq!(
-        f.store.deliver(failed).await.unwrap(),
-        DeliveryAck::Duplicate
-    );
+    assert_eq!(f.store.deliver(failed.clone()).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(failed).await.unwrap(), DeliveryAck::Duplicate);
     f.store.deliver(done("w1", b, 0)).await.unwrap();
-    let filter = JobFilter {
-        status: Some("failed".into()),
-        ..JobFilter::default()
-    };
+    let filter = JobFilter { status: Some("failed".into()), ..JobFilter::default() };
     let failed_jobs = f.reader.jobs(&filter).await.unwrap();
     assert_eq!(failed_jobs.len(), 1);
-    assert_eq!(
-        failed_jobs[0].error.as_deref(),
-        Some("diverged: loss is NaN")
-    );
-    assert_eq!(
-        f.store.retry("nope", false).await.unwrap_err(),
-        StoreError::UnknownSweep("nope".into())
-    );
+    assert_eq!(failed_jobs[0].error.as_deref(), Some("diverged: loss is NaN"));
+    assert_eq!(f.store.retry("nope", false).await.unwrap_err(), StoreError::UnknownSweep("nope".into()));
     assert_eq!(f.store.retry("s", false).await.unwrap(), 1);
     let again = f.store.lease("w1", 10).await.unwrap();
     assert_eq!(again.len(), 5);
@@ -313,23 +231,10 @@ async fn expiry_requeues_then_fails_after_max_attempts() {
     let jobs = f.reader.jobs(&JobFilter::default()).await.unwrap();
     let job = jobs.iter().find(|j| j.id == first.job_id).unwrap();
     assert_eq!(job.status, "failed");
-    assert!(
-        job.error
-            .as_deref()
-            .unwrap()
-            .contains("gave up after 2 lost attempts"),
-        "{:?}",
-        job.error
-    );
+    assert!(job.error.as_deref().unwrap().contains("gave up after 2 lost attempts"), "{:?}", job.error);
     // A late result of a lost attempt is still taken: the job is not done otherwise.
-    assert_eq!(
-        f.store.deliver(done("w1", second, 0)).await.unwrap(),
-        DeliveryAck::Committed
-    );
-    assert_eq!(
-        f.store.deliver(done("w1", first, 0)).await.unwrap(),
-        DeliveryAck::Stale
-    );
+    assert_eq!(f.store.deliver(done("w1", second, 0)).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(done("w1", first, 0)).await.unwrap(), DeliveryAck::Stale);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -342,24 +247,12 @@ async fn late_result_supersedes_the_running_retry() {
     assert_eq!(f.store.worker_gone("w1").await.unwrap(), vec![first]);
     let second = aref(&f.store.lease("w2", 1).await.unwrap()[0]);
     assert_eq!(second.job_id, first.job_id);
-    assert_eq!(
-        f.store.deliver(done("w1", first, 0)).await.unwrap(),
-        DeliveryAck::Committed
-    );
-    assert_eq!(
-        f.store.renew("w2", vec![second]).await.unwrap(),
-        vec![second]
-    );
-    assert_eq!(
-        f.store.deliver(done("w2", second, 0)).await.unwrap(),
-        DeliveryAck::Stale
-    );
+    assert_eq!(f.store.deliver(done("w1", first, 0)).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.renew("w2", vec![second]).await.unwrap(), vec![second]);
+    assert_eq!(f.store.deliver(done("w2", second, 0)).await.unwrap(), DeliveryAck::Stale);
     let attempts = f.reader.attempts().await.unwrap();
-    let outcomes: Vec<_> = attempts
-        .iter()
-        .filter(|a| a.job_id == first.job_id)
-        .map(|a| a.outcome.clone().unwrap())
-        .collect();
+    let outcomes: Vec<_> =
+        attempts.iter().filter(|a| a.job_id == first.job_id).map(|a| a.outcome.clone().unwrap()).collect();
     assert_eq!(outcomes, ["done", "superseded"]);
 }
 
@@ -369,14 +262,8 @@ async fn release_requeues_without_using_the_budget() {
     f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
     f.store.hello(hello("w1")).await.unwrap();
     let a = aref(&f.store.lease("w1", 1).await.unwrap()[0]);
-    let released = Delivery {
-        outcome: Outcome::Released,
-        ..done("w1", a, 5)
-    };
-    assert_eq!(
-        f.store.deliver(released).await.unwrap(),
-        DeliveryAck::Committed
-    );
+    let released = Delivery { outcome: Outcome::Released, ..done("w1", a, 5) };
+    assert_eq!(f.store.deliver(released).await.unwrap(), DeliveryAck::Committed);
     let again = f.store.lease("w1", 1).await.unwrap();
     assert_eq!((again[0].job_id, again[0].attempt), (a.job_id, 2));
 }
@@ -389,17 +276,11 @@ async fn cancel_stops_queued_and_running_jobs() {
     let a = aref(&f.store.lease("w1", 1).await.unwrap()[0]);
     assert_eq!(f.store.cancel("s").await.unwrap(), 6);
     assert_eq!(f.store.renew("w1", vec![a]).await.unwrap(), vec![a]);
-    assert_eq!(
-        f.store.deliver(done("w1", a, 0)).await.unwrap(),
-        DeliveryAck::Stale
-    );
+    assert_eq!(f.store.deliver(done("w1", a, 0)).await.unwrap(), DeliveryAck::Stale);
     assert!(f.store.lease("w1", 10).await.unwrap().is_empty());
     assert_eq!(f.store.retry("s", false).await.unwrap(), 0);
     assert_eq!(f.store.retry("s", true).await.unwrap(), 6);
-    assert_eq!(
-        f.store.cancel("zzz").await.unwrap_err(),
-        StoreError::UnknownSweep("zzz".into())
-    );
+    assert_eq!(f.store.cancel("zzz").await.unwrap_err(), StoreError::UnknownSweep("zzz".into()));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -408,13 +289,7 @@ async fn restart_keeps_running_attempts_deliverable() {
     f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
     f.store.hello(hello("w1")).await.unwrap();
     let a = aref(&f.store.lease("w1", 1).await.unwrap()[0]);
-    let Fixture {
-        _dir,
-        store,
-        reader,
-        writer,
-        path,
-    } = f;
+    let Fixture { _dir, store, reader, writer, path } = f;
     drop(store);
     writer.await.unwrap();
     reader.close().await;
@@ -423,16 +298,10 @@ async fn restart_keeps_running_attempts_deliverable() {
     assert_eq!(store.recover().await.unwrap(), 1);
     assert!(!reader.status(None).await.unwrap().workers[0].alive);
     assert!(store.expire(now_ms()).await.unwrap().is_empty());
-    assert_eq!(
-        store.deliver(done("w1", a, 0)).await.unwrap(),
-        DeliveryAck::Committed
-    );
+    assert_eq!(store.deliver(done("w1", a, 0)).await.unwrap(), DeliveryAck::Committed);
     let summary = reader.summary("s").await.unwrap();
     assert_eq!(summary.len(), 2);
-    assert_eq!(
-        summary[0].params,
-        vec![("hidden".to_owned(), "8".to_owned())]
-    );
+    assert_eq!(summary[0].params, vec![("hidden".to_owned(), "8".to_owned())]);
     assert_eq!((summary[0].jobs, summary[0].done), (3, 1));
     assert_eq!(summary[0].mean, Some(1.0));
     assert_eq!(summary[0].std, None);
@@ -442,33 +311,17 @@ async fn restart_keeps_running_attempts_deliverable() {
 async fn filters_are_typed_and_checked() {
     let f = fixture().await;
     f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
-    let by = |k: &str, v: &str| JobFilter {
-        equals: vec![(k.into(), v.into())],
-        ..JobFilter::default()
-    };
+    let by = |k: &str, v: &str| JobFilter { equals: vec![(k.into(), v.into())], ..JobFilter::default() };
     assert_eq!(f.reader.jobs(&by("hidden", "16")).await.unwrap().len(), 3);
-    assert_eq!(
-        f.reader.jobs(&by("model.hidden", "8")).await.unwrap().len(),
-        3
-    );
+    assert_eq!(f.reader.jobs(&by("model.hidden", "8")).await.unwrap().len(), 3);
     assert_eq!(f.reader.jobs(&by("lr", "0.001")).await.unwrap().len(), 6);
     assert_eq!(f.reader.jobs(&by("system", "noop")).await.unwrap().len(), 6);
     assert_eq!(f.reader.jobs(&by("seed", "1")).await.unwrap().len(), 2);
-    assert!(matches!(
-        f.reader.jobs(&by("colour", "red")).await.unwrap_err(),
-        StoreError::Invalid(_)
-    ));
-    assert!(matches!(
-        f.reader.jobs(&by("hidden", "wide")).await.unwrap_err(),
-        StoreError::Invalid(_)
-    ));
+    assert!(matches!(f.reader.jobs(&by("colour", "red")).await.unwrap_err(), StoreError::Invalid(_)));
+    assert!(matches!(f.reader.jobs(&by("hidden", "wide")).await.unwrap_err(), StoreError::Invalid(_)));
     let ro = open_read_only(&f.path).await.unwrap();
     assert_eq!(ro.table_counts().await.unwrap().jobs, 6);
-    assert!(
-        open_read_only(&f.path.with_extension("nope"))
-            .await
-            .is_err()
-    );
+    assert!(open_read_only(&f.path.with_extension("nope")).await.is_err());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -480,10 +333,7 @@ async fn a_restarted_worker_loses_its_running_attempts() {
     // The same process again changes nothing.
     f.store.hello(hello("w1")).await.unwrap();
     assert!(f.store.renew("w1", vec![a]).await.unwrap().is_empty());
-    let restarted = WorkerHello {
-        pid: 2,
-        ..hello("w1")
-    };
+    let restarted = WorkerHello { pid: 2, ..hello("w1") };
     f.store.hello(restarted).await.unwrap();
     assert_eq!(f.store.renew("w1", vec![a]).await.unwrap(), vec![a]);
     let attempts = f.reader.attempts().await.unwrap();

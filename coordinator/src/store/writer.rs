@@ -4,8 +4,8 @@
 use std::collections::HashMap;
 
 use dha_proto::{
-    AttemptRef, Delivery, DeliveryAck, JobResult, JobSpec, Lease, MetricBatch, MetricPoint,
-    Outcome, SubmitReply, Sweep, WorkerHello,
+    AttemptRef, Delivery, DeliveryAck, JobResult, JobSpec, Lease, MetricBatch, MetricPoint, Outcome, SubmitReply,
+    Sweep, WorkerHello,
 };
 use sqlx::{Connection, Row, SqliteConnection};
 use tokio::sync::mpsc;
@@ -160,16 +160,8 @@ impl Writer {
     async fn apply(&mut self, command: Command) -> (bool, Finish) {
         match command {
             Command::Hello(hello, answer) => finish(self.hello(&hello).await, answer),
-            Command::Lease {
-                worker_id,
-                max_jobs,
-                answer,
-            } => finish(self.lease(&worker_id, max_jobs).await, answer),
-            Command::Renew {
-                worker_id,
-                attempts,
-                answer,
-            } => finish(self.renew(&worker_id, &attempts).await, answer),
+            Command::Lease { worker_id, max_jobs, answer } => finish(self.lease(&worker_id, max_jobs).await, answer),
+            Command::Renew { worker_id, attempts, answer } => finish(self.renew(&worker_id, &attempts).await, answer),
             Command::Deliver(delivery, answer) => finish(self.deliver(&delivery).await, answer),
             Command::Metrics(batch) => {
                 let result = self.metrics(&batch).await;
@@ -188,49 +180,36 @@ impl Writer {
                 });
                 (ok, f)
             }
-            Command::Submit {
-                sweep,
-                file_name,
-                source,
-                answer,
-            } => finish(self.submit(&sweep, &file_name, &source).await, answer),
+            Command::Submit { sweep, file_name, source, answer } => {
+                finish(self.submit(&sweep, &file_name, &source).await, answer)
+            }
             Command::Cancel(sweep, answer) => finish(self.cancel(&sweep).await, answer),
-            Command::Retry {
-                sweep,
-                include_cancelled,
-                answer,
-            } => finish(self.retry(&sweep, include_cancelled).await, answer),
+            Command::Retry { sweep, include_cancelled, answer } => {
+                finish(self.retry(&sweep, include_cancelled).await, answer)
+            }
             Command::Expire(now, answer) => finish(self.expire(now).await, answer),
             Command::WorkerGone(worker, answer) => finish(self.worker_gone(&worker).await, answer),
-            Command::WorkerAlive(worker, alive, answer) => {
-                finish(self.worker_alive(&worker, alive).await, answer)
-            }
+            Command::WorkerAlive(worker, alive, answer) => finish(self.worker_alive(&worker, alive).await, answer),
             Command::Recover(answer) => finish(self.recover().await, answer),
         }
     }
 
     async fn hello(&mut self, h: &WorkerHello) -> Result<(), StoreError> {
         let now = now_ms();
-        let before: Option<(String, i64)> =
-            sqlx::query_as("SELECT host, pid FROM workers WHERE id = ?1")
-                .bind(&h.worker_id)
-                .fetch_optional(&mut self.conn)
-                .await?;
+        let before: Option<(String, i64)> = sqlx::query_as("SELECT host, pid FROM workers WHERE id = ?1")
+            .bind(&h.worker_id)
+            .fetch_optional(&mut self.conn)
+            .await?;
         if let Some((host, pid)) = before
             && (host != h.host || pid != i64::from(h.pid))
         {
             // The same id in a new process: the old one's running jobs are gone with it.
-            let rows = sqlx::query(
-                "SELECT job_id, attempt FROM attempts WHERE worker_id = ?1 AND outcome IS NULL",
-            )
-            .bind(&h.worker_id)
-            .fetch_all(&mut self.conn)
-            .await?;
+            let rows = sqlx::query("SELECT job_id, attempt FROM attempts WHERE worker_id = ?1 AND outcome IS NULL")
+                .bind(&h.worker_id)
+                .fetch_all(&mut self.conn)
+                .await?;
             for row in rows {
-                let a = AttemptRef {
-                    job_id: row.get(0),
-                    attempt: row.get(1),
-                };
+                let a = AttemptRef { job_id: row.get(0), attempt: row.get(1) };
                 let why = format!(
                     "worker `{}` restarted (pid {pid} on {host}, now pid {} on {}) during attempt {}",
                     h.worker_id, h.pid, h.host, a.attempt
@@ -341,11 +320,7 @@ impl Writer {
         Ok(leases)
     }
 
-    async fn renew(
-        &mut self,
-        worker_id: &str,
-        attempts: &[AttemptRef],
-    ) -> Result<Vec<AttemptRef>, StoreError> {
+    async fn renew(&mut self, worker_id: &str, attempts: &[AttemptRef]) -> Result<Vec<AttemptRef>, StoreError> {
         let now = now_ms();
         self.touch_worker(worker_id, now).await?;
         let mut revoked = Vec::new();
@@ -367,38 +342,27 @@ impl Writer {
         Ok(revoked)
     }
 
-    async fn delivery_state(
-        &mut self,
-        job_id: i64,
-        attempt: u32,
-    ) -> Result<DeliveryState, StoreError> {
+    async fn delivery_state(&mut self, job_id: i64, attempt: u32) -> Result<DeliveryState, StoreError> {
         let status: Option<String> = sqlx::query_scalar("SELECT status FROM jobs WHERE id = ?1")
             .bind(job_id)
             .fetch_optional(&mut self.conn)
             .await?;
         let status = status.ok_or(StoreError::UnknownJob(job_id))?;
-        let row = sqlx::query(
-            "SELECT worker_id, outcome FROM attempts WHERE job_id = ?1 AND attempt = ?2",
-        )
-        .bind(job_id)
-        .bind(attempt)
-        .fetch_optional(&mut self.conn)
-        .await?
-        .ok_or(StoreError::UnknownAttempt { job_id, attempt })?;
-        Ok(DeliveryState {
-            status,
-            holder: row.get(0),
-            outcome: row.get(1),
-        })
+        let row = sqlx::query("SELECT worker_id, outcome FROM attempts WHERE job_id = ?1 AND attempt = ?2")
+            .bind(job_id)
+            .bind(attempt)
+            .fetch_optional(&mut self.conn)
+            .await?
+            .ok_or(StoreError::UnknownAttempt { job_id, attempt })?;
+        Ok(DeliveryState { status, holder: row.get(0), outcome: row.get(1) })
     }
 
     async fn stored_points(&mut self, job_id: i64, attempt: u32) -> Result<u64, StoreError> {
-        let n: i64 =
-            sqlx::query_scalar("SELECT count(*) FROM metrics WHERE job_id = ?1 AND attempt = ?2")
-                .bind(job_id)
-                .bind(attempt)
-                .fetch_one(&mut self.conn)
-                .await?;
+        let n: i64 = sqlx::query_scalar("SELECT count(*) FROM metrics WHERE job_id = ?1 AND attempt = ?2")
+            .bind(job_id)
+            .bind(attempt)
+            .fetch_one(&mut self.conn)
+            .await?;
         Ok(n as u64)
     }
 
@@ -411,12 +375,9 @@ impl Writer {
     ) -> Result<u64, StoreError> {
         let mut inserted = 0;
         for chunk in points.chunks(4096) {
-            let triples: Vec<(u64, &str, f64)> = chunk
-                .iter()
-                .map(|p| (p.step, p.name.as_str(), p.value))
-                .collect();
-            let json = serde_json::to_string(&triples)
-                .map_err(|e| StoreError::Invalid(format!("metric points: {e}")))?;
+            let triples: Vec<(u64, &str, f64)> = chunk.iter().map(|p| (p.step, p.name.as_str(), p.value)).collect();
+            let json =
+                serde_json::to_string(&triples).map_err(|e| StoreError::Invalid(format!("metric points: {e}")))?;
             let r = sqlx::query(
                 "INSERT OR IGNORE INTO metrics (job_id, attempt, step, name, value)
                  SELECT ?1, ?2, value ->> 0, value ->> 1, value ->> 2 FROM json_each(?3)
@@ -438,18 +399,15 @@ impl Writer {
         if b.points.is_empty() {
             return Ok(());
         }
-        let inserted = self
-            .insert_points(b.job_id, b.attempt, &b.worker_id, &b.points)
-            .await?;
+        let inserted = self.insert_points(b.job_id, b.attempt, &b.worker_id, &b.points).await?;
         if inserted == 0 {
-            let held: Option<i64> = sqlx::query_scalar(
-                "SELECT 1 FROM attempts WHERE job_id = ?1 AND attempt = ?2 AND worker_id = ?3",
-            )
-            .bind(b.job_id)
-            .bind(b.attempt)
-            .bind(&b.worker_id)
-            .fetch_optional(&mut self.conn)
-            .await?;
+            let held: Option<i64> =
+                sqlx::query_scalar("SELECT 1 FROM attempts WHERE job_id = ?1 AND attempt = ?2 AND worker_id = ?3")
+                    .bind(b.job_id)
+                    .bind(b.attempt)
+                    .bind(&b.worker_id)
+                    .fetch_optional(&mut self.conn)
+                    .await?;
             if held.is_none() {
                 warn!(
                     job_id = b.job_id,
@@ -466,24 +424,14 @@ impl Writer {
         let (job_id, attempt) = (d.job_id, d.attempt);
         let state = self.delivery_state(job_id, attempt).await?;
         if state.holder != d.worker_id {
-            return Err(StoreError::NotHolder {
-                job_id,
-                attempt,
-                holder: state.holder,
-                worker: d.worker_id.clone(),
-            });
+            return Err(StoreError::NotHolder { job_id, attempt, holder: state.holder, worker: d.worker_id.clone() });
         }
         if state.status == "done" {
-            let done_by: Option<u32> =
-                sqlx::query_scalar("SELECT attempt FROM results WHERE job_id = ?1")
-                    .bind(job_id)
-                    .fetch_optional(&mut self.conn)
-                    .await?;
-            return Ok(if done_by == Some(attempt) {
-                DeliveryAck::Duplicate
-            } else {
-                DeliveryAck::Stale
-            });
+            let done_by: Option<u32> = sqlx::query_scalar("SELECT attempt FROM results WHERE job_id = ?1")
+                .bind(job_id)
+                .fetch_optional(&mut self.conn)
+                .await?;
+            return Ok(if done_by == Some(attempt) { DeliveryAck::Duplicate } else { DeliveryAck::Stale });
         }
         let done = matches!(d.outcome, Outcome::Done { .. });
         let late = match state.outcome.as_deref() {
@@ -516,34 +464,24 @@ impl Writer {
             return Ok(DeliveryAck::Committed);
         }
         if let Some(points) = &d.metrics {
-            self.insert_points(job_id, attempt, &d.worker_id, points)
-                .await?;
+            self.insert_points(job_id, attempt, &d.worker_id, points).await?;
         }
         if d.metric_count > 0 {
             let stored = self.stored_points(job_id, attempt).await?;
             if stored < d.metric_count {
-                debug!(
-                    job_id,
-                    attempt,
-                    stored,
-                    expected = d.metric_count,
-                    "metric gap"
-                );
+                debug!(job_id, attempt, stored, expected = d.metric_count, "metric gap");
                 return Ok(DeliveryAck::NeedMetrics { stored });
             }
         }
         let now = now_ms();
         match &d.outcome {
             Outcome::Done { result } => {
-                self.insert_result(job_id, attempt, &d.worker_id, result, now)
+                self.insert_result(job_id, attempt, &d.worker_id, result, now).await?;
+                sqlx::query("UPDATE jobs SET status = 'done', error = NULL, updated_at = ?2 WHERE id = ?1")
+                    .bind(job_id)
+                    .bind(now)
+                    .execute(&mut self.conn)
                     .await?;
-                sqlx::query(
-                    "UPDATE jobs SET status = 'done', error = NULL, updated_at = ?2 WHERE id = ?1",
-                )
-                .bind(job_id)
-                .bind(now)
-                .execute(&mut self.conn)
-                .await?;
                 sqlx::query(
                     "UPDATE attempts SET outcome = 'done', ended_at = ?3, error = NULL
                      WHERE job_id = ?1 AND attempt = ?2",
@@ -578,14 +516,12 @@ impl Writer {
                 .bind(&message)
                 .execute(&mut self.conn)
                 .await?;
-                sqlx::query(
-                    "UPDATE jobs SET status = 'failed', error = ?2, updated_at = ?3 WHERE id = ?1",
-                )
-                .bind(job_id)
-                .bind(&message)
-                .bind(now)
-                .execute(&mut self.conn)
-                .await?;
+                sqlx::query("UPDATE jobs SET status = 'failed', error = ?2, updated_at = ?3 WHERE id = ?1")
+                    .bind(job_id)
+                    .bind(&message)
+                    .bind(now)
+                    .execute(&mut self.conn)
+                    .await?;
                 info!(job_id, attempt, worker_id = %d.worker_id, error = %message, "job failed");
             }
             Outcome::Released => unreachable!("handled above"),
@@ -634,12 +570,7 @@ impl Writer {
         Ok(())
     }
 
-    async fn submit(
-        &mut self,
-        sweep: &Sweep,
-        file_name: &str,
-        source: &str,
-    ) -> Result<SubmitReply, StoreError> {
+    async fn submit(&mut self, sweep: &Sweep, file_name: &str, source: &str) -> Result<SubmitReply, StoreError> {
         if sweep.seeds.iter().any(|&s| s > i64::MAX as u64) {
             return Err(StoreError::Invalid("seeds must be below 2^63".into()));
         }
@@ -664,13 +595,7 @@ impl Writer {
         for chunk in sweep.jobs.chunks(2000) {
             let rows: Vec<(String, u64, String)> = chunk
                 .iter()
-                .map(|j| {
-                    (
-                        j.config_hash(),
-                        j.seed,
-                        serde_json::to_string(j).expect("a job spec always serialises"),
-                    )
-                })
+                .map(|j| (j.config_hash(), j.seed, serde_json::to_string(j).expect("a job spec always serialises")))
                 .collect();
             let json = serde_json::to_string(&rows).expect("plain data serialises");
             let r = sqlx::query(
@@ -686,11 +611,7 @@ impl Writer {
         }
         let total = sweep.jobs.len() as u64;
         info!(sweep = %sweep.name, added, existing = total - added, "sweep submitted");
-        Ok(SubmitReply {
-            sweep: sweep.name.clone(),
-            added,
-            existing: total - added,
-        })
+        Ok(SubmitReply { sweep: sweep.name.clone(), added, existing: total - added })
     }
 
     async fn sweep_id(&mut self, name: &str) -> Result<i64, StoreError> {
@@ -799,15 +720,9 @@ impl Writer {
         .await?;
         let mut out = Vec::with_capacity(rows.len());
         for row in rows {
-            let a = AttemptRef {
-                job_id: row.get(0),
-                attempt: row.get(1),
-            };
+            let a = AttemptRef { job_id: row.get(0), attempt: row.get(1) };
             let worker: String = row.get(2);
-            let why = format!(
-                "lease expired on attempt {} (worker `{worker}` stopped renewing it)",
-                a.attempt
-            );
+            let why = format!("lease expired on attempt {} (worker `{worker}` stopped renewing it)", a.attempt);
             self.requeue_lost(a, &worker, "expired", &why).await?;
             out.push(a);
         }
@@ -815,26 +730,15 @@ impl Writer {
     }
 
     async fn worker_gone(&mut self, worker_id: &str) -> Result<Vec<AttemptRef>, StoreError> {
-        sqlx::query("UPDATE workers SET alive = 0 WHERE id = ?1")
+        sqlx::query("UPDATE workers SET alive = 0 WHERE id = ?1").bind(worker_id).execute(&mut self.conn).await?;
+        let rows = sqlx::query("SELECT job_id, attempt FROM attempts WHERE worker_id = ?1 AND outcome IS NULL")
             .bind(worker_id)
-            .execute(&mut self.conn)
+            .fetch_all(&mut self.conn)
             .await?;
-        let rows = sqlx::query(
-            "SELECT job_id, attempt FROM attempts WHERE worker_id = ?1 AND outcome IS NULL",
-        )
-        .bind(worker_id)
-        .fetch_all(&mut self.conn)
-        .await?;
         let mut out = Vec::with_capacity(rows.len());
         for row in rows {
-            let a = AttemptRef {
-                job_id: row.get(0),
-                attempt: row.get(1),
-            };
-            let why = format!(
-                "worker `{worker_id}` disappeared during attempt {}",
-                a.attempt
-            );
+            let a = AttemptRef { job_id: row.get(0), attempt: row.get(1) };
+            let why = format!("worker `{worker_id}` disappeared during attempt {}", a.attempt);
             self.requeue_lost(a, worker_id, "lost", &why).await?;
             out.push(a);
         }
@@ -865,9 +769,7 @@ impl Writer {
             .bind(now + self.lease_ms)
             .execute(&mut self.conn)
             .await?;
-        sqlx::query("UPDATE workers SET alive = 0")
-            .execute(&mut self.conn)
-            .await?;
+        sqlx::query("UPDATE workers SET alive = 0").execute(&mut self.conn).await?;
         Ok(r.rows_affected())
     }
 }

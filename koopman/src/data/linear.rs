@@ -145,7 +145,11 @@ impl LinearSystem {
         let a = &rotation * a_blocks * rotation.transpose();
         let horizon = match (tau_min.is_finite(), period_min.is_finite()) {
             (false, false) => 10.0,
-            _ => (6.0 * if tau_min.is_finite() { tau_min } else { 0.0 }).max(if period_min.is_finite() { period_min } else { 0.0 }),
+            _ => (6.0 * if tau_min.is_finite() { tau_min } else { 0.0 }).max(if period_min.is_finite() {
+                period_min
+            } else {
+                0.0
+            }),
         };
         let dt = 0.005 * horizon;
         let sigma = 0.0025 * horizon * config.noise_level as f64;
@@ -324,7 +328,10 @@ pub fn train_subset(train_ratio: f64) -> Vec<usize> {
 /// The dataset of `config` (SPEC 3.1).
 pub fn dataset(config: &LinearConfig) -> Result<Dataset, KoopmanError> {
     if !(config.train_ratio > 0.0 && config.train_ratio <= 1.0) {
-        return Err(KoopmanError::config("system.train_ratio", format!("must be in (0, 1], got {}", config.train_ratio)));
+        return Err(KoopmanError::config(
+            "system.train_ratio",
+            format!("must be in (0, 1], got {}", config.train_ratio),
+        ));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(config.data_seed);
     let system = LinearSystem::sample(config, &mut rng)?;
@@ -346,7 +353,10 @@ pub fn dataset(config: &LinearConfig) -> Result<Dataset, KoopmanError> {
         trajectory: test[0].clone(),
     };
     Ok(Dataset {
-        name: format!("linear C{} state {} noise {} seed {}", config.order, config.state_dim, config.noise_level, config.data_seed),
+        name: format!(
+            "linear C{} state {} noise {} seed {}",
+            config.order, config.state_dim, config.noise_level, config.data_seed
+        ),
         dt: system.dt,
         train,
         val: orbit(val, &system.rep),
@@ -418,8 +428,10 @@ mod tests {
                     (0..FRAMES).map(|_| DVector::from_fn(10, |_, _| StandardNormal.sample(&mut rng)) * 20.0).collect();
                 let traj = sys.simulate_with(&x0, |k| noisy.then(|| noise[k].clone()));
                 for t in 1..traj.len() {
-                    let (x, y) = (DVector::from_column_slice(traj.state(t - 1)), DVector::from_column_slice(traj.state(t)));
-                    let free = &x + (&sys.a * &x + if noisy { &noise[t] * sys.sigma } else { DVector::zeros(10) }) * sys.dt;
+                    let (x, y) =
+                        (DVector::from_column_slice(traj.state(t - 1)), DVector::from_column_slice(traj.state(t)));
+                    let free =
+                        &x + (&sys.a * &x + if noisy { &noise[t] * sys.sigma } else { DVector::zeros(10) }) * sys.dt;
                     if (free - y).norm() > 1e-12 {
                         projected += 1;
                     }
@@ -428,7 +440,8 @@ mod tests {
                     let r = sys.rep.matrix(g);
                     let moved = traj.mapped(r.as_slice());
                     let direct = sys.simulate_with(&(r * &x0), |k| noisy.then(|| r * &noise[k]));
-                    let err = moved.as_slice().iter().zip(direct.as_slice()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                    let err =
+                        moved.as_slice().iter().zip(direct.as_slice()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
                     assert!(err < 1e-9, "g = {g}: {err}");
                     for t in 0..traj.len() {
                         assert!(sys.feasible(&DVector::from_column_slice(direct.state(t))));
@@ -457,7 +470,8 @@ mod tests {
         // Validation copies are the group orbit of the first trajectory.
         let rep = data.symmetry.representation();
         let expected = data.val[0].mapped(rep.matrix(1).as_slice());
-        let err = data.val[1].as_slice().iter().zip(expected.as_slice()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let err =
+            data.val[1].as_slice().iter().zip(expected.as_slice()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         assert!(err < 1e-12);
     }
 }

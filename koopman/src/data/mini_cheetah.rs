@@ -75,7 +75,8 @@ fn read_npy(path: &Path, dim: usize) -> Result<Vec<f32>, KoopmanError> {
         return Err(KoopmanError::data(path, "expected C (row-major) order"));
     }
     let dtype = npy.dtype().descr();
-    npy.into_vec::<f32>().map_err(|e| KoopmanError::data(path, format!("expected float32 data, found dtype {dtype}: {e}")))
+    npy.into_vec::<f32>()
+        .map_err(|e| KoopmanError::data(path, format!("expected float32 data, found dtype {dtype}: {e}")))
 }
 
 fn numbers(v: &Value, path: &Path, what: &str) -> Result<Vec<f64>, KoopmanError> {
@@ -93,7 +94,8 @@ pub fn load_recording(dir: &Path) -> Result<Recording, KoopmanError> {
         ));
     }
     let meta_path = dir.join("metadata.json");
-    let text = std::fs::read_to_string(&meta_path).map_err(|e| KoopmanError::data(&meta_path, format!("cannot read: {e}")))?;
+    let text =
+        std::fs::read_to_string(&meta_path).map_err(|e| KoopmanError::data(&meta_path, format!("cannot read: {e}")))?;
     let meta: Value =
         serde_json::from_str(&text).map_err(|e| KoopmanError::data(&meta_path, format!("invalid JSON: {e}")))?;
     let dt = meta
@@ -122,9 +124,15 @@ pub fn load_recording(dir: &Path) -> Result<Recording, KoopmanError> {
             .and_then(Value::as_array)
             .filter(|m| m.len() == 2)
             .ok_or_else(|| KoopmanError::data(&meta_path, format!("obs_moments.{name}: expected [mean, variance]")))?;
-        let (m, v) = (numbers(&moments[0], &meta_path, &format!("obs_moments.{name}[0]"))?, numbers(&moments[1], &meta_path, &format!("obs_moments.{name}[1]"))?);
+        let (m, v) = (
+            numbers(&moments[0], &meta_path, &format!("obs_moments.{name}[0]"))?,
+            numbers(&moments[1], &meta_path, &format!("obs_moments.{name}[1]"))?,
+        );
         if m.len() != d || v.len() != d {
-            return Err(KoopmanError::data(&meta_path, format!("obs_moments.{name}: expected {d} means and variances")));
+            return Err(KoopmanError::data(
+                &meta_path,
+                format!("obs_moments.{name}: expected {d} means and variances"),
+            ));
         }
         if let Some(bad) = v.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
             return Err(KoopmanError::data(&meta_path, format!("obs_moments.{name}: variance {bad} is not positive")));
@@ -148,7 +156,10 @@ pub fn load_recording(dir: &Path) -> Result<Recording, KoopmanError> {
             })
             .position(|end| i % dim < end)
             .unwrap_or(0)];
-        return Err(KoopmanError::data(dir.join(format!("{obs}.npy")), format!("non-finite value at frame {}", i / dim)));
+        return Err(KoopmanError::data(
+            dir.join(format!("{obs}.npy")),
+            format!("non-finite value at frame {}", i / dim),
+        ));
     }
     Ok(Recording { dir: dir.to_owned(), dt, state: Trajectory::new(dim, data), mean, var })
 }
@@ -167,13 +178,18 @@ pub fn dataset(config: &MiniCheetahConfig, train_horizon: usize) -> Result<Datas
         ));
     }
     if !(config.train_ratio > 0.0 && config.train_ratio <= 1.0) {
-        return Err(KoopmanError::config("system.train_ratio", format!("must be in (0, 1], got {}", config.train_ratio)));
+        return Err(KoopmanError::config(
+            "system.train_ratio",
+            format!("must be in (0, 1], got {}", config.train_ratio),
+        ));
     }
     let robot = Robot::builtin("mini_cheetah")?;
     let layout_ok = robot.observables().len() == STATE_LAYOUT.len()
         && robot.observables().iter().zip(STATE_LAYOUT).all(|(o, (name, d, _))| o.name() == name && o.dim() == d);
     if !layout_ok {
-        return Err(KoopmanError::Numerics("the built-in mini-cheetah description does not have the expected state layout".into()));
+        return Err(KoopmanError::Numerics(
+            "the built-in mini-cheetah description does not have the expected state layout".into(),
+        ));
     }
     // The model's group (K4xC2 or a subgroup) and the robot's full symmetry group, whose orbit
     // augments validation and test for every model alike.
@@ -228,7 +244,11 @@ pub fn dataset(config: &MiniCheetahConfig, train_horizon: usize) -> Result<Datas
 
 /// The standardisation must commute with the group: `rho(g) mean = mean` and `rho(g)` maps
 /// coordinates onto coordinates of equal standard deviation.
-fn check_symmetric_moments(rep: &dha_harmonics::Representation, rec: &Recording, std: &[f64]) -> Result<(), KoopmanError> {
+fn check_symmetric_moments(
+    rep: &dha_harmonics::Representation,
+    rec: &Recording,
+    std: &[f64],
+) -> Result<(), KoopmanError> {
     let dim = std.len();
     for g in rep.group().elements() {
         let m = rep.matrix(g);
@@ -245,7 +265,9 @@ fn check_symmetric_moments(rep: &dha_harmonics::Representation, rec: &Recording,
                 if m[(i, j)] != 0.0 && (std[i] - std[j]).abs() > 1e-6 * std[i].max(std[j]) {
                     return Err(KoopmanError::data(
                         rec.dir.join("metadata.json"),
-                        format!("obs_moments: state coordinates {i} and {j} are related by the group but have different variances"),
+                        format!(
+                            "obs_moments: state coordinates {i} and {j} are related by the group but have different variances"
+                        ),
                     ));
                 }
             }
@@ -264,7 +286,8 @@ mod tests {
 
     #[test]
     fn loads_the_flat_recording_with_the_documented_split() {
-        let config = MiniCheetahConfig { data_dir: data_dir(), terrain: "flat".into(), group: "K4xC2".into(), train_ratio: 1.0 };
+        let config =
+            MiniCheetahConfig { data_dir: data_dir(), terrain: "flat".into(), group: "K4xC2".into(), train_ratio: 1.0 };
         let data = dataset(&config, 30).unwrap();
         let t = 7771;
         let (n_train, n_val) = (5439, 1165);
@@ -282,8 +305,9 @@ mod tests {
         assert_eq!(crate::train::windows(&series, 30).len(), n_train - 30);
         // Standardised joint velocities have unit second moment per irrep copy on the whole
         // recording; on the training split they are of order one.
-        let jv: f64 = (0..n_train).map(|s| data.train[0].state(s)[24..36].iter().map(|v| v * v).sum::<f64>()).sum::<f64>()
-            / (12 * n_train) as f64;
+        let jv: f64 =
+            (0..n_train).map(|s| data.train[0].state(s)[24..36].iter().map(|v| v * v).sum::<f64>()).sum::<f64>()
+                / (12 * n_train) as f64;
         assert!(jv > 0.3 && jv < 3.0, "{jv}");
         // train_ratio keeps a prefix of the windows.
         let small = dataset(&MiniCheetahConfig { train_ratio: 0.1, ..config.clone() }, 30).unwrap();

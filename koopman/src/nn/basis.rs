@@ -96,7 +96,8 @@ impl<T: Real> RegularBasis<T> {
         let d = self.dim() * n;
         let (x, y, out) = (&x[..d], &mut y[..d], &mut out[..d]);
         if self.order <= simd::MAX_ORDER
-            && let (Some(q), Some(x32), Some(y32), Some(o32)) = (T::as_f32(&self.q), T::as_f32(x), T::as_f32_mut(y), T::as_f32_mut(out))
+            && let (Some(q), Some(x32), Some(y32), Some(o32)) =
+                (T::as_f32(&self.q), T::as_f32(x), T::as_f32_mut(y), T::as_f32_mut(out))
         {
             return simd::basis_act_forward(self.order, q, &self.perm, n, a, x32, y32, o32);
         }
@@ -113,7 +114,8 @@ impl<T: Real> RegularBasis<T> {
         let d = self.dim() * n;
         let (y, dout, din) = (&y[..d], &dout[..d], &mut din[..d]);
         if self.order <= simd::MAX_ORDER
-            && let (Some(q), Some(y32), Some(g32), Some(d32)) = (T::as_f32(&self.q), T::as_f32(y), T::as_f32(dout), T::as_f32_mut(din))
+            && let (Some(q), Some(y32), Some(g32), Some(d32)) =
+                (T::as_f32(&self.q), T::as_f32(y), T::as_f32(dout), T::as_f32_mut(din))
         {
             return simd::basis_act_backward(self.order, q, &self.perm, n, a, y32, g32, d32);
         }

@@ -55,11 +55,7 @@ impl IrrepTable {
     /// The trivial group: one 1-dimensional irrep labelled `"all"`.
     pub fn trivial() -> Arc<IrrepTable> {
         Arc::new(IrrepTable {
-            irreps: vec![IrrepInfo {
-                id: "all".to_owned(),
-                dim: 1,
-                endomorphisms: vec![vec![(0, 0, 1.0)]],
-            }],
+            irreps: vec![IrrepInfo { id: "all".to_owned(), dim: 1, endomorphisms: vec![vec![(0, 0, 1.0)]] }],
         })
     }
 }

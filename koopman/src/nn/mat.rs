@@ -13,7 +13,14 @@ use crate::real::Real;
 /// `dst = [dst +] alpha lhs rhs` with faer, then [`clean_vector_state`]. Every product of the
 /// crate's hot path goes through here.
 #[inline]
-pub(crate) fn gemm<T: Real>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>, rhs: MatRef<'_, T>, alpha: T, par: Par) {
+pub(crate) fn gemm<T: Real>(
+    dst: MatMut<'_, T>,
+    accum: Accum,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+    alpha: T,
+    par: Par,
+) {
     faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, par);
     clean_vector_state();
 }

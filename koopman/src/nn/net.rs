@@ -117,12 +117,17 @@ impl<T: Real> Net<T> {
     pub fn workspace(&self, cap: usize) -> NetWork<T> {
         let hidden = &self.stages[..self.stages.len() - 1];
         let gdim = self.stages.iter().map(|(l, _)| l.dim_in().max(l.dim_out())).max().unwrap_or(0);
-        let pre = hidden.iter().filter(|(_, a)| matches!(a, After::Regular(..))).map(|(l, _)| l.dim_out()).max().unwrap_or(0);
+        let pre =
+            hidden.iter().filter(|(_, a)| matches!(a, After::Regular(..))).map(|(l, _)| l.dim_out()).max().unwrap_or(0);
         NetWork {
             vals: hidden.iter().map(|(l, _)| vec![T::ZERO; l.dim_out() * cap]).collect(),
             grps: hidden
                 .iter()
-                .map(|(l, a)| if matches!(a, After::Regular(..)) { vec![T::ZERO; l.dim_out() * cap] } else { Vec::new() })
+                .map(
+                    |(l, a)| {
+                        if matches!(a, After::Regular(..)) { vec![T::ZERO; l.dim_out() * cap] } else { Vec::new() }
+                    },
+                )
                 .collect(),
             pre: vec![T::ZERO; pre * cap],
             ga: vec![T::ZERO; gdim * cap],
@@ -216,7 +221,11 @@ impl<T: Real> Net<T> {
                 Loc::A => (fm(ga, dout, n), &mut *gb),
                 Loc::B => (fm(gb, dout, n), &mut *ga),
             };
-            let target = if l == 0 { dx.as_mut().map(|d| (d.rb_mut(), Accum::Replace)) } else { Some((fm_mut(free, din, n), Accum::Replace)) };
+            let target = if l == 0 {
+                dx.as_mut().map(|d| (d.rb_mut(), Accum::Replace))
+            } else {
+                Some((fm_mut(free, din, n), Accum::Replace))
+            };
             lin.backward(w, grads, inp, glin, target, scratch, !fused, par);
             loc = next;
         }

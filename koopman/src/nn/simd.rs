@@ -245,7 +245,15 @@ impl<const G: usize> WithSimd for BasisAct<'_, G> {
     }
 }
 
-fn basis_act<const G: usize>(q: &[f32], perm: &[usize], n: usize, step: Pointwise, src: &[f32], grp: GrpBuf<'_>, dst: &mut [f32]) {
+fn basis_act<const G: usize>(
+    q: &[f32],
+    perm: &[usize],
+    n: usize,
+    step: Pointwise,
+    src: &[f32],
+    grp: GrpBuf<'_>,
+    dst: &mut [f32],
+) {
     Arch::new().dispatch(BasisAct::<G> { q, perm, n, step, src, grp, dst });
 }
 
@@ -279,7 +287,16 @@ macro_rules! by_order {
 /// Forward of "to the group-element basis, activation, back to the isotypic basis" for `n`
 /// samples: `x` isotypic (input), `y` the activation's output in the group-element basis
 /// (copy-major, kept for the backward pass), `out` isotypic. `order <= MAX_ORDER`.
-pub(crate) fn basis_act_forward(order: usize, q: &[f32], perm: &[usize], n: usize, a: Activation, x: &[f32], y: &mut [f32], out: &mut [f32]) {
+pub(crate) fn basis_act_forward(
+    order: usize,
+    q: &[f32],
+    perm: &[usize],
+    n: usize,
+    a: Activation,
+    x: &[f32],
+    y: &mut [f32],
+    out: &mut [f32],
+) {
     if n > 0 {
         by_order!(order, q, perm, n, Pointwise::Forward(a), x, GrpBuf::Write(y), out);
     }
@@ -287,7 +304,16 @@ pub(crate) fn basis_act_forward(order: usize, q: &[f32], perm: &[usize], n: usiz
 
 /// Backward of [`basis_act_forward`]: `dout` the gradient at its isotypic output, `y` the
 /// stored group-element activations, `din` receives the gradient at its isotypic input.
-pub(crate) fn basis_act_backward(order: usize, q: &[f32], perm: &[usize], n: usize, a: Activation, y: &[f32], dout: &[f32], din: &mut [f32]) {
+pub(crate) fn basis_act_backward(
+    order: usize,
+    q: &[f32],
+    perm: &[usize],
+    n: usize,
+    a: Activation,
+    y: &[f32],
+    dout: &[f32],
+    din: &mut [f32],
+) {
     if n > 0 {
         by_order!(order, q, perm, n, Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
     }

@@ -69,7 +69,16 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let mut scratch = vec![0.0; lin.scratch_len()];
     let mut grads = vec![0.0; np];
     let mut dx = vec![f64::NAN; di * n];
-    lin.backward(w, &mut grads, fm(&x, di, n), fm(&weights, dout, n), Some((fm_mut(&mut dx, di, n), Accum::Replace)), &mut scratch, true, Par::Seq);
+    lin.backward(
+        w,
+        &mut grads,
+        fm(&x, di, n),
+        fm(&weights, dout, n),
+        Some((fm_mut(&mut dx, di, n), Accum::Replace)),
+        &mut scratch,
+        true,
+        Par::Seq,
+    );
     check_grad("linear params", &params, &grads, |p| objective(p, &x), 1e-7);
     check_grad("linear input", &x, &dx, |xx| objective(&params, xx), 1e-7);
     assert!(grads[..3].iter().all(|&g| g == 0.0), "gradient outside the layer's parameters");
@@ -77,7 +86,16 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let base = randn(&mut r, di * n);
     let mut acc = base.clone();
     let mut g2 = vec![0.0; np];
-    lin.backward(w, &mut g2, fm(&x, di, n), fm(&weights, dout, n), Some((fm_mut(&mut acc, di, n), Accum::Add)), &mut scratch, true, Par::Seq);
+    lin.backward(
+        w,
+        &mut g2,
+        fm(&x, di, n),
+        fm(&weights, dout, n),
+        Some((fm_mut(&mut acc, di, n), Accum::Add)),
+        &mut scratch,
+        true,
+        Par::Seq,
+    );
     for ((a, b), d) in acc.iter().zip(&base).zip(&dx) {
         assert!((a - b - d).abs() < 1e-12);
     }
@@ -108,7 +126,9 @@ fn equivariant_layer_has_the_block_structure() {
     let params = randn(&mut rng(5), lin.param_range().len());
     let w = lin.dense_matrix(&params);
     let (di, dout) = (li.dim(), lo.dim());
-    let irrep_of = |l: &IsoLayout, r: usize| l.blocks().iter().find(|b| (b.offset..b.offset + b.dim()).contains(&r)).unwrap().irrep;
+    let irrep_of = |l: &IsoLayout, r: usize| {
+        l.blocks().iter().find(|b| (b.offset..b.offset + b.dim()).contains(&r)).unwrap().irrep
+    };
     for c in 0..di {
         for r in 0..dout {
             if irrep_of(&li, c) != irrep_of(&lo, r) {
@@ -147,7 +167,8 @@ fn identity_init_is_the_identity() {
 fn activation_gradients() {
     for act in [Activation::Elu, Activation::Relu] {
         // Stay away from the kink at 0 for ReLU.
-        let x: Vec<f64> = randn(&mut rng(7), 40).into_iter().map(|v| if v.abs() < 0.05 { v + 0.1 } else { v } * 2.0).collect();
+        let x: Vec<f64> =
+            randn(&mut rng(7), 40).into_iter().map(|v| if v.abs() < 0.05 { v + 0.1 } else { v } * 2.0).collect();
         let w = randn(&mut rng(8), 40);
         let f = |x: &[f64]| {
             let mut y = x.to_vec();
@@ -230,7 +251,13 @@ fn network_gradients() {
         let mut objective = |p: &[f64], x: &[f64]| {
             let mut y = vec![0.0; dout * n];
             let dense = net_dense(&net, p, nd);
-            net.forward(Weights { params: p, dense: &dense }, fm(x, di, n), fm_mut(&mut y, dout, n), &mut ws2, Par::Seq);
+            net.forward(
+                Weights { params: p, dense: &dense },
+                fm(x, di, n),
+                fm_mut(&mut y, dout, n),
+                &mut ws2,
+                Par::Seq,
+            );
             y.iter().zip(&w).map(|(a, b)| a * b).sum::<f64>()
         };
         let dense = net_dense(&net, &params, nd);
@@ -364,12 +391,16 @@ fn fused_change_of_basis_matches_the_separate_steps() {
             let (mut y32, mut out32, mut din32) = (vec![0.0f32; d * n], vec![0.0f32; d * n], vec![0.0f32; d * n]);
             b32.act_forward(act, &f32s(&x), &mut y32, &mut out32, n);
             b32.act_backward(act, &y32, &f32s(&dout), &mut din32, n);
-            for (what, got, want) in [("forward", &out64, &want), ("activations", &y64, &grp), ("backward", &din64, &want_back)] {
+            for (what, got, want) in
+                [("forward", &out64, &want), ("activations", &y64, &grp), ("backward", &din64, &want_back)]
+            {
                 for (a, b) in got.iter().zip(want.iter()) {
                     assert!((a - b).abs() < 1e-12, "{act:?} f64 {what}: {a} vs {b}");
                 }
             }
-            for (what, got, want) in [("forward", &out32, &want), ("activations", &y32, &grp), ("backward", &din32, &want_back)] {
+            for (what, got, want) in
+                [("forward", &out32, &want), ("activations", &y32, &grp), ("backward", &din32, &want_back)]
+            {
                 for (a, b) in got.iter().zip(want.iter()) {
                     assert!((*a as f64 - b).abs() < 1e-4 * (1.0 + b.abs()), "{act:?} f32 {what} n={n}: {a} vs {b}");
                 }
