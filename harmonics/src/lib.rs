@@ -25,6 +25,7 @@
 mod error;
 pub mod group;
 pub mod hom;
+mod identify;
 pub mod irreps;
 pub mod isotypic;
 pub mod rep;

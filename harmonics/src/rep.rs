@@ -121,9 +121,15 @@ impl Representation {
     ///
     /// Closure by breadth-first multiplication: starting from `I`, every element found is
     /// multiplied on the right by every generator; two matrices are the same element when they
-    /// agree to `1e-9 D` entrywise. Element `0` is the identity; the group's generators are the
-    /// distinct non-identity input matrices, in input order. The group (named
-    /// `"generated(order N)"`) has a Cayley table but no closed-form irreps.
+    /// agree to `1e-9 D` entrywise.
+    ///
+    /// When the group is isomorphic to a named group (`C<n>`, `D<n>`, `K4` or a product of up
+    /// to three of these; searched in a fixed order, so the answer is deterministic), the result
+    /// is a representation *of that named group*, with its closed-form irreps: e.g. two commuting
+    /// reflections give `C2xC2`, a rotation by `2 pi / n` and a reflection give `D<n>`.
+    /// Otherwise (e.g. the rotations of a cube, isomorphic to S4) the group is named
+    /// `"generated(order N)"`: element `0` is the identity, its generators are the distinct
+    /// non-identity input matrices in input order, and it has a Cayley table but no irreps.
     ///
     /// Errors: no matrices, non-square or unequal sizes, a non-orthogonal matrix, or more than
     /// `max_order` elements ([`HarmonicsError::ClosureTooLarge`]).
@@ -187,6 +193,12 @@ impl Representation {
             }
         }
         let group = Group::from_table(format!("generated(order {order})"), order, table, generators);
+        // Isomorphic to a named group: become a representation of that group, whose irreps are
+        // known in closed form (rho(h) = the matrix of the element h maps to).
+        if let Some((named, phi)) = crate::identify::named_isomorphic(&group) {
+            let matrices = phi.iter().map(|&y| elements[y].clone()).collect();
+            return Ok(Representation { group: named, matrices });
+        }
         Ok(Representation { group, matrices: elements })
     }
 

@@ -151,7 +151,14 @@ fn generated_by_rotation_and_reflection_is_dihedral() {
                 assert!(common::max_abs_diff(&prod, rep.matrix(g.compose(a, b))) < 1e-12);
             }
         }
-        assert!(matches!(g.irreps(), Err(HarmonicsError::NoIrreps(_))));
+        // recognised as the dihedral group, with its closed-form irreps
+        let expected = match n {
+            1 => "C2".to_owned(),
+            2 => "K4".to_owned(),
+            _ => format!("D{n}"),
+        };
+        assert_eq!(g.name(), expected);
+        assert!(g.irreps().is_ok());
     }
 }
 

@@ -178,9 +178,55 @@ fn decomposition_is_deterministic() {
 
 #[test]
 fn groups_without_closed_form_irreps_are_an_error() {
-    let flip = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 1.0, 0.0]);
-    let rep = Representation::generated_by(&[flip], 10).unwrap();
+    // the rotations of the cube (S4): not a product of cyclic and dihedral groups
+    let a = DMatrix::from_row_slice(3, 3, &[0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    let b = DMatrix::from_row_slice(3, 3, &[1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0]);
+    let rep = Representation::generated_by(&[a, b], 100).unwrap();
+    assert_eq!(rep.group().name(), "generated(order 24)");
     assert!(matches!(IsotypicDecomposition::new(&rep), Err(HarmonicsError::NoIrreps(_))));
+}
+
+#[test]
+fn groups_generated_by_matrices_decompose_through_the_named_group_they_are() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    // (generators, expected group): reflections and rotations of R^5, conjugated at random
+    let flip = |i: usize| {
+        let mut m = DMatrix::<f64>::identity(5, 5);
+        m[(i, i)] = -1.0;
+        m
+    };
+    let mut swap = DMatrix::<f64>::zeros(5, 5);
+    for (r, c) in [(0, 1), (1, 0), (2, 2), (3, 4), (4, 3)] {
+        swap[(r, c)] = 1.0;
+    }
+    let quarter = {
+        let mut m = DMatrix::<f64>::identity(5, 5);
+        m[(0, 0)] = 0.0;
+        m[(0, 1)] = -1.0;
+        m[(1, 0)] = 1.0;
+        m[(1, 1)] = 0.0;
+        m
+    };
+    let cases: Vec<(Vec<DMatrix<f64>>, &str)> = vec![
+        (vec![flip(0)], "C2"),
+        (vec![flip(0), flip(2)], "K4"),
+        (vec![flip(0), flip(2), flip(4)], "K4xC2"),
+        (vec![swap.clone(), flip(2)], "K4"),
+        (vec![quarter.clone(), flip(1)], "D4"),
+        (vec![quarter, flip(3)], "C4xC2"),
+    ];
+    for (generators, expected) in cases {
+        let q = common::random_orthogonal(5, &mut rng);
+        let conjugated: Vec<_> = generators.iter().map(|m| q.transpose() * m * &q).collect();
+        let rep = Representation::generated_by(&conjugated, 64).unwrap();
+        assert_eq!(rep.group().name(), expected);
+        let dec = IsotypicDecomposition::new(&rep).unwrap();
+        check(&dec, tol(5));
+        // every input matrix is one of the representation's matrices
+        for m in &conjugated {
+            assert!(rep.group().elements().any(|g| common::max_abs_diff(rep.matrix(g), m) < 1e-9));
+        }
+    }
 }
 
 proptest! {

@@ -43,7 +43,14 @@ impl Threads {
                     .map_err(|e| KoopmanError::Numerics(format!("cannot start {count} threads: {e}")))?,
             )
         };
-        Ok(Threads { pool, count })
+        let threads = Threads { pool, count };
+        // faer's x86 kernels allocate a thread-local packing buffer (the size of the L3 cache) in
+        // a thread's first product. Do that now on every pool thread, or a thread that happened to
+        // sit out the warm-up steps would allocate in a later training step.
+        if threads.pool.is_some() {
+            threads.on_each_thread(crate::nn::mat::warm_up_thread);
+        }
+        Ok(threads)
     }
 
     pub fn count(&self) -> usize {
@@ -53,6 +60,17 @@ impl Threads {
     /// The parallelism to hand to the crate's routines when running inside [`Threads::install`].
     pub fn par(&self) -> Par {
         crate::perf::parallelism(self.count)
+    }
+
+    /// Runs `f` once on every thread of the job: on each of the pool's threads, or on the
+    /// calling thread for one thread (per-thread set-up, e.g. thread-local state).
+    pub fn on_each_thread(&self, f: impl Fn() + Sync) {
+        match &self.pool {
+            None => f(),
+            Some(pool) => {
+                pool.broadcast(|_| f());
+            }
+        }
     }
 
     /// Runs `f` on the job's threads: inside the pool, or on the calling thread for one thread.

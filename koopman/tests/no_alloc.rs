@@ -1,11 +1,16 @@
 //! The training step allocates nothing after warm-up (issue 6): a counting global allocator
 //! around `Stepper::step` for the DAE and the eDAE, with and without augmentation, on one
 //! thread and inside a two-thread pool.
+//!
+//! Only the threads that run the step count (the test's own thread and the job's pool
+//! threads, marked through a thread-local flag): the test harness's main thread does its own
+//! bookkeeping meanwhile, and its allocations are not the step's.
 
 // A global allocator is an `unsafe impl`; this test binary is the only place that needs one.
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use dha_harmonics::{Group, Representation};
@@ -19,16 +24,27 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Whether this thread's allocations count (a const-initialised `Cell` allocates nothing).
+    static COUNTED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if COUNTED.with(Cell::get) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -54,6 +70,8 @@ fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usiz
         *v = ((i * 7919) % 17) as f32 / 17.0 - 0.5;
     }
     let pool = Threads::new(threads).unwrap();
+    COUNTED.with(|c| c.set(true));
+    pool.on_each_thread(|| COUNTED.with(|c| c.set(true)));
     pool.install(|par| {
         for _ in 0..2 {
             stepper.step(&model, &mut params, b, 0.5, Some(&g), par);

@@ -25,6 +25,14 @@ pub(crate) fn gemm<T: Real>(
     clean_vector_state();
 }
 
+/// One small `f32` product on the calling thread, so that faer's thread-local packing buffer
+/// exists before the thread's first real product (see [`crate::par::Threads::new`]).
+pub(crate) fn warm_up_thread() {
+    let a = faer::Mat::<f32>::from_fn(64, 64, |i, j| (i + j) as f32);
+    let mut c = faer::Mat::<f32>::zeros(64, 64);
+    gemm(c.as_mut(), Accum::Replace, a.as_ref(), a.as_ref(), 1.0, Par::Seq);
+}
+
 /// Clears the upper halves of the vector registers (`vzeroupper`).
 ///
 /// faer's x86 kernels use 256/512-bit registers and return with their upper halves dirty. The
