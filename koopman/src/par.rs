@@ -155,7 +155,7 @@ impl Progress for Proxy<'_> {
 /// `works` to itself. Tasks must write only their own outputs for the result to be independent
 /// of the thread count.
 pub(crate) fn run_tasks<W: Send>(par: Par, works: &mut [W], tasks: usize, task: impl Fn(usize, &mut W) + Sync) {
-    let workers = par.degree().min(tasks).min(works.len()).max(1);
+    let workers = workers(par, tasks).min(works.len()).max(1);
     if workers == 1 {
         for i in 0..tasks {
             task(i, &mut works[0]);

@@ -131,8 +131,13 @@ impl<T: Real> Stepper<T> {
         s
     }
 
+    /// Values of one chunk's batch: `|X| C (H + 1)`.
+    fn per_chunk(&self) -> usize {
+        self.dim * self.chunk * (self.horizon + 1)
+    }
+
     fn ensure_workers(&mut self, model: &Model<T>, n: usize) {
-        let per_chunk = model.state_dim() * self.chunk * (self.horizon + 1);
+        let per_chunk = self.per_chunk();
         while self.works.len() < n {
             self.works.push(Work {
                 step: model.step_work(self.chunk, self.horizon),
@@ -158,8 +163,7 @@ impl<T: Real> Stepper<T> {
     /// Fills the batch buffer with windows `(trajectory, first state)` of `trajs`.
     pub fn fill(&mut self, trajs: &[Series<T>], windows: &[(u32, u32)]) {
         let plan = Plan::new(windows.len(), self.chunk);
-        let dim = self.dim;
-        let per_chunk = dim * self.chunk * (self.horizon + 1);
+        let (dim, per_chunk) = (self.dim, self.per_chunk());
         for c in 0..plan.chunks {
             fill_batch(
                 dim,
@@ -216,7 +220,7 @@ impl<T: Real> Stepper<T> {
         let plan = Plan::new(b, self.chunk);
         self.ensure_workers(model, workers(par, plan.groups));
         model.expand(params, &mut self.dense);
-        let per_chunk = dx * self.chunk * (h + 1);
+        let per_chunk = self.per_chunk();
         let Stepper { x, dense, slots, works, adam, .. } = &mut *self;
         let (x, slots) = (&*x, &*slots);
         let w = Weights { params: &*params, dense };
