@@ -13,7 +13,7 @@ use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
 use dha_koopman::perf::{matmul_gflops, step_flops, time_step};
 use dha_koopman::symmetry::StateSymmetry;
-use dha_koopman::{ModelConfig, ModelKind, build_model};
+use dha_koopman::{InitScheme, ModelConfig, ModelKind, build_model};
 use serde::Serialize;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -131,6 +131,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 layers: 5,
                 activation: case.activation,
                 latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
+                init: InitScheme::Paper,
             };
             let model = build_model::<f32>(&config, &sym)?;
             let flops = step_flops(&model, case.batch, case.horizon);

@@ -4,6 +4,7 @@
 mod analyze;
 mod bench;
 mod bench_train;
+mod data_cmd;
 mod data_dir;
 mod figures;
 mod orchestrate;
@@ -44,6 +45,7 @@ enum Command {
     Figures(figures::FiguresArgs),
     Bench(bench::BenchArgs),
     Train(train::TrainArgs),
+    Data(data_cmd::DataArgs),
 }
 
 fn main() -> ExitCode {
@@ -61,6 +63,7 @@ fn main() -> ExitCode {
         Command::Figures(args) => figures::figures(&args),
         Command::Bench(args) => bench::bench(&args),
         Command::Train(args) => train::train(&args),
+        Command::Data(args) => data_cmd::data(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

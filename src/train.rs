@@ -19,6 +19,10 @@ pub struct TrainArgs {
     /// Write the result JSON here instead of stdout
     #[arg(long, value_name = "RESULT.json")]
     pub out: Option<PathBuf>,
+    /// Also write every metric point (train_loss, val_loss and their terms per epoch) here, one
+    /// JSON object per line: {"step": epoch, "name": ..., "value": ...}
+    #[arg(long, value_name = "METRICS.jsonl")]
+    pub metrics: Option<PathBuf>,
     /// Threads for the matrix products
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads: usize,
@@ -33,22 +37,45 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         bail!("--threads must be at least 1");
     }
     let ctx = ExecContext::new(crate::data_dir::resolve(args.data_dir.as_deref()), args.threads);
+    let mut metrics = match &args.metrics {
+        Some(path) => Some(std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
+        )),
+        None => None,
+    };
+    let mut write_error = None;
     let mut last_train = f64::NAN;
     let mut best = f64::INFINITY;
     let epochs = spec.training.epochs;
-    let mut progress = |p: dha_proto::MetricPoint| match p.name.as_str() {
-        "train_loss" => last_train = p.value,
-        "val_loss" => {
-            best = best.min(p.value);
-            eprintln!(
-                "epoch {:>4}/{epochs}  train_loss {:.6}  val_loss {:.6}  best {:.6}",
-                p.step, last_train, p.value, best
-            );
+    let mut progress = |p: dha_proto::MetricPoint| {
+        if let Some(w) = metrics.as_mut()
+            && write_error.is_none()
+            && let Err(e) =
+                serde_json::to_writer(&mut *w, &p).map_err(std::io::Error::from).and_then(|()| w.write_all(b"\n"))
+        {
+            write_error = Some(e);
         }
-        _ => {}
+        match p.name.as_str() {
+            "train_loss" => last_train = p.value,
+            "val_loss" => {
+                best = best.min(p.value);
+                eprintln!(
+                    "epoch {:>4}/{epochs}  train_loss {:.6}  val_loss {:.6}  best {:.6}",
+                    p.step, last_train, p.value, best
+                );
+            }
+            _ => {}
+        }
     };
     let result = execute(&spec, &ctx, &mut progress)
-        .map_err(|f| anyhow::anyhow!("{}: training failed ({}): {}", args.job.display(), f.kind.as_str(), f.message))?;
+        .map_err(|f| anyhow::anyhow!("{}: training failed ({}): {}", args.job.display(), f.kind.as_str(), f.message));
+    if let (Some(path), Some(e)) = (&args.metrics, write_error) {
+        bail!("cannot write {}: {e}", path.display());
+    }
+    if let (Some(path), Some(mut w)) = (&args.metrics, metrics) {
+        w.flush().with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let result = result?;
     let json = serde_json::to_string_pretty(&result)?;
     match &args.out {
         Some(path) => std::fs::write(path, json + "\n").with_context(|| format!("cannot write {}", path.display()))?,

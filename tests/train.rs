@@ -1,14 +1,10 @@
 //! End-to-end tests of `dha train`: real (small) jobs on a synthetic system and on the
 //! mini-cheetah recordings, the result JSON, and one-line errors for bad job files.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 use serde_json::Value;
-
-fn data_dir() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data"))
-}
 
 fn dha(dir: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_dha"))
@@ -22,8 +18,8 @@ fn dha(dir: &Path, args: &[&str]) -> Output {
 fn train(job: &str, extra: &[&str]) -> (Value, String) {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("job.json"), job).unwrap();
-    let data = data_dir();
-    let mut args = vec!["train", "job.json", "--out", "result.json", "--data-dir", data.to_str().unwrap()];
+    // No --data-dir and no DHA_DATA_DIR: the repository's data/ directory is the default.
+    let mut args = vec!["train", "job.json", "--out", "result.json"];
     args.extend_from_slice(extra);
     let out = dha(dir.path(), &args);
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();

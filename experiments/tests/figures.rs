@@ -194,6 +194,7 @@ fn fake_result(job: &JobSpec) -> JobResult {
             *train_ratio,
         ),
         SystemSpec::MiniCheetah { train_ratio, .. } => (46, 1.2, 0.003, *train_ratio),
+        SystemSpec::Trajectories { train_ratio, .. } => (30, 0.2, 0.055, *train_ratio),
         SystemSpec::Noop { .. } => (1, 1.0, 1.0, 1.0),
     };
     let error = base * model * group * latent * train_ratio.powf(-0.45) * (1.0 + 0.12 * jitter(job, 1));

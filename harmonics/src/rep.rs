@@ -33,6 +33,15 @@ impl Representation {
     /// orthogonal, `rho(e) = I` and `rho(a s) = rho(a) rho(s)` for every element `a` and
     /// generator `s` (which implies the homomorphism property for all pairs).
     pub fn new(group: &Group, matrices: Vec<DMatrix<f64>>) -> Result<Representation> {
+        Self::new_within(group, matrices, 0.0)
+    }
+
+    /// [`Representation::new`] for matrices that are a representation only to within
+    /// `tolerance` (entrywise, for orthogonality and the homomorphism property), such as
+    /// measured data stored in `float32`. The tolerance is never below the default `1e-9 D`.
+    /// Everything built on the result (decompositions, equivariant maps) is then as exact as
+    /// the matrices are.
+    pub fn new_within(group: &Group, matrices: Vec<DMatrix<f64>>, tolerance: f64) -> Result<Representation> {
         if matrices.len() != group.order() {
             return Err(HarmonicsError::Shape(format!(
                 "{} matrices for group {} of order {}",
@@ -43,7 +52,7 @@ impl Representation {
         }
         let dim = check_square(&matrices)?;
         check_size(group.order(), dim)?;
-        let tol = tol::input(dim);
+        let tol = tol::input(dim).max(tolerance);
         for (g, m) in matrices.iter().enumerate() {
             check_orthogonal(m, || format!("rho({g})"), tol)?;
         }
@@ -74,6 +83,11 @@ impl Representation {
     /// result is checked as in [`Representation::new`], so images that violate the group's
     /// relations (e.g. non-commuting images for an abelian group) are an error.
     pub fn from_generators(group: &Group, images: &[DMatrix<f64>]) -> Result<Representation> {
+        Self::from_generators_within(group, images, 0.0)
+    }
+
+    /// [`Representation::from_generators`], checked as [`Representation::new_within`].
+    pub fn from_generators_within(group: &Group, images: &[DMatrix<f64>], tolerance: f64) -> Result<Representation> {
         let generators = group.generators();
         if images.len() != generators.len() {
             return Err(HarmonicsError::Shape(format!(
@@ -108,7 +122,7 @@ impl Representation {
                 group: group.name().to_string(),
                 reason: "the group's generators do not reach every element".into(),
             })?;
-        Representation::new(group, matrices)
+        Representation::new_within(group, matrices, tolerance)
     }
 
     /// [`Representation::from_generators`] with signed permutations as generator images.
@@ -134,6 +148,13 @@ impl Representation {
     /// Errors: no matrices, non-square or unequal sizes, a non-orthogonal matrix, or more than
     /// `max_order` elements ([`HarmonicsError::ClosureTooLarge`]).
     pub fn generated_by(matrices: &[DMatrix<f64>], max_order: usize) -> Result<Representation> {
+        Self::generated_by_within(matrices, max_order, 0.0)
+    }
+
+    /// [`Representation::generated_by`] for matrices accurate only to `tolerance` (never below
+    /// the default `1e-9 D`): orthogonality is checked, and two products name the same element,
+    /// to that tolerance.
+    pub fn generated_by_within(matrices: &[DMatrix<f64>], max_order: usize, tolerance: f64) -> Result<Representation> {
         if matrices.is_empty() {
             return Err(HarmonicsError::Shape("at least one generator matrix is needed".into()));
         }
@@ -141,7 +162,7 @@ impl Representation {
         if max_order == 0 {
             return Err(HarmonicsError::ClosureTooLarge { max_order });
         }
-        let tol = tol::input(dim);
+        let tol = tol::input(dim).max(tolerance);
         for (i, m) in matrices.iter().enumerate() {
             check_orthogonal(m, || format!("generator matrix {i}"), tol)?;
         }

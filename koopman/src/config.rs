@@ -5,8 +5,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::linear::LinearConfig;
 use crate::data::mini_cheetah::MiniCheetahConfig;
+use crate::data::trajectories::TrajectoriesConfig;
 use crate::error::KoopmanError;
-use crate::model::{Hidden, Model, ModelShape};
+use crate::model::{Hidden, InitScheme, Model, ModelShape};
 use crate::nn::{Activation, IsoLayout};
 use crate::real::Real;
 use crate::symmetry::StateSymmetry;
@@ -37,6 +38,8 @@ pub struct ModelConfig {
     pub activation: Activation,
     /// Weight `w` of the latent prediction loss.
     pub latent_weight: f64,
+    /// How the encoder and decoder start.
+    pub init: InitScheme,
 }
 
 /// The optimisation.
@@ -65,6 +68,7 @@ pub struct TrainConfig {
 pub enum SystemConfig {
     Linear(LinearConfig),
     MiniCheetah(MiniCheetahConfig),
+    Trajectories(TrajectoriesConfig),
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -98,6 +102,7 @@ pub fn build_model<T: Real>(config: &ModelConfig, symmetry: &StateSymmetry) -> R
             hidden: Hidden::Plain(config.hidden),
             layers: config.layers,
             activation: config.activation,
+            init: config.init,
         },
         ModelKind::Edae => {
             let order = symmetry.order();
@@ -121,6 +126,7 @@ pub fn build_model<T: Real>(config: &ModelConfig, symmetry: &StateSymmetry) -> R
                 },
                 layers: config.layers,
                 activation: config.activation,
+                init: config.init,
             }
         }
     };

@@ -16,7 +16,7 @@ use std::sync::Mutex;
 use faer::{MatRef, Par};
 
 use crate::data::{Observable, ObservableKind, Standardization};
-use crate::model::Model;
+use crate::model::{LossParts, LossSums, Model};
 use crate::nn::mat::{fm, fm_mut, row_of, to_feature_major};
 use crate::nn::{NetWork, Weights};
 use crate::par::{run_tasks, workers};
@@ -224,8 +224,8 @@ pub fn visit_trajectories<T: Real, A: Send>(
     results.into_iter().map(|m| m.into_inner().expect("no task panicked").expect("every task ran")).collect()
 }
 
-/// The training loss of SPEC 2 averaged over every window of `h + 1` states of every
-/// trajectory (the validation loss); `work` is for horizon `h`.
+/// The training loss of SPEC 2 and its three terms, averaged over every window of `h + 1`
+/// states of every trajectory (the validation loss); `work` is for horizon `h`.
 pub fn window_loss<T: Real>(
     model: &Model<T>,
     params: &[T],
@@ -234,36 +234,35 @@ pub fn window_loss<T: Real>(
     latent_weight: f64,
     work: &mut EvalWork<T>,
     par: Par,
-) -> f64 {
+) -> LossParts {
     assert_eq!(work.h, h, "evaluation buffers for another horizon");
-    let coef = latent_weight * model.gamma();
-    let parts = visit_trajectories(
-        model,
-        params,
-        trajs,
-        work,
-        par,
-        || 0.0f64,
-        |sum, v| match v {
-            Visit::Reconstruction { traj, first, dist, .. } => {
-                // Frame f is state t = f - s of the windows s in [f - h, f]; window f counts its
-                // reconstruction twice (t = 0 of both terms).
-                let windows = trajs[traj].len - h;
-                for (j, &d) in dist.iter().enumerate() {
-                    let frame = first + j;
-                    let uses = frame.min(windows - 1) + 1 - frame.saturating_sub(h) + usize::from(frame < windows);
-                    *sum += uses as f64 * d;
+    let sums = visit_trajectories(model, params, trajs, work, par, LossSums::default, |sum, v| match v {
+        Visit::Reconstruction { traj, first, dist, .. } => {
+            // Frame f is state t = f - s of the windows s in [f - h, f]; it is the first
+            // state (t = 0, where the prediction is the reconstruction) of window f.
+            let windows = trajs[traj].len - h;
+            for (j, &d) in dist.iter().enumerate() {
+                let frame = first + j;
+                let uses = frame.min(windows - 1) + 1 - frame.saturating_sub(h);
+                sum.reconstruction += uses as f64 * d;
+                if frame < windows {
+                    sum.prediction += d;
                 }
             }
-            Visit::Prediction { dist, latent, .. } => {
-                for (&d, &l) in dist.iter().zip(latent) {
-                    *sum += d + coef * l;
-                }
+        }
+        Visit::Prediction { dist, latent, .. } => {
+            for (&d, &l) in dist.iter().zip(latent) {
+                sum.prediction += d;
+                sum.latent += l;
             }
-        },
-    );
-    let count: usize = trajs.iter().map(|t| (t.len - h) * (h + 1)).sum();
-    parts.iter().sum::<f64>() / count as f64
+        }
+    });
+    let mut total = LossSums::default();
+    for s in &sums {
+        total.add(s);
+    }
+    let windows: usize = trajs.iter().map(|t| t.len - h).sum();
+    total.parts(windows, h, latent_weight * model.gamma())
 }
 
 /// The Koopman eigenvalues `(re, im, isotypic subspace)`, one block of `K` per isotypic

@@ -1,7 +1,7 @@
 //! One run from a [`RunConfig`]: dataset, model, training, test evaluation, spectrum and DHA.
 
 use crate::config::{ModelKind, RunConfig, SystemConfig, build_model};
-use crate::data::{Dataset, linear, mini_cheetah};
+use crate::data::{Dataset, linear, mini_cheetah, trajectories};
 use crate::dha::{EnergyShares, energy_shares};
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, Units, koopman_eigenvalues, test_metrics};
@@ -44,6 +44,7 @@ pub fn load_dataset(system: &SystemConfig, train_horizon: usize) -> Result<Datas
     match system {
         SystemConfig::Linear(c) => linear::dataset(c),
         SystemConfig::MiniCheetah(c) => mini_cheetah::dataset(c, train_horizon),
+        SystemConfig::Trajectories(c) => trajectories::dataset(c),
     }
 }
 

@@ -59,6 +59,7 @@ pub mod train;
 pub use config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 pub use error::KoopmanError;
 pub use experiment::{RunReport, run, run_on};
+pub use model::InitScheme;
 pub use train::{EpochReport, Hooks};
 
 #[cfg(test)]

@@ -30,7 +30,7 @@ use rand::Rng;
 
 use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
 use crate::nn::mat::{fm, fm_mut};
-use crate::nn::{Activation, IsoLayout, IsoLinear, Net, NetWork, Offsets, Op, RegularBasis, Weights};
+use crate::nn::{Activation, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, RegularBasis, Weights};
 use crate::real::Real;
 
 /// The hidden layers of the encoder and decoder.
@@ -63,6 +63,24 @@ pub struct ModelShape<T> {
     /// Linear maps per encoder (and per decoder): `layers - 1` hidden layers, then a linear head.
     pub layers: usize,
     pub activation: Activation,
+    pub init: InitScheme,
+}
+
+/// How the encoder and decoder start (`K` always starts as the identity with zero bias).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum InitScheme {
+    /// The paper's reference implementation. Equivariant networks (eDAE): escnn's generalised
+    /// He initialisation of every layer ([`LayerInit::GeneralisedHe`]). Dense networks (DAE,
+    /// DAE_aug), as MorphoSymm's `MLP` initialises them: hidden layers PyTorch's default for
+    /// ELU (`+-1/sqrt(fan_in)`; MorphoSymm's Kaiming call has no gain for ELU and keeps it) and
+    /// Kaiming-uniform for ReLU (`+-sqrt(6 / fan_in)`), the heads Kaiming-uniform with gain 1
+    /// (`+-sqrt(3 / fan_in)`), biases PyTorch's default (`+-1/sqrt(fan_in)`).
+    #[default]
+    Paper,
+    /// PyTorch's `nn.Linear` default for every layer, equivariant or not (every `Theta` entry
+    /// `+-1/sqrt(S M_in)`, biases `+-1/sqrt(dim_in)`). Kept to measure what the paper's scheme
+    /// changes (`koopman/FIDELITY.md`).
+    Uniform,
 }
 
 /// An affine Koopman autoencoder. Parameters live in one flat vector (encoder, then `K` and its
@@ -77,6 +95,9 @@ pub struct Model<T> {
     state: IsoLayout,
     latent: IsoLayout,
     hidden: usize,
+    equivariant: bool,
+    activation: Activation,
+    init: InitScheme,
     n_params: usize,
     n_dense: usize,
 }
@@ -188,6 +209,9 @@ impl<T: Real> Model<T> {
             state: shape.state.clone(),
             latent: shape.latent.clone(),
             hidden: shape.hidden.width(),
+            equivariant: matches!(shape.hidden, Hidden::Regular { .. }),
+            activation: shape.activation,
+            init: shape.init,
             n_params: at.params,
             n_dense: at.dense,
         }
@@ -244,18 +268,31 @@ impl<T: Real> Model<T> {
         (self.latent_dim() as f64 / self.state_dim() as f64).sqrt()
     }
 
-    /// Initial parameters: encoder and decoder layers random (from `rng`), `K` the identity
-    /// with zero bias.
+    /// Initial parameters: encoder and decoder layers random (from `rng`, by the model's
+    /// [`InitScheme`]), `K` the identity with zero bias.
     pub fn init(&self, rng: &mut impl Rng) -> Vec<T> {
         let mut params = vec![T::ZERO; self.n_params];
-        for l in self.enc.linears() {
-            l.init_random(&mut params, rng);
-        }
-        for l in self.dec.linears() {
-            l.init_random(&mut params, rng);
+        for net in [&self.enc, &self.dec] {
+            let n = net.linears().count();
+            for (i, l) in net.linears().enumerate() {
+                l.init_random(&mut params, rng, self.layer_init(i + 1 == n));
+            }
         }
         self.k.init_identity(&mut params);
         params
+    }
+
+    /// How an encoder or decoder layer starts (`head`: the last, linear one).
+    pub fn layer_init(&self, head: bool) -> LayerInit {
+        match (self.init, self.equivariant) {
+            (InitScheme::Uniform, _) => LayerInit::TORCH_DEFAULT,
+            (InitScheme::Paper, true) => LayerInit::GeneralisedHe,
+            (InitScheme::Paper, false) if head => LayerInit::Uniform { gain: 1.0 },
+            (InitScheme::Paper, false) => match self.activation {
+                Activation::Relu => LayerInit::Uniform { gain: std::f64::consts::SQRT_2 },
+                Activation::Elu => LayerInit::TORCH_DEFAULT,
+            },
+        }
     }
 
     /// Fills the dense weights (`n_dense` values) from `params`.
@@ -455,6 +492,7 @@ mod tests {
             hidden: Hidden::Plain(6),
             layers: 3,
             activation: Activation::Elu,
+            init: InitScheme::Paper,
         };
         check_model_gradient(&shape, 3, 4, 0.7, 21);
         check_model_gradient(&shape, 1, 1, 1.0, 22);
@@ -475,6 +513,7 @@ mod tests {
             hidden: Hidden::Regular { layout: hid, basis },
             layers: 3,
             activation: Activation::Elu,
+            init: InitScheme::Paper,
         };
         check_model_gradient(&shape, 2, 3, 0.1, 24);
     }
@@ -489,6 +528,7 @@ mod tests {
             hidden: Hidden::Plain(5),
             layers: 2,
             activation: Activation::Relu,
+            init: InitScheme::Paper,
         };
         let model = Model::<f64>::new(&shape);
         let params = model.init(&mut rng(3));

@@ -8,7 +8,7 @@ use rand::Rng;
 use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 use crate::data::linear::LinearConfig;
 use crate::eval::koopman_eigenvalues;
-use crate::model::Model;
+use crate::model::{InitScheme, Model};
 use crate::nn::mat::{fm, fm_mut};
 use crate::nn::{Activation, Weights};
 use crate::symmetry::StateSymmetry;
@@ -61,6 +61,7 @@ fn edae_config(latent: usize, hidden: usize) -> ModelConfig {
         layers: 4,
         activation: Activation::Elu,
         latent_weight: 0.1,
+        init: InitScheme::Paper,
     }
 }
 
@@ -227,6 +228,7 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
             layers: 3,
             activation: Activation::Elu,
             latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
+            init: InitScheme::Paper,
         },
         train: TrainConfig {
             epochs,
@@ -262,7 +264,10 @@ fn training_learns_and_repeats_bit_for_bit() {
         let b = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
         assert_eq!(a.state_pred_loss.to_bits(), b.state_pred_loss.to_bits(), "{kind:?}");
         let losses = |r: &crate::RunReport| {
-            r.history.iter().map(|h| (h.train_loss.to_bits(), h.val_loss.map(f64::to_bits))).collect::<Vec<_>>()
+            r.history
+                .iter()
+                .map(|h| (h.train_loss.to_bits(), h.val_loss.map(|v| v.total.to_bits())))
+                .collect::<Vec<_>>()
         };
         assert_eq!(losses(&a), losses(&b), "{kind:?}");
         let other =
@@ -285,8 +290,11 @@ fn results_do_not_depend_on_the_thread_count() {
         let a = crate::run_on(&data, &one, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
         let b = crate::run_on(&data, &two, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
         let bits = |r: &crate::RunReport| {
-            let mut v: Vec<u64> =
-                r.history.iter().flat_map(|h| [h.train_loss.to_bits(), h.val_loss.unwrap_or(-1.0).to_bits()]).collect();
+            let mut v: Vec<u64> = r
+                .history
+                .iter()
+                .flat_map(|h| [h.train_loss.to_bits(), h.val_loss.map_or(-1.0, |v| v.total).to_bits()])
+                .collect();
             v.push(r.state_pred_loss.to_bits());
             v.push(r.mse.to_bits());
             v.extend(r.pred_loss_per_step.iter().map(|x| x.to_bits()));
@@ -311,25 +319,6 @@ fn cancellation_stops_between_batches() {
 }
 
 #[test]
-fn edae_beats_dae_with_little_data() {
-    // C5, |X| = 10, 12 training trajectories (train_ratio 0.1), 30 epochs: the equivariant
-    // model generalises to the orbit-augmented test set better than the DAE, seed after seed
-    // (measured: 0.105 vs 0.133 and 0.104 vs 0.133 for seeds 0 and 1).
-    let data = crate::experiment::load_dataset(&tiny_run(ModelKind::Dae, 0, 1).system, 2).unwrap();
-    for seed in 0..2 {
-        let mut loss = Vec::new();
-        for kind in [ModelKind::Dae, ModelKind::Edae] {
-            let mut cfg = tiny_run(kind, seed, 30);
-            cfg.train.lr = 1e-3;
-            let (mut on_epoch, cancelled) = quiet();
-            let r = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
-            loss.push(r.state_pred_loss);
-        }
-        assert!(loss[1] < 0.9 * loss[0], "seed {seed}: eDAE {} vs DAE {}", loss[1], loss[0]);
-    }
-}
-
-#[test]
 fn trajectory_evaluation_matches_the_batch_loss() {
     // The validation loss over every window of a trajectory (each state encoded once, windows
     // rolled out together) equals the training loss of the same windows as one batch.
@@ -345,7 +334,8 @@ fn trajectory_evaluation_matches_the_batch_loss() {
         let traj =
             crate::eval::Series { len, data: (0..dx * len).map(|_| r.random_range(-1.0..1.0)).collect::<Vec<f32>>() };
         let mut eval = crate::eval::EvalWork::new(&model, h);
-        let v = crate::eval::window_loss(&model, &params, std::slice::from_ref(&traj), h, 0.3, &mut eval, Par::Seq);
+        let v =
+            crate::eval::window_loss(&model, &params, std::slice::from_ref(&traj), h, 0.3, &mut eval, Par::Seq).total;
         let windows = crate::train::windows(std::slice::from_ref(&traj), h);
         let b = windows.len();
         let mut stepper = Stepper::new(&model, b, h, 1e-3);
@@ -367,7 +357,7 @@ fn edae_scores_every_orbit_copy_like_its_original() {
     // orbit-augmented mini-cheetah validation set (8 copies), every metric, per-observable errors
     // in original units included, equals the metric on the originals up to rounding.
     let config = crate::data::mini_cheetah::MiniCheetahConfig {
-        data_dir: std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data")),
+        data_dir: std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../data")),
         terrain: "flat".into(),
         group: "K4xC2".into(),
         train_ratio: 0.05,
@@ -415,7 +405,195 @@ fn edae_scores_every_orbit_copy_like_its_original() {
     for (a, b) in full.observables.iter().zip(&reduced.observables) {
         assert!(close(a.1, b.1) && close(a.2, b.2), "{}: {a:?} vs {b:?}", a.0);
     }
-    let vf = crate::eval::window_loss(&model, &params, &all, h, 0.1, &mut eval, Par::Seq);
-    let vr = crate::eval::window_loss(&model, &params, &originals, h, 0.1, &mut eval, Par::Seq);
+    let vf = crate::eval::window_loss(&model, &params, &all, h, 0.1, &mut eval, Par::Seq).total;
+    let vr = crate::eval::window_loss(&model, &params, &originals, h, 0.1, &mut eval, Par::Seq).total;
     assert!(close(vf, vr), "{vf} vs {vr}");
+}
+
+#[test]
+fn a_step_reports_the_loss_of_its_own_windows() {
+    // A batch smaller than the stepper's (the last batch of an epoch) uses fewer gradient groups;
+    // the loss it reports is the loss of its windows, not mixed with a previous, larger batch.
+    let sym = StateSymmetry::new(&regular_copies("C5", 2)).unwrap();
+    for kind in [ModelKind::Dae, ModelKind::Edae] {
+        let model = build_model::<f32>(&ModelConfig { kind, ..edae_config(20, 20) }, &sym).unwrap();
+        let (dx, h, cap) = (model.state_dim(), 2, 300);
+        let mut r = rng(46);
+        let traj = crate::eval::Series {
+            len: cap + h + 60,
+            data: (0..dx * (cap + h + 60)).map(|_| r.random_range(-1.0..1.0)).collect::<Vec<f32>>(),
+        };
+        let trajs = std::slice::from_ref(&traj);
+        let all = crate::train::windows(trajs, h);
+        let mut stepper = Stepper::new(&model, cap, h, 1e-3);
+        assert!(cap > 2 * stepper.chunk_windows(), "the full batch needs several gradient groups");
+        let mut params = model.init(&mut stream(8, 1));
+        stepper.step_on(&model, &mut params, trajs, &all[..cap], 0.5, None, Par::Seq);
+        for small in [stepper.chunk_windows() / 2, stepper.chunk_windows() + 7] {
+            let windows = &all[cap - small..cap];
+            let mut x = vec![0.0f32; dx * small * (h + 1)];
+            crate::train::fill_batch(dx, trajs, windows, h, &mut x);
+            let mut work = model.step_work(small, h);
+            let expected = model.loss(&params, None, &x, small, 0.5, &mut work, Par::Seq);
+            let reported = stepper.step_on(&model, &mut params, trajs, windows, 0.5, None, Par::Seq);
+            let rel = (reported.total - expected.total).abs() / expected.total;
+            assert!(
+                rel < 1e-5,
+                "{kind:?}, {small} windows: reported {} for a loss of {}",
+                reported.total,
+                expected.total
+            );
+        }
+    }
+}
+
+#[test]
+fn initialisation_follows_the_reference_implementation() {
+    // Measured moments of the initial parameters (every draw is independent, so the sample
+    // moments over a layer's thousands of entries are within a few percent of the exact ones).
+    let stats = |v: &[f64]| {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        let max = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        (mean, var, max)
+    };
+    // eDAE: escnn's generalised He initialisation, Theta ~ N(0, 1 / (S M_in)), zero biases.
+    let sym = StateSymmetry::new(&regular_copies("C10", 3)).unwrap();
+    let cfg = ModelConfig { latent_dim: 60, hidden: 128, layers: 5, ..edae_config(60, 128) };
+    let model = build_model::<f64>(&cfg, &sym).unwrap();
+    let params = model.init(&mut stream(9, 1));
+    let hidden = sym.regular_layout(12);
+    let layouts = [(sym.state_layout().clone(), hidden.clone()), (hidden.clone(), hidden)];
+    for (i, (l, (input, output))) in model.encoder().linears().zip(&layouts).enumerate() {
+        assert!(l.bias_vector(&params).iter().all(|&v| v == 0.0), "encoder layer {i}: bias not zero");
+        // Every nonzero entry of W is +-one coefficient of its irrep block k (I, or J for the
+        // complex-type irreps), of variance 1 / (S_k M_in): E[w^2 S_k M_in] = 1, E[w] = 0.
+        let w = l.dense_matrix(&params);
+        let (rows, cols) = (l.dim_out(), l.dim_in());
+        let (mut scaled, mut sum, mut n) = (0.0, 0.0, 0usize);
+        for blk in output.blocks() {
+            let s_k = sym.irreps().irreps[blk.irrep].endomorphisms.len() as f64;
+            let m_in = input.block(blk.irrep).unwrap().mult as f64;
+            for r in blk.offset..blk.offset + blk.dim() {
+                for c in 0..cols {
+                    let v = w[c * rows + r];
+                    if v != 0.0 {
+                        scaled += v * v * s_k * m_in;
+                        sum += v;
+                        n += 1;
+                    }
+                }
+            }
+        }
+        let (second, mean) = (scaled / n as f64, sum / n as f64);
+        assert!((second - 1.0).abs() < 0.25, "encoder layer {i}: E[w^2 S M_in] = {second}");
+        assert!(mean.abs() < 0.05, "encoder layer {i}: mean {mean}");
+    }
+    // DAE with ELU: hidden layers +-1/sqrt(fan_in), the head +-sqrt(3/fan_in), biases
+    // +-1/sqrt(fan_in); with ReLU the hidden layers are +-sqrt(6/fan_in).
+    let plain = StateSymmetry::new(&Representation::trivial(&Group::parse("C1").unwrap(), 30).unwrap()).unwrap();
+    for (activation, hidden_gain) in [(Activation::Elu, 1.0), (Activation::Relu, 6f64.sqrt())] {
+        let cfg = ModelConfig { kind: ModelKind::Dae, activation, ..cfg.clone() };
+        let model = build_model::<f64>(&cfg, &plain).unwrap();
+        let params = model.init(&mut stream(10, 1));
+        for net in [model.encoder(), model.decoder()] {
+            let n = net.linears().count();
+            for (i, l) in net.linears().enumerate() {
+                let fan = l.dim_in() as f64;
+                let bound = if i + 1 == n { 3f64.sqrt() } else { hidden_gain } / fan.sqrt();
+                let (_, var, max) = stats(&l.dense_matrix(&params));
+                assert!(max <= bound && max > 0.95 * bound, "{activation:?} layer {i}: max {max}, bound {bound}");
+                assert!((var / (bound * bound / 3.0) - 1.0).abs() < 0.1, "{activation:?} layer {i}: variance {var}");
+                let (_, _, bmax) = stats(&l.bias_vector(&params));
+                assert!(
+                    bmax <= 1.0 / fan.sqrt() && bmax > 0.8 / fan.sqrt(),
+                    "{activation:?} layer {i}: bias max {bmax}"
+                );
+            }
+        }
+    }
+}
+
+/// The paper's reference configuration on the reference dataset (`data/reference/c10_state30`):
+/// the 12 training trajectories of `train_subset_0.1.json`, |Z| = 60, 128 hidden units, 5
+/// layers, ELU, batch 1024, Adam 1e-3, H = 2, validation H = 20.
+pub(crate) fn reference_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
+    use crate::data::trajectories::{TrainSelection, TrajectoriesConfig};
+    RunConfig {
+        system: SystemConfig::Trajectories(TrajectoriesConfig {
+            dir: std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/reference/c10_state30")),
+            group: None,
+            train: TrainSelection::Indices(vec![45, 95, 56, 84, 98, 41, 80, 108, 48, 2, 53, 52]),
+        }),
+        model: ModelConfig {
+            kind,
+            latent_dim: 60,
+            hidden: 128,
+            layers: 5,
+            activation: Activation::Elu,
+            latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
+            init: InitScheme::Paper,
+        },
+        train: TrainConfig {
+            epochs,
+            batch_size: 1024,
+            lr: 1e-3,
+            horizon: 2,
+            eval_horizon: 20,
+            test_horizon: 99,
+            patience: 50,
+            val_every: epochs,
+            seed,
+            threads: 1,
+        },
+    }
+}
+
+#[test]
+fn learns_as_fast_as_the_reference_implementation_on_its_own_data() {
+    // Bounds from the reference's own curves (data/reference/c10_state30/curves, the paper's
+    // code on this data, seeds 0 and 1): after 20 epochs its training loss was 0.644 / 0.652
+    // (DAE) and 0.235 / 0.224 (eDAE), its validation loss 0.946 / 0.945 (DAE) and 0.265 / 0.253
+    // (eDAE). Ours must be within 15% of the worse reference seed, every seed, and the eDAE
+    // ahead of the DAE on validation, as in the paper.
+    let bounds = [(ModelKind::Dae, 0.6517 * 1.15, 0.9455 * 1.15), (ModelKind::Edae, 0.2354 * 1.15, 0.2650 * 1.15)];
+    let data = crate::experiment::load_dataset(&reference_run(ModelKind::Dae, 0, 1).system, 2).unwrap();
+    assert_eq!((data.train.len(), data.val.len(), data.state_dim()), (12, 260, 30));
+    for seed in [0, 1] {
+        let mut val = Vec::new();
+        for (kind, train_bound, val_bound) in bounds {
+            let cfg = reference_run(kind, seed, 20);
+            let sym = &data.symmetry;
+            let model = build_model::<f32>(&cfg.model, sym).unwrap();
+            let map = (kind == ModelKind::Edae).then(|| sym.to_model());
+            let series = |ts: &[crate::data::Trajectory]| -> Vec<crate::eval::Series<f32>> {
+                ts.iter().map(|t| crate::eval::Series::from_f64(30, t.as_slice(), map)).collect()
+            };
+            // The eDAE scores every orbit copy like its original: validate on the originals.
+            let originals: Vec<_> =
+                if kind == ModelKind::Edae { data.val.iter().step_by(10).cloned().collect() } else { data.val.clone() };
+            let (mut on_epoch, cancelled) = quiet();
+            let trained = crate::train::train(
+                &model,
+                &series(&data.train),
+                &series(&originals),
+                &cfg.train,
+                cfg.model.latent_weight,
+                &[],
+                &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+            )
+            .unwrap();
+            let last = trained.history.last().unwrap();
+            let v = last.val_loss.unwrap().total;
+            assert!(
+                last.train_loss < train_bound,
+                "{kind:?} seed {seed}: training loss {} after 20 epochs, bound {train_bound}",
+                last.train_loss
+            );
+            assert!(v < val_bound, "{kind:?} seed {seed}: validation loss {v} after 20 epochs, bound {val_bound}");
+            val.push(v);
+        }
+        assert!(val[1] < 0.5 * val[0], "seed {seed}: eDAE validation {} against DAE {}", val[1], val[0]);
+    }
 }

@@ -250,8 +250,9 @@ impl<T: Real> Stepper<T> {
                 sums.add(&model.loss_sums(w, Some(grads), xc, bc, b, latent_weight, step, Par::Seq));
             }
         });
+        // Only this step's groups: a smaller (last) batch leaves the later slots as they were.
         let mut total = LossSums::default();
-        for s in slots.iter() {
+        for s in &slots[..plan.groups] {
             total.add(&s.read().expect("no task panicked").sums);
         }
         let loss = total.parts(b, h, latent_weight * model.gamma());
@@ -308,8 +309,8 @@ pub struct EpochReport {
     pub train_loss: f64,
     /// Mean of the three loss terms over the epoch.
     pub parts: LossParts,
-    /// Set on the epochs with a validation check.
-    pub val_loss: Option<f64>,
+    /// The validation loss and its terms, on the epochs with a validation check.
+    pub val_loss: Option<LossParts>,
     /// Best validation loss so far (infinite before the first check).
     pub best_val_loss: f64,
     /// Seconds since training started.
@@ -452,11 +453,12 @@ fn train_loop<T: Real>(
             if progress.cancelled() {
                 return Err(KoopmanError::Cancelled);
             }
-            let v = window_loss(model, &params, val, config.eval_horizon, latent_weight, &mut eval, par);
+            let parts = window_loss(model, &params, val, config.eval_horizon, latent_weight, &mut eval, par);
+            let v = parts.total;
             if !v.is_finite() {
                 return Err(KoopmanError::Diverged { epoch, what: "validation loss", value: v });
             }
-            val_loss = Some(v);
+            val_loss = Some(parts);
             if v < best_val {
                 best_val = v;
                 best_epoch = epoch;

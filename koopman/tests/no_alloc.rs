@@ -18,7 +18,7 @@ use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
 use dha_koopman::symmetry::StateSymmetry;
 use dha_koopman::train::Stepper;
-use dha_koopman::{ModelConfig, ModelKind, build_model};
+use dha_koopman::{InitScheme, ModelConfig, ModelKind, build_model};
 
 struct Counting;
 
@@ -60,8 +60,15 @@ fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usiz
     let rep = Representation::direct_sum([&reg, &reg]).unwrap();
     let sym = StateSymmetry::new(&rep).unwrap();
     let g: Vec<f32> = rep.matrix(2).iter().map(|&v| v as f32).collect();
-    let config =
-        ModelConfig { kind, latent_dim: 30, hidden: 40, layers: 4, activation: Activation::Elu, latent_weight: 0.5 };
+    let config = ModelConfig {
+        kind,
+        latent_dim: 30,
+        hidden: 40,
+        layers: 4,
+        activation: Activation::Elu,
+        latent_weight: 0.5,
+        init: InitScheme::Paper,
+    };
     let model = build_model::<f32>(&config, &sym).unwrap();
     let h = 3;
     let mut params = model.init(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1));

@@ -59,6 +59,24 @@ pub enum SystemSpec {
         /// Fraction of the training time span kept, in (0, 1].
         train_ratio: f64,
     },
+    /// Recorded trajectories a user brings: a directory with `train.npy`, `val.npy`,
+    /// `test.npy` and a `dataset.json` (dt, group, state representation; see the README).
+    /// Since protocol version 1 (a new kind; older workers reject it as an unknown variant).
+    Trajectories {
+        /// The dataset directory. A relative path is resolved against the worker's data
+        /// directory (`--data-dir`, else `DHA_DATA_DIR`, else the repository's `data/`).
+        path: String,
+        /// The model's group: one the dataset declares (its group or one of its subgroups);
+        /// absent for the dataset's own group.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        group: Option<String>,
+        /// Fraction of the training trajectories kept, in (0, 1], drawn with the job's seed.
+        train_ratio: f64,
+        /// Exactly these training trajectories (indices into `train.npy`) instead of a drawn
+        /// fraction; `train_ratio` must then be 1.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        train_trajectories: Option<Vec<u32>>,
+    },
     /// No training: sleeps and emits metric points. For orchestration tests and benchmarks.
     Noop {
         /// Total time the job takes.
@@ -179,6 +197,12 @@ pub enum SystemDraft {
         terrain: Option<String>,
         group: Option<String>,
         train_ratio: Option<f64>,
+    },
+    Trajectories {
+        path: Option<String>,
+        group: Option<String>,
+        train_ratio: Option<f64>,
+        train_trajectories: Option<Vec<u32>>,
     },
     Noop {
         sleep_ms: Option<u64>,
@@ -328,6 +352,15 @@ fn resolve_system(draft: &SystemDraft) -> Result<(SystemSpec, Family), SpecError
             },
             Family::MiniCheetah,
         ),
+        SystemDraft::Trajectories { path, group, train_ratio, train_trajectories } => (
+            SystemSpec::Trajectories {
+                path: required(path, "system.path")?,
+                group: group.clone(),
+                train_ratio: train_ratio.unwrap_or(1.0),
+                train_trajectories: train_trajectories.clone(),
+            },
+            Family::Synthetic,
+        ),
         SystemDraft::Noop { sleep_ms, metric_points, fail } => (
             SystemSpec::Noop {
                 sleep_ms: sleep_ms.unwrap_or(0),
@@ -393,6 +426,35 @@ impl JobSpec {
                 })?;
                 check_ratio(*train_ratio, "system.train_ratio")?;
                 Some(MINI_CHEETAH_STATE_DIM)
+            }
+            SystemSpec::Trajectories { path, group, train_ratio, train_trajectories } => {
+                check(!path.trim().is_empty(), "system.path", || "must name the dataset directory".to_owned())?;
+                if let Some(g) = group {
+                    check(!g.is_empty(), "system.group", || {
+                        "must not be empty (leave it out for the dataset's group)".to_owned()
+                    })?;
+                }
+                check_ratio(*train_ratio, "system.train_ratio")?;
+                if let Some(idx) = train_trajectories {
+                    check(!idx.is_empty(), "system.train_trajectories", || {
+                        "must name at least one trajectory".to_owned()
+                    })?;
+                    if let Some((k, i)) = idx.iter().enumerate().find(|(k, i)| idx[..*k].contains(i)) {
+                        return Err(SpecError::new(
+                            "system.train_trajectories",
+                            format!(
+                                "trajectory {i} is listed twice (at positions {} and {k})",
+                                idx.iter().position(|j| j == i).unwrap_or(0)
+                            ),
+                        ));
+                    }
+                    check(*train_ratio == 1.0, "system.train_ratio", || {
+                        format!(
+                            "is {train_ratio}, but system.train_trajectories already chooses the training trajectories: set one of the two"
+                        )
+                    })?;
+                }
+                None
             }
             SystemSpec::Noop { sleep_ms, metric_points, .. } => {
                 check(*sleep_ms <= 24 * 3600 * 1000, "system.sleep_ms", || format!("at most one day, got {sleep_ms}"))?;
@@ -472,15 +534,17 @@ impl JobSpec {
     pub fn group(&self) -> Option<&str> {
         match &self.system {
             SystemSpec::Linear { group, .. } | SystemSpec::MiniCheetah { group, .. } => Some(group),
+            SystemSpec::Trajectories { group, .. } => group.as_deref(),
             SystemSpec::Noop { .. } => None,
         }
     }
 
-    /// Short system kind name: `linear`, `mini_cheetah` or `noop`.
+    /// Short system kind name: `linear`, `mini_cheetah`, `trajectories` or `noop`.
     pub fn system_kind(&self) -> &'static str {
         match self.system {
             SystemSpec::Linear { .. } => "linear",
             SystemSpec::MiniCheetah { .. } => "mini_cheetah",
+            SystemSpec::Trajectories { .. } => "trajectories",
             SystemSpec::Noop { .. } => "noop",
         }
     }

@@ -8,6 +8,7 @@ pub mod job;
 pub mod keys;
 pub mod msg;
 pub mod net;
+pub mod params;
 pub mod result;
 pub mod sweep;
 

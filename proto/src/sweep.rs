@@ -92,48 +92,11 @@ pub const DEFAULT_MAX_ATTEMPTS: u32 = 3;
 pub const MAX_JOBS: usize = 1_000_000;
 
 const TOP_KEYS: [&str; 8] = ["name", "description", "seeds", "max_attempts", "base", "axes", "cases", "plot"];
-const SYSTEM_KEYS: [&str; 11] = [
-    "kind",
-    "group",
-    "state_dim",
-    "noise_level",
-    "n_constraints",
-    "train_ratio",
-    "data_seed",
-    "terrain",
-    "sleep_ms",
-    "metric_points",
-    "fail",
-];
-const MODEL_KEYS: [&str; 6] = ["kind", "latent_ratio", "hidden", "layers", "activation", "latent_weight"];
-const TRAINING_KEYS: [&str; 8] =
-    ["epochs", "batch_size", "lr", "horizon", "eval_horizon", "test_horizon", "patience", "val_every"];
-
 /// The job path a short axis name stands for (`group` -> `system.group`, `model` ->
-/// `model.kind`, `lr` -> `training.lr`); dotted paths map to themselves when they exist.
+/// `model.kind`, `lr` -> `training.lr`); dotted paths map to themselves when they exist. The
+/// names are those of [`crate::params::PARAMS`].
 pub fn axis_path(key: &str) -> Option<String> {
-    if let Some((section, field)) = key.split_once('.') {
-        let known: &[&str] = match section {
-            "system" => &SYSTEM_KEYS,
-            "model" => &MODEL_KEYS,
-            "training" => &TRAINING_KEYS,
-            _ => return None,
-        };
-        return known.contains(&field).then(|| key.to_owned());
-    }
-    if key == "model" {
-        return Some("model.kind".to_owned());
-    }
-    if key == "kind" {
-        return None;
-    }
-    for (section, known) in [("system", &SYSTEM_KEYS[..]), ("model", &MODEL_KEYS[..]), ("training", &TRAINING_KEYS[..])]
-    {
-        if known.contains(&key) {
-            return Some(format!("{section}.{key}"));
-        }
-    }
-    None
+    crate::params::lookup(key).map(crate::params::Param::path)
 }
 
 /// The short name of a job path, for tables and legends (`model.kind` -> `model`).
@@ -283,8 +246,9 @@ impl Sweep {
             let mut seen = Vec::new();
             let mut settings = Vec::new();
             for value in values {
-                let json = scalar_json(value)
-                    .ok_or_else(|| loc.error(&origin, "axis values are strings, numbers or booleans"))?;
+                let json = scalar_json(value).ok_or_else(|| {
+                    loc.error(&origin, "axis values are strings, numbers, booleans or flat lists of these")
+                })?;
                 if seen.contains(&json) {
                     return Err(loc.error(&origin, format!("the value {json} is listed twice")));
                 }
@@ -311,8 +275,9 @@ impl Sweep {
                 if axes.iter().any(|a| a[0].path == path) {
                     return Err(loc.error(&origin, format!("`{path}` is an axis already")));
                 }
-                let json = scalar_json(value)
-                    .ok_or_else(|| loc.error(&origin, "case values are strings, numbers or booleans"))?;
+                let json = scalar_json(value).ok_or_else(|| {
+                    loc.error(&origin, "case values are strings, numbers, booleans or flat lists of these")
+                })?;
                 if !varied.contains(&path) {
                     varied.push(path.clone());
                 }
@@ -394,10 +359,10 @@ fn base_settings(base: &toml::Table, loc: &Locator<'_>) -> Result<Vec<Setting>, 
     let mut out = Vec::new();
     for (section, value) in base {
         let origin = format!("base.{section}");
-        let known: &[&str] = match section.as_str() {
-            "system" => &SYSTEM_KEYS,
-            "model" => &MODEL_KEYS,
-            "training" => &TRAINING_KEYS,
+        let known: Vec<&str> = match section.as_str() {
+            "system" | "model" | "training" => {
+                crate::params::fields(crate::params::Section::parse(section).expect("a section name")).collect()
+            }
             "seed" => {
                 return Err(loc.error(&origin, "seeds are set by the top-level `seeds` list"));
             }
@@ -412,15 +377,23 @@ fn base_settings(base: &toml::Table, loc: &Locator<'_>) -> Result<Vec<Setting>, 
             if !known.contains(&field.as_str()) {
                 return Err(loc.error(&origin, format!("unknown key; expected one of {}", known.join(", "))));
             }
-            let json = scalar_json(value).ok_or_else(|| loc.error(&origin, "expected a string, number or boolean"))?;
+            let json = scalar_json(value)
+                .ok_or_else(|| loc.error(&origin, "expected a string, number, boolean or a list of these"))?;
             out.push(Setting { path: format!("{section}.{field}"), value: json, origin });
         }
     }
     Ok(out)
 }
 
+/// A setting's value: a string, number or boolean, or a flat list of these (such as
+/// `train_trajectories = [45, 95, 56]`).
 fn scalar_json(value: &toml::Value) -> Option<Value> {
     match value {
+        toml::Value::Array(items) => items
+            .iter()
+            .map(|v| if v.is_array() { None } else { scalar_json(v) })
+            .collect::<Option<Vec<_>>>()
+            .map(Value::Array),
         toml::Value::String(s) => Some(Value::String(s.clone())),
         toml::Value::Integer(i) => Some(Value::from(*i)),
         toml::Value::Float(f) => serde_json::Number::from_f64(*f).map(Value::Number),

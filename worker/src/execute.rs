@@ -9,7 +9,10 @@ use std::time::{Duration, Instant};
 
 use dha_koopman::data::linear::LinearConfig;
 use dha_koopman::data::mini_cheetah::MiniCheetahConfig;
-use dha_koopman::{Hooks, KoopmanError, ModelConfig, ModelKind, RunConfig, RunReport, SystemConfig, TrainConfig};
+use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
+use dha_koopman::{
+    Hooks, InitScheme, KoopmanError, ModelConfig, ModelKind, RunConfig, RunReport, SystemConfig, TrainConfig,
+};
 use dha_proto::job::cyclic_order;
 use dha_proto::{
     Activation, Eigenvalue, EnergyDecomposition, EnergyShare, FailureKind, JobResult, JobSpec, MetricPoint,
@@ -35,6 +38,13 @@ impl ExecContext {
 
     fn cancelled(&self) -> bool {
         self.cancel.load(Ordering::Relaxed)
+    }
+
+    /// The directory of a `trajectories` dataset: `path` itself when absolute, else under the
+    /// data directory.
+    pub fn dataset_dir(&self, path: &str) -> PathBuf {
+        let p = std::path::Path::new(path);
+        if p.is_absolute() { p.to_owned() } else { self.data_dir.join(p) }
     }
 }
 
@@ -68,7 +78,9 @@ pub fn execute(
         SystemSpec::Noop { sleep_ms, metric_points, fail } => {
             run_noop(spec.seed, *sleep_ms, *metric_points, *fail, ctx, metric)
         }
-        SystemSpec::Linear { .. } | SystemSpec::MiniCheetah { .. } => run_training(spec, ctx, metric),
+        SystemSpec::Linear { .. } | SystemSpec::MiniCheetah { .. } | SystemSpec::Trajectories { .. } => {
+            run_training(spec, ctx, metric)
+        }
     }
 }
 
@@ -100,6 +112,15 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
             }),
             dha_proto::job::MINI_CHEETAH_STATE_DIM,
         ),
+        SystemSpec::Trajectories { path, group, train_ratio, train_trajectories } => {
+            let dir = ctx.dataset_dir(path);
+            let summary = trajectories::summary(&dir).map_err(failure)?;
+            let train = match train_trajectories {
+                Some(idx) => TrainSelection::Indices(idx.iter().map(|&i| i as usize).collect()),
+                None => TrainSelection::Ratio { ratio: *train_ratio, seed: spec.seed },
+            };
+            (SystemConfig::Trajectories(TrajectoriesConfig { dir, group: group.clone(), train }), summary.state_dim)
+        }
         SystemSpec::Noop { .. } => return Err(bad("a no-op job has no training configuration".to_owned())),
     };
     let m = &spec.model;
@@ -120,6 +141,7 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
                 Activation::Relu => dha_koopman::nn::Activation::Relu,
             },
             latent_weight: m.latent_weight,
+            init: InitScheme::Paper,
         },
         train: TrainConfig {
             epochs: t.epochs,
@@ -137,8 +159,10 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
 }
 
 /// Trains and evaluates a linear or mini-cheetah job, streaming `train_loss`,
-/// `train_reconstruction`, `train_prediction`, `train_latent` every epoch and `val_loss` at
-/// every validation check (step = epoch).
+/// `train_reconstruction`, `train_prediction`, `train_latent` every epoch and `val_loss`,
+/// `val_reconstruction`, `val_prediction`, `val_latent` at every validation check (step =
+/// epoch). The terms are those of the loss before weighting (SPEC 2): `prediction` is the
+/// paper's `state_pred_loss`, `latent` its `obs_pred_loss`.
 fn run_training(
     spec: &JobSpec,
     ctx: &ExecContext,
@@ -153,7 +177,10 @@ fn run_training(
         emit("train_prediction", r.parts.prediction);
         emit("train_latent", r.parts.latent);
         if let Some(v) = r.val_loss {
-            emit("val_loss", v);
+            emit("val_loss", v.total);
+            emit("val_reconstruction", v.reconstruction);
+            emit("val_prediction", v.prediction);
+            emit("val_latent", v.latent);
         }
     };
     let cancelled = || ctx.cancelled();
@@ -281,7 +308,7 @@ mod tests {
     }
 
     fn data_dir() -> PathBuf {
-        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"))
+        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../data"))
     }
 
     #[test]

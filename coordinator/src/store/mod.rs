@@ -49,7 +49,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqliteSynchronous};
 use tokio::sync::{mpsc, oneshot};
 
 pub use reader::{
-    AttemptRow, ColumnType, FILTER_COLUMNS, JobFilter, JobRecord, Reader, SummaryRow, TableCounts, filter_column,
+    AttemptRow, ColumnType, JobFilter, JobRecord, Reader, SummaryRow, TableCounts, filter_column, filter_columns,
     mean_std,
 };
 

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
 
+use dha_proto::params::{PARAMS, SqlType};
 use dha_proto::{JobCounts, StatusReply, Sweep, SweepStatus, WorkerStatus};
 use serde_json::{Map, Value, json};
 use sqlx::sqlite::{SqliteConnectOptions, SqlitePool, SqlitePoolOptions};
@@ -18,78 +19,44 @@ pub struct Reader {
     pool: SqlitePool,
 }
 
-/// Filterable job columns and their SQL types: the parameters (generated from the spec) and a
-/// few job fields. `group` is accepted for `group_name`, `model.kind`-style paths for their
-/// short names.
-pub const FILTER_COLUMNS: [(&str, ColumnType); 32] = [
+/// Job columns that are not parameters, filterable too.
+const JOB_COLUMNS: [(&str, ColumnType); 7] = [
     ("id", ColumnType::Integer),
     ("config_hash", ColumnType::Text),
     ("seed", ColumnType::Integer),
     ("status", ColumnType::Text),
     ("attempts", ColumnType::Integer),
-    ("system", ColumnType::Text),
-    ("group_name", ColumnType::Text),
-    ("state_dim", ColumnType::Integer),
-    ("noise_level", ColumnType::Integer),
-    ("n_constraints", ColumnType::Integer),
-    ("train_ratio", ColumnType::Real),
-    ("data_seed", ColumnType::Integer),
-    ("terrain", ColumnType::Text),
-    ("sleep_ms", ColumnType::Integer),
-    ("metric_points", ColumnType::Integer),
-    ("fail", ColumnType::Text),
-    ("model", ColumnType::Text),
-    ("latent_ratio", ColumnType::Real),
-    ("hidden", ColumnType::Integer),
-    ("layers", ColumnType::Integer),
-    ("activation", ColumnType::Text),
-    ("latent_weight", ColumnType::Real),
-    ("epochs", ColumnType::Integer),
-    ("batch_size", ColumnType::Integer),
-    ("lr", ColumnType::Real),
-    ("horizon", ColumnType::Integer),
-    ("eval_horizon", ColumnType::Integer),
-    ("test_horizon", ColumnType::Integer),
-    ("patience", ColumnType::Integer),
-    ("val_every", ColumnType::Integer),
     ("created_at", ColumnType::Integer),
     ("updated_at", ColumnType::Integer),
 ];
 
+/// Filterable job columns and their SQL types: a few job fields and every parameter of
+/// [`dha_proto::params::PARAMS`] (generated from the spec). `group` is accepted for
+/// `group_name`, `model.kind`-style paths for their short names.
+pub fn filter_columns() -> impl Iterator<Item = (&'static str, ColumnType)> {
+    JOB_COLUMNS.into_iter().chain(PARAMS.iter().map(|p| (p.column, ColumnType::of(p.sql))))
+}
+
 /// The parameter columns, in display order.
-const PARAM_COLUMNS: [&str; 25] = [
-    "system",
-    "group_name",
-    "state_dim",
-    "noise_level",
-    "n_constraints",
-    "train_ratio",
-    "data_seed",
-    "terrain",
-    "sleep_ms",
-    "metric_points",
-    "fail",
-    "model",
-    "latent_ratio",
-    "hidden",
-    "layers",
-    "activation",
-    "latent_weight",
-    "epochs",
-    "batch_size",
-    "lr",
-    "horizon",
-    "eval_horizon",
-    "test_horizon",
-    "patience",
-    "val_every",
-];
+fn param_columns() -> impl Iterator<Item = &'static str> {
+    PARAMS.iter().map(|p| p.column)
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ColumnType {
     Integer,
     Real,
     Text,
+}
+
+impl ColumnType {
+    fn of(sql: SqlType) -> ColumnType {
+        match sql {
+            SqlType::Integer => ColumnType::Integer,
+            SqlType::Real => ColumnType::Real,
+            SqlType::Text => ColumnType::Text,
+        }
+    }
 }
 
 /// Which jobs to list.
@@ -103,14 +70,14 @@ pub struct JobFilter {
 
 /// Resolves a user's filter key to a column.
 pub fn filter_column(key: &str) -> Option<(&'static str, ColumnType)> {
+    if let Some(p) = dha_proto::params::lookup(key) {
+        return Some((p.column, ColumnType::of(p.sql)));
+    }
     let key = match key {
-        "group" | "system.group" => "group_name",
-        "model.kind" => "model",
-        "system.kind" => "system",
         "job" | "job_id" => "id",
-        other => other.rsplit('.').next().unwrap_or(other),
+        other => other,
     };
-    FILTER_COLUMNS.iter().find(|(c, _)| *c == key).copied()
+    filter_columns().find(|(c, _)| *c == key)
 }
 
 /// One job with its parameters and, when done, its result.
@@ -271,7 +238,7 @@ impl Reader {
                r.result, r.state_pred_loss, r.worker_id, r.attempt
              FROM jobs j JOIN sweeps s ON s.id = j.sweep_id
              LEFT JOIN results r ON r.job_id = j.id WHERE 1",
-            PARAM_COLUMNS.iter().map(|c| format!("j.{c}")).collect::<Vec<_>>().join(", ")
+            param_columns().map(|c| format!("j.{c}")).collect::<Vec<_>>().join(", ")
         ));
         if let Some(sweep) = &filter.sweep {
             q.push(" AND s.name = ").push_bind(sweep.clone());
@@ -283,7 +250,7 @@ impl Reader {
             let (column, ty) = filter_column(key).ok_or_else(|| {
                 StoreError::Invalid(format!(
                     "unknown filter key `{key}`; use one of {}",
-                    FILTER_COLUMNS.iter().map(|(c, _)| *c).collect::<Vec<_>>().join(", ")
+                    filter_columns().map(|(c, _)| c).collect::<Vec<_>>().join(", ")
                 ))
             })?;
             let bad = |what: &str| StoreError::Invalid(format!("filter {key}={value}: `{column}` is {what}"));
@@ -311,13 +278,13 @@ impl Reader {
         let mut out = Vec::with_capacity(rows.len());
         for row in rows {
             let mut params = Vec::new();
-            for (i, name) in PARAM_COLUMNS.iter().enumerate() {
+            for (i, name) in param_columns().enumerate() {
                 let v = column_value(&row, first_param + i);
                 if !v.is_null() {
-                    params.push((*name, v));
+                    params.push((name, v));
                 }
             }
-            let base = first_param + PARAM_COLUMNS.len();
+            let base = first_param + PARAMS.len();
             let result: Option<String> = row.get(base);
             out.push(JobRecord {
                 id: row.get(0),

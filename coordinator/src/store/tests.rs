@@ -342,3 +342,36 @@ async fn a_restarted_worker_loses_its_running_attempts() {
     let again = f.store.lease("w1", 1).await.unwrap();
     assert_eq!((again[0].job_id, again[0].attempt), (a.job_id, 2));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn generated_columns_are_the_parameter_table() {
+    // Every parameter of dha_proto::params::PARAMS is a generated column of `jobs`, of its SQL
+    // type, read from its JSON path; no other generated column exists; and each is filterable.
+    let f = fixture().await;
+    let options = sqlx::sqlite::SqliteConnectOptions::new().filename(&f.path).read_only(true);
+    let pool = sqlx::sqlite::SqlitePoolOptions::new().max_connections(1).connect_with(options).await.unwrap();
+    let schema: String = sqlx::query_scalar("SELECT sql FROM sqlite_master WHERE type = 'table' AND name = 'jobs'")
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    let squashed = schema.split_whitespace().collect::<Vec<_>>().join(" ");
+    // table_xinfo: hidden = 2 (virtual) or 3 (stored) for generated columns.
+    let generated: Vec<(String, String)> =
+        sqlx::query_as("SELECT name, type FROM pragma_table_xinfo('jobs') WHERE hidden IN (2, 3) ORDER BY cid")
+            .fetch_all(&pool)
+            .await
+            .unwrap();
+    let mut expected: Vec<&str> = dha_proto::params::PARAMS.iter().map(|p| p.column).collect();
+    let mut found: Vec<&str> = generated.iter().map(|(n, _)| n.as_str()).collect();
+    expected.sort_unstable();
+    found.sort_unstable();
+    assert_eq!(found, expected, "generated columns against PARAMS");
+    for p in &dha_proto::params::PARAMS {
+        let (_, ty) = generated.iter().find(|(n, _)| n == p.column).unwrap();
+        assert_eq!(ty, p.sql.as_str(), "type of {}", p.column);
+        let definition = format!("{} {} GENERATED ALWAYS AS (spec ->> '{}')", p.column, p.sql.as_str(), p.json_path());
+        assert!(squashed.contains(&definition), "`{definition}` not in the schema:\n{squashed}");
+        assert_eq!(filter_column(&p.path()).map(|(c, _)| c), Some(p.column));
+    }
+    pool.close().await;
+}

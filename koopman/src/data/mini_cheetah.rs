@@ -281,7 +281,7 @@ mod tests {
     use super::*;
 
     pub(crate) fn data_dir() -> PathBuf {
-        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"))
+        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../data"))
     }
 
     #[test]

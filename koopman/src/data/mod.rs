@@ -2,11 +2,19 @@
 //! what evaluation needs to report errors in original units.
 //!
 //! - [`linear`]: the synthetic constrained symmetric linear systems of SPEC 3.1 (generated).
-//! - [`mini_cheetah`]: the mini-cheetah recordings of SPEC 3.2; the only module that reads
-//!   files.
+//! - [`mini_cheetah`]: the mini-cheetah recordings of SPEC 3.2.
+//! - [`trajectories`]: recorded trajectories a user brings (a directory of `.npy` arrays and
+//!   a `dataset.json`).
+//! - [`reference`]: conversion of the paper's own exported datasets into [`trajectories`]
+//!   directories.
+//! - [`npy`]: reading and writing `.npy` arrays. These modules are the only code of the crate
+//!   that touches files.
 
 pub mod linear;
 pub mod mini_cheetah;
+pub mod npy;
+pub mod reference;
+pub mod trajectories;
 
 use std::ops::Range;
 

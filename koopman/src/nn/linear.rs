@@ -73,6 +73,25 @@ impl LinBlock {
     }
 }
 
+/// How [`IsoLinear::init_random`] draws a layer's parameters. `fan_in = S M_in` is the number
+/// of coefficients feeding one output coordinate (`S` endomorphisms per input copy; the input
+/// width for a dense layer).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LayerInit {
+    /// PyTorch's `kaiming_uniform_` with this gain: every `Theta_s` entry uniform in
+    /// `+-gain sqrt(3 / fan_in)`, the bias uniform in `+-1/sqrt(dim_in)` (`nn.Linear`'s bias).
+    /// `nn.Linear`'s own default is gain `1/sqrt(3)`, i.e. `+-1/sqrt(fan_in)`.
+    Uniform { gain: f64 },
+    /// escnn's generalised He initialisation of its equivariant `Linear`: every `Theta_s` entry
+    /// normal with variance `1 / fan_in`, the bias zero.
+    GeneralisedHe,
+}
+
+impl LayerInit {
+    /// `nn.Linear`'s default.
+    pub const TORCH_DEFAULT: LayerInit = LayerInit::Uniform { gain: 0.577_350_269_189_625_8 };
+}
+
 /// Where the next layer's parameters and expanded dense blocks start.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Offsets {
@@ -234,25 +253,39 @@ impl IsoLinear {
         self.blocks.iter().map(|b| b.m_out * b.m_in * b.by_out.iter().map(Vec::len).sum::<usize>()).sum()
     }
 
-    /// Random initialisation: every `Theta_s` entry uniform in `+-1/sqrt(S M_in)` (the fan-in
-    /// of one output coordinate; PyTorch's default for a dense layer), the bias uniform in
-    /// `+-1/sqrt(dim_in)`.
-    pub fn init_random<T: Real>(&self, params: &mut [T], rng: &mut impl Rng) {
+    /// Random initialisation (see [`LayerInit`]); draws every `Theta_s` block by block, then
+    /// the bias.
+    pub fn init_random<T: Real>(&self, params: &mut [T], rng: &mut impl Rng, init: LayerInit) {
         for b in &self.blocks {
             if b.m_in == 0 {
                 continue;
             }
-            let bound = 1.0 / ((b.thetas.len() * b.m_in) as f64).sqrt();
+            // The fan-in of one output coordinate: S basis elements per input copy.
+            let fan_in = (b.thetas.len() * b.m_in) as f64;
             for &off in &b.thetas {
                 for p in &mut params[off..off + b.m_out * b.m_in] {
-                    *p = T::of(rng.random_range(-bound..bound));
+                    *p = T::of(match init {
+                        LayerInit::Uniform { gain } => {
+                            let bound = gain * (3.0 / fan_in).sqrt();
+                            rng.random_range(-bound..bound)
+                        }
+                        LayerInit::GeneralisedHe => {
+                            let z: f64 = rng.sample(rand_distr::StandardNormal);
+                            z / fan_in.sqrt()
+                        }
+                    });
                 }
             }
         }
         if let Some((_, len, off)) = self.bias {
-            let bound = 1.0 / (self.dim_in.max(1) as f64).sqrt();
             for p in &mut params[off..off + len] {
-                *p = T::of(rng.random_range(-bound..bound));
+                *p = match init {
+                    LayerInit::Uniform { .. } => {
+                        let bound = 1.0 / (self.dim_in.max(1) as f64).sqrt();
+                        T::of(rng.random_range(-bound..bound))
+                    }
+                    LayerInit::GeneralisedHe => T::ZERO,
+                };
             }
         }
     }
