@@ -131,7 +131,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 layers: 5,
                 activation: case.activation,
                 latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
-                init: InitScheme::Paper,
+                init: InitScheme::PAPER,
             };
             let model = build_model::<f32>(&config, &sym)?;
             let flops = step_flops(&model, case.batch, case.horizon);

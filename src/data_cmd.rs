@@ -28,6 +28,38 @@ pub enum DataCommand {
         #[arg(long, value_name = "LABEL")]
         group: Option<String>,
     },
+    /// Write a synthetic constrained symmetric linear system (the `linear` kind's generator) as a
+    /// dataset directory, with its A, constraints and parameters, to inspect it or to compare it
+    /// with another generator's (see `dha data stats`)
+    ExportLinear {
+        /// A cyclic group C<n>
+        #[arg(long, default_value = "C10")]
+        group: String,
+        /// m |G| for m copies of the regular representation
+        #[arg(long, default_value_t = 30)]
+        state_dim: usize,
+        #[arg(long, default_value_t = 2)]
+        noise_level: u32,
+        #[arg(long, default_value_t = 1)]
+        n_constraints: usize,
+        #[arg(long, default_value_t = 0)]
+        data_seed: u64,
+        /// The dataset directory to write (created)
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+    /// Statistics of a dataset directory's training trajectories, for comparing generators:
+    /// the state's scale, its energy per isotypic subspace, the spectrum of A and how often the
+    /// trajectories touch a constraint (when transition_matrix.npy and constraint_*.npy are
+    /// there)
+    Stats {
+        /// The dataset directory (with dataset.json)
+        #[arg(value_name = "DIR")]
+        dir: PathBuf,
+        /// Print JSON instead of a table
+        #[arg(long)]
+        json: bool,
+    },
     /// Convert a dataset exported from the paper's own code (train/val/test.npy, rep_state.npy,
     /// params.json) into a dataset directory, checking it on the way
     ImportReference {
@@ -82,6 +114,30 @@ pub fn data(args: &DataArgs) -> anyhow::Result<()> {
             println!("standardised  {}", if data.standardization.is_some() { "yes" } else { "no" });
             for o in &data.observables {
                 println!("observable    {} {}..{}", o.name, o.range.start, o.range.end);
+            }
+            Ok(())
+        }
+        DataCommand::ExportLinear { group, state_dim, noise_level, n_constraints, data_seed, out } => {
+            let order = dha_proto::job::cyclic_order(group)
+                .ok_or_else(|| anyhow::anyhow!("--group: `{group}` is not a cyclic group C<n> (e.g. C5, C10)"))?;
+            let config = dha_koopman::data::linear::LinearConfig {
+                order,
+                state_dim: *state_dim,
+                noise_level: *noise_level,
+                n_constraints: *n_constraints,
+                train_ratio: 1.0,
+                data_seed: *data_seed,
+            };
+            dha_koopman::data::linear::export(&config, out)?;
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+        DataCommand::Stats { dir, json } => {
+            let stats = dha_koopman::data::stats::dataset_stats(dir)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&stats)?);
+            } else {
+                print!("{stats}");
             }
             Ok(())
         }

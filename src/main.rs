@@ -6,6 +6,7 @@ mod bench;
 mod bench_train;
 mod data_cmd;
 mod data_dir;
+mod fidelity;
 mod figures;
 mod orchestrate;
 mod progress;
@@ -46,6 +47,7 @@ enum Command {
     Bench(bench::BenchArgs),
     Train(train::TrainArgs),
     Data(data_cmd::DataArgs),
+    Fidelity(fidelity::FidelityArgs),
 }
 
 fn main() -> ExitCode {
@@ -64,6 +66,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::bench(&args),
         Command::Train(args) => train::train(&args),
         Command::Data(args) => data_cmd::data(&args),
+        Command::Fidelity(args) => fidelity::fidelity(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

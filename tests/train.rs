@@ -59,7 +59,7 @@ fn linear_c5_job() {
     let subspaces = energy["subspaces"].as_array().unwrap();
     assert_eq!(subspaces.len(), 3);
     let frames = subspaces[0]["share"].as_array().unwrap().len();
-    assert_eq!(frames, 201);
+    assert_eq!(frames, 200);
     for t in 0..frames {
         let total: f64 = subspaces.iter().map(|s| s["share"][t].as_f64().unwrap()).sum();
         assert!((total - 1.0).abs() < 1e-9);
@@ -128,4 +128,67 @@ fn missing_data_is_a_clear_error() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(stderr.contains("bad_input") && stderr.contains("/nonexistent/data/mini_cheetah/flat"), "{stderr}");
+}
+
+#[test]
+fn a_recorded_trajectories_job_on_the_reference_dataset() {
+    // The paper's own C10 dataset, its 12 training trajectories, the paper's sizes: the
+    // parameter counts are those of the paper's models on it (126,118 and 11,271).
+    for (kind, params) in [("dae", 126_118.0), ("edae", 11_271.0)] {
+        let job = format!(
+            r#"{{
+            "system": {{"kind": "trajectories", "path": "reference/c10_state30",
+                        "train_trajectories": [45, 95, 56, 84, 98, 41, 80, 108, 48, 2, 53, 52]}},
+            "model": {{"kind": "{kind}", "latent_ratio": 2}},
+            "training": {{"epochs": 2, "eval_horizon": 5, "test_horizon": 20}},
+            "seed": 3
+        }}"#
+        );
+        let (r, _) = train(&job, &[]);
+        assert_eq!(num(&r, "params"), params, "{kind}");
+        assert_eq!(
+            (num(&r, "state_dim"), num(&r, "latent_dim"), num(&r, "hidden")),
+            (30.0, 60.0, if kind == "dae" { 128.0 } else { 120.0 })
+        );
+        assert!((num(&r, "dt") - 0.055000560147662504).abs() < 1e-15);
+        assert_eq!(r["pred_loss_per_step"].as_array().unwrap().len(), 21);
+        let isotypic: Vec<&str> =
+            r["eigenvalues"].as_array().unwrap().iter().map(|e| e["isotypic"].as_str().unwrap()).collect();
+        assert_eq!(isotypic.len(), 60);
+        if kind == "edae" {
+            assert!(isotypic.iter().all(|i| i.starts_with("C10:")), "{isotypic:?}");
+        }
+    }
+}
+
+#[test]
+fn bad_trajectory_datasets_are_one_line_errors_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("mine");
+    std::fs::create_dir(&data).unwrap();
+    std::fs::write(
+        dir.path().join("job.json"),
+        format!(r#"{{"system": {{"kind": "trajectories", "path": "{}"}}}}"#, data.display()),
+    )
+    .unwrap();
+    let run = || {
+        let out = dha(dir.path(), &["train", "job.json"]);
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let err = run();
+    assert!(err.contains("bad_input") && err.contains("mine/dataset.json") && err.contains("cannot read"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    std::fs::write(data.join("dataset.json"), r#"{"format": 1, "dt": 0.1, "group": "C3", "representation": {"generators": "gen.npy"}, "val_test_orbit": "absent"}"#).unwrap();
+    let err = run();
+    assert!(err.contains("mine/train.npy"), "{err}");
+    // dha data check says the same, and a good directory passes it.
+    let out = dha(dir.path(), &["data", "check", data.to_str().unwrap()]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("mine/train.npy"));
+    let out = dha(dir.path(), &["data", "check", concat!(env!("CARGO_MANIFEST_DIR"), "/data/reference/c10_state30")]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains("C10 (order 10)") && stdout.contains("260 / 260 with the orbit"),
+        "{stdout}"
+    );
 }

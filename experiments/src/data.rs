@@ -377,7 +377,7 @@ fn x_label(path: &str, sweep: &Sweep) -> String {
     let mini_cheetah = sweep.jobs.iter().any(|j| j.system_kind() == "mini_cheetah");
     match path {
         "system.train_ratio" if mini_cheetah => "fraction of the training recording used (train_ratio)".to_owned(),
-        "system.train_ratio" => "fraction of the 119 training trajectories used (train_ratio)".to_owned(),
+        "system.train_ratio" => "fraction of the 118 training trajectories used (train_ratio)".to_owned(),
         "system.state_dim" => "state dimension |X|".to_owned(),
         "model.latent_ratio" => "latent ratio |Z| / |X|".to_owned(),
         "system.noise_level" => "noise level (sigma = 0.0025 T x level)".to_owned(),

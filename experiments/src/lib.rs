@@ -18,9 +18,13 @@
 //! spec minus the seed, and configurations that the sweep's varied settings do not tell apart
 //! become separate, labelled series, reported in [`SweepReport::notes`].
 //!
+//! [`draw_curves`] draws learning curves handed over by the caller (`dha fidelity`), with the
+//! same look.
+//!
 //! Deliberately absent: any writing to the database, any system font (DejaVu Sans is
 //! embedded), any network or JavaScript.
 
+mod curves;
 mod data;
 mod db;
 mod draw;
@@ -31,6 +35,8 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+
+pub use curves::{Curve, CurvesPlot, draw_curves};
 
 /// What [`render`] draws.
 #[derive(Debug, Clone, Default)]

@@ -476,7 +476,7 @@ async fn renders_every_paper_sweep() {
     // Axis labels and legend entries are text in the SVGs.
     let fig2a = svg_text(&out.join("fig2a_sample_efficiency.svg"));
     for needle in [
-        "fraction of the 119 training trajectories used (train_ratio)",
+        "fraction of the 118 training trajectories used (train_ratio)",
         "test state prediction error",
         "DAE C5",
         "eDAE C10",

@@ -13,8 +13,10 @@
 //!   [`train::Stepper`]. [`eval`]: whole-trajectory evaluation (validation loss, test metrics,
 //!   per-observable errors in original units, Koopman eigenvalues per isotypic subspace).
 //!   [`dha`]: energy shares per isotypic subspace of a trajectory.
-//! - [`data`]: the synthetic symmetric linear systems ([`data::linear`]) and the mini-cheetah
-//!   recordings ([`data::mini_cheetah`], the only module that reads files).
+//! - [`data`]: the synthetic symmetric linear systems ([`data::linear`]), the mini-cheetah
+//!   recordings ([`data::mini_cheetah`]), recorded trajectories ([`data::trajectories`]), the
+//!   paper's reference datasets and curves ([`data::reference`]); the only modules that touch
+//!   files.
 //! - [`symmetry`]: the bridge to `dha_harmonics` (isotypic model coordinates, regular-basis
 //!   changes, group actions in a layout).
 //! - [`config`], [`experiment`]: a [`RunConfig`] and [`run`] it end to end into a [`RunReport`].
@@ -29,8 +31,9 @@
 //! - The eDAE is exactly equivariant by construction (equivariant maps are parameterised, not
 //!   projected), and reads states in isotypic model coordinates (an orthogonal change of basis,
 //!   so losses and errors are those of the dataset's coordinates).
-//! - No async, no I/O outside [`data::mini_cheetah`], no dependency on the wire types of
-//!   `dha-proto` (the worker maps them).
+//! - No async, no I/O outside [`data`], no dependency on the wire types of `dha-proto` (the
+//!   worker maps them).
+//! - Models start as the paper's code starts them ([`InitScheme::PAPER`]).
 //!
 //! # Choices where the sources differ
 //! - `gamma = sqrt(|Z| / |X|)` as in SPEC (the reference implementation); the paper's text has
@@ -59,7 +62,8 @@ pub mod train;
 pub use config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 pub use error::KoopmanError;
 pub use experiment::{RunReport, run, run_on};
-pub use model::InitScheme;
+pub use model::{DenseInit, EquivariantWeights, InitScheme};
+pub use nn::BiasInit;
 pub use train::{EpochReport, Hooks};
 
 #[cfg(test)]

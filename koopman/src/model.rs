@@ -30,7 +30,9 @@ use rand::Rng;
 
 use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
 use crate::nn::mat::{fm, fm_mut};
-use crate::nn::{Activation, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, RegularBasis, Weights};
+use crate::nn::{
+    Activation, BiasInit, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, RegularBasis, WeightInit, Weights,
+};
 use crate::real::Real;
 
 /// The hidden layers of the encoder and decoder.
@@ -66,21 +68,62 @@ pub struct ModelShape<T> {
     pub init: InitScheme,
 }
 
-/// How the encoder and decoder start (`K` always starts as the identity with zero bias).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum InitScheme {
-    /// The paper's reference implementation. Equivariant networks (eDAE): escnn's generalised
-    /// He initialisation of every layer ([`LayerInit::GeneralisedHe`]). Dense networks (DAE,
-    /// DAE_aug), as MorphoSymm's `MLP` initialises them: hidden layers PyTorch's default for
-    /// ELU (`+-1/sqrt(fan_in)`; MorphoSymm's Kaiming call has no gain for ELU and keeps it) and
+/// How the encoder and decoder start (`K` always starts as the identity with zero bias): one
+/// choice per part of the paper's reference implementation that sets a scale, so each can be
+/// measured on its own (`koopman/FIDELITY.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct InitScheme {
+    /// The `Theta` coefficients of equivariant (eDAE) layers.
+    pub equivariant_weights: EquivariantWeights,
+    /// The biases (on the trivial isotypic subspace) of equivariant layers.
+    pub equivariant_bias: BiasInit,
+    /// Dense (DAE, DAE_aug) layers.
+    pub dense: DenseInit,
+}
+
+/// See [`InitScheme::equivariant_weights`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EquivariantWeights {
+    /// escnn's generalised He initialisation: normal, variance `1 / (S M_in)`.
+    GeneralisedHe,
+    /// PyTorch's `nn.Linear` default applied per coefficient: uniform in `+-1/sqrt(S M_in)`
+    /// (a third of the variance).
+    TorchUniform,
+}
+
+/// See [`InitScheme::dense`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DenseInit {
+    /// As MorphoSymm's `MLP` initialises itself: hidden layers PyTorch's default for ELU
+    /// (`+-1/sqrt(fan_in)`; MorphoSymm's Kaiming call has no gain for ELU and keeps it) and
     /// Kaiming-uniform for ReLU (`+-sqrt(6 / fan_in)`), the heads Kaiming-uniform with gain 1
     /// (`+-sqrt(3 / fan_in)`), biases PyTorch's default (`+-1/sqrt(fan_in)`).
-    #[default]
-    Paper,
-    /// PyTorch's `nn.Linear` default for every layer, equivariant or not (every `Theta` entry
-    /// `+-1/sqrt(S M_in)`, biases `+-1/sqrt(dim_in)`). Kept to measure what the paper's scheme
-    /// changes (`koopman/FIDELITY.md`).
-    Uniform,
+    MorphoSymm,
+    /// PyTorch's `nn.Linear` default everywhere (`+-1/sqrt(fan_in)`, biases too).
+    TorchDefault,
+}
+
+impl InitScheme {
+    /// The paper's reference implementation: escnn's generalised He initialisation (zero
+    /// biases) for equivariant networks, MorphoSymm's for dense ones.
+    pub const PAPER: InitScheme = InitScheme {
+        equivariant_weights: EquivariantWeights::GeneralisedHe,
+        equivariant_bias: BiasInit::Zero,
+        dense: DenseInit::MorphoSymm,
+    };
+    /// PyTorch's `nn.Linear` default for every layer, equivariant or not (this crate's scheme
+    /// before it followed the paper's).
+    pub const TORCH_DEFAULT: InitScheme = InitScheme {
+        equivariant_weights: EquivariantWeights::TorchUniform,
+        equivariant_bias: BiasInit::Uniform,
+        dense: DenseInit::TorchDefault,
+    };
+}
+
+impl Default for InitScheme {
+    fn default() -> InitScheme {
+        InitScheme::PAPER
+    }
 }
 
 /// An affine Koopman autoencoder. Parameters live in one flat vector (encoder, then `K` and its
@@ -284,15 +327,21 @@ impl<T: Real> Model<T> {
 
     /// How an encoder or decoder layer starts (`head`: the last, linear one).
     pub fn layer_init(&self, head: bool) -> LayerInit {
-        match (self.init, self.equivariant) {
-            (InitScheme::Uniform, _) => LayerInit::TORCH_DEFAULT,
-            (InitScheme::Paper, true) => LayerInit::GeneralisedHe,
-            (InitScheme::Paper, false) if head => LayerInit::Uniform { gain: 1.0 },
-            (InitScheme::Paper, false) => match self.activation {
-                Activation::Relu => LayerInit::Uniform { gain: std::f64::consts::SQRT_2 },
-                Activation::Elu => LayerInit::TORCH_DEFAULT,
-            },
+        if self.equivariant {
+            let weights = match self.init.equivariant_weights {
+                EquivariantWeights::GeneralisedHe => WeightInit::Normal,
+                EquivariantWeights::TorchUniform => LayerInit::TORCH_DEFAULT.weights,
+            };
+            return LayerInit { weights, bias: self.init.equivariant_bias };
         }
+        let gain = match (self.init.dense, head, self.activation) {
+            (DenseInit::TorchDefault, _, _) | (DenseInit::MorphoSymm, false, Activation::Elu) => {
+                return LayerInit::TORCH_DEFAULT;
+            }
+            (DenseInit::MorphoSymm, true, _) => 1.0,
+            (DenseInit::MorphoSymm, false, Activation::Relu) => std::f64::consts::SQRT_2,
+        };
+        LayerInit { weights: WeightInit::Uniform { gain }, bias: BiasInit::Uniform }
     }
 
     /// Fills the dense weights (`n_dense` values) from `params`.
@@ -492,7 +541,7 @@ mod tests {
             hidden: Hidden::Plain(6),
             layers: 3,
             activation: Activation::Elu,
-            init: InitScheme::Paper,
+            init: InitScheme::PAPER,
         };
         check_model_gradient(&shape, 3, 4, 0.7, 21);
         check_model_gradient(&shape, 1, 1, 1.0, 22);
@@ -513,7 +562,7 @@ mod tests {
             hidden: Hidden::Regular { layout: hid, basis },
             layers: 3,
             activation: Activation::Elu,
-            init: InitScheme::Paper,
+            init: InitScheme::PAPER,
         };
         check_model_gradient(&shape, 2, 3, 0.1, 24);
     }
@@ -528,7 +577,7 @@ mod tests {
             hidden: Hidden::Plain(5),
             layers: 2,
             activation: Activation::Relu,
-            init: InitScheme::Paper,
+            init: InitScheme::PAPER,
         };
         let model = Model::<f64>::new(&shape);
         let params = model.init(&mut rng(3));

@@ -61,7 +61,7 @@ fn edae_config(latent: usize, hidden: usize) -> ModelConfig {
         layers: 4,
         activation: Activation::Elu,
         latent_weight: 0.1,
-        init: InitScheme::Paper,
+        init: InitScheme::PAPER,
     }
 }
 
@@ -228,7 +228,7 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
             layers: 3,
             activation: Activation::Elu,
             latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
-            init: InitScheme::Paper,
+            init: InitScheme::PAPER,
         },
         train: TrainConfig {
             epochs,
@@ -533,7 +533,7 @@ pub(crate) fn reference_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfi
             layers: 5,
             activation: Activation::Elu,
             latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
-            init: InitScheme::Paper,
+            init: InitScheme::PAPER,
         },
         train: TrainConfig {
             epochs,

@@ -67,7 +67,7 @@ fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usiz
         layers: 4,
         activation: Activation::Elu,
         latent_weight: 0.5,
-        init: InitScheme::Paper,
+        init: InitScheme::PAPER,
     };
     let model = build_model::<f32>(&config, &sym).unwrap();
     let h = 3;

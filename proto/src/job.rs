@@ -19,7 +19,7 @@ pub const MINI_CHEETAH_TERRAINS: [&str; 2] = ["flat", "uneven_hard_squares"];
 /// base_ori 3, base_ang_vel 3).
 pub const MINI_CHEETAH_STATE_DIM: usize = 46;
 /// Frames of one synthetic trajectory (horizon T with dt = 0.005 T, both ends included).
-pub const LINEAR_TRAJECTORY_FRAMES: usize = 201;
+pub const LINEAR_TRAJECTORY_FRAMES: usize = 200;
 
 /// A complete, validated job.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,7 +46,7 @@ pub enum SystemSpec {
         noise_level: u32,
         /// Constraint orbits per non-trivial isotypic subspace.
         n_constraints: usize,
-        /// Fraction of the 119 training trajectories kept, in (0, 1].
+        /// Fraction of the 118 training trajectories kept, in (0, 1].
         train_ratio: f64,
         /// Seed of the system (A, constraints) and of its trajectories.
         data_seed: u64,

@@ -141,7 +141,7 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
                 Activation::Relu => dha_koopman::nn::Activation::Relu,
             },
             latent_weight: m.latent_weight,
-            init: InitScheme::Paper,
+            init: InitScheme::PAPER,
         },
         train: TrainConfig {
             epochs: t.epochs,

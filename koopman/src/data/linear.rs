@@ -1,27 +1,38 @@
 //! Synthetic constrained symmetric linear systems (paper Sec. 5, Fig. 2; SPEC 3.1).
 //!
-//! Facts of the reference generator, reproduced in distribution (not bit for bit):
+//! Facts of the reference generator (DynamicsHarmonicsAnalysis' `stable_linear_system.py`),
+//! reproduced in distribution (not bit for bit):
 //! - Group `C_n`; the state is `m` copies of the regular representation, arranged by isotypic
 //!   subspace and then rotated by a random orthogonal `R`, so the stored basis is not a
 //!   permutation basis: `rho(g) = R B(g) R^T`, `B(g) = (+)_k I (x) psi_k(g)`.
 //! - Continuous-time `A = R A_B R^T`, `A_B` one independent block per irrep copy: `[re]` for 1-dim
 //!   irreps, `[[re, -im], [im, re]]` for 2-dim ones; `re = 0` with probability 1/2, else
 //!   `-1/U(1, 5)`; `im ~ U(0.0955, 0.628)`. `A` commutes with every `rho(g)` and is stable.
-//! - Constraints `n . x >= c`: per non-trivial isotypic subspace, `n_constraints` random unit
-//!   vectors `e` in that subspace, each with its whole orbit `B(g) e`, one shared random
-//!   trivial-subspace component `t` (a random unit direction in the invariant subspace times
-//!   `U(-1, 1)`) and one offset `c = -U(0.1, 0.5)`; the normals are `R (B(g) e + t)` normalised.
-//!   The constraint set is G-invariant and contains the origin in its interior.
+//! - Constraints `n . x >= c`, in every non-trivial isotypic subspace of dimension above one:
+//!   `n_constraints` orthonormalised vectors `e` of `U(0, 1)` entries in that subspace, each with
+//!   its whole orbit `B(g) e`, one offset `c = -U(0.1, 0.5)` per orbit, and one trivial-subspace
+//!   component `t` per subspace (`U(-1, 1)` on every trivial coordinate); the normals are
+//!   `R (B(g) e + t)` normalised. The constraint set is G-invariant and contains the origin in
+//!   its interior.
 //! - Euler steps `x+ = x + dt (A x + sigma eps)`, `eps ~ N(0, I)`. A step that violates a
 //!   constraint loses its component along the (most) violated unit normal, repeatedly until
 //!   feasible (at most [`MAX_PROJECTIONS`] times; then the state stays put).
 //! - Horizon `T = max(6 tau_min, P_min)` (fastest time constant `1/|re|`, fastest period
-//!   `2 pi / im`), `dt = 0.005 T` (200 steps, 201 states), `sigma = 0.0025 T noise_level`.
-//! - Initial states: uniform direction, radius `max(Beta(6, 1), 0.4)`, projected onto the
-//!   feasible set.
-//! - 170 trajectories: 119 train, 25 validation, 26 test; validation and test also hold every
-//!   group-transformed copy; `train_ratio` keeps `ceil(119 r)` training trajectories chosen by
-//!   the fixed [`SUBSET_SEED`]. No standardisation.
+//!   `2 pi / im`), `dt = 0.005 T`, [`FRAMES`] = 200 states (199 steps),
+//!   `sigma = 0.0025 T noise_level`.
+//! - Initial states: uniform direction, radius `max(Beta(6, 1), 0.4)`; while a constraint is
+//!   violated, the state loses its whole component along that constraint's normal (it moves to
+//!   the parallel plane through the origin, strictly inside the feasible set); a state left
+//!   shorter than 0.4 is drawn again.
+//! - 170 trajectories: 118 train, 26 validation, 26 test (`int(0.7 n)`, `int(0.85 n)`);
+//!   validation and test also hold every group-transformed copy; `train_ratio` keeps
+//!   `ceil(118 r)` training trajectories chosen by the fixed [`SUBSET_SEED`]. No
+//!   standardisation.
+//!
+//! Deliberately not reproduced: the reference multiplies each orbit normal by
+//! `det(rho(g))`, which for an isotypic subspace of an odd number of sign-irrep copies folds
+//! the orbit `{e, -e}` into `{e}` and leaves the constraint set not G-invariant; its
+//! constraint rows are normalised in place during generation. See `koopman/FIDELITY.md`.
 //!
 //! The system and its trajectories come from `data_seed` alone.
 
@@ -36,11 +47,13 @@ use super::{Dataset, EnergyProbe, Trajectory, orbit};
 use crate::error::KoopmanError;
 use crate::symmetry::StateSymmetry;
 
-/// States per trajectory: 200 Euler steps.
-pub const FRAMES: usize = 201;
-pub const TRAIN_TRAJECTORIES: usize = 119;
-pub const VAL_TRAJECTORIES: usize = 25;
+/// States per trajectory: 199 Euler steps.
+pub const FRAMES: usize = 200;
+pub const TRAIN_TRAJECTORIES: usize = 118;
+pub const VAL_TRAJECTORIES: usize = 26;
 pub const TEST_TRAJECTORIES: usize = 26;
+/// Initial states shorter than this are drawn again.
+pub const MIN_INITIAL_NORM: f64 = 0.4;
 /// Seed of the choice of the training subset, the same for every model, seed and system.
 pub const SUBSET_SEED: u64 = 0x5EED_0F7A;
 /// How far outside a constraint (along its unit normal) a state may be and count as feasible.
@@ -160,17 +173,30 @@ impl LinearSystem {
         for k in 1..irreps.len() {
             let rows: Vec<usize> =
                 blocks.iter().filter(|(kk, _)| *kk == k).flat_map(|&(_, o)| o..o + irreps[k].dim()).collect();
-            if rows.is_empty() {
+            if rows.len() < 2 || config.n_constraints == 0 {
                 continue;
             }
-            for _ in 0..config.n_constraints {
+            // n_constraints orthonormal directions with U(0, 1) entries in the subspace.
+            let mut dirs: Vec<DVector<f64>> = Vec::new();
+            for _ in 0..config.n_constraints.min(rows.len()) {
                 let mut e = DVector::zeros(dim);
-                fill_unit(&mut e, &rows, rng);
-                let mut t = DVector::zeros(dim);
-                if !trivial_rows.is_empty() {
-                    fill_unit(&mut t, &trivial_rows, rng);
-                    t *= rng.random_range(-1.0..1.0);
+                for &r in &rows {
+                    e[r] = rng.random_range(0.0..1.0);
                 }
+                for d in &dirs {
+                    let along = d.dot(&e);
+                    e -= d * along;
+                }
+                let norm = e.norm();
+                if norm > 1e-9 {
+                    dirs.push(e / norm);
+                }
+            }
+            let mut t = DVector::zeros(dim);
+            for &r in &trivial_rows {
+                t[r] = rng.random_range(-1.0..1.0);
+            }
+            for e in dirs {
                 let offset = -rng.random_range(0.1..0.5);
                 let mut orbit_normals: Vec<DVector<f64>> = Vec::new();
                 for g in group.elements() {
@@ -275,29 +301,36 @@ impl LinearSystem {
         Trajectory::new(dim, data)
     }
 
-    /// An initial state: uniform direction, radius `max(Beta(6, 1), 0.4)`.
+    /// An initial state: uniform direction, radius `max(Beta(6, 1), 0.4)`; while it violates a
+    /// constraint, its component along the (most) violated normal is removed; drawn again when
+    /// left shorter than [`MIN_INITIAL_NORM`] or still infeasible after [`MAX_PROJECTIONS`]
+    /// removals. Feasible.
     pub fn initial_state(&self, rng: &mut ChaCha8Rng) -> DVector<f64> {
         let dim = self.dim();
-        let mut u = DVector::from_fn(dim, |_, _| StandardNormal.sample(rng));
-        let norm = u.norm();
-        u /= norm;
         let beta = Beta::new(6.0, 1.0).expect("valid Beta parameters");
-        let r: f64 = beta.sample(rng);
-        u * r.max(0.4)
-    }
-}
-
-/// A random unit vector supported on `rows`.
-fn fill_unit(v: &mut DVector<f64>, rows: &[usize], rng: &mut ChaCha8Rng) {
-    let mut norm = 0.0;
-    for &r in rows {
-        let x: f64 = StandardNormal.sample(rng);
-        v[r] = x;
-        norm += x * x;
-    }
-    let norm = norm.sqrt();
-    for &r in rows {
-        v[r] /= norm;
+        loop {
+            let mut u = DVector::from_fn(dim, |_, _| StandardNormal.sample(rng));
+            let norm = u.norm();
+            u /= norm;
+            let r: f64 = beta.sample(rng);
+            let mut x = u * r.max(MIN_INITIAL_NORM);
+            let mut feasible = false;
+            for _ in 0..MAX_PROJECTIONS {
+                match self.most_violated(&x) {
+                    None => {
+                        feasible = true;
+                        break;
+                    }
+                    Some(c) => {
+                        let along = c.normal.dot(&x);
+                        x -= &c.normal * along;
+                    }
+                }
+            }
+            if feasible && x.norm() >= MIN_INITIAL_NORM {
+                return x;
+            }
+        }
     }
 }
 
@@ -314,7 +347,7 @@ fn random_orthogonal(n: usize, rng: &mut ChaCha8Rng) -> DMatrix<f64> {
     q
 }
 
-/// The training trajectories kept for `train_ratio`: `ceil(119 r)` indices chosen by
+/// The training trajectories kept for `train_ratio`: `ceil(118 r)` indices chosen by
 /// [`SUBSET_SEED`], in increasing order.
 pub fn train_subset(train_ratio: f64) -> Vec<usize> {
     let keep = ((TRAIN_TRAJECTORIES as f64 * train_ratio - 1e-9).ceil() as usize).clamp(1, TRAIN_TRAJECTORIES);
@@ -325,6 +358,33 @@ pub fn train_subset(train_ratio: f64) -> Vec<usize> {
     kept
 }
 
+/// A sampled system and its trajectories.
+#[derive(Clone, Debug)]
+pub struct Generated {
+    pub system: LinearSystem,
+    /// All [`TRAIN_TRAJECTORIES`] training trajectories.
+    pub train: Vec<Trajectory>,
+    /// The validation and test originals (no orbit copies).
+    pub val: Vec<Trajectory>,
+    pub test: Vec<Trajectory>,
+}
+
+/// The system and the trajectories of `config`.
+pub fn generate(config: &LinearConfig) -> Result<Generated, KoopmanError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(config.data_seed);
+    let system = LinearSystem::sample(config, &mut rng)?;
+    let total = TRAIN_TRAJECTORIES + VAL_TRAJECTORIES + TEST_TRAJECTORIES;
+    let mut trajectories: Vec<Trajectory> = (0..total)
+        .map(|_| {
+            let x0 = system.initial_state(&mut rng);
+            system.simulate(&x0, Some(&mut rng))
+        })
+        .collect();
+    let test = trajectories.split_off(TRAIN_TRAJECTORIES + VAL_TRAJECTORIES);
+    let val = trajectories.split_off(TRAIN_TRAJECTORIES);
+    Ok(Generated { system, train: trajectories, val, test })
+}
+
 /// The dataset of `config` (SPEC 3.1).
 pub fn dataset(config: &LinearConfig) -> Result<Dataset, KoopmanError> {
     if !(config.train_ratio > 0.0 && config.train_ratio <= 1.0) {
@@ -333,17 +393,7 @@ pub fn dataset(config: &LinearConfig) -> Result<Dataset, KoopmanError> {
             format!("must be in (0, 1], got {}", config.train_ratio),
         ));
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(config.data_seed);
-    let system = LinearSystem::sample(config, &mut rng)?;
-    let total = TRAIN_TRAJECTORIES + VAL_TRAJECTORIES + TEST_TRAJECTORIES;
-    let trajectories: Vec<Trajectory> = (0..total)
-        .map(|_| {
-            let x0 = system.initial_state(&mut rng);
-            system.simulate(&x0, Some(&mut rng))
-        })
-        .collect();
-    let (train_all, rest) = trajectories.split_at(TRAIN_TRAJECTORIES);
-    let (val, test) = rest.split_at(VAL_TRAJECTORIES);
+    let Generated { system, train: train_all, val, test } = generate(config)?;
     let train = train_subset(config.train_ratio).into_iter().map(|i| train_all[i].clone()).collect();
     let symmetry = StateSymmetry::new(&system.rep)?;
     let energy = EnergyProbe {
@@ -359,14 +409,73 @@ pub fn dataset(config: &LinearConfig) -> Result<Dataset, KoopmanError> {
         ),
         dt: system.dt,
         train,
-        val: orbit(val, &system.rep),
-        test: orbit(test, &system.rep),
+        val: orbit(&val, &system.rep),
+        test: orbit(&test, &system.rep),
         symmetry,
         observables: Vec::new(),
         standardization: None,
         orbit: system.rep.group().order(),
         energy,
     })
+}
+
+/// Writes the dataset of `config` (all 118 training trajectories) as a
+/// [`trajectories`](super::trajectories) directory `out`, with the system's `A`
+/// (`transition_matrix.npy`), constraints `P x >= z` (`constraint_matrix.npy`,
+/// `constraint_vector.npy`, unit normals) and `params.json` (dt, T, sigma, the job settings),
+/// so that it can be inspected, compared with other generators, or trained on as recorded data.
+pub fn export(config: &LinearConfig, out: &std::path::Path) -> Result<(), KoopmanError> {
+    use super::npy;
+    let Generated { system, train, val, test } = generate(config)?;
+    std::fs::create_dir_all(out).map_err(|e| KoopmanError::data(out, format!("cannot create: {e}")))?;
+    let d = system.dim();
+    let write_split = |name: &str, ts: &[Trajectory]| {
+        let data: Vec<f64> = ts.iter().flat_map(|t| t.as_slice().iter().copied()).collect();
+        npy::write(&out.join(name), &[ts.len(), FRAMES, d], &data, true)
+    };
+    write_split("train.npy", &train)?;
+    write_split("val.npy", &val)?;
+    write_split("test.npy", &test)?;
+    let rows = |m: &DMatrix<f64>| {
+        (0..m.nrows()).flat_map(move |i| (0..m.ncols()).map(move |j| m[(i, j)])).collect::<Vec<f64>>()
+    };
+    let rep: Vec<f64> = system.rep.matrices().iter().flat_map(rows).collect();
+    npy::write(&out.join("rep_state.npy"), &[system.rep.group().order(), d, d], &rep, false)?;
+    npy::write(&out.join("transition_matrix.npy"), &[d, d], &rows(&system.a), false)?;
+    let p: Vec<f64> = system.constraints.iter().flat_map(|c| c.normal.iter().copied().collect::<Vec<_>>()).collect();
+    let z: Vec<f64> = system.constraints.iter().map(|c| c.offset).collect();
+    npy::write(&out.join("constraint_matrix.npy"), &[system.constraints.len(), d], &p, false)?;
+    npy::write(&out.join("constraint_vector.npy"), &[system.constraints.len()], &z, false)?;
+    let group = system.rep.group().name().to_owned();
+    let meta = serde_json::json!({
+        "format": super::trajectories::FORMAT,
+        "name": format!("linear {group} state {d} noise {} data seed {} (dha's generator)", config.noise_level, config.data_seed),
+        "dt": system.dt,
+        "group": group,
+        "representation": { "elements": "rep_state.npy" },
+        "val_test_orbit": "absent",
+        "standardize": false,
+    });
+    let params = serde_json::json!({
+        "generator": "dha koopman::data::linear",
+        "group": group,
+        "state_dim": d,
+        "noise_level": config.noise_level,
+        "n_constraints": config.n_constraints,
+        "data_seed": config.data_seed,
+        "dt": system.dt,
+        "T": system.horizon,
+        "noise_std_sigma": system.sigma,
+        "frames": FRAMES,
+        "constraint_rows": system.constraints.len(),
+        "split": { "train": TRAIN_TRAJECTORIES, "val": VAL_TRAJECTORIES, "test": TEST_TRAJECTORIES },
+    });
+    for (name, v) in [(super::trajectories::METADATA, meta), ("params.json", params)] {
+        let path = out.join(name);
+        std::fs::write(&path, serde_json::to_string_pretty(&v).expect("JSON") + "\n")
+            .map_err(|e| KoopmanError::data(&path, format!("cannot write: {e}")))?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -408,9 +517,9 @@ mod tests {
             }
         }
         // C10, one regular copy: frequencies 1 and 3 have orbits of 10, 2 and 4 of 5 (rotations
-        // by multiples of 4 pi / 10), the sign irrep {e, -e} (plus the trivial part): 2.
+        // by multiples of 4 pi / 10); the sign irrep's subspace is one-dimensional: none.
         let sys = LinearSystem::sample(&config(10, 10), &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
-        assert_eq!(sys.constraints.len(), 10 + 5 + 10 + 5 + 2);
+        assert_eq!(sys.constraints.len(), 10 + 5 + 10 + 5);
     }
 
     #[test]
@@ -456,11 +565,11 @@ mod tests {
     fn dataset_sizes_and_subsets() {
         let data = dataset(&LinearConfig { train_ratio: 0.1, ..config(5, 10) }).unwrap();
         assert_eq!(data.train.len(), 12);
-        assert_eq!(data.val.len(), 25 * 5);
+        assert_eq!(data.val.len(), 26 * 5);
         assert_eq!(data.test.len(), 26 * 5);
         assert!(data.test.iter().all(|t| t.len() == FRAMES && t.dim() == 10));
         assert_eq!(train_subset(0.1), train_subset(0.1));
-        assert_eq!(train_subset(1.0).len(), 119);
+        assert_eq!(train_subset(1.0).len(), 118);
         assert_eq!(train_subset(0.05).len(), 6);
         // Same seed, same data; other seed, other data.
         let again = dataset(&LinearConfig { train_ratio: 0.1, ..config(5, 10) }).unwrap();

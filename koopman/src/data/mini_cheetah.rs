@@ -64,19 +64,12 @@ pub struct Recording {
     pub var: Vec<f64>,
 }
 
-fn read_npy(path: &Path, dim: usize) -> Result<Vec<f32>, KoopmanError> {
-    let bytes = std::fs::read(path).map_err(|e| KoopmanError::data(path, format!("cannot read: {e}")))?;
-    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| KoopmanError::data(path, format!("not a .npy file: {e}")))?;
-    let shape = npy.shape().to_vec();
-    if shape.len() != 3 || shape[0] != 1 || shape[2] != dim as u64 || shape[1] == 0 {
-        return Err(KoopmanError::data(path, format!("expected shape (1, T, {dim}), found {shape:?}")));
+fn read_npy(path: &Path, dim: usize) -> Result<Vec<f64>, KoopmanError> {
+    let array = super::npy::read(path)?;
+    if array.shape.len() != 3 || array.shape[0] != 1 || array.shape[2] != dim || array.shape[1] == 0 {
+        return Err(KoopmanError::data(path, format!("expected shape (1, T, {dim}), found {:?}", array.shape)));
     }
-    if npy.order() != npyz::Order::C {
-        return Err(KoopmanError::data(path, "expected C (row-major) order"));
-    }
-    let dtype = npy.dtype().descr();
-    npy.into_vec::<f32>()
-        .map_err(|e| KoopmanError::data(path, format!("expected float32 data, found dtype {dtype}: {e}")))
+    Ok(array.data)
 }
 
 fn numbers(v: &Value, path: &Path, what: &str) -> Result<Vec<f64>, KoopmanError> {
@@ -104,7 +97,7 @@ pub fn load_recording(dir: &Path) -> Result<Recording, KoopmanError> {
         .filter(|dt| dt.is_finite() && *dt > 0.0)
         .ok_or_else(|| KoopmanError::data(&meta_path, "dynamics_parameters.dt: expected a positive number"))?;
     let dim: usize = STATE_LAYOUT.iter().map(|(_, d, _)| d).sum();
-    let mut columns: Vec<Vec<f32>> = Vec::new();
+    let mut columns: Vec<Vec<f64>> = Vec::new();
     let mut frames = None;
     let (mut mean, mut var) = (Vec::with_capacity(dim), Vec::with_capacity(dim));
     for (name, d, _) in STATE_LAYOUT {
@@ -144,7 +137,7 @@ pub fn load_recording(dir: &Path) -> Result<Recording, KoopmanError> {
     let mut data = Vec::with_capacity(frames * dim);
     for t in 0..frames {
         for ((_, d, _), col) in STATE_LAYOUT.iter().zip(&columns) {
-            data.extend(col[t * d..(t + 1) * d].iter().map(|&v| v as f64));
+            data.extend_from_slice(&col[t * d..(t + 1) * d]);
         }
     }
     if let Some(i) = data.iter().position(|v| !v.is_finite()) {

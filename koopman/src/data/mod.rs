@@ -14,6 +14,7 @@ pub mod linear;
 pub mod mini_cheetah;
 pub mod npy;
 pub mod reference;
+pub mod stats;
 pub mod trajectories;
 
 use std::ops::Range;

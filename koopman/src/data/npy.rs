@@ -1,5 +1,5 @@
-//! Reading `.npy` arrays (through `npyz`): float32 or float64, C order, with errors that name
-//! the file.
+//! Reading `.npy` arrays (through `npyz`): float32 or float64, C or Fortran order (returned in
+//! C order), with errors that name the file.
 
 use std::io::BufReader;
 use std::path::Path;
@@ -16,12 +16,34 @@ pub struct Array {
 
 fn open(path: &Path) -> Result<npyz::NpyFile<BufReader<std::fs::File>>, KoopmanError> {
     let file = std::fs::File::open(path).map_err(|e| KoopmanError::data(path, format!("cannot read: {e}")))?;
-    let npy = npyz::NpyFile::new(BufReader::new(file))
-        .map_err(|e| KoopmanError::data(path, format!("not a .npy file: {e}")))?;
-    if npy.order() != npyz::Order::C {
-        return Err(KoopmanError::data(path, "expected C (row-major) order, found Fortran order"));
+    npyz::NpyFile::new(BufReader::new(file)).map_err(|e| KoopmanError::data(path, format!("not a .npy file: {e}")))
+}
+
+/// `data` of `shape` stored in Fortran (column-major) order, in C order.
+fn fortran_to_c(shape: &[usize], data: Vec<f64>) -> Vec<f64> {
+    if shape.len() < 2 {
+        return data;
     }
-    Ok(npy)
+    let mut out = vec![0.0; data.len()];
+    let mut index = vec![0usize; shape.len()];
+    for v in out.iter_mut() {
+        // `index` runs in C order; its Fortran offset is sum_k index[k] prod_{j<k} shape[j].
+        let mut offset = 0;
+        let mut stride = 1;
+        for (i, &n) in index.iter().zip(shape) {
+            offset += i * stride;
+            stride *= n;
+        }
+        *v = data[offset];
+        for k in (0..shape.len()).rev() {
+            index[k] += 1;
+            if index[k] < shape[k] {
+                break;
+            }
+            index[k] = 0;
+        }
+    }
+    out
 }
 
 /// The shape of the array in `path`, reading its header only.
@@ -33,6 +55,7 @@ pub fn shape(path: &Path) -> Result<Vec<usize>, KoopmanError> {
 pub fn read(path: &Path) -> Result<Array, KoopmanError> {
     let npy = open(path)?;
     let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
+    let fortran = npy.order() == npyz::Order::Fortran;
     let descr = npy.dtype().descr();
     let data = match npy.dtype() {
         npyz::DType::Plain(t) if t.type_char() == npyz::TypeChar::Float && t.size_field() == 4 => npy
@@ -48,23 +71,8 @@ pub fn read(path: &Path) -> Result<Array, KoopmanError> {
             return Err(KoopmanError::data(path, format!("expected float32 or float64 data, found dtype {descr}")));
         }
     };
+    let data = if fortran { fortran_to_c(&shape, data) } else { data };
     Ok(Array { shape, data })
-}
-
-/// Reads a float32 array of exactly `shape` (`None` matches any size along that axis).
-pub fn read_f32(path: &Path, shape: &[Option<usize>]) -> Result<(Vec<usize>, Vec<f32>), KoopmanError> {
-    let npy = open(path)?;
-    let found: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
-    let fits = found.len() == shape.len() && found.iter().zip(shape).all(|(&f, s)| s.is_none_or(|s| s == f));
-    if !fits || found.contains(&0) {
-        let want: Vec<String> = shape.iter().map(|s| s.map_or("_".to_owned(), |s| s.to_string())).collect();
-        return Err(KoopmanError::data(path, format!("expected shape ({}), found {found:?}", want.join(", "))));
-    }
-    let descr = npy.dtype().descr();
-    let data = npy
-        .into_vec::<f32>()
-        .map_err(|e| KoopmanError::data(path, format!("expected float32 data, found dtype {descr}: {e}")))?;
-    Ok((found, data))
 }
 
 /// Writes `data` (C order) of `shape` as a float32 (`f32`) or float64 `.npy` file.
@@ -117,5 +125,38 @@ mod tests {
         assert!(err.contains("not a .npy"), "{err}");
         let err = read(&dir.join("missing.npy")).unwrap_err().to_string();
         assert!(err.contains("missing.npy") && err.contains("cannot read"), "{err}");
+    }
+
+    #[test]
+    fn fortran_order_arrays_come_back_in_c_order() {
+        use npyz::WriterBuilder;
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("f.npy");
+        // The 2 x 3 x 2 array a[i][j][k] = 100 i + 10 j + k, written column-major.
+        let (n0, n1, n2) = (2, 3, 2);
+        let mut fortran = Vec::new();
+        for k in 0..n2 {
+            for j in 0..n1 {
+                for i in 0..n0 {
+                    fortran.push((100 * i + 10 * j + k) as f64);
+                }
+            }
+        }
+        let file = std::fs::File::create(&path).unwrap();
+        let mut w = npyz::WriteOptions::<f64>::new()
+            .default_dtype()
+            .order(npyz::Order::Fortran)
+            .shape(&[n0 as u64, n1 as u64, n2 as u64])
+            .writer(file)
+            .begin_nd()
+            .unwrap();
+        w.extend(fortran).unwrap();
+        w.finish().unwrap();
+        let a = read(&path).unwrap();
+        let c: Vec<f64> = (0..n0)
+            .flat_map(|i| (0..n1).flat_map(move |j| (0..n2).map(move |k| (100 * i + 10 * j + k) as f64)))
+            .collect();
+        assert_eq!(a.shape, [2, 3, 2]);
+        assert_eq!(a.data, c);
     }
 }

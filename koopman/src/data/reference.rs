@@ -166,3 +166,131 @@ pub fn import(src: &Path, out: &Path, full_orbit: bool) -> Result<Imported, Koop
         copied,
     })
 }
+
+/// One run of the paper's own code on a reference dataset (`curves/<model>_seed<n>.json`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReferenceRun {
+    /// `dae` or `edae`.
+    pub model: String,
+    pub seed: u64,
+    pub config: ReferenceConfig,
+    /// Per epoch, in order.
+    pub history: Vec<ReferenceEpoch>,
+    pub best_epoch: u32,
+    /// Test `state_pred_loss` of the best-validation model.
+    pub test_state_pred_loss: f64,
+    /// Test horizon (`derived.test_steps`).
+    pub test_steps: usize,
+    /// The latent loss weight `w` (`derived.obs_pred_w`).
+    pub latent_weight: f64,
+}
+
+/// The configuration the reference run used (its `config`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReferenceConfig {
+    pub max_epochs: u32,
+    pub train_ratio: f64,
+    pub obs_state_ratio: f64,
+    pub num_hidden_units: usize,
+    pub num_layers: usize,
+    /// `ELU` or `ReLU`.
+    pub activation: String,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub pred_horizon: usize,
+    pub eval_pred_horizon: usize,
+    pub check_val_every_n_epoch: u32,
+    pub early_stop_epochs: u32,
+}
+
+/// One epoch of a reference run: the training loss, and on validation epochs the validation
+/// loss and its terms.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReferenceEpoch {
+    pub epoch: u32,
+    pub train_loss: f64,
+    pub val: Option<ReferenceVal>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReferenceVal {
+    pub loss: f64,
+    pub state_pred_loss: f64,
+    pub state_rec_loss: f64,
+    pub obs_pred_loss: f64,
+}
+
+/// The reference runs in `dir/curves/`, by model then seed.
+pub fn read_curves(dir: &Path) -> Result<Vec<ReferenceRun>, KoopmanError> {
+    let curves = dir.join("curves");
+    let entries = std::fs::read_dir(&curves)
+        .map_err(|e| KoopmanError::data(&curves, format!("cannot list the reference runs: {e}")))?;
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    paths.sort();
+    let mut runs = Vec::new();
+    for path in paths {
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| KoopmanError::data(&path, format!("cannot read: {e}")))?;
+        let v: Value =
+            serde_json::from_str(&text).map_err(|e| KoopmanError::data(&path, format!("invalid JSON: {e}")))?;
+        let bad = |what: &str| KoopmanError::data(&path, format!("{what}: missing or not of the expected type"));
+        let num = |v: &Value, key: &str| v.get(key).and_then(Value::as_f64).ok_or_else(|| bad(key));
+        let c = v.get("config").ok_or_else(|| bad("config"))?;
+        let config = ReferenceConfig {
+            max_epochs: num(c, "max_epochs")? as u32,
+            train_ratio: num(c, "train_ratio")?,
+            obs_state_ratio: num(c, "obs_state_ratio")?,
+            num_hidden_units: num(c, "num_hidden_units")? as usize,
+            num_layers: num(c, "num_layers")? as usize,
+            activation: c.get("activation").and_then(Value::as_str).ok_or_else(|| bad("config.activation"))?.to_owned(),
+            batch_size: num(c, "batch_size")? as usize,
+            lr: num(c, "lr")?,
+            pred_horizon: num(c, "pred_horizon")? as usize,
+            eval_pred_horizon: num(c, "eval_pred_horizon")? as usize,
+            check_val_every_n_epoch: num(c, "check_val_every_n_epoch")? as u32,
+            early_stop_epochs: num(c, "early_stop_epochs")? as u32,
+        };
+        let derived = v.get("derived").ok_or_else(|| bad("derived"))?;
+        let mut history = Vec::new();
+        for h in v.get("history").and_then(Value::as_array).ok_or_else(|| bad("history"))? {
+            let val = match h.get("val_loss").and_then(Value::as_f64) {
+                Some(loss) => Some(ReferenceVal {
+                    loss,
+                    state_pred_loss: num(h, "val_state_pred_loss")?,
+                    state_rec_loss: num(h, "val_state_rec_loss")?,
+                    obs_pred_loss: num(h, "val_obs_pred_loss")?,
+                }),
+                None => None,
+            };
+            history.push(ReferenceEpoch { epoch: num(h, "epoch")? as u32, train_loss: num(h, "train_loss")?, val });
+        }
+        runs.push(ReferenceRun {
+            model: v.get("model").and_then(Value::as_str).ok_or_else(|| bad("model"))?.to_owned(),
+            seed: num(&v, "seed")? as u64,
+            config,
+            history,
+            best_epoch: num(&v, "best_epoch")? as u32,
+            test_state_pred_loss: num(v.get("test_best").ok_or_else(|| bad("test_best"))?, "state_pred_loss")?,
+            test_steps: num(derived, "test_steps")? as usize,
+            latent_weight: num(derived, "obs_pred_w")?,
+        });
+    }
+    runs.sort_by(|a, b| (&a.model, a.seed).cmp(&(&b.model, b.seed)));
+    Ok(runs)
+}
+
+/// The training subset file `train_subset_<ratio>.json` of a reference dataset: indices into
+/// `train.npy`.
+pub fn read_train_subset(dir: &Path, ratio: f64) -> Result<Vec<usize>, KoopmanError> {
+    let path = dir.join(format!("train_subset_{ratio}.json"));
+    let text = std::fs::read_to_string(&path).map_err(|e| KoopmanError::data(&path, format!("cannot read: {e}")))?;
+    let v: Value = serde_json::from_str(&text).map_err(|e| KoopmanError::data(&path, format!("invalid JSON: {e}")))?;
+    v.get("indices_into_train_npy")
+        .and_then(Value::as_array)
+        .and_then(|a| a.iter().map(|i| i.as_u64().map(|i| i as usize)).collect::<Option<Vec<_>>>())
+        .ok_or_else(|| KoopmanError::data(&path, "indices_into_train_npy: expected an array of indices"))
+}

@@ -719,7 +719,7 @@ mod tests {
         assert_eq!(data.symmetry.group().name(), "C5");
         assert!(data.standardization.is_none());
         let s = summary(f.dir.path()).unwrap();
-        assert_eq!((s.state_dim, s.train.0, s.val.0, s.orbit), (10, 119, 125, OrbitLayout::ElementMajor));
+        assert_eq!((s.state_dim, s.train.0, s.val.0, s.orbit), (10, 118, 130, OrbitLayout::ElementMajor));
         // Generators instead of elements, and no group name: the generated group is C5.
         let rep = f.source.symmetry.representation();
         let g = &rep.matrices()[1];
@@ -746,7 +746,7 @@ mod tests {
             max_diff(&b, &[f.source.train[45].clone(), f.source.train[2].clone(), f.source.train[7].clone()]) < 1e-6
         );
         let err = |sel| dataset(&TrajectoriesConfig { train: sel, ..config(f.dir.path()) }).unwrap_err().to_string();
-        assert!(err(TrainSelection::Indices(vec![1, 119])).contains("index 119 is out of range"));
+        assert!(err(TrainSelection::Indices(vec![1, 118])).contains("index 118 is out of range"));
         assert!(err(TrainSelection::Indices(vec![3, 3])).contains("listed twice"));
         assert!(err(TrainSelection::Ratio { ratio: 0.0, seed: 0 }).contains("system.train_ratio"));
     }
@@ -782,7 +782,7 @@ mod tests {
             format!(r#""subgroups": {{"C1": {{"generators": {}}}}}, "name""#, serde_json::to_string(&[eye]).unwrap());
         std::fs::write(f.dir.path().join(METADATA), meta.replace(r#""name""#, &sub)).unwrap();
         let one = dataset(&TrajectoriesConfig { group: Some("C1".into()), ..config(f.dir.path()) }).unwrap();
-        assert_eq!((one.symmetry.order(), one.orbit, one.val.len()), (1, 5, 125));
+        assert_eq!((one.symmetry.order(), one.orbit, one.val.len()), (1, 5, 130));
         let err =
             dataset(&TrajectoriesConfig { group: Some("D5".into()), ..config(f.dir.path()) }).unwrap_err().to_string();
         assert!(err.contains("system.group") && err.contains("C5, C1"), "{err}");

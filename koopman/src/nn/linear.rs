@@ -77,19 +77,37 @@ impl LinBlock {
 /// of coefficients feeding one output coordinate (`S` endomorphisms per input copy; the input
 /// width for a dense layer).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum LayerInit {
-    /// PyTorch's `kaiming_uniform_` with this gain: every `Theta_s` entry uniform in
-    /// `+-gain sqrt(3 / fan_in)`, the bias uniform in `+-1/sqrt(dim_in)` (`nn.Linear`'s bias).
+pub struct LayerInit {
+    pub weights: WeightInit,
+    pub bias: BiasInit,
+}
+
+/// The distribution of every `Theta_s` entry.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum WeightInit {
+    /// PyTorch's `kaiming_uniform_` with this gain: uniform in `+-gain sqrt(3 / fan_in)`.
     /// `nn.Linear`'s own default is gain `1/sqrt(3)`, i.e. `+-1/sqrt(fan_in)`.
     Uniform { gain: f64 },
-    /// escnn's generalised He initialisation of its equivariant `Linear`: every `Theta_s` entry
-    /// normal with variance `1 / fan_in`, the bias zero.
-    GeneralisedHe,
+    /// escnn's generalised He initialisation of its equivariant `Linear`: normal with variance
+    /// `1 / fan_in`.
+    Normal,
+}
+
+/// The bias.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BiasInit {
+    /// `nn.Linear`'s: uniform in `+-1/sqrt(dim_in)`.
+    Uniform,
+    /// escnn's `Linear`: zero.
+    Zero,
 }
 
 impl LayerInit {
     /// `nn.Linear`'s default.
-    pub const TORCH_DEFAULT: LayerInit = LayerInit::Uniform { gain: 0.577_350_269_189_625_8 };
+    pub const TORCH_DEFAULT: LayerInit =
+        LayerInit { weights: WeightInit::Uniform { gain: 0.577_350_269_189_625_8 }, bias: BiasInit::Uniform };
+    /// escnn's equivariant `Linear`.
+    pub const GENERALISED_HE: LayerInit = LayerInit { weights: WeightInit::Normal, bias: BiasInit::Zero };
 }
 
 /// Where the next layer's parameters and expanded dense blocks start.
@@ -264,12 +282,12 @@ impl IsoLinear {
             let fan_in = (b.thetas.len() * b.m_in) as f64;
             for &off in &b.thetas {
                 for p in &mut params[off..off + b.m_out * b.m_in] {
-                    *p = T::of(match init {
-                        LayerInit::Uniform { gain } => {
+                    *p = T::of(match init.weights {
+                        WeightInit::Uniform { gain } => {
                             let bound = gain * (3.0 / fan_in).sqrt();
                             rng.random_range(-bound..bound)
                         }
-                        LayerInit::GeneralisedHe => {
+                        WeightInit::Normal => {
                             let z: f64 = rng.sample(rand_distr::StandardNormal);
                             z / fan_in.sqrt()
                         }
@@ -279,12 +297,12 @@ impl IsoLinear {
         }
         if let Some((_, len, off)) = self.bias {
             for p in &mut params[off..off + len] {
-                *p = match init {
-                    LayerInit::Uniform { .. } => {
+                *p = match init.bias {
+                    BiasInit::Uniform => {
                         let bound = 1.0 / (self.dim_in.max(1) as f64).sqrt();
                         T::of(rng.random_range(-bound..bound))
                     }
-                    LayerInit::GeneralisedHe => T::ZERO,
+                    BiasInit::Zero => T::ZERO,
                 };
             }
         }
