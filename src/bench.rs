@@ -11,6 +11,7 @@ use dha_proto::{HelloAck, Keys, LeaseGrant, LeaseRequest, MetricBatch, MetricPoi
 use zenoh::qos::CongestionControl;
 
 use crate::orchestrate::{init_tracing, runtime};
+use crate::out::outln;
 use crate::run_cmd::{Workers, free_port};
 
 /// Measure the orchestrator's throughput on this machine
@@ -138,14 +139,14 @@ async fn dispatch(a: &DispatchArgs) -> anyhow::Result<()> {
     coordinator.shutdown().await;
     let rate = a.jobs as f64 / elapsed;
     if a.json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({"bench": "dispatch", "jobs": a.jobs, "workers": a.workers,
                 "slots": a.slots, "seconds": elapsed, "jobs_per_second": rate,
                 "submit_seconds": submitted.as_secs_f64(), "results": counts.results})
-        );
+        )?;
     } else {
-        println!(
+        outln!(
             "dispatch: {} no-op jobs done in {elapsed:.3} s = {rate:.0} jobs/s ({} workers x {} slots; submit {:.3} s; {} results, {} attempts)",
             a.jobs,
             a.workers,
@@ -153,7 +154,7 @@ async fn dispatch(a: &DispatchArgs) -> anyhow::Result<()> {
             submitted.as_secs_f64(),
             counts.results,
             counts.attempts
-        );
+        )?;
     }
     Ok(())
 }
@@ -170,7 +171,7 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
     // A stand-in worker in this process: hello, lease the job, publish its points.
     let mut settings = NetSettings::new(Mode::Client);
     settings.connect = vec![endpoint];
-    let config = dha_coordinator::zconfig::zenoh_config(&settings, &keys, None)?;
+    let config = dha_zenoh::config(&settings, &keys, None)?;
     let session = zenoh::open(config).await.map_err(anyhow::Error::from_boxed)?;
     let worker_id = "bench-worker".to_owned();
     let hello = WorkerHello {
@@ -228,20 +229,20 @@ async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
     let rate = stored as f64 / elapsed;
     let lost = a.points.saturating_sub(stored);
     if a.json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({"bench": "ingest", "points": a.points, "stored": stored,
                 "lost": lost, "batch": a.batch, "seconds": elapsed, "points_per_second": rate,
                 "publish_seconds": published.as_secs_f64()})
-        );
+        )?;
     } else {
-        println!(
+        outln!(
             "ingest: {stored} of {} metric points stored in {elapsed:.3} s = {rate:.0} points/s ({} lost; batches of {}; published in {:.3} s)",
             a.points,
             lost,
             a.batch,
             published.as_secs_f64()
-        );
+        )?;
     }
     if lost > 0 {
         bail!("{lost} metric points were lost");

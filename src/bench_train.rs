@@ -6,6 +6,7 @@
 //! 230 = ratio 5, hidden 256, 5 layers, H = 30, batch 512, ReLU). The eDAE uses the same widths:
 //! floor(256 / |G|) copies of the regular representation and ceil(|Z| / |X|) copies of the state.
 
+use crate::out::outln;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dha_harmonics::{Group, Representation, Robot};
@@ -23,9 +24,12 @@ pub enum BenchModel {
     Both,
 }
 
+/// The sizes timed: the paper's synthetic systems (state 50, C10 and C5) or the mini-cheetah.
+/// The names are those of the `case` field of the output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum BenchCase {
     Synthetic,
+    #[value(name = "mini_cheetah", alias = "mini-cheetah")]
     MiniCheetah,
     All,
 }
@@ -114,7 +118,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     let threads = Threads::new(args.threads)?;
     let machine = threads.install(|par| matmul_gflops(par, 1.0));
     if !args.json {
-        println!("f32 matmul (512 x 512 x 2048, faer, {} thread(s)): {machine:.1} GFLOP/s", args.threads);
+        outln!("f32 matmul (512 x 512 x 2048, faer, {} thread(s)): {machine:.1} GFLOP/s", args.threads)?;
     }
     let models: &[(ModelKind, &'static str)] = match args.model {
         BenchModel::Dae => &[(ModelKind::Dae, "dae")],
@@ -154,9 +158,9 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 steps_timed: t.reps,
             };
             if args.json {
-                println!("{}", serde_json::to_string(&row)?);
+                outln!("{}", serde_json::to_string(&row)?)?;
             } else {
-                println!(
+                outln!(
                     "{:<12} {:<5} {:<4} threads {}  {:>9.0} windows/s  step {:>8.2} ms  {:>6.1} GFLOP/s ({:>4.1}% of matmul)  {:.2} GFLOP/step  {} params",
                     row.case,
                     row.group,
@@ -168,7 +172,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     100.0 * row.flop_fraction,
                     row.gflop_per_step,
                     row.params
-                );
+                )?;
             }
         }
     }

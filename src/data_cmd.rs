@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use crate::out::{out, outln};
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
@@ -93,27 +94,27 @@ pub fn data(args: &DataArgs) -> anyhow::Result<()> {
                 .iter()
                 .map(|s| format!("{} x{}", sym.irrep_id(s.irrep()), s.multiplicity()))
                 .collect();
-            println!("dataset       {}", summary.name);
-            println!("directory     {}", dir.display());
-            println!("dt            {} s", summary.dt);
-            println!("state         {} dims", summary.state_dim);
-            println!("train         {} trajectories of {} frames", summary.train.0, summary.train.1);
-            println!(
+            outln!("dataset       {}", summary.name)?;
+            outln!("directory     {}", dir.display())?;
+            outln!("dt            {} s", summary.dt)?;
+            outln!("state         {} dims", summary.state_dim)?;
+            outln!("train         {} trajectories of {} frames", summary.train.0, summary.train.1)?;
+            outln!(
                 "val / test    {} / {} trajectories (orbit {} as stored), {} / {} with the orbit",
                 summary.val.0,
                 summary.test.0,
                 summary.orbit,
                 data.val.len(),
                 data.test.len()
-            );
-            println!("group         {} (order {})", sym.group().name(), sym.order());
-            println!("isotypic      {}", mults.join(", "));
+            )?;
+            outln!("group         {} (order {})", sym.group().name(), sym.order())?;
+            outln!("isotypic      {}", mults.join(", "))?;
             if !summary.subgroups.is_empty() {
-                println!("subgroups     {}", summary.subgroups.join(", "));
+                outln!("subgroups     {}", summary.subgroups.join(", "))?;
             }
-            println!("standardised  {}", if data.standardization.is_some() { "yes" } else { "no" });
+            outln!("standardised  {}", if data.standardization.is_some() { "yes" } else { "no" })?;
             for o in &data.observables {
-                println!("observable    {} {}..{}", o.name, o.range.start, o.range.end);
+                outln!("observable    {} {}..{}", o.name, o.range.start, o.range.end)?;
             }
             Ok(())
         }
@@ -129,22 +130,22 @@ pub fn data(args: &DataArgs) -> anyhow::Result<()> {
                 data_seed: *data_seed,
             };
             dha_koopman::data::linear::export(&config, out)?;
-            println!("wrote {}", out.display());
+            outln!("wrote {}", out.display())?;
             Ok(())
         }
         DataCommand::Stats { dir, json } => {
             let stats = dha_koopman::data::stats::dataset_stats(dir)?;
             if *json {
-                println!("{}", serde_json::to_string_pretty(&stats)?);
+                outln!("{}", serde_json::to_string_pretty(&stats)?)?;
             } else {
-                print!("{stats}");
+                out!("{stats}")?;
             }
             Ok(())
         }
         DataCommand::ImportReference { src, out, full_orbit } => {
             let imported = dha_koopman::data::reference::import(src, out, *full_orbit)
                 .with_context(|| format!("importing {}", src.display()))?;
-            println!(
+            outln!(
                 "wrote {}: {} (dt {} s, |X| = {}), {} train / {} val / {} test trajectories{}; copied {}",
                 imported.dir.display(),
                 imported.group,
@@ -155,7 +156,7 @@ pub fn data(args: &DataArgs) -> anyhow::Result<()> {
                 imported.test,
                 if *full_orbit { " with their orbits" } else { " (val/test originals; the loader adds their orbits)" },
                 imported.copied.join(", ")
-            );
+            )?;
             Ok(())
         }
     }

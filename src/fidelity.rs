@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use crate::out::{out, outln};
 use anyhow::{Context, bail};
 use clap::Args;
 use dha_experiments::{Curve, CurvesPlot, draw_curves};
@@ -23,8 +24,9 @@ use serde_json::{Value, json};
 /// schedule), then prints, at epochs 10, 20, 60 and 120, dha's training and validation loss
 /// against the reference's seed-to-seed band, and the test state_pred_loss of the
 /// best-validation model against the reference's. A curve point passes when it lies within the
-/// reference's band or within 15% of its seed-0 curve, whichever is wider; a test metric when it
-/// is within 10% of the reference seed's.
+/// reference's band or within 15% of its seed-0 curve, whichever is wider; a test metric when
+/// dha's mean over seeds is within 10% of the reference's mean over its seeds with the same
+/// epoch budget.
 #[derive(Debug, Args)]
 pub struct FidelityArgs {
     /// The reference dataset (a directory with dataset.json and curves/), relative to the data
@@ -34,8 +36,7 @@ pub struct FidelityArgs {
     /// Models to train
     #[arg(long, value_delimiter = ',', default_value = "dae,edae")]
     pub models: Vec<String>,
-    /// Seeds to train (each uses the configuration of the reference run with that seed, or of
-    /// seed 0 when there is none)
+    /// Seeds to train, each with the configuration of the reference run of seed 0
     #[arg(long, value_delimiter = ',', default_value = "0,1")]
     pub seeds: Vec<u64>,
     /// Train this many epochs instead of the reference runs' own (test metrics are then only
@@ -135,6 +136,8 @@ fn job_for(
 struct Ours {
     model: String,
     seed: u64,
+    /// Epochs asked for (the reference run's budget) and epochs run (early stopping).
+    epochs_planned: u32,
     epochs: u32,
     history: Vec<EpochReport>,
     test: f64,
@@ -188,9 +191,9 @@ pub fn fidelity(args: &FidelityArgs) -> anyhow::Result<()> {
         .map(|m| m.into_inner().expect("no job panicked").expect("every job ran"))
         .collect::<anyhow::Result<_>>()?;
     let report = compare(&reference, &ours);
-    print!("{}", crate::table::render(&report.table));
+    out!("{}", crate::table::render(&report.table))?;
     let failed = report.checks.iter().filter(|c| !c["ok"].as_bool().unwrap_or(false)).count();
-    println!("{} of {} checks within tolerance", report.checks.len() - failed, report.checks.len());
+    outln!("{} of {} checks within tolerance", report.checks.len() - failed, report.checks.len())?;
     if let Some(out) = &args.out {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let runs: Vec<Value> = ours
@@ -215,9 +218,9 @@ pub fn fidelity(args: &FidelityArgs) -> anyhow::Result<()> {
             .with_context(|| format!("cannot write {}", path.display()))?;
         for plot in plots(&reference, &ours, &dir) {
             let fig = draw_curves(&plot, out)?;
-            println!("wrote {} and {}", fig.png.display(), fig.svg.display());
+            outln!("wrote {} and {}", fig.png.display(), fig.svg.display())?;
         }
-        println!("wrote {}", path.display());
+        outln!("wrote {}", path.display())?;
     }
     if args.check && failed > 0 {
         bail!("{failed} checks outside the tolerance");
@@ -247,6 +250,7 @@ fn train_one(model: &str, seed: u64, spec: &JobSpec, ctx: &ExecContext, init: In
     Ok(Ours {
         model: model.to_owned(),
         seed,
+        epochs_planned: epochs,
         epochs: report.epochs,
         history,
         test: report.state_pred_loss,
@@ -318,25 +322,47 @@ fn compare(reference: &[ReferenceRun], ours: &[Ours]) -> Comparison {
                 }));
             }
         }
-        for o in &mine {
-            let Some(r) = runs.iter().find(|r| r.seed == o.seed && r.config.max_epochs == o.history.len() as u32)
-            else {
+        // Test metrics: seeds do not correspond between the two implementations (each draws
+        // its own initialisation), so the means over seeds with the same epoch budget are
+        // compared.
+        let mut budgets: Vec<u32> = mine.iter().map(|o| o.epochs_planned).collect();
+        budgets.sort_unstable();
+        budgets.dedup();
+        for budget in budgets {
+            let refs: Vec<(u64, f64)> = runs
+                .iter()
+                .filter(|r| r.config.max_epochs == budget)
+                .filter_map(|r| r.test_state_pred_loss.map(|t| (r.seed, t)))
+                .collect();
+            let ours: Vec<&&Ours> = mine.iter().filter(|o| o.epochs_planned == budget).collect();
+            if refs.is_empty() {
                 continue;
-            };
-            let ratio = o.test / r.test_state_pred_loss;
+            }
+            let ref_mean = refs.iter().map(|r| r.1).sum::<f64>() / refs.len() as f64;
+            let our_mean = ours.iter().map(|o| o.test).sum::<f64>() / ours.len() as f64;
+            let ratio = our_mean / ref_mean;
             let ok = (ratio - 1.0).abs() <= TEST_TOLERANCE;
             table.push(vec![
                 model.to_owned(),
                 "test state_pred_loss".to_owned(),
-                format!("best {} of {}", o.best_epoch, o.epochs),
-                format!("{:.4} (best {})", r.test_state_pred_loss, r.best_epoch),
-                format!("+-{:.0}%", TEST_TOLERANCE * 100.0),
-                format!("s{} {:.4} ({:+.1}%)", o.seed, o.test, (ratio - 1.0) * 100.0),
+                format!("{budget} epochs"),
+                format!(
+                    "mean {ref_mean:.4} ({})",
+                    refs.iter().map(|r| format!("s{} {:.4}", r.0, r.1)).collect::<Vec<_>>().join(" ")
+                ),
+                format!("+-{:.0}% of the mean", TEST_TOLERANCE * 100.0),
+                format!(
+                    "mean {our_mean:.4} ({:+.1}%): {}",
+                    (ratio - 1.0) * 100.0,
+                    ours.iter().map(|o| format!("s{} {:.4}", o.seed, o.test)).collect::<Vec<_>>().join(" ")
+                ),
                 if ok { "yes" } else { "NO" }.to_owned(),
             ]);
             checks.push(json!({
-                "model": model, "metric": "test_state_pred_loss", "seed": o.seed, "epochs": o.epochs,
-                "reference": r.test_state_pred_loss, "dha": o.test, "ratio": ratio, "ok": ok,
+                "model": model, "metric": "test_state_pred_loss", "epochs": budget,
+                "reference": refs.iter().map(|r| json!({"seed": r.0, "value": r.1})).collect::<Vec<_>>(),
+                "dha": ours.iter().map(|o| json!({"seed": o.seed, "value": o.test, "best_epoch": o.best_epoch})).collect::<Vec<_>>(),
+                "reference_mean": ref_mean, "dha_mean": our_mean, "ratio": ratio, "ok": ok,
             }));
         }
     }

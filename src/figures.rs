@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::out::out;
 use anyhow::Context;
 use clap::Args;
 use dha_experiments::{FigureOptions, Report};
@@ -24,7 +25,7 @@ pub struct FiguresArgs {
 
 pub fn figures(args: &FiguresArgs) -> anyhow::Result<()> {
     let report = write(&args.db, &args.out, &args.sweep)?;
-    print!("{report}");
+    out!("{report}")?;
     Ok(())
 }
 

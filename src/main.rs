@@ -9,6 +9,7 @@ mod data_dir;
 mod fidelity;
 mod figures;
 mod orchestrate;
+mod out;
 mod progress;
 mod results_cmd;
 mod run_cmd;
@@ -70,6 +71,8 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of our output went away (`dha results | head`): nothing left to say.
+        Err(e) if out::is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use crate::out::{out, outln};
 use anyhow::{Context, bail};
 use clap::Args;
 use dha_coordinator::{Client, Coordinator, CoordinatorConfig};
@@ -255,15 +256,26 @@ pub fn coordinator(args: &CoordinatorArgs) -> anyhow::Result<()> {
     let config = args.config()?;
     if args.print_zenoh_config {
         let pairs = config.net.json5_pairs(&config.keys);
-        println!("{}", serde_json::to_string_pretty(&nested_config(&pairs))?);
+        outln!("{}", serde_json::to_string_pretty(&nested_config(&pairs))?)?;
         return Ok(());
     }
     runtime(4)?.block_on(async {
         let coordinator = Coordinator::start(config).await.context("the coordinator could not start")?;
-        shutdown_signal().await;
-        tracing::info!("shutdown requested");
+        let failed = tokio::select! {
+            () = shutdown_signal() => None,
+            why = coordinator.failure() => Some(why),
+        };
+        match &failed {
+            None => tracing::info!("shutdown requested"),
+            Some(why) => tracing::error!(reason = %why, "stopping"),
+        }
         coordinator.shutdown().await;
-        Ok(())
+        match failed {
+            None => Ok(()),
+            Some(why) => anyhow::bail!(
+                "{why}; the database holds everything committed before it, restart the coordinator to resume"
+            ),
+        }
     })
 }
 
@@ -378,13 +390,13 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<()> {
     runtime(2)?.block_on(async {
         let client = client(&args.net, &args.connect).await?;
         let reply = client.submit(&file_name, &source).await.context("submit")?;
-        println!(
+        outln!(
             "sweep {}: {} jobs added, {} already known ({} in the file)",
             reply.sweep,
             reply.added,
             reply.existing,
             sweep.jobs.len()
-        );
+        )?;
         let result = if args.wait { wait_for(&client, &reply.sweep).await } else { Ok(()) };
         client.close().await;
         result
@@ -438,9 +450,9 @@ pub fn status(args: &StatusArgs) -> anyhow::Result<()> {
         client.close().await;
         let status = status.context("status")?;
         if args.json {
-            println!("{}", status_json(&status));
+            outln!("{}", status_json(&status))?;
         } else {
-            print!("{}", status_table(&status));
+            out!("{}", status_table(&status))?;
         }
         Ok(())
     })
@@ -522,7 +534,7 @@ pub fn cancel(args: &CancelArgs) -> anyhow::Result<()> {
         let reply = client.cancel(&args.sweep).await;
         client.close().await;
         let reply = reply.context("cancel")?;
-        println!("sweep {}: {} jobs cancelled", reply.sweep, reply.changed);
+        outln!("sweep {}: {} jobs cancelled", reply.sweep, reply.changed)?;
         Ok(())
     })
 }
@@ -549,7 +561,7 @@ pub fn retry(args: &RetryArgs) -> anyhow::Result<()> {
         let reply = client.retry(&args.sweep, args.include_cancelled).await;
         client.close().await;
         let reply = reply.context("retry")?;
-        println!("sweep {}: {} jobs re-queued", reply.sweep, reply.changed);
+        outln!("sweep {}: {} jobs re-queued", reply.sweep, reply.changed)?;
         Ok(())
     })
 }

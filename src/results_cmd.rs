@@ -3,6 +3,7 @@
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
+use crate::out::out;
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use dha_coordinator::store::{JobFilter, JobRecord, open_read_only};
@@ -70,7 +71,7 @@ pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
             }
         }
     };
-    print!("{text}");
+    out!("{text}")?;
     Ok(())
 }
 

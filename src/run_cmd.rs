@@ -15,6 +15,7 @@ use dha_proto::net::{Mode, NetSettings};
 use tokio::process::{Child, Command};
 
 use crate::orchestrate::{init_tracing, read_sweep, runtime, shutdown_signal};
+use crate::out::out;
 
 /// Run a sweep on this machine: coordinator plus local workers, progress, summary table. Run
 /// it again on the same database to resume an interrupted sweep; a finished one only prints
@@ -176,7 +177,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         let summary = reader.summary(&sweep.name).await;
         coordinator.shutdown().await;
         outcome?;
-        print!("{}", summary_table(&summary.context("summary")?));
+        out!("{}", summary_table(&summary.context("summary")?))?;
         if !args.no_figures {
             write_figures(&args.db, &args.figures, &sweep.name).await?;
         }
@@ -238,6 +239,7 @@ async fn drive(
             }
         } => r,
         _ = shutdown_signal() => Err(anyhow::anyhow!("interrupted: run the same command again to resume")),
+        why = coordinator.failure() => Err(anyhow::anyhow!("{why}; run the same command again to resume")),
     };
     workers.stop(Duration::from_secs(10)).await;
     interrupted

@@ -558,16 +558,14 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
     assert!(log.contains("unreadable metric batch dropped"), "{log}");
 }
 
+/// A client session to `endpoint`, built like every dha session (`dha_zenoh::config`).
 async fn session(endpoint: &str, user: Option<(&str, &str)>) -> zenoh::Session {
-    let mut config = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).unwrap();
-    set(&mut config, "mode", "\"client\"");
-    set(&mut config, "scouting/multicast/enabled", "false");
-    set(&mut config, "connect/endpoints", &format!("[\"{endpoint}\"]"));
-    if let Some((u, p)) = user {
-        set(&mut config, "transport/auth/usrpwd", &format!("{{\"user\": \"{u}\", \"password\": \"{p}\"}}"));
-    }
-    zenoh::open(config).await.unwrap()
+    let mut net = dha_proto::net::NetSettings::new(dha_zenoh::Mode::Client);
+    net.connect = vec![endpoint.to_owned()];
+    net.connect_timeout_ms = Some(10_000);
+    net.credentials = user.map(|(u, p)| (u.to_owned(), p.to_owned()));
+    let keys = dha_proto::Keys::new("unused").unwrap();
+    zenoh::open(dha_zenoh::config(&net, &keys, None).unwrap()).await.unwrap()
 }
 
 /// One query; `None` when nobody answers within a second.
@@ -808,15 +806,9 @@ fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
     let endpoint = c.endpoint();
     // A stand-in coordinator that speaks protocol version 2.
     let _router = c.rt.block_on(async {
-        let mut config = zenoh::Config::default();
-        for (k, v) in [
-            ("mode", "\"router\"".to_owned()),
-            ("scouting/multicast/enabled", "false".to_owned()),
-            ("listen/endpoints", format!("[\"{endpoint}\"]")),
-        ] {
-            config.insert_json5(k, &v).unwrap();
-        }
-        let session = zenoh::open(config).await.unwrap();
+        let mut net = dha_proto::net::NetSettings::new(dha_zenoh::Mode::Router);
+        net.listen = vec![endpoint.clone()];
+        let session = zenoh::open(dha_zenoh::config(&net, &keys, None).unwrap()).await.unwrap();
         let queryable = session.declare_queryable(keys.hello()).await.unwrap();
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {

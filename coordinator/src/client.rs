@@ -11,7 +11,7 @@ use dha_proto::{
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::zconfig::{ConfigError, zenoh_config};
+use dha_zenoh::ConfigError;
 
 /// Why a request did not get its answer.
 #[derive(Debug, thiserror::Error)]
@@ -66,7 +66,7 @@ impl Client {
             settings.connect_timeout_ms = Some(10_000);
         }
         let endpoints = settings.connect.join(", ");
-        let config = zenoh_config(&settings, &keys, zenoh_file)?;
+        let config = dha_zenoh::config(&settings, &keys, zenoh_file)?;
         let session =
             zenoh::open(config).await.map_err(|e| ClientError::Connect { endpoints, message: e.to_string() })?;
         Ok(Client { session, keys, timeout: Duration::from_secs(10) })

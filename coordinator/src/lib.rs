@@ -13,7 +13,6 @@
 pub mod client;
 pub mod server;
 pub mod store;
-pub mod zconfig;
 
 pub use client::{Client, ClientError};
 pub use server::{Coordinator, CoordinatorConfig, StartError};

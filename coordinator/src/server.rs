@@ -37,7 +37,7 @@ use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 
 use crate::store::{self, OpenError, Reader, Store, StoreConfig, StoreError, now_ms};
-use crate::zconfig::{ConfigError, zenoh_config};
+use dha_zenoh::ConfigError;
 
 /// Requests handled concurrently at most.
 pub const MAX_IN_FLIGHT: usize = 512;
@@ -94,6 +94,8 @@ pub struct Coordinator {
     shutdown: watch::Sender<bool>,
     tasks: Vec<JoinHandle<()>>,
     writer: JoinHandle<()>,
+    /// Set (once) when the writer task ends before shutdown: why.
+    writer_failed: watch::Receiver<Option<String>>,
     ctx: Arc<Ctx>,
     session: zenoh::Session,
     in_flight: Arc<Semaphore>,
@@ -116,7 +118,7 @@ impl Coordinator {
     pub async fn start(config: CoordinatorConfig) -> Result<Coordinator, StartError> {
         let store_config = StoreConfig { lease: config.lease, ..StoreConfig::default() };
         let (store, writer_task, reader) = store::open(&config.db, &store_config).await?;
-        let writer = tokio::spawn(writer_task.run());
+        let (writer, writer_failed) = supervise_writer(writer_task);
         let resumed = store.recover().await.map_err(StartError::Recover)?;
         let status = reader.status(None).await.map_err(StartError::Recover)?;
         for s in &status.sweeps {
@@ -129,7 +131,7 @@ impl Coordinator {
         }
 
         let keys = config.keys.clone();
-        let zconfig = zenoh_config(&config.net, &keys, config.zenoh_config.as_deref())?;
+        let zconfig = dha_zenoh::config(&config.net, &keys, config.zenoh_config.as_deref())?;
         let session = zenoh::open(zconfig).await.map_err(zerr)?;
         let (shutdown, shutdown_rx) = watch::channel(false);
         let ctx =
@@ -205,7 +207,23 @@ impl Coordinator {
             lease_ms = ctx.lease_ms,
             "coordinator ready"
         );
-        Ok(Coordinator { shutdown, tasks, writer, ctx, session, in_flight, declarations })
+        Ok(Coordinator { shutdown, tasks, writer, writer_failed, ctx, session, in_flight, declarations })
+    }
+
+    /// Resolves when the database writer has died (a panic in it): every request would then be
+    /// answered "unavailable" for ever, so the caller should stop the coordinator and exit with
+    /// an error. The message says what happened. Never resolves while the writer runs.
+    pub async fn failure(&self) -> String {
+        let mut rx = self.writer_failed.clone();
+        loop {
+            if let Some(why) = rx.borrow_and_update().clone() {
+                return why;
+            }
+            if rx.changed().await.is_err() {
+                // The supervisor is gone without a verdict: the writer ended normally.
+                std::future::pending::<()>().await;
+            }
+        }
     }
 
     /// The writer handle (for in-process submission and benchmarks).
@@ -245,6 +263,31 @@ impl Coordinator {
         reader.close().await;
         info!("coordinator stopped");
     }
+}
+
+/// Runs the writer task under a supervisor: when it panics, the returned receiver gets the
+/// reason (the task's end is otherwise only seen at shutdown).
+fn supervise_writer(task: store::WriterTask) -> (JoinHandle<()>, watch::Receiver<Option<String>>) {
+    let (tx, rx) = watch::channel(None);
+    let inner = tokio::spawn(task.run());
+    let supervisor = tokio::spawn(async move {
+        if let Err(e) = inner.await {
+            let why = if e.is_panic() {
+                let payload = e.into_panic();
+                let text = payload
+                    .downcast_ref::<&str>()
+                    .map(|s| (*s).to_owned())
+                    .or_else(|| payload.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic".to_owned());
+                format!("the database writer panicked: {text}")
+            } else {
+                "the database writer was cancelled".to_owned()
+            };
+            tracing::error!(reason = %why, "the coordinator cannot store anything any more");
+            let _ = tx.send(Some(why));
+        }
+    });
+    (supervisor, rx)
 }
 
 fn on_metrics(keys: &Keys, store: &Store, sample: &Sample) {

@@ -29,9 +29,11 @@ pub struct Threads {
 }
 
 impl Threads {
-    /// `count` threads (1: the calling thread alone).
+    /// `count` threads (1: the calling thread alone; 0 is an error).
     pub fn new(count: usize) -> Result<Threads, KoopmanError> {
-        let count = count.max(1);
+        if count == 0 {
+            return Err(KoopmanError::config("threads", "must be at least 1"));
+        }
         let pool = if count == 1 {
             None
         } else {
@@ -177,4 +179,14 @@ pub(crate) fn run_tasks<W: Send>(par: Par, works: &mut [W], tasks: usize, task: 
 /// How many workspaces [`run_tasks`] uses for `tasks` tasks.
 pub(crate) fn workers(par: Par, tasks: usize) -> usize {
     par.degree().min(tasks).max(1)
+}
+
+#[cfg(test)]
+mod zero_tests {
+    #[test]
+    fn zero_threads_is_an_error_not_one() {
+        let err = super::Threads::new(0).unwrap_err().to_string();
+        assert!(err.contains("threads") && err.contains("at least 1"), "{err}");
+        assert_eq!(super::Threads::new(1).unwrap().count(), 1);
+    }
 }

@@ -4,7 +4,9 @@
 //!
 //! Only the threads that run the step count (the test's own thread and the job's pool
 //! threads, marked through a thread-local flag): the test harness's main thread does its own
-//! bookkeeping meanwhile, and its allocations are not the step's.
+//! bookkeeping meanwhile, and its allocations are not the step's. The counter is global, so the
+//! measurements take a lock: `cargo test` runs the tests of this binary concurrently, and one
+//! test's set-up must not land in another's count.
 
 // A global allocator is an `unsafe impl`; this test binary is the only place that needs one.
 #![allow(unsafe_code)]
@@ -23,6 +25,8 @@ use dha_koopman::{InitScheme, ModelConfig, ModelKind, build_model};
 struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+/// Held for a whole measurement, counted threads' set-up and tear-down included.
+static MEASURING: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 thread_local! {
     /// Whether this thread's allocations count (a const-initialised `Cell` allocates nothing).
@@ -55,6 +59,7 @@ static GLOBAL: Counting = Counting;
 /// Allocations in 5 training steps after 2 warm-up steps, on `threads` threads with a batch of
 /// `b` windows of horizon 3.
 fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usize {
+    let _serial = MEASURING.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let group = Group::parse("C5").unwrap();
     let reg = Representation::regular(&group).unwrap();
     let rep = Representation::direct_sum([&reg, &reg]).unwrap();
@@ -79,7 +84,7 @@ fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usiz
     let pool = Threads::new(threads).unwrap();
     COUNTED.with(|c| c.set(true));
     pool.on_each_thread(|| COUNTED.with(|c| c.set(true)));
-    pool.install(|par| {
+    let n = pool.install(|par| {
         for _ in 0..2 {
             stepper.step(&model, &mut params, b, 0.5, Some(&g), par);
         }
@@ -90,7 +95,10 @@ fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usiz
             assert!(l.total.is_finite());
         }
         ALLOCATIONS.load(Ordering::Relaxed) - before
-    })
+    });
+    pool.on_each_thread(|| COUNTED.with(|c| c.set(false)));
+    COUNTED.with(|c| c.set(false));
+    n
 }
 
 #[test]

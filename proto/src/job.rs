@@ -22,14 +22,36 @@ pub const MINI_CHEETAH_STATE_DIM: usize = 46;
 pub const LINEAR_TRAJECTORY_FRAMES: usize = 200;
 
 /// A complete, validated job.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+///
+/// Deserialising validates ([`JobSpec::validate`]): a spec that arrives in a lease, from the
+/// database or from a spool file is as checked as one resolved from a draft, so no invalid spec
+/// reaches the trainer.
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct JobSpec {
     pub system: SystemSpec,
     pub model: ModelSpec,
     pub training: TrainingSpec,
     /// Seed of model initialisation and mini-batch order. Data subsets have their own seeds.
     pub seed: u64,
+}
+
+/// The wire form of a [`JobSpec`], before validation.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct UncheckedJobSpec {
+    system: SystemSpec,
+    model: ModelSpec,
+    training: TrainingSpec,
+    seed: u64,
+}
+
+impl<'de> Deserialize<'de> for JobSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<JobSpec, D::Error> {
+        let u = UncheckedJobSpec::deserialize(d)?;
+        let spec = JobSpec { system: u.system, model: u.model, training: u.training, seed: u.seed };
+        spec.validate().map_err(serde::de::Error::custom)?;
+        Ok(spec)
+    }
 }
 
 /// The dynamical system (dataset) a job learns.
@@ -521,7 +543,12 @@ impl JobSpec {
     }
 
     /// Canonical hash of everything but the seed: two jobs with the same hash and seed are the
-    /// same job. SHA-256 of the compact JSON of the spec with seed 0, lowercase hex.
+    /// same job. SHA-256, lowercase hex, of the canonical form: the compact JSON (no spaces) of
+    /// the spec with seed 0, object keys in the declaration order of the types above
+    /// (`system`, `model`, `training`, `seed`; `system` starts with its `kind` tag), optional
+    /// fields omitted when absent, numbers as serde_json writes them (`2` for integers, `0.1`,
+    /// `1.0` for floats). This form is part of the database's identity of every job: reordering,
+    /// renaming or retyping a field changes it, and `canonical_form_is_pinned` fails.
     pub fn config_hash(&self) -> String {
         let mut unseeded = self.clone();
         unseeded.seed = 0;
@@ -626,6 +653,62 @@ mod tests {
         assert_eq!(JobSpec::from_json(&text).unwrap(), a);
         let strict: JobSpec = serde_json::from_str(&text).unwrap();
         assert_eq!(strict, a);
+    }
+
+    #[test]
+    fn canonical_form_is_pinned() {
+        // The identity of jobs across releases: resubmitting a sweep after an upgrade must find
+        // its jobs again. If this fails, the canonical form changed: either undo the change or
+        // migrate the database's config_hash column.
+        let specs = [
+            (
+                r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30, "train_ratio": 0.1}, "model": {"kind": "edae", "latent_ratio": 2}, "seed": 7}"#,
+                r#"{"system":{"kind":"linear","group":"C10","state_dim":30,"noise_level":2,"n_constraints":1,"train_ratio":0.1,"data_seed":0},"model":{"kind":"edae","latent_ratio":2.0,"hidden":128,"layers":5,"activation":"elu","latent_weight":0.1},"training":{"epochs":300,"batch_size":1024,"lr":0.001,"horizon":2,"eval_horizon":20,"test_horizon":99,"patience":50,"val_every":2},"seed":0}"#,
+            ),
+            (
+                r#"{"system": {"kind": "mini_cheetah", "group": "K4", "train_ratio": 0.5}, "model": {"kind": "dae_aug"}}"#,
+                r#"{"system":{"kind":"mini_cheetah","terrain":"flat","group":"K4","train_ratio":0.5},"model":{"kind":"dae_aug","latent_ratio":5.0,"hidden":256,"layers":5,"activation":"relu","latent_weight":1.0},"training":{"epochs":200,"batch_size":512,"lr":0.001,"horizon":30,"eval_horizon":30,"test_horizon":100,"patience":30,"val_every":2},"seed":0}"#,
+            ),
+            (
+                r#"{"system": {"kind": "trajectories", "path": "reference/c10_state30", "train_trajectories": [45, 95]}, "model": {"kind": "dae", "latent_ratio": 2}}"#,
+                r#"{"system":{"kind":"trajectories","path":"reference/c10_state30","train_ratio":1.0,"train_trajectories":[45,95]},"model":{"kind":"dae","latent_ratio":2.0,"hidden":128,"layers":5,"activation":"elu","latent_weight":1.0},"training":{"epochs":300,"batch_size":1024,"lr":0.001,"horizon":2,"eval_horizon":20,"test_horizon":99,"patience":50,"val_every":2},"seed":0}"#,
+            ),
+            (
+                r#"{"system": {"kind": "noop", "sleep_ms": 5, "metric_points": 3}}"#,
+                r#"{"system":{"kind":"noop","sleep_ms":5,"metric_points":3},"model":{"kind":"dae","latent_ratio":3.0,"hidden":128,"layers":5,"activation":"elu","latent_weight":1.0},"training":{"epochs":300,"batch_size":1024,"lr":0.001,"horizon":2,"eval_horizon":20,"test_horizon":99,"patience":50,"val_every":2},"seed":0}"#,
+            ),
+        ];
+        let pinned = [
+            "63327abea199942e33379c7ea283d94ecbf7d93ca03eb16778ff5eaf3ee2957c",
+            "f0599c20b00022e84475efb1bb139d6cf3c27932cf5a811327aa87522246c4bc",
+            "99d721d2ff67dc95d5088117b9dc61fa0ded3e71237125d4de9865f7d2681d30",
+            "d9d761da47d2f6e67447561a93ed8403c3ea8844b748a9e3d65a9b44d3ad3a68",
+        ];
+        for ((job, canonical), hash) in specs.iter().zip(pinned) {
+            let spec = JobSpec::from_json(job).unwrap();
+            let mut unseeded = spec.clone();
+            unseeded.seed = 0;
+            assert_eq!(serde_json::to_string(&unseeded).unwrap(), *canonical);
+            assert_eq!(spec.config_hash(), hash, "{job}");
+        }
+    }
+
+    #[test]
+    fn deserialising_validates() {
+        // A spec as a lease or the database carries it, with an impossible value: rejected when
+        // read, with the field named, not at training time.
+        let good = serde_json::to_value(linear("").unwrap()).unwrap();
+        let mut bad = good.clone();
+        bad["training"]["val_every"] = 0.into();
+        let err = serde_json::from_value::<JobSpec>(bad).unwrap_err().to_string();
+        assert!(err.contains("training.val_every"), "{err}");
+        let mut bad = good.clone();
+        bad["system"]["state_dim"] = 31.into();
+        assert!(serde_json::from_value::<JobSpec>(bad).unwrap_err().to_string().contains("system.state_dim"));
+        let mut bad = good.clone();
+        bad["model"]["extra"] = 1.into();
+        assert!(serde_json::from_value::<JobSpec>(bad).is_err());
+        assert_eq!(serde_json::from_value::<JobSpec>(good).unwrap(), linear("").unwrap());
     }
 
     #[test]

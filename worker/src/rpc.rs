@@ -1,10 +1,8 @@
-//! Requests to the coordinator's queryables, and the session configuration.
+//! Requests to the coordinator's queryables (the session configuration is `dha_zenoh`'s).
 
-use std::path::Path;
 use std::time::Duration;
 
-use dha_proto::net::NetSettings;
-use dha_proto::{DecodeError, ErrorReply, Keys, Reply, decode, encode};
+use dha_proto::{DecodeError, ErrorReply, Reply, decode, encode};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
@@ -31,32 +29,6 @@ impl RpcError {
             RpcError::Decode(_) => false,
         }
     }
-}
-
-/// Why a Zenoh configuration could not be built.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    #[error("cannot read the Zenoh config file {path}: {message}")]
-    File { path: String, message: String },
-    #[error("invalid Zenoh setting `{key}` = {value}: {message}")]
-    Setting { key: String, value: String, message: String },
-}
-
-/// The configuration of one session: the file (if any), then the settings on top.
-pub fn zenoh_config(settings: &NetSettings, keys: &Keys, file: Option<&Path>) -> Result<zenoh::Config, ConfigError> {
-    let mut config = match file {
-        Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| ConfigError::File { path: path.display().to_string(), message: e.to_string() })?,
-        None => zenoh::Config::default(),
-    };
-    for (key, value) in settings.json5_pairs(keys) {
-        config.insert_json5(&key, &value).map_err(|e| ConfigError::Setting {
-            key: key.clone(),
-            value: value.clone(),
-            message: e.to_string(),
-        })?;
-    }
-    Ok(config)
 }
 
 /// One query, one answer (the first reply); `NoAnswer` when none arrives within `timeout`.

@@ -66,7 +66,7 @@ impl WorkerConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {
     #[error(transparent)]
-    Config(#[from] crate::rpc::ConfigError),
+    Config(#[from] dha_zenoh::ConfigError),
     #[error("cannot open the Zenoh session: {0}")]
     Zenoh(String),
     #[error("the coordinator speaks another protocol version: {0}; run the same dha release everywhere")]
@@ -151,7 +151,7 @@ pub async fn run(config: WorkerConfig, shutdown: watch::Receiver<bool>) -> Resul
 async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) -> Result<(), WorkerError> {
     let spool = Spool::open(&config.spool, &config.worker_id)?;
     spool.adopt_orphans()?;
-    let zconfig = crate::rpc::zenoh_config(&config.net, &config.keys, config.zenoh_config.as_deref())?;
+    let zconfig = dha_zenoh::config(&config.net, &config.keys, config.zenoh_config.as_deref())?;
     info!(connect = ?config.net.connect, "connecting");
     let endpoints = config.net.connect.join(", ");
     let session = tokio::select! {

@@ -3,10 +3,17 @@
 //! delivers what it finished.
 //!
 //! Layout: `<root>/<worker_id>/job-<job>-a<attempt>.json`, plus a `.lock` file that the
-//! running worker holds locked. A worker starting up adopts the entries of every sibling
-//! directory whose lock is free (its worker is gone) and delivers them under their original
-//! worker id. Entries are written to a temporary name and renamed, so a reader never sees half
-//! a file; they are not fsynced (a process crash loses nothing, a power cut may).
+//! running worker holds locked and an `.owner` file naming it (host, process id, process start
+//! time). The default root is in the user's own state directory
+//! (`$XDG_STATE_HOME/dha/spool/<namespace>/<host>`), never shared with other users.
+//!
+//! A worker starting up adopts the entries of a sibling directory and delivers them under their
+//! original worker id only when that directory's owner is provably gone: its lock is free *and*
+//! its `.owner` names a process of this host that no longer runs (no such process, or one that
+//! started at another time). A lock that looks free is not proof on its own: file locks do not
+//! reach across hosts on every network file system. Entries are written to a temporary name
+//! and renamed, so a reader never sees half a file; they are not fsynced (a process crash loses
+//! nothing, a power cut may).
 
 use std::fs::{self, File};
 use std::io;
@@ -39,9 +46,17 @@ fn entry_name(job_id: i64, attempt: u32) -> String {
 }
 
 impl Spool {
-    /// The default root: `<temp dir>/dha-spool/<namespace>`.
+    /// The default root: `<state dir>/dha/spool/<namespace>/<host>`, the state directory being
+    /// the user's own (`$XDG_STATE_HOME`, else `~/.local/state`; the local data directory on
+    /// systems without one), so no other user's worker sees it. Falls back to a per-user
+    /// directory under the temporary directory when the user has no home.
     pub fn default_root(namespace: &str) -> PathBuf {
-        std::env::temp_dir().join("dha-spool").join(namespace)
+        let host = gethostname::gethostname().to_string_lossy().into_owned();
+        let base = dirs::state_dir().or_else(dirs::data_local_dir).map_or_else(
+            || std::env::temp_dir().join(format!("dha-{}", whoami_fallback())).join("spool"),
+            |d| d.join("dha").join("spool"),
+        );
+        base.join(namespace).join(host)
     }
 
     /// Creates and locks `<root>/<worker_id>`, or takes over the directory of a dead worker of
@@ -54,12 +69,13 @@ impl Spool {
     /// meanwhile). An adopter holds a dead worker's lock for a moment, so a failed lock is
     /// retried for about two seconds before it is reported.
     pub fn open(root: &Path, worker_id: &str) -> io::Result<Spool> {
-        fs::create_dir_all(root)?;
+        create_private_dir_all(root)?;
         let dir = root.join(worker_id);
         let deadline = Instant::now() + Duration::from_secs(2);
         loop {
             match try_take(&dir)? {
                 Take::Ours(lock) => {
+                    Owner::current().write(&dir)?;
                     return Ok(Spool { root: root.to_owned(), dir, _lock: lock });
                 }
                 Take::Missing => {
@@ -67,6 +83,7 @@ impl Spool {
                     fs::create_dir(&tmp)?;
                     let lock = lock_file(&tmp)?;
                     lock.try_lock().map_err(io::Error::other)?;
+                    Owner::current().write(&tmp)?;
                     match fs::rename(&tmp, &dir) {
                         Ok(()) => return Ok(Spool { root: root.to_owned(), dir, _lock: lock }),
                         // Somebody created it first: look again.
@@ -144,15 +161,16 @@ impl Spool {
 
     /// Removes this worker's directory if nothing waits in it (a clean shutdown).
     pub fn close(self) -> io::Result<()> {
-        let waiting = fs::read_dir(&self.dir)?.flatten().any(|f| f.file_name() != ".lock");
+        let waiting = fs::read_dir(&self.dir)?.flatten().any(|f| !f.file_name().to_string_lossy().starts_with('.'));
         if !waiting {
             fs::remove_dir_all(&self.dir)?;
         }
         Ok(())
     }
 
-    /// Moves the entries of dead workers' spools (siblings whose lock is free) into this one
-    /// and removes their directories. Returns how many entries were adopted.
+    /// Moves the entries of dead workers' spools (siblings whose lock is free and whose owner
+    /// is provably gone, see the module documentation) into this one and removes their
+    /// directories. Returns how many entries were adopted.
     pub fn adopt_orphans(&self) -> io::Result<usize> {
         let mut adopted = 0;
         let Ok(siblings) = fs::read_dir(&self.root) else {
@@ -167,6 +185,13 @@ impl Spool {
             let Ok(Take::Ours(lock)) = try_take(&dir) else {
                 continue; // its worker is alive (or it is gone already)
             };
+            match Owner::read(&dir) {
+                Some(owner) if owner.is_gone() => {}
+                owner => {
+                    info!(dir = %dir.display(), ?owner, "a spool whose owner cannot be shown to be gone is left alone");
+                    continue;
+                }
+            }
             for entry in fs::read_dir(&dir)? {
                 let path = entry?.path();
                 if path.extension().is_some_and(|e| e == "json")
@@ -176,9 +201,16 @@ impl Spool {
                     adopted += 1;
                 }
             }
-            // Removed while still locked, so a worker of that id starting now waits for it.
-            if let Err(e) = fs::remove_dir_all(&dir) {
-                warn!(dir = %dir.display(), error = %e, "cannot remove an adopted spool");
+            // Moved out of sight (adopters skip hidden names, and a worker of that id finds
+            // nothing to wait for) while still locked, then removed.
+            let gone = self.root.join(format!(".gone-{}-{}", std::process::id(), unique()));
+            match fs::rename(&dir, &gone) {
+                Ok(()) => {
+                    if let Err(e) = fs::remove_dir_all(&gone) {
+                        warn!(dir = %gone.display(), error = %e, "cannot remove an adopted spool");
+                    }
+                }
+                Err(e) => warn!(dir = %dir.display(), error = %e, "cannot remove an adopted spool"),
             }
             drop(lock);
         }
@@ -186,6 +218,78 @@ impl Spool {
             info!(entries = adopted, "adopted undelivered outcomes of earlier workers");
         }
         Ok(adopted)
+    }
+}
+
+/// Who created a spool directory.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+struct Owner {
+    host: String,
+    pid: u32,
+    /// The process's start time (`/proc/<pid>/stat`, clock ticks since boot), where known.
+    started: Option<u64>,
+}
+
+const OWNER: &str = ".owner";
+
+impl Owner {
+    fn current() -> Owner {
+        let pid = std::process::id();
+        Owner { host: gethostname::gethostname().to_string_lossy().into_owned(), pid, started: start_time(pid) }
+    }
+
+    fn write(&self, dir: &Path) -> io::Result<()> {
+        let tmp = dir.join(".owner.tmp");
+        fs::write(&tmp, serde_json::to_vec(self).map_err(io::Error::other)?)?;
+        fs::rename(tmp, dir.join(OWNER))
+    }
+
+    fn read(dir: &Path) -> Option<Owner> {
+        serde_json::from_slice(&fs::read(dir.join(OWNER)).ok()?).ok()
+    }
+
+    /// Provably gone: a process of this host that no longer runs, or whose process id now
+    /// belongs to a process started at another time. Never true for another host's process,
+    /// or where process start times cannot be read.
+    fn is_gone(&self) -> bool {
+        if self.host != gethostname::gethostname().to_string_lossy() {
+            return false;
+        }
+        if !Path::new("/proc/self/stat").exists() {
+            return false;
+        }
+        match (start_time(self.pid), self.started) {
+            (None, _) => true,
+            (Some(now), Some(then)) => now != then,
+            (Some(_), None) => false,
+        }
+    }
+}
+
+/// Start time of process `pid` (field 22 of `/proc/<pid>/stat`), if it runs and the system
+/// says.
+fn start_time(pid: u32) -> Option<u64> {
+    let stat = fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) is parenthesised and may hold spaces: count after its end.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    rest.split_whitespace().nth(19)?.parse().ok()
+}
+
+/// A name for the user when there is no home directory to go by.
+fn whoami_fallback() -> String {
+    std::env::var("USER").or_else(|_| std::env::var("LOGNAME")).unwrap_or_else(|_| "user".to_owned())
+}
+
+/// `fs::create_dir_all`, the directories created readable by their owner only.
+fn create_private_dir_all(dir: &Path) -> io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::DirBuilderExt;
+        fs::DirBuilder::new().recursive(true).mode(0o700).create(dir)
+    }
+    #[cfg(not(unix))]
+    {
+        fs::create_dir_all(dir)
     }
 }
 
@@ -271,6 +375,21 @@ mod tests {
         }
     }
 
+    /// The process id of a process that has exited.
+    fn dead_pid() -> u32 {
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = child.id();
+        child.wait().unwrap();
+        pid
+    }
+
+    /// Makes `dir` look like the spool of a worker process of this host that has died.
+    fn orphan(dir: &Path) {
+        Owner { host: gethostname::gethostname().to_string_lossy().into_owned(), pid: dead_pid(), started: Some(1) }
+            .write(dir)
+            .unwrap();
+    }
+
     #[test]
     fn write_read_remove_and_adopt() {
         let root = tempfile::tempdir().unwrap();
@@ -285,7 +404,11 @@ mod tests {
         assert!(pending[0].metrics[0].value.is_nan());
         let b = Spool::open(root.path(), "b").unwrap();
         assert_eq!(b.adopt_orphans().unwrap(), 0, "a is alive");
+        let a_dir = a.dir().to_owned();
         drop(a);
+        // Its lock is free, but its owner (this process) still runs: not provably gone.
+        assert_eq!(b.adopt_orphans().unwrap(), 0, "a's owner process still runs");
+        orphan(&a_dir);
         assert_eq!(b.adopt_orphans().unwrap(), 1);
         let adopted = b.pending().unwrap();
         assert_eq!(adopted[0].delivery.worker_id, "a");
@@ -303,6 +426,60 @@ mod tests {
     }
 
     #[test]
+    fn only_provably_dead_owners_lose_their_spool() {
+        let root = tempfile::tempdir().unwrap();
+        let me = Spool::open(root.path(), "me").unwrap();
+        let job = std::cell::Cell::new(10);
+        let make = |name: &str, owner: Option<Owner>| {
+            let dir = root.path().join(name);
+            job.set(job.get() + 1);
+            {
+                let s = Spool::open(root.path(), name).unwrap();
+                s.write(&entry(name, job.get())).unwrap();
+            }
+            match owner {
+                Some(o) => o.write(&dir).unwrap(),
+                None => fs::remove_file(dir.join(OWNER)).unwrap(),
+            }
+            dir
+        };
+        let host = gethostname::gethostname().to_string_lossy().into_owned();
+        // Another host's worker (a shared home directory): its lock proves nothing here.
+        let remote = make("remote", Some(Owner { host: "elsewhere".into(), pid: dead_pid(), started: Some(1) }));
+        // No owner file (made by hand, or by an older release): not provable.
+        let unknown = make("unknown", None);
+        // A live process of this host (this one), lock free or not.
+        let alive = make("alive", Some(Owner::current()));
+        // A dead process of this host.
+        let dead = make("dead", Some(Owner { host: host.clone(), pid: dead_pid(), started: Some(1) }));
+        // A reused process id: the pid runs, but it is a process started at another time.
+        let reused = make("reused", Some(Owner { host, pid: std::process::id(), started: Some(u64::MAX) }));
+        assert_eq!(me.adopt_orphans().unwrap(), 2);
+        for kept in [&remote, &unknown, &alive] {
+            let entries = fs::read_dir(kept)
+                .unwrap()
+                .flatten()
+                .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
+                .count();
+            assert_eq!(entries, 1, "{} was adopted", kept.display());
+        }
+        assert!(!dead.exists() && !reused.exists());
+        let adopted: Vec<String> = me.pending().unwrap().into_iter().map(|e| e.delivery.worker_id).collect();
+        assert_eq!(adopted, ["dead", "reused"]);
+    }
+
+    #[test]
+    fn the_default_spool_is_the_users_own() {
+        let root = Spool::default_root("ns");
+        let tmp = std::env::temp_dir();
+        assert!(!root.starts_with(tmp.join("dha-spool")), "{}", root.display());
+        assert!(root.ends_with(Path::new("ns").join(gethostname::gethostname())), "{}", root.display());
+        if let Some(state) = dirs::state_dir().or_else(dirs::data_local_dir) {
+            assert!(root.starts_with(state), "{}", root.display());
+        }
+    }
+
+    #[test]
     fn workers_starting_together_never_take_each_others_spool() {
         // Eight workers start at once in one namespace, each adopting orphans while the others
         // create their directories; a dead worker's entry must be adopted exactly once.
@@ -312,6 +489,7 @@ mod tests {
                 let dead = Spool::open(root.path(), "dead").unwrap();
                 dead.write(&entry("dead", 7)).unwrap();
             }
+            orphan(&root.path().join("dead"));
             let spools: Vec<Spool> = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..8)
                     .map(|i| {
@@ -333,7 +511,7 @@ mod tests {
                 adopted += spool.pending().unwrap().iter().filter(|e| e.delivery.worker_id == "dead").count();
             }
             assert_eq!(adopted, 1, "round {round}");
-            assert!(!root.path().join("dead").exists());
+            assert!(!root.path().join("dead").exists(), "round {round}");
         }
     }
 }

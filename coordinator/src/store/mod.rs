@@ -136,17 +136,37 @@ type Answer<T> = oneshot::Sender<Result<T, StoreError>>;
 /// A command for the writer task.
 pub(crate) enum Command {
     Hello(WorkerHello, Answer<()>),
-    Lease { worker_id: String, max_jobs: u32, answer: Answer<Vec<Lease>> },
-    Renew { worker_id: String, attempts: Vec<AttemptRef>, answer: Answer<Vec<AttemptRef>> },
+    Lease {
+        worker_id: String,
+        max_jobs: u32,
+        answer: Answer<Vec<Lease>>,
+    },
+    Renew {
+        worker_id: String,
+        attempts: Vec<AttemptRef>,
+        answer: Answer<Vec<AttemptRef>>,
+    },
     Deliver(Box<Delivery>, Answer<DeliveryAck>),
     Metrics(MetricBatch),
-    Submit { sweep: Box<Sweep>, file_name: String, source: String, answer: Answer<SubmitReply> },
+    Submit {
+        sweep: Box<Sweep>,
+        file_name: String,
+        source: String,
+        answer: Answer<SubmitReply>,
+    },
     Cancel(String, Answer<u64>),
-    Retry { sweep: String, include_cancelled: bool, answer: Answer<u64> },
+    Retry {
+        sweep: String,
+        include_cancelled: bool,
+        answer: Answer<u64>,
+    },
     Expire(i64, Answer<Vec<AttemptRef>>),
     WorkerGone(String, Answer<Vec<AttemptRef>>),
     WorkerAlive(String, bool, Answer<()>),
     Recover(Answer<u64>),
+    /// Makes the writer panic: the fault that [`Store::crash_writer`] injects to test the
+    /// coordinator's supervision of its writer.
+    Crash,
 }
 
 /// The writer's handle: every write of the database goes through it.
@@ -192,6 +212,13 @@ pub async fn open(path: &Path, config: &StoreConfig) -> Result<(Store, WriterTas
 }
 
 impl Store {
+    /// Makes the writer task panic, as a bug in it would. For tests of the coordinator's
+    /// supervision only: a coordinator whose writer dies stops with an error.
+    #[doc(hidden)]
+    pub async fn crash_writer(&self) {
+        let _ = self.tx.send(Command::Crash).await;
+    }
+
     async fn call<T>(&self, make: impl FnOnce(Answer<T>) -> Command) -> Result<T, StoreError> {
         let (answer, rx) = oneshot::channel();
         self.tx.send(make(answer)).await.map_err(|_| StoreError::Closed)?;

@@ -47,6 +47,7 @@ fn fail(command: Command, err: &StoreError) {
         Command::Submit { answer, .. } => drop(answer.send(Err(err.clone()))),
         Command::Cancel(_, a) | Command::Recover(a) => drop(a.send(Err(err.clone()))),
         Command::Retry { answer, .. } => drop(answer.send(Err(err.clone()))),
+        Command::Crash => {}
     }
 }
 
@@ -159,6 +160,7 @@ impl Writer {
 
     async fn apply(&mut self, command: Command) -> (bool, Finish) {
         match command {
+            Command::Crash => panic!("writer crash injected (Store::crash_writer)"),
             Command::Hello(hello, answer) => finish(self.hello(&hello).await, answer),
             Command::Lease { worker_id, max_jobs, answer } => finish(self.lease(&worker_id, max_jobs).await, answer),
             Command::Renew { worker_id, attempts, answer } => finish(self.renew(&worker_id, &attempts).await, answer),

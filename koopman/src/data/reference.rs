@@ -177,8 +177,8 @@ pub struct ReferenceRun {
     /// Per epoch, in order.
     pub history: Vec<ReferenceEpoch>,
     pub best_epoch: u32,
-    /// Test `state_pred_loss` of the best-validation model.
-    pub test_state_pred_loss: f64,
+    /// Test `state_pred_loss` of the best-validation model (absent for runs not tested).
+    pub test_state_pred_loss: Option<f64>,
     /// Test horizon (`derived.test_steps`).
     pub test_steps: usize,
     /// The latent loss weight `w` (`derived.obs_pred_w`).
@@ -220,7 +220,8 @@ pub struct ReferenceVal {
     pub obs_pred_loss: f64,
 }
 
-/// The reference runs in `dir/curves/`, by model then seed.
+/// The reference runs in `dir/curves/`, by model, seed and epoch budget: every `.json` file
+/// there holds one run, or an array of runs.
 pub fn read_curves(dir: &Path) -> Result<Vec<ReferenceRun>, KoopmanError> {
     let curves = dir.join("curves");
     let entries = std::fs::read_dir(&curves)
@@ -235,52 +236,62 @@ pub fn read_curves(dir: &Path) -> Result<Vec<ReferenceRun>, KoopmanError> {
     for path in paths {
         let text =
             std::fs::read_to_string(&path).map_err(|e| KoopmanError::data(&path, format!("cannot read: {e}")))?;
-        let v: Value =
+        let doc: Value =
             serde_json::from_str(&text).map_err(|e| KoopmanError::data(&path, format!("invalid JSON: {e}")))?;
-        let bad = |what: &str| KoopmanError::data(&path, format!("{what}: missing or not of the expected type"));
-        let num = |v: &Value, key: &str| v.get(key).and_then(Value::as_f64).ok_or_else(|| bad(key));
-        let c = v.get("config").ok_or_else(|| bad("config"))?;
-        let config = ReferenceConfig {
-            max_epochs: num(c, "max_epochs")? as u32,
-            train_ratio: num(c, "train_ratio")?,
-            obs_state_ratio: num(c, "obs_state_ratio")?,
-            num_hidden_units: num(c, "num_hidden_units")? as usize,
-            num_layers: num(c, "num_layers")? as usize,
-            activation: c.get("activation").and_then(Value::as_str).ok_or_else(|| bad("config.activation"))?.to_owned(),
-            batch_size: num(c, "batch_size")? as usize,
-            lr: num(c, "lr")?,
-            pred_horizon: num(c, "pred_horizon")? as usize,
-            eval_pred_horizon: num(c, "eval_pred_horizon")? as usize,
-            check_val_every_n_epoch: num(c, "check_val_every_n_epoch")? as u32,
-            early_stop_epochs: num(c, "early_stop_epochs")? as u32,
+        let items = match doc {
+            Value::Array(items) => items,
+            one => vec![one],
         };
-        let derived = v.get("derived").ok_or_else(|| bad("derived"))?;
-        let mut history = Vec::new();
-        for h in v.get("history").and_then(Value::as_array).ok_or_else(|| bad("history"))? {
-            let val = match h.get("val_loss").and_then(Value::as_f64) {
-                Some(loss) => Some(ReferenceVal {
-                    loss,
-                    state_pred_loss: num(h, "val_state_pred_loss")?,
-                    state_rec_loss: num(h, "val_state_rec_loss")?,
-                    obs_pred_loss: num(h, "val_obs_pred_loss")?,
-                }),
-                None => None,
-            };
-            history.push(ReferenceEpoch { epoch: num(h, "epoch")? as u32, train_loss: num(h, "train_loss")?, val });
+        for v in &items {
+            runs.push(parse_run(&path, v)?);
         }
-        runs.push(ReferenceRun {
-            model: v.get("model").and_then(Value::as_str).ok_or_else(|| bad("model"))?.to_owned(),
-            seed: num(&v, "seed")? as u64,
-            config,
-            history,
-            best_epoch: num(&v, "best_epoch")? as u32,
-            test_state_pred_loss: num(v.get("test_best").ok_or_else(|| bad("test_best"))?, "state_pred_loss")?,
-            test_steps: num(derived, "test_steps")? as usize,
-            latent_weight: num(derived, "obs_pred_w")?,
-        });
     }
-    runs.sort_by(|a, b| (&a.model, a.seed).cmp(&(&b.model, b.seed)));
+    runs.sort_by(|a, b| (&a.model, a.seed, a.config.max_epochs).cmp(&(&b.model, b.seed, b.config.max_epochs)));
     Ok(runs)
+}
+
+fn parse_run(path: &Path, v: &Value) -> Result<ReferenceRun, KoopmanError> {
+    let bad = |what: &str| KoopmanError::data(path, format!("{what}: missing or not of the expected type"));
+    let num = |v: &Value, key: &str| v.get(key).and_then(Value::as_f64).ok_or_else(|| bad(key));
+    let c = v.get("config").ok_or_else(|| bad("config"))?;
+    let config = ReferenceConfig {
+        max_epochs: num(c, "max_epochs")? as u32,
+        train_ratio: num(c, "train_ratio")?,
+        obs_state_ratio: num(c, "obs_state_ratio")?,
+        num_hidden_units: num(c, "num_hidden_units")? as usize,
+        num_layers: num(c, "num_layers")? as usize,
+        activation: c.get("activation").and_then(Value::as_str).ok_or_else(|| bad("config.activation"))?.to_owned(),
+        batch_size: num(c, "batch_size")? as usize,
+        lr: num(c, "lr")?,
+        pred_horizon: num(c, "pred_horizon")? as usize,
+        eval_pred_horizon: num(c, "eval_pred_horizon")? as usize,
+        check_val_every_n_epoch: num(c, "check_val_every_n_epoch")? as u32,
+        early_stop_epochs: num(c, "early_stop_epochs")? as u32,
+    };
+    let derived = v.get("derived").ok_or_else(|| bad("derived"))?;
+    let mut history = Vec::new();
+    for h in v.get("history").and_then(Value::as_array).ok_or_else(|| bad("history"))? {
+        let val = match h.get("val_loss").and_then(Value::as_f64) {
+            Some(loss) => Some(ReferenceVal {
+                loss,
+                state_pred_loss: num(h, "val_state_pred_loss")?,
+                state_rec_loss: num(h, "val_state_rec_loss")?,
+                obs_pred_loss: num(h, "val_obs_pred_loss")?,
+            }),
+            None => None,
+        };
+        history.push(ReferenceEpoch { epoch: num(h, "epoch")? as u32, train_loss: num(h, "train_loss")?, val });
+    }
+    Ok(ReferenceRun {
+        model: v.get("model").and_then(Value::as_str).ok_or_else(|| bad("model"))?.to_owned(),
+        seed: num(v, "seed")? as u64,
+        config,
+        history,
+        best_epoch: num(v, "best_epoch")? as u32,
+        test_state_pred_loss: v.get("test_best").and_then(|t| t.get("state_pred_loss")).and_then(Value::as_f64),
+        test_steps: num(derived, "test_steps")? as usize,
+        latent_weight: num(derived, "obs_pred_w")?,
+    })
 }
 
 /// The training subset file `train_subset_<ratio>.json` of a reference dataset: indices into
