@@ -880,3 +880,70 @@ fn a_worker_restarted_after_a_coordinator_outage_delivers_from_its_spool() {
     }
     wait_for("the spool to drain", Duration::from_secs(20), || c.spooled() == 0);
 }
+
+#[test]
+fn a_coordinator_that_keeps_asking_for_metrics_is_not_hammered() {
+    // A stand-in coordinator that hands out one no-op job and answers every delivery with
+    // "metric points missing", as an overloaded coordinator whose queue drops them would: the
+    // worker resends them all once at once, then waits longer and longer between resends.
+    let mut c = Cluster::new("resend");
+    let keys = dha_proto::Keys::new(&c.namespace).unwrap();
+    let endpoint = c.endpoint();
+    let deliveries = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let counted = deliveries.clone();
+    let _router = c.rt.block_on(async {
+        let mut net = dha_proto::net::NetSettings::new(dha_zenoh::Mode::Router);
+        net.listen = vec![endpoint.clone()];
+        let session = zenoh::open(dha_zenoh::config(&net, &keys, None).unwrap()).await.unwrap();
+        let spec = dha_proto::JobSpec::from_json(r#"{"system": {"kind": "noop", "sleep_ms": 10, "metric_points": 3}}"#)
+            .unwrap();
+        let leased = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        for key in [keys.hello(), keys.lease(), keys.renew(), keys.deliver()] {
+            let (keys, spec, leased, counted) = (keys.clone(), spec.clone(), leased.clone(), counted.clone());
+            let q = session.declare_queryable(key.clone()).await.unwrap();
+            tokio::spawn(async move {
+                while let Ok(query) = q.recv_async().await {
+                    let body = if key == keys.hello() {
+                        dha_proto::encode(&dha_proto::Reply::Ok(dha_proto::HelloAck {
+                            lease_ms: 30_000,
+                            renew_every_ms: 1000,
+                        }))
+                    } else if key == keys.lease() {
+                        let jobs = if leased.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                            vec![]
+                        } else {
+                            vec![dha_proto::Lease {
+                                job_id: 1,
+                                attempt: 1,
+                                sweep: "s".into(),
+                                spec: spec.clone(),
+                                lease_ms: 30_000,
+                            }]
+                        };
+                        dha_proto::encode(&dha_proto::Reply::Ok(dha_proto::LeaseGrant {
+                            leases: jobs,
+                            retry_after_ms: 200,
+                        }))
+                    } else if key == keys.renew() {
+                        dha_proto::encode(&dha_proto::Reply::Ok(dha_proto::RenewReply { revoked: vec![] }))
+                    } else {
+                        counted.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                        dha_proto::encode(&dha_proto::Reply::Ok(dha_proto::DeliveryAck::NeedMetrics { stored: 0 }))
+                    };
+                    let _ = query.reply(query.key_expr().clone(), body).await;
+                }
+            });
+        }
+        session
+    });
+    c.start_worker("w", &[]);
+    wait_for("the first delivery", Duration::from_secs(20), || {
+        deliveries.load(std::sync::atomic::Ordering::SeqCst) >= 1
+    });
+    std::thread::sleep(Duration::from_secs(4));
+    let n = deliveries.load(std::sync::atomic::Ordering::SeqCst);
+    // Immediate resends would be hundreds per second; with the pauses (0.1, 0.2, 0.4, ... s) a
+    // handful in four seconds.
+    assert!((2..=10).contains(&n), "{n} deliveries in about 4 s");
+    c.workers.get_mut("w").unwrap().kill9();
+}

@@ -71,7 +71,7 @@ pub enum StartError {
 }
 
 #[derive(Debug, Clone, Copy)]
-enum Kind {
+enum RequestKind {
     Hello,
     Lease,
     Renew,
@@ -83,7 +83,7 @@ enum Kind {
 }
 
 /// Shared by the handler tasks.
-struct Ctx {
+struct Handlers {
     store: Store,
     reader: Reader,
     lease_ms: u64,
@@ -96,7 +96,7 @@ pub struct Coordinator {
     writer: JoinHandle<()>,
     /// Set (once) when the writer task ends before shutdown: why.
     writer_failed: watch::Receiver<Option<String>>,
-    ctx: Arc<Ctx>,
+    ctx: Arc<Handlers>,
     session: zenoh::Session,
     in_flight: Arc<Semaphore>,
     declarations: Vec<Box<dyn Send>>,
@@ -108,7 +108,7 @@ impl std::fmt::Debug for Coordinator {
     }
 }
 
-fn zerr(e: zenoh::Error) -> StartError {
+fn zenoh_error(e: zenoh::Error) -> StartError {
     StartError::Zenoh(e.to_string())
 }
 
@@ -132,22 +132,25 @@ impl Coordinator {
 
         let keys = config.keys.clone();
         let zconfig = dha_zenoh::config(&config.net, &keys, config.zenoh_config.as_deref())?;
-        let session = zenoh::open(zconfig).await.map_err(zerr)?;
+        let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
         let (shutdown, shutdown_rx) = watch::channel(false);
-        let ctx =
-            Arc::new(Ctx { store: store.clone(), reader: reader.clone(), lease_ms: config.lease.as_millis() as u64 });
+        let ctx = Arc::new(Handlers {
+            store: store.clone(),
+            reader: reader.clone(),
+            lease_ms: config.lease.as_millis() as u64,
+        });
         let mut declarations: Vec<Box<dyn Send>> = Vec::new();
 
-        let (req_tx, req_rx) = mpsc::channel::<(Kind, Query)>(4096);
+        let (req_tx, req_rx) = mpsc::channel::<(RequestKind, Query)>(4096);
         for (kind, key) in [
-            (Kind::Hello, keys.hello()),
-            (Kind::Lease, keys.lease()),
-            (Kind::Renew, keys.renew()),
-            (Kind::Deliver, keys.deliver()),
-            (Kind::Submit, keys.submit()),
-            (Kind::Status, keys.status()),
-            (Kind::Cancel, keys.cancel()),
-            (Kind::Retry, keys.retry()),
+            (RequestKind::Hello, keys.hello()),
+            (RequestKind::Lease, keys.lease()),
+            (RequestKind::Renew, keys.renew()),
+            (RequestKind::Deliver, keys.deliver()),
+            (RequestKind::Submit, keys.submit()),
+            (RequestKind::Status, keys.status()),
+            (RequestKind::Cancel, keys.cancel()),
+            (RequestKind::Retry, keys.retry()),
         ] {
             let tx = req_tx.clone();
             let queryable = session
@@ -158,7 +161,7 @@ impl Coordinator {
                     }
                 })
                 .await
-                .map_err(zerr)?;
+                .map_err(zenoh_error)?;
             declarations.push(Box::new(queryable));
         }
         drop(req_tx);
@@ -169,7 +172,7 @@ impl Coordinator {
             .declare_subscriber(keys.all_metrics())
             .callback(move |sample: Sample| on_metrics(&metrics_keys, &metrics_store, &sample))
             .await
-            .map_err(zerr)?;
+            .map_err(zenoh_error)?;
         declarations.push(Box::new(subscriber));
 
         let (live_tx, live_rx) = mpsc::channel::<(String, bool)>(4096);
@@ -188,9 +191,9 @@ impl Coordinator {
                 }
             })
             .await
-            .map_err(zerr)?;
+            .map_err(zenoh_error)?;
         declarations.push(Box::new(liveliness));
-        let token = session.liveliness().declare_token(keys.coordinator_alive()).await.map_err(zerr)?;
+        let token = session.liveliness().declare_token(keys.coordinator_alive()).await.map_err(zenoh_error)?;
         declarations.push(Box::new(token));
 
         let in_flight = Arc::new(Semaphore::new(MAX_IN_FLIGHT));
@@ -311,8 +314,8 @@ fn on_metrics(keys: &Keys, store: &Store, sample: &Sample) {
 }
 
 async fn dispatch(
-    mut rx: mpsc::Receiver<(Kind, Query)>,
-    ctx: Arc<Ctx>,
+    mut rx: mpsc::Receiver<(RequestKind, Query)>,
+    ctx: Arc<Handlers>,
     in_flight: Arc<Semaphore>,
     mut shutdown: watch::Receiver<bool>,
 ) {
@@ -339,17 +342,17 @@ async fn dispatch(
     }
 }
 
-async fn handle(kind: Kind, query: Query, ctx: &Ctx) {
+async fn handle(kind: RequestKind, query: Query, ctx: &Handlers) {
     let payload = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
     let reply = match kind {
-        Kind::Hello => answer(&payload, |h| hello(ctx, h)).await,
-        Kind::Lease => answer(&payload, |r| lease(ctx, r)).await,
-        Kind::Renew => answer(&payload, |r| renew(ctx, r)).await,
-        Kind::Deliver => answer(&payload, |d| deliver(ctx, d)).await,
-        Kind::Submit => answer(&payload, |s| submit(ctx, s)).await,
-        Kind::Status => answer(&payload, |s| status(ctx, s)).await,
-        Kind::Cancel => answer(&payload, |c| cancel(ctx, c)).await,
-        Kind::Retry => answer(&payload, |r| retry(ctx, r)).await,
+        RequestKind::Hello => answer(&payload, |h| hello(ctx, h)).await,
+        RequestKind::Lease => answer(&payload, |r| lease(ctx, r)).await,
+        RequestKind::Renew => answer(&payload, |r| renew(ctx, r)).await,
+        RequestKind::Deliver => answer(&payload, |d| deliver(ctx, d)).await,
+        RequestKind::Submit => answer(&payload, |s| submit(ctx, s)).await,
+        RequestKind::Status => answer(&payload, |s| status(ctx, s)).await,
+        RequestKind::Cancel => answer(&payload, |c| cancel(ctx, c)).await,
+        RequestKind::Retry => answer(&payload, |r| retry(ctx, r)).await,
     };
     if let Err(e) = query.reply(query.key_expr().clone(), reply).await {
         debug!(error = %e, "reply not sent");
@@ -395,14 +398,14 @@ fn check_worker_id(worker_id: &str) -> Result<(), ErrorReply> {
     }
 }
 
-async fn hello(ctx: &Ctx, h: WorkerHello) -> Reply<HelloAck> {
+async fn hello(ctx: &Handlers, h: WorkerHello) -> Reply<HelloAck> {
     check_worker_id(&h.worker_id)?;
     info!(worker_id = %h.worker_id, host = %h.host, pid = h.pid, slots = h.slots, release = %h.release, "worker hello");
     ctx.store.hello(h).await.map_err(refuse)?;
     Ok(HelloAck { lease_ms: ctx.lease_ms, renew_every_ms: (ctx.lease_ms / 3).max(50) })
 }
 
-async fn lease(ctx: &Ctx, r: LeaseRequest) -> Reply<LeaseGrant> {
+async fn lease(ctx: &Handlers, r: LeaseRequest) -> Reply<LeaseGrant> {
     let leases = ctx.store.lease(&r.worker_id, r.max_jobs).await.map_err(refuse)?;
     for l in &leases {
         debug!(job_id = l.job_id, attempt = l.attempt, worker_id = %r.worker_id, "lease granted");
@@ -410,7 +413,7 @@ async fn lease(ctx: &Ctx, r: LeaseRequest) -> Reply<LeaseGrant> {
     Ok(LeaseGrant { retry_after_ms: if leases.is_empty() { 250 } else { 0 }, leases })
 }
 
-async fn renew(ctx: &Ctx, r: RenewRequest) -> Reply<RenewReply> {
+async fn renew(ctx: &Handlers, r: RenewRequest) -> Reply<RenewReply> {
     let revoked = ctx.store.renew(&r.worker_id, r.attempts).await.map_err(refuse)?;
     for a in &revoked {
         info!(job_id = a.job_id, attempt = a.attempt, worker_id = %r.worker_id, "lease revoked");
@@ -418,7 +421,7 @@ async fn renew(ctx: &Ctx, r: RenewRequest) -> Reply<RenewReply> {
     Ok(RenewReply { revoked })
 }
 
-async fn deliver(ctx: &Ctx, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
+async fn deliver(ctx: &Handlers, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
     let span = info_span!("deliver", job_id = d.job_id, attempt = d.attempt, worker_id = %d.worker_id);
     async {
         let ack = ctx.store.deliver(d).await.map_err(refuse)?;
@@ -429,21 +432,21 @@ async fn deliver(ctx: &Ctx, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
     .await
 }
 
-async fn submit(ctx: &Ctx, s: SubmitSweep) -> Reply<SubmitReply> {
+async fn submit(ctx: &Handlers, s: SubmitSweep) -> Reply<SubmitReply> {
     let sweep = Sweep::parse(&s.file_name, &s.source).map_err(|e| invalid(e.to_string()))?;
     ctx.store.submit(sweep, &s.file_name, &s.source).await.map_err(refuse)
 }
 
-async fn status(ctx: &Ctx, s: StatusRequest) -> Reply<dha_proto::StatusReply> {
+async fn status(ctx: &Handlers, s: StatusRequest) -> Reply<dha_proto::StatusReply> {
     ctx.reader.status(s.sweep.as_deref()).await.map_err(refuse)
 }
 
-async fn cancel(ctx: &Ctx, c: CancelRequest) -> Reply<ChangedReply> {
+async fn cancel(ctx: &Handlers, c: CancelRequest) -> Reply<ChangedReply> {
     let changed = ctx.store.cancel(&c.sweep).await.map_err(refuse)?;
     Ok(ChangedReply { sweep: c.sweep, changed })
 }
 
-async fn retry(ctx: &Ctx, r: RetryRequest) -> Reply<ChangedReply> {
+async fn retry(ctx: &Handlers, r: RetryRequest) -> Reply<ChangedReply> {
     let changed = ctx.store.retry(&r.sweep, r.include_cancelled).await.map_err(refuse)?;
     Ok(ChangedReply { sweep: r.sweep, changed })
 }

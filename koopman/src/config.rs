@@ -81,7 +81,7 @@ pub struct RunConfig {
 impl TrainConfig {
     /// The parallelism of the matrix products.
     pub fn par(&self) -> faer::Par {
-        crate::perf::parallelism(self.threads)
+        crate::par::parallelism(self.threads)
     }
 }
 

@@ -17,7 +17,7 @@ use faer::{MatRef, Par};
 
 use crate::data::{Observable, ObservableKind, Standardization};
 use crate::model::{LossParts, LossSums, Model};
-use crate::nn::mat::{fm, fm_mut, row_of, to_feature_major};
+use crate::nn::mat::{feature_major, feature_major_mut, row_of, to_feature_major};
 use crate::nn::{NetWork, Weights};
 use crate::par::{run_tasks, workers};
 use crate::real::Real;
@@ -150,29 +150,29 @@ fn run_task<T: Real>(
     let nf = s1 + h - s0;
     let nw = s1 - s0;
     let traj = &trajs[i];
-    to_feature_major(&traj.data[s0 * dx..(s0 + nf) * dx], fm_mut(&mut b.x, dx, nf));
-    let x = fm(&b.x, dx, nf);
-    model.encode(w, x, fm_mut(&mut b.z, dz, nf), &mut b.enc, Par::Seq);
-    let z = fm(&b.z, dz, nf);
+    to_feature_major(&traj.data[s0 * dx..(s0 + nf) * dx], feature_major_mut(&mut b.x, dx, nf));
+    let x = feature_major(&b.x, dx, nf);
+    model.encode(w, x, feature_major_mut(&mut b.z, dz, nf), &mut b.enc, Par::Seq);
+    let z = feature_major(&b.z, dz, nf);
     let nr = if last { nf } else { nw };
-    model.decode(w, z.subcols(0, nr), fm_mut(&mut b.xhat, dx, nr), &mut b.dec, Par::Seq);
-    col_dist(x.subcols(0, nr), fm(&b.xhat, dx, nr), &mut b.dist);
+    model.decode(w, z.subcols(0, nr), feature_major_mut(&mut b.xhat, dx, nr), &mut b.dec, Par::Seq);
+    col_dist(x.subcols(0, nr), feature_major(&b.xhat, dx, nr), &mut b.dist);
     visit(Visit::Reconstruction {
         traj: i,
         first: s0,
         truth: x.subcols(0, nr),
-        estimate: fm(&b.xhat, dx, nr),
+        estimate: feature_major(&b.xhat, dx, nr),
         dist: &b.dist[..nr],
     });
     for t in 1..=h {
         if t == 1 {
-            model.advance(w, z.subcols(0, nw), fm_mut(&mut b.za, dz, nw), Par::Seq);
+            model.advance(w, z.subcols(0, nw), feature_major_mut(&mut b.za, dz, nw), Par::Seq);
         } else {
-            model.advance(w, fm(&b.zb, dz, nw), fm_mut(&mut b.za, dz, nw), Par::Seq);
+            model.advance(w, feature_major(&b.zb, dz, nw), feature_major_mut(&mut b.za, dz, nw), Par::Seq);
         }
-        let zh = fm(&b.za, dz, nw);
-        model.decode(w, zh, fm_mut(&mut b.xhat, dx, nw), &mut b.dec, Par::Seq);
-        let (truth, est) = (x.subcols(t, nw), fm(&b.xhat, dx, nw));
+        let zh = feature_major(&b.za, dz, nw);
+        model.decode(w, zh, feature_major_mut(&mut b.xhat, dx, nw), &mut b.dec, Par::Seq);
+        let (truth, est) = (x.subcols(t, nw), feature_major(&b.xhat, dx, nw));
         col_dist(truth, est, &mut b.dist);
         col_dist(z.subcols(t, nw), zh, &mut b.latent);
         visit(Visit::Prediction {

@@ -2,11 +2,12 @@
 
 use crate::config::{ModelKind, RunConfig, SystemConfig, build_model};
 use crate::data::{Dataset, linear, mini_cheetah, trajectories};
-use crate::dha::{EnergyShares, energy_shares};
+use crate::energy::{EnergyShares, energy_shares};
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, Units, koopman_eigenvalues, test_metrics};
+use crate::hooks::{EpochReport, Hooks};
 use crate::par::Threads;
-use crate::train::{EpochReport, Hooks, train};
+use crate::train::train;
 
 /// Everything a run reports.
 #[derive(Clone, Debug)]

@@ -12,7 +12,7 @@
 //! - [`optim`]: Adam. [`train`]: mini-batches, validation, early stopping, the allocation-free
 //!   [`train::Stepper`]. [`eval`]: whole-trajectory evaluation (validation loss, test metrics,
 //!   per-observable errors in original units, Koopman eigenvalues per isotypic subspace).
-//!   [`dha`]: energy shares per isotypic subspace of a trajectory.
+//!   [`energy`]: energy shares per isotypic subspace of a trajectory.
 //! - [`data`]: the synthetic symmetric linear systems ([`data::linear`]), the mini-cheetah
 //!   recordings ([`data::mini_cheetah`]), recorded trajectories ([`data::trajectories`]), the
 //!   paper's reference datasets and curves ([`data::reference`]); the only modules that touch
@@ -45,10 +45,11 @@
 
 pub mod config;
 pub mod data;
-pub mod dha;
+pub mod energy;
 pub mod error;
 pub mod eval;
 pub mod experiment;
+pub mod hooks;
 pub mod loss;
 pub mod model;
 pub mod nn;
@@ -62,9 +63,9 @@ pub mod train;
 pub use config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 pub use error::KoopmanError;
 pub use experiment::{RunReport, run, run_on};
+pub use hooks::{EpochReport, Hooks};
 pub use model::{DenseInit, EquivariantWeights, InitScheme};
 pub use nn::BiasInit;
-pub use train::{EpochReport, Hooks};
 
 #[cfg(test)]
 mod tests;

@@ -29,7 +29,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use rand::Rng;
 
 use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
-use crate::nn::mat::{fm, fm_mut};
+use crate::nn::mat::{feature_major, feature_major_mut};
 use crate::nn::{
     Activation, BiasInit, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, RegularBasis, WeightInit, Weights,
 };
@@ -441,20 +441,26 @@ impl<T: Real> Model<T> {
         let nd = b * (2 * h + 1);
         // Column block `t` of the latent and decoded matrices: z_t for t <= H, z_hat_t at H + t.
         let zb = |t: usize| if t == 0 { 0 } else { h + t };
-        let xm = fm(&x[..dx * ne], dx, ne);
+        let xm = feature_major(&x[..dx * ne], dx, ne);
         let xt = |t: usize| xm.subcols(t * b, b);
 
-        self.enc.forward(w, xm, fm_mut(&mut work.z, dz, nd).subcols_mut(0, ne), &mut work.enc, par);
+        self.enc.forward(w, xm, feature_major_mut(&mut work.z, dz, nd).subcols_mut(0, ne), &mut work.enc, par);
         for t in 1..=h {
-            let (lo, hi) = fm_mut(&mut work.z, dz, nd).split_at_col_mut(zb(t) * b);
+            let (lo, hi) = feature_major_mut(&mut work.z, dz, nd).split_at_col_mut(zb(t) * b);
             self.k.forward(w, lo.rb().subcols(zb(t - 1) * b, b), hi.subcols_mut(0, b), par);
         }
-        self.dec.forward(w, fm(&work.z, dz, nd), fm_mut(&mut work.xhat, dx, nd), &mut work.dec, par);
+        self.dec.forward(
+            w,
+            feature_major(&work.z, dz, nd),
+            feature_major_mut(&mut work.xhat, dx, nd),
+            &mut work.dec,
+            par,
+        );
 
         let inv = 1.0 / (total * (h + 1)) as f64;
         let coef = latent_weight * self.gamma() * inv;
-        let zm = fm(&work.z, dz, nd);
-        let xh = fm(&work.xhat, dx, nd);
+        let zm = feature_major(&work.z, dz, nd);
+        let xh = feature_major(&work.xhat, dx, nd);
         let norms = &mut work.norms[..b];
         let mut sums = LossSums::default();
         let Some(grads) = grads else {
@@ -472,7 +478,7 @@ impl<T: Real> Model<T> {
         };
 
         // dL/dx_hat: block 0 serves both the reconstruction and the prediction term.
-        let mut dxh = fm_mut(&mut work.dxhat, dx, nd);
+        let mut dxh = feature_major_mut(&mut work.dxhat, dx, nd);
         for t in 0..=h {
             let scale = if t == 0 { 2.0 * inv } else { inv };
             let r = norm_sum_grad(xt(t), xh.subcols(t * b, b), scale, dxh.rb_mut().subcols_mut(t * b, b), norms);
@@ -484,8 +490,8 @@ impl<T: Real> Model<T> {
                 sums.prediction += norm_sum_grad(xt(t), xh.subcols(c, b), inv, dxh.rb_mut().subcols_mut(c, b), norms);
             }
         }
-        let mut dzm = fm_mut(&mut work.dz, dz, nd);
-        self.dec.backward(w, grads, zm, fm(&work.dxhat, dx, nd), Some(dzm.rb_mut()), &mut work.dec, par);
+        let mut dzm = feature_major_mut(&mut work.dz, dz, nd);
+        self.dec.backward(w, grads, zm, feature_major(&work.dxhat, dx, nd), Some(dzm.rb_mut()), &mut work.dec, par);
         for t in 1..=h {
             let (lo, hi) = dzm.rb_mut().split_at_col_mut((h + t) * b);
             let (za, zh) = (zm.subcols(t * b, b), zm.subcols((h + t) * b, b));

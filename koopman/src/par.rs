@@ -19,9 +19,14 @@ use faer::Par;
 use rayon::prelude::*;
 
 use crate::error::KoopmanError;
-use crate::train::{EpochReport, Hooks};
+use crate::hooks::{EpochReport, Hooks, Progress};
 
 /// The threads a job runs on.
+/// The parallelism of the matrix products on `threads` threads (1: sequential).
+pub fn parallelism(threads: usize) -> Par {
+    if threads <= 1 { Par::Seq } else { Par::rayon(threads) }
+}
+
 #[derive(Debug)]
 pub struct Threads {
     pool: Option<rayon::ThreadPool>,
@@ -61,7 +66,7 @@ impl Threads {
 
     /// The parallelism to hand to the crate's routines when running inside [`Threads::install`].
     pub fn par(&self) -> Par {
-        crate::perf::parallelism(self.count)
+        parallelism(self.count)
     }
 
     /// Runs `f` once on every thread of the job: on each of the pool's threads, or on the
@@ -121,11 +126,6 @@ impl Threads {
 }
 
 /// What the training loop sees of its caller.
-pub(crate) trait Progress {
-    fn epoch(&mut self, report: &EpochReport);
-    fn cancelled(&mut self) -> bool;
-}
-
 struct Direct<'a, 'b>(&'a mut Hooks<'b>);
 
 impl Progress for Direct<'_, '_> {

@@ -25,11 +25,6 @@ use crate::nn::mat::gemm;
 use crate::par::Threads;
 use crate::train::{Stepper, stream};
 
-/// `Par::Seq` for one thread, `Par::rayon(threads)` (on the current pool) for more.
-pub fn parallelism(threads: usize) -> Par {
-    if threads <= 1 { Par::Seq } else { Par::rayon(threads) }
-}
-
 /// Multiply-adds of a forward pass of `net` on one sample: `(linear maps, changes of basis)`.
 fn net_macs(ops: &[Op<f32>]) -> Vec<(f64, bool)> {
     ops.iter()

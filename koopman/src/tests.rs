@@ -8,12 +8,13 @@ use rand::Rng;
 use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 use crate::data::linear::LinearConfig;
 use crate::eval::koopman_eigenvalues;
+use crate::hooks::Hooks;
 use crate::model::{InitScheme, Model};
-use crate::nn::mat::{fm, fm_mut};
+use crate::nn::mat::{feature_major, feature_major_mut};
 use crate::nn::{Activation, Weights};
 use crate::symmetry::StateSymmetry;
 use crate::testutil::rng;
-use crate::train::{Hooks, Stepper, stream};
+use crate::train::{Stepper, stream};
 
 fn apply(m: &[f64], x: &[f32], d: usize) -> Vec<f32> {
     let n = x.len() / d;
@@ -27,7 +28,7 @@ fn apply(m: &[f64], x: &[f32], d: usize) -> Vec<f32> {
 }
 
 /// Sample-major (`n` states of dimension `d`, one after the other) to feature-major.
-fn feature_major(x: &[f32], d: usize) -> Vec<f32> {
+fn transposed_to_feature_major(x: &[f32], d: usize) -> Vec<f32> {
     let n = x.len() / d;
     let mut out = vec![0.0; x.len()];
     for j in 0..n {
@@ -38,7 +39,7 @@ fn feature_major(x: &[f32], d: usize) -> Vec<f32> {
     out
 }
 
-fn sample_major(x: &[f32], d: usize) -> Vec<f32> {
+fn transposed_to_sample_major(x: &[f32], d: usize) -> Vec<f32> {
     let n = x.len() / d;
     let mut out = vec![0.0; x.len()];
     for j in 0..n {
@@ -79,19 +80,19 @@ fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], w
     let w = Weights { params, dense: &dense };
     // The helpers take and return sample-major states; the model runs feature-major.
     let enc = |x: &[f32], ws: &mut crate::nn::NetWork<f32>| {
-        let (xf, mut z) = (feature_major(x, dx), vec![0.0; dz * n]);
-        model.encode(w, fm(&xf, dx, n), fm_mut(&mut z, dz, n), ws, Par::Seq);
-        sample_major(&z, dz)
+        let (xf, mut z) = (transposed_to_feature_major(x, dx), vec![0.0; dz * n]);
+        model.encode(w, feature_major(&xf, dx, n), feature_major_mut(&mut z, dz, n), ws, Par::Seq);
+        transposed_to_sample_major(&z, dz)
     };
     let dec = |z: &[f32], ws: &mut crate::nn::NetWork<f32>| {
-        let (zf, mut x) = (feature_major(z, dz), vec![0.0; dx * n]);
-        model.decode(w, fm(&zf, dz, n), fm_mut(&mut x, dx, n), ws, Par::Seq);
-        sample_major(&x, dx)
+        let (zf, mut x) = (transposed_to_feature_major(z, dz), vec![0.0; dx * n]);
+        model.decode(w, feature_major(&zf, dz, n), feature_major_mut(&mut x, dx, n), ws, Par::Seq);
+        transposed_to_sample_major(&x, dx)
     };
     let step = |z: &[f32]| {
-        let (zf, mut y) = (feature_major(z, dz), vec![0.0; dz * n]);
-        model.advance(w, fm(&zf, dz, n), fm_mut(&mut y, dz, n), Par::Seq);
-        sample_major(&y, dz)
+        let (zf, mut y) = (transposed_to_feature_major(z, dz), vec![0.0; dz * n]);
+        model.advance(w, feature_major(&zf, dz, n), feature_major_mut(&mut y, dz, n), Par::Seq);
+        transposed_to_sample_major(&y, dz)
     };
     let ez = enc(&x, &mut ws_e);
     let dxz = dec(&z, &mut ws_d);
@@ -245,8 +246,8 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
     }
 }
 
-fn quiet() -> (impl FnMut(&crate::train::EpochReport), impl Fn() -> bool) {
-    (|_: &crate::train::EpochReport| {}, || false)
+fn quiet() -> (impl FnMut(&crate::hooks::EpochReport), impl Fn() -> bool) {
+    (|_: &crate::hooks::EpochReport| {}, || false)
 }
 
 #[test]
@@ -308,7 +309,7 @@ fn results_do_not_depend_on_the_thread_count() {
 fn cancellation_stops_between_batches() {
     let cfg = tiny_run(ModelKind::Dae, 0, 100);
     let mut epochs = 0;
-    let mut on_epoch = |_: &crate::train::EpochReport| epochs += 1;
+    let mut on_epoch = |_: &crate::hooks::EpochReport| epochs += 1;
     let count = std::cell::Cell::new(0);
     let cancelled = || {
         count.set(count.get() + 1);

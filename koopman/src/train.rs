@@ -27,11 +27,12 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::TrainConfig;
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, window_loss};
+use crate::hooks::{EpochReport, Hooks, Progress};
 use crate::model::{LossParts, LossSums, Model, StepWork};
 use crate::nn::Weights;
-use crate::nn::mat::{fm, fm_mut, gemm, mat};
+use crate::nn::mat::{feature_major, feature_major_mut, gemm, mat};
 use crate::optim::Adam;
-use crate::par::{Progress, Threads, run_tasks, workers};
+use crate::par::{Threads, run_tasks, workers};
 use crate::real::Real;
 
 /// Decoder columns (windows times `2H + 1`) a chunk of a training batch aims at.
@@ -242,7 +243,14 @@ impl<T: Real> Stepper<T> {
                 };
                 let xc = match g {
                     Some(g) => {
-                        gemm(fm_mut(xg, dx, n), Accum::Replace, mat(g, dx, dx), fm(xc, dx, n), T::ONE, Par::Seq);
+                        gemm(
+                            feature_major_mut(xg, dx, n),
+                            Accum::Replace,
+                            mat(g, dx, dx),
+                            feature_major(xc, dx, n),
+                            T::ONE,
+                            Par::Seq,
+                        );
                         &xg[..dx * n]
                     }
                     None => xc,
@@ -298,37 +306,6 @@ pub fn windows<T>(trajs: &[Series<T>], h: usize) -> Vec<(u32, u32)> {
         }
     }
     out
-}
-
-/// One epoch's summary, passed to the progress hook.
-#[derive(Clone, Debug, PartialEq)]
-pub struct EpochReport {
-    /// 1-based.
-    pub epoch: u32,
-    /// Mean training loss over the epoch's windows.
-    pub train_loss: f64,
-    /// Mean of the three loss terms over the epoch.
-    pub parts: LossParts,
-    /// The validation loss and its terms, on the epochs with a validation check.
-    pub val_loss: Option<LossParts>,
-    /// Best validation loss so far (infinite before the first check).
-    pub best_val_loss: f64,
-    /// Seconds since training started.
-    pub elapsed: f64,
-}
-
-/// How a caller follows and stops a run.
-pub struct Hooks<'a> {
-    /// Called after every epoch.
-    pub on_epoch: &'a mut dyn FnMut(&EpochReport),
-    /// Polled between mini-batches; `true` stops the run with [`KoopmanError::Cancelled`].
-    pub cancelled: &'a dyn Fn() -> bool,
-}
-
-impl std::fmt::Debug for Hooks<'_> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Hooks")
-    }
 }
 
 /// The outcome of training.

@@ -125,7 +125,7 @@ impl Shared {
 const RPC_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Sleeps, returning early (`false`) on shutdown.
-async fn nap(shutdown: &mut watch::Receiver<bool>, d: Duration) -> bool {
+async fn sleep_unless_shutdown(shutdown: &mut watch::Receiver<bool>, d: Duration) -> bool {
     if *shutdown.borrow() {
         return false;
     }
@@ -135,7 +135,7 @@ async fn nap(shutdown: &mut watch::Receiver<bool>, d: Duration) -> bool {
     }
 }
 
-fn zerr(e: zenoh::Error) -> WorkerError {
+fn zenoh_error(e: zenoh::Error) -> WorkerError {
     WorkerError::Zenoh(e.to_string())
 }
 
@@ -155,7 +155,7 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
     info!(connect = ?config.net.connect, "connecting");
     let endpoints = config.net.connect.join(", ");
     let session = tokio::select! {
-        s = zenoh::open(zconfig) => s.map_err(zerr)?,
+        s = zenoh::open(zconfig) => s.map_err(zenoh_error)?,
         _ = shutdown.changed() => return Ok(()),
         _ = async {
             tokio::time::sleep(Duration::from_secs(5)).await;
@@ -167,12 +167,13 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
         let _ = tokio::time::timeout(Duration::from_secs(3), session.close()).await;
         return Ok(());
     };
-    let token = session.liveliness().declare_token(config.keys.worker_alive(&config.worker_id)).await.map_err(zerr)?;
+    let token =
+        session.liveliness().declare_token(config.keys.worker_alive(&config.worker_id)).await.map_err(zenoh_error)?;
     let publisher = session
         .declare_publisher(config.keys.metrics(&config.worker_id))
         .congestion_control(CongestionControl::Block)
         .await
-        .map_err(zerr)?;
+        .map_err(zenoh_error)?;
     let publisher = Arc::new(publisher);
     info!(slots = config.slots, lease_ms = ack.lease_ms, spool = %spool.dir().display(), "worker ready");
 
@@ -209,7 +210,7 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
                 if grant.leases.is_empty() {
                     drop(permits);
                     let wait = Duration::from_millis(grant.retry_after_ms.clamp(10, 5000));
-                    if !nap(&mut shutdown, wait).await {
+                    if !sleep_unless_shutdown(&mut shutdown, wait).await {
                         break;
                     }
                     continue;
@@ -249,7 +250,7 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
             Err(e) => {
                 drop(permits);
                 debug!(error = %e, "no lease; backing off");
-                if !nap(&mut shutdown, backoff).await {
+                if !sleep_unless_shutdown(&mut shutdown, backoff).await {
                     break;
                 }
                 backoff = (backoff * 2).min(Duration::from_secs(2));
@@ -337,7 +338,7 @@ async fn say_hello(
                     info!(error = %e, "waiting for the coordinator");
                     told = true;
                 }
-                if !nap(shutdown, backoff).await {
+                if !sleep_unless_shutdown(shutdown, backoff).await {
                     return Ok(None);
                 }
                 backoff = (backoff * 2).min(Duration::from_secs(2));
@@ -505,6 +506,9 @@ async fn deliver(shared: &Shared, entry: SpoolEntry) {
     shared.forget(key);
 }
 
+/// The longest pause between two deliveries that resend every metric point.
+const MAX_RESEND_BACKOFF: Duration = Duration::from_secs(10);
+
 async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry) {
     let (job_id, attempt) = (entry.delivery.job_id, entry.delivery.attempt);
     let mut shutdown = shared.shutdown.clone();
@@ -516,8 +520,28 @@ async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry) {
             .await
         {
             Ok(DeliveryAck::NeedMetrics { stored }) => {
-                info!(stored, expected = entry.metrics.len(), "coordinator lacks metric points: resending them all");
-                entry.delivery.metrics = Some(entry.metrics.clone());
+                if entry.delivery.metrics.is_some() {
+                    // They were sent with the last delivery and still did not all arrive (a
+                    // busy coordinator drops what its queue cannot hold): wait before the next,
+                    // larger than usual, request.
+                    warn!(
+                        stored,
+                        expected = entry.metrics.len(),
+                        tries,
+                        "metric points still missing; resending after a pause"
+                    );
+                    if !sleep_unless_shutdown(&mut shutdown, backoff).await {
+                        return;
+                    }
+                    backoff = (backoff * 2).min(MAX_RESEND_BACKOFF);
+                } else {
+                    info!(
+                        stored,
+                        expected = entry.metrics.len(),
+                        "coordinator lacks metric points: resending them all"
+                    );
+                    entry.delivery.metrics = Some(entry.metrics.clone());
+                }
                 continue;
             }
             Ok(ack) => {
@@ -546,7 +570,7 @@ async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry) {
                     tokio::time::sleep(backoff).await;
                     tries < 5
                 } else {
-                    let _ = nap(&mut shutdown, backoff).await;
+                    let _ = sleep_unless_shutdown(&mut shutdown, backoff).await;
                     true
                 };
                 if !until_shutdown {

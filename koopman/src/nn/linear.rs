@@ -33,7 +33,7 @@ use crate::real::Real;
 
 /// How the products of one irrep block are computed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Kind {
+enum Products {
     /// `Psi = {I}` (real type): `Y_i = Theta X_i` for every component `i`, `Theta` read from the
     /// parameters.
     Diagonal,
@@ -54,7 +54,7 @@ struct LinBlock {
     m_in: usize,
     off_out: usize,
     off_in: usize,
-    kind: Kind,
+    kind: Products,
     /// Parameter offset of `Theta_s` (`m_out x m_in`, column-major), per endomorphism `s`.
     thetas: Vec<usize>,
     /// Per endomorphism `s`: the nonzero entries `(i, j, Psi_s[i, j])`.
@@ -170,7 +170,7 @@ impl IsoLinear {
             let mut psi = Vec::new();
             let mut by_out = vec![Vec::new(); d];
             let mut by_in = vec![Vec::new(); d];
-            let mut kind = Kind::Diagonal;
+            let mut kind = Products::Diagonal;
             if m_in > 0 {
                 for (s, e) in info.endomorphisms.iter().enumerate() {
                     thetas.push(at.params);
@@ -184,13 +184,13 @@ impl IsoLinear {
                 }
                 let nnz: usize = psi.iter().map(Vec::len).sum();
                 kind = if psi.len() == 1 && is_identity(&psi[0], d) {
-                    Kind::Diagonal
+                    Products::Diagonal
                 } else if nnz == d * d {
-                    let k = Kind::Dense { at: at.dense };
+                    let k = Products::Dense { at: at.dense };
                     at.dense += d * ob.mult * d * m_in;
                     k
                 } else {
-                    Kind::General
+                    Products::General
                 };
             }
             blocks.push(LinBlock {
@@ -262,7 +262,12 @@ impl IsoLinear {
 
     /// Scratch that [`IsoLinear::backward`] needs (the gradient of the largest dense block).
     pub fn scratch_len(&self) -> usize {
-        self.blocks.iter().filter(|b| matches!(b.kind, Kind::Dense { .. })).map(LinBlock::dense_len).max().unwrap_or(0)
+        self.blocks
+            .iter()
+            .filter(|b| matches!(b.kind, Products::Dense { .. }))
+            .map(LinBlock::dense_len)
+            .max()
+            .unwrap_or(0)
     }
 
     /// Multiply-adds per sample of the forward product (`sum_k M_out M_in d_k S_k` for
@@ -327,7 +332,7 @@ impl IsoLinear {
     /// into `dense` (the model's dense weights), from `params`.
     pub fn expand<T: Real>(&self, params: &[T], dense: &mut [T]) {
         for b in &self.blocks {
-            let Kind::Dense { at } = b.kind else { continue };
+            let Products::Dense { at } = b.kind else { continue };
             let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
             let w = &mut dense[at..at + ro * ri];
             w.fill(T::ZERO);
@@ -363,19 +368,19 @@ impl IsoLinear {
                 continue;
             }
             match b.kind {
-                Kind::Diagonal => {
+                Products::Diagonal => {
                     let theta = mat(&params[b.thetas[0]..], b.m_out, b.m_in);
                     for i in 0..b.d {
                         let yi = y.rb_mut().subrows_mut(b.off_out + i * b.m_out, b.m_out);
                         gemm(yi, Accum::Replace, theta, x.subrows(b.off_in + i * b.m_in, b.m_in), T::ONE, par);
                     }
                 }
-                Kind::Dense { at } => {
+                Products::Dense { at } => {
                     let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
                     let yk = y.rb_mut().subrows_mut(b.off_out, ro);
                     gemm(yk, Accum::Replace, mat(&w.dense[at..], ro, ri), x.subrows(b.off_in, ri), T::ONE, par);
                 }
-                Kind::General => {
+                Products::General => {
                     for i in 0..b.d {
                         let mut yi = y.rb_mut().subrows_mut(b.off_out + i * b.m_out, b.m_out);
                         let mut accum = Accum::Replace;
@@ -427,7 +432,7 @@ impl IsoLinear {
                 continue;
             }
             match b.kind {
-                Kind::Diagonal => {
+                Products::Diagonal => {
                     for i in 0..b.d {
                         let dtheta = mat_mut(&mut grads[b.thetas[0]..], b.m_out, b.m_in);
                         let dyi = dy.subrows(b.off_out + i * b.m_out, b.m_out);
@@ -435,7 +440,7 @@ impl IsoLinear {
                         gemm(dtheta, Accum::Add, dyi, xi.transpose(), T::ONE, par);
                     }
                 }
-                Kind::Dense { .. } => {
+                Products::Dense { .. } => {
                     let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
                     let dw = &mut scratch[..ro * ri];
                     let (dyk, xk) = (dy.subrows(b.off_out, ro), x.subrows(b.off_in, ri));
@@ -454,7 +459,7 @@ impl IsoLinear {
                         }
                     }
                 }
-                Kind::General => {
+                Products::General => {
                     for i in 0..b.d {
                         let dyi = dy.subrows(b.off_out + i * b.m_out, b.m_out);
                         for &(s, j, v) in &b.by_out[i] {
@@ -481,19 +486,19 @@ impl IsoLinear {
                 continue;
             }
             match b.kind {
-                Kind::Diagonal => {
+                Products::Diagonal => {
                     let theta = mat(&params[b.thetas[0]..], b.m_out, b.m_in);
                     for j in 0..b.d {
                         let dxj = dx.rb_mut().subrows_mut(b.off_in + j * b.m_in, b.m_in);
                         gemm(dxj, mode, theta.transpose(), dy.subrows(b.off_out + j * b.m_out, b.m_out), T::ONE, par);
                     }
                 }
-                Kind::Dense { at } => {
+                Products::Dense { at } => {
                     let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
                     let dxk = dx.rb_mut().subrows_mut(b.off_in, ri);
                     gemm(dxk, mode, mat(&w.dense[at..], ro, ri).transpose(), dy.subrows(b.off_out, ro), T::ONE, par);
                 }
-                Kind::General => {
+                Products::General => {
                     for j in 0..b.d {
                         let mut dxj = dx.rb_mut().subrows_mut(b.off_in + j * b.m_in, b.m_in);
                         let mut accum = mode;

@@ -50,13 +50,13 @@ pub(crate) fn clean_vector_state() {
 
 /// The dense (`ld = n`) feature-major `d x n` matrix at the start of `s`.
 #[inline]
-pub(crate) fn fm<T>(s: &[T], d: usize, n: usize) -> MatRef<'_, T> {
+pub(crate) fn feature_major<T>(s: &[T], d: usize, n: usize) -> MatRef<'_, T> {
     MatRef::from_row_major_slice(&s[..d * n], d, n)
 }
 
 /// The mutable dense feature-major `d x n` matrix at the start of `s`.
 #[inline]
-pub(crate) fn fm_mut<T>(s: &mut [T], d: usize, n: usize) -> MatMut<'_, T> {
+pub(crate) fn feature_major_mut<T>(s: &mut [T], d: usize, n: usize) -> MatMut<'_, T> {
     MatMut::from_row_major_slice_mut(&mut s[..d * n], d, n)
 }
 

@@ -9,7 +9,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use super::act::Activation;
 use super::basis::RegularBasis;
 use super::linear::{IsoLinear, Weights};
-use super::mat::{fm, fm_mut};
+use super::mat::{feature_major, feature_major_mut};
 use crate::real::Real;
 
 /// One operation of a [`Net`].
@@ -147,24 +147,24 @@ impl<T: Real> Net<T> {
         for (l, (lin, after)) in self.stages.iter().enumerate() {
             let dout = lin.dim_out();
             let (prev, rest) = vals.split_at_mut(l);
-            let inp = if l == 0 { x } else { fm(&prev[l - 1], lin.dim_in(), n) };
+            let inp = if l == 0 { x } else { feature_major(&prev[l - 1], lin.dim_in(), n) };
             match after {
                 After::Head => lin.forward(w, inp, y.take().expect("one head"), par),
                 After::Act(a) => {
                     let out = &mut rest[0][..dout * n];
-                    lin.products(w, inp, fm_mut(out, dout, n), par);
+                    lin.products(w, inp, feature_major_mut(out, dout, n), par);
                     match full_bias(lin, w.params) {
                         Some(b) => a.forward_rows(out, n, Some(b)),
                         None => {
-                            lin.add_bias(w.params, fm_mut(out, dout, n));
+                            lin.add_bias(w.params, feature_major_mut(out, dout, n));
                             a.forward_rows(out, n, None);
                         }
                     }
                 }
                 After::Regular(basis, a) => {
                     let p = &mut pre[..dout * n];
-                    lin.products(w, inp, fm_mut(p, dout, n), par);
-                    lin.add_bias(w.params, fm_mut(p, dout, n));
+                    lin.products(w, inp, feature_major_mut(p, dout, n), par);
+                    lin.add_bias(w.params, feature_major_mut(p, dout, n));
                     basis.act_forward(*a, p, &mut grps[l], &mut rest[0], n);
                 }
             }
@@ -190,7 +190,7 @@ impl<T: Real> Net<T> {
         let mut loc = Loc::Caller;
         for (l, (lin, after)) in self.stages.iter().enumerate().rev() {
             let (din, dout) = (lin.dim_in(), lin.dim_out());
-            let inp = if l == 0 { x } else { fm(&vals[l - 1], din, n) };
+            let inp = if l == 0 { x } else { feature_major(&vals[l - 1], din, n) };
             // 1. The gradient at the linear map's output (`at`), and whether its bias gradient
             // is done.
             let mut fused = false;
@@ -218,13 +218,13 @@ impl<T: Real> Net<T> {
             let next = at.other();
             let (glin, free): (MatRef<'_, T>, &mut Vec<T>) = match at {
                 Loc::Caller => (dy, &mut *ga),
-                Loc::A => (fm(ga, dout, n), &mut *gb),
-                Loc::B => (fm(gb, dout, n), &mut *ga),
+                Loc::A => (feature_major(ga, dout, n), &mut *gb),
+                Loc::B => (feature_major(gb, dout, n), &mut *ga),
             };
             let target = if l == 0 {
                 dx.as_mut().map(|d| (d.rb_mut(), Accum::Replace))
             } else {
-                Some((fm_mut(free, din, n), Accum::Replace))
+                Some((feature_major_mut(free, din, n), Accum::Replace))
             };
             lin.backward(w, grads, inp, glin, target, scratch, !fused, par);
             loc = next;

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use faer::{Accum, Par};
 
-use super::mat::{fm, fm_mut};
+use super::mat::{feature_major, feature_major_mut};
 use super::*;
 use crate::testutil::{check_grad, randn, rng};
 
@@ -61,7 +61,12 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let objective = |p: &[f64], x: &[f64]| {
         let mut y = vec![0.0; dout * n];
         let dense = expanded(&lin, p);
-        lin.forward(Weights { params: p, dense: &dense }, fm(x, di, n), fm_mut(&mut y, dout, n), Par::Seq);
+        lin.forward(
+            Weights { params: p, dense: &dense },
+            feature_major(x, di, n),
+            feature_major_mut(&mut y, dout, n),
+            Par::Seq,
+        );
         y.iter().zip(&weights).map(|(a, b)| a * b).sum::<f64>()
     };
     let dense = expanded(&lin, &params);
@@ -72,9 +77,9 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     lin.backward(
         w,
         &mut grads,
-        fm(&x, di, n),
-        fm(&weights, dout, n),
-        Some((fm_mut(&mut dx, di, n), Accum::Replace)),
+        feature_major(&x, di, n),
+        feature_major(&weights, dout, n),
+        Some((feature_major_mut(&mut dx, di, n), Accum::Replace)),
         &mut scratch,
         true,
         Par::Seq,
@@ -89,9 +94,9 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     lin.backward(
         w,
         &mut g2,
-        fm(&x, di, n),
-        fm(&weights, dout, n),
-        Some((fm_mut(&mut acc, di, n), Accum::Add)),
+        feature_major(&x, di, n),
+        feature_major(&weights, dout, n),
+        Some((feature_major_mut(&mut acc, di, n), Accum::Add)),
         &mut scratch,
         true,
         Par::Seq,
@@ -159,7 +164,12 @@ fn identity_init_is_the_identity() {
     let x = randn(&mut rng(6), l.dim() * 3);
     let mut y = vec![0.0; l.dim() * 3];
     let dense = expanded(&lin, &params);
-    lin.forward(Weights { params: &params, dense: &dense }, fm(&x, l.dim(), 3), fm_mut(&mut y, l.dim(), 3), Par::Seq);
+    lin.forward(
+        Weights { params: &params, dense: &dense },
+        feature_major(&x, l.dim(), 3),
+        feature_major_mut(&mut y, l.dim(), 3),
+        Par::Seq,
+    );
     assert_eq!(x, y);
 }
 
@@ -253,8 +263,8 @@ fn network_gradients() {
             let dense = net_dense(&net, p, nd);
             net.forward(
                 Weights { params: p, dense: &dense },
-                fm(x, di, n),
-                fm_mut(&mut y, dout, n),
+                feature_major(x, di, n),
+                feature_major_mut(&mut y, dout, n),
                 &mut ws2,
                 Par::Seq,
             );
@@ -263,10 +273,18 @@ fn network_gradients() {
         let dense = net_dense(&net, &params, nd);
         let wt = Weights { params: &params, dense: &dense };
         let mut y = vec![0.0; dout * n];
-        net.forward(wt, fm(&x, di, n), fm_mut(&mut y, dout, n), &mut ws, Par::Seq);
+        net.forward(wt, feature_major(&x, di, n), feature_major_mut(&mut y, dout, n), &mut ws, Par::Seq);
         let mut grads = vec![0.0; np];
         let mut dx = vec![0.0; x.len()];
-        net.backward(wt, &mut grads, fm(&x, di, n), fm(&w, dout, n), Some(fm_mut(&mut dx, di, n)), &mut ws, Par::Seq);
+        net.backward(
+            wt,
+            &mut grads,
+            feature_major(&x, di, n),
+            feature_major(&w, dout, n),
+            Some(feature_major_mut(&mut dx, di, n)),
+            &mut ws,
+            Par::Seq,
+        );
         check_grad("net params", &params, &grads, |p| objective(p, &x), 1e-6);
         check_grad("net input", &x, &dx, |xx| objective(&params, xx), 1e-6);
     }
@@ -295,15 +313,29 @@ fn dense_network_gradients_with_the_fused_bias() {
     let mut ws2 = net.workspace(n);
     let mut objective = |p: &[f64], x: &[f64]| {
         let mut y = vec![0.0; 2 * n];
-        net.forward(Weights { params: p, dense: &[] }, fm(x, 3, n), fm_mut(&mut y, 2, n), &mut ws2, Par::Seq);
+        net.forward(
+            Weights { params: p, dense: &[] },
+            feature_major(x, 3, n),
+            feature_major_mut(&mut y, 2, n),
+            &mut ws2,
+            Par::Seq,
+        );
         y.iter().zip(&w).map(|(a, b)| a * b).sum::<f64>()
     };
     let wt = Weights { params: &params, dense: &[] };
     let mut y = vec![0.0; 2 * n];
-    net.forward(wt, fm(&x, 3, n), fm_mut(&mut y, 2, n), &mut ws, Par::Seq);
+    net.forward(wt, feature_major(&x, 3, n), feature_major_mut(&mut y, 2, n), &mut ws, Par::Seq);
     let mut grads = vec![0.0; at.params];
     let mut dx = vec![0.0; x.len()];
-    net.backward(wt, &mut grads, fm(&x, 3, n), fm(&w, 2, n), Some(fm_mut(&mut dx, 3, n)), &mut ws, Par::Seq);
+    net.backward(
+        wt,
+        &mut grads,
+        feature_major(&x, 3, n),
+        feature_major(&w, 2, n),
+        Some(feature_major_mut(&mut dx, 3, n)),
+        &mut ws,
+        Par::Seq,
+    );
     check_grad("mlp params", &params, &grads, |p| objective(p, &x), 1e-6);
     check_grad("mlp input", &x, &dx, |xx| objective(&params, xx), 1e-6);
 }
