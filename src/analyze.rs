@@ -1,6 +1,5 @@
 //! `dha analyze`: facts about groups and representations, as one JSON object on stdout.
 
-use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -139,8 +138,8 @@ fn rep(args: &RepArgs) -> anyhow::Result<()> {
 }
 
 fn print_json(value: &impl Serialize) -> anyhow::Result<()> {
-    let mut out = std::io::stdout().lock();
-    serde_json::to_writer_pretty(&mut out, value).context("writing to stdout")?;
-    writeln!(out).context("writing to stdout")?;
+    // Rendered first, so that a write error is an io::Error `main` recognises (a closed pipe).
+    let text = serde_json::to_string_pretty(value).context("rendering the report as JSON")?;
+    crate::out::outln!("{text}")?;
     Ok(())
 }

@@ -156,13 +156,17 @@ pub fn fidelity(args: &FidelityArgs) -> anyhow::Result<()> {
     for name in &args.models {
         let kind = model_kind(name)?;
         let runs: Vec<&ReferenceRun> = reference.iter().filter(|r| r.model == *name).collect();
-        let first = runs
-            .first()
+        // Every seed trains with the configuration (and the epoch budget) of the reference's
+        // seed-0 run, its longest when there are several; the other runs only widen the band.
+        let r = runs
+            .iter()
+            .filter(|r| r.seed == 0)
+            .max_by_key(|r| r.config.max_epochs)
+            .or(runs.first())
             .with_context(|| format!("{} holds no reference run of {name}", dir.join("curves").display()))?;
+        let subset = read_train_subset(&dir, r.config.train_ratio)?;
+        let epochs = args.epochs.unwrap_or(r.config.max_epochs);
         for &seed in &args.seeds {
-            let r = runs.iter().find(|r| r.seed == seed).unwrap_or(first);
-            let subset = read_train_subset(&dir, r.config.train_ratio)?;
-            let epochs = args.epochs.unwrap_or(r.config.max_epochs);
             jobs.push((name.clone(), seed, job_for(r, &args.dataset, &subset, kind, seed, epochs)?));
         }
     }
@@ -280,7 +284,7 @@ fn ours_at(o: &Ours, epoch: u32, val: bool) -> Option<f64> {
 
 fn compare(reference: &[ReferenceRun], ours: &[Ours]) -> Comparison {
     let mut table = vec![
-        ["model", "metric", "epoch", "reference (seed 0; band)", "allowed", "dha per seed", "ok"]
+        ["model", "metric", "epoch", "reference: seed 0 (every run)", "allowed", "dha per seed", "ok"]
             .iter()
             .map(|s| (*s).to_owned())
             .collect::<Vec<_>>(),
@@ -303,7 +307,10 @@ fn compare(reference: &[ReferenceRun], ours: &[Ours]) -> Comparison {
                     continue;
                 }
                 let ok = values.iter().all(|(_, v)| *v >= lo && *v <= hi);
-                let band = refs.iter().map(|r| format!("{:.4}", r.1)).collect::<Vec<_>>().join(" / ");
+                let (ref_lo, ref_hi) =
+                    refs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| (a.min(r.1), b.max(r.1)));
+                let ref_mean = refs.iter().map(|r| r.1).sum::<f64>() / refs.len() as f64;
+                let band = format!("{} runs {ref_lo:.4} .. {ref_hi:.4}, mean {ref_mean:.4}", refs.len());
                 table.push(vec![
                     model.to_owned(),
                     metric.to_owned(),

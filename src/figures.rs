@@ -1,5 +1,5 @@
-//! `dha figures`: the paper's figures (PNG and SVG) and an index.html, from the results
-//! database alone.
+//! `dha figures`: the paper's figures (PNG, SVG and their numbers as JSON) and an index.html,
+//! from the results database alone.
 
 use std::path::{Path, PathBuf};
 
@@ -8,8 +8,9 @@ use anyhow::Context;
 use clap::Args;
 use dha_experiments::{FigureOptions, Report};
 
-/// Regenerate the figures of the sweeps in a results database: PNG and SVG per figure and an
-/// index.html (the database is opened read-only; works while a coordinator runs)
+/// Regenerate the figures of the sweeps in a results database: PNG, SVG and the plotted numbers
+/// (JSON) per figure, and an index.html (the database is opened read-only; works while a
+/// coordinator runs)
 #[derive(Debug, Args)]
 pub struct FiguresArgs {
     /// The results database

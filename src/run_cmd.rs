@@ -172,7 +172,15 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         })
         .await
         .context("cannot start the embedded coordinator")?;
-        let outcome = drive(&coordinator, args, &file_name, &source, &sweep.name, &endpoint, &namespace, slots).await;
+        let launch = Launch {
+            file_name: &file_name,
+            source: &source,
+            sweep: &sweep.name,
+            endpoint: &endpoint,
+            namespace: &namespace,
+            slots,
+        };
+        let outcome = drive(&coordinator, args, launch).await;
         let reader = coordinator.reader().clone();
         let summary = reader.summary(&sweep.name).await;
         coordinator.shutdown().await;
@@ -185,16 +193,21 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     })
 }
 
-async fn drive(
-    coordinator: &Coordinator,
-    args: &RunArgs,
-    file_name: &str,
-    source: &str,
-    sweep: &str,
-    endpoint: &str,
-    namespace: &str,
+/// What `dha run` submits to its embedded coordinator, and where its workers find it.
+struct Launch<'a> {
+    file_name: &'a str,
+    source: &'a str,
+    sweep: &'a str,
+    endpoint: &'a str,
+    namespace: &'a str,
+    /// Job slots per worker process.
     slots: usize,
-) -> anyhow::Result<()> {
+}
+
+/// Submits the sweep, starts the worker processes and follows the sweep until it finishes, a
+/// signal interrupts it, or the coordinator fails.
+async fn drive(coordinator: &Coordinator, args: &RunArgs, launch: Launch<'_>) -> anyhow::Result<()> {
+    let Launch { file_name, source, sweep, endpoint, namespace, slots } = launch;
     let reply =
         coordinator.submit(file_name, source).await.map_err(|e| anyhow::anyhow!("{}", e.message)).context("submit")?;
     let reader = coordinator.reader();

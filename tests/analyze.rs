@@ -165,3 +165,21 @@ fn usage_errors_and_help() {
     let help = String::from_utf8_lossy(&dha(&["analyze", "rep", "--help"]).stdout).to_string();
     assert!(help.contains("--robot-file <PATH>") && help.contains("mini_cheetah"), "{help}");
 }
+
+#[test]
+fn a_closed_pipe_ends_the_command_quietly() {
+    // `dha analyze ... | head -1`: the reader goes away before the output is written. The
+    // command ends with success and says nothing (no panic, no error about the pipe).
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dha"))
+        .args(["analyze", "rep", "--robot", "mini_cheetah", "--group", "K4xC2"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the dha binary runs");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "exit {:?}: {stderr}", out.status);
+    assert!(stderr.is_empty(), "{stderr}");
+}

@@ -108,6 +108,30 @@ log_y = true
             }
         }
     }
+    // The plotted values are the database's: the eDAE line's point at train_ratio 0.5 is the
+    // mean, min and max over the two seeds of their state_pred_loss.
+    let out = dha(&["results", "--db", db.to_str().unwrap(), "--sweep", "tiny", "--format", "json"]);
+    let jobs: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let losses: Vec<f64> = jobs
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|j| j["model"] == "edae" && j["train_ratio"] == 0.5)
+        .map(|j| j["result"]["state_pred_loss"].as_f64().unwrap())
+        .collect();
+    assert_eq!(losses.len(), 2);
+    let data: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(regenerated.join("tiny.json")).unwrap()).unwrap();
+    assert_eq!(data["chart"]["kind"], "lines");
+    let series = data["chart"]["series"].as_array().unwrap();
+    let edae = series.iter().find(|s| s["label"].as_str().unwrap().starts_with("eDAE")).expect("an eDAE line");
+    let point = edae["points"].as_array().unwrap().iter().find(|p| p["x"] == 0.5).expect("a point at 0.5");
+    let mean = (losses[0] + losses[1]) / 2.0;
+    assert!((point["mean"].as_f64().unwrap() - mean).abs() <= 1e-12 * mean, "{point} against {losses:?}");
+    assert_eq!(point["lo"].as_f64().unwrap(), losses[0].min(losses[1]));
+    assert_eq!(point["hi"].as_f64().unwrap(), losses[0].max(losses[1]));
+    assert_eq!(point["n"], 2);
+    assert_eq!(series.len(), 2, "one line per model: {series:?}");
     // Both renderings come from the same database: the same figures, byte for byte.
     assert_eq!(
         std::fs::read(run_figures.join("tiny.svg")).unwrap(),

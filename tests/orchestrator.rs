@@ -348,10 +348,19 @@ fn a_third_worker_attached_mid_sweep_gets_jobs() {
     c.start_coordinator(&["--lease-secs", "10"]);
     c.start_worker("w1", &["--slots", "1"]);
     c.start_worker("w2", &["--slots", "1"]);
-    let sweep = c.write("third.toml", &noop_sweep("third", 30, 150, 3, ""));
+    // 30 jobs of 400 ms on two one-slot workers: about 6 s of work, of which the third worker
+    // arrives after the first 1.2 s; its start (a process and a Zenoh session) takes well under
+    // the 4 s that remain even on a loaded machine, and it must then get a job.
+    let sweep = c.write("third.toml", &noop_sweep("third", 30, 400, 3, ""));
     assert!(c.launch(&sweep, &[]).status.success());
     wait_for("a few jobs done", Duration::from_secs(30), || c.status_counts("third").done >= 3);
     c.start_worker("w3", &["--slots", "1"]);
+    let log = c.workers["w3"].log.clone();
+    wait_for("w3 to be ready", Duration::from_secs(30), || {
+        fs::read_to_string(&log).is_ok_and(|l| l.contains("worker ready"))
+    });
+    let left = c.status_counts("third");
+    assert!(left.queued > 0, "the sweep ran out of jobs before w3 was ready: {left:?}");
     c.wait_finished("third", Duration::from_secs(60));
     let results = assert_exactly_once(&c, 30, 3);
     let by_w3 = results.iter().filter(|j| j["worker_id"] == "w3").count();
@@ -635,8 +644,25 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
         worker.close().await.unwrap();
     });
-    // The three unauthorised workers have had time to try (they retry every few hundred ms).
-    std::thread::sleep(Duration::from_secs(2));
+    // Wait until each unauthorised worker has demonstrably tried and been turned away: the
+    // two without valid credentials cannot open a session, the client user's hello goes
+    // unanswered (the ACL drops it).
+    for (name, marker) in [
+        ("anonymous", "not connected yet"),
+        ("wrong-password", "not connected yet"),
+        ("as-client", "waiting for the coordinator"),
+    ] {
+        let log = &c.workers[name].log;
+        let start = Instant::now();
+        while !fs::read_to_string(log).is_ok_and(|l| l.contains(marker)) {
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "worker {name} did not log `{marker}` in 30 s; its log:\n{}",
+                fs::read_to_string(log).unwrap_or_default()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
     let counts = c.counts();
     assert_eq!((counts.workers, counts.attempts, counts.metrics), (0, 0, 0));
     let log = fs::read_to_string(&c.workers["anonymous"].log).unwrap();
@@ -946,4 +972,28 @@ fn a_coordinator_that_keeps_asking_for_metrics_is_not_hammered() {
     // handful in four seconds.
     assert!((2..=10).contains(&n), "{n} deliveries in about 4 s");
     c.workers.get_mut("w").unwrap().kill9();
+}
+
+#[test]
+fn a_worker_with_no_router_says_so_and_stops_on_sigterm() {
+    // Nothing listens at the endpoint: the worker keeps trying (a router may come up later),
+    // tells the user after a few seconds, and still ends promptly on SIGTERM (Ctrl-C, Slurm's
+    // scancel) although its session never opened.
+    let mut c = Cluster::new("norouter");
+    c.start_worker("lonely", &[]);
+    let log = c.workers["lonely"].log.clone();
+    wait_for("the worker's not-connected warning", Duration::from_secs(30), || {
+        fs::read_to_string(&log).is_ok_and(|l| l.contains("not connected yet"))
+    });
+    let worker = c.workers.get_mut("lonely").unwrap();
+    worker.signal("TERM");
+    let start = Instant::now();
+    let status = loop {
+        if let Some(status) = worker.child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(start.elapsed() < Duration::from_secs(10), "the worker did not stop on SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{status:?}: {}", fs::read_to_string(&log).unwrap());
 }

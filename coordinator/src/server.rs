@@ -433,7 +433,13 @@ async fn deliver(ctx: &Handlers, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
 }
 
 async fn submit(ctx: &Handlers, s: SubmitSweep) -> Reply<SubmitReply> {
-    let sweep = Sweep::parse(&s.file_name, &s.source).map_err(|e| invalid(e.to_string()))?;
+    // Parsing expands the sweep into all its jobs (up to a million): CPU work, off the async
+    // threads.
+    let (file_name, source) = (s.file_name.clone(), s.source.clone());
+    let sweep = tokio::task::spawn_blocking(move || Sweep::parse(&file_name, &source))
+        .await
+        .map_err(|e| invalid(format!("the coordinator failed to parse the sweep file: {e}")))?
+        .map_err(|e| invalid(e.to_string()))?;
     ctx.store.submit(sweep, &s.file_name, &s.source).await.map_err(refuse)
 }
 

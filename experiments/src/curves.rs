@@ -32,7 +32,7 @@ pub struct CurvesPlot {
     pub curves: Vec<Curve>,
 }
 
-/// Draws `plot` as `<out_dir>/<stem>.png` and `.svg` (the same content).
+/// Draws `plot` as `<out_dir>/<stem>.png` and `.svg` (the same content), its numbers in `.json`.
 pub fn draw_curves(plot: &CurvesPlot, out_dir: &Path) -> Result<crate::Figure> {
     style::register_fonts()?;
     std::fs::create_dir_all(out_dir)?;
@@ -68,8 +68,5 @@ pub fn draw_curves(plot: &CurvesPlot, out_dir: &Path) -> Result<crate::Figure> {
             series,
         }),
     };
-    let png = out_dir.join(format!("{}.png", plot.stem));
-    let svg = out_dir.join(format!("{}.svg", plot.stem));
-    crate::draw::figure(&spec, &png, &svg)?;
-    Ok(crate::Figure { stem: plot.stem.clone(), png, svg, caption: plot.title.clone() })
+    crate::write_figure(&spec, out_dir)
 }

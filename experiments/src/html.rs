@@ -166,9 +166,10 @@ pub(crate) fn index(db: &Path, out: &Path, pages: &[SweepPage<'_>]) -> String {
             }
             let _ = writeln!(
                 h,
-                "<figure>\n<a href=\"{svg}\"><img src=\"{png}\" alt=\"{alt}\"></a>\n<figcaption>{cap} <a href=\"{svg}\">SVG</a> · <a href=\"{png}\">PNG</a></figcaption>\n</figure>",
+                "<figure>\n<a href=\"{svg}\"><img src=\"{png}\" alt=\"{alt}\"></a>\n<figcaption>{cap} <a href=\"{svg}\">SVG</a> · <a href=\"{png}\">PNG</a> · <a href=\"{data}\">data</a></figcaption>\n</figure>",
                 svg = esc(&svg),
                 png = esc(&png),
+                data = esc(&format!("{}.json", figure.stem)),
                 alt = esc(&figure.title),
                 cap = esc(&figure.caption),
             );

@@ -80,6 +80,8 @@ pub struct Figure {
     pub stem: String,
     pub png: PathBuf,
     pub svg: PathBuf,
+    /// The plotted numbers (series, means, bands, seed counts) as JSON.
+    pub json: PathBuf,
     /// One sentence saying what it shows.
     pub caption: String,
 }
@@ -127,7 +129,7 @@ impl fmt::Display for Report {
     /// was drawn or why it was skipped, then the notes.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let drawn: usize = self.sweeps.iter().map(|s| s.figures.len()).sum();
-        writeln!(f, "{drawn} figures (PNG and SVG) in {}; open {}", self.out_dir.display(), self.index.display())?;
+        writeln!(f, "{drawn} figures (PNG, SVG and the plotted numbers as JSON) in {}; open {}", self.out_dir.display(), self.index.display())?;
         for sweep in &self.sweeps {
             if !sweep.selected {
                 continue;
@@ -177,6 +179,18 @@ pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Resul
         .context("the figure drawing task panicked")?
 }
 
+/// Draws `figure` as `<out_dir>/<stem>.png` and `.svg` (the same content) and writes its
+/// plotted numbers to `<stem>.json`.
+fn write_figure(figure: &data::FigureSpec, out_dir: &Path) -> Result<Figure> {
+    let png = out_dir.join(format!("{}.png", figure.stem));
+    let svg = out_dir.join(format!("{}.svg", figure.stem));
+    let json = out_dir.join(format!("{}.json", figure.stem));
+    draw::figure(figure, &png, &svg).with_context(|| format!("cannot draw {}", figure.stem))?;
+    let data = serde_json::to_string_pretty(&figure.data()).context("rendering a figure's data")? + "\n";
+    std::fs::write(&json, data).with_context(|| format!("cannot write {}", json.display()))?;
+    Ok(Figure { stem: figure.stem.clone(), png, svg, json, caption: figure.caption.clone() })
+}
+
 fn draw_all(db: PathBuf, out_dir: PathBuf, options: &FigureOptions, sweeps: Vec<db::StoredSweep>) -> Result<Report> {
     style::register_fonts()?;
     let mut reports = Vec::new();
@@ -194,10 +208,7 @@ fn draw_all(db: PathBuf, out_dir: PathBuf, options: &FigureOptions, sweeps: Vec<
         };
         if selected {
             for figure in &plan.figures {
-                let png = out_dir.join(format!("{}.png", figure.stem));
-                let svg = out_dir.join(format!("{}.svg", figure.stem));
-                draw::figure(figure, &png, &svg).with_context(|| format!("cannot draw {}", figure.stem))?;
-                report.figures.push(Figure { stem: figure.stem.clone(), png, svg, caption: figure.caption.clone() });
+                report.figures.push(write_figure(figure, &out_dir)?);
             }
         }
         pages.push(html::SweepPage { stored, plan, selected });

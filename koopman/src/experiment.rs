@@ -7,7 +7,7 @@ use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, Units, koopman_eigenvalues, test_metrics};
 use crate::hooks::{EpochReport, Hooks};
 use crate::par::Threads;
-use crate::train::train;
+use crate::train::{TrainingData, train};
 
 /// Everything a run reports.
 #[derive(Clone, Debug)]
@@ -86,7 +86,8 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
     } else {
         Vec::new()
     };
-    let trained = train(&model, &train_s, &val_s, &config.train, config.model.latent_weight, &augment, hooks)?;
+    let training = TrainingData { train: &train_s, val: &val_s, augment: &augment };
+    let trained = train(&model, training, &config.train, config.model.latent_weight, hooks)?;
     if (hooks.cancelled)() {
         return Err(KoopmanError::Cancelled);
     }

@@ -31,7 +31,8 @@ use rand::Rng;
 use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
 use crate::nn::mat::{feature_major, feature_major_mut};
 use crate::nn::{
-    Activation, BiasInit, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, RegularBasis, WeightInit, Weights,
+    Activation, Backprop, BiasInit, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, RegularBasis,
+    WeightInit, Weights,
 };
 use crate::real::Real;
 
@@ -155,6 +156,16 @@ pub struct LossParts {
     pub prediction: f64,
     /// `mean ||z_t - z_hat_t||` (before the weight `w gamma`).
     pub latent: f64,
+}
+
+/// Some of the windows of a training batch, as the loss reads them: `x` feature-major
+/// `|X| x b(H+1)`, time-major in its columns (column `t b + j` is `x_t` of window `j`), `b`
+/// windows of a batch of `total` (whose mean loss the gradient is of).
+#[derive(Clone, Copy, Debug)]
+pub struct WindowBatch<'a, T> {
+    pub x: &'a [T],
+    pub b: usize,
+    pub total: usize,
 }
 
 /// The sums behind [`LossParts`] over some windows (over `b` and `t = 0..=H`).
@@ -401,35 +412,33 @@ impl<T: Real> Model<T> {
     }
 
     /// The loss of a batch of `b` windows (`x`: feature-major `|X| x b(H+1)`, time-major
-    /// columns), and with `grads` its gradient, which is *added* to `grads` (zero it first for a
+    /// columns, passed as `(x, b)`), and with `grads` its gradient, which is *added* to `grads` (zero it first for a
     /// fresh gradient). Expands the dense weights itself; the training step uses
     /// [`Model::loss_sums`] per chunk instead.
     pub fn loss(
         &self,
         params: &[T],
         grads: Option<&mut [T]>,
-        x: &[T],
-        b: usize,
+        (x, b): (&[T], usize),
         latent_weight: f64,
         work: &mut StepWork<T>,
         par: Par,
     ) -> LossParts {
         let mut dense = std::mem::take(&mut work.dense);
         self.expand(params, &mut dense);
-        let sums = self.loss_sums(Weights { params, dense: &dense }, grads, x, b, b, latent_weight, work, par);
+        let batch = WindowBatch { x, b, total: b };
+        let sums = self.loss_sums(Weights { params, dense: &dense }, grads, batch, latent_weight, work, par);
         work.dense = dense;
         sums.parts(b, work.horizon, latent_weight * self.gamma())
     }
 
-    /// The loss sums of `b` windows (`x` as in [`Model::loss`]) that belong to a batch of `total`
-    /// windows: the gradient (added to `grads`) is that of the batch's mean loss.
+    /// The loss sums of the windows of `batch`: the gradient (added to `grads`) is that of the
+    /// mean loss of the whole batch they belong to.
     pub fn loss_sums(
         &self,
         w: Weights<'_, T>,
         grads: Option<&mut [T]>,
-        x: &[T],
-        b: usize,
-        total: usize,
+        WindowBatch { x, b, total }: WindowBatch<'_, T>,
         latent_weight: f64,
         work: &mut StepWork<T>,
         par: Par,
@@ -491,7 +500,8 @@ impl<T: Real> Model<T> {
             }
         }
         let mut dzm = feature_major_mut(&mut work.dz, dz, nd);
-        self.dec.backward(w, grads, zm, feature_major(&work.dxhat, dx, nd), Some(dzm.rb_mut()), &mut work.dec, par);
+        let pass = Backprop { x: zm, dy: feature_major(&work.dxhat, dx, nd) };
+        self.dec.backward(w, grads, pass, Some(dzm.rb_mut()), &mut work.dec, par);
         for t in 1..=h {
             let (lo, hi) = dzm.rb_mut().split_at_col_mut((h + t) * b);
             let (za, zh) = (zm.subcols(t * b, b), zm.subcols((h + t) * b, b));
@@ -502,18 +512,11 @@ impl<T: Real> Model<T> {
             let (src, dst) = (zb(t - 1), zb(t));
             let (lo, hi) = dzm.rb_mut().split_at_col_mut(dst * b);
             let dprev = lo.subcols_mut(src * b, b);
-            self.k.backward(
-                w,
-                grads,
-                zm.subcols(src * b, b),
-                hi.rb().subcols(0, b),
-                Some((dprev, Accum::Add)),
-                &mut work.scratch,
-                true,
-                par,
-            );
+            let pass = Backprop { x: zm.subcols(src * b, b), dy: hi.rb().subcols(0, b) };
+            self.k.bias_backward(grads, pass.dy);
+            self.k.backward(w, grads, pass, Some((dprev, Accum::Add)), &mut work.scratch, par);
         }
-        self.enc.backward(w, grads, xm, dzm.rb().subcols(0, ne), None, &mut work.enc, par);
+        self.enc.backward(w, grads, Backprop { x: xm, dy: dzm.rb().subcols(0, ne) }, None, &mut work.enc, par);
         sums
     }
 }
@@ -533,10 +536,16 @@ mod tests {
         let mut work = model.step_work(b, h);
         let mut work2 = model.step_work(b, h);
         let mut grads = vec![0.0; model.n_params()];
-        let with_grad = model.loss(&params, Some(&mut grads), &x, b, w, &mut work, Par::Seq);
-        let without = model.loss(&params, None, &x, b, w, &mut work2, Par::Seq);
+        let with_grad = model.loss(&params, Some(&mut grads), (&x, b), w, &mut work, Par::Seq);
+        let without = model.loss(&params, None, (&x, b), w, &mut work2, Par::Seq);
         assert_eq!(with_grad, without);
-        check_grad("model loss", &params, &grads, |p| model.loss(p, None, &x, b, w, &mut work2, Par::Seq).total, 1e-6);
+        check_grad(
+            "model loss",
+            &params,
+            &grads,
+            |p| model.loss(p, None, (&x, b), w, &mut work2, Par::Seq).total,
+            1e-6,
+        );
     }
 
     #[test]
@@ -592,7 +601,7 @@ mod tests {
         let one = randn(&mut rng(25), 3 * b);
         let x: Vec<f64> = one.chunks_exact(b).flat_map(|row| (0..=h).flat_map(move |_| row.iter().copied())).collect();
         let mut work = model.step_work(b, h);
-        let l = model.loss(&params, None, &x, b, 1.0, &mut work, Par::Seq);
+        let l = model.loss(&params, None, (&x, b), 1.0, &mut work, Par::Seq);
         assert!((l.reconstruction - l.prediction).abs() < 1e-12);
         assert!(l.latent.abs() < 1e-12);
         assert!((l.total - 2.0 * l.reconstruction).abs() < 1e-12);

@@ -23,7 +23,7 @@ use crate::model::Model;
 use crate::nn::Op;
 use crate::nn::mat::gemm;
 use crate::par::Threads;
-use crate::train::{Stepper, stream};
+use crate::train::{StepOptions, Stepper, stream};
 
 /// Multiply-adds of a forward pass of `net` on one sample: `(linear maps, changes of basis)`.
 fn net_macs(ops: &[Op<f32>]) -> Vec<(f64, bool)> {
@@ -128,10 +128,10 @@ pub fn time_step(
             *v = rng.random_range(-1.0..1.0);
         }
         for _ in 0..2 {
-            stepper.step(model, &mut params, windows, latent_weight, None, par);
+            stepper.step(model, &mut params, windows, StepOptions::plain(latent_weight), par);
         }
         timed(5, seconds, || {
-            stepper.step(model, &mut params, windows, latent_weight, None, par);
+            stepper.step(model, &mut params, windows, StepOptions::plain(latent_weight), par);
         })
     })
 }

@@ -14,7 +14,7 @@ use crate::nn::mat::{feature_major, feature_major_mut};
 use crate::nn::{Activation, Weights};
 use crate::symmetry::StateSymmetry;
 use crate::testutil::rng;
-use crate::train::{Stepper, stream};
+use crate::train::{StepOptions, Stepper, stream};
 
 fn apply(m: &[f64], x: &[f32], d: usize) -> Vec<f32> {
     let n = x.len() / d;
@@ -127,7 +127,7 @@ fn trained_a_little(model: &Model<f32>, params: &mut [f32], steps: usize) {
         for v in stepper.batch_mut().iter_mut() {
             *v = r.random_range(-1.0..1.0);
         }
-        let l = stepper.step(model, params, b, 0.1, None, Par::Seq);
+        let l = stepper.step(model, params, b, StepOptions::plain(0.1), Par::Seq);
         assert!(l.total.is_finite());
     }
 }
@@ -317,6 +317,17 @@ fn cancellation_stops_between_batches() {
     };
     let err = crate::run(&cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap_err();
     assert!(matches!(err, crate::KoopmanError::Cancelled), "{err}");
+    // It stopped at the first `true` (the fourth check), inside the first epoch: no epoch was
+    // reported, and an epoch asks more than four times (once per batch).
+    assert_eq!((count.get(), epochs), (4, 0));
+    let asked = std::cell::Cell::new(0);
+    let never = || {
+        asked.set(asked.get() + 1);
+        false
+    };
+    let mut quiet = |_: &crate::hooks::EpochReport| {};
+    crate::run(&tiny_run(ModelKind::Dae, 0, 1), &mut Hooks { on_epoch: &mut quiet, cancelled: &never }).unwrap();
+    assert!(asked.get() > 4, "one epoch checks {} times", asked.get());
 }
 
 #[test]
@@ -342,7 +353,7 @@ fn trajectory_evaluation_matches_the_batch_loss() {
         let mut stepper = Stepper::new(&model, b, h, 1e-3);
         crate::train::fill_batch(dx, std::slice::from_ref(&traj), &windows, h, stepper.batch_mut());
         let mut work = model.step_work(b, h);
-        let l = model.loss(&params, None, stepper.batch_mut(), b, 0.3, &mut work, Par::Seq);
+        let l = model.loss(&params, None, (stepper.batch_mut(), b), 0.3, &mut work, Par::Seq);
         assert!((v - l.total).abs() < 1e-5 * l.total, "{kind:?}: {v} vs {}", l.total);
         // The test metric is the batch's prediction term.
         let units = crate::eval::Units { to_dataset: None, standardization: None, observables: &[] };
@@ -429,14 +440,14 @@ fn a_step_reports_the_loss_of_its_own_windows() {
         let mut stepper = Stepper::new(&model, cap, h, 1e-3);
         assert!(cap > 2 * stepper.chunk_windows(), "the full batch needs several gradient groups");
         let mut params = model.init(&mut stream(8, 1));
-        stepper.step_on(&model, &mut params, trajs, &all[..cap], 0.5, None, Par::Seq);
+        stepper.step_on(&model, &mut params, (trajs, &all[..cap]), StepOptions::plain(0.5), Par::Seq);
         for small in [stepper.chunk_windows() / 2, stepper.chunk_windows() + 7] {
             let windows = &all[cap - small..cap];
             let mut x = vec![0.0f32; dx * small * (h + 1)];
             crate::train::fill_batch(dx, trajs, windows, h, &mut x);
             let mut work = model.step_work(small, h);
-            let expected = model.loss(&params, None, &x, small, 0.5, &mut work, Par::Seq);
-            let reported = stepper.step_on(&model, &mut params, trajs, windows, 0.5, None, Par::Seq);
+            let expected = model.loss(&params, None, (&x, small), 0.5, &mut work, Par::Seq);
+            let reported = stepper.step_on(&model, &mut params, (trajs, windows), StepOptions::plain(0.5), Par::Seq);
             let rel = (reported.total - expected.total).abs() / expected.total;
             assert!(
                 rel < 1e-5,
@@ -575,13 +586,12 @@ fn learns_as_fast_as_the_reference_implementation_on_its_own_data() {
             let originals: Vec<_> =
                 if kind == ModelKind::Edae { data.val.iter().step_by(10).cloned().collect() } else { data.val.clone() };
             let (mut on_epoch, cancelled) = quiet();
+            let (train_s, val_s) = (series(&data.train), series(&originals));
             let trained = crate::train::train(
                 &model,
-                &series(&data.train),
-                &series(&originals),
+                crate::train::TrainingData { train: &train_s, val: &val_s, augment: &[] },
                 &cfg.train,
                 cfg.model.latent_weight,
-                &[],
                 &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
             )
             .unwrap();

@@ -28,7 +28,7 @@ use crate::config::TrainConfig;
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, window_loss};
 use crate::hooks::{EpochReport, Hooks, Progress};
-use crate::model::{LossParts, LossSums, Model, StepWork};
+use crate::model::{LossParts, LossSums, Model, StepWork, WindowBatch};
 use crate::nn::Weights;
 use crate::nn::mat::{feature_major, feature_major_mut, gemm, mat};
 use crate::optim::Adam;
@@ -99,6 +99,23 @@ pub struct Stepper<T> {
     slots: Vec<RwLock<Slot<T>>>,
     works: Vec<Work<T>>,
     adam: Adam<T>,
+}
+
+/// How a step trains on its windows.
+#[derive(Clone, Copy, Debug)]
+pub struct StepOptions<'a, T> {
+    /// The weight of the latent prediction term of the loss.
+    pub latent_weight: f64,
+    /// An `|X| x |X|` matrix (column-major) applied to every state first (DAE_aug's group
+    /// element), or none.
+    pub transform: Option<&'a [T]>,
+}
+
+impl<T> StepOptions<'_, T> {
+    /// No transform.
+    pub fn plain(latent_weight: f64) -> Self {
+        StepOptions { latent_weight, transform: None }
+    }
 }
 
 /// Where a step's windows come from.
@@ -177,18 +194,17 @@ impl<T: Real> Stepper<T> {
     }
 
     /// One Adam step on the first `b` windows of the batch buffer, every state first
-    /// transformed by the `|X| x |X|` matrix `g` (column-major) when given. Returns the batch
-    /// loss (before the update). `par`: the current rayon pool's threads to use.
+    /// transformed by `opts.transform` when given. Returns the batch loss (before the update).
+    /// `par`: the current rayon pool's threads to use.
     pub fn step(
         &mut self,
         model: &Model<T>,
         params: &mut [T],
         b: usize,
-        latent_weight: f64,
-        g: Option<&[T]>,
+        opts: StepOptions<'_, T>,
         par: Par,
     ) -> LossParts {
-        self.run(model, params, b, Source::Buffer, latent_weight, g, par)
+        self.run(model, params, b, Source::Buffer, opts, par)
     }
 
     /// As [`Stepper::step`] on the windows `(trajectory, first state)` of `trajs`, gathered by
@@ -197,13 +213,11 @@ impl<T: Real> Stepper<T> {
         &mut self,
         model: &Model<T>,
         params: &mut [T],
-        trajs: &[Series<T>],
-        windows: &[(u32, u32)],
-        latent_weight: f64,
-        g: Option<&[T]>,
+        (trajs, windows): (&[Series<T>], &[(u32, u32)]),
+        opts: StepOptions<'_, T>,
         par: Par,
     ) -> LossParts {
-        self.run(model, params, windows.len(), Source::Windows(trajs, windows), latent_weight, g, par)
+        self.run(model, params, windows.len(), Source::Windows(trajs, windows), opts, par)
     }
 
     fn run(
@@ -212,8 +226,7 @@ impl<T: Real> Stepper<T> {
         params: &mut [T],
         b: usize,
         source: Source<'_, T>,
-        latent_weight: f64,
-        g: Option<&[T]>,
+        StepOptions { latent_weight, transform: g }: StepOptions<'_, T>,
         par: Par,
     ) -> LossParts {
         assert!(b >= 1 && b <= self.windows, "a step of {b} windows on a stepper for {}", self.windows);
@@ -255,7 +268,8 @@ impl<T: Real> Stepper<T> {
                     }
                     None => xc,
                 };
-                sums.add(&model.loss_sums(w, Some(grads), xc, bc, b, latent_weight, step, Par::Seq));
+                let batch = WindowBatch { x: xc, b: bc, total: b };
+                sums.add(&model.loss_sums(w, Some(grads), batch, latent_weight, step, Par::Seq));
             }
         });
         // Only this step's groups: a smaller (last) batch leaves the later slots as they were.
@@ -322,6 +336,17 @@ pub struct Trained<T> {
     pub history: Vec<EpochReport>,
 }
 
+/// What [`train`] trains on.
+#[derive(Clone, Copy, Debug)]
+pub struct TrainingData<'a, T> {
+    pub train: &'a [Series<T>],
+    /// Validated on every `val_every` epochs (and the last).
+    pub val: &'a [Series<T>],
+    /// The group's matrices in model coordinates (column-major, identity first) for DAE_aug,
+    /// one drawn per batch; empty otherwise.
+    pub augment: &'a [Vec<T>],
+}
+
 /// The three random streams of a run.
 pub(crate) fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -329,32 +354,26 @@ pub(crate) fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
     rng
 }
 
-/// Trains `model` on `train`, validating on `val`; `augment` holds the group's matrices in
-/// model coordinates (column-major, identity first) for DAE_aug, empty otherwise. Runs on
+/// Trains `model` on `data.train`, validating on `data.val` and augmenting with
+/// `data.augment` (DAE_aug). Runs on
 /// `config.threads` threads (a pool of its own when more than one; the hooks are still called
 /// on the calling thread).
 pub fn train<T: Real>(
     model: &Model<T>,
-    train: &[Series<T>],
-    val: &[Series<T>],
+    data: TrainingData<'_, T>,
     config: &TrainConfig,
     latent_weight: f64,
-    augment: &[Vec<T>],
     hooks: &mut Hooks<'_>,
 ) -> Result<Trained<T>, KoopmanError> {
     let threads = Threads::new(config.threads)?;
-    threads.run_with_hooks(hooks, |progress, par| {
-        train_loop(model, train, val, config, latent_weight, augment, progress, par)
-    })
+    threads.run_with_hooks(hooks, |progress, par| train_loop(model, data, config, latent_weight, progress, par))
 }
 
 fn train_loop<T: Real>(
     model: &Model<T>,
-    train: &[Series<T>],
-    val: &[Series<T>],
+    TrainingData { train, val, augment }: TrainingData<'_, T>,
     config: &TrainConfig,
     latent_weight: f64,
-    augment: &[Vec<T>],
     progress: &mut dyn Progress,
     par: Par,
 ) -> Result<Trained<T>, KoopmanError> {
@@ -406,7 +425,8 @@ fn train_loop<T: Real>(
                 // The identity changes nothing: skip its product, as the reference does.
                 (i != 0).then(|| augment[i].as_slice())
             };
-            let loss = stepper.step_on(model, &mut params, train, chunk, latent_weight, g, par);
+            let loss =
+                stepper.step_on(model, &mut params, (train, chunk), StepOptions { latent_weight, transform: g }, par);
             if !loss.total.is_finite() {
                 return Err(KoopmanError::Diverged { epoch, what: "training loss", value: loss.total });
             }

@@ -19,7 +19,7 @@ use dha_harmonics::{Group, Representation};
 use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
 use dha_koopman::symmetry::StateSymmetry;
-use dha_koopman::train::Stepper;
+use dha_koopman::train::{StepOptions, Stepper};
 use dha_koopman::{InitScheme, ModelConfig, ModelKind, build_model};
 
 struct Counting;
@@ -86,12 +86,13 @@ fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usiz
     pool.on_each_thread(|| COUNTED.with(|c| c.set(true)));
     let n = pool.install(|par| {
         for _ in 0..2 {
-            stepper.step(&model, &mut params, b, 0.5, Some(&g), par);
+            stepper.step(&model, &mut params, b, StepOptions { latent_weight: 0.5, transform: Some(&g) }, par);
         }
         let before = ALLOCATIONS.load(Ordering::Relaxed);
         for step in 0..5 {
             let aug = (step % 2 == 0).then_some(g.as_slice());
-            let l = stepper.step(&model, &mut params, b - step, 0.5, aug, par);
+            let l =
+                stepper.step(&model, &mut params, b - step, StepOptions { latent_weight: 0.5, transform: aug }, par);
             assert!(l.total.is_finite());
         }
         ALLOCATIONS.load(Ordering::Relaxed) - before

@@ -154,8 +154,22 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
     let zconfig = dha_zenoh::config(&config.net, &config.keys, config.zenoh_config.as_deref())?;
     info!(connect = ?config.net.connect, "connecting");
     let endpoints = config.net.connect.join(", ");
+    // Opening a client session waits (forever, by design) for the router, and zenoh's
+    // `open(..).await` does that wait synchronously, blocking the task that awaits it. So it
+    // runs on a thread of its own: meanwhile this task can still warn a user whose router is
+    // down or whose credentials are wrong, and still stop on SIGTERM (Slurm's scancel). On
+    // shutdown the thread is left behind; the process exit ends it.
+    let (opened_tx, opened) = tokio::sync::oneshot::channel();
+    let span = tracing::Span::current();
+    std::thread::Builder::new()
+        .name("zenoh-open".into())
+        .spawn(move || {
+            let _span = span.enter();
+            let _ = opened_tx.send(zenoh::Wait::wait(zenoh::open(zconfig)));
+        })
+        .map_err(|e| WorkerError::Zenoh(format!("cannot start a thread: {e}")))?;
     let session = tokio::select! {
-        s = zenoh::open(zconfig) => s.map_err(zenoh_error)?,
+        s = opened => s.map_err(|_| WorkerError::Zenoh("the session opening thread panicked".into()))?.map_err(zenoh_error)?,
         _ = shutdown.changed() => return Ok(()),
         _ = async {
             tokio::time::sleep(Duration::from_secs(5)).await;

@@ -133,6 +133,49 @@ pub(crate) fn options(path: &Path) -> SqliteConnectOptions {
 
 type Answer<T> = oneshot::Sender<Result<T, StoreError>>;
 
+/// A sweep ready for the writer: its row, and its jobs as `(config_hash, seed, spec)` rows in
+/// JSON chunks of [`PreparedSweep::CHUNK`] for `json_each` inserts.
+#[derive(Debug)]
+pub(crate) struct PreparedSweep {
+    pub name: String,
+    pub description: Option<String>,
+    pub max_attempts: u32,
+    pub file_name: String,
+    pub source: String,
+    pub jobs: u64,
+    pub chunks: Vec<String>,
+}
+
+impl PreparedSweep {
+    const CHUNK: usize = 2000;
+
+    fn new(sweep: &Sweep, file_name: String, source: String) -> Result<Self, StoreError> {
+        if sweep.seeds.iter().any(|&s| s > i64::MAX as u64) {
+            return Err(StoreError::Invalid("seeds must be below 2^63".into()));
+        }
+        let chunks = sweep
+            .jobs
+            .chunks(Self::CHUNK)
+            .map(|chunk| {
+                let rows: Vec<(String, u64, String)> = chunk
+                    .iter()
+                    .map(|j| (j.config_hash(), j.seed, serde_json::to_string(j).expect("a job spec always serialises")))
+                    .collect();
+                serde_json::to_string(&rows).expect("plain data serialises")
+            })
+            .collect();
+        Ok(PreparedSweep {
+            name: sweep.name.clone(),
+            description: sweep.description.clone(),
+            max_attempts: sweep.max_attempts,
+            file_name,
+            source,
+            jobs: sweep.jobs.len() as u64,
+            chunks,
+        })
+    }
+}
+
 /// A command for the writer task.
 pub(crate) enum Command {
     Hello(WorkerHello, Answer<()>),
@@ -148,12 +191,7 @@ pub(crate) enum Command {
     },
     Deliver(Box<Delivery>, Answer<DeliveryAck>),
     Metrics(MetricBatch),
-    Submit {
-        sweep: Box<Sweep>,
-        file_name: String,
-        source: String,
-        answer: Answer<SubmitReply>,
-    },
+    Submit(Box<PreparedSweep>, Answer<SubmitReply>),
     Cancel(String, Answer<u64>),
     Retry {
         sweep: String,
@@ -254,9 +292,15 @@ impl Store {
         self.tx.send(Command::Metrics(batch)).await.map_err(|_| StoreError::Closed)
     }
 
+    /// Stores a sweep and its jobs (those not already stored). Hashing and serialising up to a
+    /// million job specs is CPU work: it runs on a blocking thread, and the writer only executes
+    /// the inserts.
     pub async fn submit(&self, sweep: Sweep, file_name: &str, source: &str) -> Result<SubmitReply, StoreError> {
         let (file_name, source) = (file_name.to_owned(), source.to_owned());
-        self.call(|answer| Command::Submit { sweep: Box::new(sweep), file_name, source, answer }).await
+        let prepared = tokio::task::spawn_blocking(move || PreparedSweep::new(&sweep, file_name, source))
+            .await
+            .map_err(|e| StoreError::Database(format!("preparing the sweep's jobs failed: {e}")))??;
+        self.call(|answer| Command::Submit(Box::new(prepared), answer)).await
     }
 
     pub async fn cancel(&self, sweep: &str) -> Result<u64, StoreError> {

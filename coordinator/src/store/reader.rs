@@ -312,7 +312,12 @@ impl Reader {
             .fetch_optional(&self.pool)
             .await?;
         let (file_name, source) = source.ok_or_else(|| StoreError::UnknownSweep(sweep.to_owned()))?;
-        let varied = Sweep::parse(&file_name, &source).map(|s| s.varied).unwrap_or_default();
+        // Parsing expands every job of the sweep: CPU work, off the async threads.
+        let varied = tokio::task::spawn_blocking(move || Sweep::parse(&file_name, &source).map(|s| s.varied))
+            .await
+            .ok()
+            .and_then(Result::ok)
+            .unwrap_or_default();
         let rows = sqlx::query(
             "SELECT j.config_hash, j.spec, j.status, r.state_pred_loss FROM jobs j
              JOIN sweeps s ON s.id = j.sweep_id LEFT JOIN results r ON r.job_id = j.id

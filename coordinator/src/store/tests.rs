@@ -123,9 +123,8 @@ async fn lease_needs_hello_and_hands_out_each_job_once() {
     let b = f.store.lease("w2", 4).await.unwrap();
     assert_eq!((a.len(), b.len()), (4, 2));
     assert!(a.iter().chain(&b).all(|l| l.attempt == 1 && l.sweep == "s"));
-    let mut ids: Vec<_> = a.iter().chain(&b).map(|l| l.job_id).collect();
-    ids.dedup();
-    assert_eq!(ids.len(), 6);
+    let ids: std::collections::BTreeSet<_> = a.iter().chain(&b).map(|l| l.job_id).collect();
+    assert_eq!(ids.len(), 6, "a job was leased twice: {a:?} {b:?}");
     assert!(f.store.lease("w1", 4).await.unwrap().is_empty());
     let status = f.reader.status(Some("s")).await.unwrap();
     assert_eq!(status.sweeps[0].counts.running, 6);

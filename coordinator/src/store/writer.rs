@@ -5,13 +5,13 @@ use std::collections::HashMap;
 
 use dha_proto::{
     AttemptRef, Delivery, DeliveryAck, JobResult, JobSpec, Lease, MetricBatch, MetricPoint, Outcome, SubmitReply,
-    Sweep, WorkerHello,
+    WorkerHello,
 };
 use sqlx::{Connection, Row, SqliteConnection};
 use tokio::sync::mpsc;
 use tracing::{debug, info, warn};
 
-use super::{Command, StoreConfig, StoreError, now_ms};
+use super::{Command, PreparedSweep, StoreConfig, StoreError, now_ms};
 
 type Finish = Box<dyn FnOnce(Option<&StoreError>) + Send>;
 
@@ -44,7 +44,7 @@ fn fail(command: Command, err: &StoreError) {
             error = %err,
             "metric batch not stored"
         ),
-        Command::Submit { answer, .. } => drop(answer.send(Err(err.clone()))),
+        Command::Submit(_, answer) => drop(answer.send(Err(err.clone()))),
         Command::Cancel(_, a) | Command::Recover(a) => drop(a.send(Err(err.clone()))),
         Command::Retry { answer, .. } => drop(answer.send(Err(err.clone()))),
         Command::Crash => {}
@@ -182,9 +182,7 @@ impl Writer {
                 });
                 (ok, f)
             }
-            Command::Submit { sweep, file_name, source, answer } => {
-                finish(self.submit(&sweep, &file_name, &source).await, answer)
-            }
+            Command::Submit(sweep, answer) => finish(self.submit(&sweep).await, answer),
             Command::Cancel(sweep, answer) => finish(self.cancel(&sweep).await, answer),
             Command::Retry { sweep, include_cancelled, answer } => {
                 finish(self.retry(&sweep, include_cancelled).await, answer)
@@ -572,10 +570,7 @@ impl Writer {
         Ok(())
     }
 
-    async fn submit(&mut self, sweep: &Sweep, file_name: &str, source: &str) -> Result<SubmitReply, StoreError> {
-        if sweep.seeds.iter().any(|&s| s > i64::MAX as u64) {
-            return Err(StoreError::Invalid("seeds must be below 2^63".into()));
-        }
+    async fn submit(&mut self, sweep: &PreparedSweep) -> Result<SubmitReply, StoreError> {
         let now = now_ms();
         let sweep_id: i64 = sqlx::query_scalar(
             "INSERT INTO sweeps (name, description, file_name, source, max_attempts, created_at)
@@ -587,31 +582,26 @@ impl Writer {
         )
         .bind(&sweep.name)
         .bind(&sweep.description)
-        .bind(file_name)
-        .bind(source)
+        .bind(&sweep.file_name)
+        .bind(&sweep.source)
         .bind(sweep.max_attempts)
         .bind(now)
         .fetch_one(&mut self.conn)
         .await?;
         let mut added = 0;
-        for chunk in sweep.jobs.chunks(2000) {
-            let rows: Vec<(String, u64, String)> = chunk
-                .iter()
-                .map(|j| (j.config_hash(), j.seed, serde_json::to_string(j).expect("a job spec always serialises")))
-                .collect();
-            let json = serde_json::to_string(&rows).expect("plain data serialises");
+        for chunk in &sweep.chunks {
             let r = sqlx::query(
                 "INSERT OR IGNORE INTO jobs (sweep_id, config_hash, seed, spec, created_at, updated_at)
                  SELECT ?1, value ->> 0, value ->> 1, value ->> 2, ?2, ?2 FROM json_each(?3)",
             )
             .bind(sweep_id)
             .bind(now)
-            .bind(json)
+            .bind(chunk)
             .execute(&mut self.conn)
             .await?;
             added += r.rows_affected();
         }
-        let total = sweep.jobs.len() as u64;
+        let total = sweep.jobs;
         info!(sweep = %sweep.name, added, existing = total - added, "sweep submitted");
         Ok(SubmitReply { sweep: sweep.name.clone(), added, existing: total - added })
     }

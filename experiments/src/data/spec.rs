@@ -77,3 +77,45 @@ pub(crate) struct EigenChart {
 }
 
 pub(crate) type MainFigure = Option<(Body, Vec<String>, String)>;
+
+impl FigureSpec {
+    /// The plotted numbers as JSON (written beside each figure as `<stem>.json`), so that a
+    /// figure's values can be read, checked or re-plotted without parsing the image.
+    pub(crate) fn data(&self) -> serde_json::Value {
+        use serde_json::json;
+        let stat = |s: &Stat| json!({ "mean": s.mean, "lo": s.lo, "hi": s.hi, "n": s.n });
+        let body = match &self.body {
+            Body::Lines(c) => json!({
+                "kind": "lines",
+                "x_label": c.x_label, "y_label": c.y_label, "log_x": c.log_x, "log_y": c.log_y,
+                "x_categories": c.x_categories,
+                "series": c.series.iter().map(|s| json!({
+                    "label": s.label,
+                    "points": s.points.iter().map(|(x, p)| {
+                        let mut v = stat(p);
+                        v["x"] = json!(x);
+                        v
+                    }).collect::<Vec<_>>(),
+                })).collect::<Vec<_>>(),
+            }),
+            Body::Bars(c) => json!({
+                "kind": "bars",
+                "y_label": c.y_label, "log_y": c.log_y, "rows": c.rows,
+                "columns": c.columns.iter().map(|(name, unit)| json!({ "name": name, "unit": unit })).collect::<Vec<_>>(),
+                "series": c.series.iter().map(|(label, _)| label).collect::<Vec<_>>(),
+                "values": c.values.iter().map(|row| row.iter().map(|col| col.iter()
+                    .map(|v| v.as_ref().map(stat)).collect::<Vec<_>>()).collect::<Vec<_>>()).collect::<Vec<_>>(),
+            }),
+            Body::Energy(c) => json!({
+                "kind": "energy", "dt": c.dt, "energy": c.energy,
+                "subspaces": c.subspaces.iter().map(|(name, share)| json!({ "name": name, "share": share })).collect::<Vec<_>>(),
+            }),
+            Body::Eigen(c) => json!({
+                "kind": "eigenvalues",
+                "subspaces": c.subspaces,
+                "values": c.values.iter().map(|(re, im, k)| json!({ "re": re, "im": im, "subspace": c.subspaces[*k] })).collect::<Vec<_>>(),
+            }),
+        };
+        json!({ "stem": self.stem, "title": self.title, "caption": self.caption, "notes": self.subtitle, "chart": body })
+    }
+}

@@ -99,7 +99,14 @@ impl<T: Real> RegularBasis<T> {
             && let (Some(q), Some(x32), Some(y32), Some(o32)) =
                 (T::as_f32(&self.q), T::as_f32(x), T::as_f32_mut(y), T::as_f32_mut(out))
         {
-            return simd::basis_act_forward(self.order, q, &self.perm, n, a, x32, y32, o32);
+            return simd::basis_act_forward(
+                simd::BasisRef { order: self.order, q, perm: &self.perm },
+                n,
+                a,
+                x32,
+                y32,
+                o32,
+            );
         }
         self.scalar(x, out, n, |i, v| {
             let r = a.apply(v);
@@ -117,7 +124,14 @@ impl<T: Real> RegularBasis<T> {
             && let (Some(q), Some(y32), Some(g32), Some(d32)) =
                 (T::as_f32(&self.q), T::as_f32(y), T::as_f32(dout), T::as_f32_mut(din))
         {
-            return simd::basis_act_backward(self.order, q, &self.perm, n, a, y32, g32, d32);
+            return simd::basis_act_backward(
+                simd::BasisRef { order: self.order, q, perm: &self.perm },
+                n,
+                a,
+                y32,
+                g32,
+                d32,
+            );
         }
         // The orthogonal changes move gradients back with their inverses: Q then Q^T again.
         self.scalar(dout, din, n, |i, v| a.grad(y[i], v));

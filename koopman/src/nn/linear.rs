@@ -128,6 +128,14 @@ pub struct Weights<'a, T> {
     pub dense: &'a [T],
 }
 
+/// What a backward pass reverses: the input `x` of the forward pass and the gradient
+/// `dy = dL/dy` at its output, both feature-major with one column per sample.
+#[derive(Clone, Copy, Debug)]
+pub struct Backprop<'a, T> {
+    pub x: MatRef<'a, T>,
+    pub dy: MatRef<'a, T>,
+}
+
 /// An equivariant linear map (with optional bias on the trivial subspace) between two
 /// [`IsoLayout`]s, its parameters at `offset .. offset + len` of the model's parameter vector.
 #[derive(Clone, Debug)]
@@ -409,20 +417,32 @@ impl IsoLinear {
         }
     }
 
-    /// Accumulates the parameter gradients of `L` into `grads` given `dy = dL/dy` and the input
-    /// `x` of the forward pass (feature-major), and writes (`Accum::Replace`) or adds
-    /// (`Accum::Add`) `dL/dx` into `dx` when asked. The bias gradient is included when
-    /// `bias_grad` (callers that fuse it into the activation's backward pass say no). `scratch`
-    /// holds [`IsoLinear::scratch_len`] values.
+    /// Accumulates the gradient of `L` with respect to the bias into `grads` given
+    /// `dy = dL/dy` (feature-major); nothing without a bias. (Callers that fuse the bias into
+    /// the activation's backward pass skip this.)
+    pub fn bias_backward<T: Real>(&self, grads: &mut [T], dy: MatRef<'_, T>) {
+        if let Some((r0, len, off)) = self.bias {
+            for (r, g) in grads[off..off + len].iter_mut().enumerate() {
+                let mut sum = T::ZERO;
+                for &v in row_of(dy, r0 + r) {
+                    sum += v;
+                }
+                *g += sum;
+            }
+        }
+    }
+
+    /// Accumulates the gradients of `L` with respect to the map's weights (not its bias: see
+    /// [`IsoLinear::bias_backward`]) into `grads` given `pass` (`dy = dL/dy` and the forward
+    /// pass's input `x`), and writes (`Accum::Replace`) or adds (`Accum::Add`) `dL/dx` into `dx`
+    /// when asked. `scratch` holds [`IsoLinear::scratch_len`] values.
     pub fn backward<T: Real>(
         &self,
         w: Weights<'_, T>,
         grads: &mut [T],
-        x: MatRef<'_, T>,
-        dy: MatRef<'_, T>,
+        Backprop { x, dy }: Backprop<'_, T>,
         dx: Option<(MatMut<'_, T>, Accum)>,
         scratch: &mut [T],
-        bias_grad: bool,
         par: Par,
     ) {
         assert_eq!((x.nrows(), dy.nrows(), x.ncols()), (self.dim_in, self.dim_out, dy.ncols()), "dimensions");
@@ -469,15 +489,6 @@ impl IsoLinear {
                         }
                     }
                 }
-            }
-        }
-        if bias_grad && let Some((r0, len, off)) = self.bias {
-            for (r, g) in grads[off..off + len].iter_mut().enumerate() {
-                let mut sum = T::ZERO;
-                for &v in row_of(dy, r0 + r) {
-                    sum += v;
-                }
-                *g += sum;
             }
         }
         let Some((mut dx, mode)) = dx else { return };

@@ -8,7 +8,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::act::Activation;
 use super::basis::RegularBasis;
-use super::linear::{IsoLinear, Weights};
+use super::linear::{Backprop, IsoLinear, Weights};
 use super::mat::{feature_major, feature_major_mut};
 use crate::real::Real;
 
@@ -172,13 +172,13 @@ impl<T: Real> Net<T> {
     }
 
     /// Backward pass after [`Net::forward`] on the same `x` and `ws`: accumulates parameter
-    /// gradients into `grads` from `dy = dL/dy` and writes `dL/dx` into `dx` when given.
+    /// gradients into `grads` from `pass` (the forward input `x` and `dy = dL/dy`) and writes
+    /// `dL/dx` into `dx` when given.
     pub fn backward(
         &self,
         w: Weights<'_, T>,
         grads: &mut [T],
-        x: MatRef<'_, T>,
-        dy: MatRef<'_, T>,
+        Backprop { x, dy }: Backprop<'_, T>,
         mut dx: Option<MatMut<'_, T>>,
         ws: &mut NetWork<T>,
         par: Par,
@@ -226,7 +226,10 @@ impl<T: Real> Net<T> {
             } else {
                 Some((feature_major_mut(free, din, n), Accum::Replace))
             };
-            lin.backward(w, grads, inp, glin, target, scratch, !fused, par);
+            if !fused {
+                lin.bias_backward(grads, glin);
+            }
+            lin.backward(w, grads, Backprop { x: inp, dy: glin }, target, scratch, par);
             loc = next;
         }
     }

@@ -284,13 +284,21 @@ macro_rules! by_order {
     };
 }
 
+/// The change between the isotypic basis and the group-element basis of copies of the regular
+/// representation, as the kernels read it: the group's order (`<= MAX_ORDER`), `q` (order x
+/// order, row-major) and `perm`, where each isotypic row of a copy lives.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BasisRef<'a> {
+    pub order: usize,
+    pub q: &'a [f32],
+    pub perm: &'a [usize],
+}
+
 /// Forward of "to the group-element basis, activation, back to the isotypic basis" for `n`
 /// samples: `x` isotypic (input), `y` the activation's output in the group-element basis
-/// (copy-major, kept for the backward pass), `out` isotypic. `order <= MAX_ORDER`.
+/// (copy-major, kept for the backward pass), `out` isotypic.
 pub(crate) fn basis_act_forward(
-    order: usize,
-    q: &[f32],
-    perm: &[usize],
+    basis: BasisRef<'_>,
     n: usize,
     a: Activation,
     x: &[f32],
@@ -298,16 +306,14 @@ pub(crate) fn basis_act_forward(
     out: &mut [f32],
 ) {
     if n > 0 {
-        by_order!(order, q, perm, n, Pointwise::Forward(a), x, GrpBuf::Write(y), out);
+        by_order!(basis.order, basis.q, basis.perm, n, Pointwise::Forward(a), x, GrpBuf::Write(y), out);
     }
 }
 
 /// Backward of [`basis_act_forward`]: `dout` the gradient at its isotypic output, `y` the
 /// stored group-element activations, `din` receives the gradient at its isotypic input.
 pub(crate) fn basis_act_backward(
-    order: usize,
-    q: &[f32],
-    perm: &[usize],
+    basis: BasisRef<'_>,
     n: usize,
     a: Activation,
     y: &[f32],
@@ -315,6 +321,6 @@ pub(crate) fn basis_act_backward(
     din: &mut [f32],
 ) {
     if n > 0 {
-        by_order!(order, q, perm, n, Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
+        by_order!(basis.order, basis.q, basis.perm, n, Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
     }
 }

@@ -74,14 +74,14 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let mut scratch = vec![0.0; lin.scratch_len()];
     let mut grads = vec![0.0; np];
     let mut dx = vec![f64::NAN; di * n];
+    let pass = Backprop { x: feature_major(&x, di, n), dy: feature_major(&weights, dout, n) };
+    lin.bias_backward(&mut grads, pass.dy);
     lin.backward(
         w,
         &mut grads,
-        feature_major(&x, di, n),
-        feature_major(&weights, dout, n),
+        pass,
         Some((feature_major_mut(&mut dx, di, n), Accum::Replace)),
         &mut scratch,
-        true,
         Par::Seq,
     );
     check_grad("linear params", &params, &grads, |p| objective(p, &x), 1e-7);
@@ -91,16 +91,7 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let base = randn(&mut r, di * n);
     let mut acc = base.clone();
     let mut g2 = vec![0.0; np];
-    lin.backward(
-        w,
-        &mut g2,
-        feature_major(&x, di, n),
-        feature_major(&weights, dout, n),
-        Some((feature_major_mut(&mut acc, di, n), Accum::Add)),
-        &mut scratch,
-        true,
-        Par::Seq,
-    );
+    lin.backward(w, &mut g2, pass, Some((feature_major_mut(&mut acc, di, n), Accum::Add)), &mut scratch, Par::Seq);
     for ((a, b), d) in acc.iter().zip(&base).zip(&dx) {
         assert!((a - b - d).abs() < 1e-12);
     }
@@ -276,15 +267,8 @@ fn network_gradients() {
         net.forward(wt, feature_major(&x, di, n), feature_major_mut(&mut y, dout, n), &mut ws, Par::Seq);
         let mut grads = vec![0.0; np];
         let mut dx = vec![0.0; x.len()];
-        net.backward(
-            wt,
-            &mut grads,
-            feature_major(&x, di, n),
-            feature_major(&w, dout, n),
-            Some(feature_major_mut(&mut dx, di, n)),
-            &mut ws,
-            Par::Seq,
-        );
+        let pass = Backprop { x: feature_major(&x, di, n), dy: feature_major(&w, dout, n) };
+        net.backward(wt, &mut grads, pass, Some(feature_major_mut(&mut dx, di, n)), &mut ws, Par::Seq);
         check_grad("net params", &params, &grads, |p| objective(p, &x), 1e-6);
         check_grad("net input", &x, &dx, |xx| objective(&params, xx), 1e-6);
     }
@@ -327,15 +311,8 @@ fn dense_network_gradients_with_the_fused_bias() {
     net.forward(wt, feature_major(&x, 3, n), feature_major_mut(&mut y, 2, n), &mut ws, Par::Seq);
     let mut grads = vec![0.0; at.params];
     let mut dx = vec![0.0; x.len()];
-    net.backward(
-        wt,
-        &mut grads,
-        feature_major(&x, 3, n),
-        feature_major(&w, 2, n),
-        Some(feature_major_mut(&mut dx, 3, n)),
-        &mut ws,
-        Par::Seq,
-    );
+    let pass = Backprop { x: feature_major(&x, 3, n), dy: feature_major(&w, 2, n) };
+    net.backward(wt, &mut grads, pass, Some(feature_major_mut(&mut dx, 3, n)), &mut ws, Par::Seq);
     check_grad("mlp params", &params, &grads, |p| objective(p, &x), 1e-6);
     check_grad("mlp input", &x, &dx, |xx| objective(&params, xx), 1e-6);
 }
