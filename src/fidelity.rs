@@ -220,7 +220,7 @@ pub fn fidelity(args: &FidelityArgs) -> anyhow::Result<()> {
         let doc = json!({ "dataset": dir, "init": format!("{init:?}"), "runs": runs, "checks": report.checks });
         std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
-        for plot in plots(&reference, &ours, &dir) {
+        for plot in plots(&reference, &ours, &args.dataset) {
             let fig = draw_curves(&plot, out)?;
             outln!("wrote {} and {}", fig.png.display(), fig.svg.display())?;
         }
@@ -376,6 +376,14 @@ fn compare(reference: &[ReferenceRun], ours: &[Ours]) -> Comparison {
     Comparison { table, checks }
 }
 
+/// The seeds of dha's runs, as `0, 1, 2`.
+fn seed_list(ours: &[Ours]) -> String {
+    let mut seeds: Vec<u64> = ours.iter().map(|o| o.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+}
+
 /// Mean and min-max over runs, per epoch where at least one run has a value.
 fn band(series: &[Vec<(u32, f64)>]) -> Vec<(f64, f64, f64, f64, usize)> {
     let mut epochs: Vec<u32> = series.iter().flat_map(|s| s.iter().map(|p| p.0)).collect();
@@ -393,7 +401,7 @@ fn band(series: &[Vec<(u32, f64)>]) -> Vec<(f64, f64, f64, f64, usize)> {
         .collect()
 }
 
-fn plots(reference: &[ReferenceRun], ours: &[Ours], dir: &std::path::Path) -> Vec<CurvesPlot> {
+fn plots(reference: &[ReferenceRun], ours: &[Ours], dataset: &str) -> Vec<CurvesPlot> {
     let mut models: Vec<&str> = ours.iter().map(|o| o.model.as_str()).collect();
     models.dedup();
     let name = |m: &str| if m == "edae" { "eDAE" } else { "DAE" };
@@ -440,7 +448,7 @@ fn plots(reference: &[ReferenceRun], ours: &[Ours], dir: &std::path::Path) -> Ve
                 stem: format!("fidelity_{stem}"),
                 title: format!("{what} per epoch: dha against the paper's code"),
                 subtitle: vec![
-                    format!("dataset {}", dir.display()),
+                    format!("dataset {dataset}; dha seeds {}", seed_list(ours)),
                     "line: mean over seeds; shade: min to max".to_owned(),
                 ],
                 y_label: what.to_owned(),

@@ -129,7 +129,12 @@ impl fmt::Display for Report {
     /// was drawn or why it was skipped, then the notes.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let drawn: usize = self.sweeps.iter().map(|s| s.figures.len()).sum();
-        writeln!(f, "{drawn} figures (PNG, SVG and the plotted numbers as JSON) in {}; open {}", self.out_dir.display(), self.index.display())?;
+        writeln!(
+            f,
+            "{drawn} figures (PNG, SVG and the plotted numbers as JSON) in {}; open {}",
+            self.out_dir.display(),
+            self.index.display()
+        )?;
         for sweep in &self.sweeps {
             if !sweep.selected {
                 continue;

@@ -56,6 +56,8 @@ impl<T: Real> Series<T> {
 /// The buffers of one evaluation worker (a task of up to `EVAL_WINDOWS` windows of horizon `h`).
 #[derive(Clone, Debug)]
 struct EvalBufs<T> {
+    /// The horizon the buffers are for.
+    h: usize,
     x: Vec<T>,
     z: Vec<T>,
     za: Vec<T>,
@@ -89,6 +91,7 @@ impl<T: Real> EvalWork<T> {
         let nf = EVAL_WINDOWS + self.h;
         while self.bufs.len() < n {
             self.bufs.push(EvalBufs {
+                h: self.h,
                 x: vec![T::ZERO; dx * nf],
                 z: vec![T::ZERO; dz * nf],
                 za: vec![T::ZERO; dz * EVAL_WINDOWS],
@@ -141,11 +144,11 @@ fn run_task<T: Real>(
     model: &Model<T>,
     w: Weights<'_, T>,
     trajs: &[Series<T>],
-    h: usize,
     (i, s0, s1, last): (usize, usize, usize, bool),
     b: &mut EvalBufs<T>,
     visit: &mut dyn FnMut(Visit<'_, T>),
 ) {
+    let h = b.h;
     let (dx, dz) = (model.state_dim(), model.latent_dim());
     let nf = s1 + h - s0;
     let nw = s1 - s0;
@@ -188,17 +191,17 @@ fn run_task<T: Real>(
     }
 }
 
-/// Evaluates every window of `h + 1` states of every trajectory (each `len > h`): per task, a
-/// fresh accumulator from `init`, fed by `visit` (reconstructions first, then predictions by
-/// step); returns the accumulators in task order (trajectories in order, windows in order).
+/// Evaluates every window of `h + 1` states of every trajectory (each `len > h`, `h` the
+/// horizon of `work`): per task, a fresh accumulator from `init`, fed by `visit`
+/// (reconstructions first, then predictions by step); returns the accumulators in task order
+/// (trajectories in order, windows in order).
 pub fn visit_trajectories<T: Real, A: Send>(
     model: &Model<T>,
     params: &[T],
     trajs: &[Series<T>],
     work: &mut EvalWork<T>,
     par: Par,
-    init: impl Fn() -> A + Sync,
-    visit: impl Fn(&mut A, Visit<'_, T>) + Sync,
+    (init, visit): (impl Fn() -> A + Sync, impl Fn(&mut A, Visit<'_, T>) + Sync),
 ) -> Vec<A> {
     let h = work.h;
     let mut tasks = Vec::new();
@@ -218,45 +221,51 @@ pub fn visit_trajectories<T: Real, A: Send>(
     let results: Vec<Mutex<Option<A>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
     run_tasks(par, &mut work.bufs, tasks.len(), |k, bufs| {
         let mut acc = init();
-        run_task(model, w, trajs, h, tasks[k], bufs, &mut |v| visit(&mut acc, v));
+        run_task(model, w, trajs, tasks[k], bufs, &mut |v| visit(&mut acc, v));
         *results[k].lock().expect("no task panicked") = Some(acc);
     });
     results.into_iter().map(|m| m.into_inner().expect("no task panicked").expect("every task ran")).collect()
 }
 
 /// The training loss of SPEC 2 and its three terms, averaged over every window of `h + 1`
-/// states of every trajectory (the validation loss); `work` is for horizon `h`.
+/// states of every trajectory (the validation loss), `h` the horizon of `work`.
 pub fn window_loss<T: Real>(
     model: &Model<T>,
     params: &[T],
     trajs: &[Series<T>],
-    h: usize,
     latent_weight: f64,
     work: &mut EvalWork<T>,
     par: Par,
 ) -> LossParts {
-    assert_eq!(work.h, h, "evaluation buffers for another horizon");
-    let sums = visit_trajectories(model, params, trajs, work, par, LossSums::default, |sum, v| match v {
-        Visit::Reconstruction { traj, first, dist, .. } => {
-            // Frame f is state t = f - s of the windows s in [f - h, f]; it is the first
-            // state (t = 0, where the prediction is the reconstruction) of window f.
-            let windows = trajs[traj].len - h;
-            for (j, &d) in dist.iter().enumerate() {
-                let frame = first + j;
-                let uses = frame.min(windows - 1) + 1 - frame.saturating_sub(h);
-                sum.reconstruction += uses as f64 * d;
-                if frame < windows {
-                    sum.prediction += d;
+    let h = work.h;
+    let sums = visit_trajectories(
+        model,
+        params,
+        trajs,
+        work,
+        par,
+        (LossSums::default, |sum: &mut LossSums, v| match v {
+            Visit::Reconstruction { traj, first, dist, .. } => {
+                // Frame f is state t = f - s of the windows s in [f - h, f]; it is the first
+                // state (t = 0, where the prediction is the reconstruction) of window f.
+                let windows = trajs[traj].len - h;
+                for (j, &d) in dist.iter().enumerate() {
+                    let frame = first + j;
+                    let uses = frame.min(windows - 1) + 1 - frame.saturating_sub(h);
+                    sum.reconstruction += uses as f64 * d;
+                    if frame < windows {
+                        sum.prediction += d;
+                    }
                 }
             }
-        }
-        Visit::Prediction { dist, latent, .. } => {
-            for (&d, &l) in dist.iter().zip(latent) {
-                sum.prediction += d;
-                sum.latent += l;
+            Visit::Prediction { dist, latent, .. } => {
+                for (&d, &l) in dist.iter().zip(latent) {
+                    sum.prediction += d;
+                    sum.latent += l;
+                }
             }
-        }
-    });
+        }),
+    );
     let mut total = LossSums::default();
     for s in &sums {
         total.add(s);
@@ -355,17 +364,16 @@ fn observable_error(o: &Observable, truth: &[f64], est: &[f64]) -> (f64, usize, 
     }
 }
 
-/// The test metrics of `params` on `trajs` with windows of horizon `h`.
+/// The test metrics of `params` on `trajs` with windows of the horizon of `work`.
 pub fn test_metrics<T: Real>(
     model: &Model<T>,
     params: &[T],
     trajs: &[Series<T>],
-    h: usize,
     units: &Units<'_>,
     work: &mut EvalWork<T>,
     par: Par,
 ) -> TestMetrics {
-    assert_eq!(work.h, h, "evaluation buffers for another horizon");
+    let h = work.h;
     let dx = model.state_dim();
     let n_obs = units.observables.len();
     /// One task's sums.
@@ -413,15 +421,22 @@ pub fn test_metrics<T: Real>(
             }
         }
     };
-    let parts = visit_trajectories(model, params, trajs, work, par, init, |acc, v| match v {
-        Visit::Reconstruction { traj, first, truth, estimate, dist } => {
-            // Frames from the first window on; the trajectory's last h frames start no window.
-            let windows = trajs[traj].len - h;
-            let n = dist.len().min(windows.saturating_sub(first));
-            record(acc, 0, truth, estimate, dist, 0..n);
-        }
-        Visit::Prediction { t, truth, estimate, dist, .. } => record(acc, t, truth, estimate, dist, 0..dist.len()),
-    });
+    let parts = visit_trajectories(
+        model,
+        params,
+        trajs,
+        work,
+        par,
+        (init, |acc: &mut Acc<T>, v| match v {
+            Visit::Reconstruction { traj, first, truth, estimate, dist } => {
+                // Frames from the first window on; the trajectory's last h frames start no window.
+                let windows = trajs[traj].len - h;
+                let n = dist.len().min(windows.saturating_sub(first));
+                record(acc, 0, truth, estimate, dist, 0..n);
+            }
+            Visit::Prediction { t, truth, estimate, dist, .. } => record(acc, t, truth, estimate, dist, 0..dist.len()),
+        }),
+    );
     let mut norm = vec![0.0; h + 1];
     let mut sq = 0.0;
     let mut obs_sq = vec![0.0; n_obs];

@@ -107,7 +107,7 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
     };
     let mut eval = EvalWork::new(&model, test_h);
     let metrics = Threads::new(config.train.threads)?
-        .install(|par| test_metrics(&model, &trained.params, &test_s, test_h, &units, &mut eval, par));
+        .install(|par| test_metrics(&model, &trained.params, &test_s, &units, &mut eval, par));
     let eigenvalues = koopman_eigenvalues(&model, &trained.params).map_err(KoopmanError::Numerics)?;
     let energy = energy_shares(&data.energy, data.dt)?;
     Ok(RunReport {

@@ -158,14 +158,23 @@ pub struct LossParts {
     pub latent: f64,
 }
 
-/// Some of the windows of a training batch, as the loss reads them: `x` feature-major
-/// `|X| x b(H+1)`, time-major in its columns (column `t b + j` is `x_t` of window `j`), `b`
-/// windows of a batch of `total` (whose mean loss the gradient is of).
+/// What one evaluation of the loss reads: `x`, feature-major `|X| x b(H+1)` and time-major in
+/// its columns (column `t b + j` is `x_t` of window `j`), holds `b` windows of a batch of
+/// `total` (whose mean loss the gradient is of); `latent_weight` weighs the latent prediction
+/// term.
 #[derive(Clone, Copy, Debug)]
-pub struct WindowBatch<'a, T> {
+pub struct LossBatch<'a, T> {
     pub x: &'a [T],
     pub b: usize,
     pub total: usize,
+    pub latent_weight: f64,
+}
+
+impl<'a, T> LossBatch<'a, T> {
+    /// A whole batch: `b` windows in `x`.
+    pub fn whole(x: &'a [T], b: usize, latent_weight: f64) -> Self {
+        LossBatch { x, b, total: b, latent_weight }
+    }
 }
 
 /// The sums behind [`LossParts`] over some windows (over `b` and `t = 0..=H`).
@@ -411,25 +420,23 @@ impl<T: Real> Model<T> {
         self.k.forward(w, z, z_next, par);
     }
 
-    /// The loss of a batch of `b` windows (`x`: feature-major `|X| x b(H+1)`, time-major
-    /// columns, passed as `(x, b)`), and with `grads` its gradient, which is *added* to `grads` (zero it first for a
+    /// The loss of a whole batch (`batch.total == batch.b`), computed on the calling thread,
+    /// and with `grads` its gradient, which is *added* to `grads` (zero it first for a
     /// fresh gradient). Expands the dense weights itself; the training step uses
     /// [`Model::loss_sums`] per chunk instead.
     pub fn loss(
         &self,
         params: &[T],
         grads: Option<&mut [T]>,
-        (x, b): (&[T], usize),
-        latent_weight: f64,
+        batch: LossBatch<'_, T>,
         work: &mut StepWork<T>,
-        par: Par,
     ) -> LossParts {
+        assert_eq!(batch.b, batch.total, "Model::loss takes a whole batch");
         let mut dense = std::mem::take(&mut work.dense);
         self.expand(params, &mut dense);
-        let batch = WindowBatch { x, b, total: b };
-        let sums = self.loss_sums(Weights { params, dense: &dense }, grads, batch, latent_weight, work, par);
+        let sums = self.loss_sums(Weights { params, dense: &dense }, grads, batch, work, Par::Seq);
         work.dense = dense;
-        sums.parts(b, work.horizon, latent_weight * self.gamma())
+        sums.parts(batch.b, work.horizon, batch.latent_weight * self.gamma())
     }
 
     /// The loss sums of the windows of `batch`: the gradient (added to `grads`) is that of the
@@ -438,8 +445,7 @@ impl<T: Real> Model<T> {
         &self,
         w: Weights<'_, T>,
         grads: Option<&mut [T]>,
-        WindowBatch { x, b, total }: WindowBatch<'_, T>,
-        latent_weight: f64,
+        LossBatch { x, b, total, latent_weight }: LossBatch<'_, T>,
         work: &mut StepWork<T>,
         par: Par,
     ) -> LossSums {
@@ -500,8 +506,8 @@ impl<T: Real> Model<T> {
             }
         }
         let mut dzm = feature_major_mut(&mut work.dz, dz, nd);
-        let pass = Backprop { x: zm, dy: feature_major(&work.dxhat, dx, nd) };
-        self.dec.backward(w, grads, pass, Some(dzm.rb_mut()), &mut work.dec, par);
+        let pass = Backprop { x: zm, dy: feature_major(&work.dxhat, dx, nd), dx: Some((dzm.rb_mut(), Accum::Replace)) };
+        self.dec.backward(w, grads, pass, &mut work.dec, par);
         for t in 1..=h {
             let (lo, hi) = dzm.rb_mut().split_at_col_mut((h + t) * b);
             let (za, zh) = (zm.subcols(t * b, b), zm.subcols((h + t) * b, b));
@@ -512,11 +518,12 @@ impl<T: Real> Model<T> {
             let (src, dst) = (zb(t - 1), zb(t));
             let (lo, hi) = dzm.rb_mut().split_at_col_mut(dst * b);
             let dprev = lo.subcols_mut(src * b, b);
-            let pass = Backprop { x: zm.subcols(src * b, b), dy: hi.rb().subcols(0, b) };
-            self.k.bias_backward(grads, pass.dy);
-            self.k.backward(w, grads, pass, Some((dprev, Accum::Add)), &mut work.scratch, par);
+            let dz_next = hi.rb().subcols(0, b);
+            self.k.bias_backward(grads, dz_next);
+            let pass = Backprop { x: zm.subcols(src * b, b), dy: dz_next, dx: Some((dprev, Accum::Add)) };
+            self.k.backward(w, grads, pass, &mut work.scratch, par);
         }
-        self.enc.backward(w, grads, Backprop { x: xm, dy: dzm.rb().subcols(0, ne) }, None, &mut work.enc, par);
+        self.enc.backward(w, grads, Backprop { x: xm, dy: dzm.rb().subcols(0, ne), dx: None }, &mut work.enc, par);
         sums
     }
 }
@@ -536,14 +543,14 @@ mod tests {
         let mut work = model.step_work(b, h);
         let mut work2 = model.step_work(b, h);
         let mut grads = vec![0.0; model.n_params()];
-        let with_grad = model.loss(&params, Some(&mut grads), (&x, b), w, &mut work, Par::Seq);
-        let without = model.loss(&params, None, (&x, b), w, &mut work2, Par::Seq);
+        let with_grad = model.loss(&params, Some(&mut grads), LossBatch::whole(&x, b, w), &mut work);
+        let without = model.loss(&params, None, LossBatch::whole(&x, b, w), &mut work2);
         assert_eq!(with_grad, without);
         check_grad(
             "model loss",
             &params,
             &grads,
-            |p| model.loss(p, None, (&x, b), w, &mut work2, Par::Seq).total,
+            |p| model.loss(p, None, LossBatch::whole(&x, b, w), &mut work2).total,
             1e-6,
         );
     }
@@ -601,7 +608,7 @@ mod tests {
         let one = randn(&mut rng(25), 3 * b);
         let x: Vec<f64> = one.chunks_exact(b).flat_map(|row| (0..=h).flat_map(move |_| row.iter().copied())).collect();
         let mut work = model.step_work(b, h);
-        let l = model.loss(&params, None, (&x, b), 1.0, &mut work, Par::Seq);
+        let l = model.loss(&params, None, LossBatch::whole(&x, b, 1.0), &mut work);
         assert!((l.reconstruction - l.prediction).abs() < 1e-12);
         assert!(l.latent.abs() < 1e-12);
         assert!((l.total - 2.0 * l.reconstruction).abs() < 1e-12);

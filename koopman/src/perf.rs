@@ -153,9 +153,9 @@ pub fn time_eval(
     let params = model.init(&mut stream(0, 1));
     threads.install(|par| {
         let mut work = EvalWork::new(model, h);
-        window_loss(model, &params, &trajs, h, 1.0, &mut work, par);
+        window_loss(model, &params, &trajs, 1.0, &mut work, par);
         timed(3, seconds, || {
-            window_loss(model, &params, &trajs, h, 1.0, &mut work, par);
+            window_loss(model, &params, &trajs, 1.0, &mut work, par);
         })
     })
 }

@@ -346,18 +346,17 @@ fn trajectory_evaluation_matches_the_batch_loss() {
         let traj =
             crate::eval::Series { len, data: (0..dx * len).map(|_| r.random_range(-1.0..1.0)).collect::<Vec<f32>>() };
         let mut eval = crate::eval::EvalWork::new(&model, h);
-        let v =
-            crate::eval::window_loss(&model, &params, std::slice::from_ref(&traj), h, 0.3, &mut eval, Par::Seq).total;
+        let v = crate::eval::window_loss(&model, &params, std::slice::from_ref(&traj), 0.3, &mut eval, Par::Seq).total;
         let windows = crate::train::windows(std::slice::from_ref(&traj), h);
         let b = windows.len();
         let mut stepper = Stepper::new(&model, b, h, 1e-3);
         crate::train::fill_batch(dx, std::slice::from_ref(&traj), &windows, h, stepper.batch_mut());
         let mut work = model.step_work(b, h);
-        let l = model.loss(&params, None, (stepper.batch_mut(), b), 0.3, &mut work, Par::Seq);
+        let l = model.loss(&params, None, crate::model::LossBatch::whole(stepper.batch_mut(), b, 0.3), &mut work);
         assert!((v - l.total).abs() < 1e-5 * l.total, "{kind:?}: {v} vs {}", l.total);
         // The test metric is the batch's prediction term.
         let units = crate::eval::Units { to_dataset: None, standardization: None, observables: &[] };
-        let m = crate::eval::test_metrics(&model, &params, std::slice::from_ref(&traj), h, &units, &mut eval, Par::Seq);
+        let m = crate::eval::test_metrics(&model, &params, std::slice::from_ref(&traj), &units, &mut eval, Par::Seq);
         assert!((m.state_pred_loss - l.prediction).abs() < 1e-5 * l.prediction, "{kind:?}");
         assert_eq!(m.windows, b);
     }
@@ -404,8 +403,8 @@ fn edae_scores_every_orbit_copy_like_its_original() {
     };
     let h = 10;
     let mut eval = crate::eval::EvalWork::new(&model, h);
-    let full = crate::eval::test_metrics(&model, &params, &all, h, &units, &mut eval, Par::Seq);
-    let reduced = crate::eval::test_metrics(&model, &params, &originals, h, &units, &mut eval, Par::Seq);
+    let full = crate::eval::test_metrics(&model, &params, &all, &units, &mut eval, Par::Seq);
+    let reduced = crate::eval::test_metrics(&model, &params, &originals, &units, &mut eval, Par::Seq);
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * a.abs().max(1e-9);
     assert!(
         close(full.state_pred_loss, reduced.state_pred_loss),
@@ -417,8 +416,8 @@ fn edae_scores_every_orbit_copy_like_its_original() {
     for (a, b) in full.observables.iter().zip(&reduced.observables) {
         assert!(close(a.1, b.1) && close(a.2, b.2), "{}: {a:?} vs {b:?}", a.0);
     }
-    let vf = crate::eval::window_loss(&model, &params, &all, h, 0.1, &mut eval, Par::Seq).total;
-    let vr = crate::eval::window_loss(&model, &params, &originals, h, 0.1, &mut eval, Par::Seq).total;
+    let vf = crate::eval::window_loss(&model, &params, &all, 0.1, &mut eval, Par::Seq).total;
+    let vr = crate::eval::window_loss(&model, &params, &originals, 0.1, &mut eval, Par::Seq).total;
     assert!(close(vf, vr), "{vf} vs {vr}");
 }
 
@@ -446,7 +445,7 @@ fn a_step_reports_the_loss_of_its_own_windows() {
             let mut x = vec![0.0f32; dx * small * (h + 1)];
             crate::train::fill_batch(dx, trajs, windows, h, &mut x);
             let mut work = model.step_work(small, h);
-            let expected = model.loss(&params, None, (&x, small), 0.5, &mut work, Par::Seq);
+            let expected = model.loss(&params, None, crate::model::LossBatch::whole(&x, small, 0.5), &mut work);
             let reported = stepper.step_on(&model, &mut params, (trajs, windows), StepOptions::plain(0.5), Par::Seq);
             let rel = (reported.total - expected.total).abs() / expected.total;
             assert!(

@@ -28,7 +28,7 @@ use crate::config::TrainConfig;
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, window_loss};
 use crate::hooks::{EpochReport, Hooks, Progress};
-use crate::model::{LossParts, LossSums, Model, StepWork, WindowBatch};
+use crate::model::{LossBatch, LossParts, LossSums, Model, StepWork};
 use crate::nn::Weights;
 use crate::nn::mat::{feature_major, feature_major_mut, gemm, mat};
 use crate::optim::Adam;
@@ -121,8 +121,8 @@ impl<T> StepOptions<'_, T> {
 /// Where a step's windows come from.
 #[derive(Clone, Copy)]
 enum Source<'a, T> {
-    /// [`Stepper::batch_mut`], already filled.
-    Buffer,
+    /// The first windows of [`Stepper::batch_mut`], already filled.
+    Buffer(usize),
     /// Windows `(trajectory, first state)` of these trajectories, gathered chunk by chunk.
     Windows(&'a [Series<T>], &'a [(u32, u32)]),
 }
@@ -204,7 +204,7 @@ impl<T: Real> Stepper<T> {
         opts: StepOptions<'_, T>,
         par: Par,
     ) -> LossParts {
-        self.run(model, params, b, Source::Buffer, opts, par)
+        self.run(model, params, Source::Buffer(b), opts, par)
     }
 
     /// As [`Stepper::step`] on the windows `(trajectory, first state)` of `trajs`, gathered by
@@ -217,18 +217,21 @@ impl<T: Real> Stepper<T> {
         opts: StepOptions<'_, T>,
         par: Par,
     ) -> LossParts {
-        self.run(model, params, windows.len(), Source::Windows(trajs, windows), opts, par)
+        self.run(model, params, Source::Windows(trajs, windows), opts, par)
     }
 
     fn run(
         &mut self,
         model: &Model<T>,
         params: &mut [T],
-        b: usize,
         source: Source<'_, T>,
         StepOptions { latent_weight, transform: g }: StepOptions<'_, T>,
         par: Par,
     ) -> LossParts {
+        let b = match source {
+            Source::Buffer(b) => b,
+            Source::Windows(_, windows) => windows.len(),
+        };
         assert!(b >= 1 && b <= self.windows, "a step of {b} windows on a stepper for {}", self.windows);
         let (h, dx) = (self.horizon, model.state_dim());
         let plan = Plan::new(b, self.chunk);
@@ -248,7 +251,7 @@ impl<T: Real> Stepper<T> {
                 let wins = plan.windows(c);
                 let (bc, n) = (wins.len(), wins.len() * (h + 1));
                 let xc: &[T] = match source {
-                    Source::Buffer => &x[c * per_chunk..c * per_chunk + dx * n],
+                    Source::Buffer(_) => &x[c * per_chunk..c * per_chunk + dx * n],
                     Source::Windows(trajs, windows) => {
                         fill_batch(dx, trajs, &windows[wins], h, xbuf);
                         &xbuf[..dx * n]
@@ -268,8 +271,8 @@ impl<T: Real> Stepper<T> {
                     }
                     None => xc,
                 };
-                let batch = WindowBatch { x: xc, b: bc, total: b };
-                sums.add(&model.loss_sums(w, Some(grads), batch, latent_weight, step, Par::Seq));
+                let batch = LossBatch { x: xc, b: bc, total: b, latent_weight };
+                sums.add(&model.loss_sums(w, Some(grads), batch, step, Par::Seq));
             }
         });
         // Only this step's groups: a smaller (last) batch leaves the later slots as they were.
@@ -450,7 +453,7 @@ fn train_loop<T: Real>(
             if progress.cancelled() {
                 return Err(KoopmanError::Cancelled);
             }
-            let parts = window_loss(model, &params, val, config.eval_horizon, latent_weight, &mut eval, par);
+            let parts = window_loss(model, &params, val, latent_weight, &mut eval, par);
             let v = parts.total;
             if !v.is_finite() {
                 return Err(KoopmanError::Diverged { epoch, what: "validation loss", value: v });

@@ -128,12 +128,14 @@ pub struct Weights<'a, T> {
     pub dense: &'a [T],
 }
 
-/// What a backward pass reverses: the input `x` of the forward pass and the gradient
-/// `dy = dL/dy` at its output, both feature-major with one column per sample.
-#[derive(Clone, Copy, Debug)]
+/// What a backward pass reads and writes: the input `x` of the forward pass and the gradient
+/// `dy = dL/dy` at its output, and where `dL/dx` goes when it is wanted (written with
+/// `Accum::Replace`, added with `Accum::Add`); all feature-major, one column per sample.
+#[derive(Debug)]
 pub struct Backprop<'a, T> {
     pub x: MatRef<'a, T>,
     pub dy: MatRef<'a, T>,
+    pub dx: Option<(MatMut<'a, T>, Accum)>,
 }
 
 /// An equivariant linear map (with optional bias on the trivial subspace) between two
@@ -434,17 +436,17 @@ impl IsoLinear {
 
     /// Accumulates the gradients of `L` with respect to the map's weights (not its bias: see
     /// [`IsoLinear::bias_backward`]) into `grads` given `pass` (`dy = dL/dy` and the forward
-    /// pass's input `x`), and writes (`Accum::Replace`) or adds (`Accum::Add`) `dL/dx` into `dx`
-    /// when asked. `scratch` holds [`IsoLinear::scratch_len`] values.
+    /// pass's input `x`), and writes or adds `dL/dx` into `pass.dx` when asked. `scratch` holds
+    /// [`IsoLinear::scratch_len`] values.
     pub fn backward<T: Real>(
         &self,
         w: Weights<'_, T>,
         grads: &mut [T],
-        Backprop { x, dy }: Backprop<'_, T>,
-        dx: Option<(MatMut<'_, T>, Accum)>,
+        pass: Backprop<'_, T>,
         scratch: &mut [T],
         par: Par,
     ) {
+        let Backprop { x, dy, dx } = pass;
         assert_eq!((x.nrows(), dy.nrows(), x.ncols()), (self.dim_in, self.dim_out, dy.ncols()), "dimensions");
         let params = w.params;
         for b in &self.blocks {

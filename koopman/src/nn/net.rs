@@ -172,17 +172,10 @@ impl<T: Real> Net<T> {
     }
 
     /// Backward pass after [`Net::forward`] on the same `x` and `ws`: accumulates parameter
-    /// gradients into `grads` from `pass` (the forward input `x` and `dy = dL/dy`) and writes
-    /// `dL/dx` into `dx` when given.
-    pub fn backward(
-        &self,
-        w: Weights<'_, T>,
-        grads: &mut [T],
-        Backprop { x, dy }: Backprop<'_, T>,
-        mut dx: Option<MatMut<'_, T>>,
-        ws: &mut NetWork<T>,
-        par: Par,
-    ) {
+    /// gradients into `grads` from `pass` (the forward input `x` and `dy = dL/dy`) and writes or
+    /// adds `dL/dx` into `pass.dx` when given.
+    pub fn backward(&self, w: Weights<'_, T>, grads: &mut [T], pass: Backprop<'_, T>, ws: &mut NetWork<T>, par: Par) {
+        let Backprop { x, dy, mut dx } = pass;
         let n = x.ncols();
         assert!(n <= ws.cap && dy.ncols() == n);
         let NetWork { vals, grps, ga, gb, scratch, .. } = ws;
@@ -222,14 +215,14 @@ impl<T: Real> Net<T> {
                 Loc::B => (feature_major(gb, dout, n), &mut *ga),
             };
             let target = if l == 0 {
-                dx.as_mut().map(|d| (d.rb_mut(), Accum::Replace))
+                dx.as_mut().map(|(d, mode)| (d.rb_mut(), *mode))
             } else {
                 Some((feature_major_mut(free, din, n), Accum::Replace))
             };
             if !fused {
                 lin.bias_backward(grads, glin);
             }
-            lin.backward(w, grads, Backprop { x: inp, dy: glin }, target, scratch, par);
+            lin.backward(w, grads, Backprop { x: inp, dy: glin, dx: target }, scratch, par);
             loc = next;
         }
     }

@@ -246,15 +246,14 @@ impl<const G: usize> WithSimd for BasisAct<'_, G> {
 }
 
 fn basis_act<const G: usize>(
-    q: &[f32],
-    perm: &[usize],
+    basis: BasisRef<'_>,
     n: usize,
     step: Pointwise,
     src: &[f32],
     grp: GrpBuf<'_>,
     dst: &mut [f32],
 ) {
-    Arch::new().dispatch(BasisAct::<G> { q, perm, n, step, src, grp, dst });
+    Arch::new().dispatch(BasisAct::<G> { q: basis.q, perm: basis.perm, n, step, src, grp, dst });
 }
 
 /// Largest group order with a compiled kernel.
@@ -306,7 +305,7 @@ pub(crate) fn basis_act_forward(
     out: &mut [f32],
 ) {
     if n > 0 {
-        by_order!(basis.order, basis.q, basis.perm, n, Pointwise::Forward(a), x, GrpBuf::Write(y), out);
+        by_order!(basis.order, basis, n, Pointwise::Forward(a), x, GrpBuf::Write(y), out);
     }
 }
 
@@ -321,6 +320,6 @@ pub(crate) fn basis_act_backward(
     din: &mut [f32],
 ) {
     if n > 0 {
-        by_order!(basis.order, basis.q, basis.perm, n, Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
+        by_order!(basis.order, basis, n, Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
     }
 }

@@ -74,16 +74,10 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let mut scratch = vec![0.0; lin.scratch_len()];
     let mut grads = vec![0.0; np];
     let mut dx = vec![f64::NAN; di * n];
-    let pass = Backprop { x: feature_major(&x, di, n), dy: feature_major(&weights, dout, n) };
-    lin.bias_backward(&mut grads, pass.dy);
-    lin.backward(
-        w,
-        &mut grads,
-        pass,
-        Some((feature_major_mut(&mut dx, di, n), Accum::Replace)),
-        &mut scratch,
-        Par::Seq,
-    );
+    let (xm, dy) = (feature_major(&x, di, n), feature_major(&weights, dout, n));
+    lin.bias_backward(&mut grads, dy);
+    let pass = Backprop { x: xm, dy, dx: Some((feature_major_mut(&mut dx, di, n), Accum::Replace)) };
+    lin.backward(w, &mut grads, pass, &mut scratch, Par::Seq);
     check_grad("linear params", &params, &grads, |p| objective(p, &x), 1e-7);
     check_grad("linear input", &x, &dx, |xx| objective(&params, xx), 1e-7);
     assert!(grads[..3].iter().all(|&g| g == 0.0), "gradient outside the layer's parameters");
@@ -91,7 +85,8 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let base = randn(&mut r, di * n);
     let mut acc = base.clone();
     let mut g2 = vec![0.0; np];
-    lin.backward(w, &mut g2, pass, Some((feature_major_mut(&mut acc, di, n), Accum::Add)), &mut scratch, Par::Seq);
+    let pass = Backprop { x: xm, dy, dx: Some((feature_major_mut(&mut acc, di, n), Accum::Add)) };
+    lin.backward(w, &mut g2, pass, &mut scratch, Par::Seq);
     for ((a, b), d) in acc.iter().zip(&base).zip(&dx) {
         assert!((a - b - d).abs() < 1e-12);
     }
@@ -267,8 +262,9 @@ fn network_gradients() {
         net.forward(wt, feature_major(&x, di, n), feature_major_mut(&mut y, dout, n), &mut ws, Par::Seq);
         let mut grads = vec![0.0; np];
         let mut dx = vec![0.0; x.len()];
-        let pass = Backprop { x: feature_major(&x, di, n), dy: feature_major(&w, dout, n) };
-        net.backward(wt, &mut grads, pass, Some(feature_major_mut(&mut dx, di, n)), &mut ws, Par::Seq);
+        let dxm = Some((feature_major_mut(&mut dx, di, n), Accum::Replace));
+        let pass = Backprop { x: feature_major(&x, di, n), dy: feature_major(&w, dout, n), dx: dxm };
+        net.backward(wt, &mut grads, pass, &mut ws, Par::Seq);
         check_grad("net params", &params, &grads, |p| objective(p, &x), 1e-6);
         check_grad("net input", &x, &dx, |xx| objective(&params, xx), 1e-6);
     }
@@ -311,8 +307,9 @@ fn dense_network_gradients_with_the_fused_bias() {
     net.forward(wt, feature_major(&x, 3, n), feature_major_mut(&mut y, 2, n), &mut ws, Par::Seq);
     let mut grads = vec![0.0; at.params];
     let mut dx = vec![0.0; x.len()];
-    let pass = Backprop { x: feature_major(&x, 3, n), dy: feature_major(&w, 2, n) };
-    net.backward(wt, &mut grads, pass, Some(feature_major_mut(&mut dx, 3, n)), &mut ws, Par::Seq);
+    let dxm = Some((feature_major_mut(&mut dx, 3, n), Accum::Replace));
+    let pass = Backprop { x: feature_major(&x, 3, n), dy: feature_major(&w, 2, n), dx: dxm };
+    net.backward(wt, &mut grads, pass, &mut ws, Par::Seq);
     check_grad("mlp params", &params, &grads, |p| objective(p, &x), 1e-6);
     check_grad("mlp input", &x, &dx, |xx| objective(&params, xx), 1e-6);
 }
