@@ -374,3 +374,44 @@ async fn generated_columns_are_the_parameter_table() {
     }
     pool.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_readme_schema_table_lists_every_column() {
+    // The README's "The results database" table names, for each table, every column the
+    // migrations create (generated columns included), and no table that does not exist.
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md")).unwrap();
+    let section = readme.split("## The results database").nth(1).expect("the README has the section");
+    let section = section.split("\n## ").next().unwrap();
+    let f = fixture().await;
+    let options = sqlx::sqlite::SqliteConnectOptions::new().filename(&f.path).read_only(true);
+    let pool = sqlx::sqlite::SqlitePoolOptions::new().max_connections(1).connect_with(options).await.unwrap();
+    let tables: Vec<String> = sqlx::query_scalar(
+        "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' AND name NOT LIKE '_sqlx%'",
+    )
+    .fetch_all(&pool)
+    .await
+    .unwrap();
+    assert!(tables.len() >= 6, "{tables:?}");
+    let mut missing = Vec::new();
+    for table in &tables {
+        let row = section
+            .lines()
+            .find(|l| l.starts_with(&format!("| `{table}` |")))
+            .unwrap_or_else(|| panic!("the README's schema table has no row for `{table}`"));
+        let words: std::collections::BTreeSet<&str> =
+            row.split(|c: char| !(c.is_ascii_alphanumeric() || c == '_')).filter(|w| !w.is_empty()).collect();
+        let columns: Vec<String> =
+            sqlx::query_scalar("SELECT name FROM pragma_table_xinfo(?1)").bind(table).fetch_all(&pool).await.unwrap();
+        for c in columns {
+            if !words.contains(c.as_str()) {
+                missing.push(format!("{table}.{c}"));
+            }
+        }
+    }
+    assert!(missing.is_empty(), "columns the README's schema table does not mention: {missing:?}");
+    for line in section.lines().filter(|l| l.starts_with("| `")) {
+        let name = line.trim_start_matches("| `").split('`').next().unwrap();
+        assert!(tables.iter().any(|t| t == name), "the README lists a table `{name}` that does not exist");
+    }
+    pool.close().await;
+}
