@@ -299,7 +299,7 @@ impl Store {
         let (file_name, source) = (file_name.to_owned(), source.to_owned());
         let prepared = tokio::task::spawn_blocking(move || PreparedSweep::new(&sweep, file_name, source))
             .await
-            .map_err(|e| StoreError::Database(format!("preparing the sweep's jobs failed: {e}")))??;
+            .map_err(|e| StoreError::Invalid(format!("preparing the sweep's jobs failed: {e}")))??;
         self.call(|answer| Command::Submit(Box::new(prepared), answer)).await
     }
 
