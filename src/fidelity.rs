@@ -267,19 +267,27 @@ struct Comparison {
     checks: Vec<Value>,
 }
 
-fn reference_at(runs: &[&ReferenceRun], epoch: u32, val: bool) -> Vec<(u64, f64)> {
-    runs.iter()
-        .filter_map(|r| {
-            let h = r.history.iter().find(|h| h.epoch == epoch)?;
-            let v = if val { h.val?.loss } else { h.train_loss };
-            Some((r.seed, v))
-        })
-        .collect()
+/// `(epoch, loss)` of a reference run: its training loss, or (`val`) its validation loss.
+fn reference_curve(r: &ReferenceRun, val: bool) -> Vec<(u32, f64)> {
+    r.history.iter().filter_map(|h| Some((h.epoch, if val { h.val?.loss } else { h.train_loss }))).collect()
 }
 
-fn ours_at(o: &Ours, epoch: u32, val: bool) -> Option<f64> {
-    let h = o.history.iter().find(|h| h.epoch == epoch)?;
-    if val { h.val_loss.map(|v| v.total) } else { Some(h.train_loss) }
+/// `(epoch, loss)` of one of dha's runs, as [`reference_curve`].
+fn our_curve(o: &Ours, val: bool) -> Vec<(u32, f64)> {
+    o.history.iter().filter_map(|h| Some((h.epoch, if val { h.val_loss?.total } else { h.train_loss }))).collect()
+}
+
+fn at(curve: Vec<(u32, f64)>, epoch: u32) -> Option<f64> {
+    curve.into_iter().find(|p| p.0 == epoch).map(|p| p.1)
+}
+
+fn reference_at(runs: &[&ReferenceRun], epoch: u32, val: bool) -> Vec<(u64, f64)> {
+    runs.iter().filter_map(|r| Some((r.seed, at(reference_curve(r, val), epoch)?))).collect()
+}
+
+/// The smallest and largest of `values`.
+fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
 }
 
 fn compare(reference: &[ReferenceRun], ours: &[Ours]) -> Comparison {
@@ -299,16 +307,14 @@ fn compare(reference: &[ReferenceRun], ours: &[Ours]) -> Comparison {
             for epoch in CHECKPOINTS {
                 let refs = reference_at(&runs, epoch, val);
                 let Some(&(_, r0)) = refs.iter().find(|(s, _)| *s == 0).or(refs.first()) else { continue };
-                let lo = refs.iter().map(|r| r.1).fold(f64::INFINITY, f64::min).min((1.0 - CURVE_TOLERANCE) * r0);
-                let hi = refs.iter().map(|r| r.1).fold(f64::NEG_INFINITY, f64::max).max((1.0 + CURVE_TOLERANCE) * r0);
+                let (ref_lo, ref_hi) = range(refs.iter().map(|r| r.1));
+                let (lo, hi) = (ref_lo.min((1.0 - CURVE_TOLERANCE) * r0), ref_hi.max((1.0 + CURVE_TOLERANCE) * r0));
                 let values: Vec<(u64, f64)> =
-                    mine.iter().filter_map(|o| ours_at(o, epoch, val).map(|v| (o.seed, v))).collect();
+                    mine.iter().filter_map(|o| Some((o.seed, at(our_curve(o, val), epoch)?))).collect();
                 if values.is_empty() {
                     continue;
                 }
                 let ok = values.iter().all(|(_, v)| *v >= lo && *v <= hi);
-                let (ref_lo, ref_hi) =
-                    refs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| (a.min(r.1), b.max(r.1)));
                 let ref_mean = refs.iter().map(|r| r.1).sum::<f64>() / refs.len() as f64;
                 let band = format!("{} runs {ref_lo:.4} .. {ref_hi:.4}, mean {ref_mean:.4}", refs.len());
                 table.push(vec![
@@ -394,8 +400,7 @@ fn band(series: &[Vec<(u32, f64)>]) -> Vec<(f64, f64, f64, f64, usize)> {
         .map(|e| {
             let vs: Vec<f64> = series.iter().filter_map(|s| s.iter().find(|p| p.0 == e).map(|p| p.1)).collect();
             let mean = vs.iter().sum::<f64>() / vs.len() as f64;
-            let lo = vs.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = vs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let (lo, hi) = range(vs.iter().copied());
             (e as f64, mean, lo, hi, vs.len())
         })
         .collect()
@@ -411,26 +416,8 @@ fn plots(reference: &[ReferenceRun], ours: &[Ours], dataset: &str) -> Vec<Curves
         .map(|(stem, what, val)| {
             let mut curves = Vec::new();
             for &m in &models {
-                let mine: Vec<Vec<(u32, f64)>> = ours
-                    .iter()
-                    .filter(|o| o.model == m)
-                    .map(|o| {
-                        o.history
-                            .iter()
-                            .filter_map(|h| Some((h.epoch, if val { h.val_loss?.total } else { h.train_loss })))
-                            .collect()
-                    })
-                    .collect();
-                let refs: Vec<Vec<(u32, f64)>> = reference
-                    .iter()
-                    .filter(|r| r.model == m)
-                    .map(|r| {
-                        r.history
-                            .iter()
-                            .filter_map(|h| Some((h.epoch, if val { h.val?.loss } else { h.train_loss })))
-                            .collect()
-                    })
-                    .collect();
+                let mine: Vec<_> = ours.iter().filter(|o| o.model == m).map(|o| our_curve(o, val)).collect();
+                let refs: Vec<_> = reference.iter().filter(|r| r.model == m).map(|r| reference_curve(r, val)).collect();
                 curves.push(Curve {
                     label: format!("{} (dha)", name(m)),
                     model: kind(m),

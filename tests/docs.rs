@@ -4,7 +4,7 @@
 //! enumeration is an error first), so nothing is trained and nothing is written.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
@@ -60,6 +60,23 @@ fn is_env_assignment(word: &str) -> bool {
     })
 }
 
+/// Runs a documented `dha ...` command with `--help` appended. Shell redirections and pipes end
+/// the command; `a|b|c` inside a word lists alternatives: the first is taken.
+fn with_help(command: &str) -> Output {
+    let args: Vec<&str> = command
+        .split_whitespace()
+        .skip(1)
+        .take_while(|w| !matches!(*w, ">" | "|" | "&&" | ">>") && !w.starts_with('>'))
+        .map(|w| w.split('|').next().unwrap())
+        .collect();
+    Command::new(env!("CARGO_BIN_EXE_dha"))
+        .args(&args)
+        .arg("--help")
+        .env_remove("DHA_DATA_DIR")
+        .output()
+        .expect("the dha binary runs")
+}
+
 #[test]
 fn every_documented_command_parses() {
     let mut files = Vec::new();
@@ -69,20 +86,7 @@ fn every_documented_command_parses() {
     for file in &files {
         let text = std::fs::read_to_string(file).unwrap();
         for (line, command) in commands(&text) {
-            // Shell redirections and pipes end the command; `a|b|c` inside a word lists
-            // alternatives: take the first.
-            let args: Vec<String> = command
-                .split_whitespace()
-                .skip(1)
-                .take_while(|w| !matches!(*w, ">" | "|" | "&&" | ">>") && !w.starts_with('>'))
-                .map(|w| w.split('|').next().unwrap().to_owned())
-                .collect();
-            let out = Command::new(env!("CARGO_BIN_EXE_dha"))
-                .args(&args)
-                .arg("--help")
-                .env_remove("DHA_DATA_DIR")
-                .output()
-                .expect("the dha binary runs");
+            let out = with_help(&command);
             checked += 1;
             if !out.status.success() {
                 failures.push(format!(
@@ -105,8 +109,6 @@ fn a_misspelt_command_is_caught() {
     let found = commands(text);
     assert_eq!(found.len(), 2);
     for (_, command) in found {
-        let args: Vec<&str> = command.split_whitespace().skip(1).collect();
-        let out = Command::new(env!("CARGO_BIN_EXE_dha")).args(&args).arg("--help").output().unwrap();
-        assert!(!out.status.success(), "`{command} --help` succeeded");
+        assert!(!with_help(&command).status.success(), "`{command} --help` succeeded");
     }
 }
