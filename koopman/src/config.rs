@@ -8,6 +8,7 @@ use crate::data::mini_cheetah::MiniCheetahConfig;
 use crate::data::trajectories::TrajectoriesConfig;
 use crate::error::KoopmanError;
 use crate::model::{Hidden, InitScheme, Model, ModelShape};
+pub use crate::nn::Precision;
 use crate::nn::{Activation, IsoLayout};
 use crate::real::Real;
 use crate::symmetry::StateSymmetry;
@@ -62,6 +63,8 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Threads for the matrix products (1: sequential).
     pub threads: usize,
+    /// Precision of the training step's products.
+    pub precision: Precision,
 }
 
 #[derive(Clone, Debug, PartialEq)]

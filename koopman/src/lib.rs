@@ -43,6 +43,7 @@
 //! - Validation and test use every window (stride 1) of every trajectory, as the reference's
 //!   context windows; a validation check also runs after the last epoch.
 
+pub mod bf16;
 pub mod config;
 pub mod data;
 pub mod energy;
@@ -65,7 +66,7 @@ pub use error::KoopmanError;
 pub use experiment::{RunReport, run, run_on};
 pub use hooks::{EpochReport, Hooks};
 pub use model::{DenseInit, EquivariantWeights, InitScheme};
-pub use nn::BiasInit;
+pub use nn::{BiasInit, Precision};
 
 #[cfg(test)]
 mod tests;

@@ -28,11 +28,12 @@ use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Accum, MatMut, MatRef, Par};
 use rand::Rng;
 
+use crate::error::KoopmanError;
 use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
 use crate::nn::mat::{feature_major, feature_major_mut};
 use crate::nn::{
-    Activation, Backprop, BiasInit, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, RegularBasis,
-    WeightInit, Weights,
+    Activation, Backprop, BiasInit, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, Precision,
+    RegularBasis, WeightInit, Weights,
 };
 use crate::real::Real;
 
@@ -307,6 +308,26 @@ impl<T: Real> Model<T> {
     /// Length of the dense weights ([`Model::expand`]).
     pub fn n_dense(&self) -> usize {
         self.n_dense
+    }
+
+    /// This model with the encoder's and decoder's products at `precision` (the Koopman
+    /// operator stays f32: its rollout compounds rounding over the horizon, and it costs little);
+    /// an error naming what the CPU lacks when it cannot run them.
+    pub fn with_precision(&self, precision: Precision) -> Result<Model<T>, KoopmanError> {
+        precision.check()?;
+        let mut m = self.clone();
+        m.enc.set_precision(precision);
+        m.dec.set_precision(precision);
+        Ok(m)
+    }
+
+    /// The precision of the encoder's and decoder's products.
+    pub fn precision(&self) -> Precision {
+        self.enc
+            .ops()
+            .iter()
+            .find_map(|op| if let Op::Linear(l) = op { Some(l.precision()) } else { None })
+            .unwrap_or_default()
     }
 
     pub fn encoder(&self) -> &Net<T> {

@@ -87,6 +87,20 @@ pub fn matmul_gflops(par: Par, seconds: f64) -> f64 {
     flops / best / 1e9
 }
 
+/// This machine's bf16 product rate (bf16 operands, f32 sums) in GFLOP/s on `isa`, on the
+/// calling thread: the best of repeated `512 x 512 x 2048` products over about `seconds`, with
+/// the operands' packing included (as in the training step).
+pub fn matmul_gflops_bf16(isa: crate::bf16::Isa, seconds: f64) -> f64 {
+    let (m, k, n) = (512, 512, 2048);
+    let mut rng = stream(0, 9);
+    let a = Mat::<f32>::from_fn(m, k, |_, _| rng.random_range(-1.0..1.0));
+    let b = Mat::<f32>::from_fn(k, n, |_, _| rng.random_range(-1.0..1.0));
+    let mut c = Mat::<f32>::zeros(m, n);
+    let flops = 2.0 * (m * k * n) as f64;
+    let t = timed(3, seconds, || crate::bf16::gemm(isa, c.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0));
+    flops / t.best / 1e9
+}
+
 /// Timing of a repeated operation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Timing {

@@ -1,6 +1,8 @@
 //! The floating-point types the numerics run in: `f32` for training, `f64` for gradient checks.
 
 use std::fmt::Debug;
+
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use std::iter::Sum;
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 
@@ -36,6 +38,10 @@ pub trait Real:
     /// The slice as `f32`, for the SIMD kernels (`None` for `f64`, which takes the scalar path).
     fn as_f32(s: &[Self]) -> Option<&[f32]>;
     fn as_f32_mut(s: &mut [Self]) -> Option<&mut [f32]>;
+    /// `dst = [dst +] alpha lhs rhs` with both operands rounded to bf16: for `f32` the bf16
+    /// kernels (f32 sums, [`crate::bf16`]); for `f64` the exact products of the rounded
+    /// operands summed in f64, the reference the kernels are tested against.
+    fn gemm_bf16(dst: MatMut<'_, Self>, accum: Accum, lhs: MatRef<'_, Self>, rhs: MatRef<'_, Self>, alpha: Self);
 }
 
 impl Real for f32 {
@@ -70,6 +76,10 @@ impl Real for f32 {
     fn as_f32_mut(s: &mut [f32]) -> Option<&mut [f32]> {
         Some(s)
     }
+    fn gemm_bf16(dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>, alpha: f32) {
+        let isa = crate::bf16::isa().unwrap_or_else(|e| panic!("{e}"));
+        crate::bf16::gemm(isa, dst, accum, lhs, rhs, alpha);
+    }
 }
 
 impl Real for f64 {
@@ -103,5 +113,11 @@ impl Real for f64 {
     #[inline(always)]
     fn as_f32_mut(_: &mut [f64]) -> Option<&mut [f32]> {
         None
+    }
+    fn gemm_bf16(dst: MatMut<'_, f64>, accum: Accum, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
+        let r = |x: f64| crate::bf16::round(x as f32) as f64;
+        let l = Mat::from_fn(lhs.nrows(), lhs.ncols(), |i, j| r(lhs[(i, j)]));
+        let m = Mat::from_fn(rhs.nrows(), rhs.ncols(), |i, j| r(rhs[(i, j)]));
+        faer::linalg::matmul::matmul(dst, accum, l.as_ref(), m.as_ref(), alpha, Par::Seq);
     }
 }

@@ -242,6 +242,7 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
             val_every: 2,
             seed,
             threads: 1,
+            precision: crate::Precision::F32,
         },
     }
 }
@@ -557,6 +558,7 @@ pub(crate) fn reference_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfi
             val_every: epochs,
             seed,
             threads: 1,
+            precision: crate::Precision::F32,
         },
     }
 }

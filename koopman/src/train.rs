@@ -401,9 +401,11 @@ fn train_loop<T: Real>(
     }
     let batch = config.batch_size.min(all.len()).max(1);
     let mut params = model.init(&mut stream(config.seed, 1));
+    // The step runs at the configured precision; validation (and evaluation) in f32.
+    let stepped = model.with_precision(config.precision)?;
     let mut order_rng = stream(config.seed, 2);
     let mut aug_rng = stream(config.seed, 3);
-    let mut stepper = Stepper::new(model, batch, h, config.lr);
+    let mut stepper = Stepper::new(&stepped, batch, h, config.lr);
     let mut eval = EvalWork::new(model, config.eval_horizon);
     let mut best = params.clone();
     let mut best_val = f64::INFINITY;
@@ -428,8 +430,13 @@ fn train_loop<T: Real>(
                 // The identity changes nothing: skip its product, as the reference does.
                 (i != 0).then(|| augment[i].as_slice())
             };
-            let loss =
-                stepper.step_on(model, &mut params, (train, chunk), StepOptions { latent_weight, transform: g }, par);
+            let loss = stepper.step_on(
+                &stepped,
+                &mut params,
+                (train, chunk),
+                StepOptions { latent_weight, transform: g },
+                par,
+            );
             if !loss.total.is_finite() {
                 return Err(KoopmanError::Diverged { epoch, what: "training loss", value: loss.total });
             }

@@ -174,6 +174,33 @@ pub struct ModelSpec {
     pub latent_weight: f64,
 }
 
+/// The precision of the training step's matrix products.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// f32 everywhere (the default).
+    #[default]
+    F32,
+    /// The encoder's and decoder's products with bf16 operands and f32 sums (AMX or AVX-512
+    /// BF16); everything else f32.
+    Bf16,
+}
+
+impl Precision {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+
+    /// Whether this is the default (`f32`): left out of the spec's serialised form, so jobs
+    /// written before the field existed keep their identity (`config_hash`).
+    pub fn is_default(&self) -> bool {
+        *self == Precision::F32
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingSpec {
@@ -190,6 +217,9 @@ pub struct TrainingSpec {
     pub patience: u32,
     /// Epochs between validation checks.
     pub val_every: u32,
+    /// Precision of the training step's products (omitted when `f32`).
+    #[serde(default, skip_serializing_if = "Precision::is_default")]
+    pub precision: Precision,
 }
 
 /// A job as users write it: the shape of [`JobSpec`] with every defaultable field optional.
@@ -255,6 +285,7 @@ pub struct TrainingDraft {
     pub test_horizon: Option<usize>,
     pub patience: Option<u32>,
     pub val_every: Option<u32>,
+    pub precision: Option<Precision>,
 }
 
 /// A field of a job spec that is missing or impossible. `field` is the dotted path
@@ -331,6 +362,7 @@ impl JobDraft {
                 test_horizon: t.test_horizon.unwrap_or(99),
                 patience: t.patience.unwrap_or(50),
                 val_every: t.val_every.unwrap_or(2),
+                precision: t.precision.unwrap_or_default(),
             },
             Family::MiniCheetah => TrainingSpec {
                 epochs: t.epochs.unwrap_or(200),
@@ -341,6 +373,7 @@ impl JobDraft {
                 test_horizon: t.test_horizon.unwrap_or(100),
                 patience: t.patience.unwrap_or(30),
                 val_every: t.val_every.unwrap_or(2),
+                precision: t.precision.unwrap_or_default(),
             },
         };
         let spec = JobSpec { system, model, training, seed: self.seed.unwrap_or(0) };

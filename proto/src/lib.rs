@@ -12,7 +12,9 @@ pub mod params;
 pub mod result;
 pub mod sweep;
 
-pub use job::{Activation, JobDraft, JobSpec, ModelKind, ModelSpec, NoopFailure, SpecError, SystemSpec, TrainingSpec};
+pub use job::{
+    Activation, JobDraft, JobSpec, ModelKind, ModelSpec, NoopFailure, Precision, SpecError, SystemSpec, TrainingSpec,
+};
 pub use keys::Keys;
 pub use msg::*;
 pub use result::{Eigenvalue, EnergyDecomposition, EnergyShare, JobResult, MetricPoint, ObservableError};

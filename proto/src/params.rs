@@ -58,6 +58,8 @@ pub struct Param {
     /// The generated column of the `jobs` table (`group_name`, `model`, `lr`).
     pub column: &'static str,
     pub sql: SqlType,
+    /// The value a spec that leaves the field out means (the column reads it for them).
+    pub default: Option<&'static str>,
 }
 
 impl Param {
@@ -70,17 +72,31 @@ impl Param {
     pub fn json_path(&self) -> String {
         format!("$.{}.{}", self.section.as_str(), self.field)
     }
+
+    /// The SQL expression the column is generated as: the value at [`Param::json_path`], or the
+    /// default when the spec leaves the field out.
+    pub fn sql_expr(&self) -> String {
+        match self.default {
+            None => format!("spec ->> '{}'", self.json_path()),
+            Some(d) => format!("coalesce(spec ->> '{}', '{d}')", self.json_path()),
+        }
+    }
 }
 
 const fn p(section: Section, field: &'static str, column: &'static str, sql: SqlType) -> Param {
-    Param { section, field, column, sql }
+    Param { section, field, column, sql, default: None }
+}
+
+/// A parameter whose field specs may leave out, meaning `default`.
+const fn pd(section: Section, field: &'static str, column: &'static str, default: &'static str) -> Param {
+    Param { section, field, column, sql: SqlType::Text, default: Some(default) }
 }
 
 use Section::{Model, System, Training};
 use SqlType::{Integer, Real, Text};
 
 /// Every job parameter, in display order (system, model, training).
-pub const PARAMS: [Param; 27] = [
+pub const PARAMS: [Param; 28] = [
     p(System, "kind", "system", Text),
     p(System, "group", "group_name", Text),
     p(System, "state_dim", "state_dim", Integer),
@@ -108,6 +124,7 @@ pub const PARAMS: [Param; 27] = [
     p(Training, "test_horizon", "test_horizon", Integer),
     p(Training, "patience", "patience", Integer),
     p(Training, "val_every", "val_every", Integer),
+    pd(Training, "precision", "precision", "f32"),
 ];
 
 /// The fields of a section, in order.

@@ -11,7 +11,7 @@ use dha_koopman::data::linear::LinearConfig;
 use dha_koopman::data::mini_cheetah::MiniCheetahConfig;
 use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
 use dha_koopman::{
-    Hooks, InitScheme, KoopmanError, ModelConfig, ModelKind, RunConfig, RunReport, SystemConfig, TrainConfig,
+    Hooks, InitScheme, KoopmanError, ModelConfig, ModelKind, Precision, RunConfig, RunReport, SystemConfig, TrainConfig,
 };
 use dha_proto::job::cyclic_order;
 use dha_proto::{
@@ -154,6 +154,10 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
             val_every: t.val_every,
             seed: spec.seed,
             threads: ctx.threads,
+            precision: match t.precision {
+                dha_proto::job::Precision::F32 => Precision::F32,
+                dha_proto::job::Precision::Bf16 => Precision::Bf16,
+            },
         },
     })
 }

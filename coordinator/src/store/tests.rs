@@ -368,7 +368,7 @@ async fn generated_columns_are_the_parameter_table() {
     for p in &dha_proto::params::PARAMS {
         let (_, ty) = generated.iter().find(|(n, _)| n == p.column).unwrap();
         assert_eq!(ty, p.sql.as_str(), "type of {}", p.column);
-        let definition = format!("{} {} GENERATED ALWAYS AS (spec ->> '{}')", p.column, p.sql.as_str(), p.json_path());
+        let definition = format!("{} {} GENERATED ALWAYS AS ({})", p.column, p.sql.as_str(), p.sql_expr());
         assert!(squashed.contains(&definition), "`{definition}` not in the schema:\n{squashed}");
         assert_eq!(filter_column(&p.path()).map(|(c, _)| c), Some(p.column));
     }

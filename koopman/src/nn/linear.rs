@@ -27,8 +27,9 @@ use faer::reborrow::ReborrowMut;
 use faer::{Accum, MatMut, MatRef, Par};
 use rand::Rng;
 
+use super::Precision;
 use super::layout::IsoLayout;
-use super::mat::{gemm, mat, mat_mut, row_of, row_of_mut};
+use super::mat::{How, mat, mat_mut, product, row_of, row_of_mut};
 use crate::real::Real;
 
 /// How the products of one irrep block are computed.
@@ -152,6 +153,8 @@ pub struct IsoLinear {
     offset: usize,
     len: usize,
     dense: std::ops::Range<usize>,
+    /// Precision of the products (f32 unless [`IsoLinear::set_precision`] says otherwise).
+    precision: Precision,
 }
 
 fn is_identity(e: &[(usize, usize, f64)], d: usize) -> bool {
@@ -244,7 +247,17 @@ impl IsoLinear {
             offset,
             len: at.params - offset,
             dense: dense_start..at.dense,
+            precision: Precision::F32,
         }
+    }
+
+    /// Runs this map's products (forward and backward) at `precision`.
+    pub fn set_precision(&mut self, precision: Precision) {
+        self.precision = precision;
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     pub fn dim_in(&self) -> usize {
@@ -372,6 +385,7 @@ impl IsoLinear {
     pub fn products<T: Real>(&self, w: Weights<'_, T>, x: MatRef<'_, T>, mut y: MatMut<'_, T>, par: Par) {
         assert_eq!((x.nrows(), y.nrows(), x.ncols()), (self.dim_in, self.dim_out, y.ncols()), "dimensions");
         let params = w.params;
+        let how = How { par, precision: self.precision };
         for b in &self.blocks {
             if b.m_in == 0 {
                 y.rb_mut().subrows_mut(b.off_out, b.d * b.m_out).fill(T::ZERO);
@@ -382,13 +396,13 @@ impl IsoLinear {
                     let theta = mat(&params[b.thetas[0]..], b.m_out, b.m_in);
                     for i in 0..b.d {
                         let yi = y.rb_mut().subrows_mut(b.off_out + i * b.m_out, b.m_out);
-                        gemm(yi, Accum::Replace, theta, x.subrows(b.off_in + i * b.m_in, b.m_in), T::ONE, par);
+                        product(how, yi, Accum::Replace, theta, x.subrows(b.off_in + i * b.m_in, b.m_in), T::ONE);
                     }
                 }
                 Products::Dense { at } => {
                     let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
                     let yk = y.rb_mut().subrows_mut(b.off_out, ro);
-                    gemm(yk, Accum::Replace, mat(&w.dense[at..], ro, ri), x.subrows(b.off_in, ri), T::ONE, par);
+                    product(how, yk, Accum::Replace, mat(&w.dense[at..], ro, ri), x.subrows(b.off_in, ri), T::ONE);
                 }
                 Products::General => {
                     for i in 0..b.d {
@@ -396,7 +410,7 @@ impl IsoLinear {
                         let mut accum = Accum::Replace;
                         for &(s, j, v) in &b.by_out[i] {
                             let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
-                            gemm(yi.rb_mut(), accum, theta, x.subrows(b.off_in + j * b.m_in, b.m_in), T::of(v), par);
+                            product(how, yi.rb_mut(), accum, theta, x.subrows(b.off_in + j * b.m_in, b.m_in), T::of(v));
                             accum = Accum::Add;
                         }
                         if accum == Accum::Replace {
@@ -449,6 +463,7 @@ impl IsoLinear {
         let Backprop { x, dy, dx } = pass;
         assert_eq!((x.nrows(), dy.nrows(), x.ncols()), (self.dim_in, self.dim_out, dy.ncols()), "dimensions");
         let params = w.params;
+        let how = How { par, precision: self.precision };
         for b in &self.blocks {
             if b.m_in == 0 {
                 continue;
@@ -459,14 +474,14 @@ impl IsoLinear {
                         let dtheta = mat_mut(&mut grads[b.thetas[0]..], b.m_out, b.m_in);
                         let dyi = dy.subrows(b.off_out + i * b.m_out, b.m_out);
                         let xi = x.subrows(b.off_in + i * b.m_in, b.m_in);
-                        gemm(dtheta, Accum::Add, dyi, xi.transpose(), T::ONE, par);
+                        product(how, dtheta, Accum::Add, dyi, xi.transpose(), T::ONE);
                     }
                 }
                 Products::Dense { .. } => {
                     let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
                     let dw = &mut scratch[..ro * ri];
                     let (dyk, xk) = (dy.subrows(b.off_out, ro), x.subrows(b.off_in, ri));
-                    gemm(mat_mut(dw, ro, ri), Accum::Replace, dyk, xk.transpose(), T::ONE, par);
+                    product(how, mat_mut(dw, ro, ri), Accum::Replace, dyk, xk.transpose(), T::ONE);
                     // dTheta_s[a, b] = sum_{i, j} Psi_s[i, j] dW[(i, a), (j, b)].
                     for (s, e) in b.psi.iter().enumerate() {
                         let dtheta = &mut grads[b.thetas[s]..b.thetas[s] + b.m_out * b.m_in];
@@ -487,7 +502,7 @@ impl IsoLinear {
                         for &(s, j, v) in &b.by_out[i] {
                             let xj = x.subrows(b.off_in + j * b.m_in, b.m_in);
                             let dtheta = mat_mut(&mut grads[b.thetas[s]..], b.m_out, b.m_in);
-                            gemm(dtheta, Accum::Add, dyi, xj.transpose(), T::of(v), par);
+                            product(how, dtheta, Accum::Add, dyi, xj.transpose(), T::of(v));
                         }
                     }
                 }
@@ -503,13 +518,20 @@ impl IsoLinear {
                     let theta = mat(&params[b.thetas[0]..], b.m_out, b.m_in);
                     for j in 0..b.d {
                         let dxj = dx.rb_mut().subrows_mut(b.off_in + j * b.m_in, b.m_in);
-                        gemm(dxj, mode, theta.transpose(), dy.subrows(b.off_out + j * b.m_out, b.m_out), T::ONE, par);
+                        product(
+                            how,
+                            dxj,
+                            mode,
+                            theta.transpose(),
+                            dy.subrows(b.off_out + j * b.m_out, b.m_out),
+                            T::ONE,
+                        );
                     }
                 }
                 Products::Dense { at } => {
                     let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
                     let dxk = dx.rb_mut().subrows_mut(b.off_in, ri);
-                    gemm(dxk, mode, mat(&w.dense[at..], ro, ri).transpose(), dy.subrows(b.off_out, ro), T::ONE, par);
+                    product(how, dxk, mode, mat(&w.dense[at..], ro, ri).transpose(), dy.subrows(b.off_out, ro), T::ONE);
                 }
                 Products::General => {
                     for j in 0..b.d {
@@ -518,7 +540,7 @@ impl IsoLinear {
                         for &(s, i, v) in &b.by_in[j] {
                             let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
                             let dyi = dy.subrows(b.off_out + i * b.m_out, b.m_out);
-                            gemm(dxj.rb_mut(), accum, theta.transpose(), dyi, T::of(v), par);
+                            product(how, dxj.rb_mut(), accum, theta.transpose(), dyi, T::of(v));
                             accum = Accum::Add;
                         }
                         if accum == Accum::Replace {

@@ -8,6 +8,7 @@
 
 use faer::{Accum, MatMut, MatRef, Par};
 
+use super::Precision;
 use crate::real::Real;
 
 /// `dst = [dst +] alpha lhs rhs` with faer, then [`clean_vector_state`]. Every product of the
@@ -23,6 +24,33 @@ pub(crate) fn gemm<T: Real>(
 ) {
     faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, par);
     clean_vector_state();
+}
+
+/// How a layer's products run: their parallelism and precision.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct How {
+    pub par: Par,
+    pub precision: Precision,
+}
+
+/// `dst = [dst +] alpha lhs rhs` at `how.precision`: f32 through [`gemm`], bf16 through
+/// [`Real::gemm_bf16`] (sequential: the training step's tasks are its parallelism).
+#[inline]
+pub(crate) fn product<T: Real>(
+    how: How,
+    dst: MatMut<'_, T>,
+    accum: Accum,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+    alpha: T,
+) {
+    match how.precision {
+        Precision::F32 => gemm(dst, accum, lhs, rhs, alpha, how.par),
+        Precision::Bf16 => {
+            T::gemm_bf16(dst, accum, lhs, rhs, alpha);
+            clean_vector_state();
+        }
+    }
 }
 
 /// One small `f32` product on the calling thread, so that faer's thread-local packing buffer

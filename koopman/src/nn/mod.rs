@@ -20,6 +20,7 @@ mod layout;
 mod linear;
 pub(crate) mod mat;
 mod net;
+mod precision;
 mod simd;
 
 pub use act::Activation;
@@ -27,6 +28,7 @@ pub use basis::RegularBasis;
 pub use layout::{IrrepInfo, IrrepTable, IsoBlock, IsoLayout};
 pub use linear::{Backprop, BiasInit, IsoLinear, LayerInit, Offsets, WeightInit, Weights};
 pub use net::{Net, NetWork, Op};
+pub use precision::Precision;
 
 #[cfg(test)]
 pub(crate) mod tests;

@@ -104,6 +104,18 @@ impl<T: Real> Net<T> {
         self.output_dim
     }
 
+    /// Runs the products of every linear map at `precision`.
+    pub fn set_precision(&mut self, precision: super::Precision) {
+        for op in &mut self.ops {
+            if let Op::Linear(l) = op {
+                l.set_precision(precision);
+            }
+        }
+        for (l, _) in &mut self.stages {
+            l.set_precision(precision);
+        }
+    }
+
     pub fn ops(&self) -> &[Op<T>] {
         &self.ops
     }

@@ -1,0 +1,801 @@
+//! bf16 matrix products: `dst = [dst +] alpha lhs rhs` with both operands rounded to bf16 (round
+//! to nearest even) and every product accumulated in f32, on AMX tiles (`TDPBF16PS`) or AVX-512
+//! BF16 (`VDPBF16PS`), chosen once per process at run time ([`isa`]). The only module of the
+//! crate with `unsafe` code: each block states what it relies on.
+//!
+//! # How a product runs
+//! 1. **Packing.** `lhs` (`m x k`) becomes tiles of 16 rows x 32 columns of bf16 (a row of a
+//!    tile is 64 bytes, an AMX `A` tile); `rhs` (`k x n`) becomes tiles of 16 column pairs in
+//!    the "VNNI" order the instructions read: row `r` of a tile holds
+//!    `(rhs[2r, j], rhs[2r + 1, j])` for its 16 columns `j`. Both are zero-padded to multiples of
+//!    32 rows, columns and `k`, so the kernels never branch on edges. Rows (or columns) that
+//!    are contiguous in memory are read with vector loads; any other stride with gathers, so
+//!    every view faer can describe works (transposes included) without a copy in between.
+//!    Rounding is `VCVTNE2PS2BF16`: round to nearest even; like the dot-product instructions it
+//!    treats subnormal inputs as zero.
+//! 2. **Kernels.** For every 32 x 32 block of the result: AMX keeps it in four tile registers
+//!    and runs four `TDPBF16PS` per 32 values of `k`; AVX-512 BF16 computes it as four 16 x 16
+//!    blocks, one 16-lane register per row, one `VDPBF16PS` per row and pair of `k`. Both write
+//!    the block into a 32 x 32 f32 scratch block.
+//! 3. **Write-back.** `dst` (any strides) gets `alpha * block` or `dst + alpha * block` for the
+//!    part of the block inside it.
+//!
+//! The order of every sum is fixed by the sizes alone: one product gives the same bits on every
+//! call on one machine. The two instruction sets round their partial sums differently, so their
+//! results differ in the last bits (tested against an f64 reference, both within f32 rounding
+//! of the exact product of the rounded operands).
+//!
+//! Packing buffers are per thread and only grow (no allocation once a thread has seen its
+//! largest product). Products run on the calling thread: parallelism is the callers' (the
+//! training step's tasks).
+#![allow(unsafe_code)]
+
+use std::cell::RefCell;
+use std::fmt;
+use std::sync::OnceLock;
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+use faer::prelude::ReborrowMut;
+use faer::{Accum, MatMut, MatRef};
+
+/// The instruction set bf16 products run on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Isa {
+    /// AMX-BF16 tiles (`TDPBF16PS`), with AVX-512 BF16 for packing and write-back.
+    Amx,
+    /// AVX-512 BF16 (`VDPBF16PS`).
+    Avx512Bf16,
+}
+
+impl Isa {
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Amx => "amx-bf16",
+            Isa::Avx512Bf16 => "avx512-bf16",
+        }
+    }
+}
+
+impl fmt::Display for Isa {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Why this machine cannot run bf16 products.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Unavailable(pub String);
+
+impl fmt::Display for Unavailable {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "bf16 products need AMX-BF16 or AVX-512 BF16 (with AVX-512 F and BW); {}: use precision \"f32\"",
+            self.0
+        )
+    }
+}
+
+/// What this CPU and kernel offer, detected once per process. AMX is used when the CPU has it
+/// and Linux grants the process the tile-data state (`arch_prctl(ARCH_REQ_XCOMP_PERM,
+/// XFEATURE_XTILEDATA)`, requested here); otherwise AVX-512 BF16.
+pub fn isa() -> Result<Isa, Unavailable> {
+    static ISA: OnceLock<Result<Isa, Unavailable>> = OnceLock::new();
+    ISA.get_or_init(detect).clone()
+}
+
+/// Every instruction set of [`Isa`] this machine can run (for tests and benchmarks).
+pub fn available() -> Vec<Isa> {
+    match isa() {
+        Ok(Isa::Amx) => vec![Isa::Amx, Isa::Avx512Bf16],
+        Ok(Isa::Avx512Bf16) => vec![Isa::Avx512Bf16],
+        Err(_) => Vec::new(),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn detect() -> Result<Isa, Unavailable> {
+    let avx512 = ["avx512f", "avx512bw", "avx512bf16"];
+    let have = [
+        is_x86_feature_detected!("avx512f"),
+        is_x86_feature_detected!("avx512bw"),
+        is_x86_feature_detected!("avx512bf16"),
+    ];
+    if have.iter().any(|&h| !h) {
+        let missing: Vec<_> = avx512.iter().zip(have).filter(|(_, h)| !h).map(|(n, _)| *n).collect();
+        return Err(Unavailable(format!("this CPU lacks {}", missing.join(", "))));
+    }
+    if amx_cpu() && amx_permitted() { Ok(Isa::Amx) } else { Ok(Isa::Avx512Bf16) }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn detect() -> Result<Isa, Unavailable> {
+    Err(Unavailable(format!("this is not an x86-64 CPU ({})", std::env::consts::ARCH)))
+}
+
+/// CPUID leaf 7: AMX-BF16 (EDX bit 22) and AMX-TILE (EDX bit 24).
+#[cfg(target_arch = "x86_64")]
+fn amx_cpu() -> bool {
+    // CPUID exists on every x86-64 CPU; leaf 7 is read only when the maximum leaf (leaf 0's
+    // EAX) is at least 7.
+    __cpuid(0).eax >= 7 && (__cpuid_count(7, 0).edx >> 22) & 0b101 == 0b101
+}
+
+/// Asks Linux for the AMX tile-data state (once per process; every thread may then use it).
+#[cfg(target_arch = "x86_64")]
+fn amx_permitted() -> bool {
+    #[cfg(target_os = "linux")]
+    {
+        const ARCH_GET_XCOMP_PERM: libc::c_long = 0x1022;
+        const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+        const XFEATURE_XTILEDATA: libc::c_long = 18;
+        // SAFETY: arch_prctl with these codes only reads or changes the process's permitted
+        // extended-state components; the GET form writes one u64 through the pointer we own.
+        unsafe {
+            if libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) != 0 {
+                return false;
+            }
+            let mut mask: u64 = 0;
+            libc::syscall(libc::SYS_arch_prctl, ARCH_GET_XCOMP_PERM, &mut mask as *mut u64) == 0
+                && mask & (1 << XFEATURE_XTILEDATA) != 0
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        false
+    }
+}
+
+/// `x` rounded to bf16 (round to nearest even, subnormals to zero of the same sign, NaN stays
+/// NaN) and back: the scalar definition the packing instructions follow.
+pub fn round(x: f32) -> f32 {
+    let b = x.to_bits();
+    if x.is_nan() {
+        return f32::from_bits((b | 0x0040_0000) & 0xffff_0000);
+    }
+    if b & 0x7f80_0000 == 0 {
+        return f32::from_bits(b & 0x8000_0000);
+    }
+    let rounded = b.wrapping_add(0x7fff + ((b >> 16) & 1));
+    f32::from_bits(rounded & 0xffff_0000)
+}
+
+/// `dst = [dst +] alpha lhs rhs` with bf16 operands and f32 accumulation on `isa`.
+///
+/// # Panics
+/// If the dimensions do not match, or `isa` is not available on this machine.
+pub fn gemm(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>, alpha: f32) {
+    let (m, n, k) = (dst.nrows(), dst.ncols(), lhs.ncols());
+    assert_eq!((lhs.nrows(), rhs.nrows(), rhs.ncols()), (m, k, n), "dimensions");
+    assert!(available().contains(&isa), "{isa} products are not available on this machine");
+    if m == 0 || n == 0 {
+        return;
+    }
+    // Rows of the result are written as vectors: a column-major result is computed as the
+    // row-major transpose `dst^T = rhs^T lhs^T` (the packing reads any layout).
+    if dst.col_stride() != 1 && dst.row_stride() == 1 {
+        return gemm(isa, dst.transpose_mut(), accum, rhs.transpose(), lhs.transpose(), alpha);
+    }
+    let mut dst = dst;
+    if k == 0 {
+        if accum == Accum::Replace {
+            dst.fill(0.0);
+        }
+        return;
+    }
+    let shape = Shape { mb: m.div_ceil(32) * 2, nb: n.div_ceil(32) * 2, kb: k.div_ceil(32) };
+    PACKS.with(|p| {
+        let mut p = p.borrow_mut();
+        let Packs { a, b, block } = &mut *p;
+        grow(a, shape.mb * shape.kb * TILE);
+        grow(b, shape.nb * shape.kb * TILE);
+        #[cfg(target_arch = "x86_64")]
+        {
+            let out = Out { dst: dst.rb_mut(), accum, alpha };
+            // SAFETY: `available()` holds `isa`, so the CPU has AVX-512 F, BW and BF16 (and for
+            // `Isa::Amx` the process holds the tile-data permission); the buffers were grown to
+            // the tiles `shape` addresses.
+            unsafe {
+                pack_a(lhs, shape, a);
+                pack_b(rhs, shape, b);
+                match isa {
+                    Isa::Amx => amx_blocks(a, b, shape, &mut block.0, out),
+                    Isa::Avx512Bf16 => avx512_blocks(a, b, shape, &mut block.0, out),
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (a, b, block, lhs, rhs, alpha, accum, shape);
+            unreachable!("no bf16 instruction set off x86-64");
+        }
+    });
+}
+
+/// bf16 values per tile: 16 rows of 32.
+const TILE: usize = 512;
+
+/// A product's size in tiles: 16-row blocks of `lhs` and 16-column blocks of `rhs` (both even),
+/// 32-wide blocks of `k`.
+#[derive(Clone, Copy, Debug)]
+struct Shape {
+    mb: usize,
+    nb: usize,
+    kb: usize,
+}
+
+#[repr(align(64))]
+struct Block([f32; 1024]);
+
+struct Packs {
+    a: Vec<u16>,
+    b: Vec<u16>,
+    block: Box<Block>,
+}
+
+thread_local! {
+    static PACKS: RefCell<Packs> =
+        RefCell::new(Packs { a: Vec::new(), b: Vec::new(), block: Box::new(Block([0.0; 1024])) });
+}
+
+fn grow(v: &mut Vec<u16>, len: usize) {
+    if v.len() < len {
+        v.resize(len, 0);
+    }
+}
+
+/// Where and how a product's blocks are written.
+struct Out<'a> {
+    dst: MatMut<'a, f32>,
+    accum: Accum,
+    alpha: f32,
+}
+
+/// Up to 16 values at `p` with element stride `stride` (`count <= 16`; the rest zero).
+///
+/// # Safety
+/// AVX-512 F; `p + i stride` readable for `i < count`.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn load16(p: *const f32, stride: isize, count: usize) -> __m512 {
+    let mask: __mmask16 = if count >= 16 { 0xffff } else { ((1u32 << count) - 1) as __mmask16 };
+    // SAFETY: the mask limits the lanes touched to `i < count`, readable by the contract.
+    unsafe {
+        if stride == 1 {
+            _mm512_maskz_loadu_ps(mask, p)
+        } else {
+            let idx = _mm512_mullo_epi32(
+                _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+                _mm512_set1_epi32(stride as i32),
+            );
+            _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), mask, idx, p)
+        }
+    }
+}
+
+/// The 16 x 16 transpose of 32-bit lanes: lane `j` of output `i` is lane `i` of input `j`.
+///
+/// # Safety
+/// AVX-512 F.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+fn transpose16(r: [__m512i; 16]) -> [__m512i; 16] {
+    let mut t = [_mm512_setzero_si512(); 16];
+    for p in 0..8 {
+        t[2 * p] = _mm512_unpacklo_epi32(r[2 * p], r[2 * p + 1]);
+        t[2 * p + 1] = _mm512_unpackhi_epi32(r[2 * p], r[2 * p + 1]);
+    }
+    let mut u = [_mm512_setzero_si512(); 16];
+    for q in 0..4 {
+        let (a, b) = (4 * q, 4 * q + 2);
+        u[4 * q] = _mm512_unpacklo_epi64(t[a], t[b]);
+        u[4 * q + 1] = _mm512_unpackhi_epi64(t[a], t[b]);
+        u[4 * q + 2] = _mm512_unpacklo_epi64(t[a + 1], t[b + 1]);
+        u[4 * q + 3] = _mm512_unpackhi_epi64(t[a + 1], t[b + 1]);
+    }
+    for h in 0..2 {
+        for c in 0..4 {
+            let (a, b) = (8 * h + c, 8 * h + 4 + c);
+            t[8 * h + c] = _mm512_shuffle_i32x4::<0x88>(u[a], u[b]);
+            t[8 * h + 4 + c] = _mm512_shuffle_i32x4::<0xdd>(u[a], u[b]);
+        }
+    }
+    for c in 0..8 {
+        u[c] = _mm512_shuffle_i32x4::<0x88>(t[c], t[8 + c]);
+        u[8 + c] = _mm512_shuffle_i32x4::<0xdd>(t[c], t[8 + c]);
+    }
+    u
+}
+
+/// 32 values of a row of `lhs` (or column of `rhs`) starting at `p`, `count` of them valid,
+/// stride `stride`, as 32 bf16 in order.
+///
+/// # Safety
+/// AVX-512 F, BW and BF16; `p + i stride` readable for `i < count`.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn load32_bf16(p: *const f32, stride: isize, count: usize) -> __m512i {
+    // SAFETY: as the caller's contract; the second load starts 16 elements on only when they
+    // exist.
+    unsafe {
+        let lo = load16(p, stride, count.min(16));
+        let hi = if count > 16 { load16(p.offset(16 * stride), stride, count - 16) } else { _mm512_setzero_ps() };
+        std::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(hi, lo))
+    }
+}
+
+/// The permutation of 16-bit lanes that interleaves two rows of 16 bf16 (the low and high
+/// halves of a register): lanes `(2j, 2j + 1)` <- `(low[j], high[j])`.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+fn interleave_pairs() -> __m512i {
+    static INTERLEAVE: [i16; 32] = {
+        let mut x = [0i16; 32];
+        let mut j = 0;
+        while j < 16 {
+            x[2 * j] = j as i16;
+            x[2 * j + 1] = 16 + j as i16;
+            j += 1;
+        }
+        x
+    };
+    // SAFETY: reads the 64 bytes of `INTERLEAVE`.
+    unsafe { _mm512_loadu_si512(INTERLEAVE.as_ptr().cast()) }
+}
+
+/// `(a[j], b[j])` as the 32-bit lane `j`, from two rows of 16 f32.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+fn pairs(a: __m512, b: __m512, interleave: __m512i) -> __m512i {
+    // SAFETY: a bit cast between two 512-bit vector types.
+    let both = unsafe { std::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(b, a)) };
+    _mm512_permutexvar_epi16(interleave, both)
+}
+
+/// Stores the 16 rows of a tile at `tile`.
+///
+/// # Safety
+/// AVX-512 F; `tile` writable for [`TILE`] values.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn store_tile(tile: *mut u16, rows: &[__m512i; 16]) {
+    for (r, v) in rows.iter().enumerate() {
+        // SAFETY: row `r` is 64 bytes at value `32 r < TILE`.
+        unsafe { _mm512_storeu_si512(tile.add(32 * r).cast(), *v) };
+    }
+}
+
+/// Packs `lhs` (`m x k`) into `A` tiles: tile `(ib, kq)` at `(ib kb + kq) TILE`, row `r`
+/// holding `lhs[16 ib + r, 32 kq .. 32 kq + 32]`. Rows with unit stride are read directly;
+/// columns with unit stride (a column-major weight) are read as columns and transposed in
+/// registers; any other layout is gathered.
+///
+/// # Safety
+/// AVX-512 F, BW and BF16.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_a(lhs: MatRef<'_, f32>, shape: Shape, out: &mut [u16]) {
+    let (m, k) = (lhs.nrows(), lhs.ncols());
+    let (rs, cs) = (lhs.row_stride(), lhs.col_stride());
+    assert!(out.len() >= shape.mb * shape.kb * TILE);
+    assert!(stride_fits(cs, k) && stride_fits(rs, m), "strides too large for gathers");
+    let (base, interleave) = (lhs.as_ptr(), interleave_pairs());
+    for ib in 0..shape.mb {
+        let (i0, rows) = (ib * 16, m.saturating_sub(ib * 16).min(16));
+        for kq in 0..shape.kb {
+            let (k0, depth) = (kq * 32, (k - kq * 32).min(32));
+            let tile = out[(ib * shape.kb + kq) * TILE..][..TILE].as_mut_ptr();
+            let mut v = [_mm512_setzero_si512(); 16];
+            // SAFETY: every load reads rows `i0 .. i0 + rows <= m` and columns
+            // `k0 .. k0 + depth <= k` of `lhs` only; `tile` is a whole tile of `out`.
+            unsafe {
+                if rows > 0 && cs != 1 && rs == 1 {
+                    let col = |kk: usize| {
+                        if kk < k {
+                            load16(base.offset(i0 as isize + kk as isize * cs), 1, rows)
+                        } else {
+                            _mm512_setzero_ps()
+                        }
+                    };
+                    for (r, v) in v.iter_mut().enumerate() {
+                        *v = pairs(col(k0 + 2 * r), col(k0 + 2 * r + 1), interleave);
+                    }
+                    v = transpose16(v);
+                } else {
+                    for (r, v) in v.iter_mut().enumerate().take(rows) {
+                        *v = load32_bf16(base.offset((i0 + r) as isize * rs + k0 as isize * cs), cs, depth);
+                    }
+                }
+                store_tile(tile, &v);
+            }
+        }
+    }
+}
+
+/// Packs `rhs` (`k x n`) into VNNI `B` tiles: tile `(jb, kq)` at `(jb kb + kq) TILE`, row `r`
+/// holding `(rhs[32 kq + 2r, 16 jb + j], rhs[32 kq + 2r + 1, 16 jb + j])` for `j < 16`. Rows
+/// with unit stride (a feature-major batch) are paired directly; columns with unit stride (a
+/// transposed batch) are read as columns and transposed in registers; anything else gathered.
+///
+/// # Safety
+/// AVX-512 F, BW and BF16.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_b(rhs: MatRef<'_, f32>, shape: Shape, out: &mut [u16]) {
+    let (k, n) = (rhs.nrows(), rhs.ncols());
+    let (rs, cs) = (rhs.row_stride(), rhs.col_stride());
+    assert!(out.len() >= shape.nb * shape.kb * TILE);
+    assert!(stride_fits(cs, n) && stride_fits(rs, k), "strides too large for gathers");
+    let (base, interleave) = (rhs.as_ptr(), interleave_pairs());
+    for jb in 0..shape.nb {
+        let (j0, cols) = (jb * 16, n.saturating_sub(jb * 16).min(16));
+        for kq in 0..shape.kb {
+            let (k0, depth) = (kq * 32, (k - kq * 32).min(32));
+            let tile = out[(jb * shape.kb + kq) * TILE..][..TILE].as_mut_ptr();
+            let mut v = [_mm512_setzero_si512(); 16];
+            // SAFETY: every load reads rows `k0 .. k0 + depth <= k` and columns
+            // `j0 .. j0 + cols <= n` of `rhs` only; `tile` is a whole tile of `out`.
+            unsafe {
+                if cols > 0 && cs != 1 && rs == 1 {
+                    for (j, v) in v.iter_mut().enumerate().take(cols) {
+                        *v = load32_bf16(base.offset(k0 as isize + (j0 + j) as isize * cs), 1, depth);
+                    }
+                    v = transpose16(v);
+                } else if cols > 0 {
+                    let row = |kk: usize| {
+                        if kk < k {
+                            load16(base.offset(kk as isize * rs + j0 as isize * cs), cs, cols)
+                        } else {
+                            _mm512_setzero_ps()
+                        }
+                    };
+                    for (r, v) in v.iter_mut().enumerate() {
+                        *v = pairs(row(k0 + 2 * r), row(k0 + 2 * r + 1), interleave);
+                    }
+                }
+                store_tile(tile, &v);
+            }
+        }
+    }
+}
+
+/// Whether gathers with element stride `stride` reach `len` elements with 32-bit offsets.
+fn stride_fits(stride: isize, len: usize) -> bool {
+    (stride.unsigned_abs() as u128) * (len as u128) < i32::MAX as u128
+}
+
+/// The AMX tile configuration: palette 1, tiles 0-7 of 16 rows of 64 bytes (0-3 the result
+/// block, 4-5 the `A` tiles, 6-7 the `B` tiles).
+#[repr(C, align(64))]
+struct TileConfig([u8; 64]);
+
+const TILE_CONFIG: TileConfig = {
+    let mut c = [0u8; 64];
+    c[0] = 1;
+    let mut t = 0;
+    while t < 8 {
+        c[16 + 2 * t] = 64; // bytes per row (u16, little-endian)
+        c[48 + t] = 16; // rows
+        t += 1;
+    }
+    TileConfig(c)
+};
+
+/// Every 32 x 32 block of the result on AMX tiles.
+///
+/// # Safety
+/// AMX-BF16 with the tile-data permission, AVX-512 F, BW and BF16; `a` and `b` packed for
+/// `shape`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn amx_blocks(a: &[u16], b: &[u16], shape: Shape, block: &mut [f32; 1024], mut out: Out<'_>) {
+    let Shape { mb, nb, kb } = shape;
+    assert!(a.len() >= mb * kb * TILE && b.len() >= nb * kb * TILE);
+    // SAFETY: the configuration is a valid palette-1 layout (8 tiles of 16 x 64 bytes); the
+    // permission to use the tile state was granted in `isa()`.
+    unsafe { std::arch::asm!("ldtilecfg [{}]", in(reg) &TILE_CONFIG, options(nostack, readonly)) };
+    for jb in (0..nb).step_by(2) {
+        for ib in (0..mb).step_by(2) {
+            let a0 = a[ib * kb * TILE..].as_ptr();
+            let a1 = a[(ib + 1) * kb * TILE..].as_ptr();
+            let b0 = b[jb * kb * TILE..].as_ptr();
+            let b1 = b[(jb + 1) * kb * TILE..].as_ptr();
+            // SAFETY: tiles are configured above; each of a0, a1, b0, b1 starts `kb` tiles
+            // (`kb * 1024` bytes, rows of 64 bytes) inside its buffer (asserted), read by the
+            // loop's `kb >= 1` iterations; the four stores write the 32 x 32 f32 `block`
+            // (rows of 128 bytes): tile (i, j) at byte `2048 i + 64 j`.
+            unsafe {
+                std::arch::asm!(
+                    "tilezero tmm0",
+                    "tilezero tmm1",
+                    "tilezero tmm2",
+                    "tilezero tmm3",
+                    "2:",
+                    "tileloadd tmm4, [{a0} + {s}]",
+                    "tileloadd tmm6, [{b0} + {s}]",
+                    "tdpbf16ps tmm0, tmm4, tmm6",
+                    "tileloadd tmm7, [{b1} + {s}]",
+                    "tdpbf16ps tmm1, tmm4, tmm7",
+                    "tileloadd tmm5, [{a1} + {s}]",
+                    "tdpbf16ps tmm2, tmm5, tmm6",
+                    "tdpbf16ps tmm3, tmm5, tmm7",
+                    "add {a0}, 1024",
+                    "add {a1}, 1024",
+                    "add {b0}, 1024",
+                    "add {b1}, 1024",
+                    "dec {k}",
+                    "jnz 2b",
+                    "tilestored [{c} + {cs}], tmm0",
+                    "tilestored [{c} + {cs} + 64], tmm1",
+                    "tilestored [{c} + {cs} + 2048], tmm2",
+                    "tilestored [{c} + {cs} + 2112], tmm3",
+                    a0 = inout(reg) a0 => _,
+                    a1 = inout(reg) a1 => _,
+                    b0 = inout(reg) b0 => _,
+                    b1 = inout(reg) b1 => _,
+                    k = inout(reg) kb => _,
+                    s = in(reg) 64usize,
+                    c = in(reg) block.as_mut_ptr(),
+                    cs = in(reg) 128usize,
+                    options(nostack),
+                );
+            }
+            // SAFETY: the features this function is compiled with.
+            unsafe { write_back(block, ib * 16, jb * 16, &mut out) };
+        }
+    }
+    // SAFETY: releases the tile state configured above (nothing else of the thread uses it).
+    unsafe { std::arch::asm!("tilerelease", options(nostack, nomem)) };
+}
+
+/// Every 32 x 32 block of the result with AVX-512 BF16, as four 16 x 16 blocks.
+///
+/// # Safety
+/// AVX-512 F, BW and BF16; `a` and `b` packed for `shape`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn avx512_blocks(a: &[u16], b: &[u16], shape: Shape, block: &mut [f32; 1024], mut out: Out<'_>) {
+    let Shape { mb, nb, kb } = shape;
+    assert!(a.len() >= mb * kb * TILE && b.len() >= nb * kb * TILE);
+    for jb in (0..nb).step_by(2) {
+        for ib in (0..mb).step_by(2) {
+            for (di, dj) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                let at = &a[(ib + di) * kb * TILE..(ib + di + 1) * kb * TILE];
+                let bt = &b[(jb + dj) * kb * TILE..(jb + dj + 1) * kb * TILE];
+                // SAFETY: the features this function is compiled with; the slices hold `kb`
+                // tiles each.
+                let acc = unsafe { avx512_tile(at, bt, kb) };
+                for (r, v) in acc.iter().enumerate() {
+                    let row = &mut block[(16 * di + r) * 32 + 16 * dj..][..16];
+                    // SAFETY: `row` holds 16 f32.
+                    unsafe { _mm512_storeu_ps(row.as_mut_ptr(), *v) };
+                }
+            }
+            // SAFETY: the features this function is compiled with.
+            unsafe { write_back(block, ib * 16, jb * 16, &mut out) };
+        }
+    }
+}
+
+/// One 16 x 16 block: `acc[i] = sum over kb tiles and pairs r of A(i, pair r) . B(row r)`.
+///
+/// # Safety
+/// AVX-512 F, BW and BF16.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn avx512_tile(a: &[u16], b: &[u16], kb: usize) -> [__m512; 16] {
+    assert!(a.len() >= kb * TILE && b.len() >= kb * TILE);
+    let mut acc = [_mm512_setzero_ps(); 16];
+    for kq in 0..kb {
+        let (at, bt) = (&a[kq * TILE..(kq + 1) * TILE], &b[kq * TILE..(kq + 1) * TILE]);
+        for r in 0..16 {
+            // SAFETY: row `r` of the tile has 32 bf16 (64 bytes) at `32 r`; the pair of row `i`
+            // is the u32 at element `32 i + 2 r < TILE`.
+            unsafe {
+                let bv: __m512bh = std::mem::transmute(_mm512_loadu_si512(bt[32 * r..].as_ptr().cast()));
+                for (i, acc) in acc.iter_mut().enumerate() {
+                    let pair = (at.as_ptr().add(32 * i + 2 * r) as *const i32).read_unaligned();
+                    let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair));
+                    *acc = _mm512_dpbf16_ps(*acc, av, bv);
+                }
+            }
+        }
+    }
+    acc
+}
+
+/// Writes the 32 x 32 `block` (rows of 32) at rows `i0..`, columns `j0..` of the result, cut
+/// to its size.
+///
+/// # Safety
+/// AVX-512 F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn write_back(block: &[f32; 1024], i0: usize, j0: usize, out: &mut Out<'_>) {
+    let (m, n) = (out.dst.nrows(), out.dst.ncols());
+    let (rows, cols) = (m.saturating_sub(i0).min(32), n.saturating_sub(j0).min(32));
+    let (accum, alpha) = (out.accum, out.alpha);
+    let (rs, cs) = (out.dst.row_stride(), out.dst.col_stride());
+    let base = out.dst.rb_mut().as_ptr_mut();
+    for r in 0..rows {
+        let src = &block[r * 32..r * 32 + cols];
+        // SAFETY: element (i0 + r, j0 + c) for c < cols lies inside `dst` (i0 + r < m,
+        // j0 + c < n), which we borrow mutably.
+        unsafe {
+            let row = base.offset((i0 + r) as isize * rs + j0 as isize * cs);
+            if cs == 1 {
+                let va = _mm512_set1_ps(alpha);
+                for h in 0..cols.div_ceil(16) {
+                    let len = (cols - 16 * h).min(16);
+                    let mask: __mmask16 = if len == 16 { 0xffff } else { ((1u32 << len) - 1) as __mmask16 };
+                    let s = _mm512_maskz_loadu_ps(mask, src[16 * h..].as_ptr());
+                    let p = row.add(16 * h);
+                    let v = match accum {
+                        Accum::Replace => _mm512_mul_ps(va, s),
+                        Accum::Add => _mm512_fmadd_ps(va, s, _mm512_maskz_loadu_ps(mask, p)),
+                    };
+                    _mm512_mask_storeu_ps(p, mask, v);
+                }
+            } else {
+                for (c, &s) in src.iter().enumerate() {
+                    let p = row.offset(c as isize * cs);
+                    *p = match accum {
+                        Accum::Replace => alpha * s,
+                        Accum::Add => alpha.mul_add(s, *p),
+                    };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+    use rand::{Rng, SeedableRng};
+
+    /// `alpha round(lhs) round(rhs)` in f64 (exact products, f64 sums): what the kernels compute
+    /// up to f32 rounding of their sums.
+    fn reference(lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) -> Mat<f64> {
+        let l = Mat::<f64>::from_fn(lhs.nrows(), lhs.ncols(), |i, j| round(lhs[(i, j)]) as f64);
+        let r = Mat::<f64>::from_fn(rhs.nrows(), rhs.ncols(), |i, j| round(rhs[(i, j)]) as f64);
+        &l * &r
+    }
+
+    fn random(rng: &mut impl Rng, r: usize, c: usize) -> Mat<f32> {
+        Mat::from_fn(r, c, |_, _| rng.random_range(-1.0f32..1.0))
+    }
+
+    #[test]
+    fn rounding_is_to_nearest_even() {
+        assert_eq!(round(1.0), 1.0);
+        // 1 + 2^-8 is halfway between 1 and 1 + 2^-7: ties go to the even mantissa (1).
+        assert_eq!(round(1.0 + 1.0 / 256.0), 1.0);
+        // 1 + 3 * 2^-8 is halfway between 1 + 2^-7 and 1 + 2^-6: even is 1 + 2^-6.
+        assert_eq!(round(1.0 + 3.0 / 256.0), 1.0 + 1.0 / 64.0);
+        assert_eq!(round(1.0 + 1.0 / 256.0 + 1e-6), 1.0 + 1.0 / 128.0);
+        assert_eq!(round(-3.0), -3.0);
+        assert!(round(f32::NAN).is_nan());
+        assert_eq!(round(f32::INFINITY), f32::INFINITY);
+        assert_eq!(round(1e-39).to_bits(), 0);
+        assert_eq!(round(f32::MAX), f32::INFINITY);
+    }
+
+    /// The packing instructions round as [`round`] does, on random and edge values.
+    #[test]
+    fn packing_rounds_like_the_scalar_definition() {
+        let Some(&isa) = available().first() else { return no_bf16() };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut vals: Vec<f32> =
+            (0..4000).map(|_| f32::from_bits(rng.random::<u32>() & 0x8fff_ffff | 0x3000_0000)).collect();
+        vals.extend([1.0 + 1.0 / 256.0, 1.0 + 3.0 / 256.0, -1.5, 0.0, -0.0, 65504.0, 1e-30]);
+        // A 1 x k times k x 1 product with one non-zero on each side picks one value exactly.
+        let k = vals.len();
+        let lhs = Mat::<f32>::from_fn(1, k, |_, j| vals[j]);
+        for probe in [0, 1, 17, 999, k - 3, k - 1] {
+            let rhs = Mat::<f32>::from_fn(k, 1, |i, _| if i == probe { 1.0 } else { 0.0 });
+            let mut out = Mat::<f32>::zeros(1, 1);
+            gemm(isa, out.as_mut(), Accum::Replace, lhs.as_ref(), rhs.as_ref(), 1.0);
+            assert_eq!(out[(0, 0)], round(vals[probe]), "value {}", vals[probe]);
+        }
+    }
+
+    /// Every shape class the models use (state 46/50, widths 150/230/256, eDAE blocks of 5 to
+    /// 32 rows, batches of chunks with tails), with strided and transposed views, against f64.
+    #[test]
+    fn products_match_the_f64_reference_of_the_rounded_operands() {
+        let isas = available();
+        if isas.is_empty() {
+            return no_bf16();
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let shapes = [
+            (1, 1, 1),
+            (5, 3, 7),
+            (16, 32, 16),
+            (17, 33, 31),
+            (25, 25, 384),
+            (32, 64, 640),
+            (50, 256, 384),
+            (256, 50, 640),
+            (256, 256, 610),
+            (150, 256, 128),
+            (230, 256, 10),
+            (256, 640, 256),
+            (46, 256, 310),
+            (64, 5, 100),
+        ];
+        for isa in isas {
+            for &(m, k, n) in &shapes {
+                let lhs = random(&mut rng, m, k);
+                let rhs = random(&mut rng, k, n);
+                let want = reference(lhs.as_ref(), rhs.as_ref());
+                let lhs_t = lhs.transpose().to_owned();
+                let rhs_t = rhs.transpose().to_owned();
+                // Column-major (faer's own), and views with unit column stride (transposes).
+                let views = [
+                    (lhs.as_ref(), rhs.as_ref()),
+                    (lhs_t.as_ref().transpose(), rhs_t.as_ref().transpose()),
+                    (lhs.as_ref(), rhs_t.as_ref().transpose()),
+                ];
+                for (vi, &(l, r)) in views.iter().enumerate() {
+                    for (accum, alpha) in [(Accum::Replace, 1.0f32), (Accum::Add, -0.75)] {
+                        let init = random(&mut rng, m, n);
+                        // A row-major destination too (unit column stride).
+                        let mut cm = init.clone();
+                        let mut rm_store = init.transpose().to_owned();
+                        gemm(isa, cm.as_mut(), accum, l, r, alpha);
+                        gemm(isa, rm_store.as_mut().transpose_mut(), accum, l, r, alpha);
+                        for i in 0..m {
+                            for j in 0..n {
+                                let base = if accum == Accum::Add { init[(i, j)] as f64 } else { 0.0 };
+                                let exact = base + alpha as f64 * want[(i, j)];
+                                // f32 sums of k products of magnitude <= 1: bounded by k ulps.
+                                let tol = 1e-6 * (k as f64 + 1.0);
+                                for (what, got) in [("col-major", cm[(i, j)]), ("row-major", rm_store[(j, i)])] {
+                                    assert!(
+                                        (got as f64 - exact).abs() <= tol,
+                                        "{isa} {m}x{k}x{n} view {vi} {accum:?} {what} ({i},{j}): {got} vs {exact}"
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The same call gives the same bits; the two instruction sets agree to f32 rounding.
+    #[test]
+    fn products_are_deterministic() {
+        let Some(&isa) = available().first() else { return no_bf16() };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (lhs, rhs) = (random(&mut rng, 256, 256), random(&mut rng, 256, 640));
+        let run = || {
+            let mut c = Mat::<f32>::zeros(256, 640);
+            gemm(isa, c.as_mut(), Accum::Replace, lhs.as_ref(), rhs.as_ref(), 1.0);
+            c
+        };
+        let first = run();
+        let again = std::thread::scope(|s| s.spawn(run).join().expect("no panic"));
+        assert!(first == again, "a product changed between calls");
+    }
+
+    fn no_bf16() {
+        if std::env::var_os("DHA_REQUIRE_BF16").is_some() {
+            panic!("{}", isa().expect_err("no instruction set"));
+        }
+        eprintln!("skipped: {}", isa().expect_err("no instruction set"));
+    }
+}
