@@ -26,7 +26,7 @@
 //! of the exact product of the rounded operands).
 //!
 //! Packing buffers are per thread and only grow (no allocation once a thread has seen its
-//! largest product). Products run on the calling thread: parallelism is the callers' (the
+//! largest product; a job's pool threads reserve [`RESERVED_VALUES`] when they start). Products run on the calling thread: parallelism is the callers' (the
 //! training step's tasks).
 #![allow(unsafe_code)]
 
@@ -88,11 +88,12 @@ pub fn isa() -> Result<Isa, Unavailable> {
 
 /// Every instruction set of [`Isa`] this machine can run (for tests and benchmarks).
 pub fn available() -> Vec<Isa> {
-    match isa() {
-        Ok(Isa::Amx) => vec![Isa::Amx, Isa::Avx512Bf16],
-        Ok(Isa::Avx512Bf16) => vec![Isa::Avx512Bf16],
-        Err(_) => Vec::new(),
-    }
+    [Isa::Amx, Isa::Avx512Bf16].into_iter().filter(|&i| supports(i)).collect()
+}
+
+/// Whether this machine can run `isa` (AMX machines run the AVX-512 BF16 kernels too).
+pub fn supports(isa: Isa) -> bool {
+    matches!((isa, self::isa()), (Isa::Amx, Ok(Isa::Amx)) | (Isa::Avx512Bf16, Ok(_)))
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -169,7 +170,7 @@ pub fn round(x: f32) -> f32 {
 pub fn gemm(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>, alpha: f32) {
     let (m, n, k) = (dst.nrows(), dst.ncols(), lhs.ncols());
     assert_eq!((lhs.nrows(), rhs.nrows(), rhs.ncols()), (m, k, n), "dimensions");
-    assert!(available().contains(&isa), "{isa} products are not available on this machine");
+    assert!(supports(isa), "{isa} products are not available on this machine");
     if m == 0 || n == 0 {
         return;
     }
@@ -194,7 +195,7 @@ pub fn gemm(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, 
         #[cfg(target_arch = "x86_64")]
         {
             let out = Out { dst: dst.rb_mut(), accum, alpha };
-            // SAFETY: `available()` holds `isa`, so the CPU has AVX-512 F, BW and BF16 (and for
+            // SAFETY: `supports(isa)`, so the CPU has AVX-512 F, BW and BF16 (and for
             // `Isa::Amx` the process holds the tile-data permission); the buffers were grown to
             // the tiles `shape` addresses.
             unsafe {
@@ -211,6 +212,20 @@ pub fn gemm(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, 
             let _ = (a, b, block, lhs, rhs, alpha, accum, shape);
             unreachable!("no bf16 instruction set off x86-64");
         }
+    });
+}
+
+/// Packed values each pool thread reserves per operand when it starts (2 MiB each): every
+/// operand of a `1024 x 1024` product, so threads that sat out a job's warm-up steps need not
+/// allocate later (larger products grow the buffers once).
+pub const RESERVED_VALUES: usize = 1 << 20;
+
+/// Grows the calling thread's packing buffers to `values` bf16 values per operand.
+pub fn reserve_thread(values: usize) {
+    PACKS.with(|p| {
+        let mut p = p.borrow_mut();
+        grow(&mut p.a, values);
+        grow(&mut p.b, values);
     });
 }
 
@@ -502,18 +517,49 @@ unsafe fn amx_blocks(a: &[u16], b: &[u16], shape: Shape, block: &mut [f32; 1024]
     // SAFETY: the configuration is a valid palette-1 layout (8 tiles of 16 x 64 bytes); the
     // permission to use the tile state was granted in `isa()`.
     unsafe { std::arch::asm!("ldtilecfg [{}]", in(reg) &TILE_CONFIG, options(nostack, readonly)) };
+    let (m, n) = (out.dst.nrows(), out.dst.ncols());
+    let rs = out.dst.row_stride();
+    // With unit weight and row-contiguous rows, whole blocks go straight between the tiles and
+    // the result (`Add` loads the result into the tiles first); the rest through `block`.
+    let direct = out.alpha == 1.0 && out.dst.col_stride() == 1 && rs > 0;
+    let base = out.dst.rb_mut().as_ptr_mut();
     for jb in (0..nb).step_by(2) {
         for ib in (0..mb).step_by(2) {
+            let (i0, j0) = (ib * 16, jb * 16);
+            let inside = direct && i0 + 32 <= m && j0 + 32 <= n;
+            let (c0, c1, cs) = if inside {
+                // SAFETY: rows i0 and i0 + 16 < m, column j0 < n: elements of the result.
+                unsafe {
+                    (
+                        base.offset(i0 as isize * rs + j0 as isize),
+                        base.offset((i0 + 16) as isize * rs + j0 as isize),
+                        rs as usize * 4,
+                    )
+                }
+            } else {
+                (block.as_mut_ptr(), block[512..].as_mut_ptr(), 128)
+            };
+            let load = usize::from(inside && out.accum == Accum::Add);
             let a0 = a[ib * kb * TILE..].as_ptr();
             let a1 = a[(ib + 1) * kb * TILE..].as_ptr();
             let b0 = b[jb * kb * TILE..].as_ptr();
             let b1 = b[(jb + 1) * kb * TILE..].as_ptr();
             // SAFETY: tiles are configured above; each of a0, a1, b0, b1 starts `kb` tiles
             // (`kb * 1024` bytes, rows of 64 bytes) inside its buffer (asserted), read by the
-            // loop's `kb >= 1` iterations; the four stores write the 32 x 32 f32 `block`
-            // (rows of 128 bytes): tile (i, j) at byte `2048 i + 64 j`.
+            // loop's `kb >= 1` iterations. The result tiles are 16 rows of 16 f32 at c0, c0 + 64
+            // bytes, c1, c1 + 64 bytes with rows `cs` bytes apart: either the 32 x 32 `block`
+            // (rows of 128 bytes) or, when `inside`, a 32 x 32 block of the result, which the
+            // result's borrow covers (rows i0 .. i0 + 32 <= m, columns j0 .. j0 + 32 <= n).
             unsafe {
                 std::arch::asm!(
+                    "test {load}, {load}",
+                    "jz 3f",
+                    "tileloadd tmm0, [{c0} + {cs}]",
+                    "tileloadd tmm1, [{c0} + {cs} + 64]",
+                    "tileloadd tmm2, [{c1} + {cs}]",
+                    "tileloadd tmm3, [{c1} + {cs} + 64]",
+                    "jmp 2f",
+                    "3:",
                     "tilezero tmm0",
                     "tilezero tmm1",
                     "tilezero tmm2",
@@ -533,23 +579,27 @@ unsafe fn amx_blocks(a: &[u16], b: &[u16], shape: Shape, block: &mut [f32; 1024]
                     "add {b1}, 1024",
                     "dec {k}",
                     "jnz 2b",
-                    "tilestored [{c} + {cs}], tmm0",
-                    "tilestored [{c} + {cs} + 64], tmm1",
-                    "tilestored [{c} + {cs} + 2048], tmm2",
-                    "tilestored [{c} + {cs} + 2112], tmm3",
+                    "tilestored [{c0} + {cs}], tmm0",
+                    "tilestored [{c0} + {cs} + 64], tmm1",
+                    "tilestored [{c1} + {cs}], tmm2",
+                    "tilestored [{c1} + {cs} + 64], tmm3",
                     a0 = inout(reg) a0 => _,
                     a1 = inout(reg) a1 => _,
                     b0 = inout(reg) b0 => _,
                     b1 = inout(reg) b1 => _,
                     k = inout(reg) kb => _,
                     s = in(reg) 64usize,
-                    c = in(reg) block.as_mut_ptr(),
-                    cs = in(reg) 128usize,
+                    c0 = in(reg) c0,
+                    c1 = in(reg) c1,
+                    cs = in(reg) cs,
+                    load = in(reg) load,
                     options(nostack),
                 );
             }
-            // SAFETY: the features this function is compiled with.
-            unsafe { write_back(block, ib * 16, jb * 16, &mut out) };
+            if !inside {
+                // SAFETY: the features this function is compiled with.
+                unsafe { write_back(block, i0, j0, &mut out) };
+            }
         }
     }
     // SAFETY: releases the tile state configured above (nothing else of the thread uses it).
@@ -743,13 +793,18 @@ mod tests {
                 let lhs_t = lhs.transpose().to_owned();
                 let rhs_t = rhs.transpose().to_owned();
                 // Column-major (faer's own), and views with unit column stride (transposes).
+                // Reversed `k` (negative strides) takes the gathering packers; the product is the
+                // same.
                 let views = [
                     (lhs.as_ref(), rhs.as_ref()),
                     (lhs_t.as_ref().transpose(), rhs_t.as_ref().transpose()),
                     (lhs.as_ref(), rhs_t.as_ref().transpose()),
+                    (lhs.as_ref().reverse_cols(), rhs.as_ref().reverse_rows()),
                 ];
                 for (vi, &(l, r)) in views.iter().enumerate() {
-                    for (accum, alpha) in [(Accum::Replace, 1.0f32), (Accum::Add, -0.75)] {
+                    for (accum, alpha) in
+                        [(Accum::Replace, 1.0f32), (Accum::Add, 1.0), (Accum::Add, -0.75), (Accum::Replace, 0.5)]
+                    {
                         let init = random(&mut rng, m, n);
                         // A row-major destination too (unit column stride).
                         let mut cm = init.clone();

@@ -66,8 +66,33 @@ fn edae_config(latent: usize, hidden: usize) -> ModelConfig {
     }
 }
 
-/// enc(g x) = g enc(x), dec(g z) = g dec(z), K g = g K and whole rollouts commute with g, in f32.
+/// enc(g x) = g enc(x), dec(g z) = g dec(z), K g = g K and whole rollouts commute with g, in f32
+/// (to 1e-5 of the outputs' scale; rollouts 4e-5).
 fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], what: &str) {
+    let errors = equivariance_errors(sym, model, params);
+    for (part, e) in errors.parts() {
+        let tol = if part == "rollout" { 4e-5 } else { 1e-5 };
+        assert!(e <= tol, "{what}: {part}: relative error {e} > {tol}");
+    }
+}
+
+/// The largest equivariance errors of a model's parts over the group, relative to the scale of
+/// their outputs.
+#[derive(Debug, Clone, Copy)]
+struct EquivarianceErrors {
+    encoder: f32,
+    decoder: f32,
+    koopman: f32,
+    rollout: f32,
+}
+
+impl EquivarianceErrors {
+    fn parts(&self) -> [(&'static str, f32); 4] {
+        [("encoder", self.encoder), ("decoder", self.decoder), ("K", self.koopman), ("rollout", self.rollout)]
+    }
+}
+
+fn equivariance_errors(sym: &StateSymmetry, model: &Model<f32>, params: &[f32]) -> EquivarianceErrors {
     let (dx, dz) = (model.state_dim(), model.latent_dim());
     let n = 9;
     let mut r = rng(41);
@@ -98,16 +123,16 @@ fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], w
     let dxz = dec(&z, &mut ws_d);
     let kz = step(&z);
     let scale = ez.iter().chain(&dxz).chain(&kz).fold(1.0f32, |m, v| m.max(v.abs()));
-    let tol = 1e-5 * scale;
+    let mut out = EquivarianceErrors { encoder: 0.0, decoder: 0.0, koopman: 0.0, rollout: 0.0 };
     for g in sym.group().elements() {
         let gx = sym.action_in_layout(model.state_layout(), g);
         let gz = sym.action_in_layout(model.latent_layout(), g);
         let e = max_diff(&enc(&apply(&gx, &x, dx), &mut ws_e), &apply(&gz, &ez, dz));
-        assert!(e <= tol, "{what}: encoder, g = {g}: {e} > {tol}");
+        out.encoder = out.encoder.max(e / scale);
         let e = max_diff(&dec(&apply(&gz, &z, dz), &mut ws_d), &apply(&gx, &dxz, dx));
-        assert!(e <= tol, "{what}: decoder, g = {g}: {e} > {tol}");
+        out.decoder = out.decoder.max(e / scale);
         let e = max_diff(&step(&apply(&gz, &z, dz)), &apply(&gz, &kz, dz));
-        assert!(e <= tol, "{what}: K, g = {g}: {e} > {tol}");
+        out.koopman = out.koopman.max(e / scale);
         // A rollout of 5 steps from enc(g x), decoded, is g times the rollout from enc(x).
         let (mut za, mut zb) = (enc(&apply(&gx, &x, dx), &mut ws_e), ez.clone());
         for _ in 0..5 {
@@ -115,8 +140,9 @@ fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], w
             zb = step(&zb);
         }
         let e = max_diff(&dec(&za, &mut ws_d), &apply(&gx, &dec(&zb, &mut ws_d), dx));
-        assert!(e <= 4.0 * tol, "{what}: rollout, g = {g}: {e}");
+        out.rollout = out.rollout.max(e / scale);
     }
+    out
 }
 
 fn trained_a_little(model: &Model<f32>, params: &mut [f32], steps: usize) {
@@ -154,6 +180,50 @@ fn edae_is_exactly_equivariant_at_init_and_after_training() {
         check_equivariance(&sym, &model, &params, &format!("{name} at init"));
         trained_a_little(&model, &mut params, 5);
         check_equivariance(&sym, &model, &params, &format!("{name} after 5 Adam steps"));
+    }
+}
+
+#[test]
+fn edae_in_bf16_is_equivariant_to_bf16_rounding() {
+    // bf16 rounds each operand on its own, so g x and x round differently: the eDAE stays
+    // equivariant to the rounding of its products' operands (2^-9 relative), not to f32's. The
+    // measured errors (relative to the outputs' scale, printed) are at most 5.5e-3 here; the
+    // bound leaves a factor of 3.6.
+    if crate::bf16::isa().is_err() {
+        return eprintln!("skipped: {}", crate::bf16::isa().unwrap_err());
+    }
+    let robot = Robot::builtin("mini_cheetah").unwrap();
+    let cases: Vec<(String, Representation, usize, usize)> = vec![
+        ("C10".into(), regular_copies("C10", 3), 90, 120),
+        ("K4xC2".into(), robot.representation("K4xC2").unwrap().clone(), 92, 64),
+    ];
+    for (name, rep, latent, hidden) in cases {
+        let sym = StateSymmetry::new(&rep).unwrap();
+        let f32_model = build_model::<f32>(&edae_config(latent, hidden), &sym).unwrap();
+        let model = f32_model.with_precision(crate::Precision::Bf16).unwrap();
+        let mut params = model.init(&mut stream(7, 1));
+        let at_init = equivariance_errors(&sym, &model, &params);
+        trained_a_little(&model, &mut params, 50);
+        let trained = equivariance_errors(&sym, &model, &params);
+        // The f32 model with the bf16-trained weights is exactly equivariant again.
+        check_equivariance(&sym, &f32_model, &params, &format!("{name}: bf16-trained weights in f32"));
+        for (when, errors) in [("at init", at_init), ("after 50 bf16 Adam steps", trained)] {
+            eprintln!("{name} bf16 equivariance error {when}: {errors:?}");
+            for (part, e) in errors.parts() {
+                assert!(e <= 2e-2, "{name} {when}: {part}: relative error {e}");
+            }
+        }
+        if name == "K4xC2" {
+            // Its irreps are all 1-dimensional: in the isotypic basis every g flips signs, and
+            // rounding commutes with sign flips, so bf16 keeps it exactly equivariant.
+            assert!(
+                at_init.parts().iter().chain(&trained.parts()).all(|&(_, e)| e == 0.0),
+                "{name}: {at_init:?} {trained:?}"
+            );
+        } else {
+            // bf16 is really used: C10's rotations mix coordinates and the errors exceed f32's.
+            assert!(at_init.encoder > 1e-4, "{name}: bf16 encoder error {} looks like f32", at_init.encoder);
+        }
     }
 }
 
@@ -284,9 +354,17 @@ fn results_do_not_depend_on_the_thread_count() {
     // The batch (256 windows, H = 2) splits into two gradient groups, so two threads really run
     // in parallel; the reductions have a fixed order, so every number must agree bit for bit.
     let data = crate::experiment::load_dataset(&tiny_run(ModelKind::Dae, 0, 1).system, 2).unwrap();
-    for kind in [ModelKind::Dae, ModelKind::DaeAug, ModelKind::Edae] {
+    let precisions: &[crate::Precision] = if crate::bf16::isa().is_ok() {
+        &[crate::Precision::F32, crate::Precision::Bf16]
+    } else {
+        &[crate::Precision::F32]
+    };
+    for (&precision, kind) in
+        precisions.iter().flat_map(|p| [ModelKind::Dae, ModelKind::DaeAug, ModelKind::Edae].map(|k| (p, k)))
+    {
         let (mut on_epoch, cancelled) = quiet();
-        let one = tiny_run(kind, 3, 6);
+        let mut one = tiny_run(kind, 3, 6);
+        one.train.precision = precision;
         let mut two = one.clone();
         two.train.threads = 2;
         let a = crate::run_on(&data, &one, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
@@ -302,7 +380,7 @@ fn results_do_not_depend_on_the_thread_count() {
             v.extend(r.pred_loss_per_step.iter().map(|x| x.to_bits()));
             v
         };
-        assert_eq!(bits(&a), bits(&b), "{kind:?}: 1 and 2 threads differ");
+        assert_eq!(bits(&a), bits(&b), "{kind:?} {precision}: 1 and 2 threads differ");
     }
 }
 

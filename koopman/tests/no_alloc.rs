@@ -20,7 +20,7 @@ use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
 use dha_koopman::symmetry::StateSymmetry;
 use dha_koopman::train::{StepOptions, Stepper};
-use dha_koopman::{InitScheme, ModelConfig, ModelKind, build_model};
+use dha_koopman::{InitScheme, ModelConfig, ModelKind, Precision, build_model};
 
 struct Counting;
 
@@ -58,7 +58,7 @@ static GLOBAL: Counting = Counting;
 
 /// Allocations in 5 training steps after 2 warm-up steps, on `threads` threads with a batch of
 /// `b` windows of horizon 3.
-fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usize {
+fn allocations_per_five_steps(kind: ModelKind, precision: Precision, threads: usize, b: usize) -> usize {
     let _serial = MEASURING.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let group = Group::parse("C5").unwrap();
     let reg = Representation::regular(&group).unwrap();
@@ -74,7 +74,7 @@ fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usiz
         latent_weight: 0.5,
         init: InitScheme::PAPER,
     };
-    let model = build_model::<f32>(&config, &sym).unwrap();
+    let model = build_model::<f32>(&config, &sym).unwrap().with_precision(precision).unwrap();
     let h = 3;
     let mut params = model.init(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1));
     let mut stepper = Stepper::new(&model, b, h, 1e-3);
@@ -102,19 +102,28 @@ fn allocations_per_five_steps(kind: ModelKind, threads: usize, b: usize) -> usiz
     n
 }
 
+/// f32, and bf16 where this CPU has it.
+fn precisions() -> Vec<Precision> {
+    Precision::ALL.into_iter().filter(|p| p.check().is_ok()).collect()
+}
+
 #[test]
 fn training_step_allocates_nothing_after_warm_up() {
-    for kind in [ModelKind::Dae, ModelKind::Edae] {
-        let n = allocations_per_five_steps(kind, 1, 64);
-        assert_eq!(n, 0, "{kind:?}: {n} allocations in 5 training steps");
+    for precision in precisions() {
+        for kind in [ModelKind::Dae, ModelKind::Edae] {
+            let n = allocations_per_five_steps(kind, precision, 1, 64);
+            assert_eq!(n, 0, "{kind:?} {precision}: {n} allocations in 5 training steps");
+        }
     }
 }
 
 #[test]
 fn training_step_allocates_nothing_on_two_threads() {
     // 400 windows of horizon 3 make 5 chunks in 5 gradient groups, so both threads take tasks.
-    for kind in [ModelKind::Dae, ModelKind::Edae] {
-        let n = allocations_per_five_steps(kind, 2, 400);
-        assert_eq!(n, 0, "{kind:?}: {n} allocations in 5 training steps on 2 threads");
+    for precision in precisions() {
+        for kind in [ModelKind::Dae, ModelKind::Edae] {
+            let n = allocations_per_five_steps(kind, precision, 2, 400);
+            assert_eq!(n, 0, "{kind:?} {precision}: {n} allocations in 5 training steps on 2 threads");
+        }
     }
 }

@@ -727,6 +727,27 @@ mod tests {
     }
 
     #[test]
+    fn precision_is_part_of_the_identity_only_when_not_f32() {
+        let draft = |training: &str| -> JobSpec {
+            let text = format!(
+                r#"{{"system": {{"kind": "linear", "group": "C5", "state_dim": 10}}, "training": {training}}}"#
+            );
+            serde_json::from_str::<JobDraft>(&text).unwrap().resolve().unwrap()
+        };
+        let (default, f32, bf16) = (draft("{}"), draft(r#"{"precision": "f32"}"#), draft(r#"{"precision": "bf16"}"#));
+        assert_eq!(default.training.precision, Precision::F32);
+        assert_eq!(bf16.training.precision, Precision::Bf16);
+        // f32 specs serialise without the field: jobs from before it keep their config_hash.
+        assert_eq!(default.config_hash(), f32.config_hash());
+        assert!(!serde_json::to_string(&f32).unwrap().contains("precision"));
+        assert_ne!(default.config_hash(), bf16.config_hash());
+        let back: JobSpec = serde_json::from_str(&serde_json::to_string(&bf16).unwrap()).unwrap();
+        assert_eq!(back, bf16);
+        let err = serde_json::from_str::<JobDraft>(r#"{"training": {"precision": "fp16"}}"#).unwrap_err().to_string();
+        assert!(err.contains("fp16") && err.contains("bf16"), "{err}");
+    }
+
+    #[test]
     fn deserialising_validates() {
         // A spec as a lease or the database carries it, with an impossible value: rejected when
         // read, with the field named, not at training time.

@@ -55,10 +55,14 @@ pub(crate) fn product<T: Real>(
 
 /// One small `f32` product on the calling thread, so that faer's thread-local packing buffer
 /// exists before the thread's first real product (see [`crate::par::Threads::new`]).
+/// Also gives the thread its bf16 packing buffers ([`crate::bf16::reserve_thread`]).
 pub(crate) fn warm_up_thread() {
     let a = faer::Mat::<f32>::from_fn(64, 64, |i, j| (i + j) as f32);
     let mut c = faer::Mat::<f32>::zeros(64, 64);
     gemm(c.as_mut(), Accum::Replace, a.as_ref(), a.as_ref(), 1.0, Par::Seq);
+    if crate::bf16::isa().is_ok() {
+        crate::bf16::reserve_thread(crate::bf16::RESERVED_VALUES);
+    }
 }
 
 /// Clears the upper halves of the vector registers (`vzeroupper`).
