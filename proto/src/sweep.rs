@@ -535,6 +535,17 @@ group = "K4"
     }
 
     #[test]
+    fn precision_is_an_axis() {
+        let src = "name = \"p\"\nseeds = [0]\n[base]\nsystem = { kind = \"linear\", group = \"C5\", state_dim = 10 }\n[axes]\nprecision = [\"f32\", \"bf16\"]\n";
+        let sweep = Sweep::parse("p.toml", src).unwrap();
+        let precisions: Vec<_> = sweep.jobs.iter().map(|j| j.training.precision).collect();
+        assert_eq!(precisions, [crate::Precision::F32, crate::Precision::Bf16]);
+        assert_ne!(sweep.jobs[0].config_hash(), sweep.jobs[1].config_hash());
+        let e = err(&src.replace("\"bf16\"]", "\"fp8\"]"));
+        assert_eq!((e.line, e.key.as_str()), (6, "axes.precision"));
+    }
+
+    #[test]
     fn a_sweep_without_axes_is_its_seeds() {
         let src = "name = \"one\"\nseeds = [5]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 1 }\n";
         let sweep = Sweep::parse("one.toml", src).unwrap();
