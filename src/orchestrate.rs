@@ -137,9 +137,10 @@ fn parse_secs(s: &str) -> Result<Duration, String> {
 /// and the SQLite results database
 #[derive(Debug, Args)]
 pub struct CoordinatorArgs {
-    /// Results database (SQLite); created if missing, resumed if it exists
-    #[arg(long, value_name = "FILE")]
-    pub db: PathBuf,
+    /// Results database (SQLite); created if missing, resumed if it exists (not needed with
+    /// --print-zenoh-config)
+    #[arg(long, value_name = "FILE", required_unless_present = "print_zenoh_config")]
+    pub db: Option<PathBuf>,
     /// Endpoint the embedded router listens on (repeatable); default tcp/0.0.0.0:7447 unless
     /// --connect or --zenoh-config is given
     #[arg(long, value_name = "ENDPOINT")]
@@ -220,7 +221,8 @@ impl CoordinatorArgs {
             });
         }
         Ok(CoordinatorConfig {
-            db: self.db.clone(),
+            // Clap requires --db unless only the Zenoh config is printed.
+            db: self.db.clone().unwrap_or_default(),
             keys,
             net,
             zenoh_config: self.net.zenoh_config.clone(),

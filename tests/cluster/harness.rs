@@ -1,0 +1,383 @@
+//! Processes on hosts, the results database read from outside, the loopback reference run and
+//! the checks every scenario makes.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use dha_coordinator::store::{AttemptRow, JobFilter, JobRecord, open_read_only};
+use serde_json::Value;
+
+use crate::netns::{Host, Net};
+
+pub const DHA: &str = env!("CARGO_BIN_EXE_dha");
+
+/// The zenohd executable: `$ZENOHD`, else `zenohd` on the PATH, else `~/.cargo/bin/zenohd`.
+pub fn zenohd_path() -> String {
+    if let Ok(p) = std::env::var("ZENOHD") {
+        return p;
+    }
+    let on_path = Command::new("zenohd").arg("--version").output().is_ok_and(|o| o.status.success());
+    if on_path {
+        return "zenohd".into();
+    }
+    let home = std::env::var("CARGO_HOME")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cargo"));
+    let p = home.join("bin/zenohd");
+    assert!(
+        p.exists(),
+        "zenohd is not installed: `cargo install zenohd --locked --version 1.10.2` (the zenoh version \
+         of Cargo.lock; .ci/run does it), or point ZENOHD at it"
+    );
+    p.display().to_string()
+}
+
+pub fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !cond() {
+        assert!(start.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// A child process (in some host's namespace), killed and reaped when dropped.
+pub struct Proc {
+    pub name: String,
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl Proc {
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    pub fn signal(&self, sig: &str) {
+        let ok = Command::new("kill").args([&format!("-{sig}"), &self.pid().to_string()]).status().unwrap().success();
+        assert!(ok, "kill -{sig} {}", self.name);
+    }
+
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.try_wait().unwrap()
+    }
+
+    pub fn log_text(&self) -> String {
+        fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// One test's deployment: hosts, processes on them, a results database.
+pub struct Site {
+    // Drop order: processes first, then the namespaces they ran in, then the files.
+    pub procs: BTreeMap<String, Proc>,
+    pub net: Net,
+    pub dir: tempfile::TempDir,
+    pub db: PathBuf,
+    /// The dha namespace (key prefix) of this test.
+    pub namespace: String,
+    pub rt: tokio::runtime::Runtime,
+}
+
+impl Drop for Site {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            for p in self.procs.values() {
+                let text = p.log_text();
+                let tail: Vec<&str> = text.lines().rev().take(30).collect();
+                eprintln!("----- {} (last lines of {}) -----", p.name, p.log.display());
+                for line in tail.iter().rev() {
+                    eprintln!("{line}");
+                }
+            }
+        }
+    }
+}
+
+impl Site {
+    pub fn new(tag: &str, hosts: &[&str]) -> Site {
+        let net = Net::new(tag, hosts);
+        let dir = tempfile::tempdir().unwrap();
+        Site {
+            procs: BTreeMap::new(),
+            net,
+            db: dir.path().join("results.db"),
+            dir,
+            namespace: format!("c-{tag}-{}", std::process::id()),
+            rt: tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap(),
+        }
+    }
+
+    pub fn host(&self, name: &str) -> Host {
+        self.net.host(name).clone()
+    }
+
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+
+    pub fn write(&self, name: &str, text: &str) -> PathBuf {
+        let path = self.path(name);
+        fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// Starts `program args` on `host` as process `name` (replacing one of that name).
+    pub fn spawn(&mut self, host: &str, name: &str, program: &str, args: &[String]) {
+        let log = self.path(&format!("{name}.log"));
+        let file = fs::OpenOptions::new().create(true).append(true).open(&log).unwrap();
+        let child = self
+            .host(host)
+            .command(program)
+            .args(args)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .env_remove("DHA_USER")
+            .env_remove("DHA_PASSWORD")
+            .env_remove("DHA_CONNECT")
+            .stdin(Stdio::null())
+            .stdout(file.try_clone().unwrap())
+            .stderr(file)
+            .spawn()
+            .unwrap();
+        self.procs.insert(name.to_owned(), Proc { name: name.to_owned(), child, log });
+    }
+
+    pub fn proc(&mut self, name: &str) -> &mut Proc {
+        self.procs.get_mut(name).unwrap_or_else(|| panic!("no process {name}"))
+    }
+
+    /// `dha coordinator` on `host` with this site's database and namespace.
+    pub fn coordinator(&mut self, host: &str, args: &[&str]) {
+        let mut all: Vec<String> = vec![
+            "coordinator".into(),
+            "--db".into(),
+            self.db.display().to_string(),
+            "--namespace".into(),
+            self.namespace.clone(),
+        ];
+        all.extend(args.iter().map(|s| (*s).to_owned()));
+        self.spawn(host, "coordinator", DHA, &all);
+    }
+
+    /// `dha worker` `id` on `host`, with a spool of the site's.
+    pub fn worker(&mut self, host: &str, id: &str, args: &[&str]) {
+        let mut all: Vec<String> = vec![
+            "worker".into(),
+            "--namespace".into(),
+            self.namespace.clone(),
+            "--worker-id".into(),
+            id.into(),
+            "--spool".into(),
+            self.path(&format!("spool-{host}")).display().to_string(),
+            "--metric-flush-ms".into(),
+            "50".into(),
+        ];
+        all.extend(args.iter().map(|s| (*s).to_owned()));
+        self.spawn(host, id, DHA, &all);
+    }
+
+    /// Runs a client command (`launch`, `status`, ...) on `host` and returns its output.
+    pub fn client(&self, host: &str, command: &str, args: &[&str]) -> Output {
+        self.host(host)
+            .command(DHA)
+            .arg(command)
+            .args(args)
+            .args(["--namespace", &self.namespace])
+            .env("RUST_LOG", "warn")
+            .env_remove("DHA_USER")
+            .env_remove("DHA_PASSWORD")
+            .env_remove("DHA_CONNECT")
+            .stdin(Stdio::null())
+            .output()
+            .unwrap()
+    }
+
+    fn read<T>(&self, f: impl AsyncFnOnce(&dha_coordinator::store::Reader) -> T) -> T {
+        self.rt.block_on(async {
+            let r = open_read_only(&self.db).await.unwrap();
+            let out = f(&r).await;
+            r.close().await;
+            out
+        })
+    }
+
+    pub fn attempts(&self) -> Vec<AttemptRow> {
+        if !self.db.exists() {
+            return Vec::new();
+        }
+        self.read(async |r| r.attempts().await.unwrap())
+    }
+
+    pub fn open_attempts_of(&self, worker: &str) -> Vec<AttemptRow> {
+        self.attempts().into_iter().filter(|a| a.worker_id == worker && a.outcome.is_none()).collect()
+    }
+
+    pub fn jobs(&self, sweep: &str) -> Vec<JobRecord> {
+        let filter = JobFilter { sweep: Some(sweep.into()), ..JobFilter::default() };
+        self.read(async |r| r.jobs(&filter).await.unwrap())
+    }
+
+    pub fn status_counts(&self, sweep: &str) -> dha_proto::JobCounts {
+        if !self.db.exists() {
+            return Default::default();
+        }
+        self.read(async |r| r.status(Some(sweep)).await.map(|s| s.sweeps[0].counts.clone()).unwrap_or_default())
+    }
+
+    pub fn wait_finished(&self, sweep: &str, timeout: Duration) -> dha_proto::JobCounts {
+        let mut last = Default::default();
+        wait_for(&format!("sweep {sweep} to finish"), timeout, || {
+            last = self.status_counts(sweep);
+            last.total() > 0 && last.finished()
+        });
+        last
+    }
+
+    pub fn metric_counts(&self) -> BTreeMap<(i64, i64), i64> {
+        self.read(async |r| r.metric_counts().await.unwrap()).into_iter().map(|(j, a, n)| ((j, a), n)).collect()
+    }
+
+    /// Spooled (undelivered) outcomes on every host.
+    pub fn spooled(&self) -> usize {
+        let Ok(entries) = fs::read_dir(self.dir.path()) else { return 0 };
+        entries
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with("spool-"))
+            .filter_map(|d| fs::read_dir(d.path()).ok())
+            .flat_map(|dirs| dirs.flatten())
+            .filter_map(|d| fs::read_dir(d.path()).ok())
+            .flat_map(|files| files.flatten())
+            .filter(|f| f.path().extension().is_some_and(|e| e == "json"))
+            .count()
+    }
+}
+
+/// The scenarios' sweep: real (tiny) training jobs, so results and metric streams are real
+/// numbers that must come out bit-identical on any path; each job trains for about a second.
+pub fn tiny_sweep(name: &str, seeds: usize) -> String {
+    let seeds: Vec<String> = (0..seeds).map(|s| s.to_string()).collect();
+    format!(
+        "name = \"{name}\"\nseeds = [{}]\n[base]\n\
+         system = {{ kind = \"linear\", group = \"C5\", state_dim = 10, noise_level = 1, train_ratio = 0.5 }}\n\
+         model = {{ latent_ratio = 1, hidden = 16 }}\n\
+         training = {{ epochs = 40, batch_size = 128, val_every = 5 }}\n\
+         [axes]\nmodel = [\"dae\", \"edae\"]\n",
+        seeds.join(", ")
+    )
+}
+
+/// What a job must come out as: its result (without its timing) and its metric point count.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Expected {
+    pub result: Value,
+    pub points: i64,
+}
+
+/// A job's identity across databases.
+pub type JobKey = (String, i64);
+
+fn comparable(result: &Value) -> Value {
+    let mut r = result.clone();
+    if let Some(m) = r.as_object_mut() {
+        m.remove("train_seconds");
+    }
+    r
+}
+
+/// Runs `sweep_src` with `dha run` (embedded coordinator, one worker, loopback) and returns what
+/// each job came out as: the reference every scenario is compared with.
+pub fn loopback_reference(sweep_name: &str, sweep_src: &str) -> BTreeMap<JobKey, Expected> {
+    let dir = tempfile::tempdir().unwrap();
+    let sweep = dir.path().join("ref.toml");
+    fs::write(&sweep, sweep_src).unwrap();
+    let db = dir.path().join("ref.db");
+    let out = Command::new(DHA)
+        .args(["run", sweep.to_str().unwrap(), "--workers", "1", "--slots-per-worker", "2", "--no-figures"])
+        .args(["--db", db.to_str().unwrap()])
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "loopback reference run: {}", String::from_utf8_lossy(&out.stderr));
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    rt.block_on(async {
+        let r = open_read_only(&db).await.unwrap();
+        let filter = JobFilter { sweep: Some(sweep_name.into()), ..JobFilter::default() };
+        let jobs = r.jobs(&filter).await.unwrap();
+        let counts: BTreeMap<(i64, i64), i64> =
+            r.metric_counts().await.unwrap().into_iter().map(|(j, a, n)| ((j, a), n)).collect();
+        r.close().await;
+        jobs.iter()
+            .map(|j| {
+                let attempt = j.result_attempt.expect("reference job done");
+                let e = Expected {
+                    result: comparable(j.result.as_ref().unwrap()),
+                    points: counts.get(&(j.id, attempt)).copied().unwrap_or(0),
+                };
+                ((j.config_hash.clone(), j.seed), e)
+            })
+            .collect()
+    })
+}
+
+/// The checks of every scenario: every job done exactly once (one result, exactly one `done`
+/// attempt and it is the result's, every other attempt ended), every metric point of the
+/// result's attempt stored, and results bit-identical to the loopback reference.
+pub fn assert_exactly_once_and_identical(site: &Site, sweep: &str, reference: &BTreeMap<JobKey, Expected>) {
+    let jobs = site.jobs(sweep);
+    assert_eq!(jobs.len(), reference.len(), "jobs of sweep {sweep}");
+    let attempts = site.attempts();
+    let metrics = site.metric_counts();
+    for j in &jobs {
+        assert_eq!(j.status, "done", "job {}: {j:?}", j.id);
+        let done: Vec<&AttemptRow> =
+            attempts.iter().filter(|a| a.job_id == j.id && a.outcome.as_deref() == Some("done")).collect();
+        assert_eq!(done.len(), 1, "job {} done {} times: {attempts:#?}", j.id, done.len());
+        assert_eq!(Some(done[0].attempt), j.result_attempt, "job {}", j.id);
+        let want = reference.get(&(j.config_hash.clone(), j.seed)).unwrap_or_else(|| panic!("job {} unknown", j.id));
+        let got = comparable(j.result.as_ref().unwrap());
+        assert_eq!(got, want.result, "job {} ({} seed {}) differs from the loopback run", j.id, j.config_hash, j.seed);
+        let points = metrics.get(&(j.id, done[0].attempt)).copied().unwrap_or(0);
+        assert_eq!(points, want.points, "metric points of job {} attempt {}", j.id, done[0].attempt);
+    }
+    let open: Vec<&AttemptRow> = attempts.iter().filter(|a| a.outcome.is_none()).collect();
+    assert!(open.is_empty(), "attempts without an outcome: {open:#?}");
+}
+
+/// `dha coordinator ... --print-zenoh-config`: the zenohd configuration a user would make.
+pub fn print_zenoh_config(site: &Site, args: &[&str]) -> PathBuf {
+    let out = Command::new(DHA)
+        .args(["coordinator", "--print-zenoh-config", "--namespace", &site.namespace])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "--print-zenoh-config: {}", String::from_utf8_lossy(&out.stderr));
+    site.write("zenohd.json5", &String::from_utf8_lossy(&out.stdout))
+}
+
+/// Starts zenohd on `host` with `config` and waits until it accepts TCP connections there.
+pub fn start_zenohd(site: &mut Site, host: &str, config: &Path) {
+    let zenohd = zenohd_path();
+    site.spawn(host, "zenohd", &zenohd, &["-c".into(), config.display().to_string()]);
+    let addr = site.host(host).addr;
+    let log = site.procs["zenohd"].log.clone();
+    wait_for("zenohd to listen", Duration::from_secs(20), || {
+        let up = site.host(host).command("bash").args(["-c", &format!("exec 3<>/dev/tcp/{addr}/7447")]).output();
+        up.is_ok_and(|o| o.status.success())
+    });
+    let _ = log;
+}
