@@ -31,6 +31,10 @@ pub enum BenchWhat {
     /// One training step of DAE and eDAE at the paper's sizes, against this machine's f32
     /// matrix-product rate
     Train(crate::bench_train::TrainBenchArgs),
+    /// Worker processes killed and restarted at random (and the coordinator once) during a
+    /// sweep of no-op jobs with metric points: jobs lost, duplicated, points missing, the
+    /// coordinator's memory, and `dha status` latency with many jobs in the database
+    Soak(crate::bench_soak::SoakArgs),
 }
 
 #[derive(Debug, Args)]
@@ -68,6 +72,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Dispatch(a) => runtime(4)?.block_on(dispatch(a)),
         BenchWhat::Ingest(a) => runtime(4)?.block_on(ingest(a)),
         BenchWhat::Train(a) => crate::bench_train::bench_train(a),
+        BenchWhat::Soak(a) => runtime(4)?.block_on(crate::bench_soak::soak(a)),
     }
 }
 

@@ -3,6 +3,7 @@
 
 mod analyze;
 mod bench;
+mod bench_soak;
 mod bench_train;
 mod data_cmd;
 mod data_dir;

@@ -16,3 +16,4 @@ mod netns;
 mod proxy;
 mod scenarios;
 mod setns;
+mod soak;

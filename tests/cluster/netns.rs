@@ -140,9 +140,11 @@ fn namespaces_are_removed_also_when_a_test_fails() {
     let made = std::panic::catch_unwind(|| {
         let net = Net::new("cleanup", &["x", "y"]);
         assert_eq!(leftover_namespaces("cleanup").len(), 3);
-        // Hosts reach each other over the bridge.
-        let ping = net.host("x").command("ping").args(["-c", "1", "-W", "5", &net.host("y").addr]).output().unwrap();
-        assert!(ping.status.success(), "{}", String::from_utf8_lossy(&ping.stdout));
+        // Hosts reach each other over the bridge: a closed port answers "refused" at once.
+        let y = net.host("y").addr.clone();
+        let probe = format!("exec 3<>/dev/tcp/{y}/9");
+        let out = net.host("x").command("timeout").args(["5", "bash", "-c", &probe]).output().unwrap();
+        assert!(String::from_utf8_lossy(&out.stderr).contains("refused"), "{out:?}");
         panic!("failing on purpose");
     });
     assert!(made.is_err());
