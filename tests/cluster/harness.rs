@@ -51,15 +51,6 @@ pub struct Proc {
 }
 
 impl Proc {
-    pub fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
-    pub fn signal(&self, sig: &str) {
-        let ok = Command::new("kill").args([&format!("-{sig}"), &self.pid().to_string()]).status().unwrap().success();
-        assert!(ok, "kill -{sig} {}", self.name);
-    }
-
     pub fn kill9(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
@@ -247,10 +238,6 @@ impl Site {
         last
     }
 
-    pub fn metric_counts(&self) -> BTreeMap<(i64, i64), i64> {
-        self.read(async |r| r.metric_counts().await.unwrap()).into_iter().map(|(j, a, n)| ((j, a), n)).collect()
-    }
-
     /// Spooled (undelivered) outcomes on every host.
     pub fn spooled(&self) -> usize {
         let Ok(entries) = fs::read_dir(self.dir.path()) else { return 0 };
@@ -269,14 +256,19 @@ impl Site {
 /// The scenarios' sweep: real (tiny) training jobs, so results and metric streams are real
 /// numbers that must come out bit-identical on any path; each job trains for about a second.
 pub fn tiny_sweep(name: &str, seeds: usize) -> String {
+    tiny_sweep_epochs(name, seeds, 40)
+}
+
+/// [`tiny_sweep`] with `epochs` epochs (about 30 ms each).
+pub fn tiny_sweep_epochs(name: &str, seeds: usize, epochs: u32) -> String {
     let seeds: Vec<String> = (0..seeds).map(|s| s.to_string()).collect();
     format!(
         "name = \"{name}\"\nseeds = [{}]\n[base]\n\
          system = {{ kind = \"linear\", group = \"C5\", state_dim = 10, noise_level = 1, train_ratio = 0.5 }}\n\
          model = {{ latent_ratio = 1, hidden = 16 }}\n\
-         training = {{ epochs = 40, batch_size = 128, val_every = 5 }}\n\
+         training = {{ epochs = {epochs}, batch_size = 128, val_every = 5 }}\n\
          [axes]\nmodel = [\"dae\", \"edae\"]\n",
-        seeds.join(", ")
+        seeds.join(", "),
     )
 }
 
@@ -338,10 +330,23 @@ pub fn loopback_reference(sweep_name: &str, sweep_src: &str) -> BTreeMap<JobKey,
 /// attempt and it is the result's, every other attempt ended), every metric point of the
 /// result's attempt stored, and results bit-identical to the loopback reference.
 pub fn assert_exactly_once_and_identical(site: &Site, sweep: &str, reference: &BTreeMap<JobKey, Expected>) {
-    let jobs = site.jobs(sweep);
+    assert_db(&site.db, sweep, reference);
+}
+
+/// [`assert_exactly_once_and_identical`] on a database file.
+pub fn assert_db(db: &Path, sweep: &str, reference: &BTreeMap<JobKey, Expected>) {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let (jobs, attempts, metrics) = rt.block_on(async {
+        let r = open_read_only(db).await.unwrap();
+        let filter = JobFilter { sweep: Some(sweep.into()), ..JobFilter::default() };
+        let jobs = r.jobs(&filter).await.unwrap();
+        let attempts = r.attempts().await.unwrap();
+        let metrics: BTreeMap<(i64, i64), i64> =
+            r.metric_counts().await.unwrap().into_iter().map(|(j, a, n)| ((j, a), n)).collect();
+        r.close().await;
+        (jobs, attempts, metrics)
+    });
     assert_eq!(jobs.len(), reference.len(), "jobs of sweep {sweep}");
-    let attempts = site.attempts();
-    let metrics = site.metric_counts();
     for j in &jobs {
         assert_eq!(j.status, "done", "job {}: {j:?}", j.id);
         let done: Vec<&AttemptRow> =

@@ -16,4 +16,5 @@ mod netns;
 mod proxy;
 mod scenarios;
 mod setns;
+mod slurm;
 mod soak;

@@ -34,7 +34,7 @@ pub struct Net {
 static NEXT: AtomicU32 = AtomicU32::new(0);
 
 /// Fails the test with a message that says what is needed, when namespaces cannot be made.
-fn require_root() {
+pub fn require_root() {
     let uid = Command::new("id").arg("-u").output().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
     let root = uid.is_ok_and(|u| u == "0");
     assert!(
