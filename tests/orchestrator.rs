@@ -997,3 +997,28 @@ fn a_worker_with_no_router_says_so_and_stops_on_sigterm() {
     };
     assert!(status.success(), "{status:?}: {}", fs::read_to_string(&log).unwrap());
 }
+
+#[test]
+fn print_zenoh_config_needs_no_database() {
+    // The README's zenohd recipe: no --db, users with the coordinator's own user.
+    let c = Cluster::new("printcfg");
+    let users = c.write("users.txt", "worker:w\nclient:c\ncoord:k\n");
+    let out = Command::new(DHA)
+        .args(["coordinator", "--users", users.to_str().unwrap(), "--coordinator-user", "coord"])
+        .args(["--print-zenoh-config", "--namespace", "printcfg"])
+        .current_dir(c.dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let config: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(config["mode"], "router");
+    assert_eq!(config["listen"]["endpoints"][0], "tcp/0.0.0.0:7447");
+    assert_eq!(config["access_control"]["default_permission"], "deny");
+    assert!(config["transport"]["auth"]["usrpwd"]["dictionary_file"].as_str().unwrap().ends_with("users.txt"));
+    let written: Vec<_> = fs::read_dir(c.dir.path()).unwrap().flatten().map(|e| e.file_name()).collect();
+    assert_eq!(written, vec![std::ffi::OsString::from("users.txt")], "it wrote files");
+    // Serving still needs a database.
+    let out = Command::new(DHA).args(["coordinator", "--listen", "tcp/127.0.0.1:0"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--db"));
+}

@@ -86,6 +86,10 @@ pub struct Site {
 
 impl Drop for Site {
     fn drop(&mut self) {
+        if std::env::var_os("DHA_CLUSTER_KEEP").is_some() {
+            let dir = std::mem::replace(&mut self.dir, tempfile::tempdir().unwrap());
+            eprintln!("logs and database kept in {}", dir.keep().display());
+        }
         if std::thread::panicking() {
             for p in self.procs.values() {
                 let text = p.log_text();
