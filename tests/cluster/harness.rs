@@ -133,6 +133,11 @@ impl Site {
 
     /// Starts `program args` on `host` as process `name` (replacing one of that name).
     pub fn spawn(&mut self, host: &str, name: &str, program: &str, args: &[String]) {
+        self.spawn_env(host, name, program, args, &[]);
+    }
+
+    /// [`Site::spawn`] with environment variables.
+    pub fn spawn_env(&mut self, host: &str, name: &str, program: &str, args: &[String], env: &[(&str, &str)]) {
         let log = self.path(&format!("{name}.log"));
         let file = fs::OpenOptions::new().create(true).append(true).open(&log).unwrap();
         let child = self
@@ -143,6 +148,7 @@ impl Site {
             .env_remove("DHA_USER")
             .env_remove("DHA_PASSWORD")
             .env_remove("DHA_CONNECT")
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(file.try_clone().unwrap())
             .stderr(file)
@@ -170,6 +176,11 @@ impl Site {
 
     /// `dha worker` `id` on `host`, with a spool of the site's.
     pub fn worker(&mut self, host: &str, id: &str, args: &[&str]) {
+        self.worker_env(host, id, args, &[]);
+    }
+
+    /// [`Site::worker`] with environment variables (`DHA_USER`, `DHA_PASSWORD`, ...).
+    pub fn worker_env(&mut self, host: &str, id: &str, args: &[&str], env: &[(&str, &str)]) {
         let mut all: Vec<String> = vec![
             "worker".into(),
             "--namespace".into(),
@@ -182,7 +193,7 @@ impl Site {
             "50".into(),
         ];
         all.extend(args.iter().map(|s| (*s).to_owned()));
-        self.spawn(host, id, DHA, &all);
+        self.spawn_env(host, id, DHA, &all, env);
     }
 
     /// Runs a client command (`launch`, `status`, ...) on `host` and returns its output.
@@ -382,11 +393,15 @@ pub fn print_zenoh_config(site: &Site, args: &[&str]) -> PathBuf {
 pub fn start_zenohd(site: &mut Site, host: &str, config: &Path) {
     let zenohd = zenohd_path();
     site.spawn(host, "zenohd", &zenohd, &["-c".into(), config.display().to_string()]);
+    wait_listening(site, host, 7447);
+}
+
+/// Waits until something accepts TCP connections on `host`'s address at `port`.
+pub fn wait_listening(site: &Site, host: &str, port: u16) {
     let addr = site.host(host).addr;
-    let log = site.procs["zenohd"].log.clone();
-    wait_for("zenohd to listen", Duration::from_secs(20), || {
-        let up = site.host(host).command("bash").args(["-c", &format!("exec 3<>/dev/tcp/{addr}/7447")]).output();
+    wait_for(&format!("{host} to listen on port {port}"), Duration::from_secs(20), || {
+        let probe = format!("exec 3<>/dev/tcp/{addr}/{port}");
+        let up = site.host(host).command("bash").args(["-c", &probe]).output();
         up.is_ok_and(|o| o.status.success())
     });
-    let _ = log;
 }

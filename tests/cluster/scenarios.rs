@@ -59,6 +59,33 @@ fn a_coordinator_and_workers_on_separate_hosts_meet_through_zenohd() {
     assert!(!direct.status.success());
 }
 
+#[test]
+fn the_readme_recipe_a_login_node_coordinator_with_workers_attached_from_anywhere() {
+    // "On a cluster": the coordinator's embedded router on host c with users, workers on a and
+    // b with DHA_USER/DHA_PASSWORD, a client on b, an extra worker on d attached mid-sweep.
+    let src = tiny_sweep("login", 6);
+    let reference = loopback_reference("login", &src);
+    let mut s = Site::new("login", &["c", "a", "b", "d"]);
+    let users = s.write("users.txt", "worker:w-secret\nclient:c-secret\n");
+    let client_cred = s.write("client.cred", "client:c-secret\n").display().to_string();
+    s.coordinator("c", &["--listen", "tcp/0.0.0.0:7447", "--users", users.to_str().unwrap(), "--lease-secs", "10"]);
+    wait_listening(&s, "c", 7447);
+    let endpoint = format!("tcp/{}:7447", s.host("c").addr);
+    let env = [("DHA_USER", "worker"), ("DHA_PASSWORD", "w-secret")];
+    s.worker_env("a", "wa", &["--connect", &endpoint, "--slots", "1"], &env);
+    s.worker_env("b", "wb", &["--connect", &endpoint, "--slots", "1"], &env);
+    launch(&s, "b", "login", &src, &endpoint, &["--credentials", &client_cred]);
+    wait_for("the first result", Duration::from_secs(60), || s.status_counts("login").done >= 1);
+    s.worker_env("d", "wd", &["--connect", &endpoint, "--slots", "1"], &env);
+    s.wait_finished("login", Duration::from_secs(120));
+    assert_exactly_once_and_identical(&s, "login", &reference);
+    let holders: std::collections::BTreeSet<String> = s.attempts().into_iter().map(|a| a.worker_id).collect();
+    assert!(holders.contains("wd"), "the worker attached mid-sweep got no job: {holders:?}");
+    let status = s.client("d", "status", &["--connect", &endpoint, "--credentials", &client_cred]);
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    assert!(String::from_utf8_lossy(&status.stdout).contains("wd"));
+}
+
 /// A CA and a router certificate for `ip` (an IP subjectAltName), made for this test.
 fn tls_files(s: &Site, ip: &str) -> (String, String, String) {
     use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair, SanType};
@@ -203,9 +230,15 @@ fn a_partitioned_worker_host_rejoins_and_its_late_delivery_counts_once() {
     let attempts = s.attempts();
     let of_job: Vec<_> = attempts.iter().filter(|a| a.job_id == held.job_id).collect();
     assert!(of_job.len() >= 2, "{of_job:#?}");
+    // Its result came too late (b's was kept: a's delivery was stale) or just in time (a's
+    // was kept and b's attempt superseded); either way one result.
     let log = s.procs["wa"].log_text();
-    assert!(log.matches("worker ready").count() >= 1, "{log}");
+    let kept_a = attempts
+        .iter()
+        .any(|a| a.job_id == held.job_id && a.attempt == held.attempt && a.outcome.as_deref() == Some("done"));
+    assert!(kept_a || log.contains("delivery not needed any more"), "{of_job:#?}\n{log}");
     assert!(s.procs.get_mut("wa").unwrap().exited().is_none(), "wa died: {log}");
+    eprintln!("attempts of the partitioned job: {of_job:?}");
 }
 
 #[test]
