@@ -308,6 +308,8 @@ fn comparable(result: &Value) -> Value {
 /// Runs `sweep_src` with `dha run` (embedded coordinator, one worker, loopback) and returns what
 /// each job came out as: the reference every scenario is compared with.
 pub fn loopback_reference(sweep_name: &str, sweep_src: &str) -> BTreeMap<JobKey, Expected> {
+    // Every scenario starts here: say at once what is missing.
+    crate::netns::require_root();
     let dir = tempfile::tempdir().unwrap();
     let sweep = dir.path().join("ref.toml");
     fs::write(&sweep, sweep_src).unwrap();
