@@ -266,6 +266,8 @@ fn the_shipped_slurm_script_runs_a_worker_array_and_scancel_requeues_a_job() {
     let redone = attempts(&db);
     let redo = redone.iter().find(|a| a.job_id == held.job_id && a.outcome.as_deref() == Some("done")).unwrap();
     assert_eq!(redo.worker_id, format!("slurm-{job}-1"), "{redone:#?}");
+    let of_job: Vec<_> = redone.iter().filter(|a| a.job_id == held.job_id).collect();
+    eprintln!("----- attempts of job {} (held by task 0 at the scancel) -----\n{of_job:#?}", held.job_id);
     // The exactly-once and bit-identity checks, on this database.
     crate::harness::assert_db(&db, "slurm", &reference);
     c.run("scancel", &[&job]);
@@ -279,4 +281,20 @@ fn the_shipped_slurm_script_runs_a_worker_array_and_scancel_requeues_a_job() {
     );
     let sacct = String::from_utf8_lossy(&sacct.stdout);
     assert!(sacct.matches("CANCELLED").count() >= 2, "{sacct}");
+    // sacct reads the job completion file without the array fields; the file has them.
+    let records = fs::read_to_string(d.join("jobcomp.txt")).unwrap();
+    let field =
+        |r: &str, k: &str| r.split_whitespace().find_map(|w| w.strip_prefix(&format!("{k}="))).unwrap_or("").to_owned();
+    let mut tasks: Vec<(String, String, String, String)> = records
+        .lines()
+        .filter(|r| field(r, "ArrayJobId") == job)
+        .map(|r| (field(r, "ArrayTaskId"), field(r, "JobState"), field(r, "StartTime"), field(r, "EndTime")))
+        .collect();
+    tasks.sort();
+    eprintln!("----- array {job} (job completion records) -----");
+    for (task, state, start, end) in &tasks {
+        eprintln!("{job}_{task} {state} {start} {end}");
+    }
+    let states: Vec<(&str, &str)> = tasks.iter().map(|t| (t.0.as_str(), t.1.as_str())).collect();
+    assert_eq!(states, [("0", "CANCELLED"), ("1", "CANCELLED")], "{records}");
 }
