@@ -6,8 +6,10 @@
 //!   retransmission timeout of 200 ms; later chunks wait behind it (head-of-line blocking);
 //! - **stall**: nothing is forwarded in either direction while stalled (a black hole that keeps
 //!   the connections open), then everything buffered flows again;
+//! - **drop**: each new connection is dropped (accepted and closed at once, nothing forwarded)
+//!   with this probability, as a flaky middlebox would;
 //! - **cut**: every open connection is closed at once (both sides see the link drop); new
-//!   connections are accepted.
+//!   connections are accepted (unless dropped).
 //!
 //! The proxy runs on a thread of its own that has entered the namespace, with a
 //! single-threaded Tokio runtime, so all its sockets live there.
@@ -28,9 +30,21 @@ struct Faults {
     /// Loss probability in parts per million.
     loss_ppm: AtomicU32,
     stalled: AtomicBool,
+    /// Probability that a new connection is dropped, in parts per million.
+    drop_ppm: AtomicU32,
+    dropped: AtomicU64,
     connections: AtomicU64,
     lost_chunks: AtomicU64,
     bytes: AtomicU64,
+}
+
+/// Connections forwarded and dropped, chunks lost (and resent), bytes forwarded.
+#[derive(Debug, Clone, Copy)]
+pub struct ProxyStats {
+    pub connections: u64,
+    pub dropped: u64,
+    pub lost_chunks: u64,
+    pub bytes: u64,
 }
 
 pub struct Proxy {
@@ -58,8 +72,14 @@ impl Proxy {
                 let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
                 port_tx.send(listener.local_addr().unwrap().port()).unwrap();
                 let accept = async {
+                    let mut rng = Rng::new();
                     loop {
                         let Ok((client, _)) = listener.accept().await else { continue };
+                        if rng.below_ppm(f.drop_ppm.load(Ordering::SeqCst)) {
+                            f.dropped.fetch_add(1, Ordering::SeqCst);
+                            drop(client);
+                            continue;
+                        }
                         let (upstream, f, cut_rx) = (upstream.clone(), f.clone(), cut_rx.clone());
                         tokio::spawn(async move {
                             if let Ok(server) = TcpStream::connect(&upstream).await {
@@ -88,6 +108,11 @@ impl Proxy {
         self.faults.loss_ppm.store((p.clamp(0.0, 1.0) * 1e6) as u32, Ordering::SeqCst);
     }
 
+    /// Probability that a new connection is dropped, 0..=1.
+    pub fn set_drop(&self, p: f64) {
+        self.faults.drop_ppm.store((p.clamp(0.0, 1.0) * 1e6) as u32, Ordering::SeqCst);
+    }
+
     pub fn stall(&self, on: bool) {
         self.faults.stalled.store(on, Ordering::SeqCst);
     }
@@ -97,10 +122,15 @@ impl Proxy {
         self.cut.send_modify(|g| *g += 1);
     }
 
-    /// Connections made, chunks lost (and resent), bytes forwarded so far.
-    pub fn stats(&self) -> (u64, u64, u64) {
+    /// What the proxy did so far.
+    pub fn stats(&self) -> ProxyStats {
         let f = &self.faults;
-        (f.connections.load(Ordering::SeqCst), f.lost_chunks.load(Ordering::SeqCst), f.bytes.load(Ordering::SeqCst))
+        ProxyStats {
+            connections: f.connections.load(Ordering::SeqCst),
+            dropped: f.dropped.load(Ordering::SeqCst),
+            lost_chunks: f.lost_chunks.load(Ordering::SeqCst),
+            bytes: f.bytes.load(Ordering::SeqCst),
+        }
     }
 }
 

@@ -291,14 +291,19 @@ fn a_slow_lossy_stalling_link_through_the_fault_proxy() {
     wait_for("wa to hold a job again", Duration::from_secs(60), || {
         !s.open_attempts_of("wa").is_empty() || s.status_counts("faulty").finished()
     });
-    // The connection cut: the worker reconnects through the proxy.
+    // The connection cut, and every new connection dropped for 3 s: the worker keeps trying
+    // and reconnects through the proxy once connections get through again.
+    proxy.set_drop(1.0);
     proxy.cut();
+    std::thread::sleep(Duration::from_secs(3));
+    proxy.set_drop(0.0);
+    wait_for("wa to reconnect through the proxy", Duration::from_secs(30), || proxy.stats().connections >= 2);
     s.wait_finished("faulty", Duration::from_secs(120));
     wait_for("the spools to drain", Duration::from_secs(60), || s.spooled() == 0);
     assert_exactly_once_and_identical(&s, "faulty", &reference);
-    let (connections, lost, bytes) = proxy.stats();
-    assert!(connections >= 2, "the worker did not reconnect through the proxy ({connections} connections)");
-    assert!(lost > 0 && bytes > 0, "{lost} chunks lost, {bytes} bytes");
+    let stats = proxy.stats();
+    assert!(stats.connections >= 2, "the worker did not reconnect through the proxy: {stats:?}");
+    assert!(stats.lost_chunks > 0 && stats.bytes > 0 && stats.dropped > 0, "{stats:?}");
     assert!(s.procs.get_mut("wa").unwrap().exited().is_none());
-    eprintln!("fault proxy: {connections} connections, {lost} chunks lost and resent, {bytes} bytes");
+    eprintln!("fault proxy: {stats:?}");
 }
