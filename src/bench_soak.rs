@@ -227,9 +227,12 @@ async fn run(s: &mut Soak<'_>) -> anyhow::Result<Figures> {
     let mut rng = Rng(start.elapsed().as_nanos() as u64 | 0x9e37_79b9_7f4a_7c15);
     let fault_phase = Duration::from_secs(a.seconds);
     let mut restarted_coordinator = false;
+    // Faults on a schedule (not after the previous one's work), so they come every
+    // `--fault-every` seconds on average however long a restart takes.
+    let mut next_fault = tokio::time::Instant::now();
     while start.elapsed() < fault_phase {
-        let pause = a.fault_every * (0.5 + rng.unit());
-        tokio::time::sleep(Duration::from_secs_f64(pause)).await;
+        next_fault += Duration::from_secs_f64(a.fault_every * (0.5 + rng.unit()));
+        tokio::time::sleep_until(next_fault).await;
         if !restarted_coordinator && start.elapsed() >= fault_phase / 2 {
             restarted_coordinator = true;
             coordinator.child.start_kill()?;
