@@ -54,7 +54,8 @@ fn a_coordinator_and_workers_on_separate_hosts_meet_through_zenohd() {
     assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
     let text = String::from_utf8_lossy(&status.stdout);
     assert!(text.contains("routed") && text.contains("wa") && text.contains("wb"), "{text}");
-    // The workers cannot see the coordinator's host at all: only the router.
+    // The coordinator listens nowhere (it is a client of the router): nothing answers on its
+    // host, everything goes through r.
     let direct = s.client("a", "status", &["--connect", &format!("tcp/{}:7447", s.host("c").addr), "--timeout", "2"]);
     assert!(!direct.status.success());
 }
