@@ -45,10 +45,33 @@ pub fn require_root() {
     );
 }
 
+/// Removes the namespaces of earlier test processes that are gone (a test killed by a
+/// timeout runs no destructor), with any process still inside them.
+fn remove_stale() {
+    let out = Command::new("ip").args(["netns", "list"]).output().map(|o| o.stdout).unwrap_or_default();
+    for name in String::from_utf8_lossy(&out).lines().filter_map(|l| l.split_whitespace().next()) {
+        // dha-<tag>-<pid>-<n>-<host>
+        let parts: Vec<&str> = name.split('-').collect();
+        let Some(pid) = (parts.len() == 5 && parts[0] == "dha").then(|| parts[2].parse::<u32>().ok()).flatten() else {
+            continue;
+        };
+        if std::path::Path::new(&format!("/proc/{pid}")).exists() {
+            continue;
+        }
+        let pids = Command::new("ip").args(["netns", "pids", name]).output().map(|o| o.stdout).unwrap_or_default();
+        for p in String::from_utf8_lossy(&pids).split_whitespace() {
+            let _ = Command::new("kill").args(["-KILL", p]).output();
+        }
+        let _ = Command::new("ip").args(["netns", "del", name]).output();
+    }
+}
+
 impl Net {
     /// Creates the switch and one namespace per name in `hosts` (short names: `c`, `r`, `a`).
     pub fn new(tag: &str, hosts: &[&str]) -> Net {
         require_root();
+        assert!(!tag.contains('-') && hosts.iter().all(|h| !h.contains('-')), "tags and host names without '-'");
+        remove_stale();
         let n = NEXT.fetch_add(1, Ordering::SeqCst);
         let base = format!("dha-{tag}-{}-{n}", std::process::id());
         let switch = format!("{base}-sw");
@@ -149,4 +172,14 @@ fn namespaces_are_removed_also_when_a_test_fails() {
     });
     assert!(made.is_err());
     assert_eq!(leftover_namespaces("cleanup"), Vec::<String>::new());
+    // A namespace left by a test process that was killed (no destructor ran) goes with the
+    // next harness start.
+    let mut gone = Command::new("true").spawn().unwrap();
+    let dead = gone.id();
+    gone.wait().unwrap();
+    let stale = format!("dha-stale-{dead}-0-x");
+    ip(&["netns", "add", &stale]);
+    drop(Net::new("cleanup", &["x"]));
+    let out = Command::new("ip").args(["netns", "list"]).output().unwrap().stdout;
+    assert!(!String::from_utf8_lossy(&out).contains(&stale), "{stale} is still there");
 }
