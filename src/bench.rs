@@ -31,6 +31,9 @@ pub enum BenchWhat {
     /// One training step of DAE and eDAE at the paper's sizes, against this machine's f32
     /// matrix-product rate
     Train(crate::bench_train::TrainBenchArgs),
+    /// The dashboard's answers (sweeps page, job page, sweep page) on a database of 100,000
+    /// jobs and 10 million metric points: median and p95 over repeated requests
+    Dashboard(crate::bench_dashboard::DashboardBenchArgs),
 }
 
 #[derive(Debug, Args)]
@@ -68,6 +71,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Dispatch(a) => runtime(4)?.block_on(dispatch(a)),
         BenchWhat::Ingest(a) => runtime(4)?.block_on(ingest(a)),
         BenchWhat::Train(a) => crate::bench_train::bench_train(a),
+        BenchWhat::Dashboard(a) => crate::bench_dashboard::bench_dashboard(a),
     }
 }
 

@@ -3,7 +3,9 @@
 
 mod analyze;
 mod bench;
+mod bench_dashboard;
 mod bench_train;
+mod dashboard_cmd;
 mod data_cmd;
 mod data_dir;
 mod fidelity;
@@ -45,6 +47,7 @@ enum Command {
     Retry(orchestrate::RetryArgs),
     Results(results_cmd::ResultsArgs),
     Figures(figures::FiguresArgs),
+    Dashboard(dashboard_cmd::DashboardArgs),
     Bench(bench::BenchArgs),
     Train(train::TrainArgs),
     Data(data_cmd::DataArgs),
@@ -64,6 +67,7 @@ fn main() -> ExitCode {
         Command::Retry(args) => orchestrate::retry(&args),
         Command::Results(args) => results_cmd::results(&args),
         Command::Figures(args) => figures::figures(&args),
+        Command::Dashboard(args) => dashboard_cmd::dashboard(&args),
         Command::Bench(args) => bench::bench(&args),
         Command::Train(args) => train::train(&args),
         Command::Data(args) => data_cmd::data(&args),

@@ -48,6 +48,11 @@ pub struct RunArgs {
     /// Lease length in seconds (a hung worker's job is re-queued after this long)
     #[arg(long, value_name = "SECS", default_value_t = 30)]
     pub lease_secs: u64,
+    /// Also serve the live dashboard of the database while the sweep runs (on a loopback
+    /// address, default 127.0.0.1:8080); without it, `dha dashboard --db FILE` in another
+    /// terminal shows the same
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
+    pub dashboard: Option<std::net::SocketAddr>,
 }
 
 /// A loopback port that was free a moment ago.
@@ -172,6 +177,22 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         })
         .await
         .context("cannot start the embedded coordinator")?;
+        let (stop_dashboard, dashboard) = match args.dashboard {
+            Some(listen) => {
+                let config = dha_dashboard::DashboardConfig { db: args.db.clone(), listen, token: None };
+                let dashboard = dha_dashboard::Dashboard::bind(&config).await?;
+                eprintln!("live dashboard of this run at {}", dashboard.url());
+                let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+                let task = tokio::spawn(dashboard.serve(async move {
+                    let _ = rx.await;
+                }));
+                (Some(tx), Some(task))
+            }
+            None => {
+                eprintln!("watch it live in a browser: dha dashboard --db {}", args.db.display());
+                (None, None)
+            }
+        };
         let launch = Launch {
             file_name: &file_name,
             source: &source,
@@ -184,6 +205,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         let reader = coordinator.reader().clone();
         let summary = reader.summary(&sweep.name).await;
         coordinator.shutdown().await;
+        if let (Some(stop), Some(task)) = (stop_dashboard, dashboard) {
+            let _ = stop.send(());
+            let _ = task.await;
+        }
         outcome?;
         out!("{}", summary_table(&summary.context("summary")?))?;
         if !args.no_figures {

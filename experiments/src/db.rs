@@ -87,6 +87,12 @@ struct JobRow {
 
 /// Every sweep with its jobs and results, read in one read-only transaction.
 pub(crate) async fn load(path: &Path) -> Result<Vec<StoredSweep>> {
+    load_some(path, None).await
+}
+
+/// The sweep named `only` (every sweep when `None`) with its jobs and results, read in one
+/// read-only transaction; empty when no sweep has that name.
+pub(crate) async fn load_some(path: &Path, only: Option<&str>) -> Result<Vec<StoredSweep>> {
     if !path.is_file() {
         anyhow::bail!("no results database at {}", path.display());
     }
@@ -97,14 +103,17 @@ pub(crate) async fn load(path: &Path) -> Result<Vec<StoredSweep>> {
     let context = || format!("cannot read the results database {}", path.display());
     let mut tx = conn.begin().await.with_context(context)?;
     let sweep_rows: Vec<SweepRow> =
-        sqlx::query_as("SELECT id, name, description, file_name, source FROM sweeps ORDER BY id")
+        sqlx::query_as("SELECT id, name, description, file_name, source FROM sweeps WHERE ?1 IS NULL OR name = ?1 ORDER BY id")
+            .bind(only)
             .fetch_all(&mut *tx)
             .await
             .with_context(context)?;
     let job_rows: Vec<JobRow> = sqlx::query_as(
         "SELECT j.id, j.sweep_id, j.seed, j.status, j.error, j.spec, r.result \
-         FROM jobs j LEFT JOIN results r ON r.job_id = j.id ORDER BY j.id",
+         FROM jobs j LEFT JOIN results r ON r.job_id = j.id \
+         WHERE ?1 IS NULL OR j.sweep_id IN (SELECT id FROM sweeps WHERE name = ?1) ORDER BY j.id",
     )
+    .bind(only)
     .fetch_all(&mut *tx)
     .await
     .with_context(context)?;

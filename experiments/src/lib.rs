@@ -184,6 +184,36 @@ pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Resul
         .context("the figure drawing task panicked")?
 }
 
+/// One sweep's figures as data, for a caller that draws them itself (the dashboard).
+#[derive(Debug, Clone)]
+pub struct SweepFigures {
+    /// Each figure's plotted numbers, the same JSON `dha figures` writes beside it as
+    /// `<stem>.json` (title, caption, notes and the chart: series of mean and band over seeds,
+    /// axis labels, log axes).
+    pub figures: Vec<serde_json::Value>,
+    /// Why no figure can be drawn, when none can.
+    pub skipped: Option<String>,
+    /// What the figures leave out (as in [`SweepReport::notes`]).
+    pub notes: Vec<String>,
+}
+
+/// The figures of the sweep `sweep` as data, read from the database at `db` in one read-only
+/// transaction; `None` when the database has no sweep of that name.
+pub async fn figure_data(db: &Path, sweep: &str) -> Result<Option<SweepFigures>> {
+    let mut sweeps = db::load_some(db, Some(sweep)).await?;
+    let Some(stored) = sweeps.pop() else {
+        return Ok(None);
+    };
+    // Planning parses the sweep file and groups every job: CPU work, off the async threads.
+    let plan = tokio::task::spawn_blocking(move || {
+        let plan = data::plan(&stored);
+        SweepFigures { figures: plan.figures.iter().map(|f| f.data()).collect(), skipped: plan.skipped, notes: plan.notes }
+    })
+    .await
+    .context("the figure planning task panicked")?;
+    Ok(Some(plan))
+}
+
 /// Draws `figure` as `<out_dir>/<stem>.png` and `.svg` (the same content) and writes its
 /// plotted numbers to `<stem>.json`.
 fn write_figure(figure: &data::FigureSpec, out_dir: &Path) -> Result<Figure> {

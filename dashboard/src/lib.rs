@@ -1,0 +1,144 @@
+//! `dha dashboard`: a web application over a results database, live while a coordinator
+//! writes it.
+//!
+//! - [`db`]: the read-only queries (a pool opened with `read_only(true)`; every request
+//!   parameter bound, column names only from fixed lists);
+//! - `api`: the routes, the JSON API under `/api/` (documented in the README) and the pages;
+//! - `auth`: the token every request must carry when one is configured (header, cookie, or
+//!   `?token=` on the first page load);
+//! - `assets`: the HTML, JavaScript (a small chart library of our own) and CSS, compiled into
+//!   the binary.
+//!
+//! Deliberately absent: any route that writes, any asset or font loaded from elsewhere (the
+//! pages work air-gapped; the content security policy forbids other origins), any SQL text
+//! built from request data.
+
+mod api;
+mod assets;
+mod auth;
+pub mod db;
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use axum::Json;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+
+pub use api::router;
+pub use db::Db;
+
+/// What `dha dashboard` serves, and where.
+#[derive(Debug, Clone)]
+pub struct DashboardConfig {
+    /// The results database (opened read-only).
+    pub db: PathBuf,
+    pub listen: SocketAddr,
+    /// Required on every request when set. Listening on a non-loopback address needs one.
+    pub token: Option<String>,
+}
+
+/// Why a request failed. Bad ids are 404 and bad parameters 400; 500 only when the database
+/// itself fails.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    BadRequest(String),
+    #[error("database error: {0}")]
+    Database(String),
+}
+
+impl ApiError {
+    pub(crate) fn not_found(what: &str, id: impl std::fmt::Display) -> ApiError {
+        ApiError::NotFound(format!("no {what} {id} in this database"))
+    }
+}
+
+impl From<sqlx::Error> for ApiError {
+    fn from(e: sqlx::Error) -> Self {
+        ApiError::Database(e.to_string())
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let status = match &self {
+            ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
+            ApiError::Database(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        if status.is_server_error() {
+            tracing::warn!(error = %self, "a dashboard request failed");
+        }
+        (status, Json(serde_json::json!({ "error": self.to_string() }))).into_response()
+    }
+}
+
+/// Checks that a token can be sent in a header, a cookie and a URL as it is.
+pub fn check_token(token: &str) -> anyhow::Result<()> {
+    let ok = token.len() >= 12 && token.bytes().all(|b| b.is_ascii_alphanumeric() || b"-._~".contains(&b));
+    if !ok {
+        anyhow::bail!(
+            "a dashboard token needs at least 12 characters of A-Z a-z 0-9 - . _ ~; make one with \
+             `head -c 18 /dev/urandom | base64 | tr '+/' '-_'`"
+        );
+    }
+    Ok(())
+}
+
+/// A dashboard bound to its address, ready to serve.
+#[derive(Debug)]
+pub struct Dashboard {
+    listener: tokio::net::TcpListener,
+    app: axum::Router,
+    addr: SocketAddr,
+    has_token: bool,
+}
+
+impl Dashboard {
+    /// Opens the database read-only and binds the address. Refuses a non-loopback address
+    /// without a token.
+    pub async fn bind(config: &DashboardConfig) -> anyhow::Result<Dashboard> {
+        if let Some(t) = &config.token {
+            check_token(t)?;
+        }
+        if !config.listen.ip().is_loopback() && config.token.is_none() {
+            anyhow::bail!(
+                "--listen {} would show the results to anyone who can reach this machine: pass --token-file FILE \
+                 (or --token T) so every request needs it, or keep the default 127.0.0.1 and open it from elsewhere \
+                 through an SSH port forward (`ssh -L 8080:127.0.0.1:8080 HOST`)",
+                config.listen
+            );
+        }
+        let db = Db::open(&config.db).await?;
+        let listener = tokio::net::TcpListener::bind(config.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}; is another dashboard running there?", config.listen))?;
+        let addr = listener.local_addr()?;
+        Ok(Dashboard { listener, app: router(db, config.token.clone()), addr, has_token: config.token.is_some() })
+    }
+
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The address to open, with a placeholder for the token when one is needed.
+    pub fn url(&self) -> String {
+        let host = if self.addr.ip().is_unspecified() {
+            format!("<this host>:{}", self.addr.port())
+        } else {
+            self.addr.to_string()
+        };
+        let query = if self.has_token { "?token=<your token>" } else { "" };
+        format!("http://{host}/{query}")
+    }
+
+    /// Serves until `shutdown` completes.
+    pub async fn serve(self, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+        axum::serve(self.listener, self.app).with_graceful_shutdown(shutdown).await.context("the dashboard server failed")
+    }
+}
