@@ -105,6 +105,11 @@ fn screenshot(tab: &Tab, name: &str) -> PathBuf {
     path
 }
 
+/// Follows an in-page link, as a click on it does.
+fn go(tab: &Tab, hash: &str) {
+    eval(tab, &format!("location.hash = {}; return true;", Value::String(hash.to_owned())));
+}
+
 /// The page's marker survives: the page was not reloaded since it was set.
 fn not_reloaded(tab: &Tab) -> bool {
     eval(tab, "return window.__dhaMarker === 'set';") == Value::Bool(true)
@@ -230,7 +235,7 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
         let n = m["series"]["noop_value"].as_array().map_or(0, Vec::len);
         (n >= 3 && n <= 35).then_some(id)
     });
-    tab.navigate_to(&format!("{base}#/job/{job}")).unwrap();
+    go(&tab, &format!("#/job/{job}"));
     tab.wait_for_element("#curves .chart").unwrap();
     assert!(not_reloaded(&tab), "following a link reloaded the page");
     let points = |tab: &Tab| eval(tab, "const c = document.querySelector('#curves .chart'); return c ? Number(c.dataset.points) : 0;").as_u64().unwrap_or(0);
@@ -265,7 +270,7 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
     expected.sort();
     assert_eq!(expected.len(), 2, "one series per latent_ratio: {expected:?}");
     let expected_points: usize = drawn["chart"]["series"].as_array().unwrap().iter().map(|s| s["points"].as_array().unwrap().len()).sum();
-    tab.navigate_to(&format!("{base}#/sweep/{sweep_id}")).unwrap();
+    go(&tab, &format!("#/sweep/{sweep_id}"));
     tab.wait_for_element(".figure[data-stem=\"browser\"] .legend-label").unwrap();
     tab.wait_for_element("#jobs tbody tr").unwrap();
     let mut labels: Vec<String> = serde_json::from_value(eval(
@@ -312,7 +317,7 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
     screenshot(&tab, "compare");
 
     // Workers: both, alive.
-    tab.navigate_to(&format!("{base}#/workers")).unwrap();
+    go(&tab, "#/workers");
     wait_for("both workers listed", Duration::from_secs(10), || {
         (eval(&tab, "return document.querySelectorAll('#workers tbody tr[data-worker]').length;") == 2).then_some(())
     });

@@ -1,5 +1,6 @@
 // dha dashboard: one page, a view per location hash (#/sweeps, #/sweep/ID, #/job/ID,
 // #/compare?jobs=1,2, #/workers), each polling the JSON API under /api/.
+(() => {
 "use strict";
 
 const { Chart, fmt } = window.DhaChart;
@@ -429,3 +430,4 @@ function workersView(main) {
     if (!data.workers.length) body.append(el("tr", {}, el("td", { colspan: 9, class: "muted" }, "No worker has connected yet.")));
   });
 }
+})();

@@ -1,6 +1,7 @@
 // dha dashboard charts: lines with bands, or points, on a canvas. Linear or log axes,
 // hover for values, click a legend entry to hide or show its series, drag to zoom,
 // double-click to zoom out. No dependencies.
+(() => {
 "use strict";
 
 const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#7f7f7f", "#bcbd22"];
@@ -277,3 +278,4 @@ class Chart {
 }
 
 window.DhaChart = { Chart, fmt, PALETTE };
+})();
