@@ -10,7 +10,7 @@ use anyhow::Context;
 use clap::Args;
 use dha_dashboard::{Dashboard, DashboardConfig};
 use serde_json::json;
-use sqlx::Connection;
+use sqlx::{ConnectOptions, Connection};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection, SqliteJournalMode, SqliteSynchronous};
 
 use crate::orchestrate::runtime;
@@ -144,7 +144,8 @@ async fn build(path: &Path, jobs: u64, points: u64) -> anyhow::Result<()> {
         .create_if_missing(true)
         .journal_mode(SqliteJournalMode::Wal)
         .synchronous(SqliteSynchronous::Off)
-        .foreign_keys(false);
+        .foreign_keys(false)
+        .disable_statement_logging();
     let mut conn = SqliteConnection::connect_with(&options).await?;
     dha_coordinator::store::MIGRATOR.run(&mut conn).await.context("migrating the benchmark database")?;
     let now = dha_dashboard::db::now_ms();

@@ -92,7 +92,7 @@ fn chromium() -> PathBuf {
 /// Evaluates `js` in the page and returns its value as JSON (`JSON.stringify` in the page).
 fn eval(tab: &Tab, js: &str) -> Value {
     let wrapped = format!("JSON.stringify((() => {{ {js} }})())");
-    let out = tab.evaluate(&wrapped, false).unwrap();
+    let out = tab.evaluate(&wrapped, false).unwrap_or_else(|e| panic!("the browser could not evaluate `{js}`: {e:#}"));
     out.value.and_then(|v| v.as_str().map(str::to_owned)).and_then(|s| serde_json::from_str(&s).ok()).unwrap_or(Value::Null)
 }
 
@@ -183,6 +183,8 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
         .sandbox(false)
         .window_size(Some((1360, 1000)))
         .idle_browser_timeout(Duration::from_secs(120))
+        .args(vec![std::ffi::OsStr::new("--disable-dev-shm-usage")])
+        .enable_logging(true)
         .build()
         .unwrap();
     let browser = Browser::new(options).unwrap();

@@ -20,6 +20,11 @@ function el(tag, attrs, ...children) {
   return e;
 }
 
+// Replaces a node's children, leaving out the absent ones (null, undefined).
+function fill(node, ...children) {
+  node.replaceChildren(...children.flat().filter((c) => c !== null && c !== undefined));
+}
+
 async function api(path) {
   const response = await fetch(path, { credentials: "same-origin" });
   const body = await response.json().catch(() => ({}));
@@ -116,7 +121,7 @@ function sweepsView(main) {
     const data = await api("/api/sweeps");
     const done = data.sweeps.reduce((n, s) => n + s.counts.done, 0);
     const total = data.sweeps.reduce((n, s) => n + s.counts.total, 0);
-    summary.replaceChildren(
+    fill(summary, 
       el("span", {}, data.sweeps.length + " sweeps, "),
       el("span", { id: "total-done" }, String(done)), " of ", String(total), " jobs done, ",
       el("a", { href: "#/workers" }, data.workers_alive + " workers alive"));
@@ -197,7 +202,7 @@ function sweepView(main, id) {
   async function refreshHead() {
     const s = await api("/api/sweeps/" + id);
     document.title = "dha: " + s.name;
-    head.replaceChildren(
+    fill(head, 
       el("h1", {}, s.name), s.description ? el("p", { class: "muted" }, s.description) : null,
       progressBar(s.counts),
       el("p", { class: "summary" },
@@ -358,7 +363,7 @@ function jobView(main, id) {
   async function refresh() {
     const job = await api("/api/jobs/" + id);
     document.title = "dha: job " + job.id;
-    head.replaceChildren(
+    fill(head, 
       el("h1", {}, "Job " + job.id, " ", statusBadge(job.status)),
       el("p", { class: "summary" }, "sweep ", el("a", { href: "#/sweep/" + job.sweep.id }, job.sweep.name), ", seed " + job.seed + ", config " + job.config_hash.slice(0, 12) + ", curves of attempt " + job.metrics_attempt),
       job.error ? el("p", { class: "error-text" }, job.error) : null,

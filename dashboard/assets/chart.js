@@ -5,7 +5,7 @@
 "use strict";
 
 const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#7f7f7f", "#bcbd22"];
-const MARGIN = { left: 64, right: 16, top: 12, bottom: 44 };
+const MARGIN = { left: 58, right: 16, top: 10, bottom: 44 };
 
 function fmt(v) {
   if (v === null || v === undefined || Number.isNaN(v)) return "-";
@@ -45,12 +45,14 @@ class Chart {
     this.canvas = document.createElement("canvas");
     this.tip = document.createElement("div");
     this.tip.className = "chart-tip";
+    this.ylabel = document.createElement("div");
+    this.ylabel.className = "chart-ylabel";
     this.legend = document.createElement("div");
     this.legend.className = "chart-legend";
     const plot = document.createElement("div");
     plot.className = "chart-plot";
     plot.append(this.canvas, this.tip);
-    this.root.append(plot, this.legend);
+    this.root.append(this.ylabel, plot, this.legend);
     container.append(this.root);
     this.series = [];
     this.hidden = new Set();
@@ -74,6 +76,7 @@ class Chart {
     this.series = data.series.map((s, i) => Object.assign({ color: PALETTE[i % PALETTE.length] }, s));
     this.root.dataset.series = String(this.series.length);
     this.root.dataset.points = String(this.series.reduce((n, s) => n + s.points.length, 0));
+    this.ylabel.textContent = (data.yLabel || "") + (data.logY ? " (log scale)" : "");
     this.renderLegend();
     this.draw();
   }
@@ -178,9 +181,7 @@ class Chart {
     c.strokeStyle = "#888";
     c.strokeRect(MARGIN.left, MARGIN.top, w - MARGIN.left - MARGIN.right, h - MARGIN.top - MARGIN.bottom);
     c.fillStyle = "#222"; c.textAlign = "center";
-    c.fillText((d.xLabel || "") + (d.logX ? " (log)" : ""), (MARGIN.left + w - MARGIN.right) / 2, h - 8);
-    c.save(); c.translate(14, (MARGIN.top + h - MARGIN.bottom) / 2); c.rotate(-Math.PI / 2);
-    c.fillText((d.yLabel || "") + (d.logY ? " (log)" : ""), 0, 0); c.restore();
+    c.fillText((d.xLabel || "") + (d.logX ? " (log scale)" : ""), (MARGIN.left + w - MARGIN.right) / 2, h - 8);
     // Series, clipped to the plot area.
     c.save();
     c.beginPath(); c.rect(MARGIN.left, MARGIN.top, w - MARGIN.left - MARGIN.right, h - MARGIN.top - MARGIN.bottom); c.clip();
