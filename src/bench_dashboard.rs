@@ -10,8 +10,8 @@ use anyhow::Context;
 use clap::Args;
 use dha_dashboard::{Dashboard, DashboardConfig};
 use serde_json::json;
-use sqlx::{ConnectOptions, Connection};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection, SqliteJournalMode, SqliteSynchronous};
+use sqlx::{ConnectOptions, Connection};
 
 use crate::orchestrate::runtime;
 use crate::out::outln;
@@ -94,10 +94,17 @@ pub fn bench_dashboard(a: &DashboardBenchArgs) -> anyhow::Result<()> {
         server.await.context("the dashboard task panicked")??;
         let cpu = std::fs::read_to_string("/proc/cpuinfo")
             .ok()
-            .and_then(|t| t.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned()))
+            .and_then(|t| {
+                t.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
+            })
             .unwrap_or_else(|| "unknown".into());
         if a.json {
-            outln!("{}", json!({ "jobs": jobs, "metric_points": points, "cpu": cpu, "repeats": a.repeats, "requests": rows }))?;
+            outln!(
+                "{}",
+                json!({ "jobs": jobs, "metric_points": points, "cpu": cpu, "repeats": a.repeats, "requests": rows })
+            )?;
         } else {
             outln!("{jobs} jobs, {points} metric points; {cpu}; {} requests each", a.repeats)?;
             for r in &rows {
@@ -163,14 +170,16 @@ async fn build(path: &Path, jobs: u64, points: u64) -> anyhow::Result<()> {
             ss.join(", "),
             hs.join(", ")
         );
-        sqlx::query("INSERT INTO sweeps (id, name, file_name, source, max_attempts, created_at) VALUES (?1, ?2, ?3, ?4, 3, ?5)")
-            .bind(s as i64)
-            .bind(format!("bench-{s}"))
-            .bind(format!("bench-{s}.toml"))
-            .bind(source)
-            .bind(now - 3_600_000)
-            .execute(&mut *tx)
-            .await?;
+        sqlx::query(
+            "INSERT INTO sweeps (id, name, file_name, source, max_attempts, created_at) VALUES (?1, ?2, ?3, ?4, 3, ?5)",
+        )
+        .bind(s as i64)
+        .bind(format!("bench-{s}"))
+        .bind(format!("bench-{s}.toml"))
+        .bind(source)
+        .bind(now - 3_600_000)
+        .execute(&mut *tx)
+        .await?;
     }
     for w in 0..8 {
         sqlx::query(
@@ -217,11 +226,9 @@ async fn build(path: &Path, jobs: u64, points: u64) -> anyhow::Result<()> {
     )
     .execute(&mut *tx)
     .await?;
-    sqlx::query(
-        "UPDATE jobs SET error = 'training loss is NaN at epoch 1' WHERE status = 'failed'",
-    )
-    .execute(&mut *tx)
-    .await?;
+    sqlx::query("UPDATE jobs SET error = 'training loss is NaN at epoch 1' WHERE status = 'failed'")
+        .execute(&mut *tx)
+        .await?;
     let per_step: Vec<String> = (0..100).map(|t| format!("{:.4}", 0.01 * (1.0 + t as f64 / 10.0))).collect();
     let per_step = format!("[{}]", per_step.join(","));
     sqlx::query(

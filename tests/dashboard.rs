@@ -93,7 +93,10 @@ fn chromium() -> PathBuf {
 fn eval(tab: &Tab, js: &str) -> Value {
     let wrapped = format!("JSON.stringify((() => {{ {js} }})())");
     let out = tab.evaluate(&wrapped, false).unwrap_or_else(|e| panic!("the browser could not evaluate `{js}`: {e:#}"));
-    out.value.and_then(|v| v.as_str().map(str::to_owned)).and_then(|s| serde_json::from_str(&s).ok()).unwrap_or(Value::Null)
+    out.value
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .and_then(|s| serde_json::from_str(&s).ok())
+        .unwrap_or(Value::Null)
 }
 
 fn screenshot(tab: &Tab, name: &str) -> PathBuf {
@@ -216,8 +219,9 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
     tab.navigate_to(&format!("{base}#/sweeps")).unwrap().wait_until_navigated().unwrap();
     tab.wait_for_element("tr[data-sweep=\"browser\"] .done-count").unwrap();
     eval(&tab, "window.__dhaMarker = 'set'; return true;");
-    let done_count =
-        |tab: &Tab| eval(tab, "return document.getElementById('total-done').textContent;").as_str().unwrap().parse::<u64>().unwrap();
+    let done_count = |tab: &Tab| {
+        eval(tab, "return document.getElementById('total-done').textContent;").as_str().unwrap().parse::<u64>().unwrap()
+    };
     let first = done_count(&tab);
     let later = wait_for("the done count to grow on the page", Duration::from_secs(60), || {
         let n = done_count(&tab);
@@ -225,7 +229,8 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
     });
     assert!(not_reloaded(&tab), "the sweeps page reloaded");
     assert!(later > first);
-    let running = eval(&tab, "return document.querySelector('tr[data-sweep=\"browser\"] .progress .seg.running') !== null;");
+    let running =
+        eval(&tab, "return document.querySelector('tr[data-sweep=\"browser\"] .progress .seg.running') !== null;");
     assert_eq!(running, Value::Bool(true), "the progress bar shows running jobs");
     screenshot(&tab, "sweeps");
 
@@ -235,12 +240,16 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
         let id = page["jobs"].as_array()?.first()?["id"].as_i64()?;
         let m = api(port, &format!("/api/jobs/{id}/metrics"))?;
         let n = m["series"]["noop_value"].as_array().map_or(0, Vec::len);
-        (n >= 3 && n <= 35).then_some(id)
+        (3..=35).contains(&n).then_some(id)
     });
     go(&tab, &format!("#/job/{job}"));
     tab.wait_for_element("#curves .chart").unwrap();
     assert!(not_reloaded(&tab), "following a link reloaded the page");
-    let points = |tab: &Tab| eval(tab, "const c = document.querySelector('#curves .chart'); return c ? Number(c.dataset.points) : 0;").as_u64().unwrap_or(0);
+    let points = |tab: &Tab| {
+        eval(tab, "const c = document.querySelector('#curves .chart'); return c ? Number(c.dataset.points) : 0;")
+            .as_u64()
+            .unwrap_or(0)
+    };
     let before = points(&tab);
     let after = wait_for("the running job's curve to grow", Duration::from_secs(30), || {
         let n = points(&tab);
@@ -249,11 +258,10 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
     assert!(not_reloaded(&tab), "the job page reloaded");
     assert!(after <= 50);
     screenshot(&tab, "job-running");
-    let finished = wait_for("the job to finish", Duration::from_secs(30), || {
+    wait_for("the job to finish", Duration::from_secs(30), || {
         let text = eval(&tab, "return document.querySelector('h1 .badge').textContent;");
         (text == "done").then_some(())
     });
-    let () = finished;
     tab.wait_for_element("#per-step .chart").unwrap();
     assert_eq!(wait_for("all 50 points", Duration::from_secs(10), || (points(&tab) == 50).then_some(50)), 50);
     screenshot(&tab, "job");
@@ -271,7 +279,8 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
         drawn["chart"]["series"].as_array().unwrap().iter().map(|s| s["label"].as_str().unwrap().to_owned()).collect();
     expected.sort();
     assert_eq!(expected.len(), 2, "one series per latent_ratio: {expected:?}");
-    let expected_points: usize = drawn["chart"]["series"].as_array().unwrap().iter().map(|s| s["points"].as_array().unwrap().len()).sum();
+    let expected_points: usize =
+        drawn["chart"]["series"].as_array().unwrap().iter().map(|s| s["points"].as_array().unwrap().len()).sum();
     go(&tab, &format!("#/sweep/{sweep_id}"));
     tab.wait_for_element(".figure[data-stem=\"browser\"] .legend-label").unwrap();
     tab.wait_for_element("#jobs tbody tr").unwrap();
@@ -282,12 +291,16 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
     .unwrap();
     labels.sort();
     assert_eq!(labels, expected, "the page's figure has the series of `dha figures`");
-    let shown = eval(&tab, "return Number(document.querySelector('.figure[data-stem=\"browser\"] .chart').dataset.points);");
+    let shown =
+        eval(&tab, "return Number(document.querySelector('.figure[data-stem=\"browser\"] .chart').dataset.points);");
     assert_eq!(shown.as_u64(), Some(expected_points as u64));
     let rows = eval(&tab, "return document.querySelectorAll('#jobs tbody tr').length;");
     assert_eq!(rows, 12);
     // Hovering shows values, a legend click hides a series.
-    eval(&tab, "const c = document.querySelector('.figure canvas'); const b = c.getBoundingClientRect(); c.dispatchEvent(new MouseEvent('mousemove', { clientX: b.left + 64 + 0.03 * (b.width - 80), clientY: b.top + 100, bubbles: true })); return true;");
+    eval(
+        &tab,
+        "const c = document.querySelector('.figure canvas'); const b = c.getBoundingClientRect(); c.dispatchEvent(new MouseEvent('mousemove', { clientX: b.left + 64 + 0.03 * (b.width - 80), clientY: b.top + 100, bubbles: true })); return true;",
+    );
     let tip = eval(&tab, "return document.querySelector('.figure .chart-tip').textContent;");
     assert!(tip.as_str().unwrap().contains("hidden = 8"), "{tip}");
     screenshot(&tab, "sweep");
@@ -295,19 +308,28 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
     let off = eval(&tab, "return document.querySelectorAll('.figure .legend-item.off').length;");
     assert_eq!(off, 1);
     // Filtering the table by a parameter and by status.
-    eval(&tab, "const i = document.querySelector('input[data-column=\"hidden\"]'); i.value = '16'; i.dispatchEvent(new Event('change')); return true;");
+    eval(
+        &tab,
+        "const i = document.querySelector('input[data-column=\"hidden\"]'); i.value = '16'; i.dispatchEvent(new Event('change')); return true;",
+    );
     wait_for("the filtered table", Duration::from_secs(10), || {
         (eval(&tab, "return document.querySelectorAll('#jobs tbody tr').length;") == 6).then_some(())
     });
 
     // Compare two jobs: both curves on one chart.
-    let ids: Vec<i64> = eval(&tab, "return [...document.querySelectorAll('#jobs tbody tr')].slice(0, 2).map(r => Number(r.dataset.job));")
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_i64().unwrap())
-        .collect();
-    eval(&tab, "document.querySelectorAll('#jobs tbody input[type=checkbox]').forEach((c, i) => { if (i < 2) c.click(); }); document.getElementById('compare-selected').click(); return true;");
+    let ids: Vec<i64> = eval(
+        &tab,
+        "return [...document.querySelectorAll('#jobs tbody tr')].slice(0, 2).map(r => Number(r.dataset.job));",
+    )
+    .as_array()
+    .unwrap()
+    .iter()
+    .map(|v| v.as_i64().unwrap())
+    .collect();
+    eval(
+        &tab,
+        "document.querySelectorAll('#jobs tbody input[type=checkbox]').forEach((c, i) => { if (i < 2) c.click(); }); document.getElementById('compare-selected').click(); return true;",
+    );
     tab.wait_for_element("#compare-chart .legend-label").unwrap();
     let compared = wait_for("two compared curves", Duration::from_secs(10), || {
         let n = eval(&tab, "return document.querySelectorAll('#compare-chart .legend-label').length;");
@@ -337,7 +359,8 @@ fn dha_dashboard_refuses_a_public_address_without_a_token() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("results.db");
     fs::write(&db, b"").unwrap();
-    let out = Command::new(DHA).args(["dashboard", "--db", db.to_str().unwrap(), "--listen", "0.0.0.0:0"]).output().unwrap();
+    let out =
+        Command::new(DHA).args(["dashboard", "--db", db.to_str().unwrap(), "--listen", "0.0.0.0:0"]).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--token-file") && err.contains("ssh -L"), "{err}");
@@ -346,5 +369,9 @@ fn dha_dashboard_refuses_a_public_address_without_a_token() {
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("no results database"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no results database"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -71,7 +71,9 @@ fn pairs(query: Option<String>) -> Vec<(String, String)> {
 
 fn only(pairs: &[(String, String)], allowed: &[&str]) -> Result<(), ApiError> {
     match pairs.iter().find(|(k, _)| !allowed.contains(&k.as_str())) {
-        Some((k, _)) if allowed.is_empty() => Err(ApiError::BadRequest(format!("unknown parameter `{k}`: this endpoint takes none"))),
+        Some((k, _)) if allowed.is_empty() => {
+            Err(ApiError::BadRequest(format!("unknown parameter `{k}`: this endpoint takes none")))
+        }
         Some((k, _)) => Err(ApiError::BadRequest(format!("unknown parameter `{k}`; use {}", allowed.join(", ")))),
         None => Ok(()),
     }
@@ -90,7 +92,11 @@ async fn sweeps(State(db): State<Db>, RawQuery(q): RawQuery) -> Result<Json<Valu
     Ok(Json(db.sweeps().await?))
 }
 
-async fn sweep(State(db): State<Db>, Path(sweep): Path<String>, RawQuery(q): RawQuery) -> Result<Json<Value>, ApiError> {
+async fn sweep(
+    State(db): State<Db>,
+    Path(sweep): Path<String>,
+    RawQuery(q): RawQuery,
+) -> Result<Json<Value>, ApiError> {
     let sweep = id("sweep", &sweep)?;
     only(&pairs(q), &[])?;
     Ok(Json(db.sweep(sweep).await?))
@@ -133,7 +139,11 @@ async fn sweep_jobs(
     Ok(Json(db.sweep_jobs(sweep, &query).await?))
 }
 
-async fn figures(State(db): State<Db>, Path(sweep): Path<String>, RawQuery(q): RawQuery) -> Result<Json<Value>, ApiError> {
+async fn figures(
+    State(db): State<Db>,
+    Path(sweep): Path<String>,
+    RawQuery(q): RawQuery,
+) -> Result<Json<Value>, ApiError> {
     let sweep = id("sweep", &sweep)?;
     only(&pairs(q), &[])?;
     let name = db.sweep_name(sweep).await?;
@@ -152,7 +162,11 @@ async fn job(State(db): State<Db>, Path(job): Path<String>, RawQuery(q): RawQuer
     Ok(Json(db.job(job).await?))
 }
 
-async fn metrics(State(db): State<Db>, Path(job): Path<String>, RawQuery(q): RawQuery) -> Result<Json<Value>, ApiError> {
+async fn metrics(
+    State(db): State<Db>,
+    Path(job): Path<String>,
+    RawQuery(q): RawQuery,
+) -> Result<Json<Value>, ApiError> {
     let job = id("job", &job)?;
     let pairs = pairs(q);
     only(&pairs, &["attempt", "from"])?;

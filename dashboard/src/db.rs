@@ -89,7 +89,8 @@ impl Db {
         for id in ids {
             sweeps.push(self.sweep_progress(id, now).await?.expect("listed above"));
         }
-        let alive: i64 = sqlx::query_scalar("SELECT count(*) FROM workers WHERE alive = 1").fetch_one(&self.pool).await?;
+        let alive: i64 =
+            sqlx::query_scalar("SELECT count(*) FROM workers WHERE alive = 1").fetch_one(&self.pool).await?;
         Ok(json!({ "now": now, "workers_alive": alive, "sweeps": sweeps }))
     }
 
@@ -186,11 +187,12 @@ impl Db {
 
     /// One page of a sweep's jobs, filtered and sorted.
     pub async fn sweep_jobs(&self, id: i64, query: &JobQuery) -> Result<Value, ApiError> {
-        let (file_name, source): (String, String) = sqlx::query_as("SELECT file_name, source FROM sweeps WHERE id = ?1")
-            .bind(id)
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| ApiError::not_found("sweep", id))?;
+        let (file_name, source): (String, String) =
+            sqlx::query_as("SELECT file_name, source FROM sweeps WHERE id = ?1")
+                .bind(id)
+                .fetch_optional(&self.pool)
+                .await?
+                .ok_or_else(|| ApiError::not_found("sweep", id))?;
         let (varied, metric) = self.sweep_columns(&file_name, &source).await;
         let filters = query.filters.iter().map(|(k, v)| resolve_filter(k, v)).collect::<Result<Vec<_>, _>>()?;
         let sort = match query.sort.as_deref() {

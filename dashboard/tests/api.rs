@@ -65,7 +65,8 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
     let (store, task, reader) = open(&path, &StoreConfig::default()).await.unwrap();
     let writer = tokio::spawn(task.run());
     store.submit(Sweep::parse("api.toml", SWEEP).unwrap(), "api.toml", SWEEP).await.unwrap();
-    let hello = WorkerHello { worker_id: "w1".into(), host: "node-a".into(), pid: 42, slots: 4, release: "test".into() };
+    let hello =
+        WorkerHello { worker_id: "w1".into(), host: "node-a".into(), pid: 42, slots: 4, release: "test".into() };
     store.hello(hello).await.unwrap();
     let leases = store.lease("w1", 5).await.unwrap();
     assert_eq!(leases.len(), 5);
@@ -203,7 +204,8 @@ async fn the_api_answers_with_what_the_store_wrote() {
     let figures = get(&app, &format!("/api/sweeps/{id}/figures")).await;
     let chart = &figures["figures"][0]["chart"];
     assert_eq!(chart["kind"], "lines");
-    let xs: Vec<f64> = chart["series"][0]["points"].as_array().unwrap().iter().map(|p| p["x"].as_f64().unwrap()).collect();
+    let xs: Vec<f64> =
+        chart["series"][0]["points"].as_array().unwrap().iter().map(|p| p["x"].as_f64().unwrap()).collect();
     assert!(!xs.is_empty() && xs.iter().all(|x| *x == 8.0 || *x == 16.0), "{xs:?}");
 
     let workers = get(&app, "/api/workers").await;
@@ -286,12 +288,15 @@ async fn nothing_can_be_written_through_the_dashboard() {
     ];
     for uri in &uris {
         for method in [Method::POST, Method::PUT, Method::DELETE, Method::PATCH] {
-            let (status, body) = send(&app, method.clone(), uri, &[(header::CONTENT_TYPE.as_str(), "application/json")]).await;
+            let (status, body) =
+                send(&app, method.clone(), uri, &[(header::CONTENT_TYPE.as_str(), "application/json")]).await;
             assert_eq!(status, StatusCode::METHOD_NOT_ALLOWED, "{method} {uri}: {body}");
         }
     }
     // The pool itself refuses writes: it is opened read-only.
-    for sql in ["DELETE FROM jobs", "UPDATE jobs SET status = 'queued'", "CREATE TABLE x (y)", "PRAGMA user_version = 7"] {
+    for sql in
+        ["DELETE FROM jobs", "UPDATE jobs SET status = 'queued'", "CREATE TABLE x (y)", "PRAGMA user_version = 7"]
+    {
         let err = sqlx::query(sql).execute(db.pool()).await.expect_err(sql).to_string();
         assert!(err.contains("readonly") || err.contains("read-only"), "{sql}: {err}");
     }
@@ -327,7 +332,10 @@ async fn with_a_token_every_request_needs_it() {
     assert!(cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"), "{cookie}");
     let pair = cookie.split(';').next().unwrap();
     assert_eq!(send(&app, Method::GET, "/api/sweeps", &[("cookie", pair)]).await.0, StatusCode::OK);
-    assert_eq!(send(&app, Method::GET, "/api/sweeps", &[("cookie", "dha_token=nope")]).await.0, StatusCode::UNAUTHORIZED);
+    assert_eq!(
+        send(&app, Method::GET, "/api/sweeps", &[("cookie", "dha_token=nope")]).await.0,
+        StatusCode::UNAUTHORIZED
+    );
 }
 
 /// One GET over a real socket: status line and body.
@@ -351,7 +359,8 @@ async fn a_public_address_needs_a_token_and_gets_it_checked_on_the_socket() {
     assert!(err.contains("--token-file") && err.contains("ssh -L"), "{err}");
     let weak = DashboardConfig { token: Some("short".into()), ..open.clone() };
     assert!(Dashboard::bind(&weak).await.unwrap_err().to_string().contains("at least 12"));
-    let missing = DashboardConfig { db: path.with_file_name("missing.db"), listen: "127.0.0.1:0".parse().unwrap(), token: None };
+    let missing =
+        DashboardConfig { db: path.with_file_name("missing.db"), listen: "127.0.0.1:0".parse().unwrap(), token: None };
     assert!(Dashboard::bind(&missing).await.unwrap_err().to_string().contains("dha run"));
 
     let token = "a-long-enough-token";

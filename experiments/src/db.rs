@@ -102,12 +102,13 @@ pub(crate) async fn load_some(path: &Path, only: Option<&str>) -> Result<Vec<Sto
         .with_context(|| format!("cannot open the results database {}", path.display()))?;
     let context = || format!("cannot read the results database {}", path.display());
     let mut tx = conn.begin().await.with_context(context)?;
-    let sweep_rows: Vec<SweepRow> =
-        sqlx::query_as("SELECT id, name, description, file_name, source FROM sweeps WHERE ?1 IS NULL OR name = ?1 ORDER BY id")
-            .bind(only)
-            .fetch_all(&mut *tx)
-            .await
-            .with_context(context)?;
+    let sweep_rows: Vec<SweepRow> = sqlx::query_as(
+        "SELECT id, name, description, file_name, source FROM sweeps WHERE ?1 IS NULL OR name = ?1 ORDER BY id",
+    )
+    .bind(only)
+    .fetch_all(&mut *tx)
+    .await
+    .with_context(context)?;
     let job_rows: Vec<JobRow> = sqlx::query_as(
         "SELECT j.id, j.sweep_id, j.seed, j.status, j.error, j.spec, r.result \
          FROM jobs j LEFT JOIN results r ON r.job_id = j.id \

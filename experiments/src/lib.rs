@@ -207,7 +207,11 @@ pub async fn figure_data(db: &Path, sweep: &str) -> Result<Option<SweepFigures>>
     // Planning parses the sweep file and groups every job: CPU work, off the async threads.
     let plan = tokio::task::spawn_blocking(move || {
         let plan = data::plan(&stored);
-        SweepFigures { figures: plan.figures.iter().map(|f| f.data()).collect(), skipped: plan.skipped, notes: plan.notes }
+        SweepFigures {
+            figures: plan.figures.iter().map(|f| f.data()).collect(),
+            skipped: plan.skipped,
+            notes: plan.notes,
+        }
     })
     .await
     .context("the figure planning task panicked")?;
