@@ -35,6 +35,9 @@ pub enum BenchWhat {
     /// sweep of no-op jobs with metric points: jobs lost, duplicated, points missing, the
     /// coordinator's memory, and `dha status` latency with many jobs in the database
     Soak(crate::bench_soak::SoakArgs),
+    /// The dashboard's answers (sweeps page, job page, sweep page) on a database of 100,000
+    /// jobs and 10 million metric points: median and p95 over repeated requests
+    Dashboard(crate::bench_dashboard::DashboardBenchArgs),
 }
 
 #[derive(Debug, Args)]
@@ -73,6 +76,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Ingest(a) => runtime(4)?.block_on(ingest(a)),
         BenchWhat::Train(a) => crate::bench_train::bench_train(a),
         BenchWhat::Soak(a) => runtime(4)?.block_on(crate::bench_soak::soak(a)),
+        BenchWhat::Dashboard(a) => crate::bench_dashboard::bench_dashboard(a),
     }
 }
 
