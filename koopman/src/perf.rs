@@ -15,7 +15,7 @@
 
 use std::time::Instant;
 
-use faer::{Accum, Mat, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use rand::Rng;
 
 use crate::eval::{EvalWork, Series, window_loss};
@@ -69,36 +69,26 @@ pub fn eval_flops(model: &Model<f32>, lens: &[usize], h: usize) -> f64 {
 /// This machine's f32 matrix-product rate in GFLOP/s with faer at parallelism `par`: the best of
 /// repeated `512 x 512 x 2048` products over about `seconds`.
 pub fn matmul_gflops(par: Par, seconds: f64) -> f64 {
-    let (m, k, n) = (512, 512, 2048);
-    let mut rng = stream(0, 9);
-    let a = Mat::<f32>::from_fn(m, k, |_, _| rng.random_range(-1.0..1.0));
-    let b = Mat::<f32>::from_fn(k, n, |_, _| rng.random_range(-1.0..1.0));
-    let mut c = Mat::<f32>::zeros(m, n);
-    let flops = 2.0 * (m * k * n) as f64;
-    let start = Instant::now();
-    let mut best = f64::INFINITY;
-    let mut reps = 0;
-    while reps < 3 || start.elapsed().as_secs_f64() < seconds {
-        let t = Instant::now();
-        gemm(c.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0, par);
-        best = best.min(t.elapsed().as_secs_f64());
-        reps += 1;
-    }
-    flops / best / 1e9
+    product_rate(seconds, |c, a, b| gemm(c, Accum::Replace, a, b, 1.0, par))
 }
 
 /// This machine's bf16 product rate (bf16 operands, f32 sums) in GFLOP/s on `isa`, on the
 /// calling thread: the best of repeated `512 x 512 x 2048` products over about `seconds`, with
 /// the operands' packing included (as in the training step).
 pub fn matmul_gflops_bf16(isa: crate::bf16::Isa, seconds: f64) -> f64 {
+    product_rate(seconds, |c, a, b| crate::bf16::gemm(isa, c, Accum::Replace, a, b, 1.0))
+}
+
+/// GFLOP/s of the best of at least 3 repetitions of `product` on random `512 x 512` and
+/// `512 x 2048` operands, over about `seconds`.
+fn product_rate(seconds: f64, mut product: impl FnMut(MatMut<'_, f32>, MatRef<'_, f32>, MatRef<'_, f32>)) -> f64 {
     let (m, k, n) = (512, 512, 2048);
     let mut rng = stream(0, 9);
     let a = Mat::<f32>::from_fn(m, k, |_, _| rng.random_range(-1.0..1.0));
     let b = Mat::<f32>::from_fn(k, n, |_, _| rng.random_range(-1.0..1.0));
     let mut c = Mat::<f32>::zeros(m, n);
-    let flops = 2.0 * (m * k * n) as f64;
-    let t = timed(3, seconds, || crate::bf16::gemm(isa, c.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0));
-    flops / t.best / 1e9
+    let t = timed(3, seconds, || product(c.as_mut(), a.as_ref(), b.as_ref()));
+    2.0 * (m * k * n) as f64 / t.best / 1e9
 }
 
 /// Timing of a repeated operation.
