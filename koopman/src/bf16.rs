@@ -461,10 +461,10 @@ unsafe fn pack_b(rhs: MatRef<'_, f32>, shape: Shape, out: &mut [u16]) {
     assert!(out.len() >= shape.nb * shape.kb * TILE);
     assert!(stride_fits(cs, n) && stride_fits(rs, k), "strides too large for gathers");
     let (base, interleave) = (rhs.as_ptr(), interleave_pairs());
-    for jb in 0..shape.nb {
-        let (j0, cols) = (jb * 16, n.saturating_sub(jb * 16).min(16));
-        for kq in 0..shape.kb {
-            let (k0, depth) = (kq * 32, (k - kq * 32).min(32));
+    for kq in 0..shape.kb {
+        let (k0, depth) = (kq * 32, (k - kq * 32).min(32));
+        for jb in 0..shape.nb {
+            let (j0, cols) = (jb * 16, n.saturating_sub(jb * 16).min(16));
             let tile = out[(jb * shape.kb + kq) * TILE..][..TILE].as_mut_ptr();
             let mut v = [_mm512_setzero_si512(); 16];
             // SAFETY: every load reads rows `k0 .. k0 + depth <= k` and columns
