@@ -535,14 +535,31 @@ impl<T: Real> Model<T> {
             sums.latent += norm_sum_grad_both(za, zh, coef, lo.subcols_mut(t * b, b), hi.subcols_mut(0, b), norms);
         }
         // Back through the rollout: dz_hat_{t-1} += K^T dz_hat_t, dK += dz_hat_t z_hat_{t-1}^T.
+        // In f32 step by step. With a bf16 encoder and decoder, dK is instead summed after the
+        // sweep in two bf16 products over all the steps (operands rounded like every other
+        // weight gradient's; the rollout and its input gradients stay f32): the mini-cheetah's
+        // 30 products of `b = 10` columns each cost a tenth of its bf16 step.
+        let whole_rollout = self.precision() == Precision::Bf16;
         for t in (1..=h).rev() {
             let (src, dst) = (zb(t - 1), zb(t));
             let (lo, hi) = dzm.rb_mut().split_at_col_mut(dst * b);
             let dprev = lo.subcols_mut(src * b, b);
             let dz_next = hi.rb().subcols(0, b);
             self.k.bias_backward(grads, dz_next);
-            let pass = Backprop { x: zm.subcols(src * b, b), dy: dz_next, dx: Some((dprev, Accum::Add)) };
-            self.k.backward(w, grads, pass, &mut work.scratch, par);
+            if whole_rollout {
+                self.k.input_grad(w, dz_next, dprev, Accum::Add, par);
+            } else {
+                let pass = Backprop { x: zm.subcols(src * b, b), dy: dz_next, dx: Some((dprev, Accum::Add)) };
+                self.k.backward(w, grads, pass, &mut work.scratch, par);
+            }
+        }
+        if whole_rollout && h >= 1 {
+            // dz_hat_t (t = 1..=H) are the column blocks H + 1 ..= 2H; their inputs z_hat_{t-1}
+            // are block 0 (t = 1) and the blocks H + 1 .. 2H - 1.
+            let (dzr, scratch) = (dzm.rb(), &mut work.scratch);
+            self.k.weight_grads(grads, zm.subcols(0, b), dzr.subcols((h + 1) * b, b), scratch, Precision::Bf16, par);
+            let (x, dy) = (zm.subcols((h + 1) * b, (h - 1) * b), dzr.subcols((h + 2) * b, (h - 1) * b));
+            self.k.weight_grads(grads, x, dy, scratch, Precision::Bf16, par);
         }
         self.enc.backward(w, grads, Backprop { x: xm, dy: dzm.rb().subcols(0, ne), dx: None }, &mut work.enc, par);
         sums
@@ -608,6 +625,69 @@ mod tests {
             init: InitScheme::PAPER,
         };
         check_model_gradient(&shape, 2, 3, 0.1, 24);
+    }
+
+    /// The gradient of the bf16 model (T = f64: exact sums of bf16-rounded operands) against
+    /// the f64 one, per part: within operand rounding, and not equal (bf16 really used).
+    fn check_bf16_gradient(shape: &ModelShape<f64>, h: usize, b: usize, seed: u64) {
+        let model = Model::new(shape);
+        let bf16 = model.with_precision(Precision::Bf16).expect("bf16 available");
+        let mut r = rng(seed);
+        let params = randn(&mut r, model.n_params());
+        let x = randn(&mut r, model.state_dim() * b * (h + 1));
+        let grad = |m: &Model<f64>| {
+            let mut g = vec![0.0; m.n_params()];
+            m.loss(&params, Some(&mut g), LossBatch::whole(&x, b, 0.7), &mut m.step_work(b, h));
+            g
+        };
+        let (exact, rounded) = (grad(&model), grad(&bf16));
+        let parts = [
+            ("koopman", model.koopman().param_range()),
+            ("encoder", 0..model.koopman().param_range().start),
+            ("decoder", model.koopman().param_range().end..model.n_params()),
+        ];
+        for (part, range) in parts {
+            let (e, g) = (&exact[range.clone()], &rounded[range]);
+            let diff = e.iter().zip(g).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+            let norm = e.iter().map(|a| a * a).sum::<f64>().sqrt();
+            eprintln!("{part}: relative gradient error in bf16 {:.2e}", diff / norm);
+            assert!(diff <= 2e-2 * norm, "{part}: {diff} against {norm}");
+            assert!(diff > 0.0, "{part}: bf16 gave the f64 gradient exactly");
+        }
+    }
+
+    #[test]
+    fn bf16_gradients_follow_the_exact_ones() {
+        // Covers K's gradient summed over the whole rollout in two products (H = 4: both the
+        // first step's block and the contiguous rest; H = 1: the rest is empty).
+        if crate::bf16::isa().is_err() {
+            return eprintln!("skipped: {}", crate::bf16::isa().unwrap_err());
+        }
+        let dae = ModelShape {
+            state: IsoLayout::plain(5),
+            latent: IsoLayout::plain(7),
+            hidden: Hidden::Plain(6),
+            layers: 3,
+            activation: Activation::Elu,
+            init: InitScheme::PAPER,
+        };
+        check_bf16_gradient(&dae, 4, 5, 31);
+        check_bf16_gradient(&dae, 1, 3, 32);
+        let t = toy_table();
+        let one = [1, 1, 1];
+        let hid = IsoLayout::new(t.clone(), &one).repeated(2);
+        let perm = hid.permutation_from_copy_major(&one, 2);
+        let basis = Arc::new(RegularBasis::new(4, 2, &crate::nn::tests::random_orthogonal(4, 23), perm));
+        let state = IsoLayout::new(t.clone(), &[1, 1, 1]);
+        let edae = ModelShape {
+            latent: state.repeated(2),
+            state,
+            hidden: Hidden::Regular { layout: hid, basis },
+            layers: 3,
+            activation: Activation::Elu,
+            init: InitScheme::PAPER,
+        };
+        check_bf16_gradient(&edae, 3, 4, 33);
     }
 
     #[test]

@@ -461,9 +461,27 @@ impl IsoLinear {
         par: Par,
     ) {
         let Backprop { x, dy, dx } = pass;
+        self.weight_grads(grads, x, dy, scratch, self.precision, par);
+        if let Some((dx, mode)) = dx {
+            self.input_grad(w, dy, dx, mode, par);
+        }
+    }
+
+    /// Accumulates the gradients of `L` with respect to the map's weights (not its bias) into
+    /// `grads` given `dy = dL/dy` and the forward pass's input `x`, with the products at
+    /// `precision` (the map's own, or another: a rollout's weight gradient can run in bf16 while
+    /// its forward pass stays f32). `scratch` holds [`IsoLinear::scratch_len`] values.
+    pub fn weight_grads<T: Real>(
+        &self,
+        grads: &mut [T],
+        x: MatRef<'_, T>,
+        dy: MatRef<'_, T>,
+        scratch: &mut [T],
+        precision: Precision,
+        par: Par,
+    ) {
         assert_eq!((x.nrows(), dy.nrows(), x.ncols()), (self.dim_in, self.dim_out, dy.ncols()), "dimensions");
-        let params = w.params;
-        let how = How { par, precision: self.precision };
+        let how = How { par, precision };
         for b in &self.blocks {
             if b.m_in == 0 {
                 continue;
@@ -508,7 +526,20 @@ impl IsoLinear {
                 }
             }
         }
-        let Some((mut dx, mode)) = dx else { return };
+    }
+
+    /// Writes (`Accum::Replace`) or adds (`Accum::Add`) `dL/dx = W^T dy` into `dx`.
+    pub fn input_grad<T: Real>(
+        &self,
+        w: Weights<'_, T>,
+        dy: MatRef<'_, T>,
+        mut dx: MatMut<'_, T>,
+        mode: Accum,
+        par: Par,
+    ) {
+        assert_eq!((dx.nrows(), dy.nrows(), dx.ncols()), (self.dim_in, self.dim_out, dy.ncols()), "dimensions");
+        let params = w.params;
+        let how = How { par, precision: self.precision };
         for b in &self.blocks {
             if b.m_in == 0 {
                 continue;
