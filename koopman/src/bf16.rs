@@ -483,6 +483,13 @@ unsafe fn pack_b(rhs: MatRef<'_, f32>, shape: Shape, out: &mut [u16]) {
                             _mm512_setzero_ps()
                         }
                     };
+                    if cs == 1 && j0 + AHEAD < n {
+                        // The rows' lines `AHEAD` columns on, for a later tile of this strip.
+                        for kk in k0..k0 + depth {
+                            let p = base.wrapping_offset(kk as isize * rs + (j0 + AHEAD) as isize);
+                            _mm_prefetch::<_MM_HINT_T0>(p.cast());
+                        }
+                    }
                     for (r, v) in v.iter_mut().enumerate() {
                         *v = pairs(row(k0 + 2 * r), row(k0 + 2 * r + 1), interleave);
                     }
@@ -492,6 +499,9 @@ unsafe fn pack_b(rhs: MatRef<'_, f32>, shape: Shape, out: &mut [u16]) {
         }
     }
 }
+
+/// Columns ahead that [`pack_b`] prefetches the rows it is reading.
+const AHEAD: usize = 64;
 
 /// Whether gathers with element stride `stride` reach `len` elements with 32-bit offsets.
 fn stride_fits(stride: isize, len: usize) -> bool {
