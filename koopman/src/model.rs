@@ -557,9 +557,9 @@ impl<T: Real> Model<T> {
             // dz_hat_t (t = 1..=H) are the column blocks H + 1 ..= 2H; their inputs z_hat_{t-1}
             // are block 0 (t = 1) and the blocks H + 1 .. 2H - 1.
             let (dzr, scratch) = (dzm.rb(), &mut work.scratch);
-            self.k.weight_grads(grads, zm.subcols(0, b), dzr.subcols((h + 1) * b, b), scratch, Precision::Bf16, par);
+            self.k.weight_grads(grads, (zm.subcols(0, b), dzr.subcols((h + 1) * b, b)), scratch, Precision::Bf16, par);
             let (x, dy) = (zm.subcols((h + 1) * b, (h - 1) * b), dzr.subcols((h + 2) * b, (h - 1) * b));
-            self.k.weight_grads(grads, x, dy, scratch, Precision::Bf16, par);
+            self.k.weight_grads(grads, (x, dy), scratch, Precision::Bf16, par);
         }
         self.enc.backward(w, grads, Backprop { x: xm, dy: dzm.rb().subcols(0, ne), dx: None }, &mut work.enc, par);
         sums

@@ -461,21 +461,20 @@ impl IsoLinear {
         par: Par,
     ) {
         let Backprop { x, dy, dx } = pass;
-        self.weight_grads(grads, x, dy, scratch, self.precision, par);
+        self.weight_grads(grads, (x, dy), scratch, self.precision, par);
         if let Some((dx, mode)) = dx {
             self.input_grad(w, dy, dx, mode, par);
         }
     }
 
     /// Accumulates the gradients of `L` with respect to the map's weights (not its bias) into
-    /// `grads` given `dy = dL/dy` and the forward pass's input `x`, with the products at
+    /// `grads` given the forward pass's input `x` and `dy = dL/dy`, with the products at
     /// `precision` (the map's own, or another: a rollout's weight gradient can run in bf16 while
     /// its forward pass stays f32). `scratch` holds [`IsoLinear::scratch_len`] values.
     pub fn weight_grads<T: Real>(
         &self,
         grads: &mut [T],
-        x: MatRef<'_, T>,
-        dy: MatRef<'_, T>,
+        (x, dy): (MatRef<'_, T>, MatRef<'_, T>),
         scratch: &mut [T],
         precision: Precision,
         par: Par,
