@@ -8,7 +8,8 @@
 //!    tile is 64 bytes, an AMX `A` tile); `rhs` (`k x n`) becomes tiles of 16 column pairs in
 //!    the "VNNI" order the instructions read: row `r` of a tile holds
 //!    `(rhs[2r, j], rhs[2r + 1, j])` for its 16 columns `j`. Both are zero-padded to multiples of
-//!    32 rows, columns and `k`, so the kernels never branch on edges. Rows (or columns) that
+//!    32 rows, columns and `k`, so the kernels never branch on edges. Every tile starts on a
+//!    64-byte boundary (`TILELOADD` of rows that straddle cache lines is three times slower). Rows (or columns) that
 //!    are contiguous in memory are read with vector loads; any other stride with gathers, so
 //!    every view faer can describe works (transposes included) without a copy in between.
 //!    Rounding is `VCVTNE2PS2BF16`: round to nearest even; like the dot-product instructions it

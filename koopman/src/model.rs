@@ -310,9 +310,9 @@ impl<T: Real> Model<T> {
         self.n_dense
     }
 
-    /// This model with the encoder's and decoder's products at `precision` (the Koopman
-    /// operator stays f32: its rollout compounds rounding over the horizon, and it costs little);
-    /// an error naming what the CPU lacks when it cannot run them.
+    /// This model with the encoder's and decoder's products at `precision`, and the Koopman
+    /// operator's weight gradient (its rollout stays f32: the rollout compounds rounding over the
+    /// horizon); an error naming what the CPU lacks when it cannot run them.
     pub fn with_precision(&self, precision: Precision) -> Result<Model<T>, KoopmanError> {
         precision.check()?;
         let mut m = self.clone();
