@@ -9,9 +9,10 @@
 //!    the "VNNI" order the instructions read: row `r` of a tile holds
 //!    `(rhs[2r, j], rhs[2r + 1, j])` for its 16 columns `j`. Both are zero-padded to multiples of
 //!    32 rows, columns and `k`, so the kernels never branch on edges. Every tile starts on a
-//!    64-byte boundary (`TILELOADD` of rows that straddle cache lines is three times slower). Rows (or columns) that
-//!    are contiguous in memory are read with vector loads; any other stride with gathers, so
-//!    every view faer can describe works (transposes included) without a copy in between.
+//!    64-byte boundary (`TILELOADD` of rows that straddle cache lines is three times slower).
+//!    Rows (or columns) that are contiguous in memory are read with vector loads; any other
+//!    stride with gathers, so every view faer can describe works (transposes included) without a
+//!    copy in between.
 //!    Rounding is `VCVTNE2PS2BF16`: round to nearest even; like the dot-product instructions it
 //!    treats subnormal inputs as zero.
 //! 2. **Kernels.** For every 32 x 32 block of the result: AMX keeps it in four tile registers
