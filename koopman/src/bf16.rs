@@ -854,7 +854,6 @@ mod tests {
         }
     }
 
-    /// The same call gives the same bits; the two instruction sets agree to f32 rounding.
     #[test]
     fn packing_buffers_start_on_cache_lines() {
         let mut v = Vec::new();
@@ -865,6 +864,7 @@ mod tests {
         }
     }
 
+    /// The same call gives the same bits; the two instruction sets agree to f32 rounding.
     #[test]
     fn products_are_deterministic() {
         let Some(&isa) = available().first() else { return no_bf16() };

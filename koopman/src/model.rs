@@ -593,22 +593,21 @@ mod tests {
         );
     }
 
-    #[test]
-    fn dae_loss_gradient() {
-        let shape = ModelShape {
+    /// A small DAE: state 5, latent 7, hidden 6, 3 layers.
+    fn small_dae() -> ModelShape<f64> {
+        ModelShape {
             state: IsoLayout::plain(5),
             latent: IsoLayout::plain(7),
             hidden: Hidden::Plain(6),
             layers: 3,
             activation: Activation::Elu,
             init: InitScheme::PAPER,
-        };
-        check_model_gradient(&shape, 3, 4, 0.7, 21);
-        check_model_gradient(&shape, 1, 1, 1.0, 22);
+        }
     }
 
-    #[test]
-    fn equivariant_model_loss_gradient() {
+    /// A small eDAE of the toy group: state one copy of each irrep, latent two, hidden two
+    /// regular copies, 3 layers.
+    fn small_edae() -> ModelShape<f64> {
         let t = toy_table();
         let one = [1, 1, 1];
         let hid = IsoLayout::new(t.clone(), &one).repeated(2);
@@ -616,15 +615,26 @@ mod tests {
         let q = crate::nn::tests::random_orthogonal(4, 23);
         let basis = Arc::new(RegularBasis::new(4, 2, &q, perm));
         let state = IsoLayout::new(t.clone(), &[1, 1, 1]);
-        let shape = ModelShape {
+        ModelShape {
             latent: state.repeated(2),
             state,
             hidden: Hidden::Regular { layout: hid, basis },
             layers: 3,
             activation: Activation::Elu,
             init: InitScheme::PAPER,
-        };
-        check_model_gradient(&shape, 2, 3, 0.1, 24);
+        }
+    }
+
+    #[test]
+    fn dae_loss_gradient() {
+        let shape = small_dae();
+        check_model_gradient(&shape, 3, 4, 0.7, 21);
+        check_model_gradient(&shape, 1, 1, 1.0, 22);
+    }
+
+    #[test]
+    fn equivariant_model_loss_gradient() {
+        check_model_gradient(&small_edae(), 2, 3, 0.1, 24);
     }
 
     /// The gradient of the bf16 model (T = f64: exact sums of bf16-rounded operands) against
@@ -663,31 +673,9 @@ mod tests {
         if crate::bf16::isa().is_err() {
             return eprintln!("skipped: {}", crate::bf16::isa().unwrap_err());
         }
-        let dae = ModelShape {
-            state: IsoLayout::plain(5),
-            latent: IsoLayout::plain(7),
-            hidden: Hidden::Plain(6),
-            layers: 3,
-            activation: Activation::Elu,
-            init: InitScheme::PAPER,
-        };
-        check_bf16_gradient(&dae, 4, 5, 31);
-        check_bf16_gradient(&dae, 1, 3, 32);
-        let t = toy_table();
-        let one = [1, 1, 1];
-        let hid = IsoLayout::new(t.clone(), &one).repeated(2);
-        let perm = hid.permutation_from_copy_major(&one, 2);
-        let basis = Arc::new(RegularBasis::new(4, 2, &crate::nn::tests::random_orthogonal(4, 23), perm));
-        let state = IsoLayout::new(t.clone(), &[1, 1, 1]);
-        let edae = ModelShape {
-            latent: state.repeated(2),
-            state,
-            hidden: Hidden::Regular { layout: hid, basis },
-            layers: 3,
-            activation: Activation::Elu,
-            init: InitScheme::PAPER,
-        };
-        check_bf16_gradient(&edae, 3, 4, 33);
+        check_bf16_gradient(&small_dae(), 4, 5, 31);
+        check_bf16_gradient(&small_dae(), 1, 3, 32);
+        check_bf16_gradient(&small_edae(), 3, 4, 33);
     }
 
     #[test]
