@@ -18,6 +18,13 @@
 //!   FMAs back, one load and one or two stores per coordinate. Orders up to 16 are compiled for
 //!   their exact `G`; larger groups take the scalar path.
 //!
+//! Every loop runs over whole vectors of samples and leaves a row's partial last vector to code
+//! after it: `pulp`'s partial loads and stores are out-of-line calls, and a call inside the loop
+//! makes the compiler spill the loop's registers around it. Measured on the mini-cheetah's rows
+//! of 610 samples (2 past the last whole vector; order 8, 32 copies): the fused change of basis
+//! 1.16x faster forward and 1.10x backward with the partial vector out of the loop (medians of
+//! four alternated runs), the same bits.
+//!
 //! The kernels are compiled with AVX instructions; the compiler clears the upper register
 //! halves (`vzeroupper`) when they return, so the baseline code after them runs at full speed
 //! (see [`super::mat::clean_vector_state`] for what happens otherwise).
@@ -25,20 +32,6 @@
 use pulp::{Arch, Simd, WithSimd};
 
 use super::act::Activation;
-
-#[inline(always)]
-fn load<S: Simd>(s: S, x: &[f32], len: usize) -> S::f32s {
-    if len == S::F32_LANES { S::as_simd_f32s(&x[..len]).0[0] } else { s.partial_load_f32s(&x[..len]) }
-}
-
-#[inline(always)]
-fn store<S: Simd>(s: S, x: &mut [f32], len: usize, v: S::f32s) {
-    if len == S::F32_LANES {
-        S::as_mut_simd_f32s(&mut x[..len]).0[0] = v;
-    } else {
-        s.partial_store_f32s(&mut x[..len], v);
-    }
-}
 
 /// `exp(x)` for `x <= 0` (see the module documentation).
 #[inline(always)]
@@ -102,12 +95,14 @@ impl WithSimd for ActRows<'_> {
         let lanes = S::F32_LANES;
         for (r, row) in v.chunks_exact_mut(n).enumerate() {
             let b = s.splat_f32s(bias.map_or(0.0, |b| b[r]));
-            let mut j = 0;
-            while j < n {
-                let len = lanes.min(n - j);
-                let x = s.add_f32s(load(s, &row[j..], len), b);
-                store(s, &mut row[j..], len, act(s, a, x));
-                j += len;
+            // Whole vectors, then the partial one (a call: kept out of the loop).
+            let (whole, tail) = row.split_at_mut(n - n % lanes);
+            for x in S::as_mut_simd_f32s(whole).0 {
+                *x = act(s, a, s.add_f32s(*x, b));
+            }
+            if !tail.is_empty() {
+                let x = s.add_f32s(s.partial_load_f32s(tail), b);
+                s.partial_store_f32s(tail, act(s, a, x));
             }
         }
     }
@@ -138,13 +133,18 @@ impl WithSimd for ActRowsBack<'_> {
         let lanes = S::F32_LANES;
         for (r, (gr, yr)) in g.chunks_exact_mut(n).zip(y.chunks_exact(n)).enumerate() {
             let mut acc = s.splat_f32s(0.0);
-            let mut j = 0;
-            while j < n {
-                let len = lanes.min(n - j);
-                let t = act_grad(s, a, load(s, &yr[j..], len), load(s, &gr[j..], len));
-                store(s, &mut gr[j..], len, t);
+            // Whole vectors, then the partial one (a call: kept out of the loop).
+            let whole = n - n % lanes;
+            let (gw, gt) = gr.split_at_mut(whole);
+            let (yw, yt) = yr.split_at(whole);
+            for (g, y) in S::as_mut_simd_f32s(gw).0.iter_mut().zip(S::as_simd_f32s(yw).0) {
+                *g = act_grad(s, a, *y, *g);
+                acc = s.add_f32s(acc, *g);
+            }
+            if !gt.is_empty() {
+                let t = act_grad(s, a, s.partial_load_f32s(yt), s.partial_load_f32s(gt));
+                s.partial_store_f32s(gt, t);
                 acc = s.add_f32s(acc, t);
-                j += len;
             }
             if let Some(db) = db.as_deref_mut() {
                 db[r] += s.reduce_sum_f32s(acc);
@@ -194,54 +194,101 @@ impl<const G: usize> WithSimd for BasisAct<'_, G> {
         let BasisAct { q, perm, n, step, src, mut grp, dst } = self;
         let lanes = S::F32_LANES;
         let q = &q[..G * G];
-        let zero = s.splat_f32s(0.0);
+        // Whole vectors of samples in a loop of their own, the partial last one after it: a
+        // partial load or store is a call, and a call in the loop spills every register.
+        let whole = n - n % lanes;
         for (c, p) in perm.chunks_exact(G).enumerate() {
             let mut rows = [0usize; G];
             for r in 0..G {
                 rows[r] = p[r] * n;
             }
-            let g0 = c * G * n;
+            let at = RegularCopy { rows: &rows, g0: c * G * n, n };
             let mut j = 0;
-            while j < n {
-                let len = lanes.min(n - j);
-                let mut v = [zero; G];
-                for r in 0..G {
-                    v[r] = load(s, &src[rows[r] + j..], len);
-                }
-                // Into the group-element basis: a = Q v.
-                let mut a = [zero; G];
-                for r in 0..G {
-                    for g in 0..G {
-                        a[g] = s.mul_add_f32s(s.splat_f32s(q[r * G + g]), v[r], a[g]);
-                    }
-                }
-                match (step, &mut grp) {
-                    (Pointwise::Forward(f), GrpBuf::Write(y)) => {
-                        for g in 0..G {
-                            a[g] = act(s, f, a[g]);
-                            store(s, &mut y[g0 + g * n + j..], len, a[g]);
-                        }
-                    }
-                    (Pointwise::Backward(f), GrpBuf::Read(y)) => {
-                        for g in 0..G {
-                            a[g] = act_grad(s, f, load(s, &y[g0 + g * n + j..], len), a[g]);
-                        }
-                    }
-                    _ => unreachable!("forward writes the group-element values, backward reads them"),
-                }
-                // Back to the isotypic basis: o = Q^T a.
-                let mut o = [zero; G];
-                for g in 0..G {
-                    for r in 0..G {
-                        o[r] = s.mul_add_f32s(s.splat_f32s(q[r * G + g]), a[g], o[r]);
-                    }
-                }
-                for r in 0..G {
-                    store(s, &mut dst[rows[r] + j..], len, o[r]);
-                }
-                j += len;
+            while j < whole {
+                basis_vector::<S, G, true>(s, q, at, j, lanes, step, src, &mut grp, dst);
+                j += lanes;
+            }
+            if j < n {
+                basis_vector::<S, G, false>(s, q, at, j, n - j, step, src, &mut grp, dst);
             }
         }
+    }
+}
+
+/// Where one regular copy's coordinates live: its isotypic rows (times `n`) and the start of its
+/// group-element rows.
+#[derive(Clone, Copy)]
+struct RegularCopy<'a, const G: usize> {
+    rows: &'a [usize; G],
+    g0: usize,
+    n: usize,
+}
+
+/// `len` values from `x` (all `S::F32_LANES` when `WHOLE`).
+#[inline(always)]
+fn load_as<S: Simd, const WHOLE: bool>(s: S, x: &[f32], len: usize) -> S::f32s {
+    if WHOLE { S::as_simd_f32s(&x[..S::F32_LANES]).0[0] } else { s.partial_load_f32s(&x[..len]) }
+}
+
+#[inline(always)]
+fn store_as<S: Simd, const WHOLE: bool>(s: S, x: &mut [f32], len: usize, v: S::f32s) {
+    if WHOLE {
+        S::as_mut_simd_f32s(&mut x[..S::F32_LANES]).0[0] = v;
+    } else {
+        s.partial_store_f32s(&mut x[..len], v);
+    }
+}
+
+/// The samples `j .. j + len` of one copy: into the group-element basis, the pointwise step,
+/// back (see [`BasisAct`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn basis_vector<S: Simd, const G: usize, const WHOLE: bool>(
+    s: S,
+    q: &[f32],
+    RegularCopy { rows, g0, n }: RegularCopy<'_, G>,
+    j: usize,
+    len: usize,
+    step: Pointwise,
+    src: &[f32],
+    grp: &mut GrpBuf<'_>,
+    dst: &mut [f32],
+) {
+    let zero = s.splat_f32s(0.0);
+    let mut v = [zero; G];
+    for r in 0..G {
+        v[r] = load_as::<S, WHOLE>(s, &src[rows[r] + j..], len);
+    }
+    // Into the group-element basis: a = Q v.
+    let mut a = [zero; G];
+    for r in 0..G {
+        for g in 0..G {
+            a[g] = s.mul_add_f32s(s.splat_f32s(q[r * G + g]), v[r], a[g]);
+        }
+    }
+    match (step, grp) {
+        (Pointwise::Forward(f), GrpBuf::Write(y)) => {
+            for g in 0..G {
+                a[g] = act(s, f, a[g]);
+                store_as::<S, WHOLE>(s, &mut y[g0 + g * n + j..], len, a[g]);
+            }
+        }
+        (Pointwise::Backward(f), GrpBuf::Read(y)) => {
+            for g in 0..G {
+                a[g] = act_grad(s, f, load_as::<S, WHOLE>(s, &y[g0 + g * n + j..], len), a[g]);
+            }
+        }
+        _ => unreachable!("forward writes the group-element values, backward reads them"),
+    }
+    // Back to the isotypic basis: o = Q^T a.
+    let mut o = [zero; G];
+    for g in 0..G {
+        for r in 0..G {
+            o[r] = s.mul_add_f32s(s.splat_f32s(q[r * G + g]), a[g], o[r]);
+        }
+    }
+    for r in 0..G {
+        store_as::<S, WHOLE>(s, &mut dst[rows[r] + j..], len, o[r]);
     }
 }
 
