@@ -22,6 +22,9 @@
 //! 3. **Write-back.** `dst` (any strides) gets `alpha * block` or `dst + alpha * block` for the
 //!    part of the block inside it.
 //!
+//! A left operand used by many products (a layer's weight, over the chunks of a batch) can be
+//! packed once ([`PackedLhs`]) and handed to [`gemm_packed`]: the same bits as [`gemm`].
+//!
 //! The order of every sum is fixed by the sizes alone: one product gives the same bits on every
 //! call on one machine. The two instruction sets round their partial sums differently, so their
 //! results differ in the last bits (tested against an f64 reference, both within f32 rounding
@@ -173,48 +176,143 @@ pub fn gemm(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, 
     let (m, n, k) = (dst.nrows(), dst.ncols(), lhs.ncols());
     assert_eq!((lhs.nrows(), rhs.nrows(), rhs.ncols()), (m, k, n), "dimensions");
     assert!(supports(isa), "{isa} products are not available on this machine");
-    if m == 0 || n == 0 {
-        return;
-    }
     // Rows of the result are written as vectors: a column-major result is computed as the
     // row-major transpose `dst^T = rhs^T lhs^T` (the packing reads any layout).
-    if dst.col_stride() != 1 && dst.row_stride() == 1 {
+    if column_major(&dst) {
         return gemm(isa, dst.transpose_mut(), accum, rhs.transpose(), lhs.transpose(), alpha);
     }
     let mut dst = dst;
-    if k == 0 {
-        if accum == Accum::Replace {
-            dst.fill(0.0);
-        }
-        return;
-    }
-    let shape = Shape { mb: m.div_ceil(32) * 2, nb: n.div_ceil(32) * 2, kb: k.div_ceil(32) };
+    let Some(shape) = work_shape(&mut dst, accum, k) else { return };
     PACKS.with(|p| {
         let mut p = p.borrow_mut();
         let Packs { a, b, block } = &mut *p;
         let a = grow(a, shape.mb * shape.kb * TILE);
-        let b = grow(b, shape.nb * shape.kb * TILE);
         #[cfg(target_arch = "x86_64")]
-        {
-            let out = Out { dst: dst.rb_mut(), accum, alpha };
-            // SAFETY: `supports(isa)`, so the CPU has AVX-512 F, BW and BF16 (and for
-            // `Isa::Amx` the process holds the tile-data permission); the buffers were grown to
-            // the tiles `shape` addresses.
-            unsafe {
-                pack_a(lhs, shape, a);
-                pack_b(rhs, shape, b);
-                match isa {
-                    Isa::Amx => amx_blocks(a, b, shape, &mut block.0, out),
-                    Isa::Avx512Bf16 => avx512_blocks(a, b, shape, &mut block.0, out),
-                }
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = (a, b, block, lhs, rhs, alpha, accum, shape);
-            unreachable!("no bf16 instruction set off x86-64");
-        }
+        // SAFETY: `supports(isa)`, so the CPU has AVX-512 F, BW and BF16; `a` was grown to the
+        // tiles `shape` addresses.
+        unsafe {
+            pack_a(lhs, shape, a)
+        };
+        products(isa, shape, a, rhs, Out { dst: dst.rb_mut(), accum, alpha }, (b, block));
     });
+}
+
+/// A left-hand operand packed once for many products ([`gemm_packed`]): a layer's weight is
+/// packed once per optimisation step instead of once per chunk of the batch.
+#[derive(Clone, Debug)]
+pub struct PackedLhs {
+    tiles: aligned_vec::AVec<u16, aligned_vec::ConstAlign<64>>,
+    m: usize,
+    k: usize,
+}
+
+impl Default for PackedLhs {
+    fn default() -> Self {
+        PackedLhs { tiles: aligned_vec::AVec::new(64), m: 0, k: 0 }
+    }
+}
+
+impl PackedLhs {
+    /// Packs `lhs` (rounded to bf16), reusing this operand's memory.
+    ///
+    /// # Panics
+    /// If this machine has no bf16 instruction set.
+    pub fn pack(&mut self, lhs: MatRef<'_, f32>) {
+        let (m, k) = (lhs.nrows(), lhs.ncols());
+        assert!(isa().is_ok(), "bf16 packing needs AVX-512 BF16");
+        let shape = Shape { mb: m.div_ceil(32) * 2, nb: 0, kb: k.div_ceil(32) };
+        let len = shape.mb * shape.kb * TILE;
+        if self.tiles.len() != len {
+            self.tiles.resize(len, 0);
+        }
+        (self.m, self.k) = (m, k);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa()` is available, so the CPU has AVX-512 F, BW and BF16; `tiles` holds
+        // the tiles `shape` addresses.
+        unsafe {
+            pack_a(lhs, shape, &mut self.tiles)
+        };
+    }
+
+    /// `(rows, columns)` of the operand.
+    pub fn dims(&self) -> (usize, usize) {
+        (self.m, self.k)
+    }
+
+    /// Whether nothing was packed.
+    pub fn is_empty(&self) -> bool {
+        self.tiles.is_empty()
+    }
+}
+
+/// [`gemm`] with its left-hand operand packed beforehand: the same bits as `gemm` on the matrix
+/// that was packed.
+///
+/// # Panics
+/// If the dimensions do not match, `isa` is not available, or `dst` is column-major (whose
+/// product `gemm` computes transposed, with the operands' roles swapped).
+pub fn gemm_packed(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: &PackedLhs, rhs: MatRef<'_, f32>, alpha: f32) {
+    let (m, n, k) = (dst.nrows(), dst.ncols(), lhs.k);
+    assert_eq!((lhs.m, rhs.nrows(), rhs.ncols()), (m, k, n), "dimensions");
+    assert!(supports(isa), "{isa} products are not available on this machine");
+    assert!(m == 0 || n == 0 || !column_major(&dst), "a packed left operand needs a row-major result");
+    let mut dst = dst;
+    let Some(shape) = work_shape(&mut dst, accum, k) else { return };
+    assert_eq!(lhs.tiles.len(), shape.mb * shape.kb * TILE);
+    PACKS.with(|p| {
+        let mut p = p.borrow_mut();
+        let Packs { b, block, .. } = &mut *p;
+        products(isa, shape, &lhs.tiles, rhs, Out { dst: dst.rb_mut(), accum, alpha }, (b, block));
+    });
+}
+
+/// Whether `dst` is column-major (and not also row-major): [`gemm`] computes its transpose.
+fn column_major(dst: &MatMut<'_, f32>) -> bool {
+    dst.col_stride() != 1 && dst.row_stride() == 1
+}
+
+/// The product's size in tiles, or `None` when there is nothing to multiply: an empty result,
+/// or `k = 0` (then `dst` is zeroed for `Accum::Replace` and kept for `Accum::Add`).
+fn work_shape(dst: &mut MatMut<'_, f32>, accum: Accum, k: usize) -> Option<Shape> {
+    let (m, n) = (dst.nrows(), dst.ncols());
+    if m == 0 || n == 0 {
+        return None;
+    }
+    if k == 0 {
+        if accum == Accum::Replace {
+            dst.fill(0.0);
+        }
+        return None;
+    }
+    Some(Shape { mb: m.div_ceil(32) * 2, nb: n.div_ceil(32) * 2, kb: k.div_ceil(32) })
+}
+
+/// Packs `rhs` into `b` and runs the kernel of `isa` on the packed `a`.
+fn products(
+    isa: Isa,
+    shape: Shape,
+    a: &[u16],
+    rhs: MatRef<'_, f32>,
+    out: Out<'_>,
+    (b, block): (&mut Vec<u16>, &mut Block),
+) {
+    let b = grow(b, shape.nb * shape.kb * TILE);
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the callers checked `supports(isa)`, so the CPU has AVX-512 F, BW and BF16 (and
+    // for `Isa::Amx` the process holds the tile-data permission); `a` holds the tiles of
+    // `shape` (packed by `pack_a`) and `b` was grown to them.
+    unsafe {
+        pack_b(rhs, shape, b);
+        match isa {
+            Isa::Amx => amx_blocks(a, b, shape, &mut block.0, out),
+            Isa::Avx512Bf16 => avx512_blocks(a, b, shape, &mut block.0, out),
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (isa, a, b, block, rhs, out, shape);
+        unreachable!("no bf16 instruction set off x86-64");
+    }
 }
 
 /// Packed values each pool thread reserves per operand when it starts (2 MiB each): every
@@ -848,6 +946,37 @@ mod tests {
                                 }
                             }
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    /// A left operand packed beforehand gives the bits of `gemm` packing it itself.
+    #[test]
+    fn packed_left_operands_give_the_same_bits() {
+        let isas = available();
+        if isas.is_empty() {
+            return no_bf16();
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+        for isa in isas {
+            for &(m, k, n) in &[(1, 1, 1), (25, 25, 384), (50, 256, 310), (256, 256, 610), (17, 33, 31)] {
+                let w = random(&mut rng, m, k);
+                let wt = random(&mut rng, k, m);
+                let rhs = random(&mut rng, k, n).transpose().to_owned();
+                // The weight column-major (forward) and transposed (input gradient).
+                for lhs in [w.as_ref(), wt.as_ref().transpose()] {
+                    let mut packed = PackedLhs::default();
+                    packed.pack(lhs);
+                    assert_eq!(packed.dims(), (m, k));
+                    for (accum, alpha) in [(Accum::Replace, 1.0f32), (Accum::Add, 1.0), (Accum::Add, -0.5)] {
+                        let init = random(&mut rng, n, m);
+                        let (mut a, mut b) = (init.clone(), init.clone());
+                        let rhs = rhs.as_ref().transpose();
+                        gemm(isa, a.as_mut().transpose_mut(), accum, lhs, rhs, alpha);
+                        gemm_packed(isa, b.as_mut().transpose_mut(), accum, &packed, rhs, alpha);
+                        assert!(a == b, "{isa} {m}x{k}x{n} {accum:?} {alpha}");
                     }
                 }
             }

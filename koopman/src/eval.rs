@@ -217,7 +217,7 @@ pub fn visit_trajectories<T: Real, A: Send>(
     }
     work.ensure(model, workers(par, tasks.len()));
     model.expand(params, &mut work.dense);
-    let w = Weights { params, dense: &work.dense };
+    let w = Weights::new(params, &work.dense);
     let results: Vec<Mutex<Option<A>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
     run_tasks(par, &mut work.bufs, tasks.len(), |k, bufs| {
         let mut acc = init();

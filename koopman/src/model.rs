@@ -28,9 +28,10 @@ use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Accum, MatMut, MatRef, Par};
 use rand::Rng;
 
+use crate::bf16::PackedLhs;
 use crate::error::KoopmanError;
 use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
-use crate::nn::mat::{feature_major, feature_major_mut};
+use crate::nn::mat::{Buf, feature_major, padded, rows, rows_mut, zeros};
 use crate::nn::{
     Activation, Backprop, BiasInit, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, Precision,
     RegularBasis, WeightInit, Weights,
@@ -145,6 +146,7 @@ pub struct Model<T> {
     init: InitScheme,
     n_params: usize,
     n_dense: usize,
+    n_packs: usize,
 }
 
 /// The parts of the loss of one batch (already averaged).
@@ -210,13 +212,13 @@ impl LossSums {
 pub struct StepWork<T> {
     windows: usize,
     horizon: usize,
-    z: Vec<T>,
-    dz: Vec<T>,
-    xhat: Vec<T>,
-    dxhat: Vec<T>,
+    z: Buf<T>,
+    dz: Buf<T>,
+    xhat: Buf<T>,
+    dxhat: Buf<T>,
     norms: Vec<T>,
-    scratch: Vec<T>,
-    dense: Vec<T>,
+    scratch: Buf<T>,
+    dense: Buf<T>,
     enc: NetWork<T>,
     dec: NetWork<T>,
 }
@@ -278,6 +280,7 @@ impl<T: Real> Model<T> {
             init: shape.init,
             n_params: at.params,
             n_dense: at.dense,
+            n_packs: at.packs,
         }
     }
 
@@ -385,6 +388,24 @@ impl<T: Real> Model<T> {
         LayerInit { weights: WeightInit::Uniform { gain }, bias: BiasInit::Uniform }
     }
 
+    /// Slots of the packed weights ([`Model::pack`]).
+    pub fn n_packs(&self) -> usize {
+        self.n_packs
+    }
+
+    /// Packs the weights of the layers whose products run in bf16 into `packed` (`n_packs`
+    /// slots), from `params` and the dense weights `dense` expanded from them: once per
+    /// parameter update, after [`Model::expand`], for every product of the next step to share
+    /// (see [`Weights::packed`]). Nothing for an f32 model, or for `T = f64`.
+    pub fn pack(&self, params: &[T], dense: &[T], packed: &mut [PackedLhs]) {
+        assert_eq!(packed.len(), self.n_packs, "packed weights");
+        if let (Some(p), Some(d)) = (T::as_f32(params), T::as_f32(dense)) {
+            for l in self.linears() {
+                l.pack(p, d, packed);
+            }
+        }
+    }
+
     /// Fills the dense weights (`n_dense` values) from `params`.
     pub fn expand(&self, params: &[T], dense: &mut [T]) {
         for l in self.linears() {
@@ -411,16 +432,17 @@ impl<T: Real> Model<T> {
     pub fn step_work(&self, windows: usize, horizon: usize) -> StepWork<T> {
         let ne = windows * (horizon + 1);
         let nd = windows * (2 * horizon + 1);
+        let ld = padded(nd);
         StepWork {
             windows,
             horizon,
-            z: vec![T::ZERO; self.latent_dim() * nd],
-            dz: vec![T::ZERO; self.latent_dim() * nd],
-            xhat: vec![T::ZERO; self.state_dim() * nd],
-            dxhat: vec![T::ZERO; self.state_dim() * nd],
+            z: zeros(self.latent_dim() * ld),
+            dz: zeros(self.latent_dim() * ld),
+            xhat: zeros(self.state_dim() * ld),
+            dxhat: zeros(self.state_dim() * ld),
             norms: vec![T::ZERO; windows],
-            scratch: vec![T::ZERO; self.k.scratch_len()],
-            dense: vec![T::ZERO; self.n_dense],
+            scratch: zeros(self.k.scratch_len()),
+            dense: zeros(self.n_dense),
             enc: self.enc.workspace(ne),
             dec: self.dec.workspace(nd),
         }
@@ -453,9 +475,9 @@ impl<T: Real> Model<T> {
         work: &mut StepWork<T>,
     ) -> LossParts {
         assert_eq!(batch.b, batch.total, "Model::loss takes a whole batch");
-        let mut dense = std::mem::take(&mut work.dense);
+        let mut dense = std::mem::replace(&mut work.dense, Buf::new(64));
         self.expand(params, &mut dense);
-        let sums = self.loss_sums(Weights { params, dense: &dense }, grads, batch, work, Par::Seq);
+        let sums = self.loss_sums(Weights::new(params, &dense), grads, batch, work, Par::Seq);
         work.dense = dense;
         sums.parts(batch.b, work.horizon, batch.latent_weight * self.gamma())
     }
@@ -475,28 +497,24 @@ impl<T: Real> Model<T> {
         let (dx, dz) = (self.state_dim(), self.latent_dim());
         let ne = b * (h + 1);
         let nd = b * (2 * h + 1);
+        // The latent and decoded matrices' rows start on cache lines (see `padded`).
+        let ld = padded(nd);
         // Column block `t` of the latent and decoded matrices: z_t for t <= H, z_hat_t at H + t.
         let zb = |t: usize| if t == 0 { 0 } else { h + t };
         let xm = feature_major(&x[..dx * ne], dx, ne);
         let xt = |t: usize| xm.subcols(t * b, b);
 
-        self.enc.forward(w, xm, feature_major_mut(&mut work.z, dz, nd).subcols_mut(0, ne), &mut work.enc, par);
+        self.enc.forward(w, xm, rows_mut(&mut work.z, dz, nd, ld).subcols_mut(0, ne), &mut work.enc, par);
         for t in 1..=h {
-            let (lo, hi) = feature_major_mut(&mut work.z, dz, nd).split_at_col_mut(zb(t) * b);
+            let (lo, hi) = rows_mut(&mut work.z, dz, nd, ld).split_at_col_mut(zb(t) * b);
             self.k.forward(w, lo.rb().subcols(zb(t - 1) * b, b), hi.subcols_mut(0, b), par);
         }
-        self.dec.forward(
-            w,
-            feature_major(&work.z, dz, nd),
-            feature_major_mut(&mut work.xhat, dx, nd),
-            &mut work.dec,
-            par,
-        );
+        self.dec.forward(w, rows(&work.z, dz, nd, ld), rows_mut(&mut work.xhat, dx, nd, ld), &mut work.dec, par);
 
         let inv = 1.0 / (total * (h + 1)) as f64;
         let coef = latent_weight * self.gamma() * inv;
-        let zm = feature_major(&work.z, dz, nd);
-        let xh = feature_major(&work.xhat, dx, nd);
+        let zm = rows(&work.z, dz, nd, ld);
+        let xh = rows(&work.xhat, dx, nd, ld);
         let norms = &mut work.norms[..b];
         let mut sums = LossSums::default();
         let Some(grads) = grads else {
@@ -514,7 +532,7 @@ impl<T: Real> Model<T> {
         };
 
         // dL/dx_hat: block 0 serves both the reconstruction and the prediction term.
-        let mut dxh = feature_major_mut(&mut work.dxhat, dx, nd);
+        let mut dxh = rows_mut(&mut work.dxhat, dx, nd, ld);
         for t in 0..=h {
             let scale = if t == 0 { 2.0 * inv } else { inv };
             let r = norm_sum_grad(xt(t), xh.subcols(t * b, b), scale, dxh.rb_mut().subcols_mut(t * b, b), norms);
@@ -526,8 +544,8 @@ impl<T: Real> Model<T> {
                 sums.prediction += norm_sum_grad(xt(t), xh.subcols(c, b), inv, dxh.rb_mut().subcols_mut(c, b), norms);
             }
         }
-        let mut dzm = feature_major_mut(&mut work.dz, dz, nd);
-        let pass = Backprop { x: zm, dy: feature_major(&work.dxhat, dx, nd), dx: Some((dzm.rb_mut(), Accum::Replace)) };
+        let mut dzm = rows_mut(&mut work.dz, dz, nd, ld);
+        let pass = Backprop { x: zm, dy: rows(&work.dxhat, dx, nd, ld), dx: Some((dzm.rb_mut(), Accum::Replace)) };
         self.dec.backward(w, grads, pass, &mut work.dec, par);
         for t in 1..=h {
             let (lo, hi) = dzm.rb_mut().split_at_col_mut((h + t) * b);

@@ -42,6 +42,15 @@ pub trait Real:
     /// kernels (f32 sums, [`crate::bf16`]); for `f64` the exact products of the rounded
     /// operands summed in f64, the reference the kernels are tested against.
     fn gemm_bf16(dst: MatMut<'_, Self>, accum: Accum, lhs: MatRef<'_, Self>, rhs: MatRef<'_, Self>, alpha: Self);
+    /// [`Real::gemm_bf16`] with the left operand packed beforehand (f32 only: packed operands
+    /// are made from f32 weights).
+    fn gemm_bf16_packed(
+        dst: MatMut<'_, Self>,
+        accum: Accum,
+        lhs: &crate::bf16::PackedLhs,
+        rhs: MatRef<'_, Self>,
+        alpha: Self,
+    );
 }
 
 impl Real for f32 {
@@ -79,6 +88,16 @@ impl Real for f32 {
     fn gemm_bf16(dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>, alpha: f32) {
         let isa = crate::bf16::isa().unwrap_or_else(|e| panic!("{e}"));
         crate::bf16::gemm(isa, dst, accum, lhs, rhs, alpha);
+    }
+    fn gemm_bf16_packed(
+        dst: MatMut<'_, f32>,
+        accum: Accum,
+        lhs: &crate::bf16::PackedLhs,
+        rhs: MatRef<'_, f32>,
+        alpha: f32,
+    ) {
+        let isa = crate::bf16::isa().unwrap_or_else(|e| panic!("{e}"));
+        crate::bf16::gemm_packed(isa, dst, accum, lhs, rhs, alpha);
     }
 }
 
@@ -119,5 +138,8 @@ impl Real for f64 {
         let l = Mat::from_fn(lhs.nrows(), lhs.ncols(), |i, j| r(lhs[(i, j)]));
         let m = Mat::from_fn(rhs.nrows(), rhs.ncols(), |i, j| r(rhs[(i, j)]));
         faer::linalg::matmul::matmul(dst, accum, l.as_ref(), m.as_ref(), alpha, Par::Seq);
+    }
+    fn gemm_bf16_packed(_: MatMut<'_, f64>, _: Accum, _: &crate::bf16::PackedLhs, _: MatRef<'_, f64>, _: f64) {
+        unreachable!("packed bf16 operands are made from f32 weights only");
     }
 }

@@ -102,7 +102,7 @@ fn equivariance_errors(sym: &StateSymmetry, model: &Model<f32>, params: &[f32]) 
     let mut ws_d = model.decoder().workspace(n);
     let mut dense = vec![0.0; model.n_dense()];
     model.expand(params, &mut dense);
-    let w = Weights { params, dense: &dense };
+    let w = Weights::new(params, &dense);
     // The helpers take and return sample-major states; the model runs feature-major.
     let enc = |x: &[f32], ws: &mut crate::nn::NetWork<f32>| {
         let (xf, mut z) = (transposed_to_feature_major(x, dx), vec![0.0; dz * n]);
@@ -180,6 +180,50 @@ fn edae_is_exactly_equivariant_at_init_and_after_training() {
         check_equivariance(&sym, &model, &params, &format!("{name} at init"));
         trained_a_little(&model, &mut params, 5);
         check_equivariance(&sym, &model, &params, &format!("{name} after 5 Adam steps"));
+    }
+}
+
+#[test]
+fn weights_packed_once_give_the_bits_of_weights_packed_per_product() {
+    // The training step packs its bf16 layers' weights once (`Model::pack`); every product must
+    // give what packing the weight itself gives: DAE, and eDAEs with real-type (C5, K4xC2 via
+    // one-dimensional irreps) and complex-type blocks (C10's rotations, expanded dense blocks).
+    if crate::bf16::isa().is_err() {
+        return eprintln!("skipped: {}", crate::bf16::isa().unwrap_err());
+    }
+    let robot = Robot::builtin("mini_cheetah").unwrap();
+    let cases: Vec<(ModelKind, Representation, usize, usize)> = vec![
+        (ModelKind::Dae, regular_copies("C5", 2), 23, 20),
+        (ModelKind::Edae, regular_copies("C5", 2), 20, 20),
+        (ModelKind::Edae, regular_copies("C10", 3), 90, 120),
+        (ModelKind::Edae, robot.representation("K4xC2").unwrap().clone(), 92, 64),
+    ];
+    for (kind, rep, latent, hidden) in cases {
+        let sym = StateSymmetry::new(&rep).unwrap();
+        let cfg = ModelConfig { kind, ..edae_config(latent, hidden) };
+        let model = build_model::<f32>(&cfg, &sym).unwrap().with_precision(crate::Precision::Bf16).unwrap();
+        let params = model.init(&mut stream(9, 1));
+        let mut dense = vec![0.0; model.n_dense()];
+        model.expand(&params, &mut dense);
+        let mut packed = vec![crate::bf16::PackedLhs::default(); model.n_packs()];
+        model.pack(&params, &dense, &mut packed);
+        assert!(packed.iter().any(|p| !p.is_empty()), "{kind:?}: nothing packed");
+        let (b, h) = (7, 3);
+        let mut r = rng(46);
+        let x: Vec<f32> = (0..model.state_dim() * b * (h + 1)).map(|_| r.random_range(-1.0..1.0)).collect();
+        let run = |w: Weights<'_, f32>| {
+            let mut grads = vec![0.0; model.n_params()];
+            let mut work = model.step_work(b, h);
+            let batch = crate::model::LossBatch::whole(&x, b, 0.1);
+            let sums = model.loss_sums(w, Some(&mut grads), batch, &mut work, Par::Seq);
+            let mut bits: Vec<u64> =
+                vec![sums.reconstruction.to_bits(), sums.prediction.to_bits(), sums.latent.to_bits()];
+            bits.extend(grads.iter().map(|g| g.to_bits() as u64));
+            bits
+        };
+        let each = run(Weights::new(&params, &dense));
+        let once = run(Weights { params: &params, dense: &dense, packed: &packed });
+        assert!(each == once, "{kind:?} {}: packed weights changed the loss or its gradient", rep.dim());
     }
 }
 

@@ -24,13 +24,14 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::bf16::PackedLhs;
 use crate::config::TrainConfig;
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, window_loss};
 use crate::hooks::{EpochReport, Hooks, Progress};
 use crate::model::{LossBatch, LossParts, LossSums, Model, StepWork};
 use crate::nn::Weights;
-use crate::nn::mat::{feature_major, feature_major_mut, gemm, mat};
+use crate::nn::mat::{Buf, feature_major, feature_major_mut, gemm, mat, zeros};
 use crate::optim::Adam;
 use crate::par::{Threads, run_tasks, workers};
 use crate::real::Real;
@@ -74,7 +75,7 @@ impl Plan {
 /// The gradient and loss sums of one group.
 #[derive(Debug)]
 struct Slot<T> {
-    grads: Vec<T>,
+    grads: Buf<T>,
     sums: LossSums,
 }
 
@@ -83,8 +84,8 @@ struct Slot<T> {
 struct Work<T> {
     step: StepWork<T>,
     /// A chunk's batch (filled from windows, or transformed by an augmentation).
-    x: Vec<T>,
-    xg: Vec<T>,
+    x: Buf<T>,
+    xg: Buf<T>,
 }
 
 /// Everything one optimisation step needs, allocated once.
@@ -94,8 +95,10 @@ pub struct Stepper<T> {
     windows: usize,
     horizon: usize,
     chunk: usize,
-    x: Vec<T>,
-    dense: Vec<T>,
+    x: Buf<T>,
+    dense: Buf<T>,
+    /// The bf16 layers' weights, packed once per step (empty slots in f32).
+    packed: Vec<PackedLhs>,
     slots: Vec<RwLock<Slot<T>>>,
     works: Vec<Work<T>>,
     adam: Adam<T>,
@@ -137,10 +140,11 @@ impl<T: Real> Stepper<T> {
             windows,
             horizon,
             chunk,
-            x: vec![T::ZERO; per_chunk * plan.chunks],
-            dense: vec![T::ZERO; model.n_dense()],
+            x: zeros(per_chunk * plan.chunks),
+            dense: zeros(model.n_dense()),
+            packed: vec![PackedLhs::default(); model.n_packs()],
             slots: (0..plan.groups)
-                .map(|_| RwLock::new(Slot { grads: vec![T::ZERO; model.n_params()], sums: LossSums::default() }))
+                .map(|_| RwLock::new(Slot { grads: zeros(model.n_params()), sums: LossSums::default() }))
                 .collect(),
             works: Vec::new(),
             adam: Adam::new(model.n_params(), lr),
@@ -159,8 +163,8 @@ impl<T: Real> Stepper<T> {
         while self.works.len() < n {
             self.works.push(Work {
                 step: model.step_work(self.chunk, self.horizon),
-                x: vec![T::ZERO; per_chunk],
-                xg: vec![T::ZERO; per_chunk],
+                x: zeros(per_chunk),
+                xg: zeros(per_chunk),
             });
         }
     }
@@ -237,10 +241,11 @@ impl<T: Real> Stepper<T> {
         let plan = Plan::new(b, self.chunk);
         self.ensure_workers(model, workers(par, plan.groups));
         model.expand(params, &mut self.dense);
+        model.pack(params, &self.dense, &mut self.packed);
         let per_chunk = self.per_chunk();
-        let Stepper { x, dense, slots, works, adam, .. } = &mut *self;
+        let Stepper { x, dense, packed, slots, works, adam, .. } = &mut *self;
         let (x, slots) = (&*x, &*slots);
-        let w = Weights { params: &*params, dense };
+        let w = Weights { params: &*params, dense, packed };
         run_tasks(par, works, plan.groups, |gi, work| {
             let mut slot = slots[gi].write().expect("no task panicked");
             let Slot { grads, sums } = &mut *slot;

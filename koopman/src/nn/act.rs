@@ -57,22 +57,24 @@ impl Activation {
     /// Applies the activation in place.
     pub fn forward<T: Real>(self, v: &mut [T]) {
         let n = v.len();
-        self.forward_rows(v, n, None);
+        self.forward_rows(v, n, n, None);
     }
 
     /// Multiplies the gradient `g` in place by the derivative, computed from the activation's
     /// output `y`.
     pub fn backward<T: Real>(self, y: &[T], g: &mut [T]) {
         let n = g.len();
-        self.backward_rows(y, g, n, None);
+        self.backward_rows(y, g, n, n, None);
     }
 
-    /// `v = act(v + bias)` on a dense feature-major `rows x n` buffer, `bias` one value per row.
-    pub fn forward_rows<T: Real>(self, v: &mut [T], n: usize, bias: Option<&[T]>) {
+    /// `v = act(v + bias)` on the first `n` columns of a feature-major `rows x ld` buffer,
+    /// `bias` one value per row.
+    pub fn forward_rows<T: Real>(self, v: &mut [T], n: usize, ld: usize, bias: Option<&[T]>) {
         if let Some(v32) = T::as_f32_mut(v) {
-            return simd::act_rows(self, v32, n, bias.map(|b| T::as_f32(b).expect("same type")));
+            return simd::act_rows(self, v32, n, ld, bias.map(|b| T::as_f32(b).expect("same type")));
         }
-        for (r, row) in v.chunks_exact_mut(n.max(1)).enumerate() {
+        for (r, row) in v.chunks_exact_mut(ld.max(1)).enumerate() {
+            let row = &mut row[..n];
             let b = bias.map_or(T::ZERO, |b| b[r]);
             for x in row {
                 *x = self.apply(*x + b);
@@ -80,14 +82,15 @@ impl Activation {
         }
     }
 
-    /// `g *= act'(y)` on dense `rows x n` buffers; adds the row sums of the result to `db` (the
-    /// bias gradient of the layer before) when given.
-    pub fn backward_rows<T: Real>(self, y: &[T], g: &mut [T], n: usize, db: Option<&mut [T]>) {
+    /// `g *= act'(y)` on the first `n` columns of `rows x ld` buffers; adds the row sums of
+    /// the result to `db` (the bias gradient of the layer before) when given.
+    pub fn backward_rows<T: Real>(self, y: &[T], g: &mut [T], n: usize, ld: usize, db: Option<&mut [T]>) {
         if let (Some(g32), Some(y32)) = (T::as_f32_mut(g), T::as_f32(y)) {
-            return simd::act_rows_backward(self, y32, g32, n, db.map(|d| T::as_f32_mut(d).expect("same type")));
+            return simd::act_rows_backward(self, y32, g32, n, ld, db.map(|d| T::as_f32_mut(d).expect("same type")));
         }
         let mut db = db;
-        for (r, (gr, yr)) in g.chunks_exact_mut(n.max(1)).zip(y.chunks_exact(n.max(1))).enumerate() {
+        for (r, (gr, yr)) in g.chunks_exact_mut(ld.max(1)).zip(y.chunks_exact(ld.max(1))).enumerate() {
+            let (gr, yr) = (&mut gr[..n], &yr[..n]);
             let mut sum = T::ZERO;
             for (g, &y) in gr.iter_mut().zip(yr) {
                 *g = self.grad(y, *g);

@@ -90,10 +90,11 @@ impl<T: Real> RegularBasis<T> {
         }
     }
 
-    /// `out = to_iso(act(from_iso(x)))` for `n` samples (feature-major `dim x n`), keeping the
-    /// activation's output `y` (group-element basis) for [`RegularBasis::act_backward`].
-    pub fn act_forward(&self, a: Activation, x: &[T], y: &mut [T], out: &mut [T], n: usize) {
-        let d = self.dim() * n;
+    /// `out = to_iso(act(from_iso(x)))` for `n` samples (feature-major `dim x n`, rows `ld >= n`
+    /// values apart), keeping the activation's output `y` (group-element basis) for
+    /// [`RegularBasis::act_backward`].
+    pub fn act_forward(&self, a: Activation, x: &[T], y: &mut [T], out: &mut [T], (n, ld): (usize, usize)) {
+        let d = self.dim() * ld;
         let (x, y, out) = (&x[..d], &mut y[..d], &mut out[..d]);
         if self.order <= simd::MAX_ORDER
             && let (Some(q), Some(x32), Some(y32), Some(o32)) =
@@ -101,14 +102,14 @@ impl<T: Real> RegularBasis<T> {
         {
             return simd::basis_act_forward(
                 simd::BasisRef { order: self.order, q, perm: &self.perm },
-                n,
+                (n, ld),
                 a,
                 x32,
                 y32,
                 o32,
             );
         }
-        self.scalar(x, out, n, |i, v| {
+        self.scalar(x, out, (n, ld), |i, v| {
             let r = a.apply(v);
             y[i] = r;
             r
@@ -117,8 +118,8 @@ impl<T: Real> RegularBasis<T> {
 
     /// The gradient at the input of [`RegularBasis::act_forward`] from the gradient `dout` at
     /// its output and the kept activations `y`.
-    pub fn act_backward(&self, a: Activation, y: &[T], dout: &[T], din: &mut [T], n: usize) {
-        let d = self.dim() * n;
+    pub fn act_backward(&self, a: Activation, y: &[T], dout: &[T], din: &mut [T], (n, ld): (usize, usize)) {
+        let d = self.dim() * ld;
         let (y, dout, din) = (&y[..d], &dout[..d], &mut din[..d]);
         if self.order <= simd::MAX_ORDER
             && let (Some(q), Some(y32), Some(g32), Some(d32)) =
@@ -126,7 +127,7 @@ impl<T: Real> RegularBasis<T> {
         {
             return simd::basis_act_backward(
                 simd::BasisRef { order: self.order, q, perm: &self.perm },
-                n,
+                (n, ld),
                 a,
                 y32,
                 g32,
@@ -134,13 +135,13 @@ impl<T: Real> RegularBasis<T> {
             );
         }
         // The orthogonal changes move gradients back with their inverses: Q then Q^T again.
-        self.scalar(dout, din, n, |i, v| a.grad(y[i], v));
+        self.scalar(dout, din, (n, ld), |i, v| a.grad(y[i], v));
     }
 
     /// The scalar reference of the fused kernels: `a = Q v` per copy and sample, `a = f(i, a)`
     /// with `i` the index of the value in the group-element buffer, `out = Q^T a`. Allocates a
     /// buffer for groups of order above 64 only.
-    fn scalar(&self, src: &[T], out: &mut [T], n: usize, mut f: impl FnMut(usize, T) -> T) {
+    fn scalar(&self, src: &[T], out: &mut [T], (n, ld): (usize, usize), mut f: impl FnMut(usize, T) -> T) {
         let g = self.order;
         let mut stack = [T::ZERO; 64];
         let mut heap = Vec::new();
@@ -153,11 +154,11 @@ impl<T: Real> RegularBasis<T> {
         for (c, p) in self.perm.chunks_exact(g).enumerate() {
             for j in 0..n {
                 for (e, ae) in a.iter_mut().enumerate() {
-                    let v = p.iter().enumerate().map(|(r, &row)| self.qv(e, r) * src[row * n + j]).sum();
-                    *ae = f((c * g + e) * n + j, v);
+                    let v = p.iter().enumerate().map(|(r, &row)| self.qv(e, r) * src[row * ld + j]).sum();
+                    *ae = f((c * g + e) * ld + j, v);
                 }
                 for (r, &row) in p.iter().enumerate() {
-                    out[row * n + j] = a.iter().enumerate().map(|(e, &ae)| self.qv(e, r) * ae).sum();
+                    out[row * ld + j] = a.iter().enumerate().map(|(e, &ae)| self.qv(e, r) * ae).sum();
                 }
             }
         }

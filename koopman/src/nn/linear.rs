@@ -29,7 +29,8 @@ use rand::Rng;
 
 use super::Precision;
 use super::layout::IsoLayout;
-use super::mat::{How, mat, mat_mut, product, row_of, row_of_mut};
+use super::mat::{How, mat, mat_mut, product, product_w, row_of, row_of_mut};
+use crate::bf16::PackedLhs;
 use crate::real::Real;
 
 /// How the products of one irrep block are computed.
@@ -66,6 +67,9 @@ struct LinBlock {
     by_in: Vec<Vec<(usize, usize, f64)>>,
     /// Which `s` is the identity (for identity initialisation).
     identity: Option<usize>,
+    /// Index of its first packed weight (see [`Weights::packed`]): `W_s` at `pack + 2 s`, its
+    /// transpose at `pack + 2 s + 1` (`s = 0` for a dense block).
+    pack: usize,
 }
 
 impl LinBlock {
@@ -118,6 +122,8 @@ pub struct Offsets {
     pub params: usize,
     /// In the model's dense weights (see [`Weights`]).
     pub dense: usize,
+    /// In the model's packed weights (see [`Weights::packed`]).
+    pub packs: usize,
 }
 
 /// A model's parameters as the products read them: the flat parameter vector and the expanded
@@ -127,6 +133,22 @@ pub struct Offsets {
 pub struct Weights<'a, T> {
     pub params: &'a [T],
     pub dense: &'a [T],
+    /// The bf16 layers' weights packed for their products, forward and transposed
+    /// ([`IsoLinear::pack`], once per parameter update), or empty: each product then packs its
+    /// weight itself, with the same result.
+    pub packed: &'a [PackedLhs],
+}
+
+impl<'a, T> Weights<'a, T> {
+    /// Parameters and dense weights, nothing packed.
+    pub fn new(params: &'a [T], dense: &'a [T]) -> Self {
+        Weights { params, dense, packed: &[] }
+    }
+
+    /// The packed weight `i`, if there is one.
+    fn packed(&self, i: usize) -> Option<&'a PackedLhs> {
+        self.packed.get(i).filter(|p| !p.is_empty())
+    }
 }
 
 /// What a backward pass reads and writes: the input `x` of the forward pass and the gradient
@@ -206,7 +228,13 @@ impl IsoLinear {
                     Products::General
                 };
             }
+            let pack = at.packs;
+            at.packs += match kind {
+                Products::Dense { .. } => 2,
+                _ => 2 * thetas.len(),
+            };
             blocks.push(LinBlock {
+                pack,
                 d,
                 m_out: ob.mult,
                 m_in,
@@ -374,6 +402,32 @@ impl IsoLinear {
         }
     }
 
+    /// Packs this map's weights for its bf16 products into `out` (the model's packed weights),
+    /// forward and transposed, from `params` and the expanded `dense`; nothing for a map whose
+    /// products run in f32.
+    pub fn pack(&self, params: &[f32], dense: &[f32], out: &mut [PackedLhs]) {
+        if self.precision != Precision::Bf16 {
+            return;
+        }
+        for b in &self.blocks {
+            if b.m_in == 0 {
+                continue;
+            }
+            let mut pack = |i: usize, w: MatRef<'_, f32>| {
+                out[b.pack + 2 * i].pack(w);
+                out[b.pack + 2 * i + 1].pack(w.transpose());
+            };
+            match b.kind {
+                Products::Dense { at } => pack(0, mat(&dense[at..], b.d * b.m_out, b.d * b.m_in)),
+                Products::Diagonal | Products::General => {
+                    for (s, &off) in b.thetas.iter().enumerate() {
+                        pack(s, mat(&params[off..], b.m_out, b.m_in));
+                    }
+                }
+            }
+        }
+    }
+
     /// `y = W x + bias` for the samples (columns) of the feature-major `x` (`dim_in x n`) into
     /// `y` (`dim_out x n`).
     pub fn forward<T: Real>(&self, w: Weights<'_, T>, x: MatRef<'_, T>, mut y: MatMut<'_, T>, par: Par) {
@@ -394,23 +448,27 @@ impl IsoLinear {
             match b.kind {
                 Products::Diagonal => {
                     let theta = mat(&params[b.thetas[0]..], b.m_out, b.m_in);
+                    let packed = w.packed(b.pack);
                     for i in 0..b.d {
                         let yi = y.rb_mut().subrows_mut(b.off_out + i * b.m_out, b.m_out);
-                        product(how, yi, Accum::Replace, theta, x.subrows(b.off_in + i * b.m_in, b.m_in), T::ONE);
+                        let xi = x.subrows(b.off_in + i * b.m_in, b.m_in);
+                        product_w(how, yi, Accum::Replace, (theta, packed), xi, T::ONE);
                     }
                 }
                 Products::Dense { at } => {
                     let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
                     let yk = y.rb_mut().subrows_mut(b.off_out, ro);
-                    product(how, yk, Accum::Replace, mat(&w.dense[at..], ro, ri), x.subrows(b.off_in, ri), T::ONE);
+                    let wk = (mat(&w.dense[at..], ro, ri), w.packed(b.pack));
+                    product_w(how, yk, Accum::Replace, wk, x.subrows(b.off_in, ri), T::ONE);
                 }
                 Products::General => {
                     for i in 0..b.d {
                         let mut yi = y.rb_mut().subrows_mut(b.off_out + i * b.m_out, b.m_out);
                         let mut accum = Accum::Replace;
                         for &(s, j, v) in &b.by_out[i] {
-                            let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
-                            product(how, yi.rb_mut(), accum, theta, x.subrows(b.off_in + j * b.m_in, b.m_in), T::of(v));
+                            let theta = (mat(&params[b.thetas[s]..], b.m_out, b.m_in), w.packed(b.pack + 2 * s));
+                            let xj = x.subrows(b.off_in + j * b.m_in, b.m_in);
+                            product_w(how, yi.rb_mut(), accum, theta, xj, T::of(v));
                             accum = Accum::Add;
                         }
                         if accum == Accum::Replace {
@@ -545,23 +603,17 @@ impl IsoLinear {
             }
             match b.kind {
                 Products::Diagonal => {
-                    let theta = mat(&params[b.thetas[0]..], b.m_out, b.m_in);
+                    let theta_t = (mat(&params[b.thetas[0]..], b.m_out, b.m_in).transpose(), w.packed(b.pack + 1));
                     for j in 0..b.d {
                         let dxj = dx.rb_mut().subrows_mut(b.off_in + j * b.m_in, b.m_in);
-                        product(
-                            how,
-                            dxj,
-                            mode,
-                            theta.transpose(),
-                            dy.subrows(b.off_out + j * b.m_out, b.m_out),
-                            T::ONE,
-                        );
+                        product_w(how, dxj, mode, theta_t, dy.subrows(b.off_out + j * b.m_out, b.m_out), T::ONE);
                     }
                 }
                 Products::Dense { at } => {
                     let (ro, ri) = (b.d * b.m_out, b.d * b.m_in);
                     let dxk = dx.rb_mut().subrows_mut(b.off_in, ri);
-                    product(how, dxk, mode, mat(&w.dense[at..], ro, ri).transpose(), dy.subrows(b.off_out, ro), T::ONE);
+                    let wt = (mat(&w.dense[at..], ro, ri).transpose(), w.packed(b.pack + 1));
+                    product_w(how, dxk, mode, wt, dy.subrows(b.off_out, ro), T::ONE);
                 }
                 Products::General => {
                     for j in 0..b.d {
@@ -569,8 +621,9 @@ impl IsoLinear {
                         let mut accum = mode;
                         for &(s, i, v) in &b.by_in[j] {
                             let theta = mat(&params[b.thetas[s]..], b.m_out, b.m_in);
+                            let theta_t = (theta.transpose(), w.packed(b.pack + 2 * s + 1));
                             let dyi = dy.subrows(b.off_out + i * b.m_out, b.m_out);
-                            product(how, dxj.rb_mut(), accum, theta.transpose(), dyi, T::of(v));
+                            product_w(how, dxj.rb_mut(), accum, theta_t, dyi, T::of(v));
                             accum = Accum::Add;
                         }
                         if accum == Accum::Replace {

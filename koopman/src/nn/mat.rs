@@ -11,6 +11,17 @@ use faer::{Accum, MatMut, MatRef, Par};
 use super::Precision;
 use crate::real::Real;
 
+/// A work buffer (a batch of activations, gradients) whose first value starts on a 64-byte
+/// boundary, so that the rows of a feature-major batch of `16 j` samples all start on cache lines:
+/// AMX tile loads and stores of rows that straddle two lines run at a third of the speed
+/// ([`crate::bf16`]), and the allocator only promises 16 bytes.
+pub(crate) type Buf<T> = aligned_vec::AVec<T, aligned_vec::ConstAlign<64>>;
+
+/// `len` zeros in a [`Buf`].
+pub(crate) fn zeros<T: Real>(len: usize) -> Buf<T> {
+    Buf::from_iter(64, std::iter::repeat_n(T::ZERO, len))
+}
+
 /// `dst = [dst +] alpha lhs rhs` with faer, then [`clean_vector_state`]. Every product of the
 /// crate's hot path goes through here.
 #[inline]
@@ -53,6 +64,27 @@ pub(crate) fn product<T: Real>(
     }
 }
 
+/// [`product`] with a weight as the left operand, `(weight, packed)`: bf16 products take the
+/// weight packed beforehand when there is one (the same bits as packing it here).
+#[inline]
+pub(crate) fn product_w<T: Real>(
+    how: How,
+    dst: MatMut<'_, T>,
+    accum: Accum,
+    (lhs, packed): (MatRef<'_, T>, Option<&crate::bf16::PackedLhs>),
+    rhs: MatRef<'_, T>,
+    alpha: T,
+) {
+    match (how.precision, packed) {
+        (Precision::Bf16, Some(p)) => {
+            assert_eq!(p.dims(), (lhs.nrows(), lhs.ncols()), "packed weight of another shape");
+            T::gemm_bf16_packed(dst, accum, p, rhs, alpha);
+            clean_vector_state();
+        }
+        _ => product(how, dst, accum, lhs, rhs, alpha),
+    }
+}
+
 /// One small `f32` product on the calling thread, so that faer's thread-local packing buffer
 /// exists before the thread's first real product (see [`crate::par::Threads::new`]).
 /// Also gives the thread its bf16 packing buffers ([`crate::bf16::reserve_thread`]).
@@ -90,6 +122,28 @@ pub(crate) fn feature_major<T>(s: &[T], d: usize, n: usize) -> MatRef<'_, T> {
 #[inline]
 pub(crate) fn feature_major_mut<T>(s: &mut [T], d: usize, n: usize) -> MatMut<'_, T> {
     MatMut::from_row_major_slice_mut(&mut s[..d * n], d, n)
+}
+
+/// The row length of a network's work buffers for batches of `n` samples: `n` rounded up to
+/// 16, so that with a 64-byte-aligned [`Buf`] every row of `f32` starts on a cache line (the
+/// padding is never read or written).
+#[inline]
+pub(crate) fn padded(n: usize) -> usize {
+    n.next_multiple_of(16)
+}
+
+/// The feature-major `d x n` matrix at the start of `s` with rows `ld >= n` values apart.
+#[inline]
+pub(crate) fn rows<T>(s: &[T], d: usize, n: usize, ld: usize) -> MatRef<'_, T> {
+    MatRef::from_row_major_slice(&s[..d * ld], d, ld).subcols(0, n)
+}
+
+/// The mutable feature-major `d x n` matrix at the start of `s` with rows `ld >= n` values
+/// apart. (Not faer's `from_row_major_slice_with_stride_mut`, which in faer 0.24.4 builds a
+/// column-major view.)
+#[inline]
+pub(crate) fn rows_mut<T>(s: &mut [T], d: usize, n: usize, ld: usize) -> MatMut<'_, T> {
+    MatMut::from_row_major_slice_mut(&mut s[..d * ld], d, ld).subcols_mut(0, n)
 }
 
 /// Row `r` of a feature-major matrix (column stride 1) as a slice.

@@ -9,7 +9,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use super::act::Activation;
 use super::basis::RegularBasis;
 use super::linear::{Backprop, IsoLinear, Weights};
-use super::mat::{feature_major, feature_major_mut};
+use super::mat::{Buf, padded, rows, rows_mut, zeros};
 use crate::real::Real;
 
 /// One operation of a [`Net`].
@@ -49,15 +49,15 @@ pub struct Net<T> {
 #[derive(Clone, Debug)]
 pub struct NetWork<T> {
     /// Per hidden stage: its output (the next stage's input).
-    vals: Vec<Vec<T>>,
+    vals: Vec<Buf<T>>,
     /// Per hidden stage with a regular activation: the activation's output in the
     /// group-element basis (empty otherwise).
-    grps: Vec<Vec<T>>,
+    grps: Vec<Buf<T>>,
     /// The pre-activation of a regular stage (not kept).
-    pre: Vec<T>,
-    ga: Vec<T>,
-    gb: Vec<T>,
-    scratch: Vec<T>,
+    pre: Buf<T>,
+    ga: Buf<T>,
+    gb: Buf<T>,
+    scratch: Buf<T>,
     cap: usize,
 }
 
@@ -128,23 +128,20 @@ impl<T: Real> Net<T> {
     /// Buffers for batches of up to `cap` samples.
     pub fn workspace(&self, cap: usize) -> NetWork<T> {
         let hidden = &self.stages[..self.stages.len() - 1];
+        let ld = padded(cap);
         let gdim = self.stages.iter().map(|(l, _)| l.dim_in().max(l.dim_out())).max().unwrap_or(0);
         let pre =
             hidden.iter().filter(|(_, a)| matches!(a, After::Regular(..))).map(|(l, _)| l.dim_out()).max().unwrap_or(0);
         NetWork {
-            vals: hidden.iter().map(|(l, _)| vec![T::ZERO; l.dim_out() * cap]).collect(),
+            vals: hidden.iter().map(|(l, _)| zeros(l.dim_out() * ld)).collect(),
             grps: hidden
                 .iter()
-                .map(
-                    |(l, a)| {
-                        if matches!(a, After::Regular(..)) { vec![T::ZERO; l.dim_out() * cap] } else { Vec::new() }
-                    },
-                )
+                .map(|(l, a)| if matches!(a, After::Regular(..)) { zeros(l.dim_out() * ld) } else { Buf::new(64) })
                 .collect(),
-            pre: vec![T::ZERO; pre * cap],
-            ga: vec![T::ZERO; gdim * cap],
-            gb: vec![T::ZERO; gdim * cap],
-            scratch: vec![T::ZERO; self.stages.iter().map(|(l, _)| l.scratch_len()).max().unwrap_or(0)],
+            pre: zeros(pre * ld),
+            ga: zeros(gdim * ld),
+            gb: zeros(gdim * ld),
+            scratch: zeros(self.stages.iter().map(|(l, _)| l.scratch_len()).max().unwrap_or(0)),
             cap,
         }
     }
@@ -154,30 +151,31 @@ impl<T: Real> Net<T> {
     pub fn forward(&self, w: Weights<'_, T>, x: MatRef<'_, T>, y: MatMut<'_, T>, ws: &mut NetWork<T>, par: Par) {
         let n = x.ncols();
         assert!(n <= ws.cap, "batch of {n} exceeds the workspace capacity {}", ws.cap);
+        let ld = padded(n);
         let NetWork { vals, grps, pre, .. } = ws;
         let mut y = Some(y);
         for (l, (lin, after)) in self.stages.iter().enumerate() {
             let dout = lin.dim_out();
             let (prev, rest) = vals.split_at_mut(l);
-            let inp = if l == 0 { x } else { feature_major(&prev[l - 1], lin.dim_in(), n) };
+            let inp = if l == 0 { x } else { rows(&prev[l - 1], lin.dim_in(), n, ld) };
             match after {
                 After::Head => lin.forward(w, inp, y.take().expect("one head"), par),
                 After::Act(a) => {
-                    let out = &mut rest[0][..dout * n];
-                    lin.products(w, inp, feature_major_mut(out, dout, n), par);
+                    let out = &mut rest[0][..dout * ld];
+                    lin.products(w, inp, rows_mut(out, dout, n, ld), par);
                     match full_bias(lin, w.params) {
-                        Some(b) => a.forward_rows(out, n, Some(b)),
+                        Some(b) => a.forward_rows(out, n, ld, Some(b)),
                         None => {
-                            lin.add_bias(w.params, feature_major_mut(out, dout, n));
-                            a.forward_rows(out, n, None);
+                            lin.add_bias(w.params, rows_mut(out, dout, n, ld));
+                            a.forward_rows(out, n, ld, None);
                         }
                     }
                 }
                 After::Regular(basis, a) => {
-                    let p = &mut pre[..dout * n];
-                    lin.products(w, inp, feature_major_mut(p, dout, n), par);
-                    lin.add_bias(w.params, feature_major_mut(p, dout, n));
-                    basis.act_forward(*a, p, &mut grps[l], &mut rest[0], n);
+                    let p = &mut pre[..dout * ld];
+                    lin.products(w, inp, rows_mut(p, dout, n, ld), par);
+                    lin.add_bias(w.params, rows_mut(p, dout, n, ld));
+                    basis.act_forward(*a, p, &mut grps[l], &mut rest[0], (n, ld));
                 }
             }
         }
@@ -190,46 +188,47 @@ impl<T: Real> Net<T> {
         let Backprop { x, dy, mut dx } = pass;
         let n = x.ncols();
         assert!(n <= ws.cap && dy.ncols() == n);
+        let ld = padded(n);
         let NetWork { vals, grps, ga, gb, scratch, .. } = ws;
         // Where the gradient at the output of the stage being processed lives.
         let mut loc = Loc::Caller;
         for (l, (lin, after)) in self.stages.iter().enumerate().rev() {
             let (din, dout) = (lin.dim_in(), lin.dim_out());
-            let inp = if l == 0 { x } else { feature_major(&vals[l - 1], din, n) };
+            let inp = if l == 0 { x } else { rows(&vals[l - 1], din, n, ld) };
             // 1. The gradient at the linear map's output (`at`), and whether its bias gradient
             // is done.
             let mut fused = false;
             let at = match after {
                 After::Head => Loc::Caller,
                 After::Act(a) => {
-                    let g = &mut loc.get_mut(ga, gb)[..dout * n];
-                    let y = &vals[l][..dout * n];
+                    let g = &mut loc.get_mut(ga, gb)[..dout * ld];
+                    let y = &vals[l][..dout * ld];
                     match lin.bias() {
                         Some((0, len, off)) if len == dout => {
-                            a.backward_rows(y, g, n, Some(&mut grads[off..off + len]));
+                            a.backward_rows(y, g, n, ld, Some(&mut grads[off..off + len]));
                             fused = true;
                         }
-                        _ => a.backward_rows(y, g, n, None),
+                        _ => a.backward_rows(y, g, n, ld, None),
                     }
                     loc
                 }
                 After::Regular(basis, a) => {
                     let (src, dst) = if loc == Loc::A { (&*ga, &mut *gb) } else { (&*gb, &mut *ga) };
-                    basis.act_backward(*a, &grps[l], &src[..dout * n], &mut dst[..dout * n], n);
+                    basis.act_backward(*a, &grps[l], &src[..dout * ld], &mut dst[..dout * ld], (n, ld));
                     loc.other()
                 }
             };
             // 2. The linear map, its input gradient into the other buffer.
             let next = at.other();
-            let (glin, free): (MatRef<'_, T>, &mut Vec<T>) = match at {
+            let (glin, free): (MatRef<'_, T>, &mut Buf<T>) = match at {
                 Loc::Caller => (dy, &mut *ga),
-                Loc::A => (feature_major(ga, dout, n), &mut *gb),
-                Loc::B => (feature_major(gb, dout, n), &mut *ga),
+                Loc::A => (rows(ga, dout, n, ld), &mut *gb),
+                Loc::B => (rows(gb, dout, n, ld), &mut *ga),
             };
             let target = if l == 0 {
                 dx.as_mut().map(|(d, mode)| (d.rb_mut(), *mode))
             } else {
-                Some((feature_major_mut(free, din, n), Accum::Replace))
+                Some((rows_mut(free, din, n, ld), Accum::Replace))
             };
             if !fused {
                 lin.bias_backward(grads, glin);
@@ -252,7 +251,7 @@ impl Loc {
         if self == Loc::A { Loc::B } else { Loc::A }
     }
 
-    fn get_mut<'a, T>(self, a: &'a mut Vec<T>, b: &'a mut Vec<T>) -> &'a mut Vec<T> {
+    fn get_mut<'a, T>(self, a: &'a mut Buf<T>, b: &'a mut Buf<T>) -> &'a mut Buf<T> {
         match self {
             Loc::A => a,
             Loc::B => b,
@@ -266,5 +265,29 @@ fn full_bias<'a, T>(lin: &IsoLinear, params: &'a [T]) -> Option<&'a [T]> {
     match lin.bias() {
         Some((0, len, off)) if len == lin.dim_out() => Some(&params[off..off + len]),
         _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::tests::plain_net;
+
+    /// Every row of every work buffer starts on a cache line, whatever the batch: the bf16 tile
+    /// loads and stores of rows that straddle lines run at a third of the speed.
+    #[test]
+    fn work_buffer_rows_start_on_cache_lines() {
+        let (net, _) = plain_net::<f32>(&[46, 256, 256, 230], &[Activation::Relu, Activation::Relu]);
+        for cap in [1, 310, 610, 640] {
+            let ws = net.workspace(cap);
+            let ld = padded(cap);
+            assert_eq!(ld % 16, 0);
+            for buf in ws.vals.iter().chain([&ws.ga, &ws.gb]) {
+                assert!(buf.len() >= 256 * ld, "cap {cap}: rows of {ld}");
+                for r in 0..256 {
+                    assert_eq!(buf[r * ld..].as_ptr() as usize % 64, 0, "cap {cap}, row {r}");
+                }
+            }
+        }
     }
 }

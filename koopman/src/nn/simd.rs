@@ -84,6 +84,7 @@ struct ActRows<'a> {
     act: Activation,
     v: &'a mut [f32],
     n: usize,
+    ld: usize,
     bias: Option<&'a [f32]>,
 }
 
@@ -91,9 +92,10 @@ impl WithSimd for ActRows<'_> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: Simd>(self, s: S) {
-        let ActRows { act: a, v, n, bias } = self;
+        let ActRows { act: a, v, n, ld, bias } = self;
         let lanes = S::F32_LANES;
-        for (r, row) in v.chunks_exact_mut(n).enumerate() {
+        for (r, row) in v.chunks_exact_mut(ld).enumerate() {
+            let row = &mut row[..n];
             let b = s.splat_f32s(bias.map_or(0.0, |b| b[r]));
             // Whole vectors, then the partial one (a call: kept out of the loop).
             let (whole, tail) = row.split_at_mut(n - n % lanes);
@@ -108,13 +110,13 @@ impl WithSimd for ActRows<'_> {
     }
 }
 
-/// `v = act(v + bias)` on the rows of a dense `rows x n` feature-major buffer (`bias`: one
-/// value per row).
-pub(crate) fn act_rows(a: Activation, v: &mut [f32], n: usize, bias: Option<&[f32]>) {
+/// `v = act(v + bias)` on the first `n` values of the rows of a feature-major `rows x ld`
+/// buffer (`bias`: one value per row).
+pub(crate) fn act_rows(a: Activation, v: &mut [f32], n: usize, ld: usize, bias: Option<&[f32]>) {
     if n == 0 {
         return;
     }
-    Arch::new().dispatch(ActRows { act: a, v, n, bias });
+    Arch::new().dispatch(ActRows { act: a, v, n, ld, bias });
 }
 
 struct ActRowsBack<'a> {
@@ -122,6 +124,7 @@ struct ActRowsBack<'a> {
     y: &'a [f32],
     g: &'a mut [f32],
     n: usize,
+    ld: usize,
     db: Option<&'a mut [f32]>,
 }
 
@@ -129,9 +132,10 @@ impl WithSimd for ActRowsBack<'_> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: Simd>(self, s: S) {
-        let ActRowsBack { act: a, y, g, n, mut db } = self;
+        let ActRowsBack { act: a, y, g, n, ld, mut db } = self;
         let lanes = S::F32_LANES;
-        for (r, (gr, yr)) in g.chunks_exact_mut(n).zip(y.chunks_exact(n)).enumerate() {
+        for (r, (gr, yr)) in g.chunks_exact_mut(ld).zip(y.chunks_exact(ld)).enumerate() {
+            let (gr, yr) = (&mut gr[..n], &yr[..n]);
             let mut acc = s.splat_f32s(0.0);
             // Whole vectors, then the partial one (a call: kept out of the loop).
             let whole = n - n % lanes;
@@ -153,12 +157,13 @@ impl WithSimd for ActRowsBack<'_> {
     }
 }
 
-/// `g *= act'(y)` on dense `rows x n` buffers, adding the row sums of the result to `db`.
-pub(crate) fn act_rows_backward(a: Activation, y: &[f32], g: &mut [f32], n: usize, db: Option<&mut [f32]>) {
+/// `g *= act'(y)` on the first `n` values of the rows of `rows x ld` buffers, adding the row
+/// sums of the result to `db`.
+pub(crate) fn act_rows_backward(a: Activation, y: &[f32], g: &mut [f32], n: usize, ld: usize, db: Option<&mut [f32]>) {
     if n == 0 {
         return;
     }
-    Arch::new().dispatch(ActRowsBack { act: a, y, g, n, db });
+    Arch::new().dispatch(ActRowsBack { act: a, y, g, n, ld, db });
 }
 
 /// What happens between the two changes of basis.
@@ -176,6 +181,7 @@ struct BasisAct<'a, const G: usize> {
     /// `perm[c G + r]`: the isotypic row of coordinate `r` of copy `c`.
     perm: &'a [usize],
     n: usize,
+    ld: usize,
     step: Pointwise,
     src: &'a [f32],
     grp: GrpBuf<'a>,
@@ -191,7 +197,7 @@ impl<const G: usize> WithSimd for BasisAct<'_, G> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: Simd>(self, s: S) {
-        let BasisAct { q, perm, n, step, src, mut grp, dst } = self;
+        let BasisAct { q, perm, n, ld, step, src, mut grp, dst } = self;
         let lanes = S::F32_LANES;
         let q = &q[..G * G];
         // Whole vectors of samples in a loop of their own, the partial last one after it: a
@@ -200,9 +206,9 @@ impl<const G: usize> WithSimd for BasisAct<'_, G> {
         for (c, p) in perm.chunks_exact(G).enumerate() {
             let mut rows = [0usize; G];
             for r in 0..G {
-                rows[r] = p[r] * n;
+                rows[r] = p[r] * ld;
             }
-            let at = RegularCopy { rows: &rows, g0: c * G * n, n };
+            let at = RegularCopy { rows: &rows, g0: c * G * ld, ld };
             let mut j = 0;
             while j < whole {
                 basis_vector::<S, G, true>(s, q, at, j, lanes, step, src, &mut grp, dst);
@@ -215,13 +221,13 @@ impl<const G: usize> WithSimd for BasisAct<'_, G> {
     }
 }
 
-/// Where one regular copy's coordinates live: its isotypic rows (times `n`) and the start of its
-/// group-element rows.
+/// Where one regular copy's coordinates live: the starts of its isotypic rows and of its first
+/// group-element row, and the distance between rows.
 #[derive(Clone, Copy)]
 struct RegularCopy<'a, const G: usize> {
     rows: &'a [usize; G],
     g0: usize,
-    n: usize,
+    ld: usize,
 }
 
 /// `len` values from `x` (all `S::F32_LANES` when `WHOLE`).
@@ -246,7 +252,7 @@ fn store_as<S: Simd, const WHOLE: bool>(s: S, x: &mut [f32], len: usize, v: S::f
 fn basis_vector<S: Simd, const G: usize, const WHOLE: bool>(
     s: S,
     q: &[f32],
-    RegularCopy { rows, g0, n }: RegularCopy<'_, G>,
+    RegularCopy { rows, g0, ld }: RegularCopy<'_, G>,
     j: usize,
     len: usize,
     step: Pointwise,
@@ -270,12 +276,12 @@ fn basis_vector<S: Simd, const G: usize, const WHOLE: bool>(
         (Pointwise::Forward(f), GrpBuf::Write(y)) => {
             for g in 0..G {
                 a[g] = act(s, f, a[g]);
-                store_as::<S, WHOLE>(s, &mut y[g0 + g * n + j..], len, a[g]);
+                store_as::<S, WHOLE>(s, &mut y[g0 + g * ld + j..], len, a[g]);
             }
         }
         (Pointwise::Backward(f), GrpBuf::Read(y)) => {
             for g in 0..G {
-                a[g] = act_grad(s, f, load_as::<S, WHOLE>(s, &y[g0 + g * n + j..], len), a[g]);
+                a[g] = act_grad(s, f, load_as::<S, WHOLE>(s, &y[g0 + g * ld + j..], len), a[g]);
             }
         }
         _ => unreachable!("forward writes the group-element values, backward reads them"),
@@ -294,13 +300,13 @@ fn basis_vector<S: Simd, const G: usize, const WHOLE: bool>(
 
 fn basis_act<const G: usize>(
     basis: BasisRef<'_>,
-    n: usize,
+    (n, ld): (usize, usize),
     step: Pointwise,
     src: &[f32],
     grp: GrpBuf<'_>,
     dst: &mut [f32],
 ) {
-    Arch::new().dispatch(BasisAct::<G> { q: basis.q, perm: basis.perm, n, step, src, grp, dst });
+    Arch::new().dispatch(BasisAct::<G> { q: basis.q, perm: basis.perm, n, ld, step, src, grp, dst });
 }
 
 /// Largest group order with a compiled kernel.
@@ -341,18 +347,18 @@ pub(crate) struct BasisRef<'a> {
 }
 
 /// Forward of "to the group-element basis, activation, back to the isotypic basis" for `n`
-/// samples: `x` isotypic (input), `y` the activation's output in the group-element basis
-/// (copy-major, kept for the backward pass), `out` isotypic.
+/// samples, rows `ld` values apart: `x` isotypic (input), `y` the activation's output in the
+/// group-element basis (copy-major, kept for the backward pass), `out` isotypic.
 pub(crate) fn basis_act_forward(
     basis: BasisRef<'_>,
-    n: usize,
+    (n, ld): (usize, usize),
     a: Activation,
     x: &[f32],
     y: &mut [f32],
     out: &mut [f32],
 ) {
     if n > 0 {
-        by_order!(basis.order, basis, n, Pointwise::Forward(a), x, GrpBuf::Write(y), out);
+        by_order!(basis.order, basis, (n, ld), Pointwise::Forward(a), x, GrpBuf::Write(y), out);
     }
 }
 
@@ -360,13 +366,13 @@ pub(crate) fn basis_act_forward(
 /// stored group-element activations, `din` receives the gradient at its isotypic input.
 pub(crate) fn basis_act_backward(
     basis: BasisRef<'_>,
-    n: usize,
+    (n, ld): (usize, usize),
     a: Activation,
     y: &[f32],
     dout: &[f32],
     din: &mut [f32],
 ) {
     if n > 0 {
-        by_order!(basis.order, basis, n, Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
+        by_order!(basis.order, basis, (n, ld), Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
     }
 }

@@ -51,7 +51,7 @@ fn expanded(lin: &IsoLinear, p: &[f64]) -> Vec<f64> {
 
 fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let n = 7;
-    let lin = IsoLinear::new(input, output, bias, &mut Offsets { params: 3, dense: 5 });
+    let lin = IsoLinear::new(input, output, bias, &mut Offsets { params: 3, dense: 5, packs: 2 });
     let np = 3 + lin.param_range().len();
     let (di, dout) = (input.dim(), output.dim());
     let mut r = rng(seed);
@@ -61,16 +61,11 @@ fn check_linear(input: &IsoLayout, output: &IsoLayout, bias: bool, seed: u64) {
     let objective = |p: &[f64], x: &[f64]| {
         let mut y = vec![0.0; dout * n];
         let dense = expanded(&lin, p);
-        lin.forward(
-            Weights { params: p, dense: &dense },
-            feature_major(x, di, n),
-            feature_major_mut(&mut y, dout, n),
-            Par::Seq,
-        );
+        lin.forward(Weights::new(p, &dense), feature_major(x, di, n), feature_major_mut(&mut y, dout, n), Par::Seq);
         y.iter().zip(&weights).map(|(a, b)| a * b).sum::<f64>()
     };
     let dense = expanded(&lin, &params);
-    let w = Weights { params: &params, dense: &dense };
+    let w = Weights::new(&params, &dense);
     let mut scratch = vec![0.0; lin.scratch_len()];
     let mut grads = vec![0.0; np];
     let mut dx = vec![f64::NAN; di * n];
@@ -151,7 +146,7 @@ fn identity_init_is_the_identity() {
     let mut y = vec![0.0; l.dim() * 3];
     let dense = expanded(&lin, &params);
     lin.forward(
-        Weights { params: &params, dense: &dense },
+        Weights::new(&params, &dense),
         feature_major(&x, l.dim(), 3),
         feature_major_mut(&mut y, l.dim(), 3),
         Par::Seq,
@@ -204,6 +199,21 @@ fn change_of_basis_is_orthogonal_and_a_permutation_of_blocks() {
     assert!((norm(&x) - norm(&y)).abs() < 1e-10);
 }
 
+/// A plain MLP through the widths `widths`, activation `acts[l]` after linear map `l`, with its
+/// number of parameters.
+pub(crate) fn plain_net<T: crate::real::Real>(widths: &[usize], acts: &[Activation]) -> (Net<T>, usize) {
+    assert_eq!(acts.len() + 2, widths.len(), "an activation between every two linear maps");
+    let mut at = Offsets::default();
+    let mut ops = Vec::new();
+    for (l, w) in widths.windows(2).enumerate() {
+        ops.push(Op::Linear(IsoLinear::new(&IsoLayout::plain(w[0]), &IsoLayout::plain(w[1]), true, &mut at)));
+        if let Some(&a) = acts.get(l) {
+            ops.push(Op::Act(a));
+        }
+    }
+    (Net::new(widths[0], ops), at.params)
+}
+
 /// A small eDAE-like network: iso -> (regular hidden, activation in the group basis) -> iso.
 pub(crate) fn toy_net(act: Activation) -> (Net<f64>, usize, usize) {
     let t = toy_table();
@@ -248,7 +258,7 @@ fn network_gradients() {
             let mut y = vec![0.0; dout * n];
             let dense = net_dense(&net, p, nd);
             net.forward(
-                Weights { params: p, dense: &dense },
+                Weights::new(p, &dense),
                 feature_major(x, di, n),
                 feature_major_mut(&mut y, dout, n),
                 &mut ws2,
@@ -257,7 +267,7 @@ fn network_gradients() {
             y.iter().zip(&w).map(|(a, b)| a * b).sum::<f64>()
         };
         let dense = net_dense(&net, &params, nd);
-        let wt = Weights { params: &params, dense: &dense };
+        let wt = Weights::new(&params, &dense);
         let mut y = vec![0.0; dout * n];
         net.forward(wt, feature_major(&x, di, n), feature_major_mut(&mut y, dout, n), &mut ws, Par::Seq);
         let mut grads = vec![0.0; np];
@@ -274,38 +284,23 @@ fn network_gradients() {
 fn dense_network_gradients_with_the_fused_bias() {
     // A plain MLP: the bias is added in the activation's pass and its gradient summed in the
     // activation's backward pass.
-    let mut at = Offsets::default();
-    let (a, b, c) = (IsoLayout::plain(3), IsoLayout::plain(5), IsoLayout::plain(2));
-    let ops = vec![
-        Op::Linear(IsoLinear::new(&a, &b, true, &mut at)),
-        Op::Act(Activation::Elu),
-        Op::Linear(IsoLinear::new(&b, &b, true, &mut at)),
-        Op::Act(Activation::Relu),
-        Op::Linear(IsoLinear::new(&b, &c, true, &mut at)),
-    ];
-    let net = Net::<f64>::new(3, ops);
+    let (net, np) = plain_net::<f64>(&[3, 5, 5, 2], &[Activation::Elu, Activation::Relu]);
     let n = 5;
     let mut r = rng(14);
-    let params = randn(&mut r, at.params);
+    let params = randn(&mut r, np);
     let x = randn(&mut r, 3 * n);
     let w = randn(&mut r, 2 * n);
     let mut ws = net.workspace(n);
     let mut ws2 = net.workspace(n);
     let mut objective = |p: &[f64], x: &[f64]| {
         let mut y = vec![0.0; 2 * n];
-        net.forward(
-            Weights { params: p, dense: &[] },
-            feature_major(x, 3, n),
-            feature_major_mut(&mut y, 2, n),
-            &mut ws2,
-            Par::Seq,
-        );
+        net.forward(Weights::new(p, &[]), feature_major(x, 3, n), feature_major_mut(&mut y, 2, n), &mut ws2, Par::Seq);
         y.iter().zip(&w).map(|(a, b)| a * b).sum::<f64>()
     };
-    let wt = Weights { params: &params, dense: &[] };
+    let wt = Weights::new(&params, &[]);
     let mut y = vec![0.0; 2 * n];
     net.forward(wt, feature_major(&x, 3, n), feature_major_mut(&mut y, 2, n), &mut ws, Par::Seq);
-    let mut grads = vec![0.0; at.params];
+    let mut grads = vec![0.0; np];
     let mut dx = vec![0.0; x.len()];
     let dxm = Some((feature_major_mut(&mut dx, 3, n), Accum::Replace));
     let pass = Backprop { x: feature_major(&x, 3, n), dy: feature_major(&w, 2, n), dx: dxm };
@@ -328,6 +323,18 @@ fn awkward(n: usize, seed: u64) -> Vec<f64> {
         .collect()
 }
 
+/// The rows of `v` (`n` values each) `ld` apart, the padding NaN (which no kernel may read or
+/// write).
+fn padded(v: &[f32], n: usize, ld: usize) -> Vec<f32> {
+    v.chunks_exact(n).flat_map(|r| r.iter().copied().chain(std::iter::repeat_n(f32::NAN, ld - n))).collect()
+}
+
+/// The rows of a [`padded`] buffer, after checking that its padding is still NaN.
+fn unpadded(v: &[f32], n: usize, ld: usize) -> Vec<f32> {
+    assert!(v.chunks_exact(ld).all(|r| r[n..].iter().all(|x| x.is_nan())), "padding written");
+    v.chunks_exact(ld).flat_map(|r| r[..n].iter().copied()).collect()
+}
+
 #[test]
 fn simd_activations_match_the_scalar_reference() {
     // f32 runs the SIMD kernels (polynomial exp), f64 the scalar code: they agree to f32
@@ -338,22 +345,31 @@ fn simd_activations_match_the_scalar_reference() {
             let x = awkward(rows * n, n as u64);
             let bias = [0.25, -0.5, 0.0];
             let mut v64 = x.clone();
-            act.forward_rows(&mut v64, n, Some(&bias));
+            act.forward_rows(&mut v64, n, n, Some(&bias));
             let mut v32: Vec<f32> = x.iter().map(|&v| v as f32).collect();
             let b32: Vec<f32> = bias.iter().map(|&v| v as f32).collect();
-            act.forward_rows(&mut v32, n, Some(&b32));
+            act.forward_rows(&mut v32, n, n, Some(&b32));
             for (a, b) in v32.iter().zip(&v64) {
                 assert!((*a as f64 - b).abs() <= 1e-6 * (1.0 + b.abs()), "{act:?} forward n={n}: {a} vs {b}");
             }
             let g = awkward(rows * n, 100 + n as u64);
             let (mut g64, mut db64) = (g.clone(), vec![0.5; rows]);
-            act.backward_rows(&v64, &mut g64, n, Some(&mut db64));
+            act.backward_rows(&v64, &mut g64, n, n, Some(&mut db64));
             let mut g32: Vec<f32> = g.iter().map(|&v| v as f32).collect();
             let mut db32 = vec![0.5f32; rows];
-            act.backward_rows(&v32, &mut g32, n, Some(&mut db32));
+            act.backward_rows(&v32, &mut g32, n, n, Some(&mut db32));
             for (a, b) in g32.iter().zip(&g64).chain(db32.iter().zip(&db64)) {
                 assert!((*a as f64 - b).abs() <= 1e-5 * (1.0 + b.abs()), "{act:?} backward n={n}: {a} vs {b}");
             }
+            // Rows `ld > n` apart: the same values, the padding untouched.
+            let ld = n + 5;
+            let mut vp = padded(&x.iter().map(|&v| v as f32).collect::<Vec<_>>(), n, ld);
+            act.forward_rows(&mut vp, n, ld, Some(&b32));
+            assert_eq!(unpadded(&vp, n, ld), v32, "{act:?} forward n={n} ld={ld}");
+            let mut gp = padded(&g.iter().map(|&v| v as f32).collect::<Vec<_>>(), n, ld);
+            let mut dbp = vec![0.5f32; rows];
+            act.backward_rows(&vp, &mut gp, n, ld, Some(&mut dbp));
+            assert_eq!((unpadded(&gp, n, ld), dbp), (g32, db32), "{act:?} backward n={n} ld={ld}");
         }
     }
     // NaN propagates through both.
@@ -391,12 +407,24 @@ fn fused_change_of_basis_matches_the_separate_steps() {
             b64.to_iso(&gg, &mut want_back, n);
             // Fused, both precisions.
             let (mut y64, mut out64, mut din64) = (vec![0.0; d * n], vec![0.0; d * n], vec![0.0; d * n]);
-            b64.act_forward(act, &x, &mut y64, &mut out64, n);
-            b64.act_backward(act, &y64, &dout, &mut din64, n);
+            b64.act_forward(act, &x, &mut y64, &mut out64, (n, n));
+            b64.act_backward(act, &y64, &dout, &mut din64, (n, n));
             let f32s = |v: &[f64]| v.iter().map(|&a| a as f32).collect::<Vec<f32>>();
             let (mut y32, mut out32, mut din32) = (vec![0.0f32; d * n], vec![0.0f32; d * n], vec![0.0f32; d * n]);
-            b32.act_forward(act, &f32s(&x), &mut y32, &mut out32, n);
-            b32.act_backward(act, &y32, &f32s(&dout), &mut din32, n);
+            b32.act_forward(act, &f32s(&x), &mut y32, &mut out32, (n, n));
+            b32.act_backward(act, &y32, &f32s(&dout), &mut din32, (n, n));
+            // Rows `ld > n` apart: the same bits, the padding untouched.
+            let ld = n + 13;
+            let (xp, doutp) = (padded(&f32s(&x), n, ld), padded(&f32s(&dout), n, ld));
+            let (mut yp, mut outp, mut dinp) = (padded(&y32, n, ld), padded(&out32, n, ld), padded(&din32, n, ld));
+            yp.iter_mut().chain(&mut outp).chain(&mut dinp).for_each(|v| *v = if v.is_nan() { *v } else { 0.0 });
+            b32.act_forward(act, &xp, &mut yp, &mut outp, (n, ld));
+            b32.act_backward(act, &yp, &doutp, &mut dinp, (n, ld));
+            for (what, got, want) in
+                [("forward", &outp, &out32), ("activations", &yp, &y32), ("backward", &dinp, &din32)]
+            {
+                assert_eq!(&unpadded(got, n, ld), want, "{act:?} {what} n={n} ld={ld}");
+            }
             for (what, got, want) in
                 [("forward", &out64, &want), ("activations", &y64, &grp), ("backward", &din64, &want_back)]
             {
