@@ -1,12 +1,14 @@
 //! One run from a [`RunConfig`]: dataset, model, training, test evaluation, spectrum and DHA.
 
-use crate::config::{ModelKind, RunConfig, SystemConfig, build_model};
-use crate::data::{Dataset, linear, mini_cheetah, trajectories};
+use crate::config::{ModelConfig, ModelKind, Precision, RunConfig, SystemConfig, build_model};
+use crate::data::{Dataset, Standardization, Trajectory, linear, mini_cheetah, trajectories};
 use crate::energy::{EnergyShares, energy_shares};
 use crate::error::KoopmanError;
-use crate::eval::{EvalWork, Series, Units, koopman_eigenvalues, test_metrics};
+use crate::eval::{EvalWork, Series, TestMetrics, Units, koopman_eigenvalues, test_metrics};
 use crate::hooks::{EpochReport, Hooks};
+use crate::model::Model;
 use crate::par::Threads;
+use crate::symmetry::StateSymmetry;
 use crate::train::{TrainingData, train};
 
 /// Everything a run reports.
@@ -31,12 +33,16 @@ pub struct RunReport {
     pub hidden: usize,
     /// `(re, im, isotypic subspace)`.
     pub eigenvalues: Vec<(f64, f64, String)>,
+    /// The largest `|lambda|` of `eigenvalues`: above 1 the model's forecasts grow without bound.
+    pub spectral_radius: f64,
     /// `(name, mse, mean error)` in original units (mini-cheetah).
     pub observables: Vec<(String, f64, f64)>,
     pub energy: Option<EnergyShares>,
     pub history: Vec<EpochReport>,
     /// Windows of the (orbit-augmented) test set.
     pub test_windows: usize,
+    /// The tested model (the parameters of the best validation check).
+    pub model: TrainedModel,
 }
 
 /// The dataset of a system; `train_horizon` sets the window count for `train_ratio` of the
@@ -58,30 +64,13 @@ pub fn run(config: &RunConfig, hooks: &mut Hooks<'_>) -> Result<RunReport, Koopm
 /// Runs `config` on an already loaded dataset (its `system` part is ignored).
 pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Result<RunReport, KoopmanError> {
     let sym = &data.symmetry;
-    let dim = data.state_dim();
     let model = build_model::<f32>(&config.model, sym)?;
-    let edae = config.model.kind == ModelKind::Edae;
-    let map = edae.then(|| sym.to_model());
-    let series = |ts: &[crate::data::Trajectory]| -> Vec<Series<f32>> {
-        ts.iter().map(|t| Series::from_f64(dim, t.as_slice(), map)).collect()
-    };
-    // The eDAE is exactly equivariant and every error it is scored by is invariant under the
-    // group (orthogonal actions, observables mapped to themselves), so on a set augmented with
-    // the orbit of the model's own group each transformed copy scores what its original scores,
-    // up to float rounding: the eDAE is then evaluated on the originals only, |G| times cheaper.
-    let reduce = edae && data.orbit == sym.order();
-    let originals = |ts: &[crate::data::Trajectory]| -> Vec<crate::data::Trajectory> {
-        if reduce { ts.iter().step_by(data.orbit.max(1)).cloned().collect() } else { ts.to_vec() }
-    };
-    let (train_s, val_s, test_s) = (series(&data.train), series(&originals(&data.val)), series(&originals(&data.test)));
+    let kind = config.model.kind;
+    let map = (kind == ModelKind::Edae).then(|| sym.to_model());
+    let (train_s, val_s) = (series(&data.train, data.state_dim(), map), series(&evaluated(data, kind, &data.val), data.state_dim(), map));
     let test_h = config.train.test_horizon;
-    if let Some(short) = test_s.iter().find(|t| t.len <= test_h) {
-        return Err(KoopmanError::config(
-            "training.test_horizon",
-            format!("a test trajectory has {} states, too few for windows of {}", short.len, test_h + 1),
-        ));
-    }
-    let augment: Vec<Vec<f32>> = if config.model.kind == ModelKind::DaeAug {
+    check_test_horizon(data, kind, test_h)?;
+    let augment: Vec<Vec<f32>> = if kind == ModelKind::DaeAug {
         sym.representation().matrices().iter().map(|m| m.iter().map(|&v| v as f32).collect()).collect()
     } else {
         Vec::new()
@@ -91,6 +80,122 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
     if (hooks.cancelled)() {
         return Err(KoopmanError::Cancelled);
     }
+    let test = evaluate_test(&model, &trained.params, data, kind, Evaluation { horizon: test_h, threads: config.train.threads })?;
+    let eigenvalues = koopman_eigenvalues(&model, &trained.params).map_err(KoopmanError::Numerics)?;
+    let energy = energy_shares(&data.energy, data.dt)?;
+    Ok(RunReport {
+        state_pred_loss: test.metrics.state_pred_loss,
+        mse: test.metrics.mse,
+        pred_loss_per_step: test.metrics.per_step,
+        dt: data.dt,
+        epochs: trained.epochs,
+        best_epoch: trained.best_epoch,
+        best_val_loss: trained.best_val_loss,
+        train_seconds: trained.seconds,
+        params: model.n_params(),
+        state_dim: data.state_dim(),
+        latent_dim: model.latent_dim(),
+        hidden: model.hidden_dim(),
+        spectral_radius: spectral_radius(&eigenvalues),
+        eigenvalues,
+        observables: test.metrics.observables,
+        energy: Some(energy),
+        history: trained.history,
+        test_windows: test.windows,
+        model: TrainedModel {
+            config: config.model.clone(),
+            precision: config.train.precision,
+            params: trained.params,
+            symmetry: sym.clone(),
+            standardization: data.standardization.clone(),
+            dt: data.dt,
+        },
+    })
+}
+
+/// A trained model with everything needed to run it again: its configuration, the parameters of
+/// its best validation check, the state symmetry and standardisation of its dataset.
+#[derive(Clone, Debug)]
+pub struct TrainedModel {
+    pub config: ModelConfig,
+    /// The precision of its training step's products (evaluation is always f32).
+    pub precision: Precision,
+    pub params: Vec<f32>,
+    pub symmetry: StateSymmetry,
+    pub standardization: Option<Standardization>,
+    /// Seconds between states.
+    pub dt: f64,
+}
+
+/// The largest `|lambda|` of the Koopman eigenvalues `(re, im, subspace)`: above 1 the latent
+/// dynamics grow without bound.
+pub fn spectral_radius(eigenvalues: &[(f64, f64, String)]) -> f64 {
+    eigenvalues.iter().map(|(re, im, _)| re.hypot(*im)).fold(0.0, f64::max)
+}
+
+fn series(ts: &[Trajectory], dim: usize, map: Option<&[f64]>) -> Vec<Series<f32>> {
+    ts.iter().map(|t| Series::from_f64(dim, t.as_slice(), map)).collect()
+}
+
+/// The validation or test trajectories a model of `kind` is evaluated on.
+///
+/// The eDAE is exactly equivariant and every error it is scored by is invariant under the group
+/// (orthogonal actions, observables mapped to themselves), so on a set augmented with the orbit
+/// of the model's own group each transformed copy scores what its original scores, up to float
+/// rounding: the eDAE is then evaluated on the originals only, |G| times cheaper.
+fn evaluated(data: &Dataset, kind: ModelKind, ts: &[Trajectory]) -> Vec<Trajectory> {
+    if reduced(data, kind) { ts.iter().step_by(data.orbit.max(1)).cloned().collect() } else { ts.to_vec() }
+}
+
+fn reduced(data: &Dataset, kind: ModelKind) -> bool {
+    kind == ModelKind::Edae && data.orbit == data.symmetry.order()
+}
+
+fn check_test_horizon(data: &Dataset, kind: ModelKind, test_h: usize) -> Result<(), KoopmanError> {
+    if let Some(short) = evaluated(data, kind, &data.test).iter().find(|t| t.len() <= test_h) {
+        return Err(KoopmanError::config(
+            "training.test_horizon",
+            format!("a test trajectory has {} states, too few for windows of {}", short.len(), test_h + 1),
+        ));
+    }
+    Ok(())
+}
+
+/// How a test evaluation runs.
+#[derive(Clone, Copy, Debug)]
+pub struct Evaluation {
+    /// Windows of `horizon + 1` states.
+    pub horizon: usize,
+    pub threads: usize,
+}
+
+/// The test metrics of a model and the windows they cover.
+#[derive(Clone, Debug)]
+pub struct TestEvaluation {
+    pub metrics: TestMetrics,
+    /// Windows of the (orbit-augmented) test set.
+    pub windows: usize,
+}
+
+/// The test metrics of `params` on `data`'s test split: the evaluation of every job (and of `dha
+/// predict` on a saved model), in f32 whatever the training precision.
+pub fn evaluate_test(
+    model: &Model<f32>,
+    params: &[f32],
+    data: &Dataset,
+    kind: ModelKind,
+    how: Evaluation,
+) -> Result<TestEvaluation, KoopmanError> {
+    let dim = data.state_dim();
+    if model.state_dim() != dim {
+        return Err(KoopmanError::config(
+            "dataset",
+            format!("its states have {dim} dimensions, the model's {}", model.state_dim()),
+        ));
+    }
+    check_test_horizon(data, kind, how.horizon)?;
+    let map = (kind == ModelKind::Edae).then(|| data.symmetry.to_model());
+    let test_s = series(&evaluated(data, kind, &data.test), dim, map);
     let to_dataset: Option<Vec<f64>> = map.map(|m| {
         let mut t = vec![0.0; dim * dim];
         for j in 0..dim {
@@ -105,28 +210,9 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
         standardization: data.standardization.as_ref(),
         observables: &data.observables,
     };
-    let mut eval = EvalWork::new(&model, test_h);
-    let metrics = Threads::new(config.train.threads)?
-        .install(|par| test_metrics(&model, &trained.params, &test_s, &units, &mut eval, par));
-    let eigenvalues = koopman_eigenvalues(&model, &trained.params).map_err(KoopmanError::Numerics)?;
-    let energy = energy_shares(&data.energy, data.dt)?;
-    Ok(RunReport {
-        state_pred_loss: metrics.state_pred_loss,
-        mse: metrics.mse,
-        pred_loss_per_step: metrics.per_step,
-        dt: data.dt,
-        epochs: trained.epochs,
-        best_epoch: trained.best_epoch,
-        best_val_loss: trained.best_val_loss,
-        train_seconds: trained.seconds,
-        params: model.n_params(),
-        state_dim: dim,
-        latent_dim: model.latent_dim(),
-        hidden: model.hidden_dim(),
-        eigenvalues,
-        observables: metrics.observables,
-        energy: Some(energy),
-        history: trained.history,
-        test_windows: metrics.windows * if reduce { data.orbit } else { 1 },
-    })
+    let mut eval = EvalWork::new(model, how.horizon);
+    let metrics =
+        Threads::new(how.threads)?.install(|par| test_metrics(model, params, &test_s, &units, &mut eval, par));
+    let windows = metrics.windows * if reduced(data, kind) { data.orbit } else { 1 };
+    Ok(TestEvaluation { metrics, windows })
 }

@@ -43,6 +43,7 @@
 //! - Validation and test use every window (stride 1) of every trajectory, as the reference's
 //!   context windows; a validation check also runs after the last epoch.
 
+pub mod artifact;
 pub mod bf16;
 pub mod config;
 pub mod data;
@@ -63,7 +64,7 @@ pub mod train;
 
 pub use config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 pub use error::KoopmanError;
-pub use experiment::{RunReport, run, run_on};
+pub use experiment::{Evaluation, RunReport, TestEvaluation, TrainedModel, evaluate_test, run, run_on, spectral_radius};
 pub use hooks::{EpochReport, Hooks};
 pub use model::{DenseInit, EquivariantWeights, InitScheme};
 pub use nn::{BiasInit, Precision};

@@ -296,6 +296,11 @@ impl<T: Real> Model<T> {
         self.hidden
     }
 
+    /// The activation of the encoder's and decoder's hidden layers.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
     pub fn state_layout(&self) -> &IsoLayout {
         &self.state
     }

@@ -68,7 +68,7 @@ fn edae_config(latent: usize, hidden: usize) -> ModelConfig {
 
 /// enc(g x) = g enc(x), dec(g z) = g dec(z), K g = g K and whole rollouts commute with g, in f32
 /// (to 1e-5 of the outputs' scale; rollouts 4e-5).
-fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], what: &str) {
+pub(crate) fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], what: &str) {
     let errors = equivariance_errors(sym, model, params);
     for (part, e) in errors.parts() {
         let tol = if part == "rollout" { 4e-5 } else { 1e-5 };
@@ -79,7 +79,7 @@ fn check_equivariance(sym: &StateSymmetry, model: &Model<f32>, params: &[f32], w
 /// The largest equivariance errors of a model's parts over the group, relative to the scale of
 /// their outputs.
 #[derive(Debug, Clone, Copy)]
-struct EquivarianceErrors {
+pub(crate) struct EquivarianceErrors {
     encoder: f32,
     decoder: f32,
     koopman: f32,
@@ -92,7 +92,7 @@ impl EquivarianceErrors {
     }
 }
 
-fn equivariance_errors(sym: &StateSymmetry, model: &Model<f32>, params: &[f32]) -> EquivarianceErrors {
+pub(crate) fn equivariance_errors(sym: &StateSymmetry, model: &Model<f32>, params: &[f32]) -> EquivarianceErrors {
     let (dx, dz) = (model.state_dim(), model.latent_dim());
     let n = 9;
     let mut r = rng(41);

@@ -51,6 +51,8 @@ enum Products {
 /// One irrep block of an equivariant map.
 #[derive(Clone, Debug)]
 struct LinBlock {
+    /// Index of the irrep in the layouts' table.
+    irrep: usize,
     d: usize,
     m_out: usize,
     m_in: usize,
@@ -179,6 +181,28 @@ pub struct IsoLinear {
     precision: Precision,
 }
 
+/// One irrep block of an [`IsoLinear`] as its parameters describe it ([`IsoLinear::param_blocks`]):
+/// for every output component `i` (`0..d`) and copy `a`,
+/// `y[rows_out.0 + i m_out + a] = sum_s sum_{(i, j, v) in endomorphisms[s]} v sum_b Theta_s[a, b] x[rows_in.0 + j m_in + b]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlockParams {
+    /// Index of the irrep in the layouts' table.
+    pub irrep: usize,
+    /// `d`, the irrep's dimension.
+    pub dim: usize,
+    pub m_out: usize,
+    /// Zero when the input holds no copy of the irrep: the block's output is zero.
+    pub m_in: usize,
+    /// `(first row, rows)` of the block in the output and in the input.
+    pub rows_out: (usize, usize),
+    pub rows_in: (usize, usize),
+    /// Per endomorphism `s`: the nonzero entries `(i, j, Psi_s[i, j])`.
+    pub endomorphisms: Vec<Vec<(usize, usize, f64)>>,
+    /// Per endomorphism `s`: the offset of `Theta_s` (`m_out x m_in`, column-major) in the
+    /// model's parameters.
+    pub thetas: Vec<usize>,
+}
+
 fn is_identity(e: &[(usize, usize, f64)], d: usize) -> bool {
     e.len() == d && e.iter().all(|&(i, j, v)| i == j && v == 1.0) && (0..d).all(|i| e.iter().any(|&(a, _, _)| a == i))
 }
@@ -234,6 +258,7 @@ impl IsoLinear {
                 _ => 2 * thetas.len(),
             };
             blocks.push(LinBlock {
+                irrep: ob.irrep,
                 pack,
                 d,
                 m_out: ob.mult,
@@ -309,6 +334,23 @@ impl IsoLinear {
     /// `(first row, rows, parameter offset)` of the bias on the output.
     pub fn bias(&self) -> Option<(usize, usize, usize)> {
         self.bias
+    }
+
+    /// The irrep blocks and where their parameters are, in output order.
+    pub fn param_blocks(&self) -> Vec<BlockParams> {
+        self.blocks
+            .iter()
+            .map(|b| BlockParams {
+                irrep: b.irrep,
+                dim: b.d,
+                m_out: b.m_out,
+                m_in: b.m_in,
+                rows_out: (b.off_out, b.d * b.m_out),
+                rows_in: (b.off_in, b.d * b.m_in),
+                endomorphisms: b.psi.clone(),
+                thetas: b.thetas.clone(),
+            })
+            .collect()
     }
 
     /// Scratch that [`IsoLinear::backward`] needs (the gradient of the largest dense block).
