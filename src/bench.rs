@@ -91,6 +91,7 @@ async fn start(dir: &std::path::Path, namespace: &str) -> anyhow::Result<(Coordi
         zenoh_config: None,
         lease: Duration::from_secs(60),
         grace: Duration::from_secs(10),
+        uploads: Default::default(),
     })
     .await?;
     Ok((coordinator, endpoint))

@@ -156,6 +156,11 @@ pub struct CoordinatorArgs {
     /// How long a worker whose liveliness token vanished keeps its jobs, in seconds
     #[arg(long, value_name = "SECS", default_value = "5", value_parser = parse_secs)]
     pub grace_secs: Duration,
+    /// The largest trained model (file) accepted with a result, in MiB; workers learn it when
+    /// they say hello and fail a job whose model is larger, naming this flag. The paper's
+    /// largest models are about 20 MiB
+    #[arg(long, value_name = "MIB", default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub max_model_mb: u64,
     /// Users the router accepts: a file of `user:password` lines. Turns on authentication and
     /// a deny-by-default access-control list
     #[arg(long, value_name = "FILE")]
@@ -228,6 +233,10 @@ impl CoordinatorArgs {
             zenoh_config: self.net.zenoh_config.clone(),
             lease: self.lease_secs,
             grace: self.grace_secs,
+            uploads: dha_coordinator::uploads::UploadLimits {
+                max_model_bytes: self.max_model_mb << 20,
+                ..Default::default()
+            },
         })
     }
 }

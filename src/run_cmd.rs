@@ -174,6 +174,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             zenoh_config: None,
             lease: Duration::from_secs(args.lease_secs.max(1)),
             grace: Duration::from_secs(5),
+            uploads: Default::default(),
         })
         .await
         .context("cannot start the embedded coordinator")?;

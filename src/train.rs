@@ -75,7 +75,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     if let (Some(path), Some(mut w)) = (&args.metrics, metrics) {
         w.flush().with_context(|| format!("cannot write {}", path.display()))?;
     }
-    let result = result?;
+    let result = result?.result;
     let json = serde_json::to_string_pretty(&result)?;
     match &args.out {
         Some(path) => std::fs::write(path, json + "\n").with_context(|| format!("cannot write {}", path.display()))?,

@@ -830,7 +830,7 @@ fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
     let mut c = Cluster::new("version");
     let keys = dha_proto::Keys::new(&c.namespace).unwrap();
     let endpoint = c.endpoint();
-    // A stand-in coordinator that speaks protocol version 2.
+    // A stand-in coordinator that speaks a later protocol version.
     let _router = c.rt.block_on(async {
         let mut net = dha_proto::net::NetSettings::new(dha_zenoh::Mode::Router);
         net.listen = vec![endpoint.clone()];
@@ -838,7 +838,7 @@ fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
         let queryable = session.declare_queryable(keys.hello()).await.unwrap();
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
-                let future = br#"{"v": 2, "body": {"Ok": {"lease_ms": 1, "renew_every_ms": 1}}}"#;
+                let future = br#"{"v": 99, "body": {"Ok": {"lease_ms": 1, "renew_every_ms": 1}}}"#;
                 let _ = query.reply(query.key_expr().clone(), future.to_vec()).await;
             }
         });
@@ -933,6 +933,8 @@ fn a_coordinator_that_keeps_asking_for_metrics_is_not_hammered() {
                         dha_proto::encode(&dha_proto::Reply::Ok(dha_proto::HelloAck {
                             lease_ms: 30_000,
                             renew_every_ms: 1000,
+                            max_model_bytes: 1 << 20,
+                            chunk_bytes: 1 << 16,
                         }))
                     } else if key == keys.lease() {
                         let jobs = if leased.swap(true, std::sync::atomic::Ordering::SeqCst) {

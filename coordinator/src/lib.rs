@@ -5,6 +5,7 @@
 //! - [`server`]: the running coordinator: an embedded Zenoh router (or a session on an
 //!   existing router network), the queryables workers and clients talk to, the metric
 //!   subscriber, worker liveliness and lease deadlines.
+//! - [`uploads`]: model uploads in progress, in memory until their delivery commits them.
 //! - [`client`]: the client side of submit / status / cancel / retry, for the command line.
 //!
 //! The coordinator never trains and never blocks in a Zenoh callback: callbacks only decode and
@@ -13,6 +14,7 @@
 pub mod client;
 pub mod server;
 pub mod store;
+pub mod uploads;
 
 pub use client::{Client, ClientError};
 pub use server::{Coordinator, CoordinatorConfig, StartError};

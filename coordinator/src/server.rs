@@ -2,7 +2,7 @@
 //!
 //! Tasks and channels (everything ends on the shutdown signal, a `watch` channel):
 //! - the **writer** ([`crate::store`]) owns every database write;
-//! - the **queryable callbacks** (hello, lease, renew, deliver, submit, status, cancel,
+//! - the **queryable callbacks** (hello, lease, renew, upload, deliver, submit, status, cancel,
 //!   retry) only `try_send` the query into the request channel; the **dispatcher** spawns one
 //!   handler task per request (at most [`MAX_IN_FLIGHT`] at once), which decodes it, calls the
 //!   store or the reader, and replies after the commit. A request that finds the channel full
@@ -14,7 +14,10 @@
 //!   task, which marks a deleted worker suspect and, after the grace period, ends its running
 //!   attempts as lost (re-queued);
 //! - the **deadline scan** ends attempts whose lease passed (a hung worker keeps its token
-//!   until the link lease, but stops renewing).
+//!   until the link lease, but stops renewing), and drops model uploads left idle.
+//!
+//! Model uploads are staged in memory ([`crate::uploads`]) until the delivery that names the
+//! model hands their bytes to the writer, which commits result and model in one transaction.
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -25,8 +28,8 @@ use std::time::{Duration, Instant};
 use dha_proto::net::NetSettings;
 use dha_proto::{
     CancelRequest, ChangedReply, DecodeError, Delivery, ErrorCode, ErrorReply, HelloAck, Keys, LeaseGrant,
-    LeaseRequest, MetricBatch, RenewReply, RenewRequest, Reply, RetryRequest, StatusRequest, SubmitReply, SubmitSweep,
-    Sweep, WorkerHello, decode, encode,
+    LeaseRequest, MetricBatch, ModelChunk, Outcome, RenewReply, RenewRequest, Reply, RetryRequest, StatusRequest,
+    SubmitReply, SubmitSweep, Sweep, UploadAck, WorkerHello, decode, encode,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -37,6 +40,7 @@ use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 
 use crate::store::{self, OpenError, Reader, Store, StoreConfig, StoreError, now_ms};
+use crate::uploads::{UploadError, UploadLimits, Uploads};
 use dha_zenoh::ConfigError;
 
 /// Requests handled concurrently at most.
@@ -55,6 +59,8 @@ pub struct CoordinatorConfig {
     pub lease: Duration,
     /// How long a worker whose liveliness token vanished keeps its jobs.
     pub grace: Duration,
+    /// Model sizes and upload staging.
+    pub uploads: UploadLimits,
 }
 
 /// Why the coordinator could not start.
@@ -75,6 +81,7 @@ enum RequestKind {
     Hello,
     Lease,
     Renew,
+    Upload,
     Deliver,
     Submit,
     Status,
@@ -87,6 +94,7 @@ struct Handlers {
     store: Store,
     reader: Reader,
     lease_ms: u64,
+    uploads: Uploads,
 }
 
 /// A running coordinator; stop it with [`Coordinator::shutdown`].
@@ -138,6 +146,7 @@ impl Coordinator {
             store: store.clone(),
             reader: reader.clone(),
             lease_ms: config.lease.as_millis() as u64,
+            uploads: Uploads::new(config.uploads.clone()),
         });
         let mut declarations: Vec<Box<dyn Send>> = Vec::new();
 
@@ -146,6 +155,7 @@ impl Coordinator {
             (RequestKind::Hello, keys.hello()),
             (RequestKind::Lease, keys.lease()),
             (RequestKind::Renew, keys.renew()),
+            (RequestKind::Upload, keys.upload()),
             (RequestKind::Deliver, keys.deliver()),
             (RequestKind::Submit, keys.submit()),
             (RequestKind::Status, keys.status()),
@@ -200,7 +210,7 @@ impl Coordinator {
         let tasks = vec![
             tokio::spawn(dispatch(req_rx, ctx.clone(), in_flight.clone(), shutdown_rx.clone())),
             tokio::spawn(liveliness_task(live_rx, store.clone(), config.grace, shutdown_rx.clone())),
-            tokio::spawn(deadline_task(store.clone(), config.lease, shutdown_rx)),
+            tokio::spawn(deadline_task(ctx.clone(), config.lease, shutdown_rx)),
         ];
         info!(
             namespace = keys.prefix(),
@@ -348,6 +358,7 @@ async fn handle(kind: RequestKind, query: Query, ctx: &Handlers) {
         RequestKind::Hello => answer(&payload, |h| hello(ctx, h)).await,
         RequestKind::Lease => answer(&payload, |r| lease(ctx, r)).await,
         RequestKind::Renew => answer(&payload, |r| renew(ctx, r)).await,
+        RequestKind::Upload => answer(&payload, |c| upload(ctx, c)).await,
         RequestKind::Deliver => answer(&payload, |d| deliver(ctx, d)).await,
         RequestKind::Submit => answer(&payload, |s| submit(ctx, s)).await,
         RequestKind::Status => answer(&payload, |s| status(ctx, s)).await,
@@ -402,7 +413,13 @@ async fn hello(ctx: &Handlers, h: WorkerHello) -> Reply<HelloAck> {
     check_worker_id(&h.worker_id)?;
     info!(worker_id = %h.worker_id, host = %h.host, pid = h.pid, slots = h.slots, release = %h.release, "worker hello");
     ctx.store.hello(h).await.map_err(refuse)?;
-    Ok(HelloAck { lease_ms: ctx.lease_ms, renew_every_ms: (ctx.lease_ms / 3).max(50) })
+    let limits = ctx.uploads.limits();
+    Ok(HelloAck {
+        lease_ms: ctx.lease_ms,
+        renew_every_ms: (ctx.lease_ms / 3).max(50),
+        max_model_bytes: limits.max_model_bytes,
+        chunk_bytes: limits.chunk_bytes,
+    })
 }
 
 async fn lease(ctx: &Handlers, r: LeaseRequest) -> Reply<LeaseGrant> {
@@ -421,10 +438,49 @@ async fn renew(ctx: &Handlers, r: RenewRequest) -> Reply<RenewReply> {
     Ok(RenewReply { revoked })
 }
 
+/// A piece of a model upload, from the worker that holds the attempt.
+async fn upload(ctx: &Handlers, c: ModelChunk) -> Reply<UploadAck> {
+    check_worker_id(&c.worker_id)?;
+    let holder = ctx.reader.attempt_holder(c.job_id, c.attempt).await.map_err(refuse)?;
+    match holder {
+        Some(h) if h == c.worker_id => {}
+        Some(h) => {
+            return Err(invalid(format!(
+                "attempt {} of job {} is held by worker `{h}`, not `{}`",
+                c.attempt, c.job_id, c.worker_id
+            )));
+        }
+        None => return Err(invalid(format!("job {} has no attempt {}", c.job_id, c.attempt))),
+    }
+    ctx.uploads.put(&c).map_err(|e| {
+        let code = if e.retryable() { ErrorCode::Unavailable } else { ErrorCode::Invalid };
+        if !matches!(e, UploadError::Busy { .. }) {
+            warn!(job_id = c.job_id, attempt = c.attempt, worker_id = %c.worker_id, error = %e, "model upload refused");
+        }
+        ErrorReply { code, message: e.to_string() }
+    })
+}
+
 async fn deliver(ctx: &Handlers, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
     let span = info_span!("deliver", job_id = d.job_id, attempt = d.attempt, worker_id = %d.worker_id);
     async {
-        let ack = ctx.store.deliver(d).await.map_err(refuse)?;
+        let key = (d.job_id, d.attempt);
+        let (bytes, held) = match &d.outcome {
+            Outcome::Done { model: Some(r), .. } => match ctx.uploads.complete(key, r) {
+                Ok(bytes) => (Some(bytes), r.size),
+                Err(held) => (None, held),
+            },
+            _ => (None, 0),
+        };
+        let ack = ctx.store.deliver(d, bytes).await.map_err(refuse)?;
+        let ack = match ack {
+            dha_proto::DeliveryAck::NeedModel { .. } => dha_proto::DeliveryAck::NeedModel { received: held },
+            dha_proto::DeliveryAck::NeedMetrics { stored } => dha_proto::DeliveryAck::NeedMetrics { stored },
+            done => {
+                ctx.uploads.forget(key);
+                done
+            }
+        };
         debug!(?ack, "delivery answered");
         Ok(ack)
     }
@@ -503,14 +559,18 @@ async fn liveliness_task(
     }
 }
 
-async fn deadline_task(store: Store, lease: Duration, mut shutdown: watch::Receiver<bool>) {
+async fn deadline_task(ctx: Arc<Handlers>, lease: Duration, mut shutdown: watch::Receiver<bool>) {
     let every = (lease / 4).clamp(Duration::from_millis(100), Duration::from_secs(5));
     let mut tick = tokio::time::interval(every);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         tokio::select! {
             _ = tick.tick() => {
-                match store.expire(now_ms()).await {
+                let dropped = ctx.uploads.sweep_idle();
+                if dropped > 0 {
+                    info!(uploads = dropped, "idle model uploads dropped");
+                }
+                match ctx.store.expire(now_ms()).await {
                     Ok(expired) if !expired.is_empty() => {
                         info!(attempts = expired.len(), "expired leases re-queued");
                     }

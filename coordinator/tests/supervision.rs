@@ -23,6 +23,7 @@ async fn a_writer_panic_is_reported_not_swallowed() {
         zenoh_config: None,
         lease: Duration::from_secs(30),
         grace: Duration::from_secs(1),
+        uploads: Default::default(),
     })
     .await
     .unwrap();

@@ -43,6 +43,7 @@ fn result(seed: f64) -> JobResult {
         eigenvalues: vec![Eigenvalue { re: 0.5, im: 0.1, isotypic: "A".into() }],
         observables: Vec::new(),
         energy: None,
+        spectral_radius: None,
     }
 }
 
@@ -76,7 +77,7 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
         match i {
             0..=2 => {
                 store.ingest_wait(batch(points(0, 3))).await.unwrap();
-                let outcome = Outcome::Done { result: result(lease.spec.seed as f64) };
+                let outcome = Outcome::Done { result: result(lease.spec.seed as f64), model: None };
                 let d = Delivery {
                     worker_id: "w1".into(),
                     job_id: a.job_id,
@@ -85,7 +86,7 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
                     metric_count: 6,
                     metrics: None,
                 };
-                store.deliver(d).await.unwrap();
+                store.deliver(d, None).await.unwrap();
             }
             3 => {
                 let outcome = Outcome::Failed { kind: FailureKind::Diverged, error: "loss is NaN".into() };
@@ -97,7 +98,7 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
                     metric_count: 0,
                     metrics: None,
                 };
-                store.deliver(d).await.unwrap();
+                store.deliver(d, None).await.unwrap();
             }
             _ => store.ingest_wait(batch(points(0, 2))).await.unwrap(),
         }

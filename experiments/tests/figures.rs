@@ -269,6 +269,7 @@ fn fake_result(job: &JobSpec) -> JobResult {
         eigenvalues,
         observables,
         energy,
+        spectral_radius: None,
     }
 }
 

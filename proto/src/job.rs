@@ -108,6 +108,9 @@ pub enum SystemSpec {
         /// Make the job fail this way instead of completing.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         fail: Option<NoopFailure>,
+        /// Deliver a stand-in model file with a payload of this many bytes (none when absent).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        model_bytes: Option<u64>,
     },
 }
 
@@ -260,6 +263,7 @@ pub enum SystemDraft {
         sleep_ms: Option<u64>,
         metric_points: Option<u64>,
         fail: Option<NoopFailure>,
+        model_bytes: Option<u64>,
     },
 }
 
@@ -416,11 +420,12 @@ fn resolve_system(draft: &SystemDraft) -> Result<(SystemSpec, Family), SpecError
             },
             Family::Synthetic,
         ),
-        SystemDraft::Noop { sleep_ms, metric_points, fail } => (
+        SystemDraft::Noop { sleep_ms, metric_points, fail, model_bytes } => (
             SystemSpec::Noop {
                 sleep_ms: sleep_ms.unwrap_or(0),
                 metric_points: metric_points.unwrap_or(0),
                 fail: *fail,
+                model_bytes: *model_bytes,
             },
             Family::Synthetic,
         ),
@@ -511,10 +516,13 @@ impl JobSpec {
                 }
                 None
             }
-            SystemSpec::Noop { sleep_ms, metric_points, .. } => {
+            SystemSpec::Noop { sleep_ms, metric_points, model_bytes, .. } => {
                 check(*sleep_ms <= 24 * 3600 * 1000, "system.sleep_ms", || format!("at most one day, got {sleep_ms}"))?;
                 check(*metric_points <= 100_000_000, "system.metric_points", || {
                     format!("at most 1e8, got {metric_points}")
+                })?;
+                check(model_bytes.is_none_or(|b| b <= 1 << 32), "system.model_bytes", || {
+                    format!("at most 2^32, got {}", model_bytes.unwrap_or(0))
                 })?;
                 None
             }

@@ -49,6 +49,10 @@ impl Keys {
     pub fn deliver(&self) -> String {
         self.coord("deliver")
     }
+    /// Queryable: [`crate::ModelChunk`] -> [`crate::UploadAck`] (since version 2).
+    pub fn upload(&self) -> String {
+        self.coord("upload")
+    }
     /// Queryable: [`crate::SubmitSweep`] -> [`crate::SubmitReply`].
     pub fn submit(&self) -> String {
         self.coord("submit")

@@ -5,15 +5,18 @@
 //! [`DecodeError::Version`], never a confusing parse error. Requests are Zenoh queries to the
 //! coordinator's queryables (see [`crate::keys`]); metric batches are publications.
 //!
-//! Unless a type says otherwise it exists since protocol version 1.
+//! Unless a type says otherwise it exists since protocol version 1. Version 2 added the trained
+//! model to a done outcome ([`Outcome::Done::model`], uploaded in [`ModelChunk`]s,
+//! [`DeliveryAck::NeedModel`]), the model limits of [`HelloAck`], the model store in
+//! [`StatusReply`] and [`FailureKind::TooLarge`].
 
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
 use crate::job::JobSpec;
 use crate::result::{JobResult, MetricPoint};
 
-/// The protocol version this build speaks. Bump it on any incompatible change of a message.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// The protocol version this build speaks. Bump it on any change of a message's wire form.
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// What goes on the wire: the version, then the message.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -106,6 +109,11 @@ pub struct HelloAck {
     pub lease_ms: u64,
     /// How often the worker should renew its leases.
     pub renew_every_ms: u64,
+    /// The largest model file the coordinator accepts (since version 2): a worker refuses to
+    /// send a larger one.
+    pub max_model_bytes: u64,
+    /// The largest chunk of a model upload, in bytes before encoding (since version 2).
+    pub chunk_bytes: u64,
 }
 
 /// A worker with free slots asks for jobs (query on `coord/lease`).
@@ -172,12 +180,26 @@ pub struct MetricBatch {
     pub points: Vec<MetricPoint>,
 }
 
+/// A model file by its content: the SHA-256 (lowercase hex) and size of its bytes. Since
+/// version 2.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelRef {
+    pub sha256: String,
+    pub size: u64,
+}
+
 /// How an attempt ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "status", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Outcome {
     Done {
         result: JobResult,
+        /// The model the result was computed with (since version 2; every training job has
+        /// one, a no-op job when asked). Its bytes are uploaded in [`ModelChunk`]s before the
+        /// delivery; the coordinator commits the result and the model together or neither.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        model: Option<ModelRef>,
     },
     /// The job itself failed; retrying the same spec gives the same failure.
     Failed {
@@ -197,6 +219,8 @@ pub enum FailureKind {
     BadInput,
     /// Anything else that went wrong while running the job.
     Internal,
+    /// The trained model is larger than the coordinator accepts (since version 2).
+    TooLarge,
 }
 
 impl FailureKind {
@@ -205,6 +229,7 @@ impl FailureKind {
             FailureKind::Diverged => "diverged",
             FailureKind::BadInput => "bad_input",
             FailureKind::Internal => "internal",
+            FailureKind::TooLarge => "too_large",
         }
     }
 }
@@ -237,6 +262,67 @@ pub enum DeliveryAck {
     /// Fewer metric points are stored than the delivery counts: send them all again with
     /// `metrics` set. Nothing was committed yet.
     NeedMetrics { stored: u64 },
+    /// The coordinator holds only the first `received` bytes of the delivery's model (none
+    /// after a restart): upload the rest from there, then deliver again. Nothing was committed
+    /// yet. Since version 2.
+    NeedModel { received: u64 },
+}
+
+/// A piece of an attempt's model file, uploaded before its delivery (query on
+/// `coord/upload`). Pieces go in order; a piece the coordinator has already is acknowledged
+/// again. Since version 2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelChunk {
+    pub worker_id: String,
+    pub job_id: i64,
+    pub attempt: u32,
+    /// The whole file's content reference (the same in every piece).
+    pub model: ModelRef,
+    /// Where in the file this piece starts.
+    pub offset: u64,
+    /// The piece's bytes, base64 (standard alphabet, padded); at most
+    /// [`HelloAck::chunk_bytes`] before encoding.
+    pub data: String,
+}
+
+impl ModelChunk {
+    /// The piece of `file` at `offset`, at most `chunk` bytes.
+    pub fn of(ids: (&str, i64, u32), model: &ModelRef, file: &[u8], offset: u64, chunk: u64) -> ModelChunk {
+        use base64::Engine;
+        let start = (offset as usize).min(file.len());
+        let end = start.saturating_add(chunk.max(1) as usize).min(file.len());
+        ModelChunk {
+            worker_id: ids.0.to_owned(),
+            job_id: ids.1,
+            attempt: ids.2,
+            model: model.clone(),
+            offset,
+            data: base64::engine::general_purpose::STANDARD.encode(&file[start..end]),
+        }
+    }
+
+    /// The piece's bytes.
+    pub fn bytes(&self) -> Result<Vec<u8>, DecodeError> {
+        use base64::Engine;
+        base64::engine::general_purpose::STANDARD
+            .decode(&self.data)
+            .map_err(|e| DecodeError::Malformed(format!("model chunk data is not base64: {e}")))
+    }
+
+    /// An upper bound of [`ModelChunk::bytes`]'s length, without decoding.
+    pub fn decoded_len_bound(&self) -> u64 {
+        (self.data.len() as u64).div_ceil(4) * 3
+    }
+}
+
+/// The coordinator holds the first `received` bytes of the model; `complete` once they are all
+/// there and match its SHA-256. Since version 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UploadAck {
+    pub received: u64,
+    pub complete: bool,
 }
 
 /// A client submits a sweep file (query on `coord/submit`). The coordinator parses it again
@@ -306,11 +392,25 @@ pub struct WorkerStatus {
     pub completed: u64,
 }
 
+/// The coordinator's store of models (since version 2).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelStoreStatus {
+    /// Distinct model files stored (identical files are stored once).
+    pub models: u64,
+    /// Their bytes in all.
+    pub bytes: u64,
+    /// Results that have a model.
+    pub results_with_model: u64,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StatusReply {
     pub sweeps: Vec<SweepStatus>,
     pub workers: Vec<WorkerStatus>,
+    /// Since version 2.
+    pub models: ModelStoreStatus,
 }
 
 /// Cancels the queued and running jobs of a sweep (query on `coord/cancel`).
@@ -346,13 +446,13 @@ mod tests {
         let msg = LeaseRequest { worker_id: "w1".into(), max_jobs: 2 };
         let bytes = encode(&msg);
         assert_eq!(decode::<LeaseRequest>(&bytes).unwrap(), msg);
-        let other = br#"{"v": 2, "body": {"worker_id": "w1", "max_jobs": 2}}"#;
+        let other = br#"{"v": 9, "body": {"worker_id": "w1", "max_jobs": 2}}"#;
         assert_eq!(
             decode::<LeaseRequest>(other).unwrap_err(),
-            DecodeError::Version { got: 2, expected: PROTOCOL_VERSION }
+            DecodeError::Version { got: 9, expected: PROTOCOL_VERSION }
         );
         assert!(matches!(decode::<LeaseRequest>(b"\x00garbage"), Err(DecodeError::Malformed(_))));
-        let wrong_shape = br#"{"v": 1, "body": {"worker": "w1"}}"#;
+        let wrong_shape = br#"{"v": 2, "body": {"worker": "w1"}}"#;
         assert!(matches!(decode::<LeaseRequest>(wrong_shape), Err(DecodeError::Malformed(_))));
     }
 
@@ -364,20 +464,122 @@ mod tests {
         assert_eq!(decode::<Reply<DeliveryAck>>(&encode(&err)).unwrap(), err);
     }
 
-    /// The version-1 wire form of a message, pinned: changing it requires a version bump.
+    /// The version-2 wire form of every message, pinned: changing any of them requires a
+    /// version bump (and a new pin).
     #[test]
-    fn version_1_wire_form() {
-        let d = Delivery {
+    fn version_2_wire_forms() {
+        use crate::job::JobSpec;
+        let pin = |text: &str, bytes: Vec<u8>| assert_eq!(String::from_utf8(bytes).unwrap(), text);
+        let model = ModelRef { sha256: "ab".repeat(32), size: 1234 };
+        let result = crate::JobResult {
+            state_pred_loss: 0.5,
+            mse: f64::NAN,
+            pred_loss_per_step: vec![0.25],
+            dt: 0.1,
+            epochs: 3,
+            best_epoch: 2,
+            best_val_loss: 0.75,
+            train_seconds: 1.5,
+            params: 10,
+            state_dim: 2,
+            latent_dim: 4,
+            hidden: 8,
+            eigenvalues: vec![crate::Eigenvalue { re: 1.0, im: 0.0, isotypic: "all".into() }],
+            spectral_radius: Some(1.0),
+            observables: Vec::new(),
+            energy: None,
+        };
+        pin(
+            r#"{"v":2,"body":{"worker_id":"w","host":"h","pid":7,"slots":2,"release":"0.1.0"}}"#,
+            encode(&WorkerHello { worker_id: "w".into(), host: "h".into(), pid: 7, slots: 2, release: "0.1.0".into() }),
+        );
+        pin(
+            r#"{"v":2,"body":{"lease_ms":30000,"renew_every_ms":10000,"max_model_bytes":268435456,"chunk_bytes":1048576}}"#,
+            encode(&HelloAck { lease_ms: 30000, renew_every_ms: 10000, max_model_bytes: 256 << 20, chunk_bytes: 1 << 20 }),
+        );
+        pin(r#"{"v":2,"body":{"worker_id":"w","max_jobs":2}}"#, encode(&LeaseRequest { worker_id: "w".into(), max_jobs: 2 }));
+        let spec = JobSpec::from_json(r#"{"system": {"kind": "noop", "sleep_ms": 5}}"#).unwrap();
+        let lease = Lease { job_id: 3, attempt: 1, sweep: "s".into(), spec, lease_ms: 30000 };
+        let text = String::from_utf8(encode(&LeaseGrant { leases: vec![lease], retry_after_ms: 0 })).unwrap();
+        assert!(text.starts_with(r#"{"v":2,"body":{"leases":[{"job_id":3,"attempt":1,"sweep":"s","spec":{"system":{"kind":"noop","sleep_ms":5,"metric_points":0},"#), "{text}");
+        pin(
+            r#"{"v":2,"body":{"worker_id":"w","attempts":[{"job_id":3,"attempt":1}]}}"#,
+            encode(&RenewRequest { worker_id: "w".into(), attempts: vec![AttemptRef { job_id: 3, attempt: 1 }] }),
+        );
+        pin(r#"{"v":2,"body":{"revoked":[]}}"#, encode(&RenewReply { revoked: vec![] }));
+        pin(
+            r#"{"v":2,"body":{"worker_id":"w","job_id":3,"attempt":1,"points":[{"step":0,"name":"train_loss","value":null}]}}"#,
+            encode(&MetricBatch {
+                worker_id: "w".into(),
+                job_id: 3,
+                attempt: 1,
+                points: vec![crate::MetricPoint { step: 0, name: "train_loss".into(), value: f64::NAN }],
+            }),
+        );
+        let done = Delivery {
             worker_id: "w".into(),
             job_id: 4,
             attempt: 1,
-            outcome: Outcome::Failed { kind: FailureKind::Diverged, error: "NaN".into() },
+            outcome: Outcome::Done { result, model: Some(model.clone()) },
             metric_count: 2,
             metrics: None,
         };
-        assert_eq!(
-            String::from_utf8(encode(&d)).unwrap(),
-            r#"{"v":1,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"diverged","error":"NaN"},"metric_count":2}}"#
+        pin(
+            &format!(
+                r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":1,"outcome":{{"status":"done","result":{{"state_pred_loss":0.5,"mse":null,"pred_loss_per_step":[0.25],"dt":0.1,"epochs":3,"best_epoch":2,"best_val_loss":0.75,"train_seconds":1.5,"params":10,"state_dim":2,"latent_dim":4,"hidden":8,"eigenvalues":[{{"re":1.0,"im":0.0,"isotypic":"all"}}],"spectral_radius":1.0,"observables":[],"energy":null}},"model":{{"sha256":"{}","size":1234}}}},"metric_count":2}}}}"#,
+                "ab".repeat(32)
+            ),
+            encode(&done),
         );
+        let failed = Delivery {
+            outcome: Outcome::Failed { kind: FailureKind::TooLarge, error: "big".into() },
+            metric_count: 0,
+            ..done.clone()
+        };
+        pin(
+            r#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"too_large","error":"big"},"metric_count":0}}"#,
+            encode(&failed),
+        );
+        let released = Delivery { outcome: Outcome::Released, metric_count: 0, ..done.clone() };
+        pin(
+            r#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"released"},"metric_count":0}}"#,
+            encode(&released),
+        );
+        pin(r#"{"v":2,"body":{"Ok":{"ack":"need_model","received":10}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedModel { received: 10 })));
+        pin(r#"{"v":2,"body":{"Ok":{"ack":"need_metrics","stored":3}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedMetrics { stored: 3 })));
+        pin(
+            r#"{"v":2,"body":{"Err":{"code":"unavailable","message":"busy"}}}"#,
+            encode(&Err::<DeliveryAck, _>(ErrorReply { code: ErrorCode::Unavailable, message: "busy".into() })),
+        );
+        let chunk = ModelChunk::of(("w", 4, 1), &model, b"hello model", 6, 100);
+        assert_eq!(chunk.bytes().unwrap(), b"model");
+        pin(
+            &format!(r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":1,"model":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
+            encode(&chunk),
+        );
+        pin(r#"{"v":2,"body":{"received":11,"complete":true}}"#, encode(&UploadAck { received: 11, complete: true }));
+        pin(r#"{"v":2,"body":{"file_name":"s.toml","source":"x"}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into() }));
+        pin(r#"{"v":2,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
+        pin(r#"{"v":2,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
+        pin(
+            r#"{"v":2,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0}}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
+            encode(&StatusReply {
+                sweeps: vec![SweepStatus { name: "s".into(), counts: JobCounts { queued: 1, done: 2, ..JobCounts::default() } }],
+                workers: vec![WorkerStatus { worker_id: "w".into(), host: "h".into(), slots: 2, alive: true, running: 1, completed: 5 }],
+                models: ModelStoreStatus { models: 2, bytes: 300, results_with_model: 2 },
+            }),
+        );
+        pin(r#"{"v":2,"body":{"sweep":"s"}}"#, encode(&CancelRequest { sweep: "s".into() }));
+        pin(r#"{"v":2,"body":{"sweep":"s","include_cancelled":true}}"#, encode(&RetryRequest { sweep: "s".into(), include_cancelled: true }));
+        pin(r#"{"v":2,"body":{"sweep":"s","changed":3}}"#, encode(&ChangedReply { sweep: "s".into(), changed: 3 }));
+    }
+
+    /// A peer of protocol version 1 (an older release) is told what it is, not misread.
+    #[test]
+    fn a_version_1_message_is_refused_by_version() {
+        let v1 = br#"{"v":1,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"diverged","error":"NaN"},"metric_count":2}}"#;
+        let e = decode::<Delivery>(v1).unwrap_err();
+        assert_eq!(e, DecodeError::Version { got: 1, expected: 2 });
+        assert!(e.to_string().contains("version 1") && e.to_string().contains("speaks 2"), "{e}");
     }
 }

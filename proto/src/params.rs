@@ -96,7 +96,7 @@ use Section::{Model, System, Training};
 use SqlType::{Integer, Real, Text};
 
 /// Every job parameter, in display order (system, model, training).
-pub const PARAMS: [Param; 28] = [
+pub const PARAMS: [Param; 29] = [
     p(System, "kind", "system", Text),
     p(System, "group", "group_name", Text),
     p(System, "state_dim", "state_dim", Integer),
@@ -110,6 +110,7 @@ pub const PARAMS: [Param; 28] = [
     p(System, "sleep_ms", "sleep_ms", Integer),
     p(System, "metric_points", "metric_points", Integer),
     p(System, "fail", "fail", Text),
+    p(System, "model_bytes", "model_bytes", Integer),
     p(Model, "kind", "model", Text),
     p(Model, "latent_ratio", "latent_ratio", Real),
     p(Model, "hidden", "hidden", Integer),

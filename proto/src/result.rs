@@ -107,6 +107,10 @@ pub struct JobResult {
     /// Hidden width used (after the power-of-two rule).
     pub hidden: u32,
     pub eigenvalues: Vec<Eigenvalue>,
+    /// The largest `|lambda|` of K (since protocol version 2): above 1 the model's forecasts
+    /// grow without bound. `None` when the job has no Koopman operator, or from older releases.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spectral_radius: Option<f64>,
     /// Per-observable errors for structured states (mini-cheetah); empty otherwise.
     #[serde(default)]
     pub observables: Vec<ObservableError>,

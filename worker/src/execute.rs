@@ -68,15 +68,37 @@ impl JobFailure {
     }
 }
 
+/// A finished job: its result and the model file it was computed with (see
+/// `dha_koopman::artifact`; a no-op job has one only when its spec asks for `model_bytes`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Completed {
+    pub result: JobResult,
+    pub model: Option<Vec<u8>>,
+}
+
+/// What a model file records of the job it came from: the spec (with its seed) and its config
+/// hash, the job's identity in every results database.
+pub fn provenance(spec: &JobSpec) -> serde_json::Value {
+    serde_json::json!({ "spec": spec, "config_hash": spec.config_hash() })
+}
+
 /// Runs a job to completion. `metric` receives every metric point as it is produced, in order.
 pub fn execute(
     spec: &JobSpec,
     ctx: &ExecContext,
     metric: &mut dyn FnMut(MetricPoint),
-) -> Result<JobResult, JobFailure> {
+) -> Result<Completed, JobFailure> {
     match &spec.system {
-        SystemSpec::Noop { sleep_ms, metric_points, fail } => {
-            run_noop(spec.seed, *sleep_ms, *metric_points, *fail, ctx, metric)
+        SystemSpec::Noop { sleep_ms, metric_points, fail, model_bytes } => {
+            let result = run_noop(spec.seed, *sleep_ms, *metric_points, *fail, ctx, metric)?;
+            let model = match model_bytes {
+                Some(n) => Some(
+                    dha_koopman::artifact::save_noop(provenance(spec), env!("CARGO_PKG_VERSION"), *n as usize, spec.seed)
+                        .map_err(|e| JobFailure::new(FailureKind::Internal, format!("the stand-in model: {e}")))?,
+                ),
+                None => None,
+            };
+            Ok(Completed { result, model })
         }
         SystemSpec::Linear { .. } | SystemSpec::MiniCheetah { .. } | SystemSpec::Trajectories { .. } => {
             run_training(spec, ctx, metric)
@@ -171,7 +193,7 @@ fn run_training(
     spec: &JobSpec,
     ctx: &ExecContext,
     metric: &mut dyn FnMut(MetricPoint),
-) -> Result<JobResult, JobFailure> {
+) -> Result<Completed, JobFailure> {
     let config = run_config(spec, ctx)?;
     let mut on_epoch = |r: &dha_koopman::EpochReport| {
         let step = u64::from(r.epoch);
@@ -190,7 +212,26 @@ fn run_training(
     let cancelled = || ctx.cancelled();
     let report =
         dha_koopman::run(&config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).map_err(failure)?;
-    Ok(job_result(report))
+    let model = save_model(spec, &config, &report)?;
+    Ok(Completed { result: job_result(report), model: Some(model) })
+}
+
+/// The model file of a finished training job.
+pub fn save_model(spec: &JobSpec, config: &RunConfig, report: &RunReport) -> Result<Vec<u8>, JobFailure> {
+    use dha_koopman::artifact::{Record, SaveInput, finite, save};
+    let record = Record {
+        epochs: report.epochs,
+        best_epoch: report.best_epoch,
+        best_val_loss: finite(report.best_val_loss),
+        test_horizon: config.train.test_horizon,
+        test_windows: report.test_windows,
+        state_pred_loss: finite(report.state_pred_loss),
+        mse: finite(report.mse),
+        spectral_radius: finite(report.spectral_radius),
+    };
+    let input =
+        SaveInput { model: &report.model, record, job: provenance(spec), dha_version: env!("CARGO_PKG_VERSION") };
+    save(&input).map_err(|e| JobFailure::new(FailureKind::Internal, format!("saving the trained model: {e}")))
 }
 
 /// How a koopman error is reported.
@@ -207,6 +248,7 @@ pub fn failure(e: KoopmanError) -> JobFailure {
 /// The wire result of a run.
 pub fn job_result(r: RunReport) -> JobResult {
     JobResult {
+        spectral_radius: dha_koopman::artifact::finite(r.spectral_radius),
         state_pred_loss: r.state_pred_loss,
         mse: r.mse,
         pred_loss_per_step: r.pred_loss_per_step,
@@ -284,6 +326,7 @@ fn run_noop(
         eigenvalues: Vec::new(),
         observables: Vec::new(),
         energy: None,
+        spectral_radius: None,
     })
 }
 
@@ -297,7 +340,7 @@ mod tests {
             .unwrap();
         let ctx = ExecContext::new(PathBuf::from("/nonexistent"), 1);
         let mut points = Vec::new();
-        let result = execute(&spec, &ctx, &mut |p| points.push(p)).unwrap();
+        let result = execute(&spec, &ctx, &mut |p| points.push(p)).unwrap().result;
         assert_eq!(points.len(), 5);
         assert_eq!(points[4].step, 4);
         assert_eq!(result.state_pred_loss, 7.0);
@@ -325,7 +368,8 @@ mod tests {
         .unwrap();
         let ctx = ExecContext::new(data_dir(), 1);
         let mut points = Vec::new();
-        let result = execute(&spec, &ctx, &mut |p| points.push(p)).unwrap();
+        let done = execute(&spec, &ctx, &mut |p| points.push(p)).unwrap();
+        let result = done.result;
         assert_eq!(result.epochs, 4);
         assert_eq!(result.state_dim, 10);
         assert_eq!(result.latent_dim, 30);
@@ -342,9 +386,16 @@ mod tests {
         assert_eq!(train.iter().map(|p| p.step).collect::<Vec<_>>(), vec![1, 2, 3, 4]);
         let val: Vec<_> = points.iter().filter(|p| p.name == "val_loss").map(|p| p.step).collect();
         assert_eq!(val, vec![2, 4]);
-        // The same job repeats exactly.
+        // The same job repeats exactly, its model file too.
         let again = execute(&spec, &ctx, &mut |_| {}).unwrap();
-        assert_eq!(again.state_pred_loss.to_bits(), result.state_pred_loss.to_bits());
+        assert_eq!(again.result.state_pred_loss.to_bits(), result.state_pred_loss.to_bits());
+        assert_eq!(again.model, done.model);
+        let Ok(dha_koopman::artifact::ModelFile::Koopman(m)) = dha_koopman::artifact::load(done.model.as_ref().unwrap(), u64::MAX) else {
+            panic!("a Koopman model file");
+        };
+        assert_eq!(m.header.job["config_hash"], spec.config_hash());
+        assert_eq!(m.header.record.state_pred_loss, Some(result.state_pred_loss));
+        assert_eq!(result.spectral_radius, m.header.record.spectral_radius);
     }
 
     #[test]

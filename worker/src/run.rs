@@ -9,14 +9,14 @@
 
 use std::collections::HashMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use dha_proto::net::NetSettings;
 use dha_proto::{
-    AttemptRef, DecodeError, Delivery, DeliveryAck, ErrorCode, HelloAck, Keys, Lease, LeaseGrant, LeaseRequest,
-    MetricPoint, Outcome, RenewReply, RenewRequest, WorkerHello,
+    AttemptRef, DecodeError, Delivery, DeliveryAck, ErrorCode, FailureKind, HelloAck, Keys, Lease, LeaseGrant,
+    LeaseRequest, MetricPoint, ModelChunk, ModelRef, Outcome, RenewReply, RenewRequest, UploadAck, WorkerHello,
 };
 use serde::Serialize;
 use tokio::sync::{Semaphore, mpsc, watch};
@@ -98,9 +98,17 @@ struct Shared {
     spool: Spool,
     running: Mutex<HashMap<AttemptRef, Arc<Running>>>,
     shutdown: watch::Receiver<bool>,
+    /// The coordinator's model limits, from its last hello answer.
+    max_model_bytes: AtomicU64,
+    chunk_bytes: AtomicU64,
 }
 
 impl Shared {
+    fn limits(&self, ack: &HelloAck) {
+        self.max_model_bytes.store(ack.max_model_bytes, Ordering::Relaxed);
+        self.chunk_bytes.store(ack.chunk_bytes.max(1), Ordering::Relaxed);
+    }
+
     /// Stops renewing an attempt.
     fn forget(&self, key: AttemptRef) {
         if let Ok(mut running) = self.running.lock() {
@@ -192,13 +200,20 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
     info!(slots = config.slots, lease_ms = ack.lease_ms, spool = %spool.dir().display(), "worker ready");
 
     let slots = Arc::new(Semaphore::new(config.slots.max(1)));
-    let shared =
-        Arc::new(Shared { config, session, spool, running: Mutex::new(HashMap::new()), shutdown: shutdown.clone() });
+    let shared = Arc::new(Shared {
+        config,
+        session,
+        spool,
+        running: Mutex::new(HashMap::new()),
+        shutdown: shutdown.clone(),
+        max_model_bytes: AtomicU64::new(ack.max_model_bytes),
+        chunk_bytes: AtomicU64::new(ack.chunk_bytes.max(1)),
+    });
     let mut jobs: JoinSet<()> = JoinSet::new();
     let deliveries = Arc::new(Mutex::new(JoinSet::new()));
     for entry in shared.spool.pending()? {
         info!(job_id = entry.delivery.job_id, attempt = entry.delivery.attempt, "delivering a spooled outcome");
-        spawn_delivery(&shared, &deliveries, entry);
+        spawn_delivery(&shared, &deliveries, entry, None);
     }
     let renewer = tokio::spawn(renew_loop(shared.clone(), Duration::from_millis(ack.renew_every_ms.max(20))));
 
@@ -251,8 +266,9 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
             Err(RpcError::Refused(e)) if e.code == ErrorCode::Invalid && e.message.contains("unknown worker") => {
                 info!("the coordinator does not know this worker (new database?): saying hello again");
                 drop(permits);
-                if say_hello(&shared.session, &shared.config, &mut shutdown).await?.is_none() {
-                    break 'lease;
+                match say_hello(&shared.session, &shared.config, &mut shutdown).await? {
+                    Some(ack) => shared.limits(&ack),
+                    None => break 'lease,
                 }
             }
             Err(RpcError::Refused(e)) if e.code == ErrorCode::Version => {
@@ -452,8 +468,25 @@ async fn run_job(
     let result = blocking.await;
     // The attempt stays in the renewal set until its outcome is acknowledged: a slow delivery
     // (coordinator restarting, metrics resent) must not let the lease expire.
+    let mut model = None;
     let outcome = match result {
-        Ok(Ok(result)) => Outcome::Done { result },
+        Ok(Ok(done)) => match done.model {
+            Some(bytes) if bytes.len() as u64 > shared.max_model_bytes.load(Ordering::Relaxed) => {
+                let error = format!(
+                    "the trained model is {} bytes, above the coordinator's limit of {} bytes: start the coordinator with a larger --max-model-mb and retry the job",
+                    bytes.len(),
+                    shared.max_model_bytes.load(Ordering::Relaxed)
+                );
+                error!(%error, "model not sent");
+                Outcome::Failed { kind: FailureKind::TooLarge, error }
+            }
+            Some(bytes) => {
+                let reference = ModelRef { sha256: dha_koopman::artifact::sha256_hex(&bytes), size: bytes.len() as u64 };
+                model = Some(bytes);
+                Outcome::Done { result: done.result, model: Some(reference) }
+            }
+            None => Outcome::Done { result: done.result, model: None },
+        },
         Ok(Err(f)) if f.interrupted => {
             shared.forget(key);
             if control.revoked.load(Ordering::Relaxed) {
@@ -493,46 +526,115 @@ async fn run_job(
         return;
     }
     let spool = &shared.spool;
-    let written = tokio::task::block_in_place(|| spool.write(&entry));
+    let written = tokio::task::block_in_place(|| spool.write(&entry, model.as_deref()));
     if let Err(e) = written {
         error!(error = %e, "cannot spool the outcome; delivering from memory only");
     }
-    spawn_delivery(shared, deliveries, entry);
+    spawn_delivery(shared, deliveries, entry, model);
 }
 
-fn spawn_delivery(shared: &Arc<Shared>, deliveries: &Arc<Mutex<JoinSet<()>>>, entry: SpoolEntry) {
+/// Delivers an outcome in a task of its own; `model`: its model's bytes when at hand (else read
+/// from the spool).
+fn spawn_delivery(
+    shared: &Arc<Shared>,
+    deliveries: &Arc<Mutex<JoinSet<()>>>,
+    entry: SpoolEntry,
+    model: Option<Vec<u8>>,
+) {
     let shared = shared.clone();
     let span = info_span!("deliver", job_id = entry.delivery.job_id, attempt = entry.delivery.attempt);
     if let Ok(mut set) = deliveries.lock() {
         while set.try_join_next().is_some() {}
-        set.spawn(async move { deliver(&shared, entry).await }.instrument(span));
+        set.spawn(async move { deliver(&shared, entry, model).await }.instrument(span));
     }
 }
 
 /// Delivers until acknowledged (or the coordinator refuses for good); then forgets the entry.
-async fn deliver(shared: &Shared, entry: SpoolEntry) {
+async fn deliver(shared: &Shared, mut entry: SpoolEntry, mut model: Option<Vec<u8>>) {
     let key = AttemptRef { job_id: entry.delivery.job_id, attempt: entry.delivery.attempt };
     // Outcomes adopted from another worker's spool are not ours to renew.
     if entry.delivery.worker_id == shared.config.worker_id {
         shared.hold(key);
     }
-    deliver_until_acked(shared, entry).await;
+    if let Outcome::Done { model: Some(reference), .. } = &entry.delivery.outcome
+        && model.is_none()
+    {
+        let spool = &shared.spool;
+        match tokio::task::block_in_place(|| spool.model(key.job_id, key.attempt)) {
+            Ok(Some(bytes)) if dha_koopman::artifact::sha256_hex(&bytes) == reference.sha256 => model = Some(bytes),
+            found => {
+                let why = match found {
+                    Ok(Some(_)) => "damaged".to_owned(),
+                    Ok(None) => "missing".to_owned(),
+                    Err(e) => format!("unreadable ({e})"),
+                };
+                error!(why, "the spooled model of this result is lost: delivering the job as failed (retry it)");
+                entry.delivery.outcome = Outcome::Failed {
+                    kind: FailureKind::Internal,
+                    error: format!("the trained model was {why} in the worker's spool before it was delivered"),
+                };
+            }
+        }
+    }
+    deliver_until_acked(shared, entry, model.as_deref()).await;
     shared.forget(key);
+}
+
+/// Uploads `bytes` (the model `reference`) from `from` on, resuming where the coordinator says it
+/// is, until it holds all of it.
+async fn upload(
+    shared: &Shared,
+    d: &Delivery,
+    (reference, bytes): (&ModelRef, &[u8]),
+    mut from: u64,
+) -> Result<(), RpcError> {
+    let chunk = shared.chunk_bytes.load(Ordering::Relaxed);
+    let key = shared.config.keys.upload();
+    loop {
+        let piece = ModelChunk::of((&d.worker_id, d.job_id, d.attempt), reference, bytes, from, chunk);
+        let ack: UploadAck = request(&shared.session, &key, &piece, RPC_TIMEOUT).await?;
+        if ack.complete {
+            return Ok(());
+        }
+        from = ack.received;
+    }
 }
 
 /// The longest pause between two deliveries that resend every metric point.
 const MAX_RESEND_BACKOFF: Duration = Duration::from_secs(10);
 
-async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry) {
+async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry, model: Option<&[u8]>) {
     let (job_id, attempt) = (entry.delivery.job_id, entry.delivery.attempt);
     let mut shutdown = shared.shutdown.clone();
     let mut backoff = Duration::from_millis(100);
     let mut tries = 0u32;
+    let reference = match &entry.delivery.outcome {
+        Outcome::Done { model: Some(r), .. } => Some(r.clone()),
+        _ => None,
+    };
+    // Upload the model from here before the next delivery.
+    let mut upload_from = reference.as_ref().map(|_| 0);
     loop {
         tries += 1;
-        match request::<_, DeliveryAck>(&shared.session, &shared.config.keys.deliver(), &entry.delivery, RPC_TIMEOUT)
-            .await
-        {
+        let uploaded = match (upload_from, &reference, model) {
+            (Some(from), Some(r), Some(bytes)) => {
+                upload(shared, &entry.delivery, (r, bytes), from).await.map(|()| upload_from = None)
+            }
+            _ => Ok(()),
+        };
+        let sent = match uploaded {
+            Ok(()) => {
+                request::<_, DeliveryAck>(&shared.session, &shared.config.keys.deliver(), &entry.delivery, RPC_TIMEOUT)
+                    .await
+            }
+            Err(e) => Err(e),
+        };
+        match sent {
+            Ok(DeliveryAck::NeedModel { received }) => {
+                info!(received, "the coordinator lacks this outcome's model (restarted?): uploading it again");
+                upload_from = Some(received);
+                continue;
+            }
             Ok(DeliveryAck::NeedMetrics { stored }) => {
                 if entry.delivery.metrics.is_some() {
                     // They were sent with the last delivery and still did not all arrive (a

@@ -2,9 +2,10 @@
 //! coordinator has acknowledged it, so a worker restarted after a coordinator outage still
 //! delivers what it finished.
 //!
-//! Layout: `<root>/<worker_id>/job-<job>-a<attempt>.json`, plus a `.lock` file that the
-//! running worker holds locked and an `.owner` file naming it (host, process id, process start
-//! time). The default root is in the user's own state directory
+//! Layout: `<root>/<worker_id>/job-<job>-a<attempt>.json`, the outcome, and beside a done one
+//! `job-<job>-a<attempt>.model`, its model file (written first, so an outcome is never there
+//! without its model); plus a `.lock` file that the running worker holds locked and an `.owner`
+//! file naming it (host, process id, process start time). The default root is in the user's own state directory
 //! (`$XDG_STATE_HOME/dha/spool/<namespace>/<host>`), never shared with other users.
 //!
 //! A worker starting up adopts the entries of a sibling directory and delivers them under their
@@ -43,6 +44,24 @@ pub struct Spool {
 
 fn entry_name(job_id: i64, attempt: u32) -> String {
     format!("job-{job_id}-a{attempt}.json")
+}
+
+fn model_name(job_id: i64, attempt: u32) -> String {
+    format!("job-{job_id}-a{attempt}.model")
+}
+
+/// Writes `bytes` to `path` through a temporary name, so a reader never sees half a file.
+fn write_whole(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
+    fs::write(&tmp, bytes)?;
+    fs::rename(&tmp, path)
+}
+
+fn remove_if_there(path: &Path) -> io::Result<()> {
+    match fs::remove_file(path) {
+        Err(e) if e.kind() != io::ErrorKind::NotFound => Err(e),
+        _ => Ok(()),
+    }
 }
 
 impl Spool {
@@ -111,27 +130,39 @@ impl Spool {
         &self.dir
     }
 
-    /// Writes an entry (replacing one of the same attempt).
-    pub fn write(&self, entry: &SpoolEntry) -> io::Result<PathBuf> {
+    /// Writes an entry (replacing one of the same attempt), its model file first.
+    pub fn write(&self, entry: &SpoolEntry, model: Option<&[u8]>) -> io::Result<PathBuf> {
         let d = &entry.delivery;
+        if let Some(bytes) = model {
+            write_whole(&self.dir.join(model_name(d.job_id, d.attempt)), bytes)?;
+        }
         let path = self.dir.join(entry_name(d.job_id, d.attempt));
-        let tmp = path.with_extension("tmp");
-        let bytes = serde_json::to_vec(entry).map_err(io::Error::other)?;
-        fs::write(&tmp, bytes)?;
-        fs::rename(&tmp, &path)?;
+        write_whole(&path, &serde_json::to_vec(entry).map_err(io::Error::other)?)?;
         Ok(path)
     }
 
-    /// Forgets an acknowledged entry (a missing one is fine).
-    pub fn remove(&self, job_id: i64, attempt: u32) -> io::Result<()> {
-        match fs::remove_file(self.dir.join(entry_name(job_id, attempt))) {
-            Err(e) if e.kind() != io::ErrorKind::NotFound => Err(e),
-            _ => Ok(()),
+    /// The model file spooled with an entry, if there is one.
+    pub fn model(&self, job_id: i64, attempt: u32) -> io::Result<Option<Vec<u8>>> {
+        match fs::read(self.dir.join(model_name(job_id, attempt))) {
+            Ok(bytes) => Ok(Some(bytes)),
+            Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e),
         }
     }
 
-    /// Keeps an entry the coordinator refused for good, renamed `.rejected`, for a human.
+    /// Forgets an acknowledged entry and its model (missing ones are fine).
+    pub fn remove(&self, job_id: i64, attempt: u32) -> io::Result<()> {
+        remove_if_there(&self.dir.join(entry_name(job_id, attempt)))?;
+        remove_if_there(&self.dir.join(model_name(job_id, attempt)))
+    }
+
+    /// Keeps an entry the coordinator refused for good, renamed `.rejected` (its model
+    /// `.model.rejected`), for a human.
     pub fn reject(&self, job_id: i64, attempt: u32) -> io::Result<()> {
+        let model = self.dir.join(model_name(job_id, attempt));
+        if model.exists() {
+            fs::rename(&model, model.with_extension("model.rejected"))?;
+        }
         let path = self.dir.join(entry_name(job_id, attempt));
         fs::rename(&path, path.with_extension("rejected"))
     }
@@ -192,13 +223,16 @@ impl Spool {
                     continue;
                 }
             }
-            for entry in fs::read_dir(&dir)? {
-                let path = entry?.path();
-                if path.extension().is_some_and(|e| e == "json")
-                    && let Some(name) = path.file_name()
-                {
-                    fs::rename(&path, self.dir.join(name))?;
-                    adopted += 1;
+            // Models first: an outcome is never without its model, here either.
+            for ext in ["model", "json"] {
+                for entry in fs::read_dir(&dir)? {
+                    let path = entry?.path();
+                    if path.extension().is_some_and(|e| e == ext)
+                        && let Some(name) = path.file_name()
+                    {
+                        fs::rename(&path, self.dir.join(name))?;
+                        adopted += usize::from(ext == "json");
+                    }
                 }
             }
             // Moved out of sight (adopters skip hidden names, and a worker of that id finds
@@ -395,8 +429,9 @@ mod tests {
         let root = tempfile::tempdir().unwrap();
         let a = Spool::open(root.path(), "a").unwrap();
         assert!(Spool::open(root.path(), "a").is_err(), "locked while alive");
-        a.write(&entry("a", 1)).unwrap();
-        a.write(&entry("a", 2)).unwrap();
+        a.write(&entry("a", 1), Some(b"model one")).unwrap();
+        a.write(&entry("a", 2), Some(b"model two")).unwrap();
+        assert_eq!(a.model(2, 1).unwrap().as_deref(), Some(&b"model two"[..]));
         a.remove(1, 1).unwrap();
         a.remove(1, 1).unwrap();
         let pending = a.pending().unwrap();
@@ -412,6 +447,8 @@ mod tests {
         assert_eq!(b.adopt_orphans().unwrap(), 1);
         let adopted = b.pending().unwrap();
         assert_eq!(adopted[0].delivery.worker_id, "a");
+        assert_eq!(b.model(2, 1).unwrap().as_deref(), Some(&b"model two"[..]), "the model moves with its outcome");
+        assert_eq!(b.model(1, 1).unwrap(), None, "a removed entry's model is gone too");
         assert!(!root.path().join("a").exists());
         fs::write(b.dir().join("job-9-a1.json"), b"{").unwrap();
         assert_eq!(b.pending().unwrap().len(), 1);
@@ -435,7 +472,7 @@ mod tests {
             job.set(job.get() + 1);
             {
                 let s = Spool::open(root.path(), name).unwrap();
-                s.write(&entry(name, job.get())).unwrap();
+                s.write(&entry(name, job.get()), None).unwrap();
             }
             match owner {
                 Some(o) => o.write(&dir).unwrap(),
@@ -487,7 +524,7 @@ mod tests {
             let root = tempfile::tempdir().unwrap();
             {
                 let dead = Spool::open(root.path(), "dead").unwrap();
-                dead.write(&entry("dead", 7)).unwrap();
+                dead.write(&entry("dead", 7), None).unwrap();
             }
             orphan(&root.path().join("dead"));
             let spools: Vec<Spool> = std::thread::scope(|s| {
@@ -507,7 +544,7 @@ mod tests {
             for (i, spool) in spools.iter().enumerate() {
                 assert_eq!(spool.dir(), root.path().join(format!("w{i}")), "round {round}");
                 assert!(spool.dir().join(".lock").exists(), "round {round}: w{i} lost its directory");
-                spool.write(&entry(&format!("w{i}"), 1)).unwrap();
+                spool.write(&entry(&format!("w{i}"), 1), None).unwrap();
                 adopted += spool.pending().unwrap().iter().filter(|e| e.delivery.worker_id == "dead").count();
             }
             assert_eq!(adopted, 1, "round {round}");

@@ -20,7 +20,7 @@
 //! | [`Store::hello`] | `()`: the worker row exists, alive; an id seen before with another host or pid is a restarted worker, whose running attempts end `lost` and are re-queued (or failed) | |
 //! | [`Store::lease`] | up to `max_jobs` queued jobs, oldest first, each now `running` on a new attempt held by the worker with a deadline `lease_ms` from now; empty when nothing is queued | `UnknownWorker` (no hello yet) |
 //! | [`Store::renew`] | the attempts the worker must stop (not its current lease any more: expired and re-queued, cancelled, finished elsewhere); the others' deadlines are pushed `lease_ms` from now | |
-//! | [`Store::deliver`] | a [`DeliveryAck`]: `Committed` (the outcome is stored), `Duplicate` (this attempt's outcome was stored before: nothing changed), `Stale` (the attempt is no longer current and its outcome is not wanted: nothing changed), `NeedMetrics` (fewer points stored than `metric_count`: nothing but the points sent along changed) | `UnknownJob`, `UnknownAttempt`, `NotHolder` (the attempt belongs to another worker) |
+//! | [`Store::deliver`] | a [`DeliveryAck`]: `Committed` (the outcome is stored; a done outcome with its model, in the same transaction), `Duplicate` (this attempt's outcome was stored before: nothing changed), `Stale` (the attempt is no longer current and its outcome is not wanted: nothing changed), `NeedMetrics` (fewer points stored than `metric_count`: nothing but the points sent along changed), `NeedModel` (the outcome names a model whose bytes neither came along nor are stored: nothing but the points changed) | `UnknownJob`, `UnknownAttempt`, `NotHolder` (the attempt belongs to another worker), `Invalid` (a training job's result without a model, or bytes that are not the named model) |
 //! | [`Store::ingest`] | does not wait: points of an attempt held by the batch's worker are stored (a point already stored is kept), others are dropped and logged; `false` when the writer's queue is full and the batch was dropped | |
 //! | [`Store::submit`] | jobs added and already present (a job is its (config hash, seed) within the sweep); the sweep's file and `max_attempts` are replaced by the latest submission's | `Invalid` (a seed above 2^63) |
 //! | [`Store::cancel`] | jobs cancelled (queued or running before); their attempts end as `cancelled` | `UnknownSweep` |
@@ -32,8 +32,9 @@
 //!
 //! Invariant kept by every call: a job is `running` exactly when one of its attempts has no
 //! outcome, and that attempt is its latest (`attempts`). A job is `done` at most once: its
-//! result row is written in the same transaction that makes it `done`, and no call changes a
-//! `done` job.
+//! result row (and, for a training job, its model) is written in the same transaction that
+//! makes it `done`, and no call changes a `done` job. Models are stored once per content
+//! (`models`, keyed by SHA-256) and never without a result naming them.
 //!
 //! Reads go through [`Reader`], a separate read-only pool; they see committed data only.
 
@@ -118,6 +119,12 @@ impl Default for StoreConfig {
 /// The migrations of the results database.
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
 
+/// SHA-256 in lowercase hex, as model references name their content.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 pub(crate) fn now_ms() -> i64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64)
 }
@@ -189,7 +196,7 @@ pub(crate) enum Command {
         attempts: Vec<AttemptRef>,
         answer: Answer<Vec<AttemptRef>>,
     },
-    Deliver(Box<Delivery>, Answer<DeliveryAck>),
+    Deliver(Box<(Delivery, Option<Vec<u8>>)>, Answer<DeliveryAck>),
     Metrics(MetricBatch),
     Submit(Box<PreparedSweep>, Answer<SubmitReply>),
     Cancel(String, Answer<u64>),
@@ -277,8 +284,11 @@ impl Store {
         self.call(|answer| Command::Renew { worker_id, attempts, answer }).await
     }
 
-    pub async fn deliver(&self, delivery: Delivery) -> Result<DeliveryAck, StoreError> {
-        self.call(|a| Command::Deliver(Box::new(delivery), a)).await
+    /// Delivers an outcome; a done one that names a model comes with the model's bytes
+    /// (checked against its reference by the caller), or without them when the caller has none
+    /// (the store may already hold that content).
+    pub async fn deliver(&self, delivery: Delivery, model: Option<Vec<u8>>) -> Result<DeliveryAck, StoreError> {
+        self.call(|a| Command::Deliver(Box::new((delivery, model)), a)).await
     }
 
     /// Queues a metric batch without waiting; `false` if the queue is full (the batch is

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use dha_proto::params::{PARAMS, SqlType};
-use dha_proto::{JobCounts, StatusReply, Sweep, SweepStatus, WorkerStatus};
+use dha_proto::{JobCounts, ModelStoreStatus, StatusReply, Sweep, SweepStatus, WorkerStatus};
 use serde_json::{Map, Value, json};
 use sqlx::sqlite::{SqliteConnectOptions, SqlitePool, SqlitePoolOptions};
 use sqlx::{QueryBuilder, Row, Sqlite};
@@ -227,7 +227,53 @@ impl Reader {
             completed: r.get::<i64, _>(5) as u64,
         })
         .collect();
-        Ok(StatusReply { sweeps, workers })
+        Ok(StatusReply { sweeps, workers, models: self.model_store().await? })
+    }
+
+    /// How many models the store holds and their bytes.
+    pub async fn model_store(&self) -> Result<ModelStoreStatus, StoreError> {
+        let (models, bytes, with): (i64, i64, i64) = sqlx::query_as(
+            "SELECT (SELECT count(*) FROM models), (SELECT coalesce(sum(size), 0) FROM models),
+               (SELECT count(*) FROM results WHERE model_sha256 IS NOT NULL)",
+        )
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(ModelStoreStatus { models: models as u64, bytes: bytes as u64, results_with_model: with as u64 })
+    }
+
+    /// The worker that holds attempt `attempt` of job `job_id`, if the attempt exists.
+    pub async fn attempt_holder(&self, job_id: i64, attempt: u32) -> Result<Option<String>, StoreError> {
+        Ok(sqlx::query_scalar("SELECT worker_id FROM attempts WHERE job_id = ?1 AND attempt = ?2")
+            .bind(job_id)
+            .bind(attempt)
+            .fetch_optional(&self.pool)
+            .await?)
+    }
+
+    /// The model file a job's result was computed with: `Ok(None)` when the job has no result
+    /// or its result has no model (the error says which).
+    pub async fn job_model(&self, job_id: i64) -> Result<Result<(String, Vec<u8>), String>, StoreError> {
+        let row: Option<(String, Option<String>, Option<i64>)> = sqlx::query_as(
+            "SELECT j.status, r.model_sha256, r.job_id FROM jobs j LEFT JOIN results r ON r.job_id = j.id WHERE j.id = ?1",
+        )
+        .bind(job_id)
+        .fetch_optional(&self.pool)
+        .await?;
+        let Some((status, sha, result)) = row else {
+            return Ok(Err(format!("no job {job_id} in this database")));
+        };
+        let sha = match (result, sha) {
+            (None, _) => return Ok(Err(format!("job {job_id} has no result (it is {status}), so it has no model"))),
+            (Some(_), None) => {
+                return Ok(Err(format!(
+                    "job {job_id}'s result has no model: it was computed by a release that kept no models, or it is a no-op job"
+                )));
+            }
+            (Some(_), Some(sha)) => sha,
+        };
+        let data: Option<Vec<u8>> =
+            sqlx::query_scalar("SELECT data FROM models WHERE sha256 = ?1").bind(&sha).fetch_optional(&self.pool).await?;
+        Ok(data.map(|d| (sha.clone(), d)).ok_or_else(|| format!("job {job_id}'s model {sha} is missing from the store")))
     }
 
     /// Jobs matching the filter, by id. Raises `Invalid` for an unknown filter column or a

@@ -64,6 +64,7 @@ fn result(seed: f64) -> JobResult {
         eigenvalues: Vec::new(),
         observables: Vec::new(),
         energy: None,
+        spectral_radius: None,
     }
 }
 
@@ -76,7 +77,7 @@ fn done(worker: &str, a: AttemptRef, metric_count: u64) -> Delivery {
         worker_id: worker.into(),
         job_id: a.job_id,
         attempt: a.attempt,
-        outcome: Outcome::Done { result: result(1.0) },
+        outcome: Outcome::Done { result: result(1.0), model: None },
         metric_count,
         metrics: None,
     }
@@ -140,13 +141,13 @@ async fn deliver_is_exactly_once() {
     f.store.hello(hello("w2")).await.unwrap();
     let leases = f.store.lease("w1", 2).await.unwrap();
     let a = aref(&leases[0]);
-    assert!(matches!(f.store.deliver(done("w2", a, 0)).await.unwrap_err(), StoreError::NotHolder { .. }));
-    assert_eq!(f.store.deliver(done("w1", a, 0)).await.unwrap(), DeliveryAck::Committed);
-    assert_eq!(f.store.deliver(done("w1", a, 0)).await.unwrap(), DeliveryAck::Duplicate);
+    assert!(matches!(f.store.deliver(done("w2", a, 0), None).await.unwrap_err(), StoreError::NotHolder { .. }));
+    assert_eq!(f.store.deliver(done("w1", a, 0), None).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(done("w1", a, 0), None).await.unwrap(), DeliveryAck::Duplicate);
     let unknown = AttemptRef { job_id: 999, attempt: 1 };
-    assert_eq!(f.store.deliver(done("w1", unknown, 0)).await.unwrap_err(), StoreError::UnknownJob(999));
+    assert_eq!(f.store.deliver(done("w1", unknown, 0), None).await.unwrap_err(), StoreError::UnknownJob(999));
     let never = AttemptRef { job_id: a.job_id, attempt: 7 };
-    assert!(matches!(f.store.deliver(done("w1", never, 0)).await.unwrap_err(), StoreError::UnknownAttempt { .. }));
+    assert!(matches!(f.store.deliver(done("w1", never, 0), None).await.unwrap_err(), StoreError::UnknownAttempt { .. }));
     let jobs = f.reader.jobs(&JobFilter::default()).await.unwrap();
     let job = jobs.iter().find(|j| j.id == a.job_id).unwrap();
     assert_eq!(job.status, "done");
@@ -178,11 +179,11 @@ async fn metric_gaps_ask_for_a_resend() {
         points: all.clone(),
     }));
     settle(&f.store).await;
-    assert_eq!(f.store.deliver(done("w1", a, 10)).await.unwrap(), DeliveryAck::NeedMetrics { stored: 4 });
+    assert_eq!(f.store.deliver(done("w1", a, 10), None).await.unwrap(), DeliveryAck::NeedMetrics { stored: 4 });
     assert_eq!(f.reader.jobs(&JobFilter::default()).await.unwrap()[0].status, "running");
     let mut full = done("w1", a, 10);
     full.metrics = Some(all);
-    assert_eq!(f.store.deliver(full).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(full, None).await.unwrap(), DeliveryAck::Committed);
     assert_eq!(f.reader.metric_counts().await.unwrap(), vec![(a.job_id, 1, 10)]);
 }
 
@@ -197,9 +198,9 @@ async fn failures_are_final_and_retry_requeues_only_them() {
         outcome: Outcome::Failed { kind: FailureKind::Diverged, error: "loss is NaN".into() },
         ..done("w1", a, 0)
     };
-    assert_eq!(f.store.deliver(failed.clone()).await.unwrap(), DeliveryAck::Committed);
-    assert_eq!(f.store.deliver(failed).await.unwrap(), DeliveryAck::Duplicate);
-    f.store.deliver(done("w1", b, 0)).await.unwrap();
+    assert_eq!(f.store.deliver(failed.clone(), None).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(failed, None).await.unwrap(), DeliveryAck::Duplicate);
+    f.store.deliver(done("w1", b, 0), None).await.unwrap();
     let filter = JobFilter { status: Some("failed".into()), ..JobFilter::default() };
     let failed_jobs = f.reader.jobs(&filter).await.unwrap();
     assert_eq!(failed_jobs.len(), 1);
@@ -232,8 +233,8 @@ async fn expiry_requeues_then_fails_after_max_attempts() {
     assert_eq!(job.status, "failed");
     assert!(job.error.as_deref().unwrap().contains("gave up after 2 lost attempts"), "{:?}", job.error);
     // A late result of a lost attempt is still taken: the job is not done otherwise.
-    assert_eq!(f.store.deliver(done("w1", second, 0)).await.unwrap(), DeliveryAck::Committed);
-    assert_eq!(f.store.deliver(done("w1", first, 0)).await.unwrap(), DeliveryAck::Stale);
+    assert_eq!(f.store.deliver(done("w1", second, 0), None).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(done("w1", first, 0), None).await.unwrap(), DeliveryAck::Stale);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -246,9 +247,9 @@ async fn late_result_supersedes_the_running_retry() {
     assert_eq!(f.store.worker_gone("w1").await.unwrap(), vec![first]);
     let second = aref(&f.store.lease("w2", 1).await.unwrap()[0]);
     assert_eq!(second.job_id, first.job_id);
-    assert_eq!(f.store.deliver(done("w1", first, 0)).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(done("w1", first, 0), None).await.unwrap(), DeliveryAck::Committed);
     assert_eq!(f.store.renew("w2", vec![second]).await.unwrap(), vec![second]);
-    assert_eq!(f.store.deliver(done("w2", second, 0)).await.unwrap(), DeliveryAck::Stale);
+    assert_eq!(f.store.deliver(done("w2", second, 0), None).await.unwrap(), DeliveryAck::Stale);
     let attempts = f.reader.attempts().await.unwrap();
     let outcomes: Vec<_> =
         attempts.iter().filter(|a| a.job_id == first.job_id).map(|a| a.outcome.clone().unwrap()).collect();
@@ -262,7 +263,7 @@ async fn release_requeues_without_using_the_budget() {
     f.store.hello(hello("w1")).await.unwrap();
     let a = aref(&f.store.lease("w1", 1).await.unwrap()[0]);
     let released = Delivery { outcome: Outcome::Released, ..done("w1", a, 5) };
-    assert_eq!(f.store.deliver(released).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(f.store.deliver(released, None).await.unwrap(), DeliveryAck::Committed);
     let again = f.store.lease("w1", 1).await.unwrap();
     assert_eq!((again[0].job_id, again[0].attempt), (a.job_id, 2));
 }
@@ -275,7 +276,7 @@ async fn cancel_stops_queued_and_running_jobs() {
     let a = aref(&f.store.lease("w1", 1).await.unwrap()[0]);
     assert_eq!(f.store.cancel("s").await.unwrap(), 6);
     assert_eq!(f.store.renew("w1", vec![a]).await.unwrap(), vec![a]);
-    assert_eq!(f.store.deliver(done("w1", a, 0)).await.unwrap(), DeliveryAck::Stale);
+    assert_eq!(f.store.deliver(done("w1", a, 0), None).await.unwrap(), DeliveryAck::Stale);
     assert!(f.store.lease("w1", 10).await.unwrap().is_empty());
     assert_eq!(f.store.retry("s", false).await.unwrap(), 0);
     assert_eq!(f.store.retry("s", true).await.unwrap(), 6);
@@ -297,7 +298,7 @@ async fn restart_keeps_running_attempts_deliverable() {
     assert_eq!(store.recover().await.unwrap(), 1);
     assert!(!reader.status(None).await.unwrap().workers[0].alive);
     assert!(store.expire(now_ms()).await.unwrap().is_empty());
-    assert_eq!(store.deliver(done("w1", a, 0)).await.unwrap(), DeliveryAck::Committed);
+    assert_eq!(store.deliver(done("w1", a, 0), None).await.unwrap(), DeliveryAck::Committed);
     let summary = reader.summary("s").await.unwrap();
     assert_eq!(summary.len(), 2);
     assert_eq!(summary[0].params, vec![("hidden".to_owned(), "8".to_owned())]);

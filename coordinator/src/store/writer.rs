@@ -4,8 +4,8 @@
 use std::collections::HashMap;
 
 use dha_proto::{
-    AttemptRef, Delivery, DeliveryAck, JobResult, JobSpec, Lease, MetricBatch, MetricPoint, Outcome, SubmitReply,
-    WorkerHello,
+    AttemptRef, Delivery, DeliveryAck, JobResult, JobSpec, Lease, MetricBatch, MetricPoint, ModelRef, Outcome,
+    SubmitReply, WorkerHello,
 };
 use sqlx::{Connection, Row, SqliteConnection};
 use tokio::sync::mpsc;
@@ -164,7 +164,10 @@ impl Writer {
             Command::Hello(hello, answer) => finish(self.hello(&hello).await, answer),
             Command::Lease { worker_id, max_jobs, answer } => finish(self.lease(&worker_id, max_jobs).await, answer),
             Command::Renew { worker_id, attempts, answer } => finish(self.renew(&worker_id, &attempts).await, answer),
-            Command::Deliver(delivery, answer) => finish(self.deliver(&delivery).await, answer),
+            Command::Deliver(delivery, answer) => {
+                let (delivery, model) = *delivery;
+                finish(self.deliver(&delivery, model).await, answer)
+            }
             Command::Metrics(batch) => {
                 let result = self.metrics(&batch).await;
                 let ok = result.is_ok();
@@ -420,7 +423,7 @@ impl Writer {
         Ok(())
     }
 
-    async fn deliver(&mut self, d: &Delivery) -> Result<DeliveryAck, StoreError> {
+    async fn deliver(&mut self, d: &Delivery, model: Option<Vec<u8>>) -> Result<DeliveryAck, StoreError> {
         let (job_id, attempt) = (d.job_id, d.attempt);
         let state = self.delivery_state(job_id, attempt).await?;
         if state.holder != d.worker_id {
@@ -473,10 +476,29 @@ impl Writer {
                 return Ok(DeliveryAck::NeedMetrics { stored });
             }
         }
+        if let Outcome::Done { model: reference, .. } = &d.outcome {
+            match reference {
+                Some(r) => {
+                    if !self.store_model(r, model).await? {
+                        debug!(job_id, attempt, sha256 = %r.sha256, "model not here yet");
+                        return Ok(DeliveryAck::NeedModel { received: 0 });
+                    }
+                }
+                None => {
+                    let system: Option<String> =
+                        sqlx::query_scalar("SELECT system FROM jobs WHERE id = ?1").bind(job_id).fetch_one(&mut self.conn).await?;
+                    if system.as_deref() != Some("noop") {
+                        return Err(StoreError::Invalid(format!(
+                            "job {job_id} is a training job: its result must come with its model (a worker of an older release?)"
+                        )));
+                    }
+                }
+            }
+        }
         let now = now_ms();
         match &d.outcome {
-            Outcome::Done { result } => {
-                self.insert_result(job_id, attempt, &d.worker_id, result, now).await?;
+            Outcome::Done { result, model } => {
+                self.insert_result(job_id, attempt, &d.worker_id, (result, model.as_ref()), now).await?;
                 sqlx::query("UPDATE jobs SET status = 'done', error = NULL, updated_at = ?2 WHERE id = ?1")
                     .bind(job_id)
                     .bind(now)
@@ -529,21 +551,51 @@ impl Writer {
         Ok(DeliveryAck::Committed)
     }
 
+    /// Makes sure the model `r` is stored: already (identical content of another result, or an
+    /// earlier delivery), or now from `bytes`, which must be its content. `false` when neither.
+    async fn store_model(&mut self, r: &ModelRef, bytes: Option<Vec<u8>>) -> Result<bool, StoreError> {
+        let stored: Option<i64> =
+            sqlx::query_scalar("SELECT size FROM models WHERE sha256 = ?1").bind(&r.sha256).fetch_optional(&mut self.conn).await?;
+        if stored.is_some() {
+            return Ok(true);
+        }
+        let Some(bytes) = bytes else {
+            return Ok(false);
+        };
+        if bytes.len() as u64 != r.size || crate::store::sha256_hex(&bytes) != r.sha256 {
+            return Err(StoreError::Invalid(format!(
+                "the model bytes ({} bytes) are not the model {} of {} bytes",
+                bytes.len(),
+                r.sha256,
+                r.size
+            )));
+        }
+        sqlx::query("INSERT INTO models (sha256, size, data, created_at) VALUES (?1, ?2, ?3, ?4)")
+            .bind(&r.sha256)
+            .bind(r.size as i64)
+            .bind(bytes)
+            .bind(now_ms())
+            .execute(&mut self.conn)
+            .await?;
+        Ok(true)
+    }
+
     async fn insert_result(
         &mut self,
         job_id: i64,
         attempt: u32,
         worker_id: &str,
-        r: &JobResult,
+        (r, model): (&JobResult, Option<&ModelRef>),
         now: i64,
     ) -> Result<(), StoreError> {
         let json = |v: &dyn erased::Json| v.to_json();
         sqlx::query(
             "INSERT INTO results (job_id, attempt, worker_id, state_pred_loss, mse, epochs,
                best_epoch, best_val_loss, train_seconds, params, state_dim, latent_dim, hidden,
-               dt, pred_loss_per_step, eigenvalues, observables, energy, result, completed_at)
+               dt, pred_loss_per_step, eigenvalues, observables, energy, result, completed_at,
+               model_sha256, spectral_radius)
              VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17,
-               ?18, ?19, ?20)",
+               ?18, ?19, ?20, ?21, ?22)",
         )
         .bind(job_id)
         .bind(attempt)
@@ -565,6 +617,8 @@ impl Writer {
         .bind(r.energy.as_ref().map(|e| json(e)))
         .bind(json(r))
         .bind(now)
+        .bind(model.map(|m| m.sha256.as_str()))
+        .bind(r.spectral_radius.and_then(finite))
         .execute(&mut self.conn)
         .await?;
         Ok(())

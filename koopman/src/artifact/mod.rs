@@ -29,7 +29,7 @@ use faer::Par;
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
-pub use container::{FORMAT, FORMAT_VERSION, ModelFileError, Tensor, Values};
+pub use container::{FORMAT, FORMAT_VERSION, ModelFileError, Tensor, Values, sha256_hex};
 
 use crate::config::{ModelConfig, ModelKind, Precision, build_model};
 use crate::data::{Dataset, Standardization};
