@@ -11,8 +11,10 @@ mod data_cmd;
 mod data_dir;
 mod fidelity;
 mod figures;
+mod model_cmd;
 mod orchestrate;
 mod out;
+mod predict;
 mod progress;
 mod results_cmd;
 mod run_cmd;
@@ -51,6 +53,8 @@ enum Command {
     Dashboard(dashboard_cmd::DashboardArgs),
     Bench(bench::BenchArgs),
     Train(train::TrainArgs),
+    Model(model_cmd::ModelArgs),
+    Predict(predict::PredictArgs),
     Data(data_cmd::DataArgs),
     Fidelity(fidelity::FidelityArgs),
 }
@@ -71,6 +75,8 @@ fn main() -> ExitCode {
         Command::Dashboard(args) => dashboard_cmd::dashboard(&args),
         Command::Bench(args) => bench::bench(&args),
         Command::Train(args) => train::train(&args),
+        Command::Model(args) => model_cmd::model(&args),
+        Command::Predict(args) => predict::predict(&args),
         Command::Data(args) => data_cmd::data(&args),
         Command::Fidelity(args) => fidelity::fidelity(&args),
     };

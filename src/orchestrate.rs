@@ -161,6 +161,9 @@ pub struct CoordinatorArgs {
     /// largest models are about 20 MiB
     #[arg(long, value_name = "MIB", default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=4096))]
     pub max_model_mb: u64,
+    /// The pieces workers upload models in, in KiB
+    #[arg(long, value_name = "KIB", default_value_t = 1024, value_parser = clap::value_parser!(u64).range(4..=16384))]
+    pub upload_chunk_kib: u64,
     /// Users the router accepts: a file of `user:password` lines. Turns on authentication and
     /// a deny-by-default access-control list
     #[arg(long, value_name = "FILE")]
@@ -235,6 +238,7 @@ impl CoordinatorArgs {
             grace: self.grace_secs,
             uploads: dha_coordinator::uploads::UploadLimits {
                 max_model_bytes: self.max_model_mb << 20,
+                chunk_bytes: self.upload_chunk_kib << 10,
                 ..Default::default()
             },
         })
@@ -479,7 +483,14 @@ fn status_json(s: &StatusReply) -> serde_json::Value {
             "worker_id": w.worker_id, "host": w.host, "slots": w.slots, "alive": w.alive,
             "running": w.running, "completed": w.completed,
         })).collect::<Vec<_>>(),
+        "models": {"stored": s.models.models, "bytes": s.models.bytes, "results_with_model": s.models.results_with_model},
     })
+}
+
+/// `1234567 bytes, 1.2 MiB`.
+fn bytes(n: u64) -> String {
+    let mib = n as f64 / f64::from(1 << 20);
+    if mib >= 0.1 { format!("{n} bytes, {mib:.1} MiB") } else { format!("{n} bytes") }
 }
 
 fn status_table(s: &StatusReply) -> String {
@@ -523,6 +534,13 @@ fn status_table(s: &StatusReply) -> String {
     }
     out.push('\n');
     out.push_str(&crate::table::render(&workers));
+    let m = &s.models;
+    out.push_str(&format!(
+        "\nmodels: {} stored ({}) for {} results (identical models are stored once)\n",
+        m.models,
+        bytes(m.bytes),
+        m.results_with_model
+    ));
     out
 }
 

@@ -120,6 +120,8 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
     let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"].iter().map(|s| (*s).to_owned()).collect();
     header.extend(params.iter().map(|p| (*p).to_owned()));
     header.extend(results.iter().map(|r| (*r).to_owned()));
+    header.push("spectral_radius".into());
+    header.push(if narrow { "model" } else { "model_sha256" }.into());
     if !narrow {
         header.push("attempts".into());
         header.push("worker_id".into());
@@ -134,6 +136,17 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
         for r in results {
             row.push(cell(j.result.as_ref().and_then(|v| v.get(*r))));
         }
+        let radius = j.result.as_ref().and_then(|v| v.get("spectral_radius")).and_then(Value::as_f64);
+        row.push(match radius {
+            Some(r) if narrow && dha_koopman::artifact::is_unstable(r) => format!("{} UNSTABLE", format_float(r)),
+            Some(r) => format_float(r),
+            None => String::new(),
+        });
+        row.push(match (&j.model_sha256, narrow) {
+            (Some(sha), true) => format!("{}…", &sha[..sha.len().min(12)]),
+            (Some(sha), false) => sha.clone(),
+            (None, _) => String::new(),
+        });
         if !narrow {
             row.push(j.attempts.to_string());
             row.push(j.worker_id.clone().unwrap_or_default());

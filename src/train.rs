@@ -23,6 +23,10 @@ pub struct TrainArgs {
     /// JSON object per line: {"step": epoch, "name": ..., "value": ...}
     #[arg(long, value_name = "METRICS.jsonl")]
     pub metrics: Option<PathBuf>,
+    /// Also write the trained model (the parameters of the best validation check, tested) to
+    /// this safetensors file: `dha model info`, `dha predict`, docs/model-format.md
+    #[arg(long, value_name = "MODEL.safetensors")]
+    pub save_model: Option<PathBuf>,
     /// Threads for the matrix products
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads: usize,
@@ -75,7 +79,17 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     if let (Some(path), Some(mut w)) = (&args.metrics, metrics) {
         w.flush().with_context(|| format!("cannot write {}", path.display()))?;
     }
-    let result = result?.result;
+    let done = result?;
+    if let Some(path) = &args.save_model {
+        match &done.model {
+            Some(bytes) => {
+                crate::model_cmd::write_atomically(path, bytes)?;
+                eprintln!("model written to {} ({} bytes)", path.display(), bytes.len());
+            }
+            None => eprintln!("this job has no model to save (a no-op job without system.model_bytes)"),
+        }
+    }
+    let result = done.result;
     let json = serde_json::to_string_pretty(&result)?;
     match &args.out {
         Some(path) => std::fs::write(path, json + "\n").with_context(|| format!("cannot write {}", path.display()))?,

@@ -332,7 +332,11 @@ function jobView(main, id) {
       el("table", { class: "grid small kv" }, el("tbody", {}, [
         ["state_pred_loss", fmt(r.state_pred_loss)], ["mse", fmt(r.mse)], ["epochs", r.epochs], ["best epoch", r.best_epoch],
         ["best val loss", fmt(r.best_val_loss)], ["train seconds", fmt(r.train_seconds)], ["parameters", r.params],
-        ["|X|, |Z|, hidden", r.state_dim + ", " + r.latent_dim + ", " + r.hidden]].map(([k, v]) => el("tr", {}, el("th", {}, k), el("td", { class: "num" }, v))))));
+        ["|X|, |Z|, hidden", r.state_dim + ", " + r.latent_dim + ", " + r.hidden],
+        ["spectral radius", r.spectral_radius === undefined || r.spectral_radius === null ? "-" :
+          job.unstable ? el("span", { class: "unstable", title: "an eigenvalue of K lies outside the unit circle: forecasts grow without bound" }, fmt(r.spectral_radius) + " unstable") : fmt(r.spectral_radius)],
+        ["model", job.model ? el("a", { href: "/api/jobs/" + job.id + "/model", download: "dha-job-" + job.id + ".safetensors", id: "model-download" },
+          "download (" + Math.round(job.model.size / 1024) + " KiB, safetensors)") : "none"]].map(([k, v]) => el("tr", {}, el("th", {}, k), el("td", { class: "num" }, v))))));
     if (r.pred_loss_per_step && r.pred_loss_per_step.length) {
       const box = el("div", { class: "curve", id: "per-step" }, el("h3", {}, "prediction error per step (test)"));
       after.append(box);

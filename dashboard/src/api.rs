@@ -23,6 +23,7 @@ pub fn router(db: Db, token: Option<String>) -> Router {
         .route("/api/sweeps/{id}/figures", get(figures))
         .route("/api/jobs/{id}", get(job))
         .route("/api/jobs/{id}/metrics", get(metrics))
+        .route("/api/jobs/{id}/model", get(model))
         .route("/api/workers", get(workers))
         .route("/api/{*rest}", get(no_such_endpoint))
         .with_state(db)
@@ -179,6 +180,20 @@ async fn metrics(
         }
     }
     Ok(Json(db.metrics(job, attempt, from).await?))
+}
+
+/// The job's model file, as a download.
+async fn model(State(db): State<Db>, Path(job): Path<String>, RawQuery(q): RawQuery) -> Result<Response, ApiError> {
+    let job = id("job", &job)?;
+    only(&pairs(q), &[])?;
+    let (sha, bytes) = db.job_model(job).await?;
+    let disposition = format!("attachment; filename=\"dha-job-{job}.safetensors\"");
+    let headers = [
+        (header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream")),
+        (header::CONTENT_DISPOSITION, HeaderValue::from_str(&disposition).expect("ASCII")),
+        (header::ETAG, HeaderValue::from_str(&format!("\"{sha}\"")).expect("hex")),
+    ];
+    Ok((headers, bytes).into_response())
 }
 
 async fn workers(State(db): State<Db>, RawQuery(q): RawQuery) -> Result<Json<Value>, ApiError> {

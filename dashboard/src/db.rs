@@ -244,7 +244,8 @@ impl Db {
     pub async fn job(&self, id: i64) -> Result<Value, ApiError> {
         let row = sqlx::query(
             "SELECT j.id, j.sweep_id, s.name, j.status, j.seed, j.config_hash, j.attempts, j.error, j.spec,
-               j.created_at, j.updated_at, r.result, r.attempt
+               j.created_at, j.updated_at, r.result, r.attempt, r.model_sha256,
+               (SELECT m.size FROM models m WHERE m.sha256 = r.model_sha256), r.spectral_radius
              FROM jobs j JOIN sweeps s ON s.id = j.sweep_id LEFT JOIN results r ON r.job_id = j.id
              WHERE j.id = ?1",
         )
@@ -276,6 +277,9 @@ impl Db {
         let parse = |text: Option<String>| text.and_then(|t| serde_json::from_str::<Value>(&t).ok());
         let latest: i64 = row.get(6);
         let result_attempt: Option<i64> = row.get(12);
+        let model_sha256: Option<String> = row.get(13);
+        let model_size: Option<i64> = row.get(14);
+        let spectral_radius: Option<f64> = row.get(15);
         Ok(json!({
             "id": row.get::<i64, _>(0),
             "sweep": { "id": row.get::<i64, _>(1), "name": row.get::<String, _>(2) },
@@ -292,7 +296,35 @@ impl Db {
             // The attempt whose curves are shown: the one that delivered the result, else the latest.
             "metrics_attempt": result_attempt.unwrap_or(latest),
             "attempts": attempts,
+            // The model the result was computed with (GET /api/jobs/ID/model), when it has one.
+            "model": model_sha256.map(|sha| json!({ "sha256": sha, "size": model_size })),
+            "spectral_radius": spectral_radius,
+            "unstable": spectral_radius.is_some_and(|r| r > 1.0 + 1e-6),
         }))
+    }
+
+    /// The model file of a job's result: its SHA-256 and bytes, or 404 saying why there is none.
+    pub async fn job_model(&self, id: i64) -> Result<(String, Vec<u8>), ApiError> {
+        let row: Option<(String, Option<i64>, Option<String>)> = sqlx::query_as(
+            "SELECT j.status, r.job_id, r.model_sha256 FROM jobs j LEFT JOIN results r ON r.job_id = j.id WHERE j.id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        let (status, result, sha) = row.ok_or_else(|| ApiError::not_found("job", id))?;
+        let sha = match (result, sha) {
+            (None, _) => return Err(ApiError::NotFound(format!("job {id} has no result (it is {status}), so no model"))),
+            (Some(_), None) => {
+                return Err(ApiError::NotFound(format!(
+                    "job {id}'s result has no model (a no-op job, or computed by a release that kept none)"
+                )));
+            }
+            (Some(_), Some(sha)) => sha,
+        };
+        let data: Option<Vec<u8>> =
+            sqlx::query_scalar("SELECT data FROM models WHERE sha256 = ?1").bind(&sha).fetch_optional(&self.pool).await?;
+        let data = data.ok_or_else(|| ApiError::NotFound(format!("job {id}'s model {sha} is missing from the store")))?;
+        Ok((sha, data))
     }
 
     /// A job's metric points of one attempt (default: the result's, else the latest) from

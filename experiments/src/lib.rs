@@ -29,6 +29,7 @@ mod data;
 mod db;
 mod draw;
 mod html;
+pub mod spectrum;
 mod style;
 
 use std::fmt;

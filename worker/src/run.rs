@@ -590,6 +590,7 @@ async fn upload(
 ) -> Result<(), RpcError> {
     let chunk = shared.chunk_bytes.load(Ordering::Relaxed);
     let key = shared.config.keys.upload();
+    info!(bytes = reference.size, from, "uploading the model");
     loop {
         let piece = ModelChunk::of((&d.worker_id, d.job_id, d.attempt), reference, bytes, from, chunk);
         let ack: UploadAck = request(&shared.session, &key, &piece, RPC_TIMEOUT).await?;

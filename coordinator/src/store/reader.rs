@@ -97,6 +97,8 @@ pub struct JobRecord {
     pub state_pred_loss: Option<f64>,
     pub worker_id: Option<String>,
     pub result_attempt: Option<i64>,
+    /// The SHA-256 of the result's model file, when it has one.
+    pub model_sha256: Option<String>,
 }
 
 impl JobRecord {
@@ -115,6 +117,7 @@ impl JobRecord {
         }
         m.insert("worker_id".into(), json!(self.worker_id));
         m.insert("result_attempt".into(), json!(self.result_attempt));
+        m.insert("model_sha256".into(), json!(self.model_sha256));
         m.insert("result".into(), self.result.clone().unwrap_or(Value::Null));
         Value::Object(m)
     }
@@ -281,7 +284,7 @@ impl Reader {
     pub async fn jobs(&self, filter: &JobFilter) -> Result<Vec<JobRecord>, StoreError> {
         let mut q: QueryBuilder<Sqlite> = QueryBuilder::new(format!(
             "SELECT j.id, s.name, j.config_hash, j.seed, j.status, j.attempts, j.error, {},
-               r.result, r.state_pred_loss, r.worker_id, r.attempt
+               r.result, r.state_pred_loss, r.worker_id, r.attempt, r.model_sha256
              FROM jobs j JOIN sweeps s ON s.id = j.sweep_id
              LEFT JOIN results r ON r.job_id = j.id WHERE 1",
             param_columns().map(|c| format!("j.{c}")).collect::<Vec<_>>().join(", ")
@@ -345,6 +348,7 @@ impl Reader {
                 state_pred_loss: row.get(base + 1),
                 worker_id: row.get(base + 2),
                 result_attempt: row.get(base + 3),
+                model_sha256: row.get(base + 4),
             });
         }
         Ok(out)
