@@ -257,14 +257,13 @@ fn edae_in_bf16_is_equivariant_to_bf16_rounding() {
                 assert!(e <= 2e-2, "{name} {when}: {part}: relative error {e}");
             }
         }
-        if name == "K4xC2" {
-            // Its irreps are all 1-dimensional: in the isotypic basis every g flips signs, and
-            // rounding commutes with sign flips, so bf16 keeps it exactly equivariant.
-            assert!(
-                at_init.parts().iter().chain(&trained.parts()).all(|&(_, e)| e == 0.0),
-                "{name}: {at_init:?} {trained:?}"
-            );
-        } else {
+        // No exactness for K4xC2 either, although its irreps are all one-dimensional (every g
+        // flips signs in the isotypic basis, and rounding commutes with sign flips): the f32
+        // change of basis between the layers sums a permuted input in another order, so g x and
+        // x reach a bf16 product through values one f32 ulp apart, and where such a value sits
+        // on a bf16 rounding boundary it rounds to another bf16. Measured (AVX-512 BF16, Zen 5):
+        // 0 at init and for 40 Adam steps, then 5.1e-5 (rollout) after 50; the bound above holds.
+        if name != "K4xC2" {
             // bf16 is really used: C10's rotations mix coordinates and the errors exceed f32's.
             assert!(at_init.encoder > 1e-4, "{name}: bf16 encoder error {} looks like f32", at_init.encoder);
         }
@@ -731,3 +730,4 @@ fn learns_as_fast_as_the_reference_implementation_on_its_own_data() {
         assert!(val[1] < 0.5 * val[0], "seed {seed}: eDAE validation {} against DAE {}", val[1], val[0]);
     }
 }
+
