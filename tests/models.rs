@@ -162,6 +162,15 @@ impl Cluster {
                 sqlx::query_as("SELECT sha256, size, data FROM models ORDER BY sha256").fetch_all(&mut conn).await.unwrap();
             let check: String = sqlx::query_scalar("PRAGMA integrity_check").fetch_one(&mut conn).await.unwrap();
             assert_eq!(check, "ok");
+            // No model without a result naming it, no result naming a missing model.
+            let (orphans, dangling): (i64, i64) = sqlx::query_as(
+                "SELECT (SELECT count(*) FROM models WHERE sha256 NOT IN (SELECT model_sha256 FROM results WHERE model_sha256 IS NOT NULL)),
+                        (SELECT count(*) FROM results WHERE model_sha256 IS NOT NULL AND model_sha256 NOT IN (SELECT sha256 FROM models))",
+            )
+            .fetch_one(&mut conn)
+            .await
+            .unwrap();
+            assert_eq!((orphans, dangling), (0, 0), "models without results, results without models");
             rows
         })
     }
@@ -367,4 +376,77 @@ fn a_model_above_the_limit_fails_its_job_clearly_and_the_worker_goes_on() {
     assert!(error.contains("too_large") && error.contains("--max-model-mb") && error.contains("1048576"), "{error}");
     assert_eq!(small["status"], "done");
     assert_eq!(c.models().len(), 1);
+    // Asking for the failed job's model says why there is none; a no-op model predicts nothing.
+    let db = c.db.to_str().unwrap();
+    let out = Command::new(DHA)
+        .args(["model", "export", "--db", db, "--job", &big["job_id"].to_string(), "--out", c.path("x.safetensors").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("has no result (it is failed)"), "{err}");
+    let small_file = c.path("small.safetensors");
+    dha(&["model", "export", "--db", db, "--job", &small["job_id"].to_string(), "--out", small_file.to_str().unwrap()]);
+    let out = Command::new(DHA).args(["predict", "--model", small_file.to_str().unwrap(), "--split", "test"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("no-op job"), "{err}");
+    let info = String::from_utf8(dha(&["model", "info", small_file.to_str().unwrap()]).stdout).unwrap();
+    assert!(info.contains("noop") && info.contains("1000 bytes"), "{info}");
+}
+
+#[test]
+fn a_worker_killed_mid_upload_delivers_from_its_spool_when_it_comes_back() {
+    let mut c = Cluster::new("wkill");
+    c.start_coordinator(&["--upload-chunk-kib", "64", "--grace-secs", "60"]);
+    c.start_worker("w1", &["--slots", "1"]);
+    c.launch(
+        "wk.toml",
+        "name = \"wk\"\nseeds = [0, 1]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 10, metric_points = 2, model_bytes = 16777216 }\n",
+    );
+    let start = Instant::now();
+    while !c.log("w1").contains("uploading the model") {
+        assert!(start.elapsed() < Duration::from_secs(60), "no upload started");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let pid = c.workers["w1"].child.id();
+    let _ = Command::new("kill").args(["-KILL", &pid.to_string()]).status();
+    c.workers.remove("w1");
+    // The same worker id on the same spool: it adopts what it left and delivers it.
+    c.start_worker("w1", &["--slots", "1"]);
+    let results = c.wait_finished(2, Duration::from_secs(120));
+    let models = c.models();
+    assert_eq!(models.len(), 2);
+    for j in &results {
+        assert_eq!(j["status"], "done");
+        let expected = noop_model(j);
+        assert_eq!(j["model_sha256"].as_str().unwrap(), sha256(&expected));
+    }
+    assert!(c.log("w1").contains("delivering a spooled outcome"), "the restarted worker delivered from its spool");
+}
+
+/// `dha predict --dataset DIR --split test` evaluates on a dataset directory a user brings: on
+/// the job's own directory it reproduces the job's stored metric.
+#[test]
+fn predict_over_a_dataset_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |f: &str| dir.path().join(f).display().to_string();
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/data/reference/c10_state30");
+    let job = format!(
+        r#"{{"system": {{"kind": "trajectories", "path": "{data}", "train_ratio": 0.1}}, "model": {{"kind": "edae", "hidden": 40, "layers": 3, "latent_ratio": 1}}, "training": {{"epochs": 2, "eval_horizon": 5, "test_horizon": 15}}, "seed": 4}}"#
+    );
+    fs::write(p("job.json"), job).unwrap();
+    dha(&["train", &p("job.json"), "--out", &p("result.json"), "--save-model", &p("m.safetensors")]);
+    let result: Value = serde_json::from_str(&fs::read_to_string(p("result.json")).unwrap()).unwrap();
+    let out = dha(&["predict", "--model", &p("m.safetensors"), "--split", "test", "--dataset", data, "--json", "--out", &p("t.npy")]);
+    let eval: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(eval["state_pred_loss"].as_f64(), result["state_pred_loss"].as_f64());
+    assert_eq!(eval["horizon"], 15);
+    let t = dha_koopman::data::npy::read(Path::new(&p("t.npy"))).unwrap();
+    assert_eq!(&t.shape[1..], &[16, 30], "one forecast of 15 steps per test trajectory");
+    // A dataset of another dimension is refused, naming both.
+    let out = Command::new(DHA)
+        .args(["predict", "--model", &p("m.safetensors"), "--initial", &p("t.npy"), "--steps", "3", "--out", &p("u.npy")])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("30 dimensions"), "{err}");
 }
