@@ -9,7 +9,7 @@ use crate::hooks::{EpochReport, Hooks};
 use crate::model::Model;
 use crate::par::Threads;
 use crate::symmetry::StateSymmetry;
-use crate::train::{TrainingData, train};
+use crate::train::{Checkpointing, TrainingData, train_with};
 
 /// Everything a run reports.
 #[derive(Clone, Debug)]
@@ -63,6 +63,22 @@ pub fn run(config: &RunConfig, hooks: &mut Hooks<'_>) -> Result<RunReport, Koopm
 
 /// Runs `config` on an already loaded dataset (its `system` part is ignored).
 pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Result<RunReport, KoopmanError> {
+    run_on_with(data, config, hooks, Checkpointing::default())
+}
+
+/// [`run`] with checkpoints of its training (see [`crate::train::train_with`]).
+pub fn run_with(config: &RunConfig, hooks: &mut Hooks<'_>, checkpoints: Checkpointing<'_>) -> Result<RunReport, KoopmanError> {
+    let data = load_dataset(&config.system, config.train.horizon)?;
+    run_on_with(&data, config, hooks, checkpoints)
+}
+
+/// [`run_on`] with checkpoints of its training.
+pub fn run_on_with(
+    data: &Dataset,
+    config: &RunConfig,
+    hooks: &mut Hooks<'_>,
+    checkpoints: Checkpointing<'_>,
+) -> Result<RunReport, KoopmanError> {
     let sym = &data.symmetry;
     let model = build_model::<f32>(&config.model, sym)?;
     let kind = config.model.kind;
@@ -76,7 +92,7 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
         Vec::new()
     };
     let training = TrainingData { train: &train_s, val: &val_s, augment: &augment };
-    let trained = train(&model, training, &config.train, config.model.latent_weight, hooks)?;
+    let trained = train_with(&model, training, (&config.train, config.model.latent_weight), hooks, checkpoints)?;
     if (hooks.cancelled)() {
         return Err(KoopmanError::Cancelled);
     }

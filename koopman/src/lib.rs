@@ -64,7 +64,10 @@ pub mod train;
 
 pub use config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 pub use error::KoopmanError;
-pub use experiment::{Evaluation, RunReport, TestEvaluation, TrainedModel, evaluate_test, run, run_on, spectral_radius};
+pub use experiment::{
+    Evaluation, RunReport, TestEvaluation, TrainedModel, evaluate_test, run, run_on, run_on_with, run_with, spectral_radius,
+};
+pub use train::{Boundary, CheckpointSink, Checkpointing, EpochProgress, TrainState};
 pub use hooks::{EpochReport, Hooks};
 pub use model::{DenseInit, EquivariantWeights, InitScheme};
 pub use nn::{BiasInit, Precision};

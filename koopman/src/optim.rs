@@ -14,7 +14,28 @@ pub struct Adam<T> {
     v: Vec<T>,
 }
 
+/// What an [`Adam`] carries from one step to the next.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AdamState<T> {
+    pub step: u64,
+    pub m: Vec<T>,
+    pub v: Vec<T>,
+}
+
 impl<T: Real> Adam<T> {
+    /// Its moments and step count.
+    pub fn state(&self) -> AdamState<T> {
+        AdamState { step: self.step, m: self.m.clone(), v: self.v.clone() }
+    }
+
+    /// Continues from `state` (of an optimiser of the same size).
+    pub fn restore(&mut self, state: &AdamState<T>) {
+        assert_eq!(state.m.len(), self.m.len(), "an Adam state of another size");
+        self.step = state.step;
+        self.m.copy_from_slice(&state.m);
+        self.v.copy_from_slice(&state.v);
+    }
+
     pub fn new(n_params: usize, lr: f64) -> Adam<T> {
         Adam {
             lr,

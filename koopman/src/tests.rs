@@ -731,3 +731,52 @@ fn learns_as_fast_as_the_reference_implementation_on_its_own_data() {
     }
 }
 
+
+/// Collects every checkpoint it is offered (one at every batch boundary and after every epoch).
+struct Everything(std::sync::Mutex<Vec<crate::TrainState<f32>>>);
+
+impl crate::CheckpointSink for Everything {
+    fn due(&self, _: crate::Boundary) -> bool {
+        true
+    }
+    fn save(&self, state: &crate::TrainState<f32>) {
+        self.0.lock().unwrap().push(state.clone());
+    }
+}
+
+/// A run resumed from any of its checkpoints (mid-epoch or at an epoch's end) gives the bits of
+/// the uninterrupted run: the result, the best epoch, every epoch's report.
+#[test]
+fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit() {
+    for kind in [ModelKind::DaeAug, ModelKind::Edae] {
+        let mut cfg = tiny_run(kind, 9, 7);
+        // Several batches an epoch, a validation every other epoch, early stopping possible.
+        cfg.train.batch_size = 64;
+        cfg.train.patience = 2;
+        let data = crate::experiment::load_dataset(&cfg.system, cfg.train.horizon).unwrap();
+        let (mut on_epoch, cancelled) = quiet();
+        let clean = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let sink = Everything(std::sync::Mutex::new(Vec::new()));
+        let checkpoints = crate::Checkpointing { sink: Some(&sink), resume: None };
+        let watched = crate::run_on_with(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }, checkpoints).unwrap();
+        let states = sink.0.into_inner().unwrap();
+        assert!(states.len() > 10 && states.iter().any(|s| s.in_epoch.is_some()) && states.iter().any(|s| s.in_epoch.is_none()));
+        let bits = |r: &crate::RunReport| {
+            let h: Vec<(u32, u64, Option<u64>)> =
+                r.history.iter().map(|e| (e.epoch, e.train_loss.to_bits(), e.val_loss.map(|v| v.total.to_bits()))).collect();
+            (r.state_pred_loss.to_bits(), r.best_epoch, r.epochs, r.model.params.iter().map(|p| p.to_bits()).collect::<Vec<_>>(), h)
+        };
+        assert_eq!(bits(&watched), bits(&clean), "{kind:?}: taking checkpoints changes nothing");
+        // Six of them, from the first to the last, mid-epoch and epoch ends among them.
+        let n = states.len();
+        for i in [0, n / 5, 2 * n / 5 + 1, 3 * n / 5, 4 * n / 5 + 1, n - 1] {
+            let state = &states[i];
+            let mut replayed = Vec::new();
+            let mut on = |r: &crate::EpochReport| replayed.push(r.epoch);
+            let resume = crate::Checkpointing { sink: None, resume: Some(state) };
+            let again = crate::run_on_with(&data, &cfg, &mut Hooks { on_epoch: &mut on, cancelled: &cancelled }, resume).unwrap();
+            assert_eq!(bits(&again), bits(&clean), "{kind:?}: resumed from checkpoint {i} (epoch {}, {:?})", state.epochs_done, state.in_epoch);
+            assert_eq!(replayed, (1..=clean.epochs).collect::<Vec<_>>(), "every epoch reported once, in order");
+        }
+    }
+}

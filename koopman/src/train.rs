@@ -32,7 +32,7 @@ use crate::hooks::{EpochReport, Hooks, Progress};
 use crate::model::{LossBatch, LossParts, LossSums, Model, StepWork};
 use crate::nn::Weights;
 use crate::nn::mat::{Buf, feature_major, feature_major_mut, gemm, mat, zeros};
-use crate::optim::Adam;
+use crate::optim::{Adam, AdamState};
 use crate::par::{Threads, run_tasks, workers};
 use crate::real::Real;
 
@@ -362,6 +362,71 @@ pub(crate) fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
     rng
 }
 
+/// Everything the rest of a run depends on, taken at a batch boundary: resuming from it gives
+/// the bits of the uninterrupted run (parameters, Adam's moments and step count, the window
+/// order, the two random streams' positions, the best parameters and the early-stopping state,
+/// every epoch's report so far).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainState<T> {
+    /// Epochs finished (their validation included).
+    pub epochs_done: u32,
+    /// The next epoch's progress when it is under way: batches done, the sums of their losses
+    /// (weighted by their windows) and the windows seen.
+    pub in_epoch: Option<EpochProgress>,
+    pub params: Vec<T>,
+    pub adam: AdamState<T>,
+    /// The windows in the order of the epoch under way (or of the last one).
+    pub order: Vec<(u32, u32)>,
+    /// Positions (32-bit words consumed) of the batch-order and augmentation streams.
+    pub order_rng: u128,
+    pub aug_rng: u128,
+    pub best: Vec<T>,
+    pub best_val: f64,
+    pub best_epoch: u32,
+    pub bad_checks: u32,
+    pub history: Vec<EpochReport>,
+}
+
+/// Part of an epoch done.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpochProgress {
+    pub batches: usize,
+    pub sum: LossParts,
+    pub seen: usize,
+}
+
+/// Where a run is, for a checkpoint policy.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Boundary {
+    /// Epochs finished.
+    pub epochs_done: u32,
+    /// Right after an epoch (and its validation), rather than between two batches.
+    pub end_of_epoch: bool,
+}
+
+/// Where a run's checkpoints go: asked at every batch boundary whether one is due, handed the
+/// state when it is. Called on the training thread (inside the job's pool), so it must be `Sync`.
+pub trait CheckpointSink: Sync {
+    fn due(&self, at: Boundary) -> bool;
+    fn save(&self, state: &TrainState<f32>);
+}
+
+/// Checkpoints of a run: where they go, and the one to resume from.
+#[derive(Clone, Copy, Default)]
+pub struct Checkpointing<'a> {
+    pub sink: Option<&'a dyn CheckpointSink>,
+    pub resume: Option<&'a TrainState<f32>>,
+}
+
+impl std::fmt::Debug for Checkpointing<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Checkpointing")
+            .field("sink", &self.sink.is_some())
+            .field("resume", &self.resume.map(|r| r.epochs_done))
+            .finish()
+    }
+}
+
 /// Trains `model` on `data.train`, validating on `data.val` and augmenting with
 /// `data.augment` (DAE_aug). Runs on
 /// `config.threads` threads (a pool of its own when more than one; the hooks are still called
@@ -373,8 +438,23 @@ pub fn train<T: Real>(
     latent_weight: f64,
     hooks: &mut Hooks<'_>,
 ) -> Result<Trained<T>, KoopmanError> {
+    train_with(model, data, (config, latent_weight), hooks, Checkpointing::default())
+}
+
+/// [`train`] with checkpoints: `checkpoints.resume` continues a run from a state its sink saved
+/// (the epochs before it are reported again, from the state's history), and the sink is asked at
+/// every batch boundary. Checkpoints are of `f32` runs only.
+pub fn train_with<T: Real>(
+    model: &Model<T>,
+    data: TrainingData<'_, T>,
+    (config, latent_weight): (&TrainConfig, f64),
+    hooks: &mut Hooks<'_>,
+    checkpoints: Checkpointing<'_>,
+) -> Result<Trained<T>, KoopmanError> {
     let threads = Threads::new(config.threads)?;
-    threads.run_with_hooks(hooks, |progress, par| train_loop(model, data, config, latent_weight, progress, par))
+    threads.run_with_hooks(hooks, |progress, par| {
+        train_loop(model, data, config, latent_weight, (progress, checkpoints), par)
+    })
 }
 
 fn train_loop<T: Real>(
@@ -382,7 +462,7 @@ fn train_loop<T: Real>(
     TrainingData { train, val, augment }: TrainingData<'_, T>,
     config: &TrainConfig,
     latent_weight: f64,
-    progress: &mut dyn Progress,
+    (progress, checkpoints): (&mut dyn Progress, Checkpointing<'_>),
     par: Par,
 ) -> Result<Trained<T>, KoopmanError> {
     let start = Instant::now();
@@ -418,14 +498,68 @@ fn train_loop<T: Real>(
     let mut bad_checks = 0;
     let mut history = Vec::new();
     let mut epoch = 0;
+    let mut resumed: Option<EpochProgress> = None;
+    if let Some(state) = checkpoints.resume {
+        let state = state_from_f32::<T>(state);
+        check_state(&state, model.n_params(), all.len())?;
+        params.copy_from_slice(&state.params);
+        stepper.adam.restore(&state.adam);
+        all.copy_from_slice(&state.order);
+        order_rng.set_word_pos(state.order_rng);
+        aug_rng.set_word_pos(state.aug_rng);
+        best.copy_from_slice(&state.best);
+        (best_val, best_epoch, bad_checks) = (state.best_val, state.best_epoch, state.bad_checks);
+        for report in &state.history {
+            progress.epoch(report);
+        }
+        history = state.history.clone();
+        epoch = state.epochs_done;
+        resumed = state.in_epoch;
+        if resumed.is_none() && epoch > 0 && (epoch >= config.epochs || stopped_early(&history, config)) {
+            // The run had ended: nothing left but its result.
+            return Ok(Trained { params: best, epochs: epoch, best_epoch, best_val_loss: best_val, seconds: 0.0, history });
+        }
+    }
+    let snapshot = |epochs_done: u32, in_epoch: Option<EpochProgress>, s: &Snapshot<'_, T>| -> Option<TrainState<f32>> {
+        state_to_f32(TrainState {
+            epochs_done,
+            in_epoch,
+            params: s.params.to_vec(),
+            adam: s.adam.clone(),
+            order: s.order.to_vec(),
+            order_rng: s.order_rng,
+            aug_rng: s.aug_rng,
+            best: s.best.to_vec(),
+            best_val: s.best_val,
+            best_epoch: s.best_epoch,
+            bad_checks: s.bad_checks,
+            history: s.history.to_vec(),
+        })
+    };
     while epoch < config.epochs {
         epoch += 1;
-        all.shuffle(&mut order_rng);
-        let mut sum = LossParts::default();
-        let mut seen = 0usize;
-        for chunk in all.chunks(batch) {
+        let (mut sum, mut seen, skip) = match resumed.take() {
+            Some(p) => (p.sum, p.seen, p.batches),
+            None => {
+                all.shuffle(&mut order_rng);
+                (LossParts::default(), 0usize, 0)
+            }
+        };
+        for (bi, chunk) in all.chunks(batch).enumerate().skip(skip) {
             if progress.cancelled() {
                 return Err(KoopmanError::Cancelled);
+            }
+            if bi > skip
+                && let Some(sink) = checkpoints.sink
+                && sink.due(Boundary { epochs_done: epoch - 1, end_of_epoch: false })
+            {
+                let s = Snapshot {
+                    params: &params, adam: &stepper.adam.state(), order: &all, order_rng: order_rng.get_word_pos(),
+                    aug_rng: aug_rng.get_word_pos(), best: &best, best_val, best_epoch, bad_checks, history: &history,
+                };
+                if let Some(state) = snapshot(epoch - 1, Some(EpochProgress { batches: bi, sum, seen }), &s) {
+                    sink.save(&state);
+                }
             }
             let b = chunk.len();
             let g = if augment.is_empty() {
@@ -493,6 +627,18 @@ fn train_loop<T: Real>(
         if validate && bad_checks >= config.patience {
             break;
         }
+        if epoch < config.epochs
+            && let Some(sink) = checkpoints.sink
+            && sink.due(Boundary { epochs_done: epoch, end_of_epoch: true })
+        {
+            let s = Snapshot {
+                params: &params, adam: &stepper.adam.state(), order: &all, order_rng: order_rng.get_word_pos(),
+                aug_rng: aug_rng.get_word_pos(), best: &best, best_val, best_epoch, bad_checks, history: &history,
+            };
+            if let Some(state) = snapshot(epoch, None, &s) {
+                sink.save(&state);
+            }
+        }
     }
     Ok(Trained {
         params: best,
@@ -502,4 +648,87 @@ fn train_loop<T: Real>(
         seconds: start.elapsed().as_secs_f64(),
         history,
     })
+}
+
+/// Whether a run with this history stopped early (patience used up at its last check).
+fn stopped_early(history: &[EpochReport], config: &TrainConfig) -> bool {
+    let mut bad = 0;
+    let mut best = f64::INFINITY;
+    for r in history {
+        if let Some(v) = r.val_loss {
+            if v.total < best {
+                best = v.total;
+                bad = 0;
+            } else {
+                bad += 1;
+            }
+        }
+    }
+    history.last().is_some_and(|r| r.val_loss.is_some()) && bad >= config.patience
+}
+
+/// A state a run can resume from: the sizes of this model and data.
+fn check_state<T>(state: &TrainState<T>, n_params: usize, windows: usize) -> Result<(), KoopmanError> {
+    let bad = |what: String| Err(KoopmanError::config("checkpoint", what));
+    if state.params.len() != n_params || state.best.len() != n_params || state.adam.m.len() != n_params || state.adam.v.len() != n_params {
+        return bad(format!("a model of {} parameters, not {n_params}", state.params.len()));
+    }
+    if state.order.len() != windows {
+        return bad(format!("{} training windows, not {windows}", state.order.len()));
+    }
+    if state.history.len() != state.epochs_done as usize {
+        return bad(format!("{} epoch reports for {} epochs", state.history.len(), state.epochs_done));
+    }
+    Ok(())
+}
+
+fn state_to_f32<T: Real>(s: TrainState<T>) -> Option<TrainState<f32>> {
+    T::as_f32(&s.params)?;
+    let v = |x: &[T]| x.iter().map(|v| v.f64() as f32).collect::<Vec<f32>>();
+    Some(TrainState {
+        epochs_done: s.epochs_done,
+        in_epoch: s.in_epoch,
+        params: v(&s.params),
+        adam: AdamState { step: s.adam.step, m: v(&s.adam.m), v: v(&s.adam.v) },
+        order: s.order,
+        order_rng: s.order_rng,
+        aug_rng: s.aug_rng,
+        best: v(&s.best),
+        best_val: s.best_val,
+        best_epoch: s.best_epoch,
+        bad_checks: s.bad_checks,
+        history: s.history,
+    })
+}
+
+fn state_from_f32<T: Real>(s: &TrainState<f32>) -> TrainState<T> {
+    let v = |x: &[f32]| x.iter().map(|&v| T::of(f64::from(v))).collect::<Vec<T>>();
+    TrainState {
+        epochs_done: s.epochs_done,
+        in_epoch: s.in_epoch,
+        params: v(&s.params),
+        adam: AdamState { step: s.adam.step, m: v(&s.adam.m), v: v(&s.adam.v) },
+        order: s.order.clone(),
+        order_rng: s.order_rng,
+        aug_rng: s.aug_rng,
+        best: v(&s.best),
+        best_val: s.best_val,
+        best_epoch: s.best_epoch,
+        bad_checks: s.bad_checks,
+        history: s.history.clone(),
+    }
+}
+
+/// Borrowed parts of a [`TrainState`].
+struct Snapshot<'a, T> {
+    params: &'a [T],
+    adam: &'a AdamState<T>,
+    order: &'a [(u32, u32)],
+    order_rng: u128,
+    aug_rng: u128,
+    best: &'a [T],
+    best_val: f64,
+    best_epoch: u32,
+    bad_checks: u32,
+    history: &'a [EpochReport],
 }
