@@ -20,6 +20,7 @@
 //!
 //! No file I/O here: bytes in, bytes out (the callers read and write files).
 
+pub mod checkpoint;
 pub mod container;
 
 use std::collections::BTreeMap;
@@ -29,6 +30,7 @@ use faer::Par;
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
+pub use checkpoint::{CHECKPOINT_KIND, load_checkpoint, save_checkpoint};
 pub use container::{FORMAT, FORMAT_VERSION, ModelFileError, Tensor, Values, sha256_hex};
 
 use crate::config::{ModelConfig, ModelKind, Precision, build_model};
@@ -725,6 +727,9 @@ pub fn load(bytes: &[u8], limit: u64) -> Result<ModelFile, ModelFileError> {
     }
     let c = container::read(bytes)?;
     let mut header = c.header;
+    if header.get("kind").and_then(Value::as_str) == Some(CHECKPOINT_KIND) {
+        return Err(ModelFileError::NotDha("a training checkpoint, not a model (it resumes a job; it is not run)".into()));
+    }
     if header.get("kind").and_then(Value::as_str) == Some(NOOP_KIND) {
         let payload = c.tensors.get("noop.payload").map_or(0, Tensor::len);
         return Ok(ModelFile::Noop { header, payload, tensors_sha256: c.tensors_sha256 });
