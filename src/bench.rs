@@ -229,16 +229,16 @@ async fn upload_models(
     bytes: usize,
     chunk: u64,
 ) -> anyhow::Result<(u64, f64)> {
-    use dha_proto::{Delivery, DeliveryAck, ModelChunk, ModelRef, Outcome, UploadAck};
+    use dha_proto::{Delivery, DeliveryAck, UploadChunk, BlobRef, Outcome, UploadAck};
     let start = Instant::now();
     let mut done = 0;
     for lease in leases {
         let job = dha_worker::execute::provenance(&lease.spec);
         let file = dha_koopman::artifact::save_noop(job, env!("CARGO_PKG_VERSION"), bytes, lease.spec.seed)?;
-        let reference = ModelRef { sha256: dha_koopman::artifact::sha256_hex(&file), size: file.len() as u64 };
+        let reference = BlobRef { sha256: dha_koopman::artifact::sha256_hex(&file), size: file.len() as u64 };
         let mut from = 0;
         loop {
-            let piece = ModelChunk::of((worker_id, lease.job_id, lease.attempt), &reference, &file, from, chunk);
+            let piece = UploadChunk::of((worker_id, lease.job_id, lease.attempt), (dha_proto::BlobKind::Model, &reference), &file, from, chunk);
             let ack: UploadAck = dha_worker::rpc::request(session, &keys.upload(), &piece, Duration::from_secs(10)).await?;
             if ack.complete {
                 break;

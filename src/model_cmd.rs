@@ -203,7 +203,7 @@ fn export(args: &ExportArgs) -> anyhow::Result<()> {
                 m.kind_name(),
                 m.header.group.name,
                 r.state_pred_loss.map_or("-".into(), |v| format!("{v:.6}")),
-                stability(r.spectral_radius)
+                stability(r.spectral_radius, Some(r.test_horizon))
             )
         }
         ModelFile::Noop { payload, .. } => format!("a no-op job's stand-in model ({payload} payload bytes)"),
@@ -212,11 +212,14 @@ fn export(args: &ExportArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `0.981` or `1.034 (UNSTABLE: forecasts grow without bound)`.
-pub fn stability(radius: Option<f64>) -> String {
+/// `0.981 (stable)` or `1.034 (UNSTABLE: ...)`, with the growth over `horizon` steps when given.
+pub fn stability(radius: Option<f64>, horizon: Option<usize>) -> String {
     match radius {
         None => "-".into(),
-        Some(r) if artifact::is_unstable(r) => format!("{r:.4} (UNSTABLE: |eigenvalue| > 1, forecasts grow without bound)"),
+        Some(r) if artifact::is_unstable(r) => {
+            let growth = horizon.map_or(String::new(), |h| format!("; x{:.3} over the {h}-step test horizon", r.powi(h as i32)));
+            format!("{r:.4} (UNSTABLE: an eigenvalue of K outside the unit circle, forecasts grow without bound{growth})")
+        }
         Some(r) => format!("{r:.4} (stable)"),
     }
 }
@@ -276,7 +279,7 @@ fn info(args: &InfoArgs) -> anyhow::Result<()> {
     row("epochs", format!("{} (best validation at epoch {}, loss {})", r.epochs, r.best_epoch, fmt(r.best_val_loss)));
     row("test state_pred_loss", format!("{} over {} windows of {} states", fmt(r.state_pred_loss), r.test_windows, r.test_horizon + 1));
     row("test mse", fmt(r.mse));
-    row("spectral radius", stability(r.spectral_radius));
+    row("spectral radius", stability(r.spectral_radius, Some(r.test_horizon)));
     row("dt", format!("{} s", h.dt));
     row("job", match (spec, job.get("config_hash").and_then(Value::as_str)) {
         (Some(s), Some(hash)) => format!(

@@ -125,6 +125,10 @@ pub async fn shutdown_signal() {
     }
 }
 
+fn parse_secs_or_zero(s: &str) -> Result<Duration, String> {
+    if s.trim() == "0" { Ok(Duration::ZERO) } else { parse_secs(s) }
+}
+
 fn parse_secs(s: &str) -> Result<Duration, String> {
     let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number of seconds"))?;
     if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
@@ -324,6 +328,16 @@ pub struct WorkerArgs {
     /// A partial metric batch is published after this many milliseconds
     #[arg(long, value_name = "MS", default_value_t = 200)]
     pub metric_flush_ms: u64,
+    /// The least time between two checkpoints of a running job, in seconds (a job checkpoints
+    /// every `training.checkpoint_every` epochs, 10 unless its spec says otherwise, but not
+    /// more often than this); a lost attempt's successor continues from the newest
+    #[arg(long, value_name = "SECS", default_value = "60", value_parser = parse_secs_or_zero)]
+    pub checkpoint_secs: Duration,
+    /// On SIGTERM (Slurm's preemption signal): how long running jobs have to checkpoint and be
+    /// given back, and outcomes to be delivered, before the worker exits anyway; a second
+    /// SIGTERM exits at once (the spool keeps every undelivered outcome)
+    #[arg(long, value_name = "SECS", default_value = "30", value_parser = parse_secs)]
+    pub shutdown_grace_secs: Duration,
     #[command(flatten)]
     pub net: NetArgs,
 }
@@ -355,13 +369,23 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
         data_dir: crate::data_dir::resolve(args.data_dir.as_deref()),
         metric_batch: args.metric_batch,
         metric_flush: Duration::from_millis(args.metric_flush_ms.max(1)),
+        checkpoint_interval: args.checkpoint_secs,
+        grace: args.shutdown_grace_secs,
     };
+    let grace = args.shutdown_grace_secs;
     runtime(slots + 4)?.block_on(async {
         let (tx, rx) = watch::channel(false);
         tokio::spawn(async move {
             shutdown_signal().await;
-            tracing::info!("shutdown requested");
+            tracing::info!(grace_secs = grace.as_secs_f64(), "shutdown requested: checkpointing and giving back the running jobs");
             let _ = tx.send(true);
+            // A second signal, or the grace running out, ends the process at once; the spool
+            // keeps what was not delivered.
+            tokio::select! {
+                _ = shutdown_signal() => tracing::warn!("second shutdown signal: exiting now"),
+                _ = tokio::time::sleep(grace + Duration::from_secs(2)) => tracing::warn!("the shutdown grace ran out: exiting now"),
+            }
+            std::process::exit(143);
         });
         dha_worker::run(config, rx).await.context("the worker stopped")
     })

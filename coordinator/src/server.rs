@@ -28,7 +28,8 @@ use std::time::{Duration, Instant};
 use dha_proto::net::NetSettings;
 use dha_proto::{
     CancelRequest, ChangedReply, DecodeError, Delivery, ErrorCode, ErrorReply, HelloAck, Keys, LeaseGrant,
-    LeaseRequest, MetricBatch, ModelChunk, Outcome, RenewReply, RenewRequest, Reply, RetryRequest, StatusRequest,
+    BlobKind, CheckpointAck, CheckpointDiscard, CheckpointFetch, CheckpointPiece, CheckpointSave, LeaseRequest,
+    MetricBatch, UploadChunk, Outcome, RenewReply, RenewRequest, Reply, RetryRequest, StatusRequest,
     SubmitReply, SubmitSweep, Sweep, UploadAck, WorkerHello, decode, encode,
 };
 use serde::Serialize;
@@ -82,6 +83,9 @@ enum RequestKind {
     Lease,
     Renew,
     Upload,
+    Checkpoint,
+    Fetch,
+    Discard,
     Deliver,
     Submit,
     Status,
@@ -156,6 +160,9 @@ impl Coordinator {
             (RequestKind::Lease, keys.lease()),
             (RequestKind::Renew, keys.renew()),
             (RequestKind::Upload, keys.upload()),
+            (RequestKind::Checkpoint, keys.checkpoint()),
+            (RequestKind::Fetch, keys.fetch()),
+            (RequestKind::Discard, keys.discard()),
             (RequestKind::Deliver, keys.deliver()),
             (RequestKind::Submit, keys.submit()),
             (RequestKind::Status, keys.status()),
@@ -359,6 +366,9 @@ async fn handle(kind: RequestKind, query: Query, ctx: &Handlers) {
         RequestKind::Lease => answer(&payload, |r| lease(ctx, r)).await,
         RequestKind::Renew => answer(&payload, |r| renew(ctx, r)).await,
         RequestKind::Upload => answer(&payload, |c| upload(ctx, c)).await,
+        RequestKind::Checkpoint => answer(&payload, |c| checkpoint(ctx, c)).await,
+        RequestKind::Fetch => answer(&payload, |f| fetch(ctx, f)).await,
+        RequestKind::Discard => answer(&payload, |d| discard(ctx, d)).await,
         RequestKind::Deliver => answer(&payload, |d| deliver(ctx, d)).await,
         RequestKind::Submit => answer(&payload, |s| submit(ctx, s)).await,
         RequestKind::Status => answer(&payload, |s| status(ctx, s)).await,
@@ -439,7 +449,7 @@ async fn renew(ctx: &Handlers, r: RenewRequest) -> Reply<RenewReply> {
 }
 
 /// A piece of a model upload, from the worker that holds the attempt.
-async fn upload(ctx: &Handlers, c: ModelChunk) -> Reply<UploadAck> {
+async fn upload(ctx: &Handlers, c: UploadChunk) -> Reply<UploadAck> {
     check_worker_id(&c.worker_id)?;
     let holder = ctx.reader.attempt_holder(c.job_id, c.attempt).await.map_err(refuse)?;
     match holder {
@@ -461,10 +471,52 @@ async fn upload(ctx: &Handlers, c: ModelChunk) -> Reply<UploadAck> {
     })
 }
 
+/// Commits a checkpoint whose pieces were uploaded.
+async fn checkpoint(ctx: &Handlers, c: CheckpointSave) -> Reply<CheckpointAck> {
+    check_worker_id(&c.worker_id)?;
+    let key = (c.job_id, c.attempt, BlobKind::Checkpoint);
+    let bytes = match ctx.uploads.complete(key, &c.checkpoint) {
+        Ok(bytes) => bytes,
+        Err(received) => return Ok(CheckpointAck::NeedBytes { received }),
+    };
+    let (job_id, attempt, epochs) = (c.job_id, c.attempt, c.epochs_done);
+    let stored = ctx.store.save_checkpoint(c, bytes).await.map_err(refuse)?;
+    ctx.uploads.forget(key);
+    if stored {
+        debug!(job_id, attempt, epochs, "checkpoint saved");
+        Ok(CheckpointAck::Stored)
+    } else {
+        Ok(CheckpointAck::NotCurrent)
+    }
+}
+
+/// A piece of the checkpoint a worker's lease resumes from.
+async fn fetch(ctx: &Handlers, f: CheckpointFetch) -> Reply<CheckpointPiece> {
+    check_worker_id(&f.worker_id)?;
+    let holder = ctx.reader.attempt_holder(f.job_id, f.attempt).await.map_err(refuse)?;
+    if holder.as_deref() != Some(f.worker_id.as_str()) {
+        return Err(invalid(format!("worker `{}` holds no attempt {} of job {}", f.worker_id, f.attempt, f.job_id)));
+    }
+    let len = f.len.clamp(1, ctx.uploads.limits().chunk_bytes);
+    match ctx.reader.checkpoint_piece(f.job_id, f.offset, len).await.map_err(refuse)? {
+        Some((checkpoint, data)) => {
+            use base64::Engine;
+            let data = base64::engine::general_purpose::STANDARD.encode(data);
+            Ok(CheckpointPiece { checkpoint, offset: f.offset, data })
+        }
+        None => Err(invalid(format!("job {} has no checkpoint (any more)", f.job_id))),
+    }
+}
+
+async fn discard(ctx: &Handlers, d: CheckpointDiscard) -> Reply<()> {
+    check_worker_id(&d.worker_id)?;
+    ctx.store.discard_checkpoint(d).await.map_err(refuse)
+}
+
 async fn deliver(ctx: &Handlers, d: Delivery) -> Reply<dha_proto::DeliveryAck> {
     let span = info_span!("deliver", job_id = d.job_id, attempt = d.attempt, worker_id = %d.worker_id);
     async {
-        let key = (d.job_id, d.attempt);
+        let key = (d.job_id, d.attempt, BlobKind::Model);
         let (bytes, held) = match &d.outcome {
             Outcome::Done { model: Some(r), .. } => match ctx.uploads.complete(key, r) {
                 Ok(bytes) => (Some(bytes), r.size),

@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use dha_proto::{ModelChunk, ModelRef, UploadAck};
+use dha_proto::{BlobKind, BlobRef, UploadAck, UploadChunk};
 
 use crate::store::sha256_hex;
 
@@ -60,17 +60,20 @@ impl Default for UploadLimits {
 }
 
 struct Staged {
-    model: ModelRef,
+    model: BlobRef,
     bytes: Vec<u8>,
     complete: bool,
     touched: Instant,
 }
 
-/// The uploads of attempts `(job, attempt)` in progress.
+/// An upload: the attempt `(job, attempt)` and what it sends.
+pub type Key = (i64, u32, BlobKind);
+
+/// The uploads of attempts in progress, one per attempt and kind.
 #[derive(Default)]
 pub struct Uploads {
     limits: UploadLimits,
-    inner: Mutex<HashMap<(i64, u32), Staged>>,
+    inner: Mutex<HashMap<Key, Staged>>,
 }
 
 impl std::fmt::Debug for Uploads {
@@ -91,31 +94,31 @@ impl Uploads {
     /// Takes a piece (the caller has checked that the worker holds the attempt). Pieces are
     /// taken in order: one that starts past what is held is not taken (the answer says where to
     /// resume), one already held is acknowledged again.
-    pub fn put(&self, chunk: &ModelChunk) -> Result<UploadAck, UploadError> {
+    pub fn put(&self, chunk: &UploadChunk) -> Result<UploadAck, UploadError> {
         let l = &self.limits;
-        if chunk.model.size > l.max_model_bytes {
-            return Err(UploadError::TooLarge { size: chunk.model.size, limit: l.max_model_bytes });
+        if chunk.blob.size > l.max_model_bytes {
+            return Err(UploadError::TooLarge { size: chunk.blob.size, limit: l.max_model_bytes });
         }
         if chunk.decoded_len_bound() > l.chunk_bytes + 3 {
             return Err(UploadError::ChunkTooLarge { len: chunk.decoded_len_bound(), limit: l.chunk_bytes });
         }
-        if chunk.model.sha256.len() != 64 || !chunk.model.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
-            return Err(UploadError::Malformed(format!("`{}` is not a SHA-256 in hex", chunk.model.sha256)));
+        if chunk.blob.sha256.len() != 64 || !chunk.blob.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(UploadError::Malformed(format!("`{}` is not a SHA-256 in hex", chunk.blob.sha256)));
         }
         let data = chunk.bytes().map_err(|e| UploadError::Malformed(e.to_string()))?;
         let mut map = self.inner.lock().expect("not poisoned");
-        let key = (chunk.job_id, chunk.attempt);
+        let key = (chunk.job_id, chunk.attempt, chunk.kind);
         // A new model for this attempt (a retry after a corrupt upload, a re-run) starts over.
-        if map.get(&key).is_some_and(|s| s.model != chunk.model) {
+        if map.get(&key).is_some_and(|s| s.model != chunk.blob) {
             map.remove(&key);
         }
         if !map.contains_key(&key) {
             let held: u64 = map.values().map(|s| s.bytes.capacity() as u64).sum();
-            if held + chunk.model.size > l.max_staged_bytes {
+            if held + chunk.blob.size > l.max_staged_bytes {
                 return Err(UploadError::Busy { held });
             }
-            let bytes = Vec::with_capacity(chunk.model.size as usize);
-            map.insert(key, Staged { model: chunk.model.clone(), bytes, complete: false, touched: Instant::now() });
+            let bytes = Vec::with_capacity(chunk.blob.size as usize);
+            map.insert(key, Staged { model: chunk.blob.clone(), bytes, complete: false, touched: Instant::now() });
         }
         let s = map.get_mut(&key).expect("inserted above");
         s.touched = Instant::now();
@@ -123,14 +126,14 @@ impl Uploads {
         if chunk.offset == have && !s.complete {
             if have + data.len() as u64 > s.model.size {
                 map.remove(&key);
-                return Err(UploadError::Corrupt { received: have + data.len() as u64, size: chunk.model.size, sha256: chunk.model.sha256.clone() });
+                return Err(UploadError::Corrupt { received: have + data.len() as u64, size: chunk.blob.size, sha256: chunk.blob.sha256.clone() });
             }
             s.bytes.extend_from_slice(&data);
             if s.bytes.len() as u64 == s.model.size {
                 if sha256_hex(&s.bytes) != s.model.sha256 {
                     let received = s.bytes.len() as u64;
                     map.remove(&key);
-                    return Err(UploadError::Corrupt { received, size: chunk.model.size, sha256: chunk.model.sha256.clone() });
+                    return Err(UploadError::Corrupt { received, size: chunk.blob.size, sha256: chunk.blob.sha256.clone() });
                 }
                 s.complete = true;
             }
@@ -140,7 +143,7 @@ impl Uploads {
 
     /// The bytes of a complete upload of `model` for the attempt, if held (they stay held until
     /// [`Uploads::forget`]); otherwise how many bytes of it are held.
-    pub fn complete(&self, key: (i64, u32), model: &ModelRef) -> Result<Vec<u8>, u64> {
+    pub fn complete(&self, key: Key, model: &BlobRef) -> Result<Vec<u8>, u64> {
         let map = self.inner.lock().expect("not poisoned");
         match map.get(&key) {
             Some(s) if s.model == *model && s.complete => Ok(s.bytes.clone()),
@@ -149,7 +152,7 @@ impl Uploads {
         }
     }
 
-    pub fn forget(&self, key: (i64, u32)) {
+    pub fn forget(&self, key: Key) {
         self.inner.lock().expect("not poisoned").remove(&key);
     }
 
@@ -172,14 +175,14 @@ impl Uploads {
 mod tests {
     use super::*;
 
-    fn file(n: usize) -> (Vec<u8>, ModelRef) {
+    fn file(n: usize) -> (Vec<u8>, BlobRef) {
         let bytes: Vec<u8> = (0..n).map(|i| (i * 31 % 251) as u8).collect();
-        let r = ModelRef { sha256: sha256_hex(&bytes), size: n as u64 };
+        let r = BlobRef { sha256: sha256_hex(&bytes), size: n as u64 };
         (bytes, r)
     }
 
-    fn piece(r: &ModelRef, bytes: &[u8], offset: u64, chunk: u64) -> ModelChunk {
-        ModelChunk::of(("w", 1, 1), r, bytes, offset, chunk)
+    fn piece(r: &BlobRef, bytes: &[u8], offset: u64, chunk: u64) -> UploadChunk {
+        UploadChunk::of(("w", 1, 1), (BlobKind::Model, r), bytes, offset, chunk)
     }
 
     #[test]
@@ -190,12 +193,12 @@ mod tests {
         // A repeat, and one too far ahead: neither changes anything.
         assert_eq!(u.put(&piece(&r, &bytes, 0, 100)).unwrap().received, 100);
         assert_eq!(u.put(&piece(&r, &bytes, 200, 100)).unwrap().received, 100);
-        assert_eq!(u.complete((1, 1), &r), Err(100));
+        assert_eq!(u.complete((1, 1, BlobKind::Model), &r), Err(100));
         u.put(&piece(&r, &bytes, 100, 100)).unwrap();
         assert_eq!(u.put(&piece(&r, &bytes, 200, 100)).unwrap(), UploadAck { received: 250, complete: true });
-        assert_eq!(u.complete((1, 1), &r), Ok(bytes.clone()));
-        u.forget((1, 1));
-        assert_eq!(u.complete((1, 1), &r), Err(0));
+        assert_eq!(u.complete((1, 1, BlobKind::Model), &r), Ok(bytes.clone()));
+        u.forget((1, 1, BlobKind::Model));
+        assert_eq!(u.complete((1, 1, BlobKind::Model), &r), Err(0));
     }
 
     #[test]
@@ -209,10 +212,10 @@ mod tests {
         wrong[149] ^= 1;
         u.put(&piece(&r, &wrong, 0, 100)).unwrap();
         assert!(matches!(u.put(&piece(&r, &wrong, 100, 100)), Err(UploadError::Corrupt { .. })));
-        assert_eq!(u.complete((1, 1), &r), Err(0), "a corrupt upload is dropped");
+        assert_eq!(u.complete((1, 1, BlobKind::Model), &r), Err(0), "a corrupt upload is dropped");
         let full = Uploads::new(UploadLimits { max_staged_bytes: 200, chunk_bytes: 100, ..UploadLimits::default() });
         full.put(&piece(&r, &bytes, 0, 100)).unwrap();
-        let other = ModelChunk { job_id: 2, ..piece(&r, &bytes, 0, 100) };
+        let other = UploadChunk { job_id: 2, ..piece(&r, &bytes, 0, 100) };
         assert!(matches!(full.put(&other), Err(UploadError::Busy { .. })));
     }
 }

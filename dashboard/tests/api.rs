@@ -44,6 +44,7 @@ fn result(seed: f64) -> JobResult {
         observables: Vec::new(),
         energy: None,
         spectral_radius: None,
+        resumed_epochs: None,
     }
 }
 

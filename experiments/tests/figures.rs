@@ -270,6 +270,7 @@ fn fake_result(job: &JobSpec) -> JobResult {
         observables,
         energy,
         spectral_radius: None,
+        resumed_epochs: None,
     }
 }
 

@@ -41,6 +41,8 @@ pub struct RunReport {
     pub history: Vec<EpochReport>,
     /// Windows of the (orbit-augmented) test set.
     pub test_windows: usize,
+    /// Epochs not trained by this run: those of the checkpoint it resumed from.
+    pub resumed_epochs: Option<u32>,
     /// The tested model (the parameters of the best validation check).
     pub model: TrainedModel,
 }
@@ -118,6 +120,7 @@ pub fn run_on_with(
         energy: Some(energy),
         history: trained.history,
         test_windows: test.windows,
+        resumed_epochs: trained.resumed_epochs,
         model: TrainedModel {
             config: config.model.clone(),
             precision: config.train.precision,

@@ -342,6 +342,8 @@ pub struct Trained<T> {
     pub seconds: f64,
     /// Every epoch's report.
     pub history: Vec<EpochReport>,
+    /// Epochs this run did not train itself: those of the checkpoint it resumed from.
+    pub resumed_epochs: Option<u32>,
 }
 
 /// What [`train`] trains on.
@@ -517,7 +519,15 @@ fn train_loop<T: Real>(
         resumed = state.in_epoch;
         if resumed.is_none() && epoch > 0 && (epoch >= config.epochs || stopped_early(&history, config)) {
             // The run had ended: nothing left but its result.
-            return Ok(Trained { params: best, epochs: epoch, best_epoch, best_val_loss: best_val, seconds: 0.0, history });
+            return Ok(Trained {
+                params: best,
+                epochs: epoch,
+                best_epoch,
+                best_val_loss: best_val,
+                seconds: 0.0,
+                history,
+                resumed_epochs: Some(epoch),
+            });
         }
     }
     let snapshot = |epochs_done: u32, in_epoch: Option<EpochProgress>, s: &Snapshot<'_, T>| -> Option<TrainState<f32>> {
@@ -647,6 +657,7 @@ fn train_loop<T: Real>(
         best_val_loss: best_val,
         seconds: start.elapsed().as_secs_f64(),
         history,
+        resumed_epochs: checkpoints.resume.map(|s| s.epochs_done),
     })
 }
 

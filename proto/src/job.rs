@@ -223,6 +223,18 @@ pub struct TrainingSpec {
     /// Precision of the training step's products (omitted when `f32`).
     #[serde(default, skip_serializing_if = "Precision::is_default")]
     pub precision: Precision,
+    /// A checkpoint every this many epochs (the worker's `--checkpoint-secs` sets the least time
+    /// between two); 0 turns checkpoints off; absent: every 10. Not part of the job's identity
+    /// (`config_hash`): it changes no number.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every: Option<u32>,
+}
+
+impl TrainingSpec {
+    /// Epochs between checkpoints (0: none).
+    pub fn checkpoint_every(&self) -> u32 {
+        self.checkpoint_every.unwrap_or(10)
+    }
 }
 
 /// A job as users write it: the shape of [`JobSpec`] with every defaultable field optional.
@@ -290,6 +302,7 @@ pub struct TrainingDraft {
     pub patience: Option<u32>,
     pub val_every: Option<u32>,
     pub precision: Option<Precision>,
+    pub checkpoint_every: Option<u32>,
 }
 
 /// A field of a job spec that is missing or impossible. `field` is the dotted path
@@ -367,6 +380,7 @@ impl JobDraft {
                 patience: t.patience.unwrap_or(50),
                 val_every: t.val_every.unwrap_or(2),
                 precision: t.precision.unwrap_or_default(),
+                checkpoint_every: t.checkpoint_every,
             },
             Family::MiniCheetah => TrainingSpec {
                 epochs: t.epochs.unwrap_or(200),
@@ -378,6 +392,7 @@ impl JobDraft {
                 patience: t.patience.unwrap_or(30),
                 val_every: t.val_every.unwrap_or(2),
                 precision: t.precision.unwrap_or_default(),
+                checkpoint_every: t.checkpoint_every,
             },
         };
         let spec = JobSpec { system, model, training, seed: self.seed.unwrap_or(0) };
@@ -593,6 +608,8 @@ impl JobSpec {
     pub fn config_hash(&self) -> String {
         let mut unseeded = self.clone();
         unseeded.seed = 0;
+        // Operational, not part of what a job computes.
+        unseeded.training.checkpoint_every = None;
         let canonical = serde_json::to_vec(&unseeded).expect("a job spec always serialises");
         let digest = Sha256::digest(&canonical);
         digest.iter().map(|b| format!("{b:02x}")).collect()

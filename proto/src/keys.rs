@@ -49,9 +49,21 @@ impl Keys {
     pub fn deliver(&self) -> String {
         self.coord("deliver")
     }
-    /// Queryable: [`crate::ModelChunk`] -> [`crate::UploadAck`] (since version 2).
+    /// Queryable: [`crate::UploadChunk`] -> [`crate::UploadAck`] (since version 2).
     pub fn upload(&self) -> String {
         self.coord("upload")
+    }
+    /// Queryable: [`crate::CheckpointSave`] -> [`crate::CheckpointAck`] (since version 2).
+    pub fn checkpoint(&self) -> String {
+        self.coord("checkpoint")
+    }
+    /// Queryable: [`crate::CheckpointFetch`] -> [`crate::CheckpointPiece`] (since version 2).
+    pub fn fetch(&self) -> String {
+        self.coord("fetch")
+    }
+    /// Queryable: [`crate::CheckpointDiscard`] -> `()` (since version 2).
+    pub fn discard(&self) -> String {
+        self.coord("discard")
     }
     /// Queryable: [`crate::SubmitSweep`] -> [`crate::SubmitReply`].
     pub fn submit(&self) -> String {

@@ -6,9 +6,10 @@
 //! coordinator's queryables (see [`crate::keys`]); metric batches are publications.
 //!
 //! Unless a type says otherwise it exists since protocol version 1. Version 2 added the trained
-//! model to a done outcome ([`Outcome::Done::model`], uploaded in [`ModelChunk`]s,
-//! [`DeliveryAck::NeedModel`]), the model limits of [`HelloAck`], the model store in
-//! [`StatusReply`] and [`FailureKind::TooLarge`].
+//! model to a done outcome ([`Outcome::Done::model`], uploaded in [`UploadChunk`]s,
+//! [`DeliveryAck::NeedModel`]), checkpoints ([`CheckpointSave`], [`CheckpointFetch`],
+//! [`CheckpointDiscard`], [`Lease::resume`]), the upload limits of [`HelloAck`], the model
+//! store in [`StatusReply`] and [`FailureKind::TooLarge`].
 
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
@@ -136,6 +137,95 @@ pub struct Lease {
     pub spec: JobSpec,
     /// The lease lasts this long from the reply unless renewed.
     pub lease_ms: u64,
+    /// A checkpoint of an earlier attempt to continue from (since version 2): fetch it with
+    /// [`CheckpointFetch`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resume: Option<ResumeFrom>,
+}
+
+/// The checkpoint a lease continues from. Since version 2.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResumeFrom {
+    /// The attempt that saved it.
+    pub attempt: u32,
+    /// Epochs it holds (trained, validated and reported); a mid-epoch checkpoint holds part of
+    /// the next one too.
+    pub epochs_done: u32,
+    pub checkpoint: BlobRef,
+}
+
+/// A worker commits the checkpoint it uploaded in [`UploadChunk`]s (query on
+/// `coord/checkpoint`): the coordinator keeps it as the job's newest, replacing the one before
+/// in one transaction. Since version 2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointSave {
+    pub worker_id: String,
+    pub job_id: i64,
+    pub attempt: u32,
+    pub epochs_done: u32,
+    /// Taken between two batches of the next epoch rather than after an epoch.
+    pub mid_epoch: bool,
+    pub checkpoint: BlobRef,
+}
+
+/// Whether a checkpoint was kept: not when the attempt is no longer current (stop sending), or
+/// its bytes have not all arrived (`received` of them: upload the rest). Since version 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "saved", rename_all = "snake_case", deny_unknown_fields)]
+pub enum CheckpointAck {
+    Stored,
+    NotCurrent,
+    NeedBytes { received: u64 },
+}
+
+/// A worker fetches a piece of the checkpoint its lease resumes from (query on
+/// `coord/fetch`). Since version 2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointFetch {
+    pub worker_id: String,
+    pub job_id: i64,
+    /// The attempt the worker holds (the lease's).
+    pub attempt: u32,
+    pub offset: u64,
+    /// At most this many bytes.
+    pub len: u64,
+}
+
+/// A piece of a job's checkpoint. Since version 2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointPiece {
+    /// The checkpoint (which may be newer than the lease's if the job's last attempt saved
+    /// another meanwhile: the worker then starts over with this one).
+    pub checkpoint: BlobRef,
+    pub offset: u64,
+    /// base64, as [`UploadChunk::data`].
+    pub data: String,
+}
+
+impl CheckpointPiece {
+    pub fn bytes(&self) -> Result<Vec<u8>, DecodeError> {
+        use base64::Engine;
+        base64::engine::general_purpose::STANDARD
+            .decode(&self.data)
+            .map_err(|e| DecodeError::Malformed(format!("checkpoint piece data is not base64: {e}")))
+    }
+}
+
+/// A worker reports that the checkpoint its lease named could not be used (checksum, another
+/// job's, unreadable): the coordinator deletes it and records why on the attempt, which starts
+/// from epoch 0 (query on `coord/discard`). Since version 2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointDiscard {
+    pub worker_id: String,
+    pub job_id: i64,
+    pub attempt: u32,
+    pub checkpoint: BlobRef,
+    pub reason: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -180,11 +270,11 @@ pub struct MetricBatch {
     pub points: Vec<MetricPoint>,
 }
 
-/// A model file by its content: the SHA-256 (lowercase hex) and size of its bytes. Since
-/// version 2.
+/// A file by its content (a model, a checkpoint): the SHA-256 (lowercase hex) and size of its
+/// bytes. Since version 2.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ModelRef {
+pub struct BlobRef {
     pub sha256: String,
     pub size: u64,
 }
@@ -196,10 +286,10 @@ pub enum Outcome {
     Done {
         result: JobResult,
         /// The model the result was computed with (since version 2; every training job has
-        /// one, a no-op job when asked). Its bytes are uploaded in [`ModelChunk`]s before the
+        /// one, a no-op job when asked). Its bytes are uploaded in [`UploadChunk`]s before the
         /// delivery; the coordinator commits the result and the model together or neither.
         #[serde(default, skip_serializing_if = "Option::is_none")]
-        model: Option<ModelRef>,
+        model: Option<BlobRef>,
     },
     /// The job itself failed; retrying the same spec gives the same failure.
     Failed {
@@ -268,17 +358,29 @@ pub enum DeliveryAck {
     NeedModel { received: u64 },
 }
 
-/// A piece of an attempt's model file, uploaded before its delivery (query on
-/// `coord/upload`). Pieces go in order; a piece the coordinator has already is acknowledged
-/// again. Since version 2.
+/// What an upload carries. Since version 2.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BlobKind {
+    /// The model of a done outcome, committed by its [`Delivery`].
+    #[default]
+    Model,
+    /// A training checkpoint, committed by a [`CheckpointSave`].
+    Checkpoint,
+}
+
+/// A piece of one of an attempt's files (its model, or a checkpoint), uploaded before the
+/// message that commits it (query on `coord/upload`). Pieces go in order; a piece the
+/// coordinator has already is acknowledged again. Since version 2.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ModelChunk {
+pub struct UploadChunk {
     pub worker_id: String,
     pub job_id: i64,
     pub attempt: u32,
+    pub kind: BlobKind,
     /// The whole file's content reference (the same in every piece).
-    pub model: ModelRef,
+    pub blob: BlobRef,
     /// Where in the file this piece starts.
     pub offset: u64,
     /// The piece's bytes, base64 (standard alphabet, padded); at most
@@ -286,17 +388,18 @@ pub struct ModelChunk {
     pub data: String,
 }
 
-impl ModelChunk {
-    /// The piece of `file` at `offset`, at most `chunk` bytes.
-    pub fn of(ids: (&str, i64, u32), model: &ModelRef, file: &[u8], offset: u64, chunk: u64) -> ModelChunk {
+impl UploadChunk {
+    /// The piece of `file` (of `kind`) at `offset`, at most `chunk` bytes.
+    pub fn of(ids: (&str, i64, u32), (kind, blob): (BlobKind, &BlobRef), file: &[u8], offset: u64, chunk: u64) -> UploadChunk {
         use base64::Engine;
         let start = (offset as usize).min(file.len());
         let end = start.saturating_add(chunk.max(1) as usize).min(file.len());
-        ModelChunk {
+        UploadChunk {
             worker_id: ids.0.to_owned(),
             job_id: ids.1,
             attempt: ids.2,
-            model: model.clone(),
+            kind,
+            blob: blob.clone(),
             offset,
             data: base64::engine::general_purpose::STANDARD.encode(&file[start..end]),
         }
@@ -310,7 +413,7 @@ impl ModelChunk {
             .map_err(|e| DecodeError::Malformed(format!("model chunk data is not base64: {e}")))
     }
 
-    /// An upper bound of [`ModelChunk::bytes`]'s length, without decoding.
+    /// An upper bound of [`UploadChunk::bytes`]'s length, without decoding.
     pub fn decoded_len_bound(&self) -> u64 {
         (self.data.len() as u64).div_ceil(4) * 3
     }
@@ -470,7 +573,7 @@ mod tests {
     fn version_2_wire_forms() {
         use crate::job::JobSpec;
         let pin = |text: &str, bytes: Vec<u8>| assert_eq!(String::from_utf8(bytes).unwrap(), text);
-        let model = ModelRef { sha256: "ab".repeat(32), size: 1234 };
+        let model = BlobRef { sha256: "ab".repeat(32), size: 1234 };
         let result = crate::JobResult {
             state_pred_loss: 0.5,
             mse: f64::NAN,
@@ -486,6 +589,7 @@ mod tests {
             hidden: 8,
             eigenvalues: vec![crate::Eigenvalue { re: 1.0, im: 0.0, isotypic: "all".into() }],
             spectral_radius: Some(1.0),
+            resumed_epochs: None,
             observables: Vec::new(),
             energy: None,
         };
@@ -499,9 +603,14 @@ mod tests {
         );
         pin(r#"{"v":2,"body":{"worker_id":"w","max_jobs":2}}"#, encode(&LeaseRequest { worker_id: "w".into(), max_jobs: 2 }));
         let spec = JobSpec::from_json(r#"{"system": {"kind": "noop", "sleep_ms": 5}}"#).unwrap();
-        let lease = Lease { job_id: 3, attempt: 1, sweep: "s".into(), spec, lease_ms: 30000 };
+        let resume = ResumeFrom { attempt: 1, epochs_done: 8, checkpoint: BlobRef { sha256: "cd".repeat(32), size: 99 } };
+        let lease = Lease { job_id: 3, attempt: 2, sweep: "s".into(), spec, lease_ms: 30000, resume: Some(resume) };
         let text = String::from_utf8(encode(&LeaseGrant { leases: vec![lease], retry_after_ms: 0 })).unwrap();
-        assert!(text.starts_with(r#"{"v":2,"body":{"leases":[{"job_id":3,"attempt":1,"sweep":"s","spec":{"system":{"kind":"noop","sleep_ms":5,"metric_points":0},"#), "{text}");
+        assert!(text.starts_with(r#"{"v":2,"body":{"leases":[{"job_id":3,"attempt":2,"sweep":"s","spec":{"system":{"kind":"noop","sleep_ms":5,"metric_points":0},"#), "{text}");
+        assert!(
+            text.ends_with(&format!(r#""lease_ms":30000,"resume":{{"attempt":1,"epochs_done":8,"checkpoint":{{"sha256":"{}","size":99}}}}}}],"retry_after_ms":0}}}}"#, "cd".repeat(32))),
+            "{text}"
+        );
         pin(
             r#"{"v":2,"body":{"worker_id":"w","attempts":[{"job_id":3,"attempt":1}]}}"#,
             encode(&RenewRequest { worker_id: "w".into(), attempts: vec![AttemptRef { job_id: 3, attempt: 1 }] }),
@@ -551,11 +660,33 @@ mod tests {
             r#"{"v":2,"body":{"Err":{"code":"unavailable","message":"busy"}}}"#,
             encode(&Err::<DeliveryAck, _>(ErrorReply { code: ErrorCode::Unavailable, message: "busy".into() })),
         );
-        let chunk = ModelChunk::of(("w", 4, 1), &model, b"hello model", 6, 100);
+        let chunk = UploadChunk::of(("w", 4, 1), (BlobKind::Model, &model), b"hello model", 6, 100);
         assert_eq!(chunk.bytes().unwrap(), b"model");
         pin(
-            &format!(r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":1,"model":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
+            &format!(r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":1,"kind":"model","blob":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
             encode(&chunk),
+        );
+        let ck = BlobRef { sha256: "ef".repeat(32), size: 7 };
+        let piece = UploadChunk::of(("w", 4, 1), (BlobKind::Checkpoint, &ck), b"ckpt", 0, 100);
+        assert!(String::from_utf8(encode(&piece)).unwrap().contains(r#""kind":"checkpoint""#));
+        pin(
+            &format!(r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":1,"epochs_done":6,"mid_epoch":true,"checkpoint":{{"sha256":"{}","size":7}}}}}}"#, "ef".repeat(32)),
+            encode(&CheckpointSave { worker_id: "w".into(), job_id: 4, attempt: 1, epochs_done: 6, mid_epoch: true, checkpoint: ck.clone() }),
+        );
+        pin(r#"{"v":2,"body":{"Ok":{"saved":"stored"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::Stored)));
+        pin(r#"{"v":2,"body":{"Ok":{"saved":"not_current"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NotCurrent)));
+        pin(r#"{"v":2,"body":{"Ok":{"saved":"need_bytes","received":3}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NeedBytes { received: 3 })));
+        pin(
+            r#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":2,"offset":0,"len":1048576}}"#,
+            encode(&CheckpointFetch { worker_id: "w".into(), job_id: 4, attempt: 2, offset: 0, len: 1 << 20 }),
+        );
+        pin(
+            &format!(r#"{{"v":2,"body":{{"checkpoint":{{"sha256":"{}","size":7}},"offset":0,"data":"Y2twdA=="}}}}"#, "ef".repeat(32)),
+            encode(&CheckpointPiece { checkpoint: ck.clone(), offset: 0, data: "Y2twdA==".into() }),
+        );
+        pin(
+            &format!(r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":2,"checkpoint":{{"sha256":"{}","size":7}},"reason":"bad"}}}}"#, "ef".repeat(32)),
+            encode(&CheckpointDiscard { worker_id: "w".into(), job_id: 4, attempt: 2, checkpoint: ck, reason: "bad".into() }),
         );
         pin(r#"{"v":2,"body":{"received":11,"complete":true}}"#, encode(&UploadAck { received: 11, complete: true }));
         pin(r#"{"v":2,"body":{"file_name":"s.toml","source":"x"}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into() }));

@@ -42,7 +42,7 @@ pub struct TlsFiles {
 }
 
 /// Who may do what through the coordinator's router. Deny by default: only the worker user may
-/// say hello, lease, renew, upload models, deliver, publish metrics and hold a worker liveliness token; only the
+/// say hello, lease, renew, upload models and checkpoints, fetch checkpoints, deliver, publish metrics and hold a worker liveliness token; only the
 /// client user may submit, ask for status, cancel and retry.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct AccessPolicy {
@@ -147,7 +147,16 @@ impl NetSettings {
 
 /// The coordinator router's access-control list for one namespace (deny by default).
 pub fn access_control(keys: &Keys, policy: &AccessPolicy) -> Value {
-    let worker_queries = [keys.hello(), keys.lease(), keys.renew(), keys.upload(), keys.deliver()];
+    let worker_queries = [
+        keys.hello(),
+        keys.lease(),
+        keys.renew(),
+        keys.upload(),
+        keys.checkpoint(),
+        keys.fetch(),
+        keys.discard(),
+        keys.deliver(),
+    ];
     let client_queries = [keys.submit(), keys.status(), keys.cancel(), keys.retry()];
     let mut acl = json!({
         "enabled": true,

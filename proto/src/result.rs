@@ -111,6 +111,10 @@ pub struct JobResult {
     /// grow without bound. `None` when the job has no Koopman operator, or from older releases.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub spectral_radius: Option<f64>,
+    /// The epochs this attempt did not train because it continued from a checkpoint of an
+    /// earlier one (since protocol version 2; absent when it trained from epoch 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resumed_epochs: Option<u32>,
     /// Per-observable errors for structured states (mini-cheetah); empty otherwise.
     #[serde(default)]
     pub observables: Vec<ObservableError>,

@@ -29,11 +29,79 @@ pub struct ExecContext {
     /// Set to stop the job early (lease revoked, shutdown); the job then fails with
     /// [`JobFailure::interrupted`].
     pub cancel: Arc<AtomicBool>,
+    /// Checkpoints of a training job: where they go, the one to resume from (none: no
+    /// checkpoints, as `dha train`).
+    pub checkpoints: Option<CheckpointPlan>,
+}
+
+/// How a training job checkpoints, for the worker that runs it.
+#[derive(Clone)]
+pub struct CheckpointPlan {
+    /// A checkpoint after every this many epochs (0: only on preemption)...
+    pub every: u32,
+    /// ...but not sooner than this after the last one.
+    pub min_interval: Duration,
+    /// Set to take a checkpoint at the next batch boundary and then stop (preemption).
+    pub preempt: Arc<AtomicBool>,
+    /// Receives each checkpoint file, with the epochs it holds and whether it was taken inside
+    /// an epoch. Called on the training thread: it must not block for long.
+    pub save: Arc<dyn Fn(Vec<u8>, u32, bool) + Send + Sync>,
+    /// The checkpoint file to continue from.
+    pub resume: Option<Vec<u8>>,
+    /// Told why `resume` could not be used (the job then starts from epoch 0).
+    pub discard: Arc<dyn Fn(String) + Send + Sync>,
+}
+
+impl std::fmt::Debug for CheckpointPlan {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CheckpointPlan")
+            .field("every", &self.every)
+            .field("min_interval", &self.min_interval)
+            .field("resume", &self.resume.as_ref().map(Vec::len))
+            .finish_non_exhaustive()
+    }
+}
+
+/// The [`dha_koopman::CheckpointSink`] of a [`CheckpointPlan`].
+struct PlanSink<'a> {
+    plan: &'a CheckpointPlan,
+    job: serde_json::Value,
+    last: std::sync::Mutex<Instant>,
+    cancel: &'a AtomicBool,
+    /// The preemption's checkpoint is taken (then the job stops).
+    preempted: AtomicBool,
+}
+
+impl dha_koopman::CheckpointSink for PlanSink<'_> {
+    fn due(&self, at: dha_koopman::Boundary) -> bool {
+        if self.plan.preempt.load(Ordering::Relaxed) {
+            return !self.preempted.load(Ordering::Relaxed);
+        }
+        let every = self.plan.every;
+        every > 0
+            && at.end_of_epoch
+            && at.epochs_done.is_multiple_of(every)
+            && self.last.lock().is_ok_and(|t| t.elapsed() >= self.plan.min_interval)
+    }
+
+    fn save(&self, state: &dha_koopman::TrainState<f32>) {
+        match dha_koopman::artifact::save_checkpoint(state, self.job.clone(), env!("CARGO_PKG_VERSION")) {
+            Ok(bytes) => (self.plan.save)(bytes, state.epochs_done, state.in_epoch.is_some()),
+            Err(e) => tracing::warn!(error = %e, "cannot write a checkpoint; training goes on"),
+        }
+        if let Ok(mut t) = self.last.lock() {
+            *t = Instant::now();
+        }
+        if self.plan.preempt.load(Ordering::Relaxed) {
+            self.preempted.store(true, Ordering::Relaxed);
+            self.cancel.store(true, Ordering::Relaxed);
+        }
+    }
 }
 
 impl ExecContext {
     pub fn new(data_dir: PathBuf, threads: usize) -> ExecContext {
-        ExecContext { data_dir, threads: threads.max(1), cancel: Arc::new(AtomicBool::new(false)) }
+        ExecContext { data_dir, threads: threads.max(1), cancel: Arc::new(AtomicBool::new(false)), checkpoints: None }
     }
 
     fn cancelled(&self) -> bool {
@@ -210,8 +278,40 @@ fn run_training(
         }
     };
     let cancelled = || ctx.cancelled();
-    let report =
-        dha_koopman::run(&config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).map_err(failure)?;
+    let report = match &ctx.checkpoints {
+        None => dha_koopman::run(&config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }),
+        Some(plan) => {
+            let job = provenance(spec);
+            let sink = PlanSink {
+                plan,
+                job: job.clone(),
+                last: std::sync::Mutex::new(Instant::now()),
+                cancel: &ctx.cancel,
+                preempted: AtomicBool::new(false),
+            };
+            let resume = plan.resume.as_ref().and_then(|bytes| match dha_koopman::artifact::load_checkpoint(bytes, &job) {
+                Ok(state) => Some(state),
+                Err(e) => {
+                    (plan.discard)(e.to_string());
+                    None
+                }
+            });
+            let data = dha_koopman::experiment::load_dataset(&config.system, config.train.horizon).map_err(failure)?;
+            let checkpoints = dha_koopman::Checkpointing { sink: Some(&sink), resume: resume.as_ref() };
+            let mut hooks = Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled };
+            match dha_koopman::run_on_with(&data, &config, &mut hooks, checkpoints) {
+                // A checkpoint that reads well but does not fit this run (another release's
+                // window order, say): loudly start over.
+                Err(KoopmanError::Config { field, message }) if field == "checkpoint" && resume.is_some() => {
+                    (plan.discard)(format!("it does not fit this run: {message}"));
+                    let checkpoints = dha_koopman::Checkpointing { sink: Some(&sink), resume: None };
+                    dha_koopman::run_on_with(&data, &config, &mut hooks, checkpoints)
+                }
+                other => other,
+            }
+        }
+    }
+    .map_err(failure)?;
     let model = save_model(spec, &config, &report)?;
     Ok(Completed { result: job_result(report), model: Some(model) })
 }
@@ -249,6 +349,7 @@ pub fn failure(e: KoopmanError) -> JobFailure {
 pub fn job_result(r: RunReport) -> JobResult {
     JobResult {
         spectral_radius: dha_koopman::artifact::finite(r.spectral_radius),
+        resumed_epochs: r.resumed_epochs,
         state_pred_loss: r.state_pred_loss,
         mse: r.mse,
         pred_loss_per_step: r.pred_loss_per_step,
@@ -327,6 +428,7 @@ fn run_noop(
         observables: Vec::new(),
         energy: None,
         spectral_radius: None,
+        resumed_epochs: None,
     })
 }
 

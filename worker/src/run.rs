@@ -16,7 +16,7 @@ use std::time::Duration;
 use dha_proto::net::NetSettings;
 use dha_proto::{
     AttemptRef, DecodeError, Delivery, DeliveryAck, ErrorCode, FailureKind, HelloAck, Keys, Lease, LeaseGrant,
-    LeaseRequest, MetricPoint, ModelChunk, ModelRef, Outcome, RenewReply, RenewRequest, UploadAck, WorkerHello,
+    LeaseRequest, MetricPoint, UploadChunk, BlobKind, BlobRef, Outcome, RenewReply, RenewRequest, UploadAck, WorkerHello,
 };
 use serde::Serialize;
 use tokio::sync::{Semaphore, mpsc, watch};
@@ -48,6 +48,10 @@ pub struct WorkerConfig {
     pub metric_batch: usize,
     /// A partial batch is published after this long.
     pub metric_flush: Duration,
+    /// The least time between two checkpoints of a job.
+    pub checkpoint_interval: Duration,
+    /// How long a shutdown waits for running jobs to checkpoint and deliveries to finish.
+    pub grace: Duration,
 }
 
 impl WorkerConfig {
@@ -90,6 +94,9 @@ impl WorkerError {
 struct Running {
     cancel: Arc<AtomicBool>,
     revoked: AtomicBool,
+    /// Set on shutdown when the job checkpoints: it saves one at its next batch boundary and
+    /// stops (`None`: it is stopped through `cancel` at once).
+    preempt: Option<Arc<AtomicBool>>,
 }
 
 struct Shared {
@@ -120,7 +127,11 @@ impl Shared {
     fn hold(&self, key: AttemptRef) {
         if let Ok(mut running) = self.running.lock() {
             running.entry(key).or_insert_with(|| {
-                Arc::new(Running { cancel: Arc::new(AtomicBool::new(false)), revoked: AtomicBool::new(false) })
+                Arc::new(Running {
+                    cancel: Arc::new(AtomicBool::new(false)),
+                    revoked: AtomicBool::new(false),
+                    preempt: None,
+                })
             });
         }
     }
@@ -288,13 +299,29 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
         }
     }
 
-    info!("shutting down: interrupting running jobs");
+    info!("shutting down: running jobs checkpoint (when they can) and are given back");
     if let Ok(running) = shared.running.lock() {
         for r in running.values() {
-            r.cancel.store(true, Ordering::Relaxed);
+            match &r.preempt {
+                Some(p) => p.store(true, Ordering::Relaxed),
+                None => r.cancel.store(true, Ordering::Relaxed),
+            }
         }
     }
-    let drained = tokio::time::timeout(Duration::from_secs(10), async {
+    let grace = shared.config.grace;
+    // A job whose checkpoint takes too long is stopped outright halfway through the grace.
+    let force = {
+        let shared = shared.clone();
+        tokio::spawn(async move {
+            tokio::time::sleep(grace / 2).await;
+            if let Ok(running) = shared.running.lock() {
+                for r in running.values() {
+                    r.cancel.store(true, Ordering::Relaxed);
+                }
+            }
+        })
+    };
+    let drained = tokio::time::timeout(grace, async {
         while jobs.join_next().await.is_some() {}
         loop {
             let next = {
@@ -312,6 +339,7 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
         }
     })
     .await;
+    force.abort();
     if drained.is_err() {
         warn!("deliveries still pending at shutdown stay in the spool for the next start");
     }
@@ -444,19 +472,71 @@ async fn run_job(
     lease: Lease,
 ) {
     let key = AttemptRef { job_id: lease.job_id, attempt: lease.attempt };
+    let checkpoints = !matches!(lease.spec.system, dha_proto::SystemSpec::Noop { .. })
+        && lease.spec.training.checkpoint_every() > 0;
     let control = Arc::new(Running {
         cancel: Arc::new(AtomicBool::new(*shared.shutdown.borrow())),
         revoked: AtomicBool::new(false),
+        preempt: checkpoints.then(|| Arc::new(AtomicBool::new(false))),
     });
     if let Ok(mut running) = shared.running.lock() {
         running.insert(key, control.clone());
     }
-    info!(system = lease.spec.system_kind(), seed = lease.spec.seed, "job started");
+    match &lease.resume {
+        Some(r) => info!(
+            system = lease.spec.system_kind(),
+            seed = lease.spec.seed,
+            from_attempt = r.attempt,
+            epochs = r.epochs_done,
+            "job started, resuming from a checkpoint"
+        ),
+        None => info!(system = lease.spec.system_kind(), seed = lease.spec.seed, "job started"),
+    }
     let (tx, rx) = mpsc::unbounded_channel();
+    let mut uploader = None;
+    let plan = match (&control.preempt, checkpoints) {
+        (Some(preempt), true) => {
+            let resume = match &lease.resume {
+                Some(r) => fetch_checkpoint(shared, key, r).await,
+                None => None,
+            };
+            let (ctx_tx, ctx_rx) = mpsc::unbounded_channel::<(Vec<u8>, u32, bool)>();
+            uploader = Some(tokio::spawn(upload_checkpoints(shared.clone(), key, ctx_rx)));
+            let discard_to = (shared.clone(), key, lease.resume.clone(), tokio::runtime::Handle::current());
+            Some(crate::execute::CheckpointPlan {
+                every: lease.spec.training.checkpoint_every(),
+                min_interval: shared.config.checkpoint_interval,
+                preempt: preempt.clone(),
+                save: Arc::new(move |bytes, epochs, mid| {
+                    let _ = ctx_tx.send((bytes, epochs, mid));
+                }),
+                resume,
+                discard: Arc::new(move |reason| {
+                    let (shared, key, resume, rt) = &discard_to;
+                    if let Some(r) = resume {
+                        error!(job_id = key.job_id, attempt = key.attempt, %reason, "the checkpoint cannot be used: starting from epoch 0");
+                        let d = dha_proto::CheckpointDiscard {
+                            worker_id: shared.config.worker_id.clone(),
+                            job_id: key.job_id,
+                            attempt: key.attempt,
+                            checkpoint: r.checkpoint.clone(),
+                            reason: format!("checkpoint of attempt {} (epoch {}) discarded: {reason}", r.attempt, r.epochs_done),
+                        };
+                        let (shared, rt) = (shared.clone(), rt.clone());
+                        rt.spawn(async move {
+                            let _ = request::<_, ()>(&shared.session, &shared.config.keys.discard(), &d, RPC_TIMEOUT).await;
+                        });
+                    }
+                }),
+            })
+        }
+        _ => None,
+    };
     let ctx = ExecContext {
         data_dir: shared.config.data_dir.clone(),
         threads: shared.config.threads_per_job.max(1),
         cancel: control.cancel.clone(),
+        checkpoints: plan,
     };
     let spec = lease.spec.clone();
     let blocking = tokio::task::spawn_blocking(move || {
@@ -466,6 +546,16 @@ async fn run_job(
     });
     let points = forward_metrics(rx, publisher, &shared.config, key.job_id, key.attempt).await;
     let result = blocking.await;
+    // The checkpoints still on their way matter only to a job that stops unfinished.
+    if let Some(uploader) = uploader {
+        if matches!(&result, Ok(Err(f)) if f.interrupted) && !control.revoked.load(Ordering::Relaxed) {
+            if tokio::time::timeout(shared.config.grace, uploader).await.is_err() {
+                warn!("the last checkpoint did not reach the coordinator in time");
+            }
+        } else {
+            uploader.abort();
+        }
+    }
     // The attempt stays in the renewal set until its outcome is acknowledged: a slow delivery
     // (coordinator restarting, metrics resent) must not let the lease expire.
     let mut model = None;
@@ -481,7 +571,7 @@ async fn run_job(
                 Outcome::Failed { kind: FailureKind::TooLarge, error }
             }
             Some(bytes) => {
-                let reference = ModelRef { sha256: dha_koopman::artifact::sha256_hex(&bytes), size: bytes.len() as u64 };
+                let reference = BlobRef { sha256: dha_koopman::artifact::sha256_hex(&bytes), size: bytes.len() as u64 };
                 model = Some(bytes);
                 Outcome::Done { result: done.result, model: Some(reference) }
             }
@@ -580,24 +670,129 @@ async fn deliver(shared: &Shared, mut entry: SpoolEntry, mut model: Option<Vec<u
     shared.forget(key);
 }
 
-/// Uploads `bytes` (the model `reference`) from `from` on, resuming where the coordinator says it
-/// is, until it holds all of it.
+/// Uploads `bytes` (the file `reference` of `kind`) of attempt `(worker, job, attempt)` from
+/// `from` on, resuming where the coordinator says it is, until it holds all of it.
 async fn upload(
     shared: &Shared,
-    d: &Delivery,
-    (reference, bytes): (&ModelRef, &[u8]),
+    ids: (&str, i64, u32),
+    (kind, reference, bytes): (BlobKind, &BlobRef, &[u8]),
     mut from: u64,
 ) -> Result<(), RpcError> {
     let chunk = shared.chunk_bytes.load(Ordering::Relaxed);
     let key = shared.config.keys.upload();
-    info!(bytes = reference.size, from, "uploading the model");
+    if kind == BlobKind::Model {
+        info!(bytes = reference.size, from, "uploading the model");
+    }
     loop {
-        let piece = ModelChunk::of((&d.worker_id, d.job_id, d.attempt), reference, bytes, from, chunk);
+        let piece = UploadChunk::of(ids, (kind, reference), bytes, from, chunk);
         let ack: UploadAck = request(&shared.session, &key, &piece, RPC_TIMEOUT).await?;
         if ack.complete {
             return Ok(());
         }
         from = ack.received;
+    }
+}
+
+/// Fetches the checkpoint a lease resumes from; `None` (reported to the coordinator) when it
+/// cannot be had whole.
+async fn fetch_checkpoint(shared: &Shared, key: AttemptRef, from: &dha_proto::ResumeFrom) -> Option<Vec<u8>> {
+    let chunk = shared.chunk_bytes.load(Ordering::Relaxed);
+    let mut reference = from.checkpoint.clone();
+    let mut bytes: Vec<u8> = Vec::new();
+    let mut failures = 0;
+    let why = loop {
+        if bytes.len() as u64 == reference.size {
+            if dha_koopman::artifact::sha256_hex(&bytes) == reference.sha256 {
+                info!(bytes = bytes.len(), epochs = from.epochs_done, "checkpoint fetched");
+                return Some(bytes);
+            }
+            break "its bytes do not match its SHA-256".to_owned();
+        }
+        let req = dha_proto::CheckpointFetch {
+            worker_id: shared.config.worker_id.clone(),
+            job_id: key.job_id,
+            attempt: key.attempt,
+            offset: bytes.len() as u64,
+            len: chunk,
+        };
+        match request::<_, dha_proto::CheckpointPiece>(&shared.session, &shared.config.keys.fetch(), &req, RPC_TIMEOUT).await {
+            Ok(piece) => {
+                if piece.checkpoint != reference {
+                    // A newer one replaced it meanwhile: start over with that.
+                    reference = piece.checkpoint.clone();
+                    bytes.clear();
+                    continue;
+                }
+                match piece.bytes() {
+                    Ok(data) if !data.is_empty() && piece.offset == bytes.len() as u64 => bytes.extend_from_slice(&data),
+                    Ok(_) => break "the coordinator sent a piece that does not continue it".to_owned(),
+                    Err(e) => break e.to_string(),
+                }
+            }
+            Err(e @ RpcError::Refused(_)) if !e.retryable() => break e.to_string(),
+            Err(e) => {
+                failures += 1;
+                if failures > 5 {
+                    break format!("fetching it failed: {e}");
+                }
+                tokio::time::sleep(Duration::from_millis(200 * failures)).await;
+            }
+        }
+    };
+    error!(job_id = key.job_id, attempt = key.attempt, why, "the checkpoint cannot be fetched: starting from epoch 0");
+    let d = dha_proto::CheckpointDiscard {
+        worker_id: shared.config.worker_id.clone(),
+        job_id: key.job_id,
+        attempt: key.attempt,
+        checkpoint: from.checkpoint.clone(),
+        reason: format!("checkpoint of attempt {} (epoch {}) discarded: {why}", from.attempt, from.epochs_done),
+    };
+    let _ = request::<_, ()>(&shared.session, &shared.config.keys.discard(), &d, RPC_TIMEOUT).await;
+    None
+}
+
+/// Sends a job's checkpoints to the coordinator as they come, newest first: one still waiting
+/// when a newer one arrives is skipped. Ends when the job drops its sender (its last
+/// checkpoint committed) or the attempt is not current any more.
+async fn upload_checkpoints(shared: Arc<Shared>, key: AttemptRef, mut rx: mpsc::UnboundedReceiver<(Vec<u8>, u32, bool)>) {
+    let worker_id = shared.config.worker_id.clone();
+    while let Some(mut next) = rx.recv().await {
+        while let Ok(newer) = rx.try_recv() {
+            next = newer;
+        }
+        let (bytes, epochs_done, mid_epoch) = next;
+        let reference = BlobRef { sha256: dha_koopman::artifact::sha256_hex(&bytes), size: bytes.len() as u64 };
+        let save = dha_proto::CheckpointSave {
+            worker_id: worker_id.clone(),
+            job_id: key.job_id,
+            attempt: key.attempt,
+            epochs_done,
+            mid_epoch,
+            checkpoint: reference.clone(),
+        };
+        let mut from = 0;
+        for tries in 1..=5u32 {
+            let sent = match upload(&shared, (&worker_id, key.job_id, key.attempt), (BlobKind::Checkpoint, &reference, &bytes), from).await {
+                Ok(()) => request::<_, dha_proto::CheckpointAck>(&shared.session, &shared.config.keys.checkpoint(), &save, RPC_TIMEOUT).await,
+                Err(e) => Err(e),
+            };
+            match sent {
+                Ok(dha_proto::CheckpointAck::Stored) => {
+                    debug!(epochs_done, mid_epoch, bytes = bytes.len(), "checkpoint stored");
+                    break;
+                }
+                Ok(dha_proto::CheckpointAck::NotCurrent) => return,
+                Ok(dha_proto::CheckpointAck::NeedBytes { received }) => from = received,
+                Err(e) if !e.retryable() => {
+                    warn!(error = %e, "a checkpoint was refused");
+                    break;
+                }
+                Err(e) => {
+                    debug!(error = %e, tries, "checkpoint not stored yet; retrying");
+                    tokio::time::sleep(Duration::from_millis(100 * u64::from(tries))).await;
+                }
+            }
+        }
     }
 }
 
@@ -619,7 +814,10 @@ async fn deliver_until_acked(shared: &Shared, mut entry: SpoolEntry, model: Opti
         tries += 1;
         let uploaded = match (upload_from, &reference, model) {
             (Some(from), Some(r), Some(bytes)) => {
-                upload(shared, &entry.delivery, (r, bytes), from).await.map(|()| upload_from = None)
+                let d = &entry.delivery;
+                upload(shared, (&d.worker_id, d.job_id, d.attempt), (BlobKind::Model, r, bytes), from)
+                    .await
+                    .map(|()| upload_from = None)
             }
             _ => Ok(()),
         };

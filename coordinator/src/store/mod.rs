@@ -18,7 +18,9 @@
 //! | call | returns | raises |
 //! | --- | --- | --- |
 //! | [`Store::hello`] | `()`: the worker row exists, alive; an id seen before with another host or pid is a restarted worker, whose running attempts end `lost` and are re-queued (or failed) | |
-//! | [`Store::lease`] | up to `max_jobs` queued jobs, oldest first, each now `running` on a new attempt held by the worker with a deadline `lease_ms` from now; empty when nothing is queued | `UnknownWorker` (no hello yet) |
+//! | [`Store::lease`] | up to `max_jobs` queued jobs, oldest first, each now `running` on a new attempt held by the worker with a deadline `lease_ms` from now, with the job's checkpoint to resume from when it has one (recorded on the attempt); empty when nothing is queued | `UnknownWorker` (no hello yet) |
+//! | [`Store::save_checkpoint`] | `true`: the checkpoint replaced the job's one (one statement); `false`: the attempt is not the job's open one, nothing changed | `UnknownJob` |
+//! | [`Store::discard_checkpoint`] | `()`: that checkpoint (if still the job's) is deleted, the reason kept on the attempt | |
 //! | [`Store::renew`] | the attempts the worker must stop (not its current lease any more: expired and re-queued, cancelled, finished elsewhere); the others' deadlines are pushed `lease_ms` from now | |
 //! | [`Store::deliver`] | a [`DeliveryAck`]: `Committed` (the outcome is stored; a done outcome with its model, in the same transaction), `Duplicate` (this attempt's outcome was stored before: nothing changed), `Stale` (the attempt is no longer current and its outcome is not wanted: nothing changed), `NeedMetrics` (fewer points stored than `metric_count`: nothing but the points sent along changed), `NeedModel` (the outcome names a model whose bytes neither came along nor are stored: nothing but the points changed) | `UnknownJob`, `UnknownAttempt`, `NotHolder` (the attempt belongs to another worker), `Invalid` (a training job's result without a model, or bytes that are not the named model) |
 //! | [`Store::ingest`] | does not wait: points of an attempt held by the batch's worker are stored (a point already stored is kept), others are dropped and logged; `false` when the writer's queue is full and the batch was dropped | |
@@ -44,7 +46,10 @@ mod writer;
 use std::path::Path;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use dha_proto::{AttemptRef, Delivery, DeliveryAck, Lease, MetricBatch, SubmitReply, Sweep, WorkerHello};
+use dha_proto::{
+    AttemptRef, CheckpointDiscard, CheckpointSave, Delivery, DeliveryAck, Lease, MetricBatch, SubmitReply, Sweep,
+    WorkerHello,
+};
 use sqlx::ConnectOptions;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqliteSynchronous};
 use tokio::sync::{mpsc, oneshot};
@@ -199,6 +204,8 @@ pub(crate) enum Command {
     Deliver(Box<(Delivery, Option<Vec<u8>>)>, Answer<DeliveryAck>),
     Metrics(MetricBatch),
     Submit(Box<PreparedSweep>, Answer<SubmitReply>),
+    SaveCheckpoint(Box<(CheckpointSave, Vec<u8>)>, Answer<bool>),
+    DiscardCheckpoint(Box<CheckpointDiscard>, Answer<()>),
     Cancel(String, Answer<u64>),
     Retry {
         sweep: String,
@@ -311,6 +318,17 @@ impl Store {
             .await
             .map_err(|e| StoreError::Invalid(format!("preparing the sweep's jobs failed: {e}")))??;
         self.call(|answer| Command::Submit(Box::new(prepared), answer)).await
+    }
+
+    /// Keeps a checkpoint (its bytes checked against its reference by the caller) as the job's
+    /// newest; `false` when the attempt is not the job's current one (nothing changed).
+    pub async fn save_checkpoint(&self, save: CheckpointSave, bytes: Vec<u8>) -> Result<bool, StoreError> {
+        self.call(|a| Command::SaveCheckpoint(Box::new((save, bytes)), a)).await
+    }
+
+    /// Deletes a job's checkpoint that a worker could not use, recording why on its attempt.
+    pub async fn discard_checkpoint(&self, discard: CheckpointDiscard) -> Result<(), StoreError> {
+        self.call(|a| Command::DiscardCheckpoint(Box::new(discard), a)).await
     }
 
     pub async fn cancel(&self, sweep: &str) -> Result<u64, StoreError> {

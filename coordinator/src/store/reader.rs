@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use dha_proto::params::{PARAMS, SqlType};
-use dha_proto::{JobCounts, ModelStoreStatus, StatusReply, Sweep, SweepStatus, WorkerStatus};
+use dha_proto::{BlobRef, JobCounts, ModelStoreStatus, StatusReply, Sweep, SweepStatus, WorkerStatus};
 use serde_json::{Map, Value, json};
 use sqlx::sqlite::{SqliteConnectOptions, SqlitePool, SqlitePoolOptions};
 use sqlx::{QueryBuilder, Row, Sqlite};
@@ -242,6 +242,19 @@ impl Reader {
         .fetch_one(&self.pool)
         .await?;
         Ok(ModelStoreStatus { models: models as u64, bytes: bytes as u64, results_with_model: with as u64 })
+    }
+
+    /// `len` bytes from `offset` of the job's checkpoint, with its reference; `None` without one.
+    pub async fn checkpoint_piece(&self, job_id: i64, offset: u64, len: u64) -> Result<Option<(BlobRef, Vec<u8>)>, StoreError> {
+        let row: Option<(String, i64, Vec<u8>)> = sqlx::query_as(
+            "SELECT sha256, size, substr(data, ?2 + 1, ?3) FROM checkpoints WHERE job_id = ?1",
+        )
+        .bind(job_id)
+        .bind(offset as i64)
+        .bind(len as i64)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.map(|(sha256, size, data)| (BlobRef { sha256, size: size as u64 }, data)))
     }
 
     /// The worker that holds attempt `attempt` of job `job_id`, if the attempt exists.

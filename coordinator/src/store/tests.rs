@@ -65,6 +65,7 @@ fn result(seed: f64) -> JobResult {
         observables: Vec::new(),
         energy: None,
         spectral_radius: None,
+        resumed_epochs: None,
     }
 }
 

@@ -4,8 +4,8 @@
 use std::collections::HashMap;
 
 use dha_proto::{
-    AttemptRef, Delivery, DeliveryAck, JobResult, JobSpec, Lease, MetricBatch, MetricPoint, ModelRef, Outcome,
-    SubmitReply, WorkerHello,
+    AttemptRef, BlobRef, CheckpointDiscard, CheckpointSave, Delivery, DeliveryAck, JobResult, JobSpec, Lease,
+    MetricBatch, MetricPoint, Outcome, ResumeFrom, SubmitReply, WorkerHello,
 };
 use sqlx::{Connection, Row, SqliteConnection};
 use tokio::sync::mpsc;
@@ -46,6 +46,8 @@ fn fail(command: Command, err: &StoreError) {
         ),
         Command::Submit(_, answer) => drop(answer.send(Err(err.clone()))),
         Command::Cancel(_, a) | Command::Recover(a) => drop(a.send(Err(err.clone()))),
+        Command::SaveCheckpoint(_, a) => drop(a.send(Err(err.clone()))),
+        Command::DiscardCheckpoint(_, a) => drop(a.send(Err(err.clone()))),
         Command::Retry { answer, .. } => drop(answer.send(Err(err.clone()))),
         Command::Crash => {}
     }
@@ -186,6 +188,11 @@ impl Writer {
                 (ok, f)
             }
             Command::Submit(sweep, answer) => finish(self.submit(&sweep).await, answer),
+            Command::SaveCheckpoint(save, answer) => {
+                let (save, bytes) = *save;
+                finish(self.save_checkpoint(&save, bytes).await, answer)
+            }
+            Command::DiscardCheckpoint(d, answer) => finish(self.discard_checkpoint(&d).await, answer),
             Command::Cancel(sweep, answer) => finish(self.cancel(&sweep).await, answer),
             Command::Retry { sweep, include_cancelled, answer } => {
                 finish(self.retry(&sweep, include_cancelled).await, answer)
@@ -298,15 +305,27 @@ impl Writer {
                     continue;
                 }
             };
+            let checkpoint: Option<(i64, i64, String, i64)> =
+                sqlx::query_as("SELECT attempt, epochs_done, sha256, size FROM checkpoints WHERE job_id = ?1")
+                    .bind(job_id)
+                    .fetch_optional(&mut self.conn)
+                    .await?;
+            let resume = checkpoint.map(|(from, epochs, sha256, size)| ResumeFrom {
+                attempt: from as u32,
+                epochs_done: epochs as u32,
+                checkpoint: BlobRef { sha256, size: size as u64 },
+            });
             sqlx::query(
-                "INSERT INTO attempts (job_id, attempt, worker_id, started_at, deadline)
-                 VALUES (?1, ?2, ?3, ?4, ?5)",
+                "INSERT INTO attempts (job_id, attempt, worker_id, started_at, deadline, resumed_from, resumed_epoch)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
             )
             .bind(job_id)
             .bind(attempt)
             .bind(worker_id)
             .bind(now)
             .bind(deadline)
+            .bind(resume.as_ref().map(|r| r.attempt))
+            .bind(resume.as_ref().map(|r| r.epochs_done))
             .execute(&mut self.conn)
             .await?;
             leases.push(Lease {
@@ -315,6 +334,7 @@ impl Writer {
                 sweep: self.sweep_name(sweep_id).await?,
                 spec,
                 lease_ms: self.lease_ms as u64,
+                resume,
             });
         }
         if !leases.is_empty() {
@@ -504,6 +524,7 @@ impl Writer {
                     .bind(now)
                     .execute(&mut self.conn)
                     .await?;
+                sqlx::query("DELETE FROM checkpoints WHERE job_id = ?1").bind(job_id).execute(&mut self.conn).await?;
                 sqlx::query(
                     "UPDATE attempts SET outcome = 'done', ended_at = ?3, error = NULL
                      WHERE job_id = ?1 AND attempt = ?2",
@@ -544,6 +565,8 @@ impl Writer {
                     .bind(now)
                     .execute(&mut self.conn)
                     .await?;
+                // The job failed by itself: a retry of it starts over.
+                sqlx::query("DELETE FROM checkpoints WHERE job_id = ?1").bind(job_id).execute(&mut self.conn).await?;
                 info!(job_id, attempt, worker_id = %d.worker_id, error = %message, "job failed");
             }
             Outcome::Released => unreachable!("handled above"),
@@ -553,7 +576,7 @@ impl Writer {
 
     /// Makes sure the model `r` is stored: already (identical content of another result, or an
     /// earlier delivery), or now from `bytes`, which must be its content. `false` when neither.
-    async fn store_model(&mut self, r: &ModelRef, bytes: Option<Vec<u8>>) -> Result<bool, StoreError> {
+    async fn store_model(&mut self, r: &BlobRef, bytes: Option<Vec<u8>>) -> Result<bool, StoreError> {
         let stored: Option<i64> =
             sqlx::query_scalar("SELECT size FROM models WHERE sha256 = ?1").bind(&r.sha256).fetch_optional(&mut self.conn).await?;
         if stored.is_some() {
@@ -585,7 +608,7 @@ impl Writer {
         job_id: i64,
         attempt: u32,
         worker_id: &str,
-        (r, model): (&JobResult, Option<&ModelRef>),
+        (r, model): (&JobResult, Option<&BlobRef>),
         now: i64,
     ) -> Result<(), StoreError> {
         let json = |v: &dyn erased::Json| v.to_json();
@@ -658,6 +681,64 @@ impl Writer {
         let total = sweep.jobs;
         info!(sweep = %sweep.name, added, existing = total - added, "sweep submitted");
         Ok(SubmitReply { sweep: sweep.name.clone(), added, existing: total - added })
+    }
+
+    async fn save_checkpoint(&mut self, c: &CheckpointSave, bytes: Vec<u8>) -> Result<bool, StoreError> {
+        let current: Option<i64> = sqlx::query_scalar(
+            "SELECT 1 FROM attempts a JOIN jobs j ON j.id = a.job_id
+             WHERE a.job_id = ?1 AND a.attempt = ?2 AND a.worker_id = ?3 AND a.outcome IS NULL
+               AND j.status = 'running' AND j.attempts = a.attempt",
+        )
+        .bind(c.job_id)
+        .bind(c.attempt)
+        .bind(&c.worker_id)
+        .fetch_optional(&mut self.conn)
+        .await?;
+        if current.is_none() {
+            return Ok(false);
+        }
+        if bytes.len() as u64 != c.checkpoint.size || crate::store::sha256_hex(&bytes) != c.checkpoint.sha256 {
+            return Err(StoreError::Invalid("the checkpoint's bytes are not the checkpoint it names".into()));
+        }
+        sqlx::query(
+            "INSERT INTO checkpoints (job_id, attempt, epochs_done, mid_epoch, sha256, size, data, created_at)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)
+             ON CONFLICT (job_id) DO UPDATE SET attempt = excluded.attempt, epochs_done = excluded.epochs_done,
+               mid_epoch = excluded.mid_epoch, sha256 = excluded.sha256, size = excluded.size, data = excluded.data,
+               created_at = excluded.created_at",
+        )
+        .bind(c.job_id)
+        .bind(c.attempt)
+        .bind(c.epochs_done)
+        .bind(c.mid_epoch)
+        .bind(&c.checkpoint.sha256)
+        .bind(c.checkpoint.size as i64)
+        .bind(bytes)
+        .bind(now_ms())
+        .execute(&mut self.conn)
+        .await?;
+        debug!(job_id = c.job_id, attempt = c.attempt, epochs = c.epochs_done, mid_epoch = c.mid_epoch, "checkpoint stored");
+        Ok(true)
+    }
+
+    async fn discard_checkpoint(&mut self, d: &CheckpointDiscard) -> Result<(), StoreError> {
+        sqlx::query("DELETE FROM checkpoints WHERE job_id = ?1 AND sha256 = ?2")
+            .bind(d.job_id)
+            .bind(&d.checkpoint.sha256)
+            .execute(&mut self.conn)
+            .await?;
+        sqlx::query(
+            "UPDATE attempts SET resumed_from = NULL, resumed_epoch = NULL, resume_note = ?3
+             WHERE job_id = ?1 AND attempt = ?2 AND worker_id = ?4",
+        )
+        .bind(d.job_id)
+        .bind(d.attempt)
+        .bind(&d.reason)
+        .bind(&d.worker_id)
+        .execute(&mut self.conn)
+        .await?;
+        warn!(job_id = d.job_id, attempt = d.attempt, reason = %d.reason, "checkpoint discarded: the job starts over");
+        Ok(())
     }
 
     async fn sweep_id(&mut self, name: &str) -> Result<i64, StoreError> {

@@ -17,14 +17,6 @@ use crate::train::{EpochProgress, TrainState};
 /// The `kind` of a checkpoint file.
 pub const CHECKPOINT_KIND: &str = "checkpoint";
 
-#[derive(Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Parts {
-    total: Option<f64>,
-    reconstruction: Option<f64>,
-    prediction: Option<f64>,
-    latent: Option<f64>,
-}
 
 /// Exact in JSON: f64 values are written as their bit patterns where they could be non-finite.
 fn bits(x: f64) -> u64 {
