@@ -158,7 +158,8 @@ pub fn execute(
 ) -> Result<Completed, JobFailure> {
     match &spec.system {
         SystemSpec::Noop { sleep_ms, metric_points, fail, model_bytes } => {
-            let result = run_noop(spec.seed, *sleep_ms, *metric_points, *fail, ctx, metric)?;
+            let noop = Noop { seed: spec.seed, sleep_ms: *sleep_ms, points: *metric_points, fail: *fail };
+            let result = run_noop(&noop, provenance(spec), ctx, metric)?;
             let model = match model_bytes {
                 Some(n) => Some(
                     dha_koopman::artifact::save_noop(provenance(spec), env!("CARGO_PKG_VERSION"), *n as usize, spec.seed)
@@ -379,27 +380,62 @@ pub fn job_result(r: RunReport) -> JobResult {
 /// Sleeps `sleep_ms` in all, emitting `points` metric points evenly (`noop_value` with
 /// step = index, value = index), then returns a result whose numbers are a function of the
 /// seed, so tests can tell which job a stored result came from.
+///
+/// With checkpoints (its spec's `training.checkpoint_every`), it saves its progress (the points
+/// emitted) every that many points, and on preemption; resumed, it emits the points it had again
+/// at once and sleeps only the rest.
 fn run_noop(
-    seed: u64,
-    sleep_ms: u64,
-    points: u64,
-    fail: Option<NoopFailure>,
+    &Noop { seed, sleep_ms, points, fail }: &Noop,
+    job: serde_json::Value,
     ctx: &ExecContext,
     metric: &mut dyn FnMut(MetricPoint),
 ) -> Result<JobResult, JobFailure> {
-    let start = Instant::now();
     let total = Duration::from_millis(sleep_ms);
     let slices = points.max(1);
-    for i in 0..points.max(1) {
+    let due = |i: u64| total.mul_f64(i as f64 / slices as f64);
+    let plan = ctx.checkpoints.as_ref();
+    let mut done = 0;
+    if let Some((plan, bytes)) = plan.and_then(|p| Some((p, p.resume.as_ref()?))) {
+        match dha_koopman::artifact::load_progress(bytes, &job) {
+            Ok(next) if next <= points => done = next,
+            Ok(next) => (plan.discard)(format!("it says {next} points of {points} are done")),
+            Err(e) => (plan.discard)(e.to_string()),
+        }
+    }
+    let resumed = (done > 0).then_some(done as u32);
+    for i in 0..done {
+        metric(MetricPoint { step: i, name: "noop_value".to_owned(), value: i as f64 });
+    }
+    // The time of the points done is not slept again.
+    let start = Instant::now().checked_sub(due(done)).unwrap_or_else(Instant::now);
+    let mut last_saved = Instant::now();
+    for i in done..points.max(1) {
+        if let Some(plan) = plan
+            && plan.preempt.load(Ordering::Relaxed)
+        {
+            if let Ok(bytes) = dha_koopman::artifact::save_progress(i, job.clone(), env!("CARGO_PKG_VERSION")) {
+                (plan.save)(bytes, i as u32, false);
+            }
+            return Err(JobFailure::interrupted());
+        }
         if ctx.cancelled() {
             return Err(JobFailure::interrupted());
         }
-        let due = total.mul_f64((i + 1) as f64 / slices as f64);
-        if let Some(wait) = due.checked_sub(start.elapsed()) {
+        if let Some(wait) = due(i + 1).checked_sub(start.elapsed()) {
             std::thread::sleep(wait);
         }
         if i < points {
             metric(MetricPoint { step: i, name: "noop_value".to_owned(), value: i as f64 });
+            if let Some(plan) = plan
+                && plan.every > 0
+                && (i + 1).is_multiple_of(u64::from(plan.every))
+                && i + 1 < points
+                && last_saved.elapsed() >= plan.min_interval
+                && let Ok(bytes) = dha_koopman::artifact::save_progress(i + 1, job.clone(), env!("CARGO_PKG_VERSION"))
+            {
+                (plan.save)(bytes, (i + 1) as u32, false);
+                last_saved = Instant::now();
+            }
         }
     }
     match fail {
@@ -419,7 +455,7 @@ fn run_noop(
         epochs: 0,
         best_epoch: 0,
         best_val_loss: seed as f64,
-        train_seconds: start.elapsed().as_secs_f64(),
+        train_seconds: start.elapsed().saturating_sub(due(done)).as_secs_f64(),
         params: 0,
         state_dim: 0,
         latent_dim: 0,
@@ -428,8 +464,16 @@ fn run_noop(
         observables: Vec::new(),
         energy: None,
         spectral_radius: None,
-        resumed_epochs: None,
+        resumed_epochs: resumed,
     })
+}
+
+/// What a no-op job does.
+struct Noop {
+    seed: u64,
+    sleep_ms: u64,
+    points: u64,
+    fail: Option<NoopFailure>,
 }
 
 #[cfg(test)]

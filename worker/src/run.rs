@@ -472,8 +472,11 @@ async fn run_job(
     lease: Lease,
 ) {
     let key = AttemptRef { job_id: lease.job_id, attempt: lease.attempt };
-    let checkpoints = !matches!(lease.spec.system, dha_proto::SystemSpec::Noop { .. })
-        && lease.spec.training.checkpoint_every() > 0;
+    // Training jobs checkpoint unless their spec says 0; no-op jobs when it asks for it.
+    let checkpoints = match lease.spec.system {
+        dha_proto::SystemSpec::Noop { .. } => lease.spec.training.checkpoint_every.is_some_and(|e| e > 0),
+        _ => lease.spec.training.checkpoint_every() > 0,
+    };
     let control = Arc::new(Running {
         cancel: Arc::new(AtomicBool::new(*shared.shutdown.borrow())),
         revoked: AtomicBool::new(false),

@@ -162,6 +162,38 @@ pub fn load_checkpoint(bytes: &[u8], job: &Value) -> Result<TrainState<f32>, Mod
     })
 }
 
+/// The `kind` of a progress checkpoint: how far a job without a training state got (a no-op job
+/// of the orchestrator's tests and benchmarks: its next metric point).
+pub const PROGRESS_KIND: &str = "progress";
+
+/// A progress checkpoint: `next` steps done, naming `job`.
+pub fn save_progress(next: u64, job: Value, dha_version: &str) -> Result<Vec<u8>, ModelFileError> {
+    let mut header = Map::new();
+    header.insert("kind".to_owned(), Value::from(PROGRESS_KIND));
+    header.insert("dha_version".to_owned(), Value::from(dha_version));
+    header.insert("job".to_owned(), job);
+    header.insert("next".to_owned(), Value::from(next));
+    let mut tensors = BTreeMap::new();
+    tensors.insert("next".to_owned(), Tensor::u8(next.to_le_bytes().to_vec()));
+    container::write(header, &tensors)
+}
+
+/// The steps done of a progress checkpoint of `job`.
+pub fn load_progress(bytes: &[u8], job: &Value) -> Result<u64, ModelFileError> {
+    let c = container::read(bytes)?;
+    if c.header.get("kind").and_then(Value::as_str) != Some(PROGRESS_KIND) {
+        return Err(ModelFileError::NotDha("not a progress checkpoint".into()));
+    }
+    if c.header.get("job") != Some(job) {
+        return Err(inconsistent("the checkpoint belongs to another job"));
+    }
+    let next = c.header.get("next").and_then(Value::as_u64).ok_or_else(|| inconsistent("no `next`"))?;
+    match c.tensors.get("next").map(|t| &t.values) {
+        Some(Values::U8(b)) if b.as_slice() == next.to_le_bytes() => Ok(next),
+        _ => Err(inconsistent("its header and tensor disagree")),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -198,6 +230,15 @@ mod tests {
     fn same(a: &TrainState<f32>, b: &TrainState<f32>) -> bool {
         // NaN != NaN: compare the encoded forms.
         save_checkpoint(a, Value::Null, "t").unwrap() == save_checkpoint(b, Value::Null, "t").unwrap()
+    }
+
+    #[test]
+    fn progress_round_trips_for_its_job_only() {
+        let job = serde_json::json!({"seed": 1});
+        let b = save_progress(41, job.clone(), "t").unwrap();
+        assert_eq!(load_progress(&b, &job).unwrap(), 41);
+        assert!(load_progress(&b, &serde_json::json!({"seed": 2})).is_err());
+        assert!(load_checkpoint(&b, &job).is_err(), "not a training checkpoint");
     }
 
     #[test]

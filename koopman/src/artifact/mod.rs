@@ -30,7 +30,7 @@ use faer::Par;
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
-pub use checkpoint::{CHECKPOINT_KIND, load_checkpoint, save_checkpoint};
+pub use checkpoint::{CHECKPOINT_KIND, PROGRESS_KIND, load_checkpoint, load_progress, save_checkpoint, save_progress};
 pub use container::{FORMAT, FORMAT_VERSION, ModelFileError, Tensor, Values, sha256_hex};
 
 use crate::config::{ModelConfig, ModelKind, Precision, build_model};
