@@ -1,25 +1,10 @@
 //! `dha`: dynamics harmonic analysis of symmetric robots. This binary only parses arguments and
-//! calls the workspace crates; each subcommand lives in its own module.
+//! dispatches: each subcommand lives in its own module under [`cmd`], the benchmarks under
+//! [`bench`], what they share under [`cli`]; the work is the workspace crates'.
 
-mod analyze;
 mod bench;
-mod bench_dashboard;
-mod bench_soak;
-mod bench_train;
-mod dashboard_cmd;
-mod data_cmd;
-mod data_dir;
-mod fidelity;
-mod figures;
-mod model_cmd;
-mod orchestrate;
-mod out;
-mod predict;
-mod progress;
-mod results_cmd;
-mod run_cmd;
-mod table;
-mod train;
+mod cli;
+mod cmd;
 
 use std::process::ExitCode;
 
@@ -38,52 +23,52 @@ struct Cli {
 enum Command {
     /// Print group and representation facts as JSON: irreps, multiplicities, isotypic
     /// decompositions and their numerical error
-    Analyze(analyze::AnalyzeArgs),
+    Analyze(cmd::analyze::AnalyzeArgs),
     /// Run a sweep on this machine: a coordinator and N local workers, progress, a summary
     /// table (the embedded default)
-    Run(run_cmd::RunArgs),
-    Coordinator(orchestrate::CoordinatorArgs),
-    Worker(orchestrate::WorkerArgs),
-    Launch(orchestrate::LaunchArgs),
-    Status(orchestrate::StatusArgs),
-    Cancel(orchestrate::CancelArgs),
-    Retry(orchestrate::RetryArgs),
-    Results(results_cmd::ResultsArgs),
-    Figures(figures::FiguresArgs),
-    Dashboard(dashboard_cmd::DashboardArgs),
+    Run(cmd::run::RunArgs),
+    Coordinator(cmd::coordinator::CoordinatorArgs),
+    Worker(cmd::worker::WorkerArgs),
+    Launch(cmd::launch::LaunchArgs),
+    Status(cmd::status::StatusArgs),
+    Cancel(cmd::cancel::CancelArgs),
+    Retry(cmd::retry::RetryArgs),
+    Results(cmd::results::ResultsArgs),
+    Figures(cmd::figures::FiguresArgs),
+    Dashboard(cmd::dashboard::DashboardArgs),
     Bench(bench::BenchArgs),
-    Train(train::TrainArgs),
-    Model(model_cmd::ModelArgs),
-    Predict(predict::PredictArgs),
-    Data(data_cmd::DataArgs),
-    Fidelity(fidelity::FidelityArgs),
+    Train(cmd::train::TrainArgs),
+    Model(cmd::model::ModelArgs),
+    Predict(cmd::predict::PredictArgs),
+    Data(cmd::data::DataArgs),
+    Fidelity(cmd::fidelity::FidelityArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Analyze(args) => analyze::run(&args),
-        Command::Run(args) => run_cmd::run(&args),
-        Command::Coordinator(args) => orchestrate::coordinator(&args),
-        Command::Worker(args) => orchestrate::worker(&args),
-        Command::Launch(args) => orchestrate::launch(&args),
-        Command::Status(args) => orchestrate::status(&args),
-        Command::Cancel(args) => orchestrate::cancel(&args),
-        Command::Retry(args) => orchestrate::retry(&args),
-        Command::Results(args) => results_cmd::results(&args),
-        Command::Figures(args) => figures::figures(&args),
-        Command::Dashboard(args) => dashboard_cmd::dashboard(&args),
+        Command::Analyze(args) => cmd::analyze::run(&args),
+        Command::Run(args) => cmd::run::run(&args),
+        Command::Coordinator(args) => cmd::coordinator::coordinator(&args),
+        Command::Worker(args) => cmd::worker::worker(&args),
+        Command::Launch(args) => cmd::launch::launch(&args),
+        Command::Status(args) => cmd::status::status(&args),
+        Command::Cancel(args) => cmd::cancel::cancel(&args),
+        Command::Retry(args) => cmd::retry::retry(&args),
+        Command::Results(args) => cmd::results::results(&args),
+        Command::Figures(args) => cmd::figures::figures(&args),
+        Command::Dashboard(args) => cmd::dashboard::dashboard(&args),
         Command::Bench(args) => bench::bench(&args),
-        Command::Train(args) => train::train(&args),
-        Command::Model(args) => model_cmd::model(&args),
-        Command::Predict(args) => predict::predict(&args),
-        Command::Data(args) => data_cmd::data(&args),
-        Command::Fidelity(args) => fidelity::fidelity(&args),
+        Command::Train(args) => cmd::train::train(&args),
+        Command::Model(args) => cmd::model::model(&args),
+        Command::Predict(args) => cmd::predict::predict(&args),
+        Command::Data(args) => cmd::data::data(&args),
+        Command::Fidelity(args) => cmd::fidelity::fidelity(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         // The reader of our output went away (`dha results | head`): nothing left to say.
-        Err(e) if out::is_broken_pipe(&e) => ExitCode::SUCCESS,
+        Err(e) if cli::out::is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -5,66 +5,17 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use dha_test_support::{Deployment, free_port, wait_until as wait_for};
 use headless_chrome::protocol::cdp::Page::CaptureScreenshotFormatOption;
 use headless_chrome::protocol::cdp::types::Event;
 use headless_chrome::{Browser, LaunchOptions, Tab};
 use serde_json::Value;
 
 const DHA: &str = env!("CARGO_BIN_EXE_dha");
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-/// A child process, killed when dropped; its output goes to `log`.
-struct Proc {
-    child: Child,
-    log: PathBuf,
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        if std::thread::panicking() {
-            let text = fs::read_to_string(&self.log).unwrap_or_default();
-            let tail: Vec<&str> = text.lines().rev().take(20).collect();
-            eprintln!("----- {} -----", self.log.display());
-            for line in tail.iter().rev() {
-                eprintln!("{line}");
-            }
-        }
-    }
-}
-
-fn spawn(dir: &Path, name: &str, args: &[&str]) -> Proc {
-    let log = dir.join(format!("{name}.log"));
-    let file = fs::File::create(&log).unwrap();
-    let child = Command::new(DHA)
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .stdin(Stdio::null())
-        .stdout(file.try_clone().unwrap())
-        .stderr(file)
-        .spawn()
-        .unwrap();
-    Proc { child, log }
-}
-
-fn wait_for<T>(what: &str, timeout: Duration, mut probe: impl FnMut() -> Option<T>) -> T {
-    let start = Instant::now();
-    loop {
-        if let Some(v) = probe() {
-            return v;
-        }
-        assert!(start.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
 
 /// One GET to the dashboard's API over a real socket.
 fn api(port: u16, path: &str) -> Option<Value> {
@@ -134,50 +85,18 @@ x = "hidden"
 #[test]
 fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
     let chrome = chromium();
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let db = d.join("results.db");
-    let db_arg = db.to_str().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let namespace = format!("t-dashboard-{}", std::process::id());
-    let spool = d.join("spool");
-    let spool_arg = spool.to_str().unwrap();
-    let _coordinator = spawn(
-        d,
-        "coordinator",
-        &["coordinator", "--db", db_arg, "--listen", &endpoint, "--namespace", &namespace, "--lease-secs", "10"],
-    );
-    wait_for("the coordinator's database", Duration::from_secs(30), || db.exists().then_some(()));
-    let worker = |id: &str| {
-        let args = [
-            "worker",
-            "--connect",
-            &endpoint,
-            "--namespace",
-            &namespace,
-            "--worker-id",
-            id,
-            "--spool",
-            spool_arg,
-            "--slots",
-            "2",
-            "--metric-flush-ms",
-            "100",
-        ];
-        spawn(d, id, &args)
-    };
-    let _workers = [worker("w1"), worker("w2")];
-    let sweep = d.join("browser.toml");
-    fs::write(&sweep, SWEEP).unwrap();
-    let launch = Command::new(DHA)
-        .args(["launch", sweep.to_str().unwrap(), "--connect", &endpoint, "--namespace", &namespace])
-        .output()
-        .unwrap();
+    let mut d = Deployment::new(DHA, "dashboard");
+    d.start_coordinator(&["--lease-secs", "10"]);
+    d.start_worker("w1", &["--slots", "2"]);
+    d.start_worker("w2", &["--slots", "2"]);
+    let sweep = d.write("browser.toml", SWEEP);
+    let launch = d.launch(&sweep, &[]);
     assert!(launch.status.success(), "{}", String::from_utf8_lossy(&launch.stderr));
 
+    let db_arg = d.db.to_str().unwrap().to_owned();
     let port = free_port();
     let listen = format!("127.0.0.1:{port}");
-    let _dashboard = spawn(d, "dashboard", &["dashboard", "--db", db_arg, "--listen", &listen]);
+    let _dashboard = d.spawn("dashboard", &["dashboard", "--db", &db_arg, "--listen", &listen].map(String::from));
     let sweeps = wait_for("the dashboard's API", Duration::from_secs(30), || api(port, "/api/sweeps"));
     let sweep_id = sweeps["sweeps"][0]["id"].as_i64().unwrap();
 
@@ -271,8 +190,9 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
         let s = api(port, &format!("/api/sweeps/{sweep_id}"))?;
         (s["counts"]["done"] == 12).then_some(())
     });
-    let figures = d.join("figures");
-    let out = Command::new(DHA).args(["figures", "--db", db_arg, "--out", figures.to_str().unwrap()]).output().unwrap();
+    let figures = d.dir.path().join("figures");
+    let out =
+        Command::new(DHA).args(["figures", "--db", &db_arg, "--out", figures.to_str().unwrap()]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let drawn: Value = serde_json::from_str(&fs::read_to_string(figures.join("browser.json")).unwrap()).unwrap();
     let mut expected: Vec<String> =

@@ -2,293 +2,47 @@
 //! loopback, a real SQLite file, no-op jobs. Each test has its own port, namespace and
 //! temporary directory; every child process is killed when its test ends, pass or fail.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dha_coordinator::store::{AttemptRow, TableCounts, open_read_only};
+use dha_db::{AttemptOutcome, AttemptRow};
+use dha_test_support::deployment::noop_sweep;
+use dha_test_support::{Deployment, wait_for, wait_until};
 use serde_json::Value;
 
 const DHA: &str = env!("CARGO_BIN_EXE_dha");
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+fn cluster(test: &str) -> Deployment {
+    Deployment::new(DHA, test)
 }
 
-/// A child process, killed (and reaped) when dropped.
-struct Proc {
-    name: String,
-    child: Child,
-    log: PathBuf,
+/// A multi-threaded runtime for the tests' own Zenoh sessions (Zenoh needs one).
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
 }
 
-impl Proc {
-    fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
-    fn signal(&self, sig: &str) {
-        let ok = Command::new("kill").args([&format!("-{sig}"), &self.pid().to_string()]).status().unwrap().success();
-        assert!(ok, "kill -{sig} {}", self.name);
-    }
-
-    fn kill9(&mut self) {
-        self.signal("KILL");
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-struct Cluster {
-    dir: tempfile::TempDir,
-    db: PathBuf,
-    port: u16,
-    namespace: String,
-    coordinator: Option<Proc>,
-    coordinator_args: Vec<String>,
-    workers: BTreeMap<String, Proc>,
-    rt: tokio::runtime::Runtime,
-}
-
-impl Drop for Cluster {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            let logs = self.coordinator.iter().chain(self.workers.values());
-            for p in logs {
-                let text = fs::read_to_string(&p.log).unwrap_or_default();
-                let tail: Vec<&str> = text.lines().rev().take(40).collect();
-                eprintln!("----- {} (last lines) -----", p.name);
-                for line in tail.iter().rev() {
-                    eprintln!("{line}");
-                }
-            }
-        }
-    }
-}
-
-fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(start.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-impl Cluster {
-    fn new(test: &str) -> Cluster {
-        let dir = tempfile::tempdir().unwrap();
-        Cluster {
-            db: dir.path().join("results.db"),
-            dir,
-            port: free_port(),
-            namespace: format!("t-{test}-{}", std::process::id()),
-            coordinator: None,
-            coordinator_args: Vec::new(),
-            workers: BTreeMap::new(),
-            rt: tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap(),
-        }
-    }
-
-    fn endpoint(&self) -> String {
-        format!("tcp/127.0.0.1:{}", self.port)
-    }
-
-    fn spawn(&self, name: &str, args: &[String]) -> Proc {
-        let log = self.dir.path().join(format!("{name}.log"));
-        let file = fs::File::create(&log).unwrap();
-        let child = Command::new(DHA)
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(file.try_clone().unwrap())
-            .stderr(file)
-            .spawn()
-            .unwrap();
-        Proc { name: name.to_owned(), child, log }
-    }
-
-    /// Starts (or restarts) the coordinator and waits until it answers `dha status`.
-    fn start_coordinator(&mut self, extra: &[&str]) {
-        if !extra.is_empty() || self.coordinator_args.is_empty() {
-            self.coordinator_args = extra.iter().map(|s| (*s).to_owned()).collect();
-        }
-        let mut args: Vec<String> = vec![
-            "coordinator".into(),
-            "--db".into(),
-            self.db.display().to_string(),
-            "--listen".into(),
-            self.endpoint(),
-            "--namespace".into(),
-            self.namespace.clone(),
-        ];
-        args.extend(self.coordinator_args.iter().cloned());
-        let proc = self.spawn("coordinator", &args);
-        self.coordinator = Some(proc);
-        wait_for("the coordinator's database", Duration::from_secs(20), || self.db.exists());
-    }
-
-    fn kill_coordinator(&mut self) {
-        if let Some(mut c) = self.coordinator.take() {
-            c.kill9();
-        }
-    }
-
-    fn start_worker(&mut self, id: &str, extra: &[&str]) {
-        let mut args: Vec<String> = vec![
-            "worker".into(),
-            "--connect".into(),
-            self.endpoint(),
-            "--namespace".into(),
-            self.namespace.clone(),
-            "--worker-id".into(),
-            id.into(),
-            "--spool".into(),
-            self.spool_root().display().to_string(),
-            "--metric-flush-ms".into(),
-            "50".into(),
-        ];
-        args.extend(extra.iter().map(|s| (*s).to_owned()));
-        let proc = self.spawn(id, &args);
-        self.workers.insert(id.to_owned(), proc);
-    }
-
-    fn spool_root(&self) -> PathBuf {
-        self.dir.path().join("spool")
-    }
-
-    /// Spooled (undelivered) outcomes of every worker.
-    fn spooled(&self) -> usize {
-        let Ok(dirs) = fs::read_dir(self.spool_root()) else {
-            return 0;
-        };
-        dirs.flatten()
-            .filter_map(|d| fs::read_dir(d.path()).ok())
-            .flat_map(|files| files.flatten())
-            .filter(|f| f.path().extension().is_some_and(|e| e == "json"))
-            .count()
-    }
-
-    fn write(&self, name: &str, text: &str) -> PathBuf {
-        let path = self.dir.path().join(name);
-        fs::write(&path, text).unwrap();
-        path
-    }
-
-    /// Runs a client command (`launch`, `status`, ...) against this cluster.
-    fn client(&self, command: &str, args: &[&str]) -> Output {
-        let mut cmd = Command::new(DHA);
-        cmd.arg(command)
-            .args(args)
-            .args(["--connect", &self.endpoint(), "--namespace", &self.namespace])
-            .env("RUST_LOG", "warn")
-            .stdin(Stdio::null());
-        cmd.output().unwrap()
-    }
-
-    fn launch(&self, sweep: &Path, extra: &[&str]) -> Output {
-        let mut args = vec![sweep.to_str().unwrap()];
-        args.extend_from_slice(extra);
-        self.client("launch", &args)
-    }
-
-    fn results_json(&self, extra: &[&str]) -> Vec<Value> {
-        let out = Command::new(DHA)
-            .args(["results", "--db", self.db.to_str().unwrap(), "--format", "json"])
-            .args(extra)
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        serde_json::from_slice::<Value>(&out.stdout).unwrap().as_array().unwrap().clone()
-    }
-
-    fn counts(&self) -> TableCounts {
-        self.rt.block_on(async {
-            let r = open_read_only(&self.db).await.unwrap();
-            let c = r.table_counts().await.unwrap();
-            r.close().await;
-            c
-        })
-    }
-
-    fn attempts(&self) -> Vec<AttemptRow> {
-        self.rt.block_on(async {
-            let r = open_read_only(&self.db).await.unwrap();
-            let a = r.attempts().await.unwrap();
-            r.close().await;
-            a
-        })
-    }
-
-    fn metric_counts(&self) -> BTreeMap<(i64, i64), i64> {
-        self.rt.block_on(async {
-            let r = open_read_only(&self.db).await.unwrap();
-            let m = r.metric_counts().await.unwrap();
-            r.close().await;
-            m.into_iter().map(|(j, a, n)| ((j, a), n)).collect()
-        })
-    }
-
-    fn status_counts(&self, sweep: &str) -> dha_proto::JobCounts {
-        self.rt.block_on(async {
-            let r = open_read_only(&self.db).await.unwrap();
-            let s = r.status(Some(sweep)).await;
-            r.close().await;
-            s.map(|s| s.sweeps[0].counts.clone()).unwrap_or_default()
-        })
-    }
-
-    fn wait_finished(&self, sweep: &str, timeout: Duration) -> dha_proto::JobCounts {
-        let mut last = Default::default();
-        wait_for(&format!("sweep {sweep} to finish"), timeout, || {
-            last = self.status_counts(sweep);
-            last.total() > 0 && last.finished()
-        });
-        last
-    }
-
-    fn open_attempts_of(&self, worker: &str) -> Vec<AttemptRow> {
-        self.attempts().into_iter().filter(|a| a.worker_id == worker && a.outcome.is_none()).collect()
-    }
-
-    /// Starts a one-slot worker `worker`, launches the no-op sweep `name` and waits until the
-    /// worker holds one of its jobs; returns that attempt.
-    fn worker_holding_a_job(
-        &mut self,
-        worker: &str,
-        name: &str,
-        seeds: usize,
-        sleep_ms: u64,
-        points: u64,
-    ) -> AttemptRow {
-        self.start_worker(worker, &["--slots", "1"]);
-        let sweep = self.write(&format!("{name}.toml"), &noop_sweep(name, seeds, sleep_ms, points, ""));
-        assert!(self.launch(&sweep, &[]).status.success());
-        wait_for(&format!("{worker} to hold a job"), Duration::from_secs(20), || {
-            !self.open_attempts_of(worker).is_empty()
-        });
-        self.open_attempts_of(worker)[0].clone()
-    }
-}
-
-fn noop_sweep(name: &str, seeds: usize, sleep_ms: u64, points: u64, axis: &str) -> String {
-    let seeds: Vec<String> = (0..seeds).map(|s| s.to_string()).collect();
-    format!(
-        "name = \"{name}\"\nseeds = [{}]\n[base]\nsystem = {{ kind = \"noop\", sleep_ms = {sleep_ms}, metric_points = {points} }}\n{axis}",
-        seeds.join(", ")
-    )
+/// Starts a one-slot worker `worker`, launches the no-op sweep `name` and waits until the
+/// worker holds one of its jobs; returns that attempt.
+fn worker_holding_a_job(
+    c: &mut Deployment,
+    worker: &str,
+    name: &str,
+    seeds: usize,
+    sleep_ms: u64,
+    points: u64,
+) -> AttemptRow {
+    c.start_worker(worker, &["--slots", "1"]);
+    let sweep = c.write(&format!("{name}.toml"), &noop_sweep(name, seeds, sleep_ms, points, ""));
+    assert!(c.launch(&sweep, &[]).status.success());
+    wait_until(&format!("{worker} to hold a job"), Duration::from_secs(20), || c.open_attempts_of(worker).pop())
 }
 
 /// Every job done once: one result, exactly one `done` attempt (the result's), every metric
 /// point of that attempt stored.
-fn assert_exactly_once(c: &Cluster, jobs: usize, points: i64) -> Vec<Value> {
+fn assert_exactly_once(c: &Deployment, jobs: usize, points: i64) -> Vec<Value> {
     let results = c.results_json(&[]);
     assert_eq!(results.len(), jobs);
     assert!(results.iter().all(|j| j["status"] == "done"), "{results:#?}");
@@ -299,7 +53,7 @@ fn assert_exactly_once(c: &Cluster, jobs: usize, points: i64) -> Vec<Value> {
     for j in &results {
         let id = j["job_id"].as_i64().unwrap();
         let done: Vec<&AttemptRow> =
-            attempts.iter().filter(|a| a.job_id == id && a.outcome.as_deref() == Some("done")).collect();
+            attempts.iter().filter(|a| a.job_id == id && a.outcome == Some(AttemptOutcome::Done)).collect();
         assert_eq!(done.len(), 1, "job {id}: {attempts:#?}");
         assert_eq!(done[0].attempt, j["result_attempt"].as_i64().unwrap());
         assert_eq!(j["result"]["state_pred_loss"], j["seed"].as_f64().unwrap());
@@ -311,7 +65,7 @@ fn assert_exactly_once(c: &Cluster, jobs: usize, points: i64) -> Vec<Value> {
 
 #[test]
 fn two_workers_complete_a_sweep_exactly_once() {
-    let mut c = Cluster::new("happy");
+    let mut c = cluster("happy");
     c.start_coordinator(&["--lease-secs", "10"]);
     c.start_worker("w1", &["--slots", "2"]);
     c.start_worker("w2", &["--slots", "2"]);
@@ -344,58 +98,67 @@ fn two_workers_complete_a_sweep_exactly_once() {
 
 #[test]
 fn a_third_worker_attached_mid_sweep_gets_jobs() {
-    let mut c = Cluster::new("third");
-    c.start_coordinator(&["--lease-secs", "10"]);
+    let mut c = cluster("third");
+    c.start_coordinator(&["--lease-secs", "2", "--grace-secs", "1"]);
     c.start_worker("w1", &["--slots", "1"]);
     c.start_worker("w2", &["--slots", "1"]);
-    // 30 jobs of 400 ms on two one-slot workers: about 6 s of work, of which the third worker
-    // arrives after the first 1.2 s; its start (a process and a Zenoh session) takes well under
-    // the 4 s that remain even on a loaded machine, and it must then get a job.
+    // 30 jobs of 400 ms on two one-slot workers: at 3 done, more than 5 s of work is left.
     let sweep = c.write("third.toml", &noop_sweep("third", 30, 400, 3, ""));
     assert!(c.launch(&sweep, &[]).status.success());
     wait_for("a few jobs done", Duration::from_secs(30), || c.status_counts("third").done >= 3);
+    // The first two workers stop mid-sweep (SIGSTOP: attached, but running nothing more), so
+    // from here on only a worker that attaches now can finish a job: the jobs they hold expire
+    // and the queued ones wait. Whatever the machine's speed, the sweep then finishes only if
+    // the newcomer gets jobs.
+    c.worker("w1").signal("STOP");
+    c.worker("w2").signal("STOP");
+    let at_stop = c.status_counts("third");
+    assert!(!at_stop.finished(), "the sweep finished before the first workers were stopped: {at_stop:?}");
     c.start_worker("w3", &["--slots", "1"]);
-    let log = c.workers["w3"].log.clone();
-    wait_for("w3 to be ready", Duration::from_secs(30), || {
-        fs::read_to_string(&log).is_ok_and(|l| l.contains("worker ready"))
-    });
-    let left = c.status_counts("third");
-    assert!(left.queued > 0, "the sweep ran out of jobs before w3 was ready: {left:?}");
     c.wait_finished("third", Duration::from_secs(60));
     let results = assert_exactly_once(&c, 30, 3);
-    let by_w3 = results.iter().filter(|j| j["worker_id"] == "w3").count();
-    assert!(by_w3 >= 1, "the third worker got no job");
+    let by = |w: &str| results.iter().filter(|j| j["worker_id"] == w).count();
+    assert!(by("w3") >= (at_stop.queued as usize).max(1), "w3 did {} jobs; at the stop: {at_stop:?}", by("w3"));
+    assert_eq!(by("w1") + by("w2") + by("w3"), 30);
+    // The stopped workers' jobs were taken from them, not waited for.
+    let attempts = c.attempts();
+    let taken: Vec<&AttemptRow> =
+        attempts.iter().filter(|a| a.worker_id != "w3" && a.outcome != Some(AttemptOutcome::Done)).collect();
+    assert!(
+        taken.iter().all(|a| matches!(a.outcome, Some(AttemptOutcome::Expired | AttemptOutcome::Lost))),
+        "{taken:#?}"
+    );
 }
 
 #[test]
 fn a_killed_worker_s_job_is_requeued_and_completed_by_the_other() {
-    let mut c = Cluster::new("kill9");
+    let mut c = cluster("kill9");
     c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "1"]);
-    let held = c.worker_holding_a_job("victim", "kill9", 6, 800, 16);
+    let held = worker_holding_a_job(&mut c, "victim", "kill9", 6, 800, 16);
     c.start_worker("survivor", &["--slots", "1"]);
-    c.workers.get_mut("victim").unwrap().kill9();
+    c.worker("victim").kill9();
     c.wait_finished("kill9", Duration::from_secs(60));
     assert_exactly_once(&c, 6, 16);
     let attempts = c.attempts();
     let lost = attempts.iter().find(|a| a.job_id == held.job_id && a.attempt == held.attempt).unwrap();
-    assert_eq!(lost.outcome.as_deref(), Some("lost"), "{attempts:#?}");
+    assert_eq!(lost.outcome, Some(AttemptOutcome::Lost), "{attempts:#?}");
     assert!(lost.error.as_deref().unwrap().contains("disappeared"));
-    let redone = attempts.iter().find(|a| a.job_id == held.job_id && a.outcome.as_deref() == Some("done")).unwrap();
+    let redone = attempts.iter().find(|a| a.job_id == held.job_id && a.outcome == Some(AttemptOutcome::Done)).unwrap();
     assert_eq!(redone.worker_id, "survivor");
     assert_eq!(redone.attempt, held.attempt + 1);
 }
 
 #[test]
 fn a_hung_worker_is_detected_through_its_lease() {
-    let mut c = Cluster::new("sigstop");
+    let mut c = cluster("sigstop");
     c.start_coordinator(&["--lease-secs", "2", "--grace-secs", "1"]);
-    let held = c.worker_holding_a_job("hung", "stop", 4, 600, 6);
+    let held = worker_holding_a_job(&mut c, "hung", "stop", 4, 600, 6);
     c.workers["hung"].signal("STOP");
     c.start_worker("healthy", &["--slots", "1"]);
     c.wait_finished("stop", Duration::from_secs(60));
     let attempts = c.attempts();
     let expired = attempts.iter().find(|a| a.job_id == held.job_id && a.attempt == held.attempt).unwrap();
-    assert_eq!(expired.outcome.as_deref(), Some("expired"), "{attempts:#?}");
+    assert_eq!(expired.outcome, Some(AttemptOutcome::Expired), "{attempts:#?}");
     assert!(expired.error.as_deref().unwrap().contains("lease expired"));
     // Woken up, the hung worker learns its lease is gone; whatever it delivers is stale.
     c.workers["hung"].signal("CONT");
@@ -405,7 +168,7 @@ fn a_hung_worker_is_detected_through_its_lease() {
 
 #[test]
 fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
-    let mut c = Cluster::new("restart");
+    let mut c = cluster("restart");
     c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "3"]);
     c.start_worker("w1", &["--slots", "2"]);
     c.start_worker("w2", &["--slots", "2"]);
@@ -429,7 +192,7 @@ fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
         .filter(|r| {
             attempts
                 .iter()
-                .any(|a| a.job_id == r.job_id && a.attempt == r.attempt && a.outcome.as_deref() == Some("done"))
+                .any(|a| a.job_id == r.job_id && a.attempt == r.attempt && a.outcome == Some(AttemptOutcome::Done))
         })
         .count();
     assert!(delivered_late >= 1, "no attempt running at the kill was delivered after the restart: {attempts:#?}");
@@ -438,7 +201,7 @@ fn a_restarted_coordinator_resumes_and_gets_what_was_delivered_meanwhile() {
 
 #[test]
 fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
-    let mut c = Cluster::new("fail");
+    let mut c = cluster("fail");
     c.start_coordinator(&["--lease-secs", "10"]);
     c.start_worker("w1", &["--slots", "1"]);
     let mut src = "name = \"fail\"\nseeds = [0]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 20 }\n".to_owned();
@@ -477,7 +240,7 @@ fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
     }
     let attempts = c.attempts();
     let retried: Vec<&AttemptRow> = attempts.iter().filter(|a| a.job_id == failed_id).collect();
-    assert!(retried.iter().all(|a| a.outcome.as_deref() == Some("failed") && a.error.as_deref() == Some(error)));
+    assert!(retried.iter().all(|a| a.outcome == Some(AttemptOutcome::Failed) && a.error.as_deref() == Some(error)));
     let out = c.client("retry", &["nope"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown sweep `nope`"));
@@ -485,7 +248,7 @@ fn a_failing_job_is_stored_failed_and_retry_reruns_only_it() {
 
 #[test]
 fn bad_input_gets_clear_errors_and_changes_nothing() {
-    let mut c = Cluster::new("bad");
+    let mut c = cluster("bad");
     // Bad sweep files fail before anything is started or sent.
     let typo = c.write(
         "typo.toml",
@@ -514,7 +277,7 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
     let keys = dha_proto::Keys::new(&c.namespace).unwrap();
     let endpoint = c.endpoint();
     let typo_src = fs::read_to_string(&typo).unwrap();
-    c.rt.block_on(async move {
+    runtime().block_on(async move {
         let session = session(&endpoint, None).await;
         let other_version = br#"{"v": 999, "body": {"worker_id": "x", "max_jobs": 1}}"#.to_vec();
         let e = ask::<dha_proto::LeaseGrant>(&session, &keys.lease(), other_version).await;
@@ -595,7 +358,7 @@ async fn ask<T: serde::de::DeserializeOwned>(
 
 #[test]
 fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
-    let mut c = Cluster::new("auth");
+    let mut c = cluster("auth");
     let users = c.write("users.txt", "worker:w-secret\nclient:c-secret\n");
     let users = users.to_str().unwrap().to_owned();
     c.start_coordinator(&["--users", &users, "--lease-secs", "10"]);
@@ -616,7 +379,7 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
     c.start_worker("as-client", &["--user", "client", "--password", "c-secret"]);
     let keys = dha_proto::Keys::new(&c.namespace).unwrap();
     let endpoint = c.endpoint();
-    c.rt.block_on(async {
+    runtime().block_on(async {
         let delivery = dha_proto::encode(&dha_proto::Delivery {
             worker_id: "intruder".into(),
             job_id: 1,
@@ -652,16 +415,8 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
         ("wrong-password", "not connected yet"),
         ("as-client", "waiting for the coordinator"),
     ] {
-        let log = &c.workers[name].log;
-        let start = Instant::now();
-        while !fs::read_to_string(log).is_ok_and(|l| l.contains(marker)) {
-            assert!(
-                start.elapsed() < Duration::from_secs(30),
-                "worker {name} did not log `{marker}` in 30 s; its log:\n{}",
-                fs::read_to_string(log).unwrap_or_default()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        let worker = &c.workers[name];
+        wait_for(&format!("worker {name} to log `{marker}`"), Duration::from_secs(30), || worker.logged(marker));
     }
     let counts = c.counts();
     assert_eq!((counts.workers, counts.attempts, counts.metrics), (0, 0, 0));
@@ -679,7 +434,7 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
 
 #[test]
 fn dha_run_completes_a_sweep_and_a_second_run_changes_nothing() {
-    let c = Cluster::new("run");
+    let c = cluster("run");
     let sweep = c.write("run.toml", &noop_sweep("run", 3, 20, 4, "[axes]\nhidden = [8, 16]\n"));
     let run = || {
         Command::new(DHA)
@@ -710,7 +465,7 @@ fn dha_run_completes_a_sweep_and_a_second_run_changes_nothing() {
 fn a_coordinator_can_serve_through_an_existing_router_network() {
     // A plain router (here: another coordinator, on a namespace of its own) stands in for
     // zenohd; the coordinator under test connects to it as a client, and so do the workers.
-    let mut c = Cluster::new("routed");
+    let mut c = cluster("routed");
     let router_db = c.dir.path().join("router.db");
     let router = c.spawn(
         "router",
@@ -762,7 +517,7 @@ fn tls_files(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
 
 #[test]
 fn workers_and_clients_reach_the_coordinator_over_tls() {
-    let mut c = Cluster::new("tls");
+    let mut c = cluster("tls");
     let (ca, cert, key) = tls_files(c.dir.path());
     let (ca, cert, key) = (ca.display().to_string(), cert.display().to_string(), key.display().to_string());
     let listen = format!("tls/localhost:{}", c.port);
@@ -827,11 +582,12 @@ fn the_example_zenoh_configs_parse() {
 
 #[test]
 fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
-    let mut c = Cluster::new("version");
+    let mut c = cluster("version");
     let keys = dha_proto::Keys::new(&c.namespace).unwrap();
     let endpoint = c.endpoint();
     // A stand-in coordinator that speaks a later protocol version.
-    let _router = c.rt.block_on(async {
+    let rt = runtime();
+    let _router = rt.block_on(async {
         let mut net = dha_proto::net::NetSettings::new(dha_zenoh::Mode::Router);
         net.listen = vec![endpoint.clone()];
         let session = zenoh::open(dha_zenoh::config(&net, &keys, None).unwrap()).await.unwrap();
@@ -847,7 +603,7 @@ fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
     c.start_worker("old", &[]);
     let mut status = None;
     wait_for("the worker to exit", Duration::from_secs(20), || {
-        status = c.workers.get_mut("old").unwrap().child.try_wait().unwrap();
+        status = c.worker("old").child.try_wait().unwrap();
         status.is_some()
     });
     assert!(!status.unwrap().success());
@@ -857,18 +613,18 @@ fn a_worker_refuses_a_coordinator_of_another_protocol_version() {
 
 #[test]
 fn sigterm_makes_a_worker_give_its_job_back_and_the_coordinator_stop_cleanly() {
-    let mut c = Cluster::new("sigterm");
+    let mut c = cluster("sigterm");
     c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "1"]);
-    let held = c.worker_holding_a_job("leaving", "term", 3, 1500, 30);
+    let held = worker_holding_a_job(&mut c, "leaving", "term", 3, 1500, 30);
     c.workers["leaving"].signal("TERM");
     let mut status = None;
     wait_for("the worker to exit", Duration::from_secs(20), || {
-        status = c.workers.get_mut("leaving").unwrap().child.try_wait().unwrap();
+        status = c.worker("leaving").child.try_wait().unwrap();
         status.is_some()
     });
     assert!(status.unwrap().success(), "a worker stopped by SIGTERM exits 0");
     let released = c.attempts().into_iter().find(|a| a.job_id == held.job_id && a.attempt == held.attempt).unwrap();
-    assert_eq!(released.outcome.as_deref(), Some("released"));
+    assert_eq!(released.outcome, Some(AttemptOutcome::Released));
     c.start_worker("staying", &["--slots", "3"]);
     c.wait_finished("term", Duration::from_secs(30));
     assert_exactly_once(&c, 3, 30);
@@ -884,7 +640,7 @@ fn sigterm_makes_a_worker_give_its_job_back_and_the_coordinator_stop_cleanly() {
 
 #[test]
 fn a_worker_restarted_after_a_coordinator_outage_delivers_from_its_spool() {
-    let mut c = Cluster::new("respool");
+    let mut c = cluster("respool");
     c.start_coordinator(&["--lease-secs", "10", "--grace-secs", "1"]);
     c.start_worker("w1", &["--slots", "2"]);
     let sweep = c.write("respool.toml", &noop_sweep("respool", 6, 500, 5, ""));
@@ -894,7 +650,7 @@ fn a_worker_restarted_after_a_coordinator_outage_delivers_from_its_spool() {
     wait_for("outcomes spooled during the outage", Duration::from_secs(20), || c.spooled() >= 2);
     let spooled: Vec<(i64, i64)> = c.open_attempts_of("w1").iter().map(|a| (a.job_id, a.attempt)).collect();
     // The worker dies too; its spool stays on disk.
-    c.workers.get_mut("w1").unwrap().kill9();
+    c.worker("w1").kill9();
     c.start_coordinator(&[]);
     c.start_worker("w1", &["--slots", "2"]);
     c.wait_finished("respool", Duration::from_secs(60));
@@ -902,7 +658,7 @@ fn a_worker_restarted_after_a_coordinator_outage_delivers_from_its_spool() {
     let attempts = c.attempts();
     for (job, attempt) in spooled {
         let a = attempts.iter().find(|a| a.job_id == job && a.attempt == attempt).unwrap();
-        assert_eq!(a.outcome.as_deref(), Some("done"), "spooled {job}/{attempt}: {attempts:#?}");
+        assert_eq!(a.outcome, Some(AttemptOutcome::Done), "spooled {job}/{attempt}: {attempts:#?}");
     }
     wait_for("the spool to drain", Duration::from_secs(20), || c.spooled() == 0);
 }
@@ -912,12 +668,15 @@ fn a_coordinator_that_keeps_asking_for_metrics_is_not_hammered() {
     // A stand-in coordinator that hands out one no-op job and answers every delivery with
     // "metric points missing", as an overloaded coordinator whose queue drops them would: the
     // worker resends them all once at once, then waits longer and longer between resends.
-    let mut c = Cluster::new("resend");
+    let mut c = cluster("resend");
     let keys = dha_proto::Keys::new(&c.namespace).unwrap();
     let endpoint = c.endpoint();
-    let deliveries = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    // When each delivery arrived, and how many metric points it carried.
+    type Arrivals = std::sync::Arc<std::sync::Mutex<Vec<(Instant, Option<usize>)>>>;
+    let deliveries: Arrivals = Default::default();
     let counted = deliveries.clone();
-    let _router = c.rt.block_on(async {
+    let rt = runtime();
+    let _router = rt.block_on(async {
         let mut net = dha_proto::net::NetSettings::new(dha_zenoh::Mode::Router);
         net.listen = vec![endpoint.clone()];
         let session = zenoh::open(dha_zenoh::config(&net, &keys, None).unwrap()).await.unwrap();
@@ -956,7 +715,11 @@ fn a_coordinator_that_keeps_asking_for_metrics_is_not_hammered() {
                     } else if key == keys.renew() {
                         dha_proto::encode(&dha_proto::Reply::Ok(dha_proto::RenewReply { revoked: vec![] }))
                     } else {
-                        counted.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                        let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                        let points = dha_proto::decode::<dha_proto::Delivery>(&bytes)
+                            .ok()
+                            .and_then(|d| d.metrics.map(|m| m.len()));
+                        counted.lock().unwrap().push((Instant::now(), points));
                         dha_proto::encode(&dha_proto::Reply::Ok(dha_proto::DeliveryAck::NeedMetrics { stored: 0 }))
                     };
                     let _ = query.reply(query.key_expr().clone(), body).await;
@@ -966,15 +729,22 @@ fn a_coordinator_that_keeps_asking_for_metrics_is_not_hammered() {
         session
     });
     c.start_worker("w", &[]);
-    wait_for("the first delivery", Duration::from_secs(20), || {
-        deliveries.load(std::sync::atomic::Ordering::SeqCst) >= 1
+    // The worker's schedule: the first delivery without points; told they are missing, at once
+    // a second with all of them; then pauses of 0.1, 0.2, 0.4, 0.8 s, ... between resends.
+    let arrived = wait_until("six deliveries", Duration::from_secs(60), || {
+        let d = deliveries.lock().unwrap();
+        (d.len() >= 6).then(|| d.clone())
     });
-    std::thread::sleep(Duration::from_secs(4));
-    let n = deliveries.load(std::sync::atomic::Ordering::SeqCst);
-    // Immediate resends would be hundreds per second; with the pauses (0.1, 0.2, 0.4, ... s) a
-    // handful in four seconds.
-    assert!((2..=10).contains(&n), "{n} deliveries in about 4 s");
-    c.workers.get_mut("w").unwrap().kill9();
+    c.worker("w").kill9();
+    assert_eq!(arrived[0].1, None, "the first delivery carries no points");
+    assert!(arrived[1..].iter().all(|(_, p)| *p == Some(3)), "every resend carries all 3 points: {arrived:?}");
+    // Lower bounds only (a loaded machine only lengthens the pauses): immediate or constant
+    // resends would break them.
+    for k in 2..arrived.len() {
+        let gap = arrived[k].0 - arrived[k - 1].0;
+        let pause = Duration::from_millis(100 << (k - 2));
+        assert!(gap >= pause, "resend {k} came {gap:?} after the one before, less than the {pause:?} pause");
+    }
 }
 
 #[test]
@@ -982,29 +752,22 @@ fn a_worker_with_no_router_says_so_and_stops_on_sigterm() {
     // Nothing listens at the endpoint: the worker keeps trying (a router may come up later),
     // tells the user after a few seconds, and still ends promptly on SIGTERM (Ctrl-C, Slurm's
     // scancel) although its session never opened.
-    let mut c = Cluster::new("norouter");
+    let mut c = cluster("norouter");
     c.start_worker("lonely", &[]);
     let log = c.workers["lonely"].log.clone();
     wait_for("the worker's not-connected warning", Duration::from_secs(30), || {
         fs::read_to_string(&log).is_ok_and(|l| l.contains("not connected yet"))
     });
-    let worker = c.workers.get_mut("lonely").unwrap();
+    let worker = c.worker("lonely");
     worker.signal("TERM");
-    let start = Instant::now();
-    let status = loop {
-        if let Some(status) = worker.child.try_wait().unwrap() {
-            break status;
-        }
-        assert!(start.elapsed() < Duration::from_secs(10), "the worker did not stop on SIGTERM");
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = worker.wait_exit(Duration::from_secs(10));
     assert!(status.success(), "{status:?}: {}", fs::read_to_string(&log).unwrap());
 }
 
 #[test]
 fn print_zenoh_config_needs_no_database() {
     // The README's zenohd recipe: no --db, users with the coordinator's own user.
-    let c = Cluster::new("printcfg");
+    let c = cluster("printcfg");
     let users = c.write("users.txt", "worker:w\nclient:c\ncoord:k\n");
     let out = Command::new(DHA)
         .args(["coordinator", "--users", users.to_str().unwrap(), "--coordinator-user", "coord"])

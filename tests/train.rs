@@ -43,8 +43,20 @@ fn linear_c5_job() {
     let (r, stderr) = train(job, &["--threads", "1"]);
     // One progress line per validation check (epochs 2, 4, 6), then the summary.
     assert_eq!(stderr.lines().filter(|l| l.contains("val_loss")).count(), 3, "{stderr}");
-    assert!(num(&r, "state_pred_loss") > 0.0 && num(&r, "mse") > 0.0);
-    assert_eq!(r["pred_loss_per_step"].as_array().unwrap().len(), 31);
+    // state_pred_loss is the mean over windows and steps t = 0..H of the error norm, so the
+    // mean of the per-step means; mse the mean squared error per coordinate, so (Jensen)
+    // state_dim * mse >= state_pred_loss^2, equal only if every error had the same norm.
+    let per_step: Vec<f64> = r["pred_loss_per_step"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(per_step.len(), 31);
+    let (loss, mse) = (num(&r, "state_pred_loss"), num(&r, "mse"));
+    let mean = per_step.iter().sum::<f64>() / per_step.len() as f64;
+    assert!(
+        loss > 0.0 && (loss - mean).abs() <= 1e-12 * loss,
+        "state_pred_loss {loss} against the per-step mean {mean}"
+    );
+    assert!(10.0 * mse > loss * loss, "10 mse = {} <= state_pred_loss^2 = {}", 10.0 * mse, loss * loss);
+    // The error grows along the rollout: the last step is worse than the reconstruction.
+    assert!(per_step[30] > per_step[0], "{per_step:?}");
     assert_eq!(num(&r, "epochs"), 6.0);
     assert!((1.0..=6.0).contains(&num(&r, "best_epoch")));
     assert!(num(&r, "train_seconds") > 0.0 && num(&r, "params") > 0.0);
@@ -75,13 +87,33 @@ fn mini_cheetah_flat_tiny_job() {
         "training": {"epochs": 2, "batch_size": 256, "horizon": 5, "eval_horizon": 5, "test_horizon": 10}
     }"#;
     let (r, _) = train(job, &["--threads", "2"]);
+    // The thread count never changes a job's numbers: one thread gives the same bits.
+    let (one, _) = train(job, &["--threads", "1"]);
+    let timeless = |v: &Value| {
+        let mut v = v.clone();
+        v.as_object_mut().unwrap().remove("train_seconds");
+        v
+    };
+    assert_eq!(timeless(&r), timeless(&one), "2 threads and 1 thread gave different results");
     assert_eq!(num(&r, "state_dim"), 46.0);
     assert_eq!(num(&r, "latent_dim"), 46.0);
     assert!((num(&r, "dt") - 0.003).abs() < 1e-12);
     let names: Vec<&str> = r["observables"].as_array().unwrap().iter().map(|o| o["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["joint_pos", "joint_vel", "base_z", "base_vel", "base_ori", "base_ang_vel"]);
-    for o in r["observables"].as_array().unwrap() {
-        assert!(num(o, "mse") >= 0.0 && num(o, "mean_error") >= 0.0 && num(o, "mse").is_finite());
+    // Per observable: mse is the mean squared error per coordinate (joint angles: one per
+    // joint, recovered from their cos/sin pair), mean_error the mean error norm over its
+    // coordinates, so (Jensen) 0 < mean_error^2 <= coordinates * mse.
+    let coordinates = [12.0, 12.0, 1.0, 3.0, 3.0, 3.0];
+    for (o, c) in r["observables"].as_array().unwrap().iter().zip(coordinates) {
+        let (mse, mean_error) = (num(o, "mse"), num(o, "mean_error"));
+        assert!(mse.is_finite() && mean_error > 0.0, "{o}");
+        assert!(
+            mean_error * mean_error <= c * mse * (1.0 + 1e-12),
+            "{}: mean_error^2 {} > {c} mse {}",
+            o["name"],
+            mean_error * mean_error,
+            c * mse
+        );
     }
     // Joint angle errors are angles: at most pi per joint.
     let joint = &r["observables"][0];

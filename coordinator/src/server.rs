@@ -40,7 +40,9 @@ use tracing::{Instrument, debug, info, info_span, warn};
 use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 
-use crate::store::{self, OpenError, Reader, Store, StoreConfig, StoreError, now_ms};
+use dha_db::{Db, DbError};
+
+use crate::store::{self, OpenError, Store, StoreConfig, StoreError, now_ms};
 use crate::uploads::{UploadError, UploadLimits, Uploads};
 use dha_zenoh::ConfigError;
 
@@ -75,6 +77,8 @@ pub enum StartError {
     Zenoh(String),
     #[error("cannot recover the database: {0}")]
     Recover(StoreError),
+    #[error("cannot read the database: {0}")]
+    Read(DbError),
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -96,7 +100,7 @@ enum RequestKind {
 /// Shared by the handler tasks.
 struct Handlers {
     store: Store,
-    reader: Reader,
+    reader: Db,
     lease_ms: u64,
     uploads: Uploads,
 }
@@ -132,7 +136,7 @@ impl Coordinator {
         let (store, writer_task, reader) = store::open(&config.db, &store_config).await?;
         let (writer, writer_failed) = supervise_writer(writer_task);
         let resumed = store.recover().await.map_err(StartError::Recover)?;
-        let status = reader.status(None).await.map_err(StartError::Recover)?;
+        let status = reader.status(None).await.map_err(StartError::Read)?;
         for s in &status.sweeps {
             if !s.counts.finished() {
                 info!(sweep = %s.name, queued = s.counts.queued, running = s.counts.running, "resuming sweep");
@@ -251,7 +255,7 @@ impl Coordinator {
         &self.ctx.store
     }
 
-    pub fn reader(&self) -> &Reader {
+    pub fn reader(&self) -> &Db {
         &self.ctx.reader
     }
 
@@ -407,6 +411,10 @@ fn refuse(e: StoreError) -> ErrorReply {
     ErrorReply { code: if e.retryable() { ErrorCode::Unavailable } else { ErrorCode::Invalid }, message: e.to_string() }
 }
 
+fn refuse_read(e: DbError) -> ErrorReply {
+    ErrorReply { code: if e.retryable() { ErrorCode::Unavailable } else { ErrorCode::Invalid }, message: e.to_string() }
+}
+
 fn invalid(message: String) -> ErrorReply {
     ErrorReply { code: ErrorCode::Invalid, message }
 }
@@ -451,7 +459,7 @@ async fn renew(ctx: &Handlers, r: RenewRequest) -> Reply<RenewReply> {
 /// A piece of a model upload, from the worker that holds the attempt.
 async fn upload(ctx: &Handlers, c: UploadChunk) -> Reply<UploadAck> {
     check_worker_id(&c.worker_id)?;
-    let holder = ctx.reader.attempt_holder(c.job_id, c.attempt).await.map_err(refuse)?;
+    let holder = ctx.reader.attempt_holder(c.job_id, c.attempt).await.map_err(refuse_read)?;
     match holder {
         Some(h) if h == c.worker_id => {}
         Some(h) => {
@@ -493,12 +501,12 @@ async fn checkpoint(ctx: &Handlers, c: CheckpointSave) -> Reply<CheckpointAck> {
 /// A piece of the checkpoint a worker's lease resumes from.
 async fn fetch(ctx: &Handlers, f: CheckpointFetch) -> Reply<CheckpointPiece> {
     check_worker_id(&f.worker_id)?;
-    let holder = ctx.reader.attempt_holder(f.job_id, f.attempt).await.map_err(refuse)?;
+    let holder = ctx.reader.attempt_holder(f.job_id, f.attempt).await.map_err(refuse_read)?;
     if holder.as_deref() != Some(f.worker_id.as_str()) {
         return Err(invalid(format!("worker `{}` holds no attempt {} of job {}", f.worker_id, f.attempt, f.job_id)));
     }
     let len = f.len.clamp(1, ctx.uploads.limits().chunk_bytes);
-    match ctx.reader.checkpoint_piece(f.job_id, f.offset, len).await.map_err(refuse)? {
+    match ctx.reader.checkpoint_piece(f.job_id, f.offset, len).await.map_err(refuse_read)? {
         Some((checkpoint, data)) => {
             use base64::Engine;
             let data = base64::engine::general_purpose::STANDARD.encode(data);
@@ -552,7 +560,7 @@ async fn submit(ctx: &Handlers, s: SubmitSweep) -> Reply<SubmitReply> {
 }
 
 async fn status(ctx: &Handlers, s: StatusRequest) -> Reply<dha_proto::StatusReply> {
-    ctx.reader.status(s.sweep.as_deref()).await.map_err(refuse)
+    ctx.reader.status(s.sweep.as_deref()).await.map_err(refuse_read)
 }
 
 async fn cancel(ctx: &Handlers, c: CancelRequest) -> Reply<ChangedReply> {

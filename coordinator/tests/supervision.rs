@@ -6,10 +6,7 @@ use std::time::Duration;
 use dha_coordinator::{Coordinator, CoordinatorConfig};
 use dha_proto::net::{Mode, NetSettings};
 use dha_proto::{Keys, WorkerHello};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
+use dha_test_support::free_port;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_writer_panic_is_reported_not_swallowed() {

@@ -373,9 +373,11 @@ function jobView(main, id) {
       job.error ? el("p", { class: "error-text" }, job.error) : null,
       el("h2", {}, "Attempts"),
       el("table", { class: "grid small", id: "attempts" },
-        el("thead", {}, el("tr", {}, ["attempt", "worker", "host", "started", "ended", "outcome", "error"].map((h) => el("th", {}, h)))),
+        el("thead", {}, el("tr", {}, ["attempt", "worker", "host", "started", "ended", "outcome", "resumed", "error"].map((h) => el("th", {}, h)))),
         el("tbody", {}, job.attempts.map((a) => el("tr", {}, el("td", { class: "num" }, a.attempt), el("td", {}, a.worker_id), el("td", {}, a.host || "-"),
-          el("td", {}, time(a.started_at)), el("td", {}, time(a.ended_at)), el("td", {}, a.outcome ? statusBadge(a.outcome) : statusBadge("running")), el("td", {}, a.error || ""))))),
+          el("td", {}, time(a.started_at)), el("td", {}, time(a.ended_at)), el("td", {}, a.outcome ? statusBadge(a.outcome) : statusBadge("running")),
+          el("td", { class: "resumed" }, a.resumed ? "at epoch " + a.resumed.epoch + " from attempt " + a.resumed.from_attempt : (a.resume_note ? "from epoch 0: " + a.resume_note : "")),
+          el("td", {}, a.error || ""))))),
       el("details", {}, el("summary", {}, "spec"), el("pre", {}, JSON.stringify(job.spec, null, 2))));
     if (job.metrics_attempt !== state.attempt || job.status === "running" || job.status === "queued" || !state.fetchedFinal) {
       const attempt = job.metrics_attempt >= 1 ? "&attempt=" + job.metrics_attempt : "";

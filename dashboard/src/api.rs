@@ -11,7 +11,9 @@ use axum::response::{IntoResponse, Json, Response};
 use axum::routing::get;
 use serde_json::Value;
 
-use crate::db::{Db, JobQuery, MAX_PAGE, STATUSES};
+use dha_db::JobStatus;
+
+use crate::db::{Db, JobQuery, MAX_PAGE};
 use crate::{ApiError, assets, auth};
 
 /// The dashboard's routes over `db`; every request needs `token` when it is set.
@@ -108,12 +110,13 @@ fn job_query(pairs: Vec<(String, String)>) -> Result<JobQuery, ApiError> {
     let mut q = JobQuery { limit: 200, ..JobQuery::default() };
     for (k, v) in pairs {
         match k.as_str() {
-            "status" => {
-                if !STATUSES.contains(&v.as_str()) {
-                    return Err(ApiError::BadRequest(format!("status={v}: use one of {}", STATUSES.join(", "))));
+            "status" => match JobStatus::parse(&v) {
+                JobStatus::Other(_) => {
+                    let known: Vec<&str> = JobStatus::KNOWN.iter().map(JobStatus::as_str).collect();
+                    return Err(ApiError::BadRequest(format!("status={v}: use one of {}", known.join(", "))));
                 }
-                q.status = Some(v);
-            }
+                status => q.status = Some(status),
+            },
             "sort" => q.sort = Some(v),
             "order" => {
                 q.descending = match v.as_str() {
@@ -148,7 +151,7 @@ async fn figures(
     let sweep = id("sweep", &sweep)?;
     only(&pairs(q), &[])?;
     let name = db.sweep_name(sweep).await?;
-    let data = dha_experiments::figure_data(db.path(), &name)
+    let data = dha_experiments::figure_data(db.read(), &name)
         .await
         .map_err(|e| ApiError::Database(format!("{e:#}")))?
         .ok_or_else(|| ApiError::not_found("sweep", sweep))?;
@@ -199,11 +202,4 @@ async fn model(State(db): State<Db>, Path(job): Path<String>, RawQuery(q): RawQu
 async fn workers(State(db): State<Db>, RawQuery(q): RawQuery) -> Result<Json<Value>, ApiError> {
     only(&pairs(q), &[])?;
     Ok(Json(db.workers().await?))
-}
-
-/// The page's answer type, for the asset routes.
-pub(crate) type Page = Response;
-
-pub(crate) fn page(content_type: &'static str, body: &'static [u8]) -> Page {
-    ([(header::CONTENT_TYPE, content_type)], body).into_response()
 }

@@ -1,10 +1,8 @@
 //! The pages' files, compiled into the binary: nothing is fetched from elsewhere.
 
 use axum::extract::Path;
-use axum::http::StatusCode;
-use axum::response::IntoResponse;
-
-use crate::api::{Page, page};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
 
 const INDEX: &str = include_str!("../assets/index.html");
 
@@ -14,6 +12,13 @@ const FILES: [(&str, &str, &str); 3] = [
     ("chart.js", "text/javascript; charset=utf-8", include_str!("../assets/chart.js")),
     ("style.css", "text/css; charset=utf-8", include_str!("../assets/style.css")),
 ];
+
+/// A page or asset: its content type and bytes.
+type Page = Response;
+
+fn page(content_type: &'static str, body: &'static [u8]) -> Page {
+    ([(header::CONTENT_TYPE, content_type)], body).into_response()
+}
 
 pub(crate) async fn index() -> Page {
     page("text/html; charset=utf-8", INDEX.as_bytes())

@@ -1,8 +1,9 @@
 //! `dha dashboard`: a web application over a results database, live while a coordinator
 //! writes it.
 //!
-//! - [`db`]: the read-only queries (a pool opened with `read_only(true)`; every request
-//!   parameter bound, column names only from fixed lists);
+//! - [`db`]: the answers of the API, from the read layer's typed queries ([`dha_db`]: a pool
+//!   opened read-only, every request parameter bound, column names only from fixed lists); the
+//!   figures are drawn from the same pool;
 //! - `api`: the routes, the JSON API under `/api/` (documented in the README) and the pages;
 //! - `auth`: the token every request must carry when one is configured (header, cookie, or
 //!   `?token=` on the first page load);
@@ -55,12 +56,6 @@ pub enum ApiError {
 impl ApiError {
     pub(crate) fn not_found(what: &str, id: impl std::fmt::Display) -> ApiError {
         ApiError::NotFound(format!("no {what} {id} in this database"))
-    }
-}
-
-impl From<sqlx::Error> for ApiError {
-    fn from(e: sqlx::Error) -> Self {
-        ApiError::Database(e.to_string())
     }
 }
 

@@ -1,16 +1,17 @@
 //! `index.html`: every figure with its sweep's description, settings and job counts. Static
 //! HTML, no script.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::fmt::Write;
 use std::path::Path;
 
+use dha_db::StoredSweep;
 use dha_proto::Sweep;
 use dha_proto::sweep::short_name;
 use serde_json::Value;
 
+use crate::JobCounts;
 use crate::data::{Plan, leaves, show};
-use crate::db::StoredSweep;
 
 pub(crate) struct SweepPage<'a> {
     pub stored: &'a StoredSweep,
@@ -67,9 +68,10 @@ fn parameters(sweep: &Sweep) -> Parameters {
     let mut axes = Vec::new();
     for path in &sweep.varied {
         let mut values: Vec<String> = Vec::new();
+        let mut seen: HashSet<String> = HashSet::new();
         for l in &all {
             let v = show(l.get(path).unwrap_or(&Value::Null));
-            if !values.contains(&v) {
+            if seen.insert(v.clone()) {
                 values.push(v);
             }
         }
@@ -119,8 +121,13 @@ pub(crate) fn index(db: &Path, out: &Path, pages: &[SweepPage<'_>]) -> String {
     h.push_str("<ul>\n");
     for page in pages {
         let s = page.stored;
-        let _ =
-            writeln!(h, "<li><a href=\"#{}\">{}</a>: {}</li>", esc(&s.name), esc(&s.name), esc(&s.counts.to_string()));
+        let _ = writeln!(
+            h,
+            "<li><a href=\"#{}\">{}</a>: {}</li>",
+            esc(&s.name),
+            esc(&s.name),
+            esc(&JobCounts::of(&s.jobs).to_string())
+        );
     }
     h.push_str("</ul>\n");
 
@@ -130,7 +137,7 @@ pub(crate) fn index(db: &Path, out: &Path, pages: &[SweepPage<'_>]) -> String {
         if let Some(d) = &s.description {
             let _ = writeln!(h, "<p>{}</p>", esc(d));
         }
-        let c = s.counts;
+        let c = JobCounts::of(&s.jobs);
         let _ = writeln!(
             h,
             "<p class=\"counts\">{} of {} jobs done; {} failed; {} pending ({} queued, {} running); {} cancelled</p>",

@@ -1,7 +1,7 @@
 //! The paper's figures, regenerated from the dha results database alone.
 //!
-//! [`render`] opens the SQLite database read-only (the coordinator is its only writer, and may
-//! still be running a sweep), re-parses every stored sweep file to learn what the sweep varies
+//! [`render`] opens the SQLite database read-only through the read layer ([`dha_db`]; the
+//! coordinator is its only writer, and may still be running a sweep), re-parses every stored sweep file to learn what the sweep varies
 //! and how to plot it, and draws each sweep's done results as a PNG and an SVG with the same
 //! content, plus an `index.html` that shows them all with the sweep's parameters and job
 //! counts.
@@ -26,7 +26,6 @@
 
 mod curves;
 mod data;
-mod db;
 mod draw;
 mod html;
 pub mod spectrum;
@@ -36,6 +35,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use dha_db::{Db, JobStatus, StoredJob, StoredSweep};
 
 pub use curves::{Curve, CurvesPlot, draw_curves};
 
@@ -99,6 +99,23 @@ pub struct JobCounts {
 }
 
 impl JobCounts {
+    /// The counts of `jobs` by status (a status this release does not know counts in `total`
+    /// only).
+    pub fn of(jobs: &[StoredJob]) -> JobCounts {
+        let mut counts = JobCounts { total: jobs.len(), ..JobCounts::default() };
+        for job in jobs {
+            match job.status {
+                JobStatus::Queued => counts.queued += 1,
+                JobStatus::Running => counts.running += 1,
+                JobStatus::Done => counts.done += 1,
+                JobStatus::Failed => counts.failed += 1,
+                JobStatus::Cancelled => counts.cancelled += 1,
+                JobStatus::Other(_) => {}
+            }
+        }
+        counts
+    }
+
     /// Jobs that may still complete: queued or running.
     pub fn pending(&self) -> usize {
         self.queued + self.running
@@ -164,7 +181,10 @@ impl fmt::Display for Report {
 /// or a file cannot be written; a sweep without done results, or whose stored sweep file no
 /// longer parses, is skipped and says why in its [`SweepReport`].
 pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Result<Report> {
-    let sweeps = db::load(db).await?;
+    let pool = Db::open(db).await?;
+    let sweeps = pool.stored_sweeps(None).await;
+    pool.close().await;
+    let sweeps = sweeps.with_context(|| format!("cannot read the results database {}", db.display()))?;
     let known: Vec<&str> = sweeps.iter().map(|s| s.name.as_str()).collect();
     for wanted in &options.sweeps {
         if !known.contains(&wanted.as_str()) {
@@ -198,10 +218,13 @@ pub struct SweepFigures {
     pub notes: Vec<String>,
 }
 
-/// The figures of the sweep `sweep` as data, read from the database at `db` in one read-only
-/// transaction; `None` when the database has no sweep of that name.
-pub async fn figure_data(db: &Path, sweep: &str) -> Result<Option<SweepFigures>> {
-    let mut sweeps = db::load_some(db, Some(sweep)).await?;
+/// The figures of the sweep `sweep` as data, read from `db` in one read-only transaction;
+/// `None` when the database has no sweep of that name.
+pub async fn figure_data(db: &Db, sweep: &str) -> Result<Option<SweepFigures>> {
+    let mut sweeps = db
+        .stored_sweeps(Some(sweep))
+        .await
+        .with_context(|| format!("cannot read the results database {}", db.path().display()))?;
     let Some(stored) = sweeps.pop() else {
         return Ok(None);
     };
@@ -231,7 +254,7 @@ fn write_figure(figure: &data::FigureSpec, out_dir: &Path) -> Result<Figure> {
     Ok(Figure { stem: figure.stem.clone(), png, svg, json, caption: figure.caption.clone() })
 }
 
-fn draw_all(db: PathBuf, out_dir: PathBuf, options: &FigureOptions, sweeps: Vec<db::StoredSweep>) -> Result<Report> {
+fn draw_all(db: PathBuf, out_dir: PathBuf, options: &FigureOptions, sweeps: Vec<StoredSweep>) -> Result<Report> {
     style::register_fonts()?;
     let mut reports = Vec::new();
     let mut pages = Vec::new();
@@ -241,7 +264,7 @@ fn draw_all(db: PathBuf, out_dir: PathBuf, options: &FigureOptions, sweeps: Vec<
         let mut report = SweepReport {
             name: stored.name.clone(),
             selected,
-            jobs: stored.counts,
+            jobs: JobCounts::of(&stored.jobs),
             figures: Vec::new(),
             skipped: plan.skipped.clone(),
             notes: plan.notes.clone(),

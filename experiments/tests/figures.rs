@@ -28,11 +28,7 @@ async fn create_db(path: &Path) -> SqliteConnection {
     let options =
         SqliteConnectOptions::new().filename(path).create_if_missing(true).journal_mode(SqliteJournalMode::Wal);
     let mut conn = SqliteConnection::connect_with(&options).await.unwrap();
-    let migrations = repo().join("coordinator/migrations");
-    let migrator = sqlx::migrate::Migrator::new(migrations.as_path())
-        .await
-        .unwrap_or_else(|e| panic!("{}: {e}", migrations.display()));
-    migrator.run(&mut conn).await.unwrap();
+    dha_db::MIGRATOR.run(&mut conn).await.unwrap();
     conn.execute(
         "INSERT INTO workers (id, host, pid, slots, release, first_seen, last_seen)
          VALUES ('w1', 'test', 1, 2, 'test', 0, 0)",

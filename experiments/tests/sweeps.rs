@@ -15,8 +15,47 @@ fn distinct<T: Ord>(sweep: &Sweep, f: impl Fn(&dha_proto::JobSpec) -> T) -> BTre
     sweep.jobs.iter().map(f).collect()
 }
 
+/// The comment at the head of a sweep file, `#` stripped, lines joined by spaces.
+fn header(source: &str) -> String {
+    source
+        .lines()
+        .take_while(|l| l.starts_with('#'))
+        .map(|l| l.trim_start_matches('#').trim())
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// The leading integer of `text`.
+fn leading_number(text: &str) -> Option<u64> {
+    let digits: String = text.trim_start().chars().take_while(char::is_ascii_digit).collect();
+    digits.parse().ok()
+}
+
+/// `(factors, total)` of the header's `A things x B things ... = N jobs`.
+fn stated_count(header: &str) -> Option<(Vec<u64>, u64)> {
+    let at = header.find(" jobs")?;
+    let (left, total) = header[..at].rsplit_once('=')?;
+    // Each factor is its last integer word: `... 2 models`, `7 train ratios`.
+    let factors = left
+        .split(" x ")
+        .map(|f| f.split_whitespace().rev().find_map(|w| w.parse().ok()))
+        .collect::<Option<Vec<_>>>()?;
+    Some((factors, leading_number(total)?))
+}
+
+/// The cost the header states, `LO[-HI] CPU-hours`, as `(lo, hi)`.
+fn stated_cost(header: &str) -> Option<(f64, f64)> {
+    let before = header[..header.find(" CPU-hours")?].rsplit(' ').next()?;
+    let (lo, hi) = before.split_once('-').unwrap_or((before, before));
+    Some((lo.parse().ok()?, hi.parse().ok()?))
+}
+
 #[test]
-fn every_sweep_file_parses_and_says_what_it_costs() {
+fn every_sweep_file_expands_to_the_jobs_its_header_counts() {
+    // Each file's header says `A x B x ... = N jobs` and what they cost: the parsed sweep must
+    // expand to exactly N jobs, N must be the product of its factors, and the cost a positive
+    // range. A sweep parser that dropped a seed, an axis value or a case (or a header left
+    // behind by an edit of its axes) breaks it.
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sweeps");
     let mut names: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
@@ -27,10 +66,20 @@ fn every_sweep_file_parses_and_says_what_it_costs() {
     assert!(names.len() >= 9, "{names:?}");
     for name in names {
         let source = std::fs::read_to_string(dir.join(&name)).unwrap();
-        assert!(source.contains("CPU-hours"), "{name} does not say what it costs");
+        let header = header(&source);
         let sweep = load(&name);
         assert_eq!(format!("{}.toml", sweep.name), name);
-        assert!(!sweep.jobs.is_empty());
+        let (factors, total) =
+            stated_count(&header).unwrap_or_else(|| panic!("{name}: no `A x B = N jobs` in {header:?}"));
+        assert_eq!(
+            sweep.jobs.len() as u64,
+            total,
+            "{name} expands to {} jobs, its header says {total}",
+            sweep.jobs.len()
+        );
+        assert_eq!(factors.iter().product::<u64>(), total, "{name}: {factors:?} do not make {total}");
+        let (lo, hi) = stated_cost(&header).unwrap_or_else(|| panic!("{name}: no `N CPU-hours` in {header:?}"));
+        assert!(lo > 0.0 && lo <= hi, "{name}: cost {lo}-{hi} CPU-hours");
     }
 }
 

@@ -29,7 +29,7 @@ use std::fmt;
 
 use nalgebra::DMatrix;
 
-use crate::group::{Factor, Group};
+use crate::factor::Factor;
 
 /// The type of a real irrep: the dimension of its endomorphism algebra (the matrices commuting
 /// with every `psi(g)`), which is `R`, `C` or `H`.
@@ -150,9 +150,9 @@ impl Partial {
     }
 }
 
-/// All irreps of the product of `factors` (in order), for `group` whose element indexing is the
-/// flattened mixed-radix one documented on [`Group`].
-pub(crate) fn of_factors(group: &Group, factors: &[Factor]) -> Vec<Irrep> {
+/// All irreps of the product of `factors` (in order), for the group named `group` whose element
+/// indexing is the flattened mixed-radix one documented on [`crate::Group`].
+pub(crate) fn of_factors(group: &str, factors: &[Factor]) -> Vec<Irrep> {
     let mut acc = vec![Partial { labels: vec![], complex: false, matrices: vec![DMatrix::identity(1, 1)] }];
     for &factor in factors {
         let factor_irreps = of_factor(factor);
@@ -164,7 +164,7 @@ pub(crate) fn of_factors(group: &Group, factors: &[Factor]) -> Vec<Irrep> {
                 [single] => single.clone(),
                 labels => format!("[{}]", labels.join(",")),
             };
-            finish(format!("{}:{label}", group.name()), p)
+            finish(format!("{group}:{label}"), p)
         })
         .collect()
 }

@@ -23,6 +23,7 @@
 #![warn(missing_docs)]
 
 mod error;
+mod factor;
 pub mod group;
 pub mod hom;
 mod identify;

@@ -45,10 +45,16 @@ use std::arch::x86_64::*;
 use faer::prelude::ReborrowMut;
 use faer::{Accum, MatMut, MatRef};
 
-/// The instruction set bf16 products run on.
+/// An instruction set bf16 products run on, as detected on this machine. Its only values are
+/// those [`isa`] and [`available`] return (it has no public constructor), so no code can claim
+/// an instruction set the CPU lacks: holding an `Isa` is the proof that its kernels may run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Isa {
-    /// AMX-BF16 tiles (`TDPBF16PS`), with AVX-512 BF16 for packing and write-back.
+pub struct Isa(Kind);
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+enum Kind {
+    /// AMX-BF16 tiles (`TDPBF16PS`), with AVX-512 BF16 for packing and write-back; the process
+    /// holds the tile-data permission.
     Amx,
     /// AVX-512 BF16 (`VDPBF16PS`).
     Avx512Bf16,
@@ -56,10 +62,15 @@ pub enum Isa {
 
 impl Isa {
     pub fn name(self) -> &'static str {
-        match self {
-            Isa::Amx => "amx-bf16",
-            Isa::Avx512Bf16 => "avx512-bf16",
+        match self.0 {
+            Kind::Amx => "amx-bf16",
+            Kind::Avx512Bf16 => "avx512-bf16",
         }
+    }
+
+    /// Whether this is AMX (else AVX-512 BF16).
+    pub fn is_amx(self) -> bool {
+        self.0 == Kind::Amx
     }
 }
 
@@ -91,14 +102,14 @@ pub fn isa() -> Result<Isa, Unavailable> {
     ISA.get_or_init(detect).clone()
 }
 
-/// Every instruction set of [`Isa`] this machine can run (for tests and benchmarks).
+/// Every bf16 instruction set this machine can run, the one [`isa`] chooses first (AMX
+/// machines run the AVX-512 BF16 kernels too): for tests and benchmarks.
 pub fn available() -> Vec<Isa> {
-    [Isa::Amx, Isa::Avx512Bf16].into_iter().filter(|&i| supports(i)).collect()
-}
-
-/// Whether this machine can run `isa` (AMX machines run the AVX-512 BF16 kernels too).
-pub fn supports(isa: Isa) -> bool {
-    matches!((isa, self::isa()), (Isa::Amx, Ok(Isa::Amx)) | (Isa::Avx512Bf16, Ok(_)))
+    match isa() {
+        Ok(Isa(Kind::Amx)) => vec![Isa(Kind::Amx), Isa(Kind::Avx512Bf16)],
+        Ok(other) => vec![other],
+        Err(_) => Vec::new(),
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -113,7 +124,7 @@ fn detect() -> Result<Isa, Unavailable> {
         let missing: Vec<_> = avx512.iter().zip(have).filter(|(_, h)| !h).map(|(n, _)| *n).collect();
         return Err(Unavailable(format!("this CPU lacks {}", missing.join(", "))));
     }
-    if amx_cpu() && amx_permitted() { Ok(Isa::Amx) } else { Ok(Isa::Avx512Bf16) }
+    if amx_cpu() && amx_permitted() { Ok(Isa(Kind::Amx)) } else { Ok(Isa(Kind::Avx512Bf16)) }
 }
 
 #[cfg(not(target_arch = "x86_64"))]
@@ -171,11 +182,10 @@ pub fn round(x: f32) -> f32 {
 /// `dst = [dst +] alpha lhs rhs` with bf16 operands and f32 accumulation on `isa`.
 ///
 /// # Panics
-/// If the dimensions do not match, or `isa` is not available on this machine.
+/// If the dimensions do not match.
 pub fn gemm(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>, alpha: f32) {
     let (m, n, k) = (dst.nrows(), dst.ncols(), lhs.ncols());
     assert_eq!((lhs.nrows(), rhs.nrows(), rhs.ncols()), (m, k, n), "dimensions");
-    assert!(supports(isa), "{isa} products are not available on this machine");
     // Rows of the result are written as vectors: a column-major result is computed as the
     // row-major transpose `dst^T = rhs^T lhs^T` (the packing reads any layout).
     if column_major(&dst) {
@@ -188,8 +198,8 @@ pub fn gemm(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, 
         let Packs { a, b, block } = &mut *p;
         let a = grow(a, shape.mb * shape.kb * TILE);
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: `supports(isa)`, so the CPU has AVX-512 F, BW and BF16; `a` was grown to the
-        // tiles `shape` addresses.
+        // SAFETY: `isa` was detected (an `Isa` has no other source), so the CPU has AVX-512 F,
+        // BW and BF16; `a` was grown to the tiles `shape` addresses.
         unsafe {
             pack_a(lhs, shape, a)
         };
@@ -249,12 +259,11 @@ impl PackedLhs {
 /// that was packed.
 ///
 /// # Panics
-/// If the dimensions do not match, `isa` is not available, or `dst` is column-major (whose
-/// product `gemm` computes transposed, with the operands' roles swapped).
+/// If the dimensions do not match, or `dst` is column-major (whose product `gemm` computes
+/// transposed, with the operands' roles swapped).
 pub fn gemm_packed(isa: Isa, dst: MatMut<'_, f32>, accum: Accum, lhs: &PackedLhs, rhs: MatRef<'_, f32>, alpha: f32) {
     let (m, n, k) = (dst.nrows(), dst.ncols(), lhs.k);
     assert_eq!((lhs.m, rhs.nrows(), rhs.ncols()), (m, k, n), "dimensions");
-    assert!(supports(isa), "{isa} products are not available on this machine");
     assert!(m == 0 || n == 0 || !column_major(&dst), "a packed left operand needs a row-major result");
     let mut dst = dst;
     let Some(shape) = work_shape(&mut dst, accum, k) else { return };
@@ -298,14 +307,14 @@ fn products(
 ) {
     let b = grow(b, shape.nb * shape.kb * TILE);
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: the callers checked `supports(isa)`, so the CPU has AVX-512 F, BW and BF16 (and
-    // for `Isa::Amx` the process holds the tile-data permission); `a` holds the tiles of
+    // SAFETY: `isa` was detected (an `Isa` has no other source), so the CPU has AVX-512 F, BW
+    // and BF16 (and for AMX the process holds the tile-data permission); `a` holds the tiles of
     // `shape` (packed by `pack_a`) and `b` was grown to them.
     unsafe {
         pack_b(rhs, shape, b);
-        match isa {
-            Isa::Amx => amx_blocks(a, b, shape, &mut block.0, out),
-            Isa::Avx512Bf16 => avx512_blocks(a, b, shape, &mut block.0, out),
+        match isa.0 {
+            Kind::Amx => amx_blocks(a, b, shape, &mut block.0, out),
+            Kind::Avx512Bf16 => avx512_blocks(a, b, shape, &mut block.0, out),
         }
     }
     #[cfg(not(target_arch = "x86_64"))]

@@ -2,7 +2,7 @@
 
 use std::fmt::Debug;
 
-use faer::{Accum, Mat, MatMut, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef};
 use std::iter::Sum;
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 
@@ -133,11 +133,25 @@ impl Real for f64 {
     fn as_f32_mut(_: &mut [f64]) -> Option<&mut [f32]> {
         None
     }
-    fn gemm_bf16(dst: MatMut<'_, f64>, accum: Accum, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
+    /// The reference of the bf16 kernels: every product of two operands rounded to bf16 is exact
+    /// in f64 (8-bit significands), summed in f64 in the order of `k`. Written out rather than
+    /// handed to faer: every faer product of the crate goes through `nn::mat::gemm` (which this
+    /// module, below `nn`, cannot call), and a reference had better not share the code it checks.
+    fn gemm_bf16(mut dst: MatMut<'_, f64>, accum: Accum, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
         let r = |x: f64| crate::bf16::round(x as f32) as f64;
-        let l = Mat::from_fn(lhs.nrows(), lhs.ncols(), |i, j| r(lhs[(i, j)]));
-        let m = Mat::from_fn(rhs.nrows(), rhs.ncols(), |i, j| r(rhs[(i, j)]));
-        faer::linalg::matmul::matmul(dst, accum, l.as_ref(), m.as_ref(), alpha, Par::Seq);
+        let (m, n, k) = (dst.nrows(), dst.ncols(), lhs.ncols());
+        assert_eq!((lhs.nrows(), rhs.nrows(), rhs.ncols()), (m, k, n), "dimensions");
+        let l = Mat::from_fn(m, k, |i, p| r(lhs[(i, p)]));
+        let t = Mat::from_fn(n, k, |j, p| r(rhs[(p, j)]));
+        for j in 0..n {
+            for i in 0..m {
+                let sum: f64 = (0..k).map(|p| l[(i, p)] * t[(j, p)]).sum();
+                dst[(i, j)] = match accum {
+                    Accum::Replace => alpha * sum,
+                    Accum::Add => dst[(i, j)] + alpha * sum,
+                };
+            }
+        }
     }
     fn gemm_bf16_packed(_: MatMut<'_, f64>, _: Accum, _: &crate::bf16::PackedLhs, _: MatRef<'_, f64>, _: f64) {
         unreachable!("packed bf16 operands are made from f32 weights only");

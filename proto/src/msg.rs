@@ -482,6 +482,17 @@ impl JobCounts {
 pub struct SweepStatus {
     pub name: String,
     pub counts: JobCounts,
+    /// Attempts that continued from a checkpoint (since version 2).
+    pub resumed: ResumeCounts,
+}
+
+/// A sweep's attempts that continued from a checkpoint of an earlier attempt, and the epochs
+/// they did not train again.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResumeCounts {
+    pub attempts: u64,
+    pub epochs_saved: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -693,9 +704,13 @@ mod tests {
         pin(r#"{"v":2,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
         pin(r#"{"v":2,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
         pin(
-            r#"{"v":2,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0}}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
+            r#"{"v":2,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0},"resumed":{"attempts":1,"epochs_saved":30}}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
             encode(&StatusReply {
-                sweeps: vec![SweepStatus { name: "s".into(), counts: JobCounts { queued: 1, done: 2, ..JobCounts::default() } }],
+                sweeps: vec![SweepStatus {
+                    name: "s".into(),
+                    counts: JobCounts { queued: 1, done: 2, ..JobCounts::default() },
+                    resumed: ResumeCounts { attempts: 1, epochs_saved: 30 },
+                }],
                 workers: vec![WorkerStatus { worker_id: "w".into(), host: "h".into(), slots: 2, alive: true, running: 1, completed: 5 }],
                 models: ModelStoreStatus { models: 2, bytes: 300, results_with_model: 2 },
             }),

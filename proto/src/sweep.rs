@@ -243,16 +243,16 @@ impl Sweep {
             if values.is_empty() {
                 return Err(loc.error(&origin, "an axis needs at least one value"));
             }
-            let mut seen = Vec::new();
+            // By their JSON text (equal values, equal text): an axis may list a million values.
+            let mut seen = BTreeSet::new();
             let mut settings = Vec::new();
             for value in values {
                 let json = scalar_json(value).ok_or_else(|| {
                     loc.error(&origin, "axis values are strings, numbers, booleans or flat lists of these")
                 })?;
-                if seen.contains(&json) {
+                if !seen.insert(json.to_string()) {
                     return Err(loc.error(&origin, format!("the value {json} is listed twice")));
                 }
-                seen.push(json.clone());
                 settings.push(Setting { path: path.clone(), value: json, origin: origin.clone() });
             }
             if varied.contains(&path) {

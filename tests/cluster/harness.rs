@@ -4,10 +4,12 @@
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
 
-use dha_coordinator::store::{AttemptRow, JobFilter, JobRecord, open_read_only};
+use dha_db::{AttemptOutcome, AttemptRow, JobRecord, JobStatus};
+use dha_test_support::results;
+pub use dha_test_support::{Proc, wait_for};
 use serde_json::Value;
 
 use crate::netns::{Host, Net};
@@ -35,43 +37,6 @@ pub fn zenohd_path() -> String {
     p.display().to_string()
 }
 
-pub fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(start.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-/// A child process (in some host's namespace), killed and reaped when dropped.
-pub struct Proc {
-    pub name: String,
-    pub child: Child,
-    pub log: PathBuf,
-}
-
-impl Proc {
-    pub fn kill9(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-
-    pub fn exited(&mut self) -> Option<ExitStatus> {
-        self.child.try_wait().unwrap()
-    }
-
-    pub fn log_text(&self) -> String {
-        fs::read_to_string(&self.log).unwrap_or_default()
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 /// One test's deployment: hosts, processes on them, a results database.
 pub struct Site {
     // Drop order: processes first, then the namespaces they ran in, then the files.
@@ -81,7 +46,6 @@ pub struct Site {
     pub db: PathBuf,
     /// The dha namespace (key prefix) of this test.
     pub namespace: String,
-    pub rt: tokio::runtime::Runtime,
 }
 
 impl Drop for Site {
@@ -113,7 +77,6 @@ impl Site {
             db: dir.path().join("results.db"),
             dir,
             namespace: format!("c-{tag}-{}", std::process::id()),
-            rt: tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap(),
         }
     }
 
@@ -139,22 +102,18 @@ impl Site {
     /// [`Site::spawn`] with environment variables.
     pub fn spawn_env(&mut self, host: &str, name: &str, program: &str, args: &[String], env: &[(&str, &str)]) {
         let log = self.path(&format!("{name}.log"));
-        let file = fs::OpenOptions::new().create(true).append(true).open(&log).unwrap();
-        let child = self
-            .host(host)
-            .command(program)
+        let mut command = self.host(host).command(program);
+        command
             .args(args)
             .env("RUST_LOG", "info,zenoh=warn")
             .env_remove("DHA_USER")
             .env_remove("DHA_PASSWORD")
             .env_remove("DHA_CONNECT")
-            .envs(env.iter().copied())
-            .stdin(Stdio::null())
-            .stdout(file.try_clone().unwrap())
-            .stderr(file)
-            .spawn()
-            .unwrap();
-        self.procs.insert(name.to_owned(), Proc { name: name.to_owned(), child, log });
+            .envs(env.iter().copied());
+        let mut proc = Proc::spawn(name, command, &log);
+        // The site prints every process's log itself when a test fails.
+        proc.tail = 0;
+        self.procs.insert(name.to_owned(), proc);
     }
 
     pub fn proc(&mut self, name: &str) -> &mut Proc {
@@ -212,45 +171,24 @@ impl Site {
             .unwrap()
     }
 
-    fn read<T>(&self, f: impl AsyncFnOnce(&dha_coordinator::store::Reader) -> T) -> T {
-        self.rt.block_on(async {
-            let r = open_read_only(&self.db).await.unwrap();
-            let out = f(&r).await;
-            r.close().await;
-            out
-        })
-    }
-
     pub fn attempts(&self) -> Vec<AttemptRow> {
-        if !self.db.exists() {
-            return Vec::new();
-        }
-        self.read(async |r| r.attempts().await.unwrap())
+        results::attempts(&self.db)
     }
 
     pub fn open_attempts_of(&self, worker: &str) -> Vec<AttemptRow> {
-        self.attempts().into_iter().filter(|a| a.worker_id == worker && a.outcome.is_none()).collect()
+        results::open_attempts_of(&self.db, worker)
     }
 
     pub fn jobs(&self, sweep: &str) -> Vec<JobRecord> {
-        let filter = JobFilter { sweep: Some(sweep.into()), ..JobFilter::default() };
-        self.read(async |r| r.jobs(&filter).await.unwrap())
+        results::jobs(&self.db, sweep)
     }
 
     pub fn status_counts(&self, sweep: &str) -> dha_proto::JobCounts {
-        if !self.db.exists() {
-            return Default::default();
-        }
-        self.read(async |r| r.status(Some(sweep)).await.map(|s| s.sweeps[0].counts.clone()).unwrap_or_default())
+        results::status_counts(&self.db, sweep)
     }
 
     pub fn wait_finished(&self, sweep: &str, timeout: Duration) -> dha_proto::JobCounts {
-        let mut last = Default::default();
-        wait_for(&format!("sweep {sweep} to finish"), timeout, || {
-            last = self.status_counts(sweep);
-            last.total() > 0 && last.finished()
-        });
-        last
+        results::wait_finished(&self.db, sweep, timeout)
     }
 
     /// Spooled (undelivered) outcomes on every host.
@@ -301,6 +239,8 @@ fn comparable(result: &Value) -> Value {
     let mut r = result.clone();
     if let Some(m) = r.as_object_mut() {
         m.remove("train_seconds");
+        // Provenance, not a number: the epochs a resumed attempt took from a checkpoint.
+        m.remove("resumed_epochs");
     }
     r
 }
@@ -322,25 +262,18 @@ pub fn loopback_reference(sweep_name: &str, sweep_src: &str) -> BTreeMap<JobKey,
         .output()
         .unwrap();
     assert!(out.status.success(), "loopback reference run: {}", String::from_utf8_lossy(&out.stderr));
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-    rt.block_on(async {
-        let r = open_read_only(&db).await.unwrap();
-        let filter = JobFilter { sweep: Some(sweep_name.into()), ..JobFilter::default() };
-        let jobs = r.jobs(&filter).await.unwrap();
-        let counts: BTreeMap<(i64, i64), i64> =
-            r.metric_counts().await.unwrap().into_iter().map(|(j, a, n)| ((j, a), n)).collect();
-        r.close().await;
-        jobs.iter()
-            .map(|j| {
-                let attempt = j.result_attempt.expect("reference job done");
-                let e = Expected {
-                    result: comparable(j.result.as_ref().unwrap()),
-                    points: counts.get(&(j.id, attempt)).copied().unwrap_or(0),
-                };
-                ((j.config_hash.clone(), j.seed), e)
-            })
-            .collect()
-    })
+    let jobs = results::jobs(&db, sweep_name);
+    let counts = results::metric_counts(&db);
+    jobs.iter()
+        .map(|j| {
+            let attempt = j.result_attempt.expect("reference job done");
+            let e = Expected {
+                result: comparable(j.result.as_ref().unwrap()),
+                points: counts.get(&(j.id, attempt)).copied().unwrap_or(0),
+            };
+            ((j.config_hash.clone(), j.seed), e)
+        })
+        .collect()
 }
 
 /// The checks of every scenario: every job done exactly once (one result, exactly one `done`
@@ -352,22 +285,12 @@ pub fn assert_exactly_once_and_identical(site: &Site, sweep: &str, reference: &B
 
 /// [`assert_exactly_once_and_identical`] on a database file.
 pub fn assert_db(db: &Path, sweep: &str, reference: &BTreeMap<JobKey, Expected>) {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-    let (jobs, attempts, metrics) = rt.block_on(async {
-        let r = open_read_only(db).await.unwrap();
-        let filter = JobFilter { sweep: Some(sweep.into()), ..JobFilter::default() };
-        let jobs = r.jobs(&filter).await.unwrap();
-        let attempts = r.attempts().await.unwrap();
-        let metrics: BTreeMap<(i64, i64), i64> =
-            r.metric_counts().await.unwrap().into_iter().map(|(j, a, n)| ((j, a), n)).collect();
-        r.close().await;
-        (jobs, attempts, metrics)
-    });
+    let (jobs, attempts, metrics) = (results::jobs(db, sweep), results::attempts(db), results::metric_counts(db));
     assert_eq!(jobs.len(), reference.len(), "jobs of sweep {sweep}");
     for j in &jobs {
-        assert_eq!(j.status, "done", "job {}: {j:?}", j.id);
+        assert_eq!(j.status, JobStatus::Done, "job {}: {j:?}", j.id);
         let done: Vec<&AttemptRow> =
-            attempts.iter().filter(|a| a.job_id == j.id && a.outcome.as_deref() == Some("done")).collect();
+            attempts.iter().filter(|a| a.job_id == j.id && a.outcome == Some(AttemptOutcome::Done)).collect();
         assert_eq!(done.len(), 1, "job {} done {} times: {attempts:#?}", j.id, done.len());
         assert_eq!(Some(done[0].attempt), j.result_attempt, "job {}", j.id);
         let want = reference.get(&(j.config_hash.clone(), j.seed)).unwrap_or_else(|| panic!("job {} unknown", j.id));

@@ -6,6 +6,8 @@
 use std::fs;
 use std::time::{Duration, Instant};
 
+use dha_db::AttemptOutcome;
+
 use crate::harness::*;
 use crate::proxy::Proxy;
 
@@ -219,7 +221,7 @@ fn a_partitioned_worker_host_rejoins_and_its_late_delivery_counts_once() {
         s.attempts().iter().any(|a| a.job_id == held.job_id && a.attempt == held.attempt && a.outcome.is_some())
     });
     let ended = s.attempts().into_iter().find(|a| a.job_id == held.job_id && a.attempt == held.attempt).unwrap();
-    assert!(matches!(ended.outcome.as_deref(), Some("expired" | "lost")), "{ended:?}");
+    assert!(matches!(ended.outcome, Some(AttemptOutcome::Expired | AttemptOutcome::Lost)), "{ended:?}");
     // Meanwhile a finished its job: the outcome waits in its spool.
     wait_for("a's outcome in its spool", Duration::from_secs(30), || s.spooled() >= 1);
     std::thread::sleep(Duration::from_secs(12).saturating_sub(cut_at.elapsed()));
@@ -236,7 +238,7 @@ fn a_partitioned_worker_host_rejoins_and_its_late_delivery_counts_once() {
     let log = s.procs["wa"].log_text();
     let kept_a = attempts
         .iter()
-        .any(|a| a.job_id == held.job_id && a.attempt == held.attempt && a.outcome.as_deref() == Some("done"));
+        .any(|a| a.job_id == held.job_id && a.attempt == held.attempt && a.outcome == Some(AttemptOutcome::Done));
     assert!(kept_a || log.contains("delivery not needed any more"), "{of_job:#?}\n{log}");
     assert!(s.procs.get_mut("wa").unwrap().exited().is_none(), "wa died: {log}");
     eprintln!("attempts of the partitioned job: {of_job:?}");

@@ -2,20 +2,19 @@
 //! and munged, slurmctld and slurmd as root, proctrack/linuxproc and task/none: no cgroups),
 //! the shipped `experiments/cluster/worker.slurm` submitted unchanged with `sbatch` as a job
 //! array against a running coordinator (on loopback, with credentials), one array task
-//! cancelled with `scancel` mid-job. Prints `sacct` and `dha status` at the end.
+//! preempted mid-job as a preemptible partition does it (`scancel --signal=TERM`, then
+//! `scontrol requeue`): its job resumes from the checkpoint the worker saved on SIGTERM. Prints
+//! `sacct` and `dha status` at the end.
 
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use dha_coordinator::store::open_read_only;
+use dha_db::{AttemptOutcome, AttemptRow};
+use dha_test_support::{free_port, results};
 
 use crate::harness::{DHA, Expected, JobKey, Proc, loopback_reference, tiny_sweep_epochs, wait_for};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
 
 fn require(program: &str) {
     let found =
@@ -47,16 +46,12 @@ impl Cluster {
 
     fn spawn(&mut self, name: &str, program: &str, args: &[String]) -> Proc {
         let log = self.dir.path().join(format!("{name}.log"));
-        let file = fs::File::create(&log).unwrap();
-        let child = self
-            .slurm(program)
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(file.try_clone().unwrap())
-            .stderr(file)
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {program}: {e}"));
-        Proc { name: name.to_owned(), child, log }
+        let mut command = self.slurm(program);
+        command.args(args).env("RUST_LOG", "info,zenoh=warn");
+        let mut proc = Proc::spawn(name, command, &log);
+        // The cluster prints every log itself when a test fails.
+        proc.tail = 0;
+        proc
     }
 
     fn squeue_empty(&self) -> bool {
@@ -98,7 +93,7 @@ impl Drop for Cluster {
 
 fn start_cluster() -> Cluster {
     crate::netns::require_root();
-    for p in ["munged", "mungekey", "slurmctld", "slurmd", "sbatch", "scancel", "sacct", "squeue"] {
+    for p in ["munged", "mungekey", "slurmctld", "slurmd", "sbatch", "scancel", "scontrol", "sacct", "squeue"] {
         require(p);
     }
     let dir = tempfile::tempdir().unwrap();
@@ -165,18 +160,12 @@ fn start_cluster() -> Cluster {
     c
 }
 
-fn attempts(db: &Path) -> Vec<dha_coordinator::store::AttemptRow> {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-    rt.block_on(async {
-        let r = open_read_only(db).await.unwrap();
-        let a = r.attempts().await.unwrap();
-        r.close().await;
-        a
-    })
+fn attempts(db: &Path) -> Vec<AttemptRow> {
+    results::attempts(db)
 }
 
 #[test]
-fn the_shipped_slurm_script_runs_a_worker_array_and_scancel_requeues_a_job() {
+fn the_shipped_slurm_script_runs_a_worker_array_and_a_preempted_task_requeued_resumes_its_job() {
     let src = tiny_sweep_epochs("slurm", 2, 100);
     let reference: std::collections::BTreeMap<JobKey, Expected> = loopback_reference("slurm", &src);
     let mut c = start_cluster();
@@ -241,20 +230,27 @@ fn the_shipped_slurm_script_runs_a_worker_array_and_scancel_requeues_a_job() {
     };
     let out = client("launch", &[sweep.to_str().unwrap()]);
     assert!(out.status.success(), "launch: {}", String::from_utf8_lossy(&out.stderr));
-    // Task 0's worker holds a job: cancel that array task.
+    // Task 0's worker holds a job and has trained some epochs of it: preempt that array task
+    // as a preemptible partition does, SIGTERM first (the worker checkpoints its jobs and gives
+    // them back), then requeue it.
     let task0 = format!("slurm-{job}-0");
     let mut held = None;
-    wait_for("array task 0 to hold a job", Duration::from_secs(60), || {
+    wait_for("array task 0 to hold a job with epochs trained", Duration::from_secs(60), || {
         held = attempts(&db).into_iter().find(|a| a.worker_id == task0 && a.outcome.is_none());
-        held.is_some()
+        held.as_ref().is_some_and(|h| results::metric_counts(&db).get(&(h.job_id, h.attempt)).is_some_and(|&n| n >= 6))
     });
     let held = held.unwrap();
-    c.run("scancel", &[&format!("{job}_0")]);
-    wait_for("the cancelled task's job to be given back", Duration::from_secs(30), || {
+    c.run("scancel", &["--signal=TERM", &format!("{job}_0")]);
+    wait_for("the preempted task's job to be given back", Duration::from_secs(30), || {
         attempts(&db).iter().any(|a| a.job_id == held.job_id && a.attempt == held.attempt && a.outcome.is_some())
     });
     let ended = attempts(&db).into_iter().find(|a| a.job_id == held.job_id && a.attempt == held.attempt).unwrap();
-    assert_eq!(ended.outcome.as_deref(), Some("released"), "{ended:?}");
+    assert_eq!(ended.outcome, Some(AttemptOutcome::Released), "{ended:?}");
+    wait_for("task 0 to end after its worker gave its jobs back", Duration::from_secs(30), || {
+        let out = c.slurm("squeue").args(["-h", "-o", "%i", "-j", &format!("{job}_0")]).output().unwrap();
+        String::from_utf8_lossy(&out.stdout).trim().is_empty()
+    });
+    c.run("scontrol", &["requeue", &format!("{job}_0")]);
     let squeue = c.run("squeue", &[]);
     wait_for("the sweep to finish", Duration::from_secs(120), || {
         let out = client("status", &["--json", "--sweep", "slurm"]);
@@ -264,10 +260,24 @@ fn the_shipped_slurm_script_runs_a_worker_array_and_scancel_requeues_a_job() {
     let status = client("status", &[]);
     assert!(status.status.success());
     let redone = attempts(&db);
-    let redo = redone.iter().find(|a| a.job_id == held.job_id && a.outcome.as_deref() == Some("done")).unwrap();
-    assert_eq!(redo.worker_id, format!("slurm-{job}-1"), "{redone:#?}");
-    let of_job: Vec<_> = redone.iter().filter(|a| a.job_id == held.job_id).collect();
-    eprintln!("----- attempts of job {} (held by task 0 at the scancel) -----\n{of_job:#?}", held.job_id);
+    let redo = redone.iter().find(|a| a.job_id == held.job_id && a.outcome == Some(AttemptOutcome::Done)).unwrap();
+    let of_job = results::job_attempts(&db, held.job_id);
+    eprintln!("----- attempts of job {} (held by task 0 at the preemption) -----\n{of_job:#?}", held.job_id);
+    // It continued from the checkpoint the preempted worker saved, not from epoch 0.
+    let resumed = of_job.iter().find(|a| a.attempt == redo.attempt).and_then(|a| a.resumed);
+    let resumed = resumed.unwrap_or_else(|| panic!("the preempted job did not resume: {of_job:#?}"));
+    assert_eq!(resumed.from_attempt, held.attempt, "{of_job:#?}");
+    assert!(resumed.epoch >= 1, "{of_job:#?}");
+    // The requeued task came back: its worker said hello again.
+    wait_for("the requeued task's worker", Duration::from_secs(60), || {
+        let out = client("status", &["--json"]);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+        v["workers"].as_array().is_some_and(|w| w.iter().any(|w| w["worker_id"] == task0 && w["alive"] == true))
+    });
+    let status = client("status", &[]);
+    assert!(status.status.success());
+    let shown = String::from_utf8_lossy(&status.stdout).into_owned();
+    assert!(shown.contains(&format!("1 ({} epochs saved)", resumed.epoch)), "{shown}");
     // The exactly-once and bit-identity checks, on this database.
     crate::harness::assert_db(&db, "slurm", &reference);
     c.run("scancel", &[&job]);

@@ -4,10 +4,13 @@
 //!   lease renewal, delivery until acknowledged, graceful shutdown).
 //! - [`spool`]: outcomes on local disk until the coordinator acknowledges them.
 //! - [`execute`]: one job, synchronous (the numerics).
+//! - [`fidelity`]: dha's learning curves against the paper's own code's (`dha fidelity`): the
+//!   reference runs' jobs trained locally, and checks with their bands and verdicts.
 //!
 //! The worker never touches SQLite; everything it knows about jobs comes in leases.
 
 pub mod execute;
+pub mod fidelity;
 pub mod policy;
 pub mod rpc;
 pub mod run;

@@ -38,9 +38,8 @@
 //! makes it `done`, and no call changes a `done` job. Models are stored once per content
 //! (`models`, keyed by SHA-256) and never without a result naming them.
 //!
-//! Reads go through [`Reader`], a separate read-only pool; they see committed data only.
+//! Reads go through [`dha_db::Db`], a separate read-only pool; they see committed data only.
 
-mod reader;
 mod writer;
 
 use std::path::Path;
@@ -54,10 +53,7 @@ use sqlx::ConnectOptions;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqliteSynchronous};
 use tokio::sync::{mpsc, oneshot};
 
-pub use reader::{
-    AttemptRow, ColumnType, JobFilter, JobRecord, Reader, SummaryRow, TableCounts, filter_column, filter_columns,
-    mean_std,
-};
+pub use dha_db::MIGRATOR;
 
 /// Why a store call failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -98,8 +94,12 @@ impl From<sqlx::Error> for StoreError {
 pub enum OpenError {
     #[error("cannot open the database {path}: {source}")]
     Open { path: String, source: sqlx::Error },
+    #[error(transparent)]
+    Schema(#[from] dha_db::SchemaError),
     #[error("cannot migrate the database {path}: {source}")]
     Migrate { path: String, source: sqlx::migrate::MigrateError },
+    #[error(transparent)]
+    Read(dha_db::DbError),
     #[error("cannot recover the database {path}: {source}")]
     Recover { path: String, source: StoreError },
 }
@@ -120,9 +120,6 @@ impl Default for StoreConfig {
         StoreConfig { lease: Duration::from_secs(30), queue: 8192, batch: 2048 }
     }
 }
-
-/// The migrations of the results database.
-pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
 
 /// SHA-256 in lowercase hex, as model references name their content.
 pub fn sha256_hex(bytes: &[u8]) -> String {
@@ -247,8 +244,9 @@ impl WriterTask {
 }
 
 /// Opens (creating if missing) and migrates the database at `path`, and returns the writer
-/// handle, its task (not yet running) and a read-only reader.
-pub async fn open(path: &Path, config: &StoreConfig) -> Result<(Store, WriterTask, Reader), OpenError> {
+/// handle, its task (not yet running) and a read-only pool on it. A database of a newer schema
+/// than this release's is refused, naming both versions, and left unchanged.
+pub async fn open(path: &Path, config: &StoreConfig) -> Result<(Store, WriterTask, dha_db::Db), OpenError> {
     let display = path.display().to_string();
     let conn = options(path)
         .create_if_missing(true)
@@ -256,8 +254,17 @@ pub async fn open(path: &Path, config: &StoreConfig) -> Result<(Store, WriterTas
         .await
         .map_err(|source| OpenError::Open { path: display.clone(), source })?;
     let mut conn = conn;
+    let found = match dha_db::schema::version(&mut conn, &display).await {
+        Ok(found) => found,
+        Err(dha_db::DbError::Schema(e)) => return Err(e.into()),
+        Err(e) => return Err(OpenError::Read(e)),
+    };
+    let supported = dha_db::schema::supported_version();
+    if let Some(found) = found.filter(|&f| f > supported) {
+        return Err(dha_db::SchemaError::Newer { path: display, found, supported }.into());
+    }
     MIGRATOR.run(&mut conn).await.map_err(|source| OpenError::Migrate { path: display.clone(), source })?;
-    let reader = Reader::open(path).await.map_err(|source| OpenError::Open { path: display.clone(), source })?;
+    let reader = dha_db::Db::open(path).await.map_err(OpenError::Read)?;
     let (tx, rx) = mpsc::channel(config.queue.max(16));
     let inner = writer::Writer::new(conn, config);
     Ok((Store { tx }, WriterTask { inner, rx }, reader))
@@ -359,19 +366,6 @@ impl Store {
     pub async fn recover(&self) -> Result<u64, StoreError> {
         self.call(Command::Recover).await
     }
-}
-
-/// Opens an existing results database read-only (for `dha results` and the figures).
-pub async fn open_read_only(path: &Path) -> Result<Reader, OpenError> {
-    if !path.exists() {
-        return Err(OpenError::Open {
-            path: path.display().to_string(),
-            source: sqlx::Error::Configuration(
-                "no such file; run `dha run` or `dha coordinator --db FILE` to create it".into(),
-            ),
-        });
-    }
-    Reader::open(path).await.map_err(|source| OpenError::Open { path: path.display().to_string(), source })
 }
 
 #[cfg(test)]

@@ -7,11 +7,12 @@ use dha_proto::{
 };
 
 use super::*;
+use dha_db::{AttemptOutcome, Db, JobFilter, JobStatus, MetricCount};
 
 struct Fixture {
     _dir: tempfile::TempDir,
     store: Store,
-    reader: Reader,
+    reader: Db,
     writer: tokio::task::JoinHandle<()>,
     path: std::path::PathBuf,
 }
@@ -185,7 +186,7 @@ async fn metric_gaps_ask_for_a_resend() {
     let mut full = done("w1", a, 10);
     full.metrics = Some(all);
     assert_eq!(f.store.deliver(full, None).await.unwrap(), DeliveryAck::Committed);
-    assert_eq!(f.reader.metric_counts().await.unwrap(), vec![(a.job_id, 1, 10)]);
+    assert_eq!(f.reader.metric_counts().await.unwrap(), vec![MetricCount { job_id: a.job_id, attempt: 1, points: 10 }]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -202,7 +203,7 @@ async fn failures_are_final_and_retry_requeues_only_them() {
     assert_eq!(f.store.deliver(failed.clone(), None).await.unwrap(), DeliveryAck::Committed);
     assert_eq!(f.store.deliver(failed, None).await.unwrap(), DeliveryAck::Duplicate);
     f.store.deliver(done("w1", b, 0), None).await.unwrap();
-    let filter = JobFilter { status: Some("failed".into()), ..JobFilter::default() };
+    let filter = JobFilter { status: Some(JobStatus::Failed), ..JobFilter::default() };
     let failed_jobs = f.reader.jobs(&filter).await.unwrap();
     assert_eq!(failed_jobs.len(), 1);
     assert_eq!(failed_jobs[0].error.as_deref(), Some("diverged: loss is NaN"));
@@ -254,7 +255,7 @@ async fn late_result_supersedes_the_running_retry() {
     let attempts = f.reader.attempts().await.unwrap();
     let outcomes: Vec<_> =
         attempts.iter().filter(|a| a.job_id == first.job_id).map(|a| a.outcome.clone().unwrap()).collect();
-    assert_eq!(outcomes, ["done", "superseded"]);
+    assert_eq!(outcomes, [AttemptOutcome::Done, AttemptOutcome::Superseded]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -309,23 +310,6 @@ async fn restart_keeps_running_attempts_deliverable() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn filters_are_typed_and_checked() {
-    let f = fixture().await;
-    f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
-    let by = |k: &str, v: &str| JobFilter { equals: vec![(k.into(), v.into())], ..JobFilter::default() };
-    assert_eq!(f.reader.jobs(&by("hidden", "16")).await.unwrap().len(), 3);
-    assert_eq!(f.reader.jobs(&by("model.hidden", "8")).await.unwrap().len(), 3);
-    assert_eq!(f.reader.jobs(&by("lr", "0.001")).await.unwrap().len(), 6);
-    assert_eq!(f.reader.jobs(&by("system", "noop")).await.unwrap().len(), 6);
-    assert_eq!(f.reader.jobs(&by("seed", "1")).await.unwrap().len(), 2);
-    assert!(matches!(f.reader.jobs(&by("colour", "red")).await.unwrap_err(), StoreError::Invalid(_)));
-    assert!(matches!(f.reader.jobs(&by("hidden", "wide")).await.unwrap_err(), StoreError::Invalid(_)));
-    let ro = open_read_only(&f.path).await.unwrap();
-    assert_eq!(ro.table_counts().await.unwrap().jobs, 6);
-    assert!(open_read_only(&f.path.with_extension("nope")).await.is_err());
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_restarted_worker_loses_its_running_attempts() {
     let f = fixture().await;
     f.store.submit(sweep(SWEEP), "s.toml", SWEEP).await.unwrap();
@@ -338,82 +322,8 @@ async fn a_restarted_worker_loses_its_running_attempts() {
     f.store.hello(restarted).await.unwrap();
     assert_eq!(f.store.renew("w1", vec![a]).await.unwrap(), vec![a]);
     let attempts = f.reader.attempts().await.unwrap();
-    assert_eq!(attempts[0].outcome.as_deref(), Some("lost"));
+    assert_eq!(attempts[0].outcome, Some(AttemptOutcome::Lost));
     assert!(attempts[0].error.as_deref().unwrap().contains("restarted"));
     let again = f.store.lease("w1", 1).await.unwrap();
     assert_eq!((again[0].job_id, again[0].attempt), (a.job_id, 2));
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn generated_columns_are_the_parameter_table() {
-    // Every parameter of dha_proto::params::PARAMS is a generated column of `jobs`, of its SQL
-    // type, read from its JSON path; no other generated column exists; and each is filterable.
-    let f = fixture().await;
-    let options = sqlx::sqlite::SqliteConnectOptions::new().filename(&f.path).read_only(true);
-    let pool = sqlx::sqlite::SqlitePoolOptions::new().max_connections(1).connect_with(options).await.unwrap();
-    let schema: String = sqlx::query_scalar("SELECT sql FROM sqlite_master WHERE type = 'table' AND name = 'jobs'")
-        .fetch_one(&pool)
-        .await
-        .unwrap();
-    let squashed = schema.split_whitespace().collect::<Vec<_>>().join(" ");
-    // table_xinfo: hidden = 2 (virtual) or 3 (stored) for generated columns.
-    let generated: Vec<(String, String)> =
-        sqlx::query_as("SELECT name, type FROM pragma_table_xinfo('jobs') WHERE hidden IN (2, 3) ORDER BY cid")
-            .fetch_all(&pool)
-            .await
-            .unwrap();
-    let mut expected: Vec<&str> = dha_proto::params::PARAMS.iter().map(|p| p.column).collect();
-    let mut found: Vec<&str> = generated.iter().map(|(n, _)| n.as_str()).collect();
-    expected.sort_unstable();
-    found.sort_unstable();
-    assert_eq!(found, expected, "generated columns against PARAMS");
-    for p in &dha_proto::params::PARAMS {
-        let (_, ty) = generated.iter().find(|(n, _)| n == p.column).unwrap();
-        assert_eq!(ty, p.sql.as_str(), "type of {}", p.column);
-        let definition = format!("{} {} GENERATED ALWAYS AS ({})", p.column, p.sql.as_str(), p.sql_expr());
-        assert!(squashed.contains(&definition), "`{definition}` not in the schema:\n{squashed}");
-        assert_eq!(filter_column(&p.path()).map(|(c, _)| c), Some(p.column));
-    }
-    pool.close().await;
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_readme_schema_table_lists_every_column() {
-    // The README's "The results database" table names, for each table, every column the
-    // migrations create (generated columns included), and no table that does not exist.
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md")).unwrap();
-    let section = readme.split("## The results database").nth(1).expect("the README has the section");
-    let section = section.split("\n## ").next().unwrap();
-    let f = fixture().await;
-    let options = sqlx::sqlite::SqliteConnectOptions::new().filename(&f.path).read_only(true);
-    let pool = sqlx::sqlite::SqlitePoolOptions::new().max_connections(1).connect_with(options).await.unwrap();
-    let tables: Vec<String> = sqlx::query_scalar(
-        "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' AND name NOT LIKE '_sqlx%'",
-    )
-    .fetch_all(&pool)
-    .await
-    .unwrap();
-    assert!(tables.len() >= 6, "{tables:?}");
-    let mut missing = Vec::new();
-    for table in &tables {
-        let row = section
-            .lines()
-            .find(|l| l.starts_with(&format!("| `{table}` |")))
-            .unwrap_or_else(|| panic!("the README's schema table has no row for `{table}`"));
-        let words: std::collections::BTreeSet<&str> =
-            row.split(|c: char| !(c.is_ascii_alphanumeric() || c == '_')).filter(|w| !w.is_empty()).collect();
-        let columns: Vec<String> =
-            sqlx::query_scalar("SELECT name FROM pragma_table_xinfo(?1)").bind(table).fetch_all(&pool).await.unwrap();
-        for c in columns {
-            if !words.contains(c.as_str()) {
-                missing.push(format!("{table}.{c}"));
-            }
-        }
-    }
-    assert!(missing.is_empty(), "columns the README's schema table does not mention: {missing:?}");
-    for line in section.lines().filter(|l| l.starts_with("| `")) {
-        let name = line.trim_start_matches("| `").split('`').next().unwrap();
-        assert!(tables.iter().any(|t| t == name), "the README lists a table `{name}` that does not exist");
-    }
-    pool.close().await;
 }

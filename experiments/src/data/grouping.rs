@@ -1,6 +1,6 @@
 //! Which runs make which point of which series: grouping done jobs by their settings.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 
 use dha_proto::sweep::short_name;
 use dha_proto::{JobResult, JobSpec, ModelKind, Sweep};
@@ -117,24 +117,22 @@ pub(crate) fn group<'a>(sweep: &Sweep, runs: &'a [Run], x_path: Option<&str>) ->
             .map(|p| value_key(l.get(p).unwrap_or(&Value::Null)))
             .collect()
     };
-    let mut series_order: Vec<Vec<String>> = Vec::new();
-    let mut group_order: Vec<String> = Vec::new();
-    let mut x_order: Vec<String> = Vec::new();
+    // Each in the order of first appearance, by its position (a sweep has up to a million jobs:
+    // no scans of the lists seen so far).
+    let mut series_order: HashMap<Vec<String>, usize> = HashMap::new();
+    let mut group_order: HashMap<String, usize> = HashMap::new();
+    let mut x_order: HashMap<String, usize> = HashMap::new();
+    fn first_seen<K: std::hash::Hash + Eq>(order: &mut HashMap<K, usize>, k: K) {
+        let next = order.len();
+        order.entry(k).or_insert(next);
+    }
     for l in &sweep_leaves {
-        let k = sweep_key(l);
-        if !series_order.contains(&k) {
-            series_order.push(k);
-        }
-        if let Some(g) = l.get("system.group").map(show)
-            && !group_order.contains(&g)
-        {
-            group_order.push(g);
+        first_seen(&mut series_order, sweep_key(l));
+        if let Some(g) = l.get("system.group").map(show) {
+            first_seen(&mut group_order, g);
         }
         if let Some(p) = x_path {
-            let x = value_key(l.get(p).unwrap_or(&Value::Null));
-            if !x_order.contains(&x) {
-                x_order.push(x);
-            }
+            first_seen(&mut x_order, value_key(l.get(p).unwrap_or(&Value::Null)));
         }
     }
 
@@ -159,6 +157,7 @@ pub(crate) fn group<'a>(sweep: &Sweep, runs: &'a [Run], x_path: Option<&str>) ->
 
     let numeric_x = x_path.is_some() && runs.iter().all(|r| x_path.is_some_and(|p| get(r, p).is_number()));
     let mut x_values: Vec<Value> = Vec::new();
+    let mut x_seen: HashSet<String> = HashSet::new();
     let mut groups = Vec::new();
     for (id, (key, points)) in series {
         let mut pts = Vec::new();
@@ -172,7 +171,7 @@ pub(crate) fn group<'a>(sweep: &Sweep, runs: &'a [Run], x_path: Option<&str>) ->
                     x_path.map_or(String::new(), |p| format!(", {}={}", short_name(p), show(&x)))
                 ));
             }
-            if !x_values.contains(&x) {
+            if x_seen.insert(value_key(&x)) {
                 x_values.push(x.clone());
             }
             let runs = configs.into_values().next().unwrap_or_default();
@@ -181,21 +180,21 @@ pub(crate) fn group<'a>(sweep: &Sweep, runs: &'a [Run], x_path: Option<&str>) ->
         let first = pts.first().and_then(|(_, r)| r.first()).map(|r| &r.spec);
         let model = first.map_or(ModelKind::Dae, |s| s.model.kind);
         let group_name = first.and_then(|s| s.group()).unwrap_or("").to_owned();
-        let order = series_order.iter().position(|k| k[..] == id[..id.len() - extra.len()]).unwrap_or(usize::MAX);
+        let order = series_order.get(&id[..id.len() - extra.len()]).copied().unwrap_or(usize::MAX);
         groups.push((order, id, key, model, group_name, pts));
     }
     groups.sort_by(|a, b| (a.0, &a.1).cmp(&(b.0, &b.1)));
 
-    let x_rank = |x: &Value| -> (usize, String) {
-        (x_order.iter().position(|k| *k == value_key(x)).unwrap_or(usize::MAX), value_key(x))
-    };
+    let x_rank =
+        |x: &Value| -> (usize, String) { (x_order.get(&value_key(x)).copied().unwrap_or(usize::MAX), value_key(x)) };
     if numeric_x {
         x_values.sort_by(|a, b| a.as_f64().unwrap_or(0.0).total_cmp(&b.as_f64().unwrap_or(0.0)));
     } else {
         x_values.sort_by_key(|x| x_rank(x));
     }
 
-    let mut seen: Vec<(ModelKind, String)> = Vec::new();
+    // Series so far per (model, group): the next one's variant.
+    let mut seen: HashMap<(ModelKind, String), usize> = HashMap::new();
     let mut out = Vec::new();
     for (_, _, key, model, group_name, mut pts) in groups {
         if numeric_x {
@@ -203,9 +202,10 @@ pub(crate) fn group<'a>(sweep: &Sweep, runs: &'a [Run], x_path: Option<&str>) ->
         } else {
             pts.sort_by_key(|p| x_rank(&p.0));
         }
-        let group_rank = group_order.iter().position(|g| *g == group_name).unwrap_or(group_order.len());
-        let variant = seen.iter().filter(|(m, g)| *m == model && *g == group_name).count();
-        seen.push((model, group_name.clone()));
+        let group_rank = group_order.get(&group_name).copied().unwrap_or(group_order.len());
+        let seen_before = seen.entry((model, group_name.clone())).or_insert(0);
+        let variant = *seen_before;
+        *seen_before += 1;
         let mut label = style::model_name(model).to_owned();
         if !group_name.is_empty() {
             label.push(' ');

@@ -16,11 +16,10 @@ mod stats;
 
 use std::collections::{BTreeMap, BTreeSet};
 
+use dha_db::{JobStatus as Status, StoredSweep};
 use dha_proto::Sweep;
 use dha_proto::sweep::short_name;
 use serde_json::Value;
-
-use crate::db::{Status, StoredSweep};
 
 use figures::{axis_figure, eigen_figure, energy_figures, horizon_figure, observables_figure};
 pub(crate) use grouping::{Run, leaves, show};
@@ -106,7 +105,7 @@ pub(crate) fn plan(stored: &StoredSweep) -> Plan {
         };
     }
 
-    let counts = stored.counts;
+    let counts = crate::JobCounts::of(&stored.jobs);
     let mut status_line = Vec::new();
     if counts.done < counts.total {
         status_line.push(format!("partial: {counts}; only done jobs are drawn",));

@@ -4,9 +4,10 @@
 //! `f32` runs the SIMD kernels of [`super::simd`] (polynomial `exp`, see there for its
 //! accuracy); `f64` (gradient checks) the scalar code below with the standard library's `exp`.
 
+use pulp::Simd;
 use serde::{Deserialize, Serialize};
 
-use super::simd;
+use super::simd::{self, PointwiseFn};
 use crate::real::Real;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -99,6 +100,25 @@ impl Activation {
             if let Some(db) = db.as_deref_mut() {
                 db[r] += sum;
             }
+        }
+    }
+}
+
+/// The SIMD form of each activation, for the kernels of [`super::simd`].
+impl PointwiseFn for Activation {
+    #[inline(always)]
+    fn value<S: Simd>(self, s: S, x: S::f32s) -> S::f32s {
+        match self {
+            Activation::Elu => simd::elu(s, x),
+            Activation::Relu => simd::relu(s, x),
+        }
+    }
+
+    #[inline(always)]
+    fn grad<S: Simd>(self, s: S, y: S::f32s, g: S::f32s) -> S::f32s {
+        match self {
+            Activation::Elu => simd::elu_grad(s, y, g),
+            Activation::Relu => simd::relu_grad(s, y, g),
         }
     }
 }

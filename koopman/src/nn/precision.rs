@@ -11,10 +11,11 @@ pub enum Precision {
     /// f32 operands and sums.
     #[default]
     F32,
-    /// Operands of the encoder's and decoder's products rounded to bf16 (round to nearest
-    /// even), products summed in f32 ([`crate::bf16`]); the Koopman operator, the changes of
-    /// basis, activations, losses, gradients' sums, Adam, the master weights, validation and
-    /// evaluation stay f32.
+    /// Operands of the encoder's and decoder's products and of the Koopman operator's weight
+    /// gradient rounded to bf16 (round to nearest even), products summed in f32
+    /// ([`crate::bf16`]); the Koopman rollout (its forward products and input gradients), the
+    /// changes of basis, activations, losses, gradients' sums, Adam, the master weights,
+    /// validation and evaluation stay f32.
     Bf16,
 }
 

@@ -31,7 +31,15 @@
 
 use pulp::{Arch, Simd, WithSimd};
 
-use super::act::Activation;
+/// A pointwise function the kernels apply to a vector of samples, and its derivative from its
+/// output: what an activation is to these kernels (implemented by [`super::Activation`] with the
+/// functions below), so that the kernels know nothing of the activations' type.
+pub(crate) trait PointwiseFn: Copy {
+    /// `f(x)`.
+    fn value<S: Simd>(self, s: S, x: S::f32s) -> S::f32s;
+    /// `g f'(x)`, from the output `y = f(x)`.
+    fn grad<S: Simd>(self, s: S, y: S::f32s, g: S::f32s) -> S::f32s;
+}
 
 /// `exp(x)` for `x <= 0` (see the module documentation).
 #[inline(always)]
@@ -56,39 +64,43 @@ fn exp_neg<S: Simd>(s: S, x: S::f32s) -> S::f32s {
     s.mul_f32s(p, scale)
 }
 
+/// ELU: `x` for `x > 0`, `exp(x) - 1` otherwise.
 #[inline(always)]
-fn act<S: Simd>(s: S, a: Activation, x: S::f32s) -> S::f32s {
-    let zero = s.splat_f32s(0.0);
-    match a {
-        Activation::Elu => {
-            let e = s.sub_f32s(exp_neg(s, x), s.splat_f32s(1.0));
-            s.select_f32s(s.greater_than_f32s(x, zero), x, e)
-        }
-        // NaN stays NaN: it is not <= 0.
-        Activation::Relu => s.select_f32s(s.less_than_or_equal_f32s(x, zero), zero, x),
-    }
+pub(crate) fn elu<S: Simd>(s: S, x: S::f32s) -> S::f32s {
+    let e = s.sub_f32s(exp_neg(s, x), s.splat_f32s(1.0));
+    s.select_f32s(s.greater_than_f32s(x, s.splat_f32s(0.0)), x, e)
 }
 
-/// `g` times the derivative at the activation's output `y`.
+/// ReLU. NaN stays NaN: it is not <= 0.
 #[inline(always)]
-fn act_grad<S: Simd>(s: S, a: Activation, y: S::f32s, g: S::f32s) -> S::f32s {
+pub(crate) fn relu<S: Simd>(s: S, x: S::f32s) -> S::f32s {
     let zero = s.splat_f32s(0.0);
-    let pos = s.greater_than_f32s(y, zero);
-    match a {
-        Activation::Elu => s.select_f32s(pos, g, s.mul_f32s(g, s.add_f32s(y, s.splat_f32s(1.0)))),
-        Activation::Relu => s.select_f32s(pos, g, zero),
-    }
+    s.select_f32s(s.less_than_or_equal_f32s(x, zero), zero, x)
 }
 
-struct ActRows<'a> {
-    act: Activation,
+/// `g` times the ELU's derivative at its output `y`: `g` where `y > 0`, else `g (y + 1)`.
+#[inline(always)]
+pub(crate) fn elu_grad<S: Simd>(s: S, y: S::f32s, g: S::f32s) -> S::f32s {
+    let pos = s.greater_than_f32s(y, s.splat_f32s(0.0));
+    s.select_f32s(pos, g, s.mul_f32s(g, s.add_f32s(y, s.splat_f32s(1.0))))
+}
+
+/// `g` times the ReLU's derivative at its output `y`: `g` where `y > 0`, else 0.
+#[inline(always)]
+pub(crate) fn relu_grad<S: Simd>(s: S, y: S::f32s, g: S::f32s) -> S::f32s {
+    let zero = s.splat_f32s(0.0);
+    s.select_f32s(s.greater_than_f32s(y, zero), g, zero)
+}
+
+struct ActRows<'a, A> {
+    act: A,
     v: &'a mut [f32],
     n: usize,
     ld: usize,
     bias: Option<&'a [f32]>,
 }
 
-impl WithSimd for ActRows<'_> {
+impl<A: PointwiseFn> WithSimd for ActRows<'_, A> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: Simd>(self, s: S) {
@@ -100,11 +112,11 @@ impl WithSimd for ActRows<'_> {
             // Whole vectors, then the partial one (a call: kept out of the loop).
             let (whole, tail) = row.split_at_mut(n - n % lanes);
             for x in S::as_mut_simd_f32s(whole).0 {
-                *x = act(s, a, s.add_f32s(*x, b));
+                *x = a.value(s, s.add_f32s(*x, b));
             }
             if !tail.is_empty() {
                 let x = s.add_f32s(s.partial_load_f32s(tail), b);
-                s.partial_store_f32s(tail, act(s, a, x));
+                s.partial_store_f32s(tail, a.value(s, x));
             }
         }
     }
@@ -112,15 +124,15 @@ impl WithSimd for ActRows<'_> {
 
 /// `v = act(v + bias)` on the first `n` values of the rows of a feature-major `rows x ld`
 /// buffer (`bias`: one value per row).
-pub(crate) fn act_rows(a: Activation, v: &mut [f32], n: usize, ld: usize, bias: Option<&[f32]>) {
+pub(crate) fn act_rows<A: PointwiseFn>(a: A, v: &mut [f32], n: usize, ld: usize, bias: Option<&[f32]>) {
     if n == 0 {
         return;
     }
     Arch::new().dispatch(ActRows { act: a, v, n, ld, bias });
 }
 
-struct ActRowsBack<'a> {
-    act: Activation,
+struct ActRowsBack<'a, A> {
+    act: A,
     y: &'a [f32],
     g: &'a mut [f32],
     n: usize,
@@ -128,7 +140,7 @@ struct ActRowsBack<'a> {
     db: Option<&'a mut [f32]>,
 }
 
-impl WithSimd for ActRowsBack<'_> {
+impl<A: PointwiseFn> WithSimd for ActRowsBack<'_, A> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: Simd>(self, s: S) {
@@ -142,11 +154,11 @@ impl WithSimd for ActRowsBack<'_> {
             let (gw, gt) = gr.split_at_mut(whole);
             let (yw, yt) = yr.split_at(whole);
             for (g, y) in S::as_mut_simd_f32s(gw).0.iter_mut().zip(S::as_simd_f32s(yw).0) {
-                *g = act_grad(s, a, *y, *g);
+                *g = a.grad(s, *y, *g);
                 acc = s.add_f32s(acc, *g);
             }
             if !gt.is_empty() {
-                let t = act_grad(s, a, s.partial_load_f32s(yt), s.partial_load_f32s(gt));
+                let t = a.grad(s, s.partial_load_f32s(yt), s.partial_load_f32s(gt));
                 s.partial_store_f32s(gt, t);
                 acc = s.add_f32s(acc, t);
             }
@@ -159,7 +171,14 @@ impl WithSimd for ActRowsBack<'_> {
 
 /// `g *= act'(y)` on the first `n` values of the rows of `rows x ld` buffers, adding the row
 /// sums of the result to `db`.
-pub(crate) fn act_rows_backward(a: Activation, y: &[f32], g: &mut [f32], n: usize, ld: usize, db: Option<&mut [f32]>) {
+pub(crate) fn act_rows_backward<A: PointwiseFn>(
+    a: A,
+    y: &[f32],
+    g: &mut [f32],
+    n: usize,
+    ld: usize,
+    db: Option<&mut [f32]>,
+) {
     if n == 0 {
         return;
     }
@@ -168,21 +187,21 @@ pub(crate) fn act_rows_backward(a: Activation, y: &[f32], g: &mut [f32], n: usiz
 
 /// What happens between the two changes of basis.
 #[derive(Clone, Copy)]
-enum Pointwise {
+enum Pointwise<A> {
     /// `y = act(a)`, stored in the group-element buffer.
-    Forward(Activation),
+    Forward(A),
     /// `a = act'(y) a`, `y` read from the group-element buffer.
-    Backward(Activation),
+    Backward(A),
 }
 
-struct BasisAct<'a, const G: usize> {
+struct BasisAct<'a, const G: usize, A> {
     /// `Q[g][r]` at `q[r G + g]`.
     q: &'a [f32],
     /// `perm[c G + r]`: the isotypic row of coordinate `r` of copy `c`.
     perm: &'a [usize],
     n: usize,
     ld: usize,
-    step: Pointwise,
+    step: Pointwise<A>,
     src: &'a [f32],
     grp: GrpBuf<'a>,
     dst: &'a mut [f32],
@@ -193,7 +212,7 @@ enum GrpBuf<'a> {
     Read(&'a [f32]),
 }
 
-impl<const G: usize> WithSimd for BasisAct<'_, G> {
+impl<const G: usize, A: PointwiseFn> WithSimd for BasisAct<'_, G, A> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: Simd>(self, s: S) {
@@ -211,11 +230,11 @@ impl<const G: usize> WithSimd for BasisAct<'_, G> {
             let at = RegularCopy { rows: &rows, g0: c * G * ld, ld };
             let mut j = 0;
             while j < whole {
-                basis_vector::<S, G, true>(s, q, at, j, lanes, step, src, &mut grp, dst);
+                basis_vector::<S, G, true, A>(s, q, at, j, lanes, step, src, &mut grp, dst);
                 j += lanes;
             }
             if j < n {
-                basis_vector::<S, G, false>(s, q, at, j, n - j, step, src, &mut grp, dst);
+                basis_vector::<S, G, false, A>(s, q, at, j, n - j, step, src, &mut grp, dst);
             }
         }
     }
@@ -249,13 +268,13 @@ fn store_as<S: Simd, const WHOLE: bool>(s: S, x: &mut [f32], len: usize, v: S::f
 /// back (see [`BasisAct`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn basis_vector<S: Simd, const G: usize, const WHOLE: bool>(
+fn basis_vector<S: Simd, const G: usize, const WHOLE: bool, A: PointwiseFn>(
     s: S,
     q: &[f32],
     RegularCopy { rows, g0, ld }: RegularCopy<'_, G>,
     j: usize,
     len: usize,
-    step: Pointwise,
+    step: Pointwise<A>,
     src: &[f32],
     grp: &mut GrpBuf<'_>,
     dst: &mut [f32],
@@ -275,13 +294,13 @@ fn basis_vector<S: Simd, const G: usize, const WHOLE: bool>(
     match (step, grp) {
         (Pointwise::Forward(f), GrpBuf::Write(y)) => {
             for g in 0..G {
-                a[g] = act(s, f, a[g]);
+                a[g] = f.value(s, a[g]);
                 store_as::<S, WHOLE>(s, &mut y[g0 + g * ld + j..], len, a[g]);
             }
         }
         (Pointwise::Backward(f), GrpBuf::Read(y)) => {
             for g in 0..G {
-                a[g] = act_grad(s, f, load_as::<S, WHOLE>(s, &y[g0 + g * ld + j..], len), a[g]);
+                a[g] = f.grad(s, load_as::<S, WHOLE>(s, &y[g0 + g * ld + j..], len), a[g]);
             }
         }
         _ => unreachable!("forward writes the group-element values, backward reads them"),
@@ -298,15 +317,15 @@ fn basis_vector<S: Simd, const G: usize, const WHOLE: bool>(
     }
 }
 
-fn basis_act<const G: usize>(
+fn basis_act<const G: usize, A: PointwiseFn>(
     basis: BasisRef<'_>,
     (n, ld): (usize, usize),
-    step: Pointwise,
+    step: Pointwise<A>,
     src: &[f32],
     grp: GrpBuf<'_>,
     dst: &mut [f32],
 ) {
-    Arch::new().dispatch(BasisAct::<G> { q: basis.q, perm: basis.perm, n, ld, step, src, grp, dst });
+    Arch::new().dispatch(BasisAct::<G, A> { q: basis.q, perm: basis.perm, n, ld, step, src, grp, dst });
 }
 
 /// Largest group order with a compiled kernel.
@@ -315,22 +334,22 @@ pub(crate) const MAX_ORDER: usize = 16;
 macro_rules! by_order {
     ($g:expr, $($args:expr),*) => {
         match $g {
-            1 => basis_act::<1>($($args),*),
-            2 => basis_act::<2>($($args),*),
-            3 => basis_act::<3>($($args),*),
-            4 => basis_act::<4>($($args),*),
-            5 => basis_act::<5>($($args),*),
-            6 => basis_act::<6>($($args),*),
-            7 => basis_act::<7>($($args),*),
-            8 => basis_act::<8>($($args),*),
-            9 => basis_act::<9>($($args),*),
-            10 => basis_act::<10>($($args),*),
-            11 => basis_act::<11>($($args),*),
-            12 => basis_act::<12>($($args),*),
-            13 => basis_act::<13>($($args),*),
-            14 => basis_act::<14>($($args),*),
-            15 => basis_act::<15>($($args),*),
-            16 => basis_act::<16>($($args),*),
+            1 => basis_act::<1, _>($($args),*),
+            2 => basis_act::<2, _>($($args),*),
+            3 => basis_act::<3, _>($($args),*),
+            4 => basis_act::<4, _>($($args),*),
+            5 => basis_act::<5, _>($($args),*),
+            6 => basis_act::<6, _>($($args),*),
+            7 => basis_act::<7, _>($($args),*),
+            8 => basis_act::<8, _>($($args),*),
+            9 => basis_act::<9, _>($($args),*),
+            10 => basis_act::<10, _>($($args),*),
+            11 => basis_act::<11, _>($($args),*),
+            12 => basis_act::<12, _>($($args),*),
+            13 => basis_act::<13, _>($($args),*),
+            14 => basis_act::<14, _>($($args),*),
+            15 => basis_act::<15, _>($($args),*),
+            16 => basis_act::<16, _>($($args),*),
             _ => unreachable!("no kernel for order {}", $g),
         }
     };
@@ -349,10 +368,10 @@ pub(crate) struct BasisRef<'a> {
 /// Forward of "to the group-element basis, activation, back to the isotypic basis" for `n`
 /// samples, rows `ld` values apart: `x` isotypic (input), `y` the activation's output in the
 /// group-element basis (copy-major, kept for the backward pass), `out` isotypic.
-pub(crate) fn basis_act_forward(
+pub(crate) fn basis_act_forward<A: PointwiseFn>(
     basis: BasisRef<'_>,
     (n, ld): (usize, usize),
-    a: Activation,
+    a: A,
     x: &[f32],
     y: &mut [f32],
     out: &mut [f32],
@@ -364,10 +383,10 @@ pub(crate) fn basis_act_forward(
 
 /// Backward of [`basis_act_forward`]: `dout` the gradient at its isotypic output, `y` the
 /// stored group-element activations, `din` receives the gradient at its isotypic input.
-pub(crate) fn basis_act_backward(
+pub(crate) fn basis_act_backward<A: PointwiseFn>(
     basis: BasisRef<'_>,
     (n, ld): (usize, usize),
-    a: Activation,
+    a: A,
     y: &[f32],
     dout: &[f32],
     din: &mut [f32],

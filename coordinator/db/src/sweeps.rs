@@ -1,0 +1,199 @@
+//! Sweeps: their status (the coordinator's status queryable, `dha run`'s progress), their
+//! progress (the dashboard), their stored files, and rows per table.
+
+use dha_proto::{JobCounts, ResumeCounts, StatusReply, SweepStatus, WorkerStatus};
+
+use crate::decode::get;
+use crate::error::DbError;
+use crate::{Db, JobStatus};
+
+/// Rows in each table, for checks.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TableCounts {
+    pub sweeps: i64,
+    pub jobs: i64,
+    pub attempts: i64,
+    pub workers: i64,
+    pub metrics: i64,
+    pub results: i64,
+}
+
+/// Jobs of a sweep in one status.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StatusCount {
+    pub status: JobStatus,
+    pub jobs: i64,
+    /// The latest `updated_at` of these jobs.
+    pub last_update: Option<i64>,
+}
+
+/// A sweep's progress, as the dashboard shows it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SweepProgress {
+    pub id: i64,
+    pub name: String,
+    pub description: Option<String>,
+    pub created_at: i64,
+    /// Jobs done at or after the `since` of the query.
+    pub done_since: i64,
+    /// Workers running one of its jobs now.
+    pub workers: i64,
+    /// Jobs per status (only the statuses that have jobs).
+    pub counts: Vec<StatusCount>,
+}
+
+/// A sweep's file as it was submitted.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SweepFile {
+    pub name: String,
+    pub file_name: String,
+    /// The sweep TOML.
+    pub source: String,
+}
+
+impl Db {
+    /// Job counts per sweep (one sweep, or all in creation order) and every known worker.
+    pub async fn status(&self, sweep: Option<&str>) -> Result<StatusReply, DbError> {
+        let rows = sqlx::query(
+            "SELECT s.name, j.status, count(j.id) FROM sweeps s
+             LEFT JOIN jobs j ON j.sweep_id = s.id
+             WHERE ?1 IS NULL OR s.name = ?1
+             GROUP BY s.id, j.status ORDER BY s.id",
+        )
+        .bind(sweep)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut sweeps: Vec<SweepStatus> = Vec::new();
+        for row in &rows {
+            let name: String = get(row, 0)?;
+            let status: Option<String> = get(row, 1)?;
+            let n = get::<i64>(row, 2)?.max(0) as u64;
+            if sweeps.last().is_none_or(|s| s.name != name) {
+                sweeps.push(SweepStatus { name, counts: JobCounts::default(), resumed: ResumeCounts::default() });
+            }
+            let Some(last) = sweeps.last_mut() else { continue };
+            let counts = &mut last.counts;
+            match status.as_deref().map(JobStatus::parse) {
+                Some(JobStatus::Queued) => counts.queued = n,
+                Some(JobStatus::Running) => counts.running = n,
+                Some(JobStatus::Done) => counts.done = n,
+                Some(JobStatus::Failed) => counts.failed = n,
+                Some(JobStatus::Cancelled) => counts.cancelled = n,
+                Some(JobStatus::Other(_)) | None => {}
+            }
+        }
+        if let Some(name) = sweep
+            && sweeps.is_empty()
+        {
+            return Err(DbError::UnknownSweep(name.to_owned()));
+        }
+        let resumed: Vec<(String, i64, i64)> = sqlx::query_as(
+            "SELECT s.name, count(*), coalesce(sum(a.resumed_epoch), 0) FROM attempts a
+             JOIN jobs j ON j.id = a.job_id JOIN sweeps s ON s.id = j.sweep_id
+             WHERE a.resumed_from IS NOT NULL AND (?1 IS NULL OR s.name = ?1) GROUP BY s.id",
+        )
+        .bind(sweep)
+        .fetch_all(&self.pool)
+        .await?;
+        for (name, attempts, epochs) in resumed {
+            if let Some(s) = sweeps.iter_mut().find(|s| s.name == name) {
+                s.resumed = ResumeCounts { attempts: attempts.max(0) as u64, epochs_saved: epochs.max(0) as u64 };
+            }
+        }
+        let workers = self
+            .workers()
+            .await?
+            .into_iter()
+            .map(|w| {
+                let number = |what: &str, v: i64| {
+                    u32::try_from(v).map_err(|_| DbError::Decode(format!("worker `{}` has {v} {what}", w.id)))
+                };
+                Ok(WorkerStatus {
+                    slots: number("slots", w.slots)?,
+                    running: number("running attempts", w.running)?,
+                    completed: w.completed.max(0) as u64,
+                    alive: w.alive,
+                    worker_id: w.id,
+                    host: w.host,
+                })
+            })
+            .collect::<Result<_, DbError>>()?;
+        Ok(StatusReply { sweeps, workers, models: self.model_store().await? })
+    }
+
+    /// Rows in each table.
+    pub async fn table_counts(&self) -> Result<TableCounts, DbError> {
+        let row = sqlx::query(
+            "SELECT (SELECT count(*) FROM sweeps), (SELECT count(*) FROM jobs),
+               (SELECT count(*) FROM attempts), (SELECT count(*) FROM workers),
+               (SELECT count(*) FROM metrics), (SELECT count(*) FROM results)",
+        )
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(TableCounts {
+            sweeps: get(&row, 0)?,
+            jobs: get(&row, 1)?,
+            attempts: get(&row, 2)?,
+            workers: get(&row, 3)?,
+            metrics: get(&row, 4)?,
+            results: get(&row, 5)?,
+        })
+    }
+
+    /// Every sweep's id, in creation order.
+    pub async fn sweep_ids(&self) -> Result<Vec<i64>, DbError> {
+        Ok(sqlx::query_scalar("SELECT id FROM sweeps ORDER BY id").fetch_all(&self.pool).await?)
+    }
+
+    /// Sweep `id`'s progress, counting the jobs done at or after `since` (unix milliseconds);
+    /// `None` when there is no such sweep.
+    pub async fn sweep_progress(&self, id: i64, since: i64) -> Result<Option<SweepProgress>, DbError> {
+        let Some(row) = sqlx::query(
+            "SELECT s.id, s.name, s.description, s.created_at,
+               (SELECT count(*) FROM jobs j WHERE j.sweep_id = s.id AND j.status = 'done' AND j.updated_at >= ?2),
+               (SELECT count(DISTINCT a.worker_id) FROM attempts a JOIN jobs j ON j.id = a.job_id
+                  WHERE a.outcome IS NULL AND j.sweep_id = s.id)
+             FROM sweeps s WHERE s.id = ?1",
+        )
+        .bind(id)
+        .bind(since)
+        .fetch_optional(&self.pool)
+        .await?
+        else {
+            return Ok(None);
+        };
+        let groups =
+            sqlx::query("SELECT status, count(*), max(updated_at) FROM jobs WHERE sweep_id = ?1 GROUP BY status")
+                .bind(id)
+                .fetch_all(&self.pool)
+                .await?;
+        let counts = groups
+            .iter()
+            .map(|g| {
+                Ok(StatusCount {
+                    status: JobStatus::parse(&get::<String>(g, 0)?),
+                    jobs: get(g, 1)?,
+                    last_update: get(g, 2)?,
+                })
+            })
+            .collect::<Result<_, DbError>>()?;
+        Ok(Some(SweepProgress {
+            id: get(&row, 0)?,
+            name: get(&row, 1)?,
+            description: get(&row, 2)?,
+            created_at: get(&row, 3)?,
+            done_since: get(&row, 4)?,
+            workers: get(&row, 5)?,
+            counts,
+        }))
+    }
+
+    /// Sweep `id`'s name and file; `None` when there is no such sweep.
+    pub async fn sweep_file(&self, id: i64) -> Result<Option<SweepFile>, DbError> {
+        let row = sqlx::query("SELECT name, file_name, source FROM sweeps WHERE id = ?1")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(|r| Ok(SweepFile { name: get(&r, 0)?, file_name: get(&r, 1)?, source: get(&r, 2)? })).transpose()
+    }
+}

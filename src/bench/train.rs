@@ -1,0 +1,222 @@
+//! `dha bench train`: speed of one training step at the paper's sizes, against this machine's
+//! f32 matrix-product rate measured in the same run (issue 6).
+//!
+//! Cases: `synthetic` (C10 and C5, state 50 = copies of the regular representation, latent 150,
+//! hidden 256, 5 layers, H = 2, batch 1024, ELU) and `mini_cheetah` (K4xC2, state 46, latent
+//! 230 = ratio 5, hidden 256, 5 layers, H = 30, batch 512, ReLU). The eDAE uses the same widths:
+//! floor(256 / |G|) copies of the regular representation and ceil(|Z| / |X|) copies of the state.
+
+use crate::cli::out::outln;
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use dha_harmonics::{Group, Representation, Robot};
+use dha_koopman::bf16;
+use dha_koopman::nn::Activation;
+use dha_koopman::par::Threads;
+use dha_koopman::perf::{matmul_gflops, matmul_gflops_bf16, step_flops, time_step};
+use dha_koopman::symmetry::StateSymmetry;
+use dha_koopman::{InitScheme, ModelConfig, ModelKind, Precision, build_model};
+use serde::Serialize;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchModel {
+    Dae,
+    Edae,
+    Both,
+}
+
+/// The sizes timed: the paper's synthetic systems (state 50, C10 and C5) or the mini-cheetah.
+/// The names are those of the `case` field of the output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchCase {
+    Synthetic,
+    #[value(name = "mini_cheetah", alias = "mini-cheetah")]
+    MiniCheetah,
+    All,
+}
+
+/// Precisions of the training step's products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchPrecision {
+    F32,
+    Bf16,
+    /// f32, and bf16 where this CPU has it.
+    Both,
+}
+
+/// Time one training step (forward, backward, Adam) of DAE and eDAE at the paper's sizes
+#[derive(Debug, Args)]
+pub struct TrainBenchArgs {
+    #[arg(long, value_enum, default_value_t = BenchModel::Both)]
+    pub model: BenchModel,
+    #[arg(long, value_enum, default_value_t = BenchCase::All)]
+    pub case: BenchCase,
+    /// Precision of the products: f32, bf16 (AMX or AVX-512 BF16; an error on a CPU with
+    /// neither) or both (bf16 only where available)
+    #[arg(long, value_enum, default_value_t = BenchPrecision::Both)]
+    pub precision: BenchPrecision,
+    /// Threads for the matrix products
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub threads: usize,
+    /// Seconds of timing per model
+    #[arg(long, value_name = "S", default_value_t = 3.0)]
+    pub seconds: f64,
+    /// One JSON object per line
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct Row {
+    case: &'static str,
+    group: String,
+    model: &'static str,
+    precision: &'static str,
+    /// The bf16 instruction set (`amx-bf16`, `avx512-bf16`), for bf16 rows.
+    isa: Option<&'static str>,
+    threads: usize,
+    windows_per_s: f64,
+    step_ms: f64,
+    gflops: f64,
+    flop_fraction: f64,
+    gflop_per_step: f64,
+    machine_gflops: f64,
+    /// This machine's bf16 product rate (bf16 operands, f32 sums) with the same kernels.
+    machine_bf16_gflops: Option<f64>,
+    params: usize,
+    batch: usize,
+    horizon: usize,
+    steps_timed: usize,
+}
+
+struct Case {
+    name: &'static str,
+    group: &'static str,
+    rep: Representation,
+    latent: usize,
+    batch: usize,
+    horizon: usize,
+    activation: Activation,
+}
+
+fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
+    let mut out = Vec::new();
+    if matches!(which, BenchCase::Synthetic | BenchCase::All) {
+        for group in ["C10", "C5"] {
+            let g = Group::parse(group)?;
+            let reg = Representation::regular(&g)?;
+            let rep = Representation::direct_sum(std::iter::repeat_n(&reg, 50 / g.order()))?;
+            out.push(Case {
+                name: "synthetic",
+                group,
+                rep,
+                latent: 150,
+                batch: 1024,
+                horizon: 2,
+                activation: Activation::Elu,
+            });
+        }
+    }
+    if matches!(which, BenchCase::MiniCheetah | BenchCase::All) {
+        let rep = Robot::builtin("mini_cheetah")?.representation("K4xC2")?.clone();
+        out.push(Case {
+            name: "mini_cheetah",
+            group: "K4xC2",
+            rep,
+            latent: 230,
+            batch: 512,
+            horizon: 30,
+            activation: Activation::Relu,
+        });
+    }
+    Ok(out)
+}
+
+pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
+    let threads = Threads::new(args.threads)?;
+    let isa = bf16::isa();
+    let precisions = match (args.precision, &isa) {
+        (BenchPrecision::F32, _) => vec![Precision::F32],
+        (BenchPrecision::Bf16, Err(e)) => anyhow::bail!("--precision bf16: {e}"),
+        (BenchPrecision::Bf16, Ok(_)) => vec![Precision::Bf16],
+        (BenchPrecision::Both, Err(_)) => vec![Precision::F32],
+        (BenchPrecision::Both, Ok(_)) => vec![Precision::F32, Precision::Bf16],
+    };
+    let machine = threads.install(|par| matmul_gflops(par, 1.0));
+    let machine_bf16 = isa.as_ref().ok().map(|&isa| threads.install(|_| matmul_gflops_bf16(isa, 1.0)));
+    if !args.json {
+        outln!("f32 matmul (512 x 512 x 2048, faer, {} thread(s)): {machine:.1} GFLOP/s", args.threads)?;
+        match (&isa, machine_bf16) {
+            (Ok(isa), Some(rate)) => outln!("bf16 matmul (512 x 512 x 2048, {isa}, one thread): {rate:.1} GFLOP/s")?,
+            (Err(e), _) => outln!("bf16: {e}")?,
+            _ => {}
+        }
+    }
+    let models: &[(ModelKind, &'static str)] = match args.model {
+        BenchModel::Dae => &[(ModelKind::Dae, "dae")],
+        BenchModel::Edae => &[(ModelKind::Edae, "edae")],
+        BenchModel::Both => &[(ModelKind::Dae, "dae"), (ModelKind::Edae, "edae")],
+    };
+    for case in cases(args.case)? {
+        let sym = StateSymmetry::new(&case.rep).context("decomposing the state representation")?;
+        for &(kind, name) in models {
+            let config = ModelConfig {
+                kind,
+                latent_dim: case.latent,
+                hidden: 256,
+                layers: 5,
+                activation: case.activation,
+                latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
+                init: InitScheme::PAPER,
+            };
+            let f32_model = build_model::<f32>(&config, &sym)?;
+            for &precision in &precisions {
+                let model = f32_model.with_precision(precision)?;
+                let flops = step_flops(&model, case.batch, case.horizon);
+                let t = time_step(&model, case.batch, case.horizon, config.latent_weight, &threads, args.seconds);
+                let gflops = flops / t.seconds / 1e9;
+                let row = Row {
+                    case: case.name,
+                    group: case.group.to_owned(),
+                    model: name,
+                    precision: precision.name(),
+                    isa: (precision == Precision::Bf16).then(|| isa.as_ref().map(|i| i.name()).unwrap_or("none")),
+                    threads: args.threads,
+                    windows_per_s: case.batch as f64 / t.seconds,
+                    step_ms: t.seconds * 1e3,
+                    gflops,
+                    flop_fraction: gflops
+                        / if precision == Precision::Bf16 { machine_bf16.unwrap_or(machine) } else { machine },
+                    gflop_per_step: flops / 1e9,
+                    machine_gflops: machine,
+                    machine_bf16_gflops: machine_bf16,
+                    params: model.n_params(),
+                    batch: case.batch,
+                    horizon: case.horizon,
+                    steps_timed: t.reps,
+                };
+                if args.json {
+                    outln!("{}", serde_json::to_string(&row)?)?;
+                } else {
+                    outln!(
+                        "{:<12} {:<5} {:<4} {:<4} threads {}  {:>9.0} windows/s  step {:>8.2} ms  {:>6.1} GFLOP/s ({:>4.1}% of {} matmul)  {:.2} GFLOP/step  {} params",
+                        row.case,
+                        row.group,
+                        row.model,
+                        row.precision,
+                        row.threads,
+                        row.windows_per_s,
+                        row.step_ms,
+                        row.gflops,
+                        100.0 * row.flop_fraction,
+                        row.precision,
+                        row.gflop_per_step,
+                        row.params
+                    )?;
+                }
+            }
+        }
+    }
+    Ok(())
+}

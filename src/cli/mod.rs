@@ -1,0 +1,11 @@
+//! What the subcommands share, none of it a command: writing to stdout, tables, progress lines,
+//! the async runtime and signals, the network flags and client sessions, where the datasets are,
+//! reading a sweep file.
+
+pub mod data_dir;
+pub mod net;
+pub mod out;
+pub mod progress;
+pub mod runtime;
+pub mod sweep_file;
+pub mod table;

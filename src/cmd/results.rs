@@ -1,0 +1,202 @@
+//! `dha results`: jobs and their results from a results database, read-only.
+
+use std::collections::{BTreeSet, HashMap, HashSet};
+use std::path::PathBuf;
+
+use crate::cli::out::out;
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use dha_db::{Db, DbError, FilterError, JobFilter, JobRecord, JobStatus};
+use serde_json::{Map, Value, json};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// Aligned columns: the parameters that differ between the jobs shown, and the metric
+    Table,
+    /// Every parameter and the scalar result fields
+    Csv,
+    /// One array, one object per job: its parameters, status and result (null until done)
+    Json,
+}
+
+/// List jobs and results from a results database (opened read-only; works while a
+/// coordinator runs)
+#[derive(Debug, Args)]
+pub struct ResultsArgs {
+    /// The results database
+    #[arg(long, value_name = "FILE")]
+    pub db: PathBuf,
+    /// Only this sweep
+    #[arg(long, value_name = "NAME")]
+    pub sweep: Option<String>,
+    /// Only jobs whose parameter equals a value, e.g. --filter group=C5 --filter
+    /// train_ratio=0.5 (keys: any job parameter such as model, group, state_dim, latent_ratio,
+    /// noise_level, train_ratio, seed, or a path like training.lr)
+    #[arg(long, value_name = "KEY=VALUE")]
+    pub filter: Vec<String>,
+    /// Only jobs in this state
+    #[arg(long, value_name = "STATUS", value_parser = ["queued", "running", "done", "failed", "cancelled"])]
+    pub status: Option<String>,
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+}
+
+pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
+    crate::cli::runtime::init_tracing("warn,zenoh=off");
+    let mut equals = Vec::new();
+    for f in &args.filter {
+        let Some((k, v)) = f.split_once('=') else {
+            bail!("--filter {f}: expected KEY=VALUE, e.g. --filter model=edae");
+        };
+        equals.push((k.trim().to_owned(), v.trim().to_owned()));
+    }
+    let status = args.status.as_deref().map(JobStatus::parse);
+    let filter = JobFilter { sweep: args.sweep.clone(), status, equals };
+    let jobs = crate::cli::runtime::runtime(2)?.block_on(async {
+        let reader = Db::open(&args.db).await?;
+        let jobs = reader.jobs(&filter).await;
+        reader.close().await;
+        jobs.map_err(|e| match e {
+            DbError::Filter(FilterError::UnknownKey { key, known }) => {
+                anyhow::anyhow!("unknown filter key `{key}`; use one of {}", known.join(", "))
+            }
+            other => anyhow::Error::from(other),
+        })
+        .context("query")
+    })?;
+    let text = match args.format {
+        Format::Json => {
+            let all: Vec<Value> = jobs.iter().map(to_json).collect();
+            serde_json::to_string_pretty(&all)? + "\n"
+        }
+        Format::Csv => crate::cli::table::csv(&rows(&jobs, false)),
+        Format::Table => {
+            if jobs.is_empty() {
+                "no jobs match\n".to_owned()
+            } else {
+                crate::cli::table::render(&rows(&jobs, true))
+            }
+        }
+    };
+    out!("{text}")?;
+    Ok(())
+}
+
+/// One JSON object: the job fields, the parameters flat, and `result` (null until done).
+fn to_json(j: &JobRecord) -> Value {
+    let mut m = Map::new();
+    m.insert("job_id".into(), json!(j.id));
+    m.insert("sweep".into(), json!(j.sweep));
+    m.insert("status".into(), json!(j.status.as_str()));
+    m.insert("seed".into(), json!(j.seed));
+    m.insert("config_hash".into(), json!(j.config_hash));
+    m.insert("attempts".into(), json!(j.attempts));
+    m.insert("error".into(), json!(j.error));
+    for (k, v) in &j.params {
+        m.insert((*k).into(), v.clone());
+    }
+    m.insert("worker_id".into(), json!(j.worker_id));
+    m.insert("result_attempt".into(), json!(j.result_attempt));
+    m.insert("model_sha256".into(), json!(j.model_sha256));
+    // The result's attempt continued from a checkpoint of an earlier attempt.
+    m.insert(
+        "resumed".into(),
+        json!(j.resumed.map(|r| json!({"from_attempt": r.from_attempt, "epoch": r.epoch}))),
+    );
+    m.insert("result".into(), j.result.clone().unwrap_or(Value::Null));
+    Value::Object(m)
+}
+
+fn cell(v: Option<&Value>) -> String {
+    match v {
+        None | Some(Value::Null) => String::new(),
+        Some(Value::String(s)) => s.clone(),
+        Some(Value::Number(n)) => match n.as_f64() {
+            Some(f) if n.is_f64() => format_float(f),
+            _ => n.to_string(),
+        },
+        Some(other) => other.to_string(),
+    }
+}
+
+fn format_float(f: f64) -> String {
+    if f != 0.0 && (f.abs() < 1e-3 || f.abs() >= 1e6) {
+        format!("{f:.4e}")
+    } else {
+        let s = format!("{f:.6}");
+        s.trim_end_matches('0').trim_end_matches('.').to_owned()
+    }
+}
+
+const RESULT_FIELDS: [&str; 7] =
+    ["state_pred_loss", "mse", "best_epoch", "best_val_loss", "train_seconds", "params", "latent_dim"];
+
+/// Header plus one row per job. `narrow`: only parameters that differ between the jobs.
+fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
+    // Every parameter some job has, in the order they first appear; each job's cells by name.
+    let mut params: Vec<&'static str> = Vec::new();
+    let mut seen: HashSet<&'static str> = HashSet::new();
+    let cells: Vec<HashMap<&'static str, String>> =
+        jobs.iter().map(|j| j.params.iter().map(|(k, v)| (*k, cell(Some(v)))).collect()).collect();
+    for j in jobs {
+        for (k, _) in &j.params {
+            if seen.insert(k) {
+                params.push(k);
+            }
+        }
+    }
+    let cell_of = |i: usize, p: &str| cells[i].get(p).cloned().unwrap_or_default();
+    if narrow {
+        params.retain(|k| {
+            let distinct: BTreeSet<String> = (0..jobs.len()).map(|i| cell_of(i, k)).collect();
+            distinct.len() > 1
+        });
+    }
+    let results: &[&str] = if narrow { &RESULT_FIELDS[..2] } else { &RESULT_FIELDS };
+    let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"].iter().map(|s| (*s).to_owned()).collect();
+    header.extend(params.iter().map(|p| (*p).to_owned()));
+    header.extend(results.iter().map(|r| (*r).to_owned()));
+    header.push("spectral_radius".into());
+    header.push(if narrow { "model" } else { "model_sha256" }.into());
+    // Shown in the table only when some job's result came from a resumed attempt.
+    let resumed = !narrow || jobs.iter().any(|j| j.resumed.is_some());
+    if resumed {
+        header.push("resumed".into());
+    }
+    if !narrow {
+        header.push("attempts".into());
+        header.push("worker_id".into());
+    }
+    header.push("error".into());
+    let mut out = vec![header];
+    for (i, j) in jobs.iter().enumerate() {
+        let mut row = vec![j.id.to_string(), j.sweep.clone(), j.status.to_string(), j.seed.to_string()];
+        for p in &params {
+            row.push(cell_of(i, p));
+        }
+        for r in results {
+            row.push(cell(j.result.as_ref().and_then(|v| v.get(*r))));
+        }
+        let radius = j.result.as_ref().and_then(|v| v.get("spectral_radius")).and_then(Value::as_f64);
+        row.push(match radius {
+            Some(r) if narrow && dha_koopman::artifact::is_unstable(r) => format!("{} UNSTABLE", format_float(r)),
+            Some(r) => format_float(r),
+            None => String::new(),
+        });
+        row.push(match (&j.model_sha256, narrow) {
+            (Some(sha), true) => format!("{}…", &sha[..sha.len().min(12)]),
+            (Some(sha), false) => sha.clone(),
+            (None, _) => String::new(),
+        });
+        if resumed {
+            row.push(j.resumed.map(|r| format!("epoch {} from attempt {}", r.epoch, r.from_attempt)).unwrap_or_default());
+        }
+        if !narrow {
+            row.push(j.attempts.to_string());
+            row.push(j.worker_id.clone().unwrap_or_default());
+        }
+        row.push(j.error.clone().unwrap_or_default());
+        out.push(row);
+    }
+    out
+}

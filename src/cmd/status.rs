@@ -1,0 +1,118 @@
+//! `dha status`: the sweeps and workers of a running coordinator.
+
+use anyhow::Context;
+use clap::Args;
+use dha_proto::StatusReply;
+
+use crate::cli::net::{NetArgs, client};
+use crate::cli::out::{out, outln};
+use crate::cli::runtime::{init_tracing, runtime};
+
+/// Show the sweeps and workers of a running coordinator
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    /// Only this sweep
+    #[arg(long, value_name = "NAME")]
+    pub sweep: Option<String>,
+    /// Print the status as JSON
+    #[arg(long)]
+    pub json: bool,
+    /// Router endpoint of the coordinator
+    #[arg(long, value_name = "ENDPOINT", env = "DHA_CONNECT")]
+    pub connect: Vec<String>,
+    #[command(flatten)]
+    pub net: NetArgs,
+}
+
+pub fn status(args: &StatusArgs) -> anyhow::Result<()> {
+    init_tracing("warn,zenoh=off");
+    runtime(2)?.block_on(async {
+        let client = client(&args.net, &args.connect).await?;
+        let status = client.status(args.sweep.as_deref()).await;
+        client.close().await;
+        let status = status.context("status")?;
+        if args.json {
+            outln!("{}", status_json(&status))?;
+        } else {
+            out!("{}", status_table(&status))?;
+        }
+        Ok(())
+    })
+}
+
+fn status_json(s: &StatusReply) -> serde_json::Value {
+    serde_json::json!({
+        "sweeps": s.sweeps.iter().map(|s| serde_json::json!({
+            "name": s.name, "queued": s.counts.queued, "running": s.counts.running,
+            "done": s.counts.done, "failed": s.counts.failed, "cancelled": s.counts.cancelled,
+            "resumed": {"attempts": s.resumed.attempts, "epochs_saved": s.resumed.epochs_saved},
+        })).collect::<Vec<_>>(),
+        "workers": s.workers.iter().map(|w| serde_json::json!({
+            "worker_id": w.worker_id, "host": w.host, "slots": w.slots, "alive": w.alive,
+            "running": w.running, "completed": w.completed,
+        })).collect::<Vec<_>>(),
+        "models": {"stored": s.models.models, "bytes": s.models.bytes, "results_with_model": s.models.results_with_model},
+    })
+}
+
+/// `1234567 bytes, 1.2 MiB`.
+fn bytes(n: u64) -> String {
+    let mib = n as f64 / f64::from(1 << 20);
+    if mib >= 0.1 { format!("{n} bytes, {mib:.1} MiB") } else { format!("{n} bytes") }
+}
+
+fn status_table(s: &StatusReply) -> String {
+    let mut rows = vec![vec![
+        "sweep".to_owned(),
+        "queued".into(),
+        "running".into(),
+        "done".into(),
+        "failed".into(),
+        "cancelled".into(),
+        "resumed".into(),
+    ]];
+    for sw in &s.sweeps {
+        let c = &sw.counts;
+        rows.push(vec![
+            sw.name.clone(),
+            c.queued.to_string(),
+            c.running.to_string(),
+            c.done.to_string(),
+            c.failed.to_string(),
+            c.cancelled.to_string(),
+            match sw.resumed {
+                r if r.attempts == 0 => "0".to_owned(),
+                r => format!("{} ({} epochs saved)", r.attempts, r.epochs_saved),
+            },
+        ]);
+    }
+    let mut out = crate::cli::table::render(&rows);
+    let mut workers = vec![vec![
+        "worker".to_owned(),
+        "host".into(),
+        "slots".into(),
+        "alive".into(),
+        "running".into(),
+        "completed".into(),
+    ]];
+    for w in &s.workers {
+        workers.push(vec![
+            w.worker_id.clone(),
+            w.host.clone(),
+            w.slots.to_string(),
+            if w.alive { "yes" } else { "no" }.into(),
+            w.running.to_string(),
+            w.completed.to_string(),
+        ]);
+    }
+    out.push('\n');
+    out.push_str(&crate::cli::table::render(&workers));
+    let m = &s.models;
+    out.push_str(&format!(
+        "\nmodels: {} stored ({}) for {} results (identical models are stored once)\n",
+        m.models,
+        bytes(m.bytes),
+        m.results_with_model
+    ));
+    out
+}

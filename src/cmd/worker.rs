@@ -1,0 +1,108 @@
+//! `dha worker`: attach a worker to a coordinator.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use dha_worker::WorkerConfig;
+use dha_worker::spool::Spool;
+use tokio::sync::watch;
+
+use crate::cli::net::NetArgs;
+use crate::cli::runtime::{init_tracing, runtime, shutdown_signal};
+
+/// Attach a worker: lease jobs from a coordinator and run them, any number at any time
+#[derive(Debug, Args)]
+pub struct WorkerArgs {
+    /// Router endpoint of the coordinator (repeatable), e.g. tcp/HOST:7447; the worker waits
+    /// for it and reconnects if it goes away
+    #[arg(long, value_name = "ENDPOINT", env = "DHA_CONNECT")]
+    pub connect: Vec<String>,
+    /// Jobs run at once (default: the available cores / threads per job, so that the machine
+    /// is busy and not oversubscribed)
+    #[arg(long, value_name = "N")]
+    pub slots: Option<usize>,
+    /// Threads each job uses (a job's numbers do not depend on it; one job on 2 threads runs
+    /// about 1.9x faster, 2 jobs on 1 thread each 2x)
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub threads_per_job: usize,
+    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::cli::data_dir::HELP)]
+    pub data_dir: Option<PathBuf>,
+    /// Outcomes are kept here until the coordinator acknowledges them (default:
+    /// <state dir>/dha/spool/<namespace>/<host>, the user's own state directory:
+    /// $XDG_STATE_HOME, else ~/.local/state)
+    #[arg(long, value_name = "DIR")]
+    pub spool: Option<PathBuf>,
+    /// This worker's id (default <host>-<pid>)
+    #[arg(long, value_name = "ID")]
+    pub worker_id: Option<String>,
+    /// Metric points per published batch at most
+    #[arg(long, value_name = "N", default_value_t = 1000)]
+    pub metric_batch: usize,
+    /// A partial metric batch is published after this many milliseconds
+    #[arg(long, value_name = "MS", default_value_t = 200)]
+    pub metric_flush_ms: u64,
+    /// The least time between two checkpoints of a running job, in seconds (a job checkpoints
+    /// every `training.checkpoint_every` epochs, 10 unless its spec says otherwise, but not
+    /// more often than this; 0: every time its spec says); a lost attempt's successor
+    /// continues from the newest
+    #[arg(long, value_name = "SECS", default_value = "60", value_parser = crate::cli::net::parse_secs_or_zero)]
+    pub checkpoint_secs: Duration,
+    /// On SIGTERM (Slurm's preemption signal): how long running jobs have to checkpoint and be
+    /// given back, and outcomes to be delivered, before the worker exits anyway; a second
+    /// SIGTERM exits at once (the spool keeps every undelivered outcome)
+    #[arg(long, value_name = "SECS", default_value = "30", value_parser = crate::cli::net::parse_secs)]
+    pub shutdown_grace_secs: Duration,
+    #[command(flatten)]
+    pub net: NetArgs,
+}
+
+pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
+    init_tracing("info,zenoh=warn");
+    let keys = args.net.keys()?;
+    let mut net = args.net.client_settings(&args.connect)?;
+    net.connect_timeout_ms = None;
+    if args.threads_per_job == 0 {
+        bail!("--threads-per-job must be at least 1");
+    }
+    let cores = dha_worker::policy::available_cores();
+    let slots = args.slots.unwrap_or_else(|| dha_worker::policy::default_slots(cores, 1, args.threads_per_job));
+    if slots == 0 {
+        bail!("--slots must be at least 1");
+    }
+    if let Some(warning) = dha_worker::policy::oversubscription(cores, slots, args.threads_per_job) {
+        tracing::warn!("{warning}");
+    }
+    let config = WorkerConfig {
+        spool: args.spool.clone().unwrap_or_else(|| Spool::default_root(&args.net.namespace)),
+        keys,
+        net,
+        zenoh_config: args.net.zenoh_config.clone(),
+        worker_id: args.worker_id.clone().unwrap_or_else(WorkerConfig::default_worker_id),
+        slots,
+        threads_per_job: args.threads_per_job,
+        data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
+        metric_batch: args.metric_batch,
+        metric_flush: Duration::from_millis(args.metric_flush_ms.max(1)),
+        checkpoint_interval: args.checkpoint_secs,
+        grace: args.shutdown_grace_secs,
+    };
+    let grace = args.shutdown_grace_secs;
+    runtime(slots + 4)?.block_on(async {
+        let (tx, rx) = watch::channel(false);
+        tokio::spawn(async move {
+            shutdown_signal().await;
+            tracing::info!(grace_secs = grace.as_secs_f64(), "shutdown requested: checkpointing and giving back the running jobs");
+            let _ = tx.send(true);
+            // A second signal, or the grace running out, ends the process at once; the spool
+            // keeps what was not delivered.
+            tokio::select! {
+                _ = shutdown_signal() => tracing::warn!("second shutdown signal: exiting now"),
+                _ = tokio::time::sleep(grace + Duration::from_secs(2)) => tracing::warn!("the shutdown grace ran out: exiting now"),
+            }
+            std::process::exit(143);
+        });
+        dha_worker::run(config, rx).await.context("the worker stopped")
+    })
+}
