@@ -268,12 +268,15 @@ fn the_shipped_slurm_script_runs_a_worker_array_and_a_preempted_task_requeued_re
     let resumed = resumed.unwrap_or_else(|| panic!("the preempted job did not resume: {of_job:#?}"));
     assert_eq!(resumed.from_attempt, held.attempt, "{of_job:#?}");
     assert!(resumed.epoch >= 1, "{of_job:#?}");
-    // The requeued task came back: its worker said hello again.
-    wait_for("the requeued task's worker", Duration::from_secs(60), || {
-        let out = client("status", &["--json"]);
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
-        v["workers"].as_array().is_some_and(|w| w.iter().any(|w| w["worker_id"] == task0 && w["alive"] == true))
+    // The preempted task is back in the queue (Slurm holds a requeued job a while before it
+    // may start again).
+    let mut shown = String::new();
+    wait_for("the preempted task to be requeued", Duration::from_secs(30), || {
+        let out = c.slurm("scontrol").args(["show", "job", &format!("{job}_0")]).output().unwrap();
+        shown = String::from_utf8_lossy(&out.stdout).into_owned();
+        shown.contains("Restarts=1") && (shown.contains("JobState=PENDING") || shown.contains("JobState=RUNNING"))
     });
+    eprintln!("----- scontrol show job {job}_0 after the requeue -----\n{shown}");
     let status = client("status", &[]);
     assert!(status.status.success());
     let shown = String::from_utf8_lossy(&status.stdout).into_owned();
@@ -306,5 +309,9 @@ fn the_shipped_slurm_script_runs_a_worker_array_and_a_preempted_task_requeued_re
         eprintln!("{job}_{task} {state} {start} {end}");
     }
     let states: Vec<(&str, &str)> = tasks.iter().map(|t| (t.0.as_str(), t.1.as_str())).collect();
-    assert_eq!(states, [("0", "CANCELLED"), ("1", "CANCELLED")], "{records}");
+    // Task 0 ran to its worker's clean exit after the SIGTERM, was requeued, and was cancelled
+    // while it waited to start again; task 1 ran until the end.
+    for want in [("0", "COMPLETED"), ("0", "CANCELLED"), ("1", "CANCELLED")] {
+        assert!(states.contains(&want), "{want:?} in {records}");
+    }
 }
