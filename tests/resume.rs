@@ -55,6 +55,12 @@ impl Drop for Cluster {
     }
 }
 
+/// A metric point with its value as bits: (step, name, value).
+type PointBits = (i64, String, Option<u64>);
+/// A result row: job, config_hash, seed, attempt, state_pred_loss, mse, epochs, best_epoch,
+/// eigenvalues (JSON).
+type ResultRow = (i64, String, i64, i64, f64, f64, i64, i64, String);
+
 impl Cluster {
     fn new(test: &str) -> Cluster {
         let dir = tempfile::tempdir().unwrap();
@@ -141,8 +147,8 @@ impl Cluster {
 
     /// Per job (by config and seed): the result's numbers as bits, and the result attempt's
     /// metric stream.
-    fn outcome(&self) -> BTreeMap<(String, i64), (Vec<u64>, Vec<(i64, String, Option<u64>)>)> {
-        let results: Vec<(i64, String, i64, i64, f64, f64, i64, i64, String)> = self.query(
+    fn outcome(&self) -> BTreeMap<(String, i64), (Vec<u64>, Vec<PointBits>)> {
+        let results: Vec<ResultRow> = self.query(
             "SELECT j.id, j.config_hash, j.seed, r.attempt, r.state_pred_loss, r.mse, r.epochs, r.best_epoch, r.eigenvalues
              FROM jobs j JOIN results r ON r.job_id = j.id",
         );

@@ -280,6 +280,8 @@ pub struct BlobRef {
 }
 
 /// How an attempt ended.
+// One per job, made once and serialised: the size of `Done` costs nothing worth a box.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "status", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Outcome {

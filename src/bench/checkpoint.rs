@@ -22,21 +22,28 @@ use crate::cli::out::outln;
 
 /// The paper's synthetic sizes (C10, state 50, latent ratio 3, hidden 256, 5 layers), DAE and
 /// eDAE, and the mini-cheetah's (K4xC2, state 46, latent ratio 5).
-const DEFAULT_SWEEP: &str = r#"
-name = "bench-checkpoint"
+const DEFAULT_SWEEPS: [&str; 2] = [
+    r#"
+name = "bench-checkpoint-synthetic"
 seeds = [0]
 [base]
-training = { epochs = 10 }
-[[cases]]
 system = { kind = "linear", group = "C10", state_dim = 50, noise_level = 1 }
 model = { latent_ratio = 3 }
-[[cases]]
-system = { kind = "mini_cheetah", terrain = "forest" }
-model = { latent_ratio = 5 }
-training = { epochs = 4, horizon = 30, batch_size = 512 }
+training = { epochs = 4 }
 [axes]
 model = ["dae", "edae"]
-"#;
+"#,
+    r#"
+name = "bench-checkpoint-mini-cheetah"
+seeds = [0]
+[base]
+system = { kind = "mini_cheetah", terrain = "flat" }
+model = { latent_ratio = 5 }
+training = { epochs = 2, horizon = 30, batch_size = 512 }
+[axes]
+model = ["dae", "edae"]
+"#,
+];
 
 /// Time what checkpoints cost a training job: their size, the time to write and read one, and
 /// the cost at an interval of `--every` epochs
@@ -103,15 +110,22 @@ pub fn checkpoint(a: &CheckpointBenchArgs) -> anyhow::Result<()> {
     if a.every == 0 || a.at == 0 || a.repeats == 0 {
         bail!("--every, --at and --repeats must be at least 1");
     }
-    let (file, source) = match &a.sweep {
-        Some(p) => (p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?),
-        None => ("(built-in)".to_owned(), DEFAULT_SWEEP.to_owned()),
+    let sources: Vec<(String, String)> = match &a.sweep {
+        Some(p) => vec![(
+            p.display().to_string(),
+            std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
+        )],
+        None => DEFAULT_SWEEPS.iter().map(|s| ("(built-in)".to_owned(), (*s).to_owned())).collect(),
     };
-    let sweep = Sweep::parse(&file, &source)?;
-    let first_seed = sweep.seeds.first().copied();
+    let mut jobs = Vec::new();
+    for (file, source) in &sources {
+        let sweep = Sweep::parse(file, source)?;
+        let first_seed = sweep.seeds.first().copied();
+        jobs.extend(sweep.jobs.into_iter().filter(|j| Some(j.seed) == first_seed));
+    }
     let data_dir = crate::cli::data_dir::resolve(a.data_dir.as_deref());
     let mut rows = Vec::new();
-    for spec in sweep.jobs.iter().filter(|j| Some(j.seed) == first_seed) {
+    for spec in &jobs {
         let row = time_job(spec, a, &data_dir)?;
         if a.json {
             outln!("{}", serde_json::to_string(&row)?)?;
@@ -132,7 +146,7 @@ pub fn checkpoint(a: &CheckpointBenchArgs) -> anyhow::Result<()> {
         rows.push(row);
     }
     if rows.is_empty() {
-        bail!("{file} has no jobs");
+        bail!("the sweep has no jobs");
     }
     Ok(())
 }
