@@ -189,7 +189,7 @@ fn sha256(bytes: &[u8]) -> String {
 
 #[test]
 fn every_job_keeps_its_model_and_the_model_reproduces_the_job() {
-    let bf16 = dha_koopman::bf16::isa().is_ok();
+    let bf16 = !dha_koopman::bf16::skip_without_bf16("models::every_job_keeps_its_model_and_the_model_reproduces_the_job (its bf16 jobs)");
     let precisions = if bf16 { r#"["f32", "bf16"]"# } else { r#"["f32"]"# };
     let sweep = format!(
         r#"name = "kept"

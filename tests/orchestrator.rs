@@ -296,6 +296,7 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
             pid: 1,
             slots: 1,
             release: "x".into(),
+            capabilities: dha_test_support::capabilities(),
         });
         let e = ask::<dha_proto::HelloAck>(&session, &keys.hello(), bad_id).await;
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
@@ -306,6 +307,7 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
             outcome: dha_proto::Outcome::Released,
             metric_count: 0,
             metrics: None,
+            provenance: None,
         });
         let e = ask::<dha_proto::DeliveryAck>(&session, &keys.deliver(), stranger).await;
         assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Invalid);
@@ -387,6 +389,7 @@ fn with_authentication_only_the_worker_user_gets_and_delivers_jobs() {
             outcome: dha_proto::Outcome::Released,
             metric_count: 0,
             metrics: None,
+            provenance: None,
         });
         let batch = dha_proto::encode(&dha_proto::MetricBatch {
             worker_id: "intruder".into(),

@@ -400,7 +400,15 @@ where
                 DecodeError::Version { .. } => ErrorCode::Version,
                 DecodeError::Malformed(_) => ErrorCode::Malformed,
             };
-            warn!(error = %e, "bad request");
+            match &e {
+                DecodeError::Version { got, release, .. } => warn!(
+                    peer_protocol = got,
+                    peer_release = release.as_deref().unwrap_or("unknown"),
+                    error = %e,
+                    "request of another protocol version refused"
+                ),
+                DecodeError::Malformed(_) => warn!(error = %e, "bad request"),
+            }
             Err(ErrorReply { code, message: e.to_string() })
         }
     };
@@ -429,7 +437,19 @@ fn check_worker_id(worker_id: &str) -> Result<(), ErrorReply> {
 
 async fn hello(ctx: &Handlers, h: WorkerHello) -> Reply<HelloAck> {
     check_worker_id(&h.worker_id)?;
-    info!(worker_id = %h.worker_id, host = %h.host, pid = h.pid, slots = h.slots, release = %h.release, "worker hello");
+    let c = &h.capabilities;
+    info!(
+        worker_id = %h.worker_id,
+        host = %h.host,
+        pid = h.pid,
+        slots = h.slots,
+        release = %h.release,
+        f32 = %c.f32_isa,
+        bf16 = c.bf16.as_deref().unwrap_or("none"),
+        max_memory = %dha_proto::caps::bytes(c.max_memory),
+        datasets = c.datasets.len(),
+        "worker hello"
+    );
     ctx.store.hello(h).await.map_err(refuse)?;
     let limits = ctx.uploads.limits();
     Ok(HelloAck {

@@ -31,7 +31,7 @@ async fn a_writer_panic_is_reported_not_swallowed() {
         tokio::time::timeout(Duration::from_secs(10), coordinator.failure()).await.expect("the failure is reported");
     assert!(why.contains("database writer panicked") && why.contains("crash injected"), "{why}");
     // And every further write is refused at once rather than hanging.
-    let hello = WorkerHello { worker_id: "w1".into(), host: "host".into(), pid: 1, slots: 1, release: "test".into() };
+    let hello = WorkerHello { worker_id: "w1".into(), host: "host".into(), pid: 1, slots: 1, release: "test".into(), capabilities: dha_test_support::capabilities() };
     assert!(coordinator.store().hello(hello).await.is_err());
     coordinator.shutdown().await;
 }

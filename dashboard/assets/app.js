@@ -335,6 +335,7 @@ function jobView(main, id) {
         ["|X|, |Z|, hidden", r.state_dim + ", " + r.latent_dim + ", " + r.hidden],
         ["spectral radius", r.spectral_radius === undefined || r.spectral_radius === null ? "-" :
           job.unstable ? el("span", { class: "unstable", title: "an eigenvalue of K lies outside the unit circle: forecasts grow without bound" }, fmt(r.spectral_radius) + " unstable") : fmt(r.spectral_radius)],
+        ["ran on", job.provenance ? el("span", { id: "provenance" }, job.provenance.host + ", dha " + job.provenance.release + ", " + job.provenance.isa + ", " + job.provenance.threads + (job.provenance.threads === 1 ? " thread" : " threads")) : "-"],
         ["model", job.model ? el("a", { href: "/api/jobs/" + job.id + "/model", download: "dha-job-" + job.id + ".safetensors", id: "model-download" },
           "download (" + Math.round(job.model.size / 1024) + " KiB, safetensors)") : "none"]].map(([k, v]) => el("tr", {}, el("th", {}, k), el("td", { class: "num" }, v))))));
     if (r.pred_loss_per_step && r.pred_loss_per_step.length) {

@@ -234,6 +234,10 @@ impl Db {
             "model": job.model.as_ref().map(|m| json!({ "sha256": m.sha256, "size": m.size })),
             "spectral_radius": job.spectral_radius,
             "unstable": job.spectral_radius.is_some_and(|r| r > 1.0 + 1e-6),
+            // Where the result was computed (null: a result of an older release).
+            "provenance": job.provenance.as_ref().map(|p| json!({
+                "host": p.host, "release": p.release, "isa": p.isa, "threads": p.threads,
+            })),
         }))
     }
 

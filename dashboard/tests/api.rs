@@ -68,7 +68,7 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
     let writer = tokio::spawn(task.run());
     store.submit(Sweep::parse("api.toml", SWEEP).unwrap(), "api.toml", SWEEP).await.unwrap();
     let hello =
-        WorkerHello { worker_id: "w1".into(), host: "node-a".into(), pid: 42, slots: 4, release: "test".into() };
+        WorkerHello { worker_id: "w1".into(), host: "node-a".into(), pid: 42, slots: 4, release: "test".into(), capabilities: dha_test_support::capabilities() };
     store.hello(hello).await.unwrap();
     let leases = store.lease("w1", 5).await.unwrap();
     assert_eq!(leases.len(), 5);
@@ -86,6 +86,7 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
                     outcome,
                     metric_count: 6,
                     metrics: None,
+                    provenance: None,
                 };
                 store.deliver(d, None).await.unwrap();
             }
@@ -98,6 +99,7 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
                     outcome,
                     metric_count: 0,
                     metrics: None,
+                    provenance: None,
                 };
                 store.deliver(d, None).await.unwrap();
             }

@@ -165,6 +165,27 @@ fn amx_permitted() -> bool {
     }
 }
 
+/// For a test that needs this machine's bf16 products: `true` when it must be skipped (this
+/// CPU or kernel has neither AMX nor AVX-512 BF16). A skip is never silent: it is printed and
+/// appended as `test<TAB>reason` to the file `DHA_SKIP_LOG` names, which `.ci/run` summarises;
+/// and with `DHA_REQUIRE_BF16` set (`.ci/run` sets it on a CPU whose flags list `amx_bf16` or
+/// `avx512_bf16`) a test that cannot run fails instead.
+pub fn skip_without_bf16(test: &str) -> bool {
+    let Err(why) = isa() else { return false };
+    assert!(
+        std::env::var_os("DHA_REQUIRE_BF16").is_none_or(|v| v == "0"),
+        "{test}: DHA_REQUIRE_BF16 is set (this CPU should run bf16 products), but {why}"
+    );
+    eprintln!("skipped {test}: {why}");
+    if let Some(log) = std::env::var_os("DHA_SKIP_LOG") {
+        use std::io::Write;
+        if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(log) {
+            let _ = writeln!(f, "{test}\t{why}");
+        }
+    }
+    true
+}
+
 /// `x` rounded to bf16 (round to nearest even, subnormals to zero of the same sign, NaN stays
 /// NaN) and back: the scalar definition the packing instructions follow.
 pub fn round(x: f32) -> f32 {
@@ -874,7 +895,10 @@ mod tests {
     /// The packing instructions round as [`round`] does, on random and edge values.
     #[test]
     fn packing_rounds_like_the_scalar_definition() {
-        let Some(&isa) = available().first() else { return no_bf16() };
+        if skip_without_bf16("bf16::packing_rounds_like_the_scalar_definition") {
+            return;
+        }
+        let Some(&isa) = available().first() else { unreachable!("bf16 available") };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let mut vals: Vec<f32> =
             (0..4000).map(|_| f32::from_bits(rng.random::<u32>() & 0x8fff_ffff | 0x3000_0000)).collect();
@@ -894,10 +918,10 @@ mod tests {
     /// 32 rows, batches of chunks with tails), with strided and transposed views, against f64.
     #[test]
     fn products_match_the_f64_reference_of_the_rounded_operands() {
-        let isas = available();
-        if isas.is_empty() {
-            return no_bf16();
+        if skip_without_bf16("bf16::products_match_the_f64_reference_of_the_rounded_operands") {
+            return;
         }
+        let isas = available();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let shapes = [
             (1, 1, 1),
@@ -964,10 +988,10 @@ mod tests {
     /// A left operand packed beforehand gives the bits of `gemm` packing it itself.
     #[test]
     fn packed_left_operands_give_the_same_bits() {
-        let isas = available();
-        if isas.is_empty() {
-            return no_bf16();
+        if skip_without_bf16("bf16::packed_left_operands_give_the_same_bits") {
+            return;
         }
+        let isas = available();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
         for isa in isas {
             for &(m, k, n) in &[(1, 1, 1), (25, 25, 384), (50, 256, 310), (256, 256, 610), (17, 33, 31)] {
@@ -1005,7 +1029,10 @@ mod tests {
     /// The same call gives the same bits; the two instruction sets agree to f32 rounding.
     #[test]
     fn products_are_deterministic() {
-        let Some(&isa) = available().first() else { return no_bf16() };
+        if skip_without_bf16("bf16::products_are_deterministic") {
+            return;
+        }
+        let Some(&isa) = available().first() else { unreachable!("bf16 available") };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let (lhs, rhs) = (random(&mut rng, 256, 256), random(&mut rng, 256, 640));
         let run = || {
@@ -1018,10 +1045,4 @@ mod tests {
         assert!(first == again, "a product changed between calls");
     }
 
-    fn no_bf16() {
-        if std::env::var_os("DHA_REQUIRE_BF16").is_some() {
-            panic!("{}", isa().expect_err("no instruction set"));
-        }
-        eprintln!("skipped: {}", isa().expect_err("no instruction set"));
-    }
 }

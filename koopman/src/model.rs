@@ -322,7 +322,10 @@ impl<T: Real> Model<T> {
     /// operator's weight gradient (its rollout stays f32: the rollout compounds rounding over the
     /// horizon); an error naming what the CPU lacks when it cannot run them.
     pub fn with_precision(&self, precision: Precision) -> Result<Model<T>, KoopmanError> {
-        precision.check()?;
+        // Only f32 runs the machine's bf16 instructions; f64 computes their exact reference.
+        if T::as_f32(&[]).is_some() {
+            precision.check()?;
+        }
         let mut m = self.clone();
         m.enc.set_precision(precision);
         m.dec.set_precision(precision);
@@ -692,10 +695,9 @@ mod tests {
     #[test]
     fn bf16_gradients_follow_the_exact_ones() {
         // Covers K's gradient summed over the whole rollout in two products (H = 4: both the
-        // first step's block and the contiguous rest; H = 1: the rest is empty).
-        if crate::bf16::isa().is_err() {
-            return eprintln!("skipped: {}", crate::bf16::isa().unwrap_err());
-        }
+        // first step's block and the contiguous rest; H = 1: the rest is empty). In f64 the
+        // bf16 products are the exact reference, which needs no special instructions: this
+        // runs on every CPU.
         check_bf16_gradient(&small_dae(), 4, 5, 31);
         check_bf16_gradient(&small_dae(), 1, 3, 32);
         check_bf16_gradient(&small_edae(), 3, 4, 33);

@@ -188,8 +188,8 @@ fn weights_packed_once_give_the_bits_of_weights_packed_per_product() {
     // The training step packs its bf16 layers' weights once (`Model::pack`); every product must
     // give what packing the weight itself gives: DAE, and eDAEs with real-type (C5, K4xC2 via
     // one-dimensional irreps) and complex-type blocks (C10's rotations, expanded dense blocks).
-    if crate::bf16::isa().is_err() {
-        return eprintln!("skipped: {}", crate::bf16::isa().unwrap_err());
+    if crate::bf16::skip_without_bf16("tests::weights_packed_once_give_the_bits_of_weights_packed_per_product") {
+        return;
     }
     let robot = Robot::builtin("mini_cheetah").unwrap();
     let cases: Vec<(ModelKind, Representation, usize, usize)> = vec![
@@ -233,8 +233,8 @@ fn edae_in_bf16_is_equivariant_to_bf16_rounding() {
     // equivariant to the rounding of its products' operands (2^-9 relative), not to f32's. The
     // measured errors (relative to the outputs' scale, printed) are at most 5.5e-3 here; the
     // bound leaves a factor of 3.6.
-    if crate::bf16::isa().is_err() {
-        return eprintln!("skipped: {}", crate::bf16::isa().unwrap_err());
+    if crate::bf16::skip_without_bf16("tests::edae_in_bf16_is_equivariant_to_bf16_rounding") {
+        return;
     }
     let robot = Robot::builtin("mini_cheetah").unwrap();
     let cases: Vec<(String, Representation, usize, usize)> = vec![
@@ -397,11 +397,12 @@ fn results_do_not_depend_on_the_thread_count() {
     // The batch (256 windows, H = 2) splits into two gradient groups, so two threads really run
     // in parallel; the reductions have a fixed order, so every number must agree bit for bit.
     let data = crate::experiment::load_dataset(&tiny_run(ModelKind::Dae, 0, 1).system, 2).unwrap();
-    let precisions: &[crate::Precision] = if crate::bf16::isa().is_ok() {
-        &[crate::Precision::F32, crate::Precision::Bf16]
-    } else {
-        &[crate::Precision::F32]
-    };
+    let precisions: &[crate::Precision] =
+        if crate::bf16::skip_without_bf16("tests::results_do_not_depend_on_the_thread_count (its bf16 half)") {
+            &[crate::Precision::F32]
+        } else {
+            &[crate::Precision::F32, crate::Precision::Bf16]
+        };
     for (&precision, kind) in
         precisions.iter().flat_map(|p| [ModelKind::Dae, ModelKind::DaeAug, ModelKind::Edae].map(|k| (p, k)))
     {

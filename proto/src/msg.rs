@@ -9,43 +9,76 @@
 //! model to a done outcome ([`Outcome::Done::model`], uploaded in [`UploadChunk`]s,
 //! [`DeliveryAck::NeedModel`]), checkpoints ([`CheckpointSave`], [`CheckpointFetch`],
 //! [`CheckpointDiscard`], [`Lease::resume`]), the upload limits of [`HelloAck`], the model
-//! store in [`StatusReply`] and [`FailureKind::TooLarge`].
+//! store in [`StatusReply`] and [`FailureKind::TooLarge`]. Version 3 added the sender's release
+//! to the [`Envelope`], the worker's [`Capabilities`] to its [`WorkerHello`] (the coordinator
+//! leases a job only to a worker that can run it), the [`Provenance`] of a [`Delivery`],
+//! [`FailureKind::Machine`], and what queued jobs wait for ([`SweepStatus::waiting`]) and what
+//! each worker offers ([`WorkerStatus::capabilities`]) in [`StatusReply`].
 
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
+pub use crate::caps::{Capabilities, Provenance};
 use crate::job::JobSpec;
 use crate::result::{JobResult, MetricPoint};
 
-/// The protocol version this build speaks. Bump it on any change of a message's wire form.
-pub const PROTOCOL_VERSION: u32 = 2;
+/// The protocol version this build speaks. Bump it on any change of a message's wire form (the
+/// pinned forms of every message in this module's tests fail until it is).
+pub const PROTOCOL_VERSION: u32 = 3;
 
-/// What goes on the wire: the version, then the message.
+/// The dha release of this build, sent in every envelope.
+pub const RELEASE: &str = env!("CARGO_PKG_VERSION");
+
+/// What goes on the wire: the version, the sender's release (since version 3), then the
+/// message.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Envelope<T> {
     pub v: u32,
+    pub release: String,
     pub body: T,
 }
 
 /// Why bytes could not be read as a message.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {
-    #[error(
-        "protocol version mismatch: the peer speaks version {got}, this build speaks {expected}; run the same dha release on the coordinator and every worker"
-    )]
-    Version { got: u32, expected: u32 },
+    /// The peer speaks protocol `got` (release `release` when it says, since version 3).
+    #[error("{}", version_mismatch(*got, release.as_deref()))]
+    Version { got: u32, expected: u32, release: Option<String> },
     #[error("malformed message: {0}")]
     Malformed(String),
+}
+
+/// What a protocol version mismatch says: both versions and releases, and which side to
+/// upgrade (the one with the older protocol).
+pub fn version_mismatch(peer: u32, peer_release: Option<&str>) -> String {
+    let peer_release = peer_release.map_or_else(|| "an older release".to_owned(), |r| format!("dha {r}"));
+    let advice = if peer < PROTOCOL_VERSION {
+        format!("upgrade the peer to dha {RELEASE}")
+    } else {
+        format!("upgrade this side to the peer's release ({peer_release})")
+    };
+    format!(
+        "protocol version mismatch: the peer ({peer_release}) speaks protocol {peer}, this build (dha {RELEASE}) speaks protocol {PROTOCOL_VERSION}; {advice}: the coordinator and every worker must run one release"
+    )
 }
 
 #[derive(Deserialize)]
 struct VersionProbe {
     v: u32,
+    #[serde(default)]
+    release: Option<String>,
+}
+
+#[derive(Serialize)]
+struct EnvelopeRef<'a, T> {
+    v: u32,
+    release: &'a str,
+    body: &'a T,
 }
 
 /// Serialises a message with the current protocol version.
 pub fn encode<T: Serialize>(body: &T) -> Vec<u8> {
-    serde_json::to_vec(&Envelope { v: PROTOCOL_VERSION, body }).expect("protocol messages always serialise")
+    serde_json::to_vec(&EnvelopeRef { v: PROTOCOL_VERSION, release: RELEASE, body }).expect("protocol messages always serialise")
 }
 
 /// Reads a message, checking the protocol version first.
@@ -53,7 +86,9 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
     let probe: VersionProbe =
         serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(format!("no protocol envelope ({e})")))?;
     if probe.v != PROTOCOL_VERSION {
-        return Err(DecodeError::Version { got: probe.v, expected: PROTOCOL_VERSION });
+        // A release string is the peer's to choose: keep it short in messages.
+        let release = probe.release.map(|r| r.chars().take(40).collect());
+        return Err(DecodeError::Version { got: probe.v, expected: PROTOCOL_VERSION, release });
     }
     let envelope: Envelope<T> = serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
     Ok(envelope.body)
@@ -101,6 +136,8 @@ pub struct WorkerHello {
     pub slots: u32,
     /// The dha release, for `dha status`.
     pub release: String,
+    /// What it can run (since version 3).
+    pub capabilities: Capabilities,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -313,6 +350,10 @@ pub enum FailureKind {
     Internal,
     /// The trained model is larger than the coordinator accepts (since version 2).
     TooLarge,
+    /// This worker cannot run the job (its instruction set, memory or datasets), another may:
+    /// the coordinator re-queues the job for the other workers without counting the attempt
+    /// (since version 3).
+    Machine,
 }
 
 impl FailureKind {
@@ -322,6 +363,7 @@ impl FailureKind {
             FailureKind::BadInput => "bad_input",
             FailureKind::Internal => "internal",
             FailureKind::TooLarge => "too_large",
+            FailureKind::Machine => "machine",
         }
     }
 }
@@ -340,6 +382,10 @@ pub struct Delivery {
     /// Every metric point of the attempt, sent again after [`DeliveryAck::NeedMetrics`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub metrics: Option<Vec<MetricPoint>>,
+    /// Where the attempt ran (since version 3; absent in an outcome spooled by an older
+    /// release).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<Provenance>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -486,6 +532,19 @@ pub struct SweepStatus {
     pub counts: JobCounts,
     /// Attempts that continued from a checkpoint (since version 2).
     pub resumed: ResumeCounts,
+    /// Queued jobs no attached worker can run, by reason (since version 3).
+    pub waiting: Vec<Waiting>,
+}
+
+/// Queued jobs of a sweep that no attached worker can run now, and why (since version 3).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Waiting {
+    pub jobs: u64,
+    /// The lowest id among them.
+    pub first_job: i64,
+    /// `needs bf16; no attached worker has AMX or AVX-512 BF16`.
+    pub reason: String,
 }
 
 /// A sweep's attempts that continued from a checkpoint of an earlier attempt, and the epochs
@@ -506,6 +565,9 @@ pub struct WorkerStatus {
     pub alive: bool,
     pub running: u32,
     pub completed: u64,
+    /// What it told in its hello (since version 3; `None` for a worker row of an older
+    /// release).
+    pub capabilities: Option<Capabilities>,
 }
 
 /// The coordinator's store of models (since version 2).
@@ -565,10 +627,10 @@ mod tests {
         let other = br#"{"v": 9, "body": {"worker_id": "w1", "max_jobs": 2}}"#;
         assert_eq!(
             decode::<LeaseRequest>(other).unwrap_err(),
-            DecodeError::Version { got: 9, expected: PROTOCOL_VERSION }
+            DecodeError::Version { got: 9, expected: PROTOCOL_VERSION, release: None }
         );
         assert!(matches!(decode::<LeaseRequest>(b"\x00garbage"), Err(DecodeError::Malformed(_))));
-        let wrong_shape = br#"{"v": 2, "body": {"worker": "w1"}}"#;
+        let wrong_shape = br#"{"v": 3, "release": "0.1.0", "body": {"worker": "w1"}}"#;
         assert!(matches!(decode::<LeaseRequest>(wrong_shape), Err(DecodeError::Malformed(_))));
     }
 
@@ -580,12 +642,25 @@ mod tests {
         assert_eq!(decode::<Reply<DeliveryAck>>(&encode(&err)).unwrap(), err);
     }
 
-    /// The version-2 wire form of every message, pinned: changing any of them requires a
-    /// version bump (and a new pin).
+    fn caps() -> Capabilities {
+        Capabilities {
+            cores: 2,
+            threads_per_job: 1,
+            f32_isa: "avx2".into(),
+            bf16: None,
+            max_memory: 8 << 30,
+            datasets: vec!["mini_cheetah/flat".into()],
+        }
+    }
+
+    /// The version-3 wire form of every message, pinned: changing any of them requires a
+    /// version bump (and a new pin). Written as `{"v":3,"body":..}`; the envelope also carries
+    /// this build's release after the version.
     #[test]
-    fn version_2_wire_forms() {
+    fn version_3_wire_forms() {
         use crate::job::JobSpec;
-        let pin = |text: &str, bytes: Vec<u8>| assert_eq!(String::from_utf8(bytes).unwrap(), text);
+        let with_release = |text: &str| text.replacen(r#"{"v":3,"body""#, &format!(r#"{{"v":3,"release":"{RELEASE}","body""#), 1);
+        let pin = |text: &str, bytes: Vec<u8>| assert_eq!(String::from_utf8(bytes).unwrap(), with_release(text));
         let model = BlobRef { sha256: "ab".repeat(32), size: 1234 };
         let result = crate::JobResult {
             state_pred_loss: 0.5,
@@ -607,30 +682,31 @@ mod tests {
             energy: None,
         };
         pin(
-            r#"{"v":2,"body":{"worker_id":"w","host":"h","pid":7,"slots":2,"release":"0.1.0"}}"#,
-            encode(&WorkerHello { worker_id: "w".into(), host: "h".into(), pid: 7, slots: 2, release: "0.1.0".into() }),
+            r#"{"v":3,"body":{"worker_id":"w","host":"h","pid":7,"slots":2,"release":"0.1.0","capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}}"#,
+            encode(&WorkerHello { worker_id: "w".into(), host: "h".into(), pid: 7, slots: 2, release: "0.1.0".into(), capabilities: caps() }),
         );
         pin(
-            r#"{"v":2,"body":{"lease_ms":30000,"renew_every_ms":10000,"max_model_bytes":268435456,"chunk_bytes":1048576}}"#,
+            r#"{"v":3,"body":{"lease_ms":30000,"renew_every_ms":10000,"max_model_bytes":268435456,"chunk_bytes":1048576}}"#,
             encode(&HelloAck { lease_ms: 30000, renew_every_ms: 10000, max_model_bytes: 256 << 20, chunk_bytes: 1 << 20 }),
         );
-        pin(r#"{"v":2,"body":{"worker_id":"w","max_jobs":2}}"#, encode(&LeaseRequest { worker_id: "w".into(), max_jobs: 2 }));
+        pin(r#"{"v":3,"body":{"worker_id":"w","max_jobs":2}}"#, encode(&LeaseRequest { worker_id: "w".into(), max_jobs: 2 }));
         let spec = JobSpec::from_json(r#"{"system": {"kind": "noop", "sleep_ms": 5}}"#).unwrap();
         let resume = ResumeFrom { attempt: 1, epochs_done: 8, checkpoint: BlobRef { sha256: "cd".repeat(32), size: 99 } };
         let lease = Lease { job_id: 3, attempt: 2, sweep: "s".into(), spec, lease_ms: 30000, resume: Some(resume) };
         let text = String::from_utf8(encode(&LeaseGrant { leases: vec![lease], retry_after_ms: 0 })).unwrap();
-        assert!(text.starts_with(r#"{"v":2,"body":{"leases":[{"job_id":3,"attempt":2,"sweep":"s","spec":{"system":{"kind":"noop","sleep_ms":5,"metric_points":0},"#), "{text}");
+        assert!(text.starts_with(&with_release(r#"{"v":3,"body":{"leases""#)), "{text}");
+        assert!(text.contains(r#"{"leases":[{"job_id":3,"attempt":2,"sweep":"s","spec":{"system":{"kind":"noop","sleep_ms":5,"metric_points":0},"#), "{text}");
         assert!(
             text.ends_with(&format!(r#""lease_ms":30000,"resume":{{"attempt":1,"epochs_done":8,"checkpoint":{{"sha256":"{}","size":99}}}}}}],"retry_after_ms":0}}}}"#, "cd".repeat(32))),
             "{text}"
         );
         pin(
-            r#"{"v":2,"body":{"worker_id":"w","attempts":[{"job_id":3,"attempt":1}]}}"#,
+            r#"{"v":3,"body":{"worker_id":"w","attempts":[{"job_id":3,"attempt":1}]}}"#,
             encode(&RenewRequest { worker_id: "w".into(), attempts: vec![AttemptRef { job_id: 3, attempt: 1 }] }),
         );
-        pin(r#"{"v":2,"body":{"revoked":[]}}"#, encode(&RenewReply { revoked: vec![] }));
+        pin(r#"{"v":3,"body":{"revoked":[]}}"#, encode(&RenewReply { revoked: vec![] }));
         pin(
-            r#"{"v":2,"body":{"worker_id":"w","job_id":3,"attempt":1,"points":[{"step":0,"name":"train_loss","value":null}]}}"#,
+            r#"{"v":3,"body":{"worker_id":"w","job_id":3,"attempt":1,"points":[{"step":0,"name":"train_loss","value":null}]}}"#,
             encode(&MetricBatch {
                 worker_id: "w".into(),
                 job_id: 3,
@@ -645,10 +721,11 @@ mod tests {
             outcome: Outcome::Done { result, model: Some(model.clone()) },
             metric_count: 2,
             metrics: None,
+            provenance: Some(Provenance { host: "h".into(), release: "0.1.0".into(), isa: "avx512+amx-bf16".into(), threads: 2 }),
         };
         pin(
             &format!(
-                r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":1,"outcome":{{"status":"done","result":{{"state_pred_loss":0.5,"mse":null,"pred_loss_per_step":[0.25],"dt":0.1,"epochs":3,"best_epoch":2,"best_val_loss":0.75,"train_seconds":1.5,"params":10,"state_dim":2,"latent_dim":4,"hidden":8,"eigenvalues":[{{"re":1.0,"im":0.0,"isotypic":"all"}}],"spectral_radius":1.0,"observables":[],"energy":null}},"model":{{"sha256":"{}","size":1234}}}},"metric_count":2}}}}"#,
+                r#"{{"v":3,"body":{{"worker_id":"w","job_id":4,"attempt":1,"outcome":{{"status":"done","result":{{"state_pred_loss":0.5,"mse":null,"pred_loss_per_step":[0.25],"dt":0.1,"epochs":3,"best_epoch":2,"best_val_loss":0.75,"train_seconds":1.5,"params":10,"state_dim":2,"latent_dim":4,"hidden":8,"eigenvalues":[{{"re":1.0,"im":0.0,"isotypic":"all"}}],"spectral_radius":1.0,"observables":[],"energy":null}},"model":{{"sha256":"{}","size":1234}}}},"metric_count":2,"provenance":{{"host":"h","release":"0.1.0","isa":"avx512+amx-bf16","threads":2}}}}}}"#,
                 "ab".repeat(32)
             ),
             encode(&done),
@@ -656,78 +733,104 @@ mod tests {
         let failed = Delivery {
             outcome: Outcome::Failed { kind: FailureKind::TooLarge, error: "big".into() },
             metric_count: 0,
+            provenance: None,
             ..done.clone()
         };
         pin(
-            r#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"too_large","error":"big"},"metric_count":0}}"#,
+            r#"{"v":3,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"too_large","error":"big"},"metric_count":0}}"#,
             encode(&failed),
         );
-        let released = Delivery { outcome: Outcome::Released, metric_count: 0, ..done.clone() };
+        let machine = Delivery {
+            outcome: Outcome::Failed { kind: FailureKind::Machine, error: "no bf16".into() },
+            metric_count: 0,
+            provenance: None,
+            ..done.clone()
+        };
         pin(
-            r#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"released"},"metric_count":0}}"#,
+            r#"{"v":3,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"machine","error":"no bf16"},"metric_count":0}}"#,
+            encode(&machine),
+        );
+        let released = Delivery { outcome: Outcome::Released, metric_count: 0, provenance: None, ..done.clone() };
+        pin(
+            r#"{"v":3,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"released"},"metric_count":0}}"#,
             encode(&released),
         );
-        pin(r#"{"v":2,"body":{"Ok":{"ack":"need_model","received":10}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedModel { received: 10 })));
-        pin(r#"{"v":2,"body":{"Ok":{"ack":"need_metrics","stored":3}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedMetrics { stored: 3 })));
+        pin(r#"{"v":3,"body":{"Ok":{"ack":"need_model","received":10}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedModel { received: 10 })));
+        pin(r#"{"v":3,"body":{"Ok":{"ack":"need_metrics","stored":3}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedMetrics { stored: 3 })));
         pin(
-            r#"{"v":2,"body":{"Err":{"code":"unavailable","message":"busy"}}}"#,
+            r#"{"v":3,"body":{"Err":{"code":"unavailable","message":"busy"}}}"#,
             encode(&Err::<DeliveryAck, _>(ErrorReply { code: ErrorCode::Unavailable, message: "busy".into() })),
         );
         let chunk = UploadChunk::of(("w", 4, 1), (BlobKind::Model, &model), b"hello model", 6, 100);
         assert_eq!(chunk.bytes().unwrap(), b"model");
         pin(
-            &format!(r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":1,"kind":"model","blob":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
+            &format!(r#"{{"v":3,"body":{{"worker_id":"w","job_id":4,"attempt":1,"kind":"model","blob":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
             encode(&chunk),
         );
         let ck = BlobRef { sha256: "ef".repeat(32), size: 7 };
         let piece = UploadChunk::of(("w", 4, 1), (BlobKind::Checkpoint, &ck), b"ckpt", 0, 100);
         assert!(String::from_utf8(encode(&piece)).unwrap().contains(r#""kind":"checkpoint""#));
         pin(
-            &format!(r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":1,"epochs_done":6,"mid_epoch":true,"checkpoint":{{"sha256":"{}","size":7}}}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":3,"body":{{"worker_id":"w","job_id":4,"attempt":1,"epochs_done":6,"mid_epoch":true,"checkpoint":{{"sha256":"{}","size":7}}}}}}"#, "ef".repeat(32)),
             encode(&CheckpointSave { worker_id: "w".into(), job_id: 4, attempt: 1, epochs_done: 6, mid_epoch: true, checkpoint: ck.clone() }),
         );
-        pin(r#"{"v":2,"body":{"Ok":{"saved":"stored"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::Stored)));
-        pin(r#"{"v":2,"body":{"Ok":{"saved":"not_current"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NotCurrent)));
-        pin(r#"{"v":2,"body":{"Ok":{"saved":"need_bytes","received":3}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NeedBytes { received: 3 })));
+        pin(r#"{"v":3,"body":{"Ok":{"saved":"stored"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::Stored)));
+        pin(r#"{"v":3,"body":{"Ok":{"saved":"not_current"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NotCurrent)));
+        pin(r#"{"v":3,"body":{"Ok":{"saved":"need_bytes","received":3}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NeedBytes { received: 3 })));
         pin(
-            r#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":2,"offset":0,"len":1048576}}"#,
+            r#"{"v":3,"body":{"worker_id":"w","job_id":4,"attempt":2,"offset":0,"len":1048576}}"#,
             encode(&CheckpointFetch { worker_id: "w".into(), job_id: 4, attempt: 2, offset: 0, len: 1 << 20 }),
         );
         pin(
-            &format!(r#"{{"v":2,"body":{{"checkpoint":{{"sha256":"{}","size":7}},"offset":0,"data":"Y2twdA=="}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":3,"body":{{"checkpoint":{{"sha256":"{}","size":7}},"offset":0,"data":"Y2twdA=="}}}}"#, "ef".repeat(32)),
             encode(&CheckpointPiece { checkpoint: ck.clone(), offset: 0, data: "Y2twdA==".into() }),
         );
         pin(
-            &format!(r#"{{"v":2,"body":{{"worker_id":"w","job_id":4,"attempt":2,"checkpoint":{{"sha256":"{}","size":7}},"reason":"bad"}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":3,"body":{{"worker_id":"w","job_id":4,"attempt":2,"checkpoint":{{"sha256":"{}","size":7}},"reason":"bad"}}}}"#, "ef".repeat(32)),
             encode(&CheckpointDiscard { worker_id: "w".into(), job_id: 4, attempt: 2, checkpoint: ck, reason: "bad".into() }),
         );
-        pin(r#"{"v":2,"body":{"received":11,"complete":true}}"#, encode(&UploadAck { received: 11, complete: true }));
-        pin(r#"{"v":2,"body":{"file_name":"s.toml","source":"x"}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into() }));
-        pin(r#"{"v":2,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
-        pin(r#"{"v":2,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
+        pin(r#"{"v":3,"body":{"received":11,"complete":true}}"#, encode(&UploadAck { received: 11, complete: true }));
+        pin(r#"{"v":3,"body":{"file_name":"s.toml","source":"x"}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into() }));
+        pin(r#"{"v":3,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
+        pin(r#"{"v":3,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
         pin(
-            r#"{"v":2,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0},"resumed":{"attempts":1,"epochs_saved":30}}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
+            r#"{"v":3,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0},"resumed":{"attempts":1,"epochs_saved":30},"waiting":[{"jobs":4,"first_job":7,"reason":"needs bf16"}]}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5,"capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
             encode(&StatusReply {
                 sweeps: vec![SweepStatus {
                     name: "s".into(),
                     counts: JobCounts { queued: 1, done: 2, ..JobCounts::default() },
                     resumed: ResumeCounts { attempts: 1, epochs_saved: 30 },
+                    waiting: vec![Waiting { jobs: 4, first_job: 7, reason: "needs bf16".into() }],
                 }],
-                workers: vec![WorkerStatus { worker_id: "w".into(), host: "h".into(), slots: 2, alive: true, running: 1, completed: 5 }],
+                workers: vec![WorkerStatus {
+                    worker_id: "w".into(),
+                    host: "h".into(),
+                    slots: 2,
+                    alive: true,
+                    running: 1,
+                    completed: 5,
+                    capabilities: Some(caps()),
+                }],
                 models: ModelStoreStatus { models: 2, bytes: 300, results_with_model: 2 },
             }),
         );
-        pin(r#"{"v":2,"body":{"sweep":"s"}}"#, encode(&CancelRequest { sweep: "s".into() }));
-        pin(r#"{"v":2,"body":{"sweep":"s","include_cancelled":true}}"#, encode(&RetryRequest { sweep: "s".into(), include_cancelled: true }));
-        pin(r#"{"v":2,"body":{"sweep":"s","changed":3}}"#, encode(&ChangedReply { sweep: "s".into(), changed: 3 }));
+        pin(r#"{"v":3,"body":{"sweep":"s"}}"#, encode(&CancelRequest { sweep: "s".into() }));
+        pin(r#"{"v":3,"body":{"sweep":"s","include_cancelled":true}}"#, encode(&RetryRequest { sweep: "s".into(), include_cancelled: true }));
+        pin(r#"{"v":3,"body":{"sweep":"s","changed":3}}"#, encode(&ChangedReply { sweep: "s".into(), changed: 3 }));
     }
 
-    /// A peer of protocol version 1 (an older release) is told what it is, not misread.
+    /// A peer of an older protocol (version 2 had no release in its envelope) is told what it
+    /// is and what to upgrade, not misread; so is a newer one, with its release.
     #[test]
-    fn a_version_1_message_is_refused_by_version() {
-        let v1 = br#"{"v":1,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"diverged","error":"NaN"},"metric_count":2}}"#;
-        let e = decode::<Delivery>(v1).unwrap_err();
-        assert_eq!(e, DecodeError::Version { got: 1, expected: 2 });
-        assert!(e.to_string().contains("version 1") && e.to_string().contains("speaks 2"), "{e}");
+    fn other_versions_are_refused_naming_both() {
+        let v2 = br#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"diverged","error":"NaN"},"metric_count":2}}"#;
+        let e = decode::<Delivery>(v2).unwrap_err();
+        assert_eq!(e, DecodeError::Version { got: 2, expected: 3, release: None });
+        let text = e.to_string();
+        assert!(text.contains("speaks protocol 2") && text.contains("speaks protocol 3"), "{text}");
+        assert!(text.contains(&format!("upgrade the peer to dha {RELEASE}")), "{text}");
+        let v4 = br#"{"v":4,"release":"0.3.0","body":{}}"#;
+        let text = decode::<Delivery>(v4).unwrap_err().to_string();
+        assert!(text.contains("(dha 0.3.0) speaks protocol 4") && text.contains("upgrade this side to the peer's release (dha 0.3.0)"), "{text}");
     }
 }

@@ -216,6 +216,7 @@ async fn upload_models(
             outcome: Outcome::Done { result, model: Some(reference) },
             metric_count: 0,
             metrics: None,
+            provenance: None,
         };
         let ack: DeliveryAck = dha_worker::rpc::request(session, &keys.deliver(), &delivery, Duration::from_secs(10)).await?;
         if ack != DeliveryAck::Committed {
@@ -254,6 +255,14 @@ pub async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
         pid: std::process::id(),
         slots: 1,
         release: env!("CARGO_PKG_VERSION").into(),
+        capabilities: dha_proto::Capabilities {
+            cores: 1,
+            threads_per_job: 1,
+            f32_isa: dha_koopman::nn::f32_isa().into(),
+            bf16: None,
+            max_memory: 1 << 40,
+            datasets: Vec::new(),
+        },
     };
     let ack: HelloAck = dha_worker::rpc::request(&session, &keys.hello(), &hello, Duration::from_secs(10)).await?;
     let grant: LeaseGrant = dha_worker::rpc::request(

@@ -4,6 +4,7 @@
 
 pub mod data_dir;
 pub mod net;
+pub mod num;
 pub mod out;
 pub mod progress;
 pub mod runtime;

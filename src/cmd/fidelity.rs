@@ -42,7 +42,7 @@ pub struct FidelityArgs {
     pub seeds: Vec<u64>,
     /// Train this many epochs instead of the reference runs' own (test metrics are then only
     /// compared where the epochs agree)
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::cli::num::positive_u32)]
     pub epochs: Option<u32>,
     /// Change one part of the initialisation, to measure what it does: equivariant-weights=
     /// he|torch-uniform, equivariant-bias=zero|uniform, dense=morphosymm|torch-default (repeat
@@ -50,7 +50,7 @@ pub struct FidelityArgs {
     #[arg(long = "init", value_name = "PART=CHOICE")]
     pub init: Vec<String>,
     /// Jobs trained at once, one thread each
-    #[arg(long, value_name = "N", default_value_t = 2)]
+    #[arg(long, value_name = "N", default_value_t = 2, value_parser = crate::cli::num::positive)]
     pub jobs: usize,
     /// Write fidelity.json (every curve and check) and the curve figures (PNG and SVG) here
     #[arg(long, value_name = "DIR")]

@@ -36,7 +36,7 @@ pub struct PredictArgs {
     #[arg(long, value_name = "X0.npy")]
     pub initial: Option<PathBuf>,
     /// Steps to forecast; with --split, default the horizon of the job's test windows
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::cli::num::positive)]
     pub steps: Option<usize>,
     /// Write the forecasts as float64 .npy of shape [n, N + 1, state dim], the initial states
     /// first, in original units (required with --initial)

@@ -31,7 +31,8 @@ pub struct ResultsArgs {
     pub sweep: Option<String>,
     /// Only jobs whose parameter equals a value, e.g. --filter group=C5 --filter
     /// train_ratio=0.5 (keys: any job parameter such as model, group, state_dim, latent_ratio,
-    /// noise_level, train_ratio, seed, or a path like training.lr)
+    /// noise_level, train_ratio, seed, or a path like training.lr; and where a result was
+    /// computed: host, release, isa (e.g. avx2, avx512+amx-bf16), threads)
     #[arg(long, value_name = "KEY=VALUE")]
     pub filter: Vec<String>,
     /// Only jobs in this state
@@ -103,6 +104,10 @@ fn to_json(j: &JobRecord) -> Value {
         "resumed".into(),
         json!(j.resumed.map(|r| json!({"from_attempt": r.from_attempt, "epoch": r.epoch}))),
     );
+    m.insert(
+        "provenance".into(),
+        json!(j.provenance.as_ref().map(|p| json!({"host": p.host, "release": p.release, "isa": p.isa, "threads": p.threads}))),
+    );
     m.insert("result".into(), j.result.clone().unwrap_or(Value::Null));
     Value::Object(m)
 }
@@ -163,6 +168,15 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
     if resumed {
         header.push("resumed".into());
     }
+    // Where results were computed: in the table as one column, when some result says.
+    let ran_on = !narrow || jobs.iter().any(|j| j.provenance.is_some());
+    if ran_on {
+        if narrow {
+            header.push("ran_on".into());
+        } else {
+            header.extend(["host", "release", "isa", "threads"].map(String::from));
+        }
+    }
     if !narrow {
         header.push("attempts".into());
         header.push("worker_id".into());
@@ -190,6 +204,14 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
         });
         if resumed {
             row.push(j.resumed.map(|r| format!("epoch {} from attempt {}", r.epoch, r.from_attempt)).unwrap_or_default());
+        }
+        if ran_on {
+            match (&j.provenance, narrow) {
+                (Some(p), true) => row.push(format!("{} {} x{}", p.host, p.isa, p.threads)),
+                (Some(p), false) => row.extend([p.host.clone(), p.release.clone(), p.isa.clone(), p.threads.to_string()]),
+                (None, true) => row.push(String::new()),
+                (None, false) => row.extend(std::iter::repeat_n(String::new(), 4)),
+            }
         }
         if !narrow {
             row.push(j.attempts.to_string());

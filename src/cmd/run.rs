@@ -22,17 +22,17 @@ pub struct RunArgs {
     /// The sweep file (TOML)
     pub sweep: PathBuf,
     /// Worker processes to start
-    #[arg(long, value_name = "N", default_value_t = 2)]
+    #[arg(long, value_name = "N", default_value_t = 2, value_parser = crate::cli::num::positive)]
     pub workers: usize,
     /// Results database (SQLite); created if missing
     #[arg(long, value_name = "FILE", default_value = "results.db")]
     pub db: PathBuf,
     /// Jobs each worker runs at once (default: the available cores / (workers x threads per
     /// job), at least 1)
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::cli::num::positive)]
     pub slots_per_worker: Option<usize>,
     /// Threads each job uses (never changes a job's numbers)
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = crate::cli::num::positive)]
     pub threads_per_job: usize,
     #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::cli::data_dir::HELP)]
     pub data_dir: Option<PathBuf>,
@@ -43,7 +43,7 @@ pub struct RunArgs {
     #[arg(long, conflicts_with = "figures")]
     pub no_figures: bool,
     /// Lease length in seconds (a hung worker's job is re-queued after this long)
-    #[arg(long, value_name = "SECS", default_value_t = 30)]
+    #[arg(long, value_name = "SECS", default_value_t = 30, value_parser = crate::cli::num::positive_u64)]
     pub lease_secs: u64,
     /// Also serve the live dashboard of the database while the sweep runs (on a loopback
     /// address, default 127.0.0.1:8080); without it, `dha dashboard --db FILE` in another
@@ -54,13 +54,7 @@ pub struct RunArgs {
 
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     init_tracing("warn");
-    if args.workers == 0 {
-        bail!("--workers must be at least 1");
-    }
     let (file_name, source, sweep) = read_sweep(&args.sweep)?;
-    if args.threads_per_job == 0 {
-        bail!("--threads-per-job must be at least 1");
-    }
     let cores = dha_worker::policy::available_cores();
     let slots = args
         .slots_per_worker
@@ -72,7 +66,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         let cluster = LocalCluster::start(&LocalConfig {
             db: args.db.clone(),
             namespace: namespace_for(&args.db),
-            lease: Duration::from_secs(args.lease_secs.max(1)),
+            lease: Duration::from_secs(args.lease_secs),
             grace: Duration::from_secs(5),
             uploads: Default::default(),
         })

@@ -46,10 +46,13 @@ fn status_json(s: &StatusReply) -> serde_json::Value {
             "name": s.name, "queued": s.counts.queued, "running": s.counts.running,
             "done": s.counts.done, "failed": s.counts.failed, "cancelled": s.counts.cancelled,
             "resumed": {"attempts": s.resumed.attempts, "epochs_saved": s.resumed.epochs_saved},
+            "waiting": s.waiting.iter().map(|w| serde_json::json!({
+                "jobs": w.jobs, "first_job": w.first_job, "reason": w.reason,
+            })).collect::<Vec<_>>(),
         })).collect::<Vec<_>>(),
         "workers": s.workers.iter().map(|w| serde_json::json!({
             "worker_id": w.worker_id, "host": w.host, "slots": w.slots, "alive": w.alive,
-            "running": w.running, "completed": w.completed,
+            "running": w.running, "completed": w.completed, "capabilities": w.capabilities,
         })).collect::<Vec<_>>(),
         "models": {"stored": s.models.models, "bytes": s.models.bytes, "results_with_model": s.models.results_with_model},
     })
@@ -87,6 +90,12 @@ fn status_table(s: &StatusReply) -> String {
         ]);
     }
     let mut out = crate::cli::table::render(&rows);
+    for sw in &s.sweeps {
+        for w in &sw.waiting {
+            let jobs = if w.jobs == 1 { format!("job {}", w.first_job) } else { format!("{} jobs (from job {})", w.jobs, w.first_job) };
+            out.push_str(&format!("{}: {jobs} waiting: {}\n", sw.name, w.reason));
+        }
+    }
     let mut workers = vec![vec![
         "worker".to_owned(),
         "host".into(),
@@ -94,8 +103,19 @@ fn status_table(s: &StatusReply) -> String {
         "alive".into(),
         "running".into(),
         "completed".into(),
+        "cpu".into(),
+        "memory".into(),
+        "datasets".into(),
     ]];
     for w in &s.workers {
+        let (cpu, memory, datasets) = match &w.capabilities {
+            Some(c) => (
+                format!("{}{}, {} cores", c.f32_isa, c.bf16.as_ref().map(|b| format!(" + {b}")).unwrap_or_default(), c.cores),
+                dha_proto::caps::bytes(c.max_memory),
+                c.datasets.len().to_string(),
+            ),
+            None => ("-".to_owned(), "-".to_owned(), "-".to_owned()),
+        };
         workers.push(vec![
             w.worker_id.clone(),
             w.host.clone(),
@@ -103,6 +123,9 @@ fn status_table(s: &StatusReply) -> String {
             if w.alive { "yes" } else { "no" }.into(),
             w.running.to_string(),
             w.completed.to_string(),
+            cpu,
+            memory,
+            datasets,
         ]);
     }
     out.push('\n');

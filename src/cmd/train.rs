@@ -28,7 +28,7 @@ pub struct TrainArgs {
     #[arg(long, value_name = "MODEL.safetensors")]
     pub save_model: Option<PathBuf>,
     /// Threads for the matrix products
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = crate::cli::num::positive)]
     pub threads: usize,
     #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::cli::data_dir::HELP)]
     pub data_dir: Option<PathBuf>,
@@ -37,8 +37,20 @@ pub struct TrainArgs {
 pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(&args.job).with_context(|| format!("cannot read {}", args.job.display()))?;
     let spec = JobSpec::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.job.display()))?;
-    if args.threads == 0 {
-        bail!("--threads must be at least 1");
+    // Refused before anything is allocated: a job larger than this machine would end the
+    // process when an allocation fails.
+    let limit = dha_worker::caps::default_max_memory();
+    let estimate = dha_proto::memory::estimate(&spec, None);
+    if estimate.bytes > limit {
+        bail!(
+            "{}: the job {}",
+            args.job.display(),
+            dha_proto::memory::too_large(
+                &spec,
+                &format!("more than this machine may use ({}, nine tenths of its memory or cgroup limit)", dha_proto::caps::bytes(limit)),
+                "run it on a worker of a larger machine",
+            )
+        );
     }
     let ctx = ExecContext::new(crate::cli::data_dir::resolve(args.data_dir.as_deref()), args.threads);
     let mut metrics = match &args.metrics {
@@ -99,5 +111,15 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         "state_pred_loss {:.6}  mse {:.6}  epochs {} (best {})  {:.1}s",
         result.state_pred_loss, result.mse, result.epochs, result.best_epoch, result.train_seconds
     );
+    if let Some(peak) = peak_rss() {
+        eprintln!("memory: peak {} resident, estimated {}", dha_proto::caps::bytes(peak), estimate.describe());
+    }
     Ok(())
+}
+
+/// This process's peak resident memory (`VmHWM` of `/proc/self/status`), in bytes.
+fn peak_rss() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    Some(line.split_whitespace().nth(1)?.parse::<u64>().ok()? * 1024)
 }

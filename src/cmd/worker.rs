@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::Args;
 use dha_worker::WorkerConfig;
 use dha_worker::spool::Spool;
@@ -21,11 +21,11 @@ pub struct WorkerArgs {
     pub connect: Vec<String>,
     /// Jobs run at once (default: the available cores / threads per job, so that the machine
     /// is busy and not oversubscribed)
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::cli::num::positive)]
     pub slots: Option<usize>,
     /// Threads each job uses (a job's numbers do not depend on it; one job on 2 threads runs
     /// about 1.9x faster, 2 jobs on 1 thread each 2x)
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = crate::cli::num::positive)]
     pub threads_per_job: usize,
     #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::cli::data_dir::HELP)]
     pub data_dir: Option<PathBuf>,
@@ -38,10 +38,10 @@ pub struct WorkerArgs {
     #[arg(long, value_name = "ID")]
     pub worker_id: Option<String>,
     /// Metric points per published batch at most
-    #[arg(long, value_name = "N", default_value_t = 1000)]
+    #[arg(long, value_name = "N", default_value_t = 1000, value_parser = crate::cli::num::positive)]
     pub metric_batch: usize,
     /// A partial metric batch is published after this many milliseconds
-    #[arg(long, value_name = "MS", default_value_t = 200)]
+    #[arg(long, value_name = "MS", default_value_t = 200, value_parser = crate::cli::num::positive_u64)]
     pub metric_flush_ms: u64,
     /// The least time between two checkpoints of a running job, in seconds (a job checkpoints
     /// every `training.checkpoint_every` epochs, 10 unless its spec says otherwise, but not
@@ -54,6 +54,18 @@ pub struct WorkerArgs {
     /// SIGTERM exits at once (the spool keeps every undelivered outcome)
     #[arg(long, value_name = "SECS", default_value = "30", value_parser = crate::cli::net::parse_secs)]
     pub shutdown_grace_secs: Duration,
+    /// Memory this worker's running jobs may use together, e.g. 16G or 512M (default: nine
+    /// tenths of the machine's memory or of the cgroup's limit, as under Slurm, whichever is
+    /// smaller). Each job's peak is estimated from its sizes: the coordinator leases a job only
+    /// to a worker with room for it, and this worker gives back one that would not fit, so no
+    /// job runs the machine out of memory
+    #[arg(long, value_name = "SIZE", env = "DHA_MAX_MEMORY", value_parser = crate::cli::num::memory)]
+    pub max_memory: Option<u64>,
+    /// Announce and behave as a CPU without bf16 products (AMX, AVX-512 BF16): the coordinator
+    /// leases this worker no `precision = "bf16"` job. Keeps bf16 jobs off a node, and tests a
+    /// mixed cluster on one machine
+    #[arg(long)]
+    pub no_bf16: bool,
     #[command(flatten)]
     pub net: NetArgs,
 }
@@ -63,14 +75,8 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
     let keys = args.net.keys()?;
     let mut net = args.net.client_settings(&args.connect)?;
     net.connect_timeout_ms = None;
-    if args.threads_per_job == 0 {
-        bail!("--threads-per-job must be at least 1");
-    }
     let cores = dha_worker::policy::available_cores();
     let slots = args.slots.unwrap_or_else(|| dha_worker::policy::default_slots(cores, 1, args.threads_per_job));
-    if slots == 0 {
-        bail!("--slots must be at least 1");
-    }
     if let Some(warning) = dha_worker::policy::oversubscription(cores, slots, args.threads_per_job) {
         tracing::warn!("{warning}");
     }
@@ -84,9 +90,11 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
         threads_per_job: args.threads_per_job,
         data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
         metric_batch: args.metric_batch,
-        metric_flush: Duration::from_millis(args.metric_flush_ms.max(1)),
+        metric_flush: Duration::from_millis(args.metric_flush_ms),
         checkpoint_interval: args.checkpoint_secs,
         grace: args.shutdown_grace_secs,
+        max_memory: args.max_memory,
+        no_bf16: args.no_bf16,
     };
     let grace = args.shutdown_grace_secs;
     runtime(slots + 4)?.block_on(async {

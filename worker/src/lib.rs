@@ -3,12 +3,14 @@
 //! - [`run`]: the worker's tasks (lease loop, jobs on blocking threads, metric streaming,
 //!   lease renewal, delivery until acknowledged, graceful shutdown).
 //! - [`spool`]: outcomes on local disk until the coordinator acknowledges them.
+//! - [`caps`]: what this worker can run (told in its hello), and the check of a leased job.
 //! - [`execute`]: one job, synchronous (the numerics).
 //! - [`fidelity`]: dha's learning curves against the paper's own code's (`dha fidelity`): the
 //!   reference runs' jobs trained locally, and checks with their bands and verdicts.
 //!
 //! The worker never touches SQLite; everything it knows about jobs comes in leases.
 
+pub mod caps;
 pub mod execute;
 pub mod fidelity;
 pub mod policy;

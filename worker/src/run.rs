@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use dha_proto::net::NetSettings;
 use dha_proto::{
-    AttemptRef, DecodeError, Delivery, DeliveryAck, ErrorCode, FailureKind, HelloAck, Keys, Lease, LeaseGrant,
+    AttemptRef, Capabilities, DecodeError, Delivery, DeliveryAck, ErrorCode, FailureKind, HelloAck, Keys, Lease, LeaseGrant,
     LeaseRequest, MetricPoint, UploadChunk, BlobKind, BlobRef, Outcome, RenewReply, RenewRequest, UploadAck, WorkerHello,
 };
 use serde::Serialize;
@@ -52,6 +52,10 @@ pub struct WorkerConfig {
     pub checkpoint_interval: Duration,
     /// How long a shutdown waits for running jobs to checkpoint and deliveries to finish.
     pub grace: Duration,
+    /// `--max-memory` (`None`: the machine's or cgroup's, [`crate::caps::default_max_memory`]).
+    pub max_memory: Option<u64>,
+    /// `--no-bf16`: announce and behave as a CPU without bf16 products.
+    pub no_bf16: bool,
 }
 
 impl WorkerConfig {
@@ -73,7 +77,7 @@ pub enum WorkerError {
     Config(#[from] dha_zenoh::ConfigError),
     #[error("cannot open the Zenoh session: {0}")]
     Zenoh(String),
-    #[error("the coordinator speaks another protocol version: {0}; run the same dha release everywhere")]
+    #[error("the coordinator refused this worker: {0}")]
     Version(String),
     #[error("the coordinator refused this worker: {0}")]
     Refused(String),
@@ -108,6 +112,10 @@ struct Shared {
     /// The coordinator's model limits, from its last hello answer.
     max_model_bytes: AtomicU64,
     chunk_bytes: AtomicU64,
+    /// What this worker told the coordinator it can run.
+    caps: Capabilities,
+    /// Estimated memory of each running attempt.
+    memory: Mutex<HashMap<AttemptRef, u64>>,
 }
 
 impl Shared {
@@ -117,6 +125,12 @@ impl Shared {
     }
 
     /// Stops renewing an attempt.
+    fn forget_memory(&self, key: AttemptRef) {
+        if let Ok(mut m) = self.memory.lock() {
+            m.remove(&key);
+        }
+    }
+
     fn forget(&self, key: AttemptRef) {
         if let Ok(mut running) = self.running.lock() {
             running.remove(&key);
@@ -196,7 +210,19 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
             std::future::pending::<()>().await
         } => unreachable!(),
     };
-    let Some(ack) = say_hello(&session, &config, &mut shutdown).await? else {
+    let caps = crate::caps::detect(
+        &crate::caps::CapsConfig { threads_per_job: config.threads_per_job, max_memory: config.max_memory, no_bf16: config.no_bf16 },
+        &config.data_dir,
+    );
+    info!(
+        cores = caps.cores,
+        f32 = %caps.f32_isa,
+        bf16 = caps.bf16.as_deref().unwrap_or("none"),
+        max_memory = %dha_proto::caps::bytes(caps.max_memory),
+        datasets = caps.datasets.len(),
+        "capabilities"
+    );
+    let Some(ack) = say_hello(&session, &config, &caps, &mut shutdown).await? else {
         let _ = tokio::time::timeout(Duration::from_secs(3), session.close()).await;
         return Ok(());
     };
@@ -219,6 +245,8 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
         shutdown: shutdown.clone(),
         max_model_bytes: AtomicU64::new(ack.max_model_bytes),
         chunk_bytes: AtomicU64::new(ack.chunk_bytes.max(1)),
+        caps,
+        memory: Mutex::new(HashMap::new()),
     });
     let mut jobs: JoinSet<()> = JoinSet::new();
     let deliveries = Arc::new(Mutex::new(JoinSet::new()));
@@ -277,7 +305,7 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
             Err(RpcError::Refused(e)) if e.code == ErrorCode::Invalid && e.message.contains("unknown worker") => {
                 info!("the coordinator does not know this worker (new database?): saying hello again");
                 drop(permits);
-                match say_hello(&shared.session, &shared.config, &mut shutdown).await? {
+                match say_hello(&shared.session, &shared.config, &shared.caps, &mut shutdown).await? {
                     Some(ack) => shared.limits(&ack),
                     None => break 'lease,
                 }
@@ -285,8 +313,8 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
             Err(RpcError::Refused(e)) if e.code == ErrorCode::Version => {
                 return Err(WorkerError::Version(e.message));
             }
-            Err(RpcError::Decode(DecodeError::Version { got, expected })) => {
-                return Err(WorkerError::Version(format!("it speaks {got}, this worker {expected}")));
+            Err(RpcError::Decode(DecodeError::Version { got, release, .. })) => {
+                return Err(WorkerError::Version(dha_proto::version_mismatch(got, release.as_deref())));
             }
             Err(e) => {
                 drop(permits);
@@ -363,6 +391,7 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
 async fn say_hello(
     session: &zenoh::Session,
     config: &WorkerConfig,
+    caps: &Capabilities,
     shutdown: &mut watch::Receiver<bool>,
 ) -> Result<Option<HelloAck>, WorkerError> {
     let hello = WorkerHello {
@@ -371,6 +400,7 @@ async fn say_hello(
         pid: std::process::id(),
         slots: config.slots as u32,
         release: env!("CARGO_PKG_VERSION").to_owned(),
+        capabilities: caps.clone(),
     };
     let mut backoff = Duration::from_millis(50);
     let mut told = false;
@@ -385,8 +415,8 @@ async fn say_hello(
             Err(RpcError::Refused(e)) if e.code == ErrorCode::Version => {
                 return Err(WorkerError::Version(e.message));
             }
-            Err(RpcError::Decode(DecodeError::Version { got, expected })) => {
-                return Err(WorkerError::Version(format!("it speaks {got}, this worker {expected}")));
+            Err(RpcError::Decode(DecodeError::Version { got, release, .. })) => {
+                return Err(WorkerError::Version(dha_proto::version_mismatch(got, release.as_deref())));
             }
             Err(RpcError::Refused(e)) if !e.code.retryable() => {
                 return Err(WorkerError::Refused(e.to_string()));
@@ -472,6 +502,22 @@ async fn run_job(
     lease: Lease,
 ) {
     let key = AttemptRef { job_id: lease.job_id, attempt: lease.attempt };
+    let in_use: u64 = shared.memory.lock().map(|m| m.values().sum()).unwrap_or(0);
+    if let Err((why, busy)) = crate::caps::check(&lease.spec, &shared.caps, &shared.config.data_dir, in_use) {
+        // Before anything of the job is allocated: the machine's limit, not the job's fault.
+        let outcome = if busy {
+            info!(reason = %why, "job given back until the running ones end");
+            Outcome::Released
+        } else {
+            warn!(reason = %why, "job given back: this worker cannot run it");
+            Outcome::Failed { kind: FailureKind::Machine, error: why }
+        };
+        finish(shared, deliveries, key, (outcome, None), Vec::new(), None).await;
+        return;
+    }
+    if let Ok(mut m) = shared.memory.lock() {
+        m.insert(key, dha_proto::memory::estimate(&lease.spec, None).bytes);
+    }
     // Training jobs checkpoint unless their spec says 0; no-op jobs when it asks for it.
     let checkpoints = match lease.spec.system {
         dha_proto::SystemSpec::Noop { .. } => lease.spec.training.checkpoint_every.is_some_and(|e| e > 0),
@@ -582,6 +628,7 @@ async fn run_job(
         },
         Ok(Err(f)) if f.interrupted => {
             shared.forget(key);
+            shared.forget_memory(key);
             if control.revoked.load(Ordering::Relaxed) {
                 info!("job stopped: its lease was revoked");
                 return;
@@ -594,6 +641,20 @@ async fn run_job(
         }
         Err(e) => Outcome::Failed { kind: dha_proto::FailureKind::Internal, error: format!("the job panicked: {e}") },
     };
+    shared.forget_memory(key);
+    finish(shared, deliveries, key, (outcome, Some(crate::caps::provenance(&lease.spec, &shared.caps))), points, model).await;
+}
+
+/// Hands an attempt's outcome to the coordinator: a release at once (best effort), anything
+/// else through the spool until acknowledged.
+async fn finish(
+    shared: &Arc<Shared>,
+    deliveries: &Arc<Mutex<JoinSet<()>>>,
+    key: AttemptRef,
+    (outcome, provenance): (Outcome, Option<dha_proto::Provenance>),
+    points: Vec<MetricPoint>,
+    model: Option<Vec<u8>>,
+) {
     let released = matches!(outcome, Outcome::Released);
     let entry = SpoolEntry {
         delivery: Delivery {
@@ -603,6 +664,7 @@ async fn run_job(
             outcome,
             metric_count: points.len() as u64,
             metrics: None,
+            provenance,
         },
         metrics: points,
     };

@@ -404,6 +404,7 @@ mod tests {
                 outcome: Outcome::Released,
                 metric_count: 1,
                 metrics: None,
+                provenance: None,
             },
             metrics: vec![MetricPoint { step: 0, name: "x".into(), value: f64::NAN }],
         }

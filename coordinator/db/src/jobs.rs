@@ -24,6 +24,10 @@ pub struct JobFilter {
     pub equals: Vec<(String, String)>,
 }
 
+/// The result columns of where it was computed that [`JobFilter::equals`] takes besides the job
+/// columns and parameters: the worker's host, release, instruction set and threads.
+pub const PROVENANCE_COLUMNS: [&str; 4] = ["host", "release", "isa", "threads"];
+
 /// The job columns [`JobFilter::equals`] takes.
 pub const FILTER_COLUMNS: [&str; 7] = ["id", "config_hash", "seed", "status", "attempts", "created_at", "updated_at"];
 
@@ -49,6 +53,8 @@ pub struct JobRecord {
     pub model_sha256: Option<String>,
     /// Where the result's attempt continued from, when it resumed from a checkpoint.
     pub resumed: Option<crate::Resumed>,
+    /// Where the result was computed (`None`: not done, or a result of an older release).
+    pub provenance: Option<dha_proto::Provenance>,
 }
 
 /// Mean and spread over seeds of one parameter combination of a sweep.
@@ -140,6 +146,20 @@ pub struct JobDetail {
     pub model: Option<dha_proto::BlobRef>,
     /// The largest `|lambda|` of the result's Koopman operator.
     pub spectral_radius: Option<f64>,
+    /// Where the result was computed.
+    pub provenance: Option<dha_proto::Provenance>,
+}
+
+/// A result's provenance columns (host, release, isa, threads from `at`), when it has them.
+fn provenance(row: &sqlx::sqlite::SqliteRow, at: usize) -> Result<Option<dha_proto::Provenance>, DbError> {
+    let host: Option<String> = get(row, at)?;
+    let Some(host) = host else { return Ok(None) };
+    Ok(Some(dha_proto::Provenance {
+        host,
+        release: get::<Option<String>>(row, at + 1)?.unwrap_or_default(),
+        isa: get::<Option<String>>(row, at + 2)?.unwrap_or_default(),
+        threads: get::<Option<i64>>(row, at + 3)?.unwrap_or(0).clamp(0, i64::from(u32::MAX)) as u32,
+    }))
 }
 
 impl Db {
@@ -148,7 +168,8 @@ impl Db {
         let params: Vec<Column> = param_columns().collect();
         let mut q: QueryBuilder<Sqlite> = QueryBuilder::new(format!(
             "SELECT j.id, s.name, j.config_hash, j.seed, j.status, j.attempts, j.error, {},
-               r.result, r.state_pred_loss, r.worker_id, r.attempt, r.model_sha256, a.resumed_from, a.resumed_epoch
+               r.result, r.state_pred_loss, r.worker_id, r.attempt, r.model_sha256, a.resumed_from, a.resumed_epoch,
+               r.host, r.release, r.isa, r.threads
              FROM jobs j JOIN sweeps s ON s.id = j.sweep_id
              LEFT JOIN results r ON r.job_id = j.id
              LEFT JOIN attempts a ON a.job_id = r.job_id AND a.attempt = r.attempt WHERE 1",
@@ -165,7 +186,30 @@ impl Db {
                 "job" | "job_id" => "id",
                 other => other,
             };
-            let column = schema::resolve(name, &FILTER_COLUMNS)?;
+            if let Some(&col) = PROVENANCE_COLUMNS.iter().find(|c| **c == name) {
+                match col {
+                    "threads" => {
+                        let v: i64 = text.parse().map_err(|_| crate::FilterError::BadValue {
+                            key: key.clone(),
+                            value: text.clone(),
+                            column: "threads",
+                            expected: "an integer",
+                        })?;
+                        q.push(" AND r.threads = ").push_bind(v);
+                    }
+                    _ => {
+                        q.push(format!(" AND r.{col} = ")).push_bind(text.clone());
+                    }
+                }
+                continue;
+            }
+            let column = schema::resolve(name, &FILTER_COLUMNS).map_err(|e| match e {
+                crate::FilterError::UnknownKey { key, mut known } => {
+                    known.extend(PROVENANCE_COLUMNS);
+                    crate::FilterError::UnknownKey { key, known }
+                }
+                other => other,
+            })?;
             push_filter(&mut q, column.name, &bind(key, text, column)?);
         }
         q.push(" ORDER BY j.id");
@@ -197,6 +241,7 @@ impl Db {
                     result_attempt: get(row, after + 3)?,
                     model_sha256: get(row, after + 4)?,
                     resumed: crate::Resumed::of(get(row, after + 5)?, get(row, after + 6)?),
+                    provenance: provenance(row, after + 7)?,
                 })
             })
             .collect()
@@ -344,7 +389,8 @@ impl Db {
         let Some(row) = sqlx::query(
             "SELECT j.id, j.sweep_id, s.name, j.status, j.seed, j.config_hash, j.attempts, j.error, j.spec,
                j.created_at, j.updated_at, r.result, r.attempt, r.model_sha256,
-               (SELECT m.size FROM models m WHERE m.sha256 = r.model_sha256), r.spectral_radius
+               (SELECT m.size FROM models m WHERE m.sha256 = r.model_sha256), r.spectral_radius,
+               r.host, r.release, r.isa, r.threads
              FROM jobs j JOIN sweeps s ON s.id = j.sweep_id LEFT JOIN results r ON r.job_id = j.id
              WHERE j.id = ?1",
         )
@@ -373,6 +419,7 @@ impl Db {
                 (None, _) => None,
             },
             spectral_radius: get(&row, 15)?,
+            provenance: provenance(&row, 16)?,
         }))
     }
 

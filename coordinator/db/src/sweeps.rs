@@ -69,7 +69,12 @@ impl Db {
             let status: Option<String> = get(row, 1)?;
             let n = get::<i64>(row, 2)?.max(0) as u64;
             if sweeps.last().is_none_or(|s| s.name != name) {
-                sweeps.push(SweepStatus { name, counts: JobCounts::default(), resumed: ResumeCounts::default() });
+                sweeps.push(SweepStatus {
+                    name,
+                    counts: JobCounts::default(),
+                    resumed: ResumeCounts::default(),
+                    waiting: Vec::new(),
+                });
             }
             let Some(last) = sweeps.last_mut() else { continue };
             let counts = &mut last.counts;
@@ -100,7 +105,7 @@ impl Db {
                 s.resumed = ResumeCounts { attempts: attempts.max(0) as u64, epochs_saved: epochs.max(0) as u64 };
             }
         }
-        let workers = self
+        let workers: Vec<WorkerStatus> = self
             .workers()
             .await?
             .into_iter()
@@ -115,10 +120,90 @@ impl Db {
                     alive: w.alive,
                     worker_id: w.id,
                     host: w.host,
+                    capabilities: w.capabilities,
                 })
             })
             .collect::<Result<_, DbError>>()?;
+        self.waiting(sweep, &mut sweeps, &workers).await?;
         Ok(StatusReply { sweeps, workers, models: self.model_store().await? })
+    }
+
+    /// Fills in what the queued jobs of `sweeps` wait for: the requirements no alive worker
+    /// meets (`dha_proto::caps::waiting_reason`), and the jobs every alive worker gave back as
+    /// unfit.
+    async fn waiting(&self, sweep: Option<&str>, sweeps: &mut [SweepStatus], workers: &[WorkerStatus]) -> Result<(), DbError> {
+        if sweeps.iter().all(|s| s.counts.queued == 0) {
+            return Ok(());
+        }
+        let alive: Vec<(&str, &dha_proto::Capabilities)> =
+            workers.iter().filter(|w| w.alive).filter_map(|w| Some((w.worker_id.as_str(), w.capabilities.as_ref()?))).collect();
+        let groups = sqlx::query(
+            "SELECT s.name, j.needs_bf16, COALESCE(j.mem_bytes, 0), j.dataset, count(*), min(j.id) FROM jobs j
+             JOIN sweeps s ON s.id = j.sweep_id
+             WHERE j.status = 'queued' AND (?1 IS NULL OR s.name = ?1)
+             GROUP BY s.id, j.needs_bf16, j.mem_bytes, j.dataset ORDER BY s.id, min(j.id)",
+        )
+        .bind(sweep)
+        .fetch_all(&self.pool)
+        .await?;
+        let caps: Vec<&dha_proto::Capabilities> = alive.iter().map(|(_, c)| *c).collect();
+        for row in &groups {
+            let name: String = get(row, 0)?;
+            let needs = dha_proto::Requirements {
+                bf16: get::<i64>(row, 1)? == 1,
+                memory: dha_proto::memory::MemoryEstimate { bytes: get::<i64>(row, 2)?.max(0) as u64, ..Default::default() },
+                dataset: get(row, 3)?,
+            };
+            let Some(reason) = dha_proto::caps::waiting_reason(&needs, &caps) else { continue };
+            if let Some(s) = sweeps.iter_mut().find(|s| s.name == name) {
+                let (jobs, first_job) = (get::<i64>(row, 4)?.max(0) as u64, get::<i64>(row, 5)?);
+                match s.waiting.iter_mut().find(|w| w.reason == reason) {
+                    Some(w) => {
+                        w.jobs += jobs;
+                        w.first_job = w.first_job.min(first_job);
+                    }
+                    None => s.waiting.push(dha_proto::Waiting { jobs, first_job, reason }),
+                }
+            }
+        }
+        if alive.is_empty() {
+            return Ok(());
+        }
+        // Jobs some worker gave back: waiting when every alive worker did, or cannot run them.
+        let unfit = sqlx::query(
+            "SELECT s.name, j.id, a.worker_id, a.unfit FROM attempts a JOIN jobs j ON j.id = a.job_id
+             JOIN sweeps s ON s.id = j.sweep_id
+             WHERE a.unfit IS NOT NULL AND j.status = 'queued' AND (?1 IS NULL OR s.name = ?1)
+             ORDER BY j.id, a.attempt",
+        )
+        .bind(sweep)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut by_job: Vec<(String, i64, Vec<(String, String)>)> = Vec::new();
+        for row in &unfit {
+            let (name, job): (String, i64) = (get(row, 0)?, get(row, 1)?);
+            let entry = (get::<String>(row, 2)?, get::<String>(row, 3)?);
+            match by_job.last_mut() {
+                Some((_, j, list)) if *j == job => list.push(entry),
+                _ => by_job.push((name, job, vec![entry])),
+            }
+        }
+        for (name, job, gave_back) in by_job {
+            if !alive.iter().all(|(id, _)| gave_back.iter().any(|(w, _)| w == id)) {
+                continue;
+            }
+            let Some(s) = sweeps.iter_mut().find(|s| s.name == name) else { continue };
+            let last = gave_back.last().map(|(w, why)| format!("`{w}`: {why}")).unwrap_or_default();
+            let reason = format!("every attached worker gave it back as unfit (last {last})");
+            match s.waiting.iter_mut().find(|w| w.reason == reason) {
+                Some(w) => {
+                    w.jobs += 1;
+                    w.first_job = w.first_job.min(job);
+                }
+                None => s.waiting.push(dha_proto::Waiting { jobs: 1, first_job: job, reason }),
+            }
+        }
+        Ok(())
     }
 
     /// Rows in each table.

@@ -21,6 +21,8 @@ pub struct WorkerRow {
     pub running: i64,
     /// Attempts it completed with a result.
     pub completed: i64,
+    /// What it told in its hello (`None`: a worker of an older release).
+    pub capabilities: Option<dha_proto::Capabilities>,
 }
 
 impl Db {
@@ -29,7 +31,8 @@ impl Db {
         let rows = sqlx::query(
             "SELECT w.id, w.host, w.pid, w.slots, w.release, w.first_seen, w.last_seen, w.alive,
                (SELECT count(*) FROM attempts a WHERE a.worker_id = w.id AND a.outcome IS NULL),
-               (SELECT count(*) FROM attempts a WHERE a.worker_id = w.id AND a.outcome = 'done')
+               (SELECT count(*) FROM attempts a WHERE a.worker_id = w.id AND a.outcome = 'done'),
+               w.capabilities
              FROM workers w ORDER BY w.first_seen, w.id",
         )
         .fetch_all(&self.pool)
@@ -47,6 +50,12 @@ impl Db {
                     alive: get::<i64>(r, 7)? == 1,
                     running: get(r, 8)?,
                     completed: get(r, 9)?,
+                    capabilities: match get::<Option<String>>(r, 10)? {
+                        Some(text) => Some(serde_json::from_str(&text).map_err(|e| {
+                            DbError::Decode(format!("column `capabilities` of worker `{}`: {e}", get::<String>(r, 0).unwrap_or_default()))
+                        })?),
+                        None => None,
+                    },
                 })
             })
             .collect()

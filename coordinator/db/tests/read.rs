@@ -58,7 +58,7 @@ fn points(n: u64) -> Vec<MetricPoint> {
 
 async fn deliver(store: &Store, a: AttemptRef, outcome: Outcome, metric_count: u64, model: Option<Vec<u8>>) {
     let d =
-        Delivery { worker_id: "w1".into(), job_id: a.job_id, attempt: a.attempt, outcome, metric_count, metrics: None };
+        Delivery { worker_id: "w1".into(), job_id: a.job_id, attempt: a.attempt, outcome, metric_count, metrics: None, provenance: None };
     store.deliver(d, model).await.unwrap();
 }
 
@@ -71,7 +71,7 @@ async fn fixture() -> TempDb {
     let writer = tokio::spawn(task.run());
     store.submit(Sweep::parse("s.toml", SWEEP).unwrap(), "s.toml", SWEEP).await.unwrap();
     let hello =
-        WorkerHello { worker_id: "w1".into(), host: "node-a".into(), pid: 42, slots: 4, release: "test".into() };
+        WorkerHello { worker_id: "w1".into(), host: "node-a".into(), pid: 42, slots: 4, release: "test".into(), capabilities: dha_test_support::capabilities() };
     store.hello(hello).await.unwrap();
     let leases = store.lease("w1", 5).await.unwrap();
     for (i, lease) in leases.iter().enumerate() {

@@ -18,11 +18,11 @@
 //! | call | returns | raises |
 //! | --- | --- | --- |
 //! | [`Store::hello`] | `()`: the worker row exists, alive; an id seen before with another host or pid is a restarted worker, whose running attempts end `lost` and are re-queued (or failed) | |
-//! | [`Store::lease`] | up to `max_jobs` queued jobs, oldest first, each now `running` on a new attempt held by the worker with a deadline `lease_ms` from now, with the job's checkpoint to resume from when it has one (recorded on the attempt); empty when nothing is queued | `UnknownWorker` (no hello yet) |
+//! | [`Store::lease`] | up to `max_jobs` queued jobs the worker can run (its capabilities meet the job's requirements: bf16, dataset, and memory beside what its running jobs hold; not one it gave back as unfit), oldest first, each now `running` on a new attempt held by the worker with a deadline `lease_ms` from now, with the job's checkpoint to resume from when it has one (recorded on the attempt); empty when nothing is queued for it. Queued jobs whose estimated memory exceeds the `--max-memory` of every worker attached (seen within `attached`) fail at once, naming their estimate | `UnknownWorker` (no hello yet) |
 //! | [`Store::save_checkpoint`] | `true`: the checkpoint replaced the job's one (one statement); `false`: the attempt is not the job's open one, nothing changed | `UnknownJob` |
 //! | [`Store::discard_checkpoint`] | `()`: that checkpoint (if still the job's) is deleted, the reason kept on the attempt | |
 //! | [`Store::renew`] | the attempts the worker must stop (not its current lease any more: expired and re-queued, cancelled, finished elsewhere); the others' deadlines are pushed `lease_ms` from now | |
-//! | [`Store::deliver`] | a [`DeliveryAck`]: `Committed` (the outcome is stored; a done outcome with its model, in the same transaction), `Duplicate` (this attempt's outcome was stored before: nothing changed), `Stale` (the attempt is no longer current and its outcome is not wanted: nothing changed), `NeedMetrics` (fewer points stored than `metric_count`: nothing but the points sent along changed), `NeedModel` (the outcome names a model whose bytes neither came along nor are stored: nothing but the points changed) | `UnknownJob`, `UnknownAttempt`, `NotHolder` (the attempt belongs to another worker), `Invalid` (a training job's result without a model, or bytes that are not the named model) |
+//! | [`Store::deliver`] | a [`DeliveryAck`]: `Committed` (the outcome is stored; a `machine` failure re-queues the job without counting the attempt, which is marked unfit for that worker; a done outcome with its model, in the same transaction), `Duplicate` (this attempt's outcome was stored before: nothing changed), `Stale` (the attempt is no longer current and its outcome is not wanted: nothing changed), `NeedMetrics` (fewer points stored than `metric_count`: nothing but the points sent along changed), `NeedModel` (the outcome names a model whose bytes neither came along nor are stored: nothing but the points changed) | `UnknownJob`, `UnknownAttempt`, `NotHolder` (the attempt belongs to another worker), `Invalid` (a training job's result without a model, or bytes that are not the named model) |
 //! | [`Store::ingest`] | does not wait: points of an attempt held by the batch's worker are stored (a point already stored is kept), others are dropped and logged; `false` when the writer's queue is full and the batch was dropped | |
 //! | [`Store::submit`] | jobs added and already present (a job is its (config hash, seed) within the sweep); the sweep's file and `max_attempts` are replaced by the latest submission's | `Invalid` (a seed above 2^63) |
 //! | [`Store::cancel`] | jobs cancelled (queued or running before); their attempts end as `cancelled` | `UnknownSweep` |
@@ -30,7 +30,7 @@
 //! | [`Store::expire`] | attempts whose deadline passed before `now`; each ends `expired` and its job is re-queued, or failed once `max_attempts` attempts were lost | |
 //! | [`Store::worker_gone`] | the worker's running attempts, ended `lost` and re-queued (or failed) like expired ones; the worker is marked not alive | |
 //! | [`Store::worker_alive`] | `()`: the worker's `alive` flag (unknown workers are ignored) | |
-//! | [`Store::recover`] | running attempts given a fresh deadline `lease_ms` from now (their workers may still deliver); every worker is marked not alive until its liveliness token is seen again | |
+//! | [`Store::recover`] | running attempts given a fresh deadline `lease_ms` from now (their workers may still deliver); every worker is marked not alive until its liveliness token is seen again; jobs submitted by an older release get their requirements | |
 //!
 //! Invariant kept by every call: a job is `running` exactly when one of its attempts has no
 //! outcome, and that attempt is its latest (`attempts`). A job is `done` at most once: its
@@ -113,11 +113,14 @@ pub struct StoreConfig {
     pub queue: usize,
     /// Commands applied in one transaction at most.
     pub batch: usize,
+    /// A worker seen this recently counts as attached when a job's memory is checked against
+    /// every worker's (a coordinator just restarted has not heard from them all yet).
+    pub attached: Duration,
 }
 
 impl Default for StoreConfig {
     fn default() -> Self {
-        StoreConfig { lease: Duration::from_secs(30), queue: 8192, batch: 2048 }
+        StoreConfig { lease: Duration::from_secs(30), queue: 8192, batch: 2048, attached: Duration::from_secs(60) }
     }
 }
 
@@ -166,9 +169,19 @@ impl PreparedSweep {
             .jobs
             .chunks(Self::CHUNK)
             .map(|chunk| {
-                let rows: Vec<(String, u64, String)> = chunk
+                let rows: Vec<(String, u64, String, bool, u64, Option<String>)> = chunk
                     .iter()
-                    .map(|j| (j.config_hash(), j.seed, serde_json::to_string(j).expect("a job spec always serialises")))
+                    .map(|j| {
+                        let needs = dha_proto::Requirements::of(j);
+                        (
+                            j.config_hash(),
+                            j.seed,
+                            serde_json::to_string(j).expect("a job spec always serialises"),
+                            needs.bf16,
+                            needs.memory.bytes,
+                            needs.dataset,
+                        )
+                    })
                     .collect();
                 serde_json::to_string(&rows).expect("plain data serialises")
             })

@@ -45,7 +45,7 @@ fn sweep(src: &str) -> Sweep {
 }
 
 fn hello(id: &str) -> WorkerHello {
-    WorkerHello { worker_id: id.into(), host: "h".into(), pid: 1, slots: 2, release: "test".into() }
+    WorkerHello { worker_id: id.into(), host: "h".into(), pid: 1, slots: 2, release: "test".into(), capabilities: dha_test_support::capabilities() }
 }
 
 fn result(seed: f64) -> JobResult {
@@ -82,6 +82,7 @@ fn done(worker: &str, a: AttemptRef, metric_count: u64) -> Delivery {
         outcome: Outcome::Done { result: result(1.0), model: None },
         metric_count,
         metrics: None,
+        provenance: None,
     }
 }
 

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use dha_proto::{
     AttemptRef, BlobRef, CheckpointDiscard, CheckpointSave, Delivery, DeliveryAck, JobResult, JobSpec, Lease,
-    MetricBatch, MetricPoint, Outcome, ResumeFrom, SubmitReply, WorkerHello,
+    Capabilities, FailureKind, MetricBatch, MetricPoint, Outcome, Provenance, ResumeFrom, SubmitReply, WorkerHello,
 };
 use sqlx::{Connection, Row, SqliteConnection};
 use tokio::sync::mpsc;
@@ -61,8 +61,11 @@ async fn exec(conn: &mut SqliteConnection, sql: &'static str) -> Result<(), Stor
 pub(crate) struct Writer {
     conn: SqliteConnection,
     lease_ms: i64,
+    attached_ms: i64,
     batch: usize,
     sweep_names: HashMap<i64, String>,
+    /// Workers' capabilities as told in their hellos (read from the database after a restart).
+    capabilities: HashMap<String, Option<Capabilities>>,
 }
 
 /// What an attempt of a job looks like when a delivery arrives.
@@ -77,8 +80,10 @@ impl Writer {
         Writer {
             conn,
             lease_ms: config.lease.as_millis() as i64,
+            attached_ms: config.attached.as_millis() as i64,
             batch: config.batch.max(1),
             sweep_names: HashMap::new(),
+            capabilities: HashMap::new(),
         }
     }
 
@@ -227,12 +232,13 @@ impl Writer {
                 self.requeue_lost(a, &h.worker_id, "lost", &why).await?;
             }
         }
+        let caps = serde_json::to_string(&h.capabilities).expect("plain data serialises");
         sqlx::query(
-            "INSERT INTO workers (id, host, pid, slots, release, first_seen, last_seen, alive)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?6, 1)
+            "INSERT INTO workers (id, host, pid, slots, release, first_seen, last_seen, alive, capabilities)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?6, 1, ?7)
              ON CONFLICT (id) DO UPDATE SET host = excluded.host, pid = excluded.pid,
                slots = excluded.slots, release = excluded.release,
-               last_seen = excluded.last_seen, alive = 1",
+               last_seen = excluded.last_seen, alive = 1, capabilities = excluded.capabilities",
         )
         .bind(&h.worker_id)
         .bind(&h.host)
@@ -240,8 +246,65 @@ impl Writer {
         .bind(h.slots)
         .bind(&h.release)
         .bind(now)
+        .bind(caps)
         .execute(&mut self.conn)
         .await?;
+        self.capabilities.insert(h.worker_id.clone(), Some(h.capabilities.clone()));
+        Ok(())
+    }
+
+    /// A worker's capabilities: from its hello to this coordinator, else from the database.
+    async fn capabilities_of(&mut self, worker_id: &str) -> Result<Option<Capabilities>, StoreError> {
+        if let Some(c) = self.capabilities.get(worker_id) {
+            return Ok(c.clone());
+        }
+        let text: Option<Option<String>> = sqlx::query_scalar("SELECT capabilities FROM workers WHERE id = ?1")
+            .bind(worker_id)
+            .fetch_optional(&mut self.conn)
+            .await?;
+        let caps = text.flatten().and_then(|t| serde_json::from_str::<Capabilities>(&t).ok());
+        self.capabilities.insert(worker_id.to_owned(), caps.clone());
+        Ok(caps)
+    }
+
+    /// Fails the queued jobs whose estimated memory is above the `--max-memory` of every
+    /// worker attached (seen within `attached_ms`): no worker will lease them.
+    async fn fail_unfittable(&mut self, now: i64) -> Result<(), StoreError> {
+        let rows: Vec<(Option<String>,)> = sqlx::query_as("SELECT capabilities FROM workers WHERE alive = 1 OR last_seen >= ?1")
+            .bind(now - self.attached_ms)
+            .fetch_all(&mut self.conn)
+            .await?;
+        let largest = rows
+            .iter()
+            .filter_map(|(t,)| t.as_deref().and_then(|t| serde_json::from_str::<Capabilities>(t).ok()))
+            .map(|c| c.max_memory)
+            .max();
+        let Some(largest) = largest else { return Ok(()) };
+        let big = sqlx::query("SELECT id, mem_bytes, spec FROM jobs WHERE status = 'queued' AND mem_bytes > ?1")
+            .bind(largest as i64)
+            .fetch_all(&mut self.conn)
+            .await?;
+        for row in big {
+            let job_id: i64 = row.get(0);
+            let spec_text: String = row.get(2);
+            let estimate = serde_json::from_str::<JobSpec>(&spec_text)
+                .map(|spec| {
+                    dha_proto::memory::too_large(
+                        &spec,
+                        &format!("more than any attached worker may use (the largest --max-memory is {})", dha_proto::caps::bytes(largest)),
+                        "attach a worker with more memory and `dha retry` the sweep",
+                    )
+                })
+                .unwrap_or_else(|_| format!("needs an estimated {} of memory", dha_proto::caps::bytes(row.get::<i64, _>(1) as u64)));
+            let message = format!("machine: {estimate}");
+            sqlx::query("UPDATE jobs SET status = 'failed', error = ?2, updated_at = ?3 WHERE id = ?1 AND status = 'queued'")
+                .bind(job_id)
+                .bind(&message)
+                .bind(now)
+                .execute(&mut self.conn)
+                .await?;
+            warn!(job_id, error = %message, "job fits no attached worker: failed");
+        }
         Ok(())
     }
 
@@ -272,15 +335,66 @@ impl Writer {
             return Err(StoreError::UnknownWorker(worker_id.to_owned()));
         }
         let max_jobs = max_jobs.clamp(1, 1024);
-        let mut rows = sqlx::query(
-            "UPDATE jobs SET status = 'running', attempts = attempts + 1, updated_at = ?1
-             WHERE id IN (SELECT id FROM jobs WHERE status = 'queued' ORDER BY id LIMIT ?2)
-             RETURNING id, sweep_id, attempts, spec",
+        self.fail_unfittable(now).await?;
+        // A worker row without capabilities (an older release's) runs what needs nothing.
+        let caps = self.capabilities_of(worker_id).await?.unwrap_or(Capabilities {
+            cores: 1,
+            threads_per_job: 1,
+            f32_isa: String::new(),
+            bf16: None,
+            max_memory: u64::MAX >> 1,
+            datasets: Vec::new(),
+        });
+        let in_use: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(SUM(j.mem_bytes), 0) FROM attempts a JOIN jobs j ON j.id = a.job_id
+             WHERE a.worker_id = ?1 AND a.outcome IS NULL",
         )
-        .bind(now)
-        .bind(max_jobs)
+        .bind(worker_id)
+        .fetch_one(&mut self.conn)
+        .await?;
+        let max_memory = caps.max_memory.min(i64::MAX as u64) as i64;
+        let candidates: Vec<(i64, i64)> = sqlx::query_as(
+            "SELECT id, COALESCE(mem_bytes, 0) FROM jobs
+             WHERE status = 'queued' AND (needs_bf16 = 0 OR ?1)
+               AND COALESCE(mem_bytes, 0) <= ?2 - ?3
+               AND (dataset IS NULL OR dataset IN (SELECT value FROM json_each(?4)))
+               AND NOT EXISTS (SELECT 1 FROM attempts a
+                               WHERE a.job_id = jobs.id AND a.worker_id = ?5 AND a.unfit IS NOT NULL)
+             ORDER BY id LIMIT ?6",
+        )
+        .bind(caps.bf16.is_some())
+        .bind(max_memory)
+        .bind(in_use)
+        .bind(serde_json::to_string(&caps.datasets).expect("plain data serialises"))
+        .bind(worker_id)
+        .bind(i64::from(max_jobs) * 4 + 16)
         .fetch_all(&mut self.conn)
         .await?;
+        // Oldest first, each beside the memory of those before it.
+        let mut free = max_memory - in_use;
+        let mut chosen = Vec::new();
+        for (id, mem) in candidates {
+            if chosen.len() as u32 == max_jobs {
+                break;
+            }
+            if mem <= free {
+                free -= mem;
+                chosen.push(id);
+            }
+        }
+        let mut rows = Vec::with_capacity(chosen.len());
+        for id in chosen {
+            let row = sqlx::query(
+                "UPDATE jobs SET status = 'running', attempts = attempts + 1, updated_at = ?1
+                 WHERE id = ?2 AND status = 'queued'
+                 RETURNING id, sweep_id, attempts, spec",
+            )
+            .bind(now)
+            .bind(id)
+            .fetch_optional(&mut self.conn)
+            .await?;
+            rows.extend(row);
+        }
         rows.sort_by_key(|r| r.get::<i64, _>(0));
         let deadline = now + self.lease_ms;
         let mut leases = Vec::with_capacity(rows.len());
@@ -518,7 +632,7 @@ impl Writer {
         let now = now_ms();
         match &d.outcome {
             Outcome::Done { result, model } => {
-                self.insert_result(job_id, attempt, &d.worker_id, (result, model.as_ref()), now).await?;
+                self.insert_result(job_id, attempt, &d.worker_id, (result, model.as_ref(), d.provenance.as_ref()), now).await?;
                 sqlx::query("UPDATE jobs SET status = 'done', error = NULL, updated_at = ?2 WHERE id = ?1")
                     .bind(job_id)
                     .bind(now)
@@ -546,6 +660,25 @@ impl Writer {
                     info!(job_id, attempt, worker_id = %d.worker_id, "late result of a lost attempt accepted");
                 }
                 debug!(job_id, attempt, worker_id = %d.worker_id, "done");
+            }
+            Outcome::Failed { kind: FailureKind::Machine, error } => {
+                // Not the job's fault: another worker may run it; this one will not get it again.
+                sqlx::query(
+                    "UPDATE attempts SET outcome = 'released', ended_at = ?3, error = ?4, unfit = ?4
+                     WHERE job_id = ?1 AND attempt = ?2",
+                )
+                .bind(job_id)
+                .bind(attempt)
+                .bind(now)
+                .bind(format!("machine: {error}"))
+                .execute(&mut self.conn)
+                .await?;
+                sqlx::query("UPDATE jobs SET status = 'queued', updated_at = ?2 WHERE id = ?1 AND status = 'running'")
+                    .bind(job_id)
+                    .bind(now)
+                    .execute(&mut self.conn)
+                    .await?;
+                info!(job_id, attempt, worker_id = %d.worker_id, error = %error, "the worker cannot run the job: re-queued for the others");
             }
             Outcome::Failed { kind, error } => {
                 let message = format!("{}: {error}", kind.as_str());
@@ -608,7 +741,7 @@ impl Writer {
         job_id: i64,
         attempt: u32,
         worker_id: &str,
-        (r, model): (&JobResult, Option<&BlobRef>),
+        (r, model, ran_on): (&JobResult, Option<&BlobRef>, Option<&Provenance>),
         now: i64,
     ) -> Result<(), StoreError> {
         let json = |v: &dyn erased::Json| v.to_json();
@@ -616,9 +749,9 @@ impl Writer {
             "INSERT INTO results (job_id, attempt, worker_id, state_pred_loss, mse, epochs,
                best_epoch, best_val_loss, train_seconds, params, state_dim, latent_dim, hidden,
                dt, pred_loss_per_step, eigenvalues, observables, energy, result, completed_at,
-               model_sha256, spectral_radius)
+               model_sha256, spectral_radius, host, release, isa, threads)
              VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17,
-               ?18, ?19, ?20, ?21, ?22)",
+               ?18, ?19, ?20, ?21, ?22, ?23, ?24, ?25, ?26)",
         )
         .bind(job_id)
         .bind(attempt)
@@ -642,6 +775,10 @@ impl Writer {
         .bind(now)
         .bind(model.map(|m| m.sha256.as_str()))
         .bind(r.spectral_radius.and_then(finite))
+        .bind(ran_on.map(|p| p.host.as_str()))
+        .bind(ran_on.map(|p| p.release.as_str()))
+        .bind(ran_on.map(|p| p.isa.as_str()))
+        .bind(ran_on.map(|p| p.threads))
         .execute(&mut self.conn)
         .await?;
         Ok(())
@@ -668,8 +805,10 @@ impl Writer {
         let mut added = 0;
         for chunk in &sweep.chunks {
             let r = sqlx::query(
-                "INSERT OR IGNORE INTO jobs (sweep_id, config_hash, seed, spec, created_at, updated_at)
-                 SELECT ?1, value ->> 0, value ->> 1, value ->> 2, ?2, ?2 FROM json_each(?3)",
+                "INSERT OR IGNORE INTO jobs (sweep_id, config_hash, seed, spec, created_at, updated_at,
+                   needs_bf16, mem_bytes, dataset)
+                 SELECT ?1, value ->> 0, value ->> 1, value ->> 2, ?2, ?2, value ->> 3, value ->> 4, value ->> 5
+                 FROM json_each(?3)",
             )
             .bind(sweep_id)
             .bind(now)
@@ -897,7 +1036,31 @@ impl Writer {
             .execute(&mut self.conn)
             .await?;
         sqlx::query("UPDATE workers SET alive = 0").execute(&mut self.conn).await?;
+        self.backfill_requirements().await?;
         Ok(r.rows_affected())
+    }
+
+    /// Gives the jobs submitted by an older release their requirements.
+    async fn backfill_requirements(&mut self) -> Result<(), StoreError> {
+        let rows = sqlx::query("SELECT id, spec FROM jobs WHERE mem_bytes IS NULL").fetch_all(&mut self.conn).await?;
+        let n = rows.len();
+        for row in rows {
+            let id: i64 = row.get(0);
+            let text: String = row.get(1);
+            let Ok(spec) = serde_json::from_str::<JobSpec>(&text) else { continue };
+            let needs = dha_proto::Requirements::of(&spec);
+            sqlx::query("UPDATE jobs SET needs_bf16 = ?2, mem_bytes = ?3, dataset = ?4 WHERE id = ?1")
+                .bind(id)
+                .bind(needs.bf16)
+                .bind(needs.memory.bytes as i64)
+                .bind(needs.dataset)
+                .execute(&mut self.conn)
+                .await?;
+        }
+        if n > 0 {
+            info!(jobs = n, "requirements of jobs from an older release estimated");
+        }
+        Ok(())
     }
 }
 

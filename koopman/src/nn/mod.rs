@@ -29,6 +29,7 @@ pub use layout::{IrrepInfo, IrrepTable, IsoBlock, IsoLayout};
 pub use linear::{Backprop, BiasInit, BlockParams, IsoLinear, LayerInit, Offsets, WeightInit, Weights};
 pub use net::{Net, NetWork, Op};
 pub use precision::Precision;
+pub use simd::isa_name as f32_isa;
 
 #[cfg(test)]
 pub(crate) mod tests;

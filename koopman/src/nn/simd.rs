@@ -395,3 +395,19 @@ pub(crate) fn basis_act_backward<A: PointwiseFn>(
         by_order!(basis.order, basis, (n, ld), Pointwise::Backward(a), dout, GrpBuf::Read(y), din);
     }
 }
+
+/// The instruction set the `f32` kernels run on here, as [`pulp::Arch`] detects it: `avx512`,
+/// `avx2` (with FMA) or `scalar`. Results record it (their provenance): the kernels of
+/// different instruction sets may round differently in the last bits.
+pub fn isa_name() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if pulp::x86::V4::try_new().is_some() {
+            return "avx512";
+        }
+        if pulp::x86::V3::try_new().is_some() {
+            return "avx2";
+        }
+    }
+    "scalar"
+}
