@@ -340,6 +340,8 @@ pub fn failure(e: KoopmanError) -> JobFailure {
     let kind = match &e {
         KoopmanError::Cancelled => return JobFailure::interrupted(),
         KoopmanError::Diverged { .. } => FailureKind::Diverged,
+        // bf16 products this CPU lacks: the machine's limit, another worker may run the job.
+        KoopmanError::Config { field, .. } if field == "training.precision" => FailureKind::Machine,
         KoopmanError::Data { .. } | KoopmanError::Config { .. } => FailureKind::BadInput,
         KoopmanError::Symmetry(_) | KoopmanError::Numerics(_) => FailureKind::Internal,
     };
