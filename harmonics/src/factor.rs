@@ -45,4 +45,29 @@ impl Factor {
             Factor::Dihedral(n) => format!("D{n}"),
         }
     }
+
+    /// The names of the generators, in [`Factor::generators`] order: `r` (the rotation) and
+    /// `s` (the reflection), followed by `tag` (the factor's number in a product, or nothing).
+    pub(crate) fn generator_names(self, tag: &str) -> Vec<String> {
+        match self {
+            Factor::Cyclic(1) => vec![],
+            Factor::Cyclic(_) => vec![format!("r{tag}")],
+            Factor::Dihedral(1) => vec![format!("s{tag}")],
+            Factor::Dihedral(_) => vec![format!("r{tag}"), format!("s{tag}")],
+        }
+    }
+
+    /// Element `x` as a word in the generators named with `tag`: `r^k` for `C<n>`, `r^k s^f` for
+    /// element `k + n f` of `D<n>`; empty for the identity.
+    pub(crate) fn word(self, x: usize, tag: &str) -> Vec<String> {
+        let power = |k: usize| match k {
+            0 => None,
+            1 => Some(format!("r{tag}")),
+            k => Some(format!("r{tag}^{k}")),
+        };
+        match self {
+            Factor::Cyclic(_) => power(x).into_iter().collect(),
+            Factor::Dihedral(n) => power(x % n).into_iter().chain((x >= n).then(|| format!("s{tag}"))).collect(),
+        }
+    }
 }
