@@ -1,7 +1,7 @@
 //! One run from a [`RunConfig`]: dataset, model, training, test evaluation, spectrum and DHA.
 
 use crate::config::{ModelConfig, ModelKind, Precision, RunConfig, SystemConfig, build_model};
-use crate::data::{Dataset, Standardization, Trajectory, linear, mini_cheetah, trajectories};
+use crate::data::{Dataset, Horizons, Standardization, Trajectory, linear, mini_cheetah, trajectories};
 use crate::energy::{EnergyShares, energy_shares};
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, TestMetrics, Units, koopman_eigenvalues, test_metrics};
@@ -81,6 +81,8 @@ pub fn run_on_with(
     hooks: &mut Hooks<'_>,
     checkpoints: Checkpointing<'_>,
 ) -> Result<RunReport, KoopmanError> {
+    let t = &config.train;
+    data.check_horizons(Horizons { train: t.horizon, eval: t.eval_horizon, test: t.test_horizon })?;
     let sym = &data.symmetry;
     let model = build_model::<f32>(&config.model, sym)?;
     let kind = config.model.kind;

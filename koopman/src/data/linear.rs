@@ -416,6 +416,7 @@ pub fn dataset(config: &LinearConfig) -> Result<Dataset, KoopmanError> {
         standardization: None,
         orbit: system.rep.group().order(),
         energy,
+        files: None,
     })
 }
 

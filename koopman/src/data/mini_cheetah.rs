@@ -232,6 +232,7 @@ pub fn dataset(config: &MiniCheetahConfig, train_horizon: usize) -> Result<Datas
         standardization: Some(standardization),
         orbit: full.group().order(),
         energy,
+        files: None,
     })
 }
 

@@ -18,9 +18,11 @@ pub mod stats;
 pub mod trajectories;
 
 use std::ops::Range;
+use std::path::PathBuf;
 
 use dha_harmonics::Representation;
 
+use crate::error::KoopmanError;
 use crate::symmetry::StateSymmetry;
 
 /// A trajectory of states: `dim x len`, column-major (state `t` at `t dim ..`).
@@ -170,10 +172,64 @@ pub struct Dataset {
     /// than the model's group [`Dataset::symmetry`]).
     pub orbit: usize,
     pub energy: EnergyProbe,
+    /// The files the splits were read from (recorded trajectories), named by errors about them.
+    pub files: Option<SplitFiles>,
+}
+
+/// Where a dataset's splits were read from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SplitFiles {
+    pub train: PathBuf,
+    pub val: PathBuf,
+    pub test: PathBuf,
+}
+
+/// The horizons of a run's windows: training windows of `train + 1` states, validation
+/// windows of `eval + 1`, test windows of `test + 1`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Horizons {
+    pub train: usize,
+    pub eval: usize,
+    pub test: usize,
 }
 
 impl Dataset {
     pub fn state_dim(&self) -> usize {
         self.symmetry.representation().dim()
+    }
+
+    /// Checks that the splits are long enough for windows of `h`: some training trajectory
+    /// holds a training window, every validation and test trajectory a window of its horizon.
+    /// The error names the split's file when the dataset was read from files (else the job
+    /// field), its length and the window it needs.
+    pub fn check_horizons(&self, h: Horizons) -> Result<(), KoopmanError> {
+        let files = self.files.as_ref();
+        let splits = [
+            (&self.train, h.train, "training", "training.horizon", files.map(|f| &f.train)),
+            (&self.val, h.eval, "validation", "training.eval_horizon", files.map(|f| &f.val)),
+            (&self.test, h.test, "test", "training.test_horizon", files.map(|f| &f.test)),
+        ];
+        for (trajs, horizon, what, field, file) in splits {
+            let (longest, shortest) = trajs.iter().fold((0, usize::MAX), |(l, s), t| (l.max(t.len()), s.min(t.len())));
+            // Training needs one window; validation and test score every trajectory.
+            let len = if what == "training" { longest } else { shortest };
+            if trajs.is_empty() || len > horizon {
+                continue;
+            }
+            let message = if what == "training" {
+                format!("no training trajectory is longer than {len} frames")
+            } else {
+                format!("{what} trajectories of {len} frames (the shortest)")
+            } + &format!(
+                ", too short for {what} windows of {} states ({field} = {horizon}): use {field} <= {} or longer trajectories",
+                horizon + 1,
+                len.saturating_sub(1)
+            );
+            return Err(match file {
+                Some(path) => KoopmanError::data(path, message),
+                None => KoopmanError::config(field, message),
+            });
+        }
+        Ok(())
     }
 }
