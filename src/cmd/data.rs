@@ -6,7 +6,9 @@ use std::path::PathBuf;
 use crate::cli::out::{out, outln};
 use anyhow::Context;
 use clap::{Args, Subcommand};
+use dha_koopman::data::Horizons;
 use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
+use dha_proto::job::{JobDraft, SystemDraft};
 
 /// Check or import datasets of kind `trajectories` (a directory of train/val/test .npy arrays and
 /// a dataset.json; see the README's "Bring your own trajectories")
@@ -19,15 +21,25 @@ pub struct DataArgs {
 #[derive(Debug, Subcommand)]
 pub enum DataCommand {
     /// Load a dataset directory as a job would and print what it holds: sizes, group,
-    /// multiplicities of the state representation, orbit layout. Exits non-zero with the file at
-    /// fault if anything is wrong
+    /// multiplicities of the state representation, orbit layout. Checks every declared
+    /// representation and subgroup, and that the splits are long enough for the horizons (a
+    /// job's defaults unless given). Exits non-zero with the file at fault if anything is wrong
     Check {
         /// The dataset directory (with dataset.json)
         #[arg(value_name = "DIR")]
         dir: PathBuf,
-        /// A group the dataset declares (its group or one of its subgroups)
+        /// A group the dataset declares (its group or one of its subgroups) for the model
         #[arg(long, value_name = "LABEL")]
         group: Option<String>,
+        /// Horizon of the training windows (training.horizon; default: a job's)
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+        horizon: Option<u64>,
+        /// Horizon of the validation windows (training.eval_horizon; default: a job's)
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+        eval_horizon: Option<u64>,
+        /// Horizon of the test windows (training.test_horizon; default: a job's)
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+        test_horizon: Option<u64>,
     },
     /// Write a synthetic constrained symmetric linear system (the `linear` kind's generator) as a
     /// dataset directory, with its A, constraints and parameters, to inspect it or to compare it
@@ -79,7 +91,7 @@ pub enum DataCommand {
 
 pub fn data(args: &DataArgs) -> anyhow::Result<()> {
     match &args.command {
-        DataCommand::Check { dir, group } => {
+        DataCommand::Check { dir, group, horizon, eval_horizon, test_horizon } => {
             let summary = trajectories::summary(dir)?;
             let config = TrajectoriesConfig {
                 dir: dir.clone(),
@@ -87,6 +99,24 @@ pub fn data(args: &DataArgs) -> anyhow::Result<()> {
                 train: TrainSelection::Ratio { ratio: 1.0, seed: 0 },
             };
             let data = trajectories::dataset(&config)?;
+            // The horizons a job on this dataset gets unless it sets them.
+            let draft = JobDraft {
+                system: Some(SystemDraft::Trajectories {
+                    path: Some(dir.display().to_string()),
+                    group: None,
+                    train_ratio: None,
+                    train_trajectories: None,
+                }),
+                ..JobDraft::default()
+            };
+            let defaults = draft.resolve().context("the job defaults")?.training;
+            let given = |v: &Option<u64>, default: usize| v.map_or(default, |v| usize::try_from(v).unwrap_or(usize::MAX));
+            let horizons = Horizons {
+                train: given(horizon, defaults.horizon),
+                eval: given(eval_horizon, defaults.eval_horizon),
+                test: given(test_horizon, defaults.test_horizon),
+            };
+            data.check_horizons(horizons)?;
             let sym = &data.symmetry;
             let mults: Vec<String> = sym
                 .decomposition()
@@ -112,6 +142,13 @@ pub fn data(args: &DataArgs) -> anyhow::Result<()> {
             if !summary.subgroups.is_empty() {
                 outln!("subgroups     {}", summary.subgroups.join(", "))?;
             }
+            outln!(
+                "horizons      training {}, validation {}, test {} (windows of H + 1 states fit every split{})",
+                horizons.train,
+                horizons.eval,
+                horizons.test,
+                if horizon.is_none() && eval_horizon.is_none() && test_horizon.is_none() { "; a job's defaults" } else { "" }
+            )?;
             outln!("standardised  {}", if data.standardization.is_some() { "yes" } else { "no" })?;
             for o in &data.observables {
                 outln!("observable    {} {}..{}", o.name, o.range.start, o.range.end)?;
