@@ -77,6 +77,36 @@ fn group_cyclic_and_dihedral() {
     }
 }
 
+/// The element order a dataset.json's `elements` follow, and the generators its `generators`
+/// give the images of.
+#[test]
+fn group_lists_its_element_order_and_generators() {
+    let words = |r: &Value| r["elements"].as_array().unwrap().iter().map(|w| w.as_str().unwrap().to_owned()).collect::<Vec<_>>();
+    let generators = |r: &Value| {
+        r["generators"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|g| (g["name"].as_str().unwrap().to_owned(), g["element"].as_u64().unwrap()))
+            .collect::<Vec<_>>()
+    };
+    let d3 = json(&["analyze", "group", "D3"]);
+    assert_eq!(words(&d3), ["e", "r", "r^2", "s", "r s", "r^2 s"]);
+    assert_eq!(generators(&d3), [("r".to_owned(), 1), ("s".to_owned(), 3)]);
+    let c4 = json(&["analyze", "group", "C4"]);
+    assert_eq!(words(&c4), ["e", "r", "r^2", "r^3"]);
+    assert_eq!(generators(&c4), [("r".to_owned(), 1)]);
+    let k4 = json(&["analyze", "group", "K4"]);
+    assert_eq!(words(&k4), ["e", "r2", "r1", "r1 r2"]);
+    assert_eq!(generators(&k4), [("r1".to_owned(), 2), ("r2".to_owned(), 1)]);
+    let p = json(&["analyze", "group", "C2xD3"]);
+    assert_eq!(words(&p).len(), 12);
+    assert_eq!(words(&p)[7], "r1 r2");
+    assert_eq!(words(&p)[11], "r1 r2^2 s2");
+    assert_eq!(generators(&p), [("r1".to_owned(), 6), ("r2".to_owned(), 1), ("s2".to_owned(), 3)]);
+    assert_eq!(words(&json(&["analyze", "group", "C1"])), ["e"]);
+}
+
 fn isotypic(report: &Value) -> Vec<(String, u64, u64)> {
     report["isotypic"]
         .as_array()

@@ -16,11 +16,17 @@ pub struct AnalyzeArgs {
 
 #[derive(Debug, Subcommand)]
 enum AnalyzeCommand {
-    /// A group's real irreps, and the isotypic decomposition of its regular representation
+    /// A group's element order and generators, its real irreps, and the isotypic decomposition of
+    /// its regular representation
     ///
-    /// Prints {"group", "order", "irreps": [{"id", "dim", "type"}], "regular": {"multiplicities",
-    /// "max_error"}}; max_error is the largest entry of |Q^T rho(g) Q - block form| over all g
-    /// and of |Q^T Q - I|.
+    /// Prints {"group", "order", "generators": [{"name", "element"}], "elements": [word, ...],
+    /// "irreps": [{"id", "dim", "type"}], "regular": {"multiplicities", "max_error"}}.
+    /// elements[k] is element k as a word in the generators (the order of a dataset.json's
+    /// `elements`): "e" the identity, element k of C<n> is "r^k", element k + n f of D<n> is
+    /// "r^k s" for f = 1; in a product AxB element (a, b) is a |B| + b, its generators numbered
+    /// by factor (K4xC2: r1, r2, r3). generators are in the order of a dataset.json's
+    /// `generators`. max_error is the largest entry of |Q^T rho(g) Q - block form| over all g and
+    /// of |Q^T Q - I|.
     Group(GroupArgs),
     /// The isotypic decomposition of a robot's state representation under a symmetry subgroup
     ///
@@ -54,8 +60,16 @@ struct RepArgs {
 struct GroupReport<'a> {
     group: &'a str,
     order: usize,
+    generators: Vec<GeneratorReport>,
+    elements: Vec<String>,
     irreps: Vec<IrrepReport<'a>>,
     regular: RegularReport,
+}
+
+#[derive(Serialize)]
+struct GeneratorReport {
+    name: String,
+    element: usize,
 }
 
 #[derive(Serialize)]
@@ -100,9 +114,18 @@ fn group(args: &GroupArgs) -> anyhow::Result<()> {
     let irreps = group.irreps()?;
     let regular = Representation::regular(&group)?;
     let decomposition = IsotypicDecomposition::new(&regular)?;
+    // A parsed name is built from cyclic and dihedral factors, which have names and words.
+    let names = group.generator_names().context("the group's generators have no names")?;
+    let elements = group.element_words().context("the group's elements have no words")?;
     print_json(&GroupReport {
         group: &args.name,
         order: group.order(),
+        generators: names
+            .into_iter()
+            .zip(group.generators())
+            .map(|(name, &element)| GeneratorReport { name, element })
+            .collect(),
+        elements,
         irreps: irreps.iter().map(|k| IrrepReport { id: k.id(), dim: k.dim(), kind: k.kind().as_str() }).collect(),
         regular: RegularReport {
             multiplicities: decomposition.multiplicities().to_vec(),
