@@ -503,7 +503,7 @@ fn train_loop<T: Real>(
     let mut resumed: Option<EpochProgress> = None;
     if let Some(state) = checkpoints.resume {
         let state = state_from_f32::<T>(state);
-        check_state(&state, model.n_params(), all.len())?;
+        check_state(&state, model.n_params(), &all)?;
         params.copy_from_slice(&state.params);
         stepper.adam.restore(&state.adam);
         all.copy_from_slice(&state.order);
@@ -678,14 +678,21 @@ fn stopped_early(history: &[EpochReport], config: &TrainConfig) -> bool {
     history.last().is_some_and(|r| r.val_loss.is_some()) && bad >= config.patience
 }
 
-/// A state a run can resume from: the sizes of this model and data.
-fn check_state<T>(state: &TrainState<T>, n_params: usize, windows: usize) -> Result<(), KoopmanError> {
+/// A state a run can resume from: the sizes of this model and data, and an order of exactly
+/// these `windows`.
+fn check_state<T>(state: &TrainState<T>, n_params: usize, windows: &[(u32, u32)]) -> Result<(), KoopmanError> {
     let bad = |what: String| Err(KoopmanError::config("checkpoint", what));
     if state.params.len() != n_params || state.best.len() != n_params || state.adam.m.len() != n_params || state.adam.v.len() != n_params {
         return bad(format!("a model of {} parameters, not {n_params}", state.params.len()));
     }
-    if state.order.len() != windows {
-        return bad(format!("{} training windows, not {windows}", state.order.len()));
+    if state.order.len() != windows.len() {
+        return bad(format!("{} training windows, not {}", state.order.len(), windows.len()));
+    }
+    let (mut given, mut expected) = (state.order.clone(), windows.to_vec());
+    given.sort_unstable();
+    expected.sort_unstable();
+    if given != expected {
+        return bad(format!("its window order is not an order of this data's {} training windows", windows.len()));
     }
     if state.history.len() != state.epochs_done as usize {
         return bad(format!("{} epoch reports for {} epochs", state.history.len(), state.epochs_done));

@@ -719,6 +719,41 @@ fn check_dense(name: &str, stored: &DenseLayer, computed: &DenseMap, tensors: &B
     Ok(())
 }
 
+/// Bounds the sizes the header gives by the values the file holds, before a model of those
+/// sizes is built: each is at most the number of values, and so are the squares of the hidden
+/// width (an eDAE stores its `hidden x hidden` change of basis, a DAE with a hidden-to-hidden
+/// layer its weights) and of the latent dimension (the dense form of K). A genuine file always
+/// passes; a crafted one cannot make loading allocate more than its own size justifies.
+fn check_sizes(header: &Header, tensors: &BTreeMap<String, Tensor>) -> Result<(), ModelFileError> {
+    let values: usize = tensors.values().map(Tensor::len).sum();
+    let (c, s) = (&header.config, &header.sizes);
+    let square = |n: usize| n.checked_mul(n).unwrap_or(usize::MAX);
+    let mut sizes = vec![
+        ("config.hidden", c.hidden),
+        ("config.latent_dim", c.latent_dim),
+        ("config.layers", c.layers),
+        ("sizes.state", s.state),
+        ("sizes.latent", s.latent),
+        ("sizes.hidden", s.hidden),
+        ("sizes.params", s.params),
+        ("sizes.latent squared", square(s.latent)),
+    ];
+    if c.layers > 2 || header.kind == ModelKind::Edae {
+        sizes.push(("sizes.hidden squared", square(s.hidden)));
+    }
+    for (what, n) in [("sizes.state", s.state), ("sizes.latent", s.latent), ("sizes.hidden", s.hidden)] {
+        if n == 0 {
+            return Err(inconsistent(format!("the header's {what} is 0")));
+        }
+    }
+    for (what, n) in sizes {
+        if n > values {
+            return Err(inconsistent(format!("the header's {what} is {n}, more than the {values} values the file holds")));
+        }
+    }
+    Ok(())
+}
+
 /// Reads a model file: checks it ([`container::read`]), rebuilds the model, fills and checks its
 /// parameters. `limit` refuses files above that many bytes before reading anything.
 pub fn load(bytes: &[u8], limit: u64) -> Result<ModelFile, ModelFileError> {
@@ -737,6 +772,7 @@ pub fn load(bytes: &[u8], limit: u64) -> Result<ModelFile, ModelFileError> {
     header.remove("tensors");
     let header: Header = serde_json::from_value(Value::Object(header)).map_err(|e| inconsistent(format!("header: {e}")))?;
     let t = &c.tensors;
+    check_sizes(&header, t)?;
     let d = header.sizes.state;
 
     let group = Group::parse(&header.group.name).map_err(|e| inconsistent(format!("group: {e}")))?;
@@ -797,6 +833,25 @@ pub fn load(bytes: &[u8], limit: u64) -> Result<ModelFile, ModelFileError> {
         return Err(inconsistent(format!("parameter {p} is in no structured tensor")));
     }
 
+    // The dense form's tensors and the hidden change of basis have the model's shapes before
+    // the dense form is computed (its sizes are theirs).
+    let sd = &header.dense;
+    if sd.encoder.len() != enc.len() || sd.decoder.len() != dec.len() {
+        return Err(inconsistent("the dense form has another number of layers"));
+    }
+    let linears = enc.iter().copied().chain([model.koopman()]).chain(dec.iter().copied());
+    for (l, d) in linears.zip(sd.encoder.iter().chain([&sd.koopman]).chain(&sd.decoder)) {
+        f32_tensor(t, &d.weight, &[l.dim_out(), l.dim_in()])?;
+        f32_tensor(t, &d.bias, &[l.dim_out()])?;
+    }
+    match (&header.isotypic.hidden_to_elements, header.kind) {
+        (Some(name), ModelKind::Edae) => {
+            f64_tensor(t, name, &[model.hidden_dim(), model.hidden_dim()])?;
+        }
+        (None, ModelKind::Edae) => return Err(inconsistent("an eDAE's header names no hidden_to_elements tensor")),
+        (Some(_), _) => return Err(inconsistent("a model without symmetry has no hidden change of basis")),
+        (None, _) => {}
+    }
     let computed = dense_form(&model, header.kind, &symmetry, &params);
     let (sd, cd) = (&header.dense, &computed);
     if sd.encoder.len() != cd.encoder.len() || sd.decoder.len() != cd.decoder.len() {
