@@ -428,7 +428,8 @@ impl SignedPermutation {
                 return invalid(format!("perm entry {p} repeated"));
             }
         }
-        if let Some(s) = sign.iter().find(|s| s.abs() != 1) {
+        // Not `abs()`: -128 has none in i8.
+        if let Some(s) = sign.iter().find(|&&s| s != 1 && s != -1) {
             return invalid(format!("sign entry {s} is not 1 or -1"));
         }
         Ok(SignedPermutation { perm, sign })

@@ -32,7 +32,7 @@ use serde::Deserialize;
 
 use crate::error::{HarmonicsError, Result};
 use crate::group::Group;
-use crate::rep::{Representation, SignedPermutation};
+use crate::rep::{MAX_ENTRIES, Representation, SignedPermutation};
 
 /// Names accepted by [`Robot::builtin`].
 pub const BUILTIN_ROBOTS: &[&str] = &["mini_cheetah"];
@@ -196,6 +196,15 @@ impl Robot {
         }
         if observables.is_empty() {
             return Err(invalid("empty state_layout".into()));
+        }
+        // Dense matrices of the state's dimension, one per generator: bounded before they are made.
+        let entries = offset.checked_mul(offset).and_then(|d2| d2.checked_mul(file.generators.len()));
+        if entries.is_none_or(|e| e > MAX_ENTRIES) {
+            return Err(HarmonicsError::TooLarge {
+                what: format!("the actions of {} generators on a state of dimension {offset}", file.generators.len()),
+                size: entries.unwrap_or(usize::MAX),
+                limit: MAX_ENTRIES,
+            });
         }
         // The action of each generator on the whole state: block diagonal over observables.
         let state_actions: Vec<DMatrix<f64>> = (0..file.generators.len())
