@@ -32,14 +32,14 @@ pub enum DataCommand {
         #[arg(long, value_name = "LABEL")]
         group: Option<String>,
         /// Horizon of the training windows (training.horizon; default: a job's)
-        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
-        horizon: Option<u64>,
+        #[arg(long, value_name = "N", value_parser = parse_horizon)]
+        horizon: Option<usize>,
         /// Horizon of the validation windows (training.eval_horizon; default: a job's)
-        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
-        eval_horizon: Option<u64>,
+        #[arg(long, value_name = "N", value_parser = parse_horizon)]
+        eval_horizon: Option<usize>,
         /// Horizon of the test windows (training.test_horizon; default: a job's)
-        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
-        test_horizon: Option<u64>,
+        #[arg(long, value_name = "N", value_parser = parse_horizon)]
+        test_horizon: Option<usize>,
     },
     /// Write a synthetic constrained symmetric linear system (the `linear` kind's generator) as a
     /// dataset directory, with its A, constraints and parameters, to inspect it or to compare it
@@ -89,6 +89,14 @@ pub enum DataCommand {
     },
 }
 
+/// A horizon: a whole number of steps, at least 1.
+fn parse_horizon(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(h) if h >= 1 => Ok(h),
+        _ => Err(format!("`{s}` is not a horizon: give a whole number of steps, at least 1")),
+    }
+}
+
 pub fn data(args: &DataArgs) -> anyhow::Result<()> {
     match &args.command {
         DataCommand::Check { dir, group, horizon, eval_horizon, test_horizon } => {
@@ -110,11 +118,10 @@ pub fn data(args: &DataArgs) -> anyhow::Result<()> {
                 ..JobDraft::default()
             };
             let defaults = draft.resolve().context("the job defaults")?.training;
-            let given = |v: &Option<u64>, default: usize| v.map_or(default, |v| usize::try_from(v).unwrap_or(usize::MAX));
             let horizons = Horizons {
-                train: given(horizon, defaults.horizon),
-                eval: given(eval_horizon, defaults.eval_horizon),
-                test: given(test_horizon, defaults.test_horizon),
+                train: horizon.unwrap_or(defaults.horizon),
+                eval: eval_horizon.unwrap_or(defaults.eval_horizon),
+                test: test_horizon.unwrap_or(defaults.test_horizon),
             };
             data.check_horizons(horizons)?;
             let sym = &data.symmetry;
