@@ -275,10 +275,10 @@ fn decode_as_everything(bytes: &[u8]) {
     if let Ok(piece) = decode::<CheckpointPiece>(bytes) {
         let _ = piece.bytes();
     }
-    if let Ok(chunk) = decode::<UploadChunk>(bytes) {
-        if let Ok(data) = chunk.bytes() {
-            assert!(data.len() as u64 <= chunk.decoded_len_bound(), "the bound bounds");
-        }
+    if let Ok(chunk) = decode::<UploadChunk>(bytes)
+        && let Ok(data) = chunk.bytes()
+    {
+        assert!(data.len() as u64 <= chunk.decoded_len_bound(), "the bound bounds");
     }
     // A version other than this build's is named as such, for any body.
     if let Ok(serde_json::Value::Object(map)) = serde_json::from_slice::<serde_json::Value>(bytes)

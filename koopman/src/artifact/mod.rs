@@ -727,7 +727,7 @@ fn check_dense(name: &str, stored: &DenseLayer, computed: &DenseMap, tensors: &B
 fn check_sizes(header: &Header, tensors: &BTreeMap<String, Tensor>) -> Result<(), ModelFileError> {
     let values: usize = tensors.values().map(Tensor::len).sum();
     let (c, s) = (&header.config, &header.sizes);
-    let square = |n: usize| n.checked_mul(n).unwrap_or(usize::MAX);
+    let square = |n: usize| n.saturating_mul(n);
     let mut sizes = vec![
         ("config.hidden", c.hidden),
         ("config.latent_dim", c.latent_dim),

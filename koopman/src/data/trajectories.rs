@@ -517,7 +517,7 @@ fn subgroup(dir: &Path, label: &str, source: &Matrices, full: &Representation) -
     }
     for (k, m) in mats.iter().enumerate() {
         let error = orthogonality_error(m);
-        if !(error <= TOLERANCE) {
+        if error.is_nan() || error > TOLERANCE {
             return Err(KoopmanError::data(
                 &path,
                 format!("{what}: matrix {k} is not orthogonal: max |M^T M - I| = {error:.3e}, above the tolerance {TOLERANCE:e}"),
