@@ -733,6 +733,14 @@ proptest! {
             let cut = cut % file.len();
             prop_assert!(!check_model(&file[..cut]));
             prop_assert!(artifact::load_checkpoint(&file[..cut], &job()).is_err());
+            // A changed byte of the tensor data is a checksum error, named as one.
+            let start = 8 + u64::from_le_bytes(file[..8].try_into().unwrap()) as usize;
+            let mut flipped = file.clone();
+            let at = start + edits[0].0 % (file.len() - start);
+            flipped[at] ^= 1 << (edits[0].2 % 8);
+            let checksum = Err(artifact::ModelFileError::Checksum { what: "tensor data" });
+            prop_assert_eq!(artifact::load(&flipped, LIMIT).map(|_| ()), checksum.clone());
+            prop_assert_eq!(artifact::load_checkpoint(&flipped, &job()).map(|_| ()), checksum);
         }
     }
 

@@ -32,14 +32,14 @@ pub struct Array {
 
 /// What a `.npy` header declares, checked against the bytes that follow it.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Header {
-    pub shape: Vec<usize>,
+struct Header {
+    shape: Vec<usize>,
     /// 4 (float32) or 8 (float64).
-    pub width: usize,
-    pub big_endian: bool,
-    pub fortran: bool,
+    width: usize,
+    big_endian: bool,
+    fortran: bool,
     /// The product of `shape` (at most [`MAX_VALUES`]).
-    pub values: usize,
+    values: usize,
 }
 
 impl Header {
