@@ -446,7 +446,7 @@ async fn hello(ctx: &Handlers, h: WorkerHello) -> Reply<HelloAck> {
         release = %h.release,
         f32 = %c.f32_isa,
         bf16 = c.bf16.as_deref().unwrap_or("none"),
-        max_memory = %dha_proto::caps::bytes(c.max_memory),
+        max_memory = %dha_proto::memory::bytes(c.max_memory),
         datasets = c.datasets.len(),
         "worker hello"
     );

@@ -11,7 +11,7 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use crate::job::{JobSpec, Precision, SystemSpec};
-use crate::memory::{self, MemoryEstimate};
+use crate::memory::{self, MemoryEstimate, bytes};
 
 /// What a worker can do, told in its hello.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -174,43 +174,6 @@ pub fn normalize_dataset_path(path: &str) -> Option<String> {
     Some(parts.join("/"))
 }
 
-/// `n` bytes for people: `512 B`, `3.2 MiB`, `32.0 GiB`.
-pub fn bytes(n: u64) -> String {
-    const UNITS: [&str; 5] = ["KiB", "MiB", "GiB", "TiB", "PiB"];
-    if n < 1024 {
-        return format!("{n} B");
-    }
-    let mut v = n as f64 / 1024.0;
-    let mut unit = 0;
-    while v >= 1024.0 && unit + 1 < UNITS.len() {
-        v /= 1024.0;
-        unit += 1;
-    }
-    format!("{v:.1} {}", UNITS[unit])
-}
-
-/// Parses a size as `--max-memory` takes it: bytes, or a number with `K`, `M`, `G`, `T`
-/// (powers of 1024, optionally followed by `iB` or `B`), e.g. `8G`, `512MiB`, `1.5T`.
-pub fn parse_bytes(text: &str) -> Result<u64, String> {
-    let t = text.trim();
-    let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(t.len());
-    let (number, unit) = t.split_at(split);
-    let value: f64 = number.parse().map_err(|_| format!("`{text}` is not a size: expected e.g. 8G, 512M or 1073741824"))?;
-    let scale: f64 = match unit.trim().to_ascii_uppercase().as_str() {
-        "" | "B" => 1.0,
-        "K" | "KB" | "KIB" => 1024.0,
-        "M" | "MB" | "MIB" => 1024f64.powi(2),
-        "G" | "GB" | "GIB" => 1024f64.powi(3),
-        "T" | "TB" | "TIB" => 1024f64.powi(4),
-        other => return Err(format!("`{text}`: unknown unit `{other}`: use K, M, G or T")),
-    };
-    let n = value * scale;
-    if !(n.is_finite() && n >= 1.0 && n < 2f64.powi(63)) {
-        return Err(format!("`{text}` must be a positive size"));
-    }
-    Ok(n as u64)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -272,17 +235,4 @@ mod tests {
         assert_eq!(normalize_dataset_path("/abs/ring"), None);
     }
 
-    #[test]
-    fn sizes_parse_and_print() {
-        assert_eq!(parse_bytes("8G").unwrap(), 8 << 30);
-        assert_eq!(parse_bytes("512MiB").unwrap(), 512 << 20);
-        assert_eq!(parse_bytes("1.5T").unwrap(), 3 << 39);
-        assert_eq!(parse_bytes("4096").unwrap(), 4096);
-        for bad in ["", "G", "-1G", "0", "8X", "1e3"] {
-            assert!(parse_bytes(bad).is_err(), "{bad}");
-        }
-        assert_eq!(bytes(512), "512 B");
-        assert_eq!(bytes(3 << 20), "3.0 MiB");
-        assert_eq!(bytes(34_359_738_368), "32.0 GiB");
-    }
 }

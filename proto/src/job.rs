@@ -333,7 +333,7 @@ impl JobDraft {
         let de = &mut serde_json::Deserializer::from_str(text);
         serde_path_to_error::deserialize(de).map_err(|e| {
             let path = e.path().to_string();
-            let field = if path == "." { "job".to_owned() } else { path };
+            let field = if path == "." || path.is_empty() { "job".to_owned() } else { path };
             SpecError { field, message: e.into_inner().to_string() }
         })
     }

@@ -75,12 +75,11 @@ pub struct MemoryEstimate {
 impl MemoryEstimate {
     /// `34.4 GiB (model 32.0 GiB, data 1.2 GiB, work 1.2 GiB)`.
     pub fn describe(&self) -> String {
-        format!("{} ({})", crate::caps::bytes(self.bytes), self.parts())
+        format!("{} ({})", bytes(self.bytes), self.parts())
     }
 
     /// `model 32.0 GiB, data 1.2 GiB, work 1.2 GiB`.
     pub fn parts(&self) -> String {
-        use crate::caps::bytes;
         let data = if self.data_known { bytes(self.data) } else { "not read yet".to_owned() };
         format!("model {}, data {data}, work {}", bytes(self.model), bytes(self.work))
     }
@@ -93,7 +92,7 @@ pub fn too_large(spec: &JobSpec, beyond: &str, remedy: &str) -> String {
     let t = &spec.training;
     format!(
         "needs an estimated {} of memory ({}; {} with hidden {}, {} layers, batch {}, horizon {}), {beyond}: make the job smaller, or {remedy}",
-        crate::caps::bytes(estimate(spec, None).bytes),
+        bytes(estimate(spec, None).bytes),
         estimate(spec, None).parts(),
         m.kind.as_str(),
         m.hidden,
@@ -216,9 +215,60 @@ pub fn estimate(spec: &JobSpec, shape: Option<&DataShape>) -> MemoryEstimate {
     MemoryEstimate { bytes: PROCESS_BYTES + model + data + work, model, data, work, data_known }
 }
 
+/// `n` bytes for people: `512 B`, `3.2 MiB`, `32.0 GiB`.
+pub fn bytes(n: u64) -> String {
+    const UNITS: [&str; 5] = ["KiB", "MiB", "GiB", "TiB", "PiB"];
+    if n < 1024 {
+        return format!("{n} B");
+    }
+    let mut v = n as f64 / 1024.0;
+    let mut unit = 0;
+    while v >= 1024.0 && unit + 1 < UNITS.len() {
+        v /= 1024.0;
+        unit += 1;
+    }
+    format!("{v:.1} {}", UNITS[unit])
+}
+
+/// Parses a size as `--max-memory` takes it: bytes, or a number with `K`, `M`, `G`, `T`
+/// (powers of 1024, optionally followed by `iB` or `B`), e.g. `8G`, `512MiB`, `1.5T`.
+pub fn parse_bytes(text: &str) -> Result<u64, String> {
+    let t = text.trim();
+    let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(t.len());
+    let (number, unit) = t.split_at(split);
+    let value: f64 = number.parse().map_err(|_| format!("`{text}` is not a size: expected e.g. 8G, 512M or 1073741824"))?;
+    let scale: f64 = match unit.trim().to_ascii_uppercase().as_str() {
+        "" | "B" => 1.0,
+        "K" | "KB" | "KIB" => 1024.0,
+        "M" | "MB" | "MIB" => 1024f64.powi(2),
+        "G" | "GB" | "GIB" => 1024f64.powi(3),
+        "T" | "TB" | "TIB" => 1024f64.powi(4),
+        other => return Err(format!("`{text}`: unknown unit `{other}`: use K, M, G or T")),
+    };
+    let n = value * scale;
+    if !(n.is_finite() && n >= 1.0 && n < 2f64.powi(63)) {
+        return Err(format!("`{text}` must be a positive size"));
+    }
+    Ok(n as u64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sizes_parse_and_print() {
+        assert_eq!(parse_bytes("8G").unwrap(), 8 << 30);
+        assert_eq!(parse_bytes("512MiB").unwrap(), 512 << 20);
+        assert_eq!(parse_bytes("1.5T").unwrap(), 3 << 39);
+        assert_eq!(parse_bytes("4096").unwrap(), 4096);
+        for bad in ["", "G", "-1G", "0", "8X", "1e3"] {
+            assert!(parse_bytes(bad).is_err(), "{bad}");
+        }
+        assert_eq!(bytes(512), "512 B");
+        assert_eq!(bytes(3 << 20), "3.0 MiB");
+        assert_eq!(bytes(34_359_738_368), "32.0 GiB");
+    }
 
     fn spec(json: &str) -> JobSpec {
         JobSpec::from_json(json).unwrap()

@@ -65,8 +65,9 @@ pub fn version_mismatch(peer: u32, peer_release: Option<&str>) -> String {
 #[derive(Deserialize)]
 struct VersionProbe {
     v: u32,
+    /// Anything: a peer's release is only read when it is a string.
     #[serde(default)]
-    release: Option<String>,
+    release: Option<serde_json::Value>,
 }
 
 #[derive(Serialize)]
@@ -87,7 +88,7 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
         serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(format!("no protocol envelope ({e})")))?;
     if probe.v != PROTOCOL_VERSION {
         // A release string is the peer's to choose: keep it short in messages.
-        let release = probe.release.map(|r| r.chars().take(40).collect());
+        let release = probe.release.as_ref().and_then(serde_json::Value::as_str).map(|r| r.chars().take(40).collect());
         return Err(DecodeError::Version { got: probe.v, expected: PROTOCOL_VERSION, release });
     }
     let envelope: Envelope<T> = serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;

@@ -177,8 +177,8 @@ fn check_job(text: &str) {
             assert_eq!(back, spec);
             assert_eq!(back.config_hash(), spec.config_hash());
         }
-        // An unknown key `""` is reported with that (empty) key as the field.
-        Err(e) => assert!(!e.message.is_empty() && (!e.field.is_empty() || e.message.contains("``")), "{e:?}"),
+        // Every error names a field (`job` for the document itself).
+        Err(e) => assert!(!e.message.is_empty() && !e.field.is_empty(), "{e:?}"),
     }
     // The strict form (as leases and spool files carry it) too.
     let _ = serde_json::from_str::<JobSpec>(text);
@@ -286,9 +286,10 @@ fn decode_as_everything(bytes: &[u8]) {
         && v != u64::from(PROTOCOL_VERSION)
         && v <= u64::from(u32::MAX)
     {
-        assert_eq!(
-            decode::<StatusRequest>(bytes),
-            Err(DecodeError::Version { got: v as u32, expected: PROTOCOL_VERSION })
+        assert!(
+            matches!(decode::<StatusRequest>(bytes), Err(DecodeError::Version { got, expected: PROTOCOL_VERSION, .. }) if u64::from(got) == v),
+            "{:?}",
+            decode::<StatusRequest>(bytes)
         );
     }
 }

@@ -23,7 +23,7 @@ pub fn positive_u32(s: &str) -> Result<u32, String> {
 
 /// A memory size: `8G`, `512M`, `1.5T` or bytes (powers of 1024).
 pub fn memory(s: &str) -> Result<u64, String> {
-    dha_proto::caps::parse_bytes(s)
+    dha_proto::memory::parse_bytes(s)
 }
 
 #[cfg(test)]

@@ -111,7 +111,7 @@ fn status_table(s: &StatusReply) -> String {
         let (cpu, memory, datasets) = match &w.capabilities {
             Some(c) => (
                 format!("{}{}, {} cores", c.f32_isa, c.bf16.as_ref().map(|b| format!(" + {b}")).unwrap_or_default(), c.cores),
-                dha_proto::caps::bytes(c.max_memory),
+                dha_proto::memory::bytes(c.max_memory),
                 c.datasets.len().to_string(),
             ),
             None => ("-".to_owned(), "-".to_owned(), "-".to_owned()),

@@ -47,7 +47,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
             args.job.display(),
             dha_proto::memory::too_large(
                 &spec,
-                &format!("more than this machine may use ({}, nine tenths of its memory or cgroup limit)", dha_proto::caps::bytes(limit)),
+                &format!("more than this machine may use ({}, nine tenths of its memory or cgroup limit)", dha_proto::memory::bytes(limit)),
                 "run it on a worker of a larger machine",
             )
         );
@@ -112,7 +112,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         result.state_pred_loss, result.mse, result.epochs, result.best_epoch, result.train_seconds
     );
     if let Some(peak) = peak_rss() {
-        eprintln!("memory: peak {} resident, estimated {}", dha_proto::caps::bytes(peak), estimate.describe());
+        eprintln!("memory: peak {} resident, estimated {}", dha_proto::memory::bytes(peak), estimate.describe());
     }
     Ok(())
 }

@@ -120,6 +120,26 @@ pub fn check(spec: &JobSpec, caps: &Capabilities, data_dir: &Path, in_use: u64) 
     {
         return Err((format!("the dataset directory {path} does not exist on this worker"), false));
     }
+    // A dataset a user brings: its sizes from its headers, now that it is here.
+    if let SystemSpec::Trajectories { path, group, train_ratio, .. } = &spec.system {
+        let dir = if Path::new(path).is_absolute() { Path::new(path).to_owned() } else { data_dir.join(path) };
+        if let Ok(summary) = dha_koopman::data::trajectories::summary(&dir) {
+            let name = group.clone().or(summary.group.clone());
+            let order = name.and_then(|g| dha_harmonics::Group::parse(&g).ok()).map_or(1, |g| g.order());
+            // Orbit copies are made on loading unless the files hold them.
+            let copies = if summary.orbit == dha_koopman::data::trajectories::OrbitLayout::Absent { order as u64 } else { 1 };
+            let states = |(n, t): (usize, usize)| (n * t) as u64;
+            let shape = dha_proto::memory::DataShape {
+                state_dim: summary.state_dim,
+                group_order: order,
+                orbit: copies,
+                train_states: (states(summary.train) as f64 * train_ratio).ceil() as u64,
+                val_states: states(summary.val),
+                test_states: states(summary.test),
+            };
+            needs.memory = estimate(spec, Some(&shape));
+        }
+    }
     let unmet = needs.unmet(caps, in_use);
     if unmet.is_empty() {
         return Ok(());
@@ -129,7 +149,7 @@ pub fn check(spec: &JobSpec, caps: &Capabilities, data_dir: &Path, in_use: u64) 
         .iter()
         .map(|u| match u {
             Unmet::Bf16 if caps_says_no_bf16(caps) => format!("{u}: this worker runs no bf16 job (started with --no-bf16, or {})", bf16_status()),
-            Unmet::Memory { .. } => format!("{u} ({})", estimate(spec, None).parts()),
+            Unmet::Memory { .. } => format!("{u} ({})", needs.memory.parts()),
             Unmet::Dataset(d) => format!("{u} ({} has no `{d}`)", data_dir.display()),
             _ => u.to_string(),
         })

@@ -218,7 +218,7 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
         cores = caps.cores,
         f32 = %caps.f32_isa,
         bf16 = caps.bf16.as_deref().unwrap_or("none"),
-        max_memory = %dha_proto::caps::bytes(caps.max_memory),
+        max_memory = %dha_proto::memory::bytes(caps.max_memory),
         datasets = caps.datasets.len(),
         "capabilities"
     );

@@ -179,7 +179,9 @@ impl Db {
         .bind(sweep)
         .fetch_all(&self.pool)
         .await?;
-        let mut by_job: Vec<(String, i64, Vec<(String, String)>)> = Vec::new();
+        // (sweep, job, [(worker, why)]) in job order.
+        type GaveBack = (String, i64, Vec<(String, String)>);
+        let mut by_job: Vec<GaveBack> = Vec::new();
         for row in &unfit {
             let (name, job): (String, i64) = (get(row, 0)?, get(row, 1)?);
             let entry = (get::<String>(row, 2)?, get::<String>(row, 3)?);

@@ -291,11 +291,11 @@ impl Writer {
                 .map(|spec| {
                     dha_proto::memory::too_large(
                         &spec,
-                        &format!("more than any attached worker may use (the largest --max-memory is {})", dha_proto::caps::bytes(largest)),
+                        &format!("more than any attached worker may use (the largest --max-memory is {})", dha_proto::memory::bytes(largest)),
                         "attach a worker with more memory and `dha retry` the sweep",
                     )
                 })
-                .unwrap_or_else(|_| format!("needs an estimated {} of memory", dha_proto::caps::bytes(row.get::<i64, _>(1) as u64)));
+                .unwrap_or_else(|_| format!("needs an estimated {} of memory", dha_proto::memory::bytes(row.get::<i64, _>(1) as u64)));
             let message = format!("machine: {estimate}");
             sqlx::query("UPDATE jobs SET status = 'failed', error = ?2, updated_at = ?3 WHERE id = ?1 AND status = 'queued'")
                 .bind(job_id)

@@ -65,6 +65,19 @@ impl TempDb {
     }
 }
 
+/// A worker's capabilities for a test that speaks the protocol itself: every f32 job, no
+/// bf16, 64 GiB, no datasets.
+pub fn capabilities() -> dha_proto::Capabilities {
+    dha_proto::Capabilities {
+        cores: 2,
+        threads_per_job: 1,
+        f32_isa: "avx2".into(),
+        bf16: None,
+        max_memory: 64 << 30,
+        datasets: Vec::new(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -83,18 +96,5 @@ mod tests {
         assert!(e.downcast_ref::<String>().unwrap().contains("waiting for never"));
         let p = free_port();
         assert!(std::net::TcpListener::bind(("127.0.0.1", p)).is_ok(), "port {p} is free again");
-    }
-}
-
-/// A worker's capabilities for a test that speaks the protocol itself: every f32 job, no
-/// bf16, 64 GiB, no datasets.
-pub fn capabilities() -> dha_proto::Capabilities {
-    dha_proto::Capabilities {
-        cores: 2,
-        threads_per_job: 1,
-        f32_isa: "avx2".into(),
-        bf16: None,
-        max_memory: 64 << 30,
-        datasets: Vec::new(),
     }
 }
