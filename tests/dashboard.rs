@@ -182,6 +182,10 @@ fn the_dashboard_shows_a_sweep_live_in_a_real_browser() {
         (text == "done").then_some(())
     });
     tab.wait_for_element("#per-step .chart").unwrap();
+    // Where the result was computed.
+    let ran_on = eval(&tab, "return document.querySelector('#provenance').textContent;");
+    let ran_on = ran_on.as_str().unwrap_or_default();
+    assert!(ran_on.contains(dha_koopman::nn::f32_isa()) && ran_on.contains(env!("CARGO_PKG_VERSION")), "{ran_on}");
     assert_eq!(wait_for("all 50 points", Duration::from_secs(10), || (points(&tab) == 50).then_some(50)), 50);
     screenshot(&tab, "job");
 
