@@ -11,9 +11,40 @@ use crate::par::Threads;
 use crate::symmetry::StateSymmetry;
 use crate::train::{Checkpointing, TrainingData, train_with};
 
+/// Where a run's time went, in seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Timing {
+    /// Loading or generating the dataset.
+    pub data: f64,
+    /// The training loop, validation checks included.
+    pub training: f64,
+    /// Of `training`, the validation checks.
+    pub validation: f64,
+    /// The test evaluation.
+    pub test: f64,
+    /// The Koopman eigenvalues and the energy shares.
+    pub analysis: f64,
+}
+
+impl Timing {
+    /// `data 1.2 s, training steps 40.1 s, validation 30.2 s, test 10.3 s, analysis 0.1 s`.
+    pub fn describe(&self) -> String {
+        format!(
+            "data {:.1} s, training steps {:.1} s, validation {:.1} s, test {:.1} s, analysis {:.1} s",
+            self.data,
+            self.training - self.validation,
+            self.validation,
+            self.test,
+            self.analysis
+        )
+    }
+}
+
 /// Everything a run reports.
 #[derive(Clone, Debug)]
 pub struct RunReport {
+    /// Where its time went.
+    pub timing: Timing,
     /// Mean over test windows and t = 0..=H_test of `||x_t - x_hat_t||` (paper metric).
     pub state_pred_loss: f64,
     /// Mean squared error over test windows, steps and coordinates.
@@ -59,8 +90,12 @@ pub fn load_dataset(system: &SystemConfig, train_horizon: usize) -> Result<Datas
 
 /// Runs `config` end to end.
 pub fn run(config: &RunConfig, hooks: &mut Hooks<'_>) -> Result<RunReport, KoopmanError> {
+    let loading = std::time::Instant::now();
     let data = load_dataset(&config.system, config.train.horizon)?;
-    run_on(&data, config, hooks)
+    let data_seconds = loading.elapsed().as_secs_f64();
+    let mut report = run_on(&data, config, hooks)?;
+    report.timing.data = data_seconds;
+    Ok(report)
 }
 
 /// Runs `config` on an already loaded dataset (its `system` part is ignored).
@@ -70,8 +105,12 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
 
 /// [`run`] with checkpoints of its training (see [`crate::train::train_with`]).
 pub fn run_with(config: &RunConfig, hooks: &mut Hooks<'_>, checkpoints: Checkpointing<'_>) -> Result<RunReport, KoopmanError> {
+    let loading = std::time::Instant::now();
     let data = load_dataset(&config.system, config.train.horizon)?;
-    run_on_with(&data, config, hooks, checkpoints)
+    let data_seconds = loading.elapsed().as_secs_f64();
+    let mut report = run_on_with(&data, config, hooks, checkpoints)?;
+    report.timing.data = data_seconds;
+    Ok(report)
 }
 
 /// [`run_on`] with checkpoints of its training.
@@ -100,10 +139,21 @@ pub fn run_on_with(
     if (hooks.cancelled)() {
         return Err(KoopmanError::Cancelled);
     }
+    let testing = std::time::Instant::now();
     let test = evaluate_test(&model, &trained.params, data, kind, Evaluation { horizon: test_h, threads: config.train.threads })?;
+    let test_seconds = testing.elapsed().as_secs_f64();
+    let analysing = std::time::Instant::now();
     let eigenvalues = koopman_eigenvalues(&model, &trained.params).map_err(KoopmanError::Numerics)?;
     let energy = energy_shares(&data.energy, data.dt)?;
+    let timing = Timing {
+        data: 0.0,
+        training: trained.seconds,
+        validation: trained.validation_seconds,
+        test: test_seconds,
+        analysis: analysing.elapsed().as_secs_f64(),
+    };
     Ok(RunReport {
+        timing,
         state_pred_loss: test.metrics.state_pred_loss,
         mse: test.metrics.mse,
         pred_loss_per_step: test.metrics.per_step,

@@ -65,7 +65,8 @@ pub mod train;
 pub use config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 pub use error::KoopmanError;
 pub use experiment::{
-    Evaluation, RunReport, TestEvaluation, TrainedModel, evaluate_test, run, run_on, run_on_with, run_with, spectral_radius,
+    Evaluation, RunReport, TestEvaluation, Timing, TrainedModel, evaluate_test, run, run_on, run_on_with, run_with,
+    spectral_radius,
 };
 pub use train::{Boundary, CheckpointSink, Checkpointing, EpochProgress, TrainState};
 pub use hooks::{EpochReport, Hooks};

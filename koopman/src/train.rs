@@ -340,6 +340,8 @@ pub struct Trained<T> {
     pub best_epoch: u32,
     pub best_val_loss: f64,
     pub seconds: f64,
+    /// Of `seconds`, those spent in validation checks.
+    pub validation_seconds: f64,
     /// Every epoch's report.
     pub history: Vec<EpochReport>,
     /// Epochs this run did not train itself: those of the checkpoint it resumed from.
@@ -468,6 +470,7 @@ fn train_loop<T: Real>(
     par: Par,
 ) -> Result<Trained<T>, KoopmanError> {
     let start = Instant::now();
+    let mut validation_seconds = 0.0;
     let h = config.horizon;
     let mut all = windows(train, h);
     if all.is_empty() {
@@ -525,6 +528,7 @@ fn train_loop<T: Real>(
                 best_epoch,
                 best_val_loss: best_val,
                 seconds: 0.0,
+                validation_seconds: 0.0,
                 history,
                 resumed_epochs: Some(epoch),
             });
@@ -609,7 +613,9 @@ fn train_loop<T: Real>(
             if progress.cancelled() {
                 return Err(KoopmanError::Cancelled);
             }
+            let checked = Instant::now();
             let parts = window_loss(model, &params, val, latent_weight, &mut eval, par);
+            validation_seconds += checked.elapsed().as_secs_f64();
             let v = parts.total;
             if !v.is_finite() {
                 return Err(KoopmanError::Diverged { epoch, what: "validation loss", value: v });
@@ -656,6 +662,7 @@ fn train_loop<T: Real>(
         best_epoch,
         best_val_loss: best_val,
         seconds: start.elapsed().as_secs_f64(),
+        validation_seconds,
         history,
         resumed_epochs: checkpoints.resume.map(|s| s.epochs_done),
     })

@@ -101,6 +101,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
             None => eprintln!("this job has no model to save (a no-op job without system.model_bytes)"),
         }
     }
+    let timing = done.timing;
     let result = done.result;
     let json = serde_json::to_string_pretty(&result)?;
     match &args.out {
@@ -111,6 +112,9 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         "state_pred_loss {:.6}  mse {:.6}  epochs {} (best {})  {:.1}s",
         result.state_pred_loss, result.mse, result.epochs, result.best_epoch, result.train_seconds
     );
+    if let Some(t) = timing {
+        eprintln!("time: {}", t.describe());
+    }
     if let Some(peak) = peak_rss() {
         eprintln!("memory: peak {} resident, estimated {}", dha_proto::memory::bytes(peak), estimate.describe());
     }

@@ -142,6 +142,8 @@ impl JobFailure {
 pub struct Completed {
     pub result: JobResult,
     pub model: Option<Vec<u8>>,
+    /// Where a training job's time went (none for a no-op job).
+    pub timing: Option<dha_koopman::Timing>,
 }
 
 /// What a model file records of the job it came from: the spec (with its seed) and its config
@@ -167,7 +169,7 @@ pub fn execute(
                 ),
                 None => None,
             };
-            Ok(Completed { result, model })
+            Ok(Completed { result, model, timing: None })
         }
         SystemSpec::Linear { .. } | SystemSpec::MiniCheetah { .. } | SystemSpec::Trajectories { .. } => {
             run_training(spec, ctx, metric)
@@ -314,7 +316,8 @@ fn run_training(
     }
     .map_err(failure)?;
     let model = save_model(spec, &config, &report)?;
-    Ok(Completed { result: job_result(report), model: Some(model) })
+    let timing = Some(report.timing);
+    Ok(Completed { result: job_result(report), model: Some(model), timing })
 }
 
 /// The model file of a finished training job.

@@ -11,6 +11,8 @@ ALTER TABLE jobs ADD COLUMN mem_bytes INTEGER;
 -- The dataset directory a worker must have under its data directory (NULL: none).
 ALTER TABLE jobs ADD COLUMN dataset TEXT;
 CREATE INDEX jobs_queued_by_memory ON jobs (status, mem_bytes);
+CREATE INDEX jobs_queued_by_bf16 ON jobs (status, needs_bf16);
+CREATE INDEX jobs_queued_by_dataset ON jobs (status, dataset);
 
 -- dha_proto::Capabilities as JSON (NULL: a worker row of an older release).
 ALTER TABLE workers ADD COLUMN capabilities TEXT CHECK (capabilities IS NULL OR json_valid(capabilities));
@@ -18,6 +20,7 @@ ALTER TABLE workers ADD COLUMN capabilities TEXT CHECK (capabilities IS NULL OR 
 -- Set when the worker could not run the job (outcome 'released'): why. Such a job is not
 -- leased to that worker again, and the attempt does not count towards max_attempts.
 ALTER TABLE attempts ADD COLUMN unfit TEXT;
+CREATE INDEX attempts_unfit ON attempts (job_id) WHERE unfit IS NOT NULL;
 
 -- dha_proto::Provenance of the attempt that computed the result (NULL: an older release).
 ALTER TABLE results ADD COLUMN host TEXT;

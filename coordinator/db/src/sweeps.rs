@@ -137,16 +137,57 @@ impl Db {
         }
         let alive: Vec<(&str, &dha_proto::Capabilities)> =
             workers.iter().filter(|w| w.alive).filter_map(|w| Some((w.worker_id.as_str(), w.capabilities.as_ref()?))).collect();
-        let groups = sqlx::query(
-            "SELECT s.name, j.needs_bf16, COALESCE(j.mem_bytes, 0), j.dataset, count(*), min(j.id) FROM jobs j
-             JOIN sweeps s ON s.id = j.sweep_id
-             WHERE j.status = 'queued' AND (?1 IS NULL OR s.name = ?1)
-             GROUP BY s.id, j.needs_bf16, j.mem_bytes, j.dataset ORDER BY s.id, min(j.id)",
-        )
-        .bind(sweep)
-        .fetch_all(&self.pool)
-        .await?;
         let caps: Vec<&dha_proto::Capabilities> = alive.iter().map(|(_, c)| *c).collect();
+        if caps.is_empty() {
+            // Nothing attached: every queued job waits for a worker.
+            for s in sweeps.iter_mut().filter(|s| s.counts.queued > 0) {
+                // The oldest queued job, found from the front of the (status, id) index.
+                let first: Option<i64> = sqlx::query_scalar(
+                    "SELECT j.id FROM jobs j INDEXED BY jobs_by_status JOIN sweeps s ON s.id = j.sweep_id
+                     WHERE j.status = 'queued' AND s.name = ?1 ORDER BY j.id LIMIT 1",
+                )
+                .bind(&s.name)
+                .fetch_optional(&self.pool)
+                .await?;
+                if let Some(first_job) = first {
+                    let jobs = s.counts.queued;
+                    s.waiting.push(dha_proto::Waiting { jobs, first_job, reason: "no worker attached".to_owned() });
+                }
+            }
+            return Ok(());
+        }
+        // Only jobs some attached worker cannot run may wait: those needing bf16 when a worker
+        // lacks it, more memory than the smallest worker allows, or a dataset not every worker
+        // has. Each kind is read through its index; a homogeneous cluster reads nothing.
+        let all_bf16 = caps.iter().all(|c| c.bf16.is_some());
+        let smallest = caps.iter().map(|c| c.max_memory).min().unwrap_or(0).min(i64::MAX as u64) as i64;
+        let common: Vec<&String> =
+            caps[0].datasets.iter().filter(|d| caps.iter().all(|c| c.datasets.contains(d))).collect();
+        let common = serde_json::to_string(&common).unwrap_or_else(|_| "[]".to_owned());
+        // The three kinds, each excluding the ones before (so no job is counted twice), each
+        // read through its own index (the planner, left alone, scans every queued job).
+        const SELECT: [&str; 3] = [
+            "SELECT s.name, j.needs_bf16, COALESCE(j.mem_bytes, 0), j.dataset, count(*), min(j.id) FROM jobs j INDEXED BY jobs_queued_by_bf16
+             JOIN sweeps s ON s.id = j.sweep_id WHERE j.status = 'queued' AND (?1 IS NULL OR s.name = ?1)
+               AND j.needs_bf16 = 1 AND ?2 = 0
+             GROUP BY s.id, j.needs_bf16, j.mem_bytes, j.dataset",
+            "SELECT s.name, j.needs_bf16, COALESCE(j.mem_bytes, 0), j.dataset, count(*), min(j.id) FROM jobs j INDEXED BY jobs_queued_by_memory
+             JOIN sweeps s ON s.id = j.sweep_id WHERE j.status = 'queued' AND (?1 IS NULL OR s.name = ?1)
+               AND j.mem_bytes > ?3 AND NOT (j.needs_bf16 = 1 AND ?2 = 0)
+             GROUP BY s.id, j.needs_bf16, j.mem_bytes, j.dataset",
+            "SELECT s.name, j.needs_bf16, COALESCE(j.mem_bytes, 0), j.dataset, count(*), min(j.id) FROM jobs j INDEXED BY jobs_queued_by_dataset
+             JOIN sweeps s ON s.id = j.sweep_id WHERE j.status = 'queued' AND (?1 IS NULL OR s.name = ?1)
+               AND j.dataset IS NOT NULL AND j.dataset NOT IN (SELECT value FROM json_each(?4))
+               AND NOT (j.needs_bf16 = 1 AND ?2 = 0) AND NOT (COALESCE(j.mem_bytes, 0) > ?3)
+             GROUP BY s.id, j.needs_bf16, j.mem_bytes, j.dataset",
+        ];
+        let mut groups = Vec::new();
+        for sql in SELECT {
+            let rows =
+                sqlx::query(sql).bind(sweep).bind(all_bf16).bind(smallest).bind(&common).fetch_all(&self.pool).await?;
+            groups.extend(rows);
+        }
+
         for row in &groups {
             let name: String = get(row, 0)?;
             let needs = dha_proto::Requirements {
@@ -165,9 +206,6 @@ impl Db {
                     None => s.waiting.push(dha_proto::Waiting { jobs, first_job, reason }),
                 }
             }
-        }
-        if alive.is_empty() {
-            return Ok(());
         }
         // Jobs some worker gave back: waiting when every alive worker did, or cannot run them.
         let unfit = sqlx::query(

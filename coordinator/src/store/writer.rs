@@ -66,6 +66,9 @@ pub(crate) struct Writer {
     sweep_names: HashMap<i64, String>,
     /// Workers' capabilities as told in their hellos (read from the database after a restart).
     capabilities: HashMap<String, Option<Capabilities>>,
+    /// When the queued jobs were last checked against every worker's memory (at most once a
+    /// second: the check scans an index, leases come by the thousand).
+    unfit_scan: Option<std::time::Instant>,
 }
 
 /// What an attempt of a job looks like when a delivery arrives.
@@ -84,6 +87,7 @@ impl Writer {
             batch: config.batch.max(1),
             sweep_names: HashMap::new(),
             capabilities: HashMap::new(),
+            unfit_scan: None,
         }
     }
 
@@ -335,7 +339,10 @@ impl Writer {
             return Err(StoreError::UnknownWorker(worker_id.to_owned()));
         }
         let max_jobs = max_jobs.clamp(1, 1024);
-        self.fail_unfittable(now).await?;
+        if self.unfit_scan.is_none_or(|t| t.elapsed() >= std::time::Duration::from_secs(1)) {
+            self.fail_unfittable(now).await?;
+            self.unfit_scan = Some(std::time::Instant::now());
+        }
         // A worker row without capabilities (an older release's) runs what needs nothing.
         let caps = self.capabilities_of(worker_id).await?.unwrap_or(Capabilities {
             cores: 1,
@@ -382,19 +389,19 @@ impl Writer {
                 chosen.push(id);
             }
         }
-        let mut rows = Vec::with_capacity(chosen.len());
-        for id in chosen {
-            let row = sqlx::query(
+        let mut rows = if chosen.is_empty() {
+            Vec::new()
+        } else {
+            sqlx::query(
                 "UPDATE jobs SET status = 'running', attempts = attempts + 1, updated_at = ?1
-                 WHERE id = ?2 AND status = 'queued'
+                 WHERE id IN (SELECT value FROM json_each(?2)) AND status = 'queued'
                  RETURNING id, sweep_id, attempts, spec",
             )
             .bind(now)
-            .bind(id)
-            .fetch_optional(&mut self.conn)
-            .await?;
-            rows.extend(row);
-        }
+            .bind(serde_json::to_string(&chosen).expect("plain data serialises"))
+            .fetch_all(&mut self.conn)
+            .await?
+        };
         rows.sort_by_key(|r| r.get::<i64, _>(0));
         let deadline = now + self.lease_ms;
         let mut leases = Vec::with_capacity(rows.len());
