@@ -12,13 +12,15 @@
 use crate::job::{JobSpec, LINEAR_TRAJECTORY_FRAMES, MINI_CHEETAH_STATE_DIM, ModelKind, SystemSpec, cyclic_order};
 
 /// Resident memory of a `dha train` or worker job before its own buffers: the binary, the
-/// allocator's arenas, the thread pool.
-pub const PROCESS_BYTES: u64 = 17 << 20;
+/// allocator's arenas, the thread pool (17 MiB fitted, below), and the bf16 packing buffers its
+/// threads reserve on a CPU that has bf16 products (4 MiB each, `dha_koopman::bf16`).
+pub const PROCESS_BYTES: u64 = (17 + 8) << 20;
 
 /// What is resident of each part at the peak, in thousandths of its allocated size: fitted by
 /// least squares to the peak resident memory of 17 `dha train` jobs (C2, C10 and mini-cheetah;
 /// DAE, DAE_aug, eDAE; hidden 64 to 2048, batch 16 to 2048, horizon 2 to 30, state 30 to 300;
-/// every one then within 7%). The work buffers are sized for the widest layer and the longest
+/// every one then within 7%, release build, on a CPU without bf16; the 8 MiB of bf16 buffers
+/// added to [`PROCESS_BYTES`] afterwards keep small jobs within 15% where they are reserved). The work buffers are sized for the widest layer and the longest
 /// window and never all filled at once; the dataset's generation holds more than the dataset.
 const RESIDENT_MODEL: u64 = 865;
 const RESIDENT_DATA: u64 = 1213;
