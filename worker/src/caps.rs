@@ -103,8 +103,9 @@ pub fn detect(config: &CapsConfig, data_dir: &Path) -> Capabilities {
 }
 
 /// Whether this worker can run `spec` now, with `in_use` bytes held by its other running jobs:
-/// `Err(why, busy)` when not (`busy`: it could once they end).
-pub fn check(spec: &JobSpec, caps: &Capabilities, data_dir: &Path, in_use: u64) -> Result<(), (String, bool)> {
+/// `Ok` with the job's estimated memory, or `Err(why, busy)` when not (`busy`: it could once
+/// they end).
+pub fn check(spec: &JobSpec, caps: &Capabilities, data_dir: &Path, in_use: u64) -> Result<u64, (String, bool)> {
     let mut needs = Requirements::of(spec);
     // An absolute dataset path is checked where it is read; a relative one must be here now
     // (the list was made at the hello).
@@ -114,15 +115,13 @@ pub fn check(spec: &JobSpec, caps: &Capabilities, data_dir: &Path, in_use: u64) 
     {
         needs.dataset = None;
     }
-    if let SystemSpec::Trajectories { path, .. } = &spec.system
-        && Path::new(path).is_absolute()
-        && !Path::new(path).is_dir()
-    {
-        return Err((format!("the dataset directory {path} does not exist on this worker"), false));
-    }
     // A dataset a user brings: its sizes from its headers, now that it is here.
     if let SystemSpec::Trajectories { path, group, train_ratio, .. } = &spec.system {
-        let dir = if Path::new(path).is_absolute() { Path::new(path).to_owned() } else { data_dir.join(path) };
+        let absolute = Path::new(path).is_absolute();
+        if absolute && !Path::new(path).is_dir() {
+            return Err((format!("the dataset directory {path} does not exist on this worker"), false));
+        }
+        let dir = if absolute { Path::new(path).to_owned() } else { data_dir.join(path) };
         if let Ok(summary) = dha_koopman::data::trajectories::summary(&dir) {
             let name = group.clone().or(summary.group.clone());
             let order = name.and_then(|g| dha_harmonics::Group::parse(&g).ok()).map_or(1, |g| g.order());
@@ -142,23 +141,18 @@ pub fn check(spec: &JobSpec, caps: &Capabilities, data_dir: &Path, in_use: u64) 
     }
     let unmet = needs.unmet(caps, in_use);
     if unmet.is_empty() {
-        return Ok(());
+        return Ok(needs.memory.bytes);
     }
     let busy = unmet.iter().all(|u| matches!(u, Unmet::Memory { busy: true, .. }));
     let why: Vec<String> = unmet
         .iter()
         .map(|u| match u {
-            Unmet::Bf16 if caps_says_no_bf16(caps) => format!("{u}: this worker runs no bf16 job (started with --no-bf16, or {})", bf16_status()),
+            Unmet::Bf16 => format!("{u}: this worker runs no bf16 job (started with --no-bf16, or {})", bf16_status()),
             Unmet::Memory { .. } => format!("{u} ({})", needs.memory.parts()),
             Unmet::Dataset(d) => format!("{u} ({} has no `{d}`)", data_dir.display()),
-            _ => u.to_string(),
         })
         .collect();
     Err((format!("this worker cannot run the job: {}", why.join("; ")), busy))
-}
-
-fn caps_says_no_bf16(caps: &Capabilities) -> bool {
-    caps.bf16.is_none()
 }
 
 /// What this CPU offers for bf16.
@@ -215,7 +209,8 @@ mod tests {
             datasets: datasets(&data),
         };
         let bf16 = JobSpec::from_json(r#"{"system": {"kind": "mini_cheetah"}, "model": {"kind": "dae"}, "training": {"precision": "bf16"}}"#).unwrap();
-        assert!(check(&bf16, &caps(true, 8 << 30), &data, 0).is_ok());
+        let estimate = check(&bf16, &caps(true, 8 << 30), &data, 0).unwrap();
+        assert_eq!(estimate, Requirements::of(&bf16).memory.bytes);
         let (why, busy) = check(&bf16, &caps(false, 8 << 30), &data, 0).unwrap_err();
         assert!(why.contains("needs bf16") && why.contains("--no-bf16") && !busy, "{why}");
         let (why, busy) = check(&bf16, &caps(true, 8 << 30), &data, (8 << 30) - (1 << 20)).unwrap_err();

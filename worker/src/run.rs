@@ -503,20 +503,27 @@ async fn run_job(
 ) {
     let key = AttemptRef { job_id: lease.job_id, attempt: lease.attempt };
     let in_use: u64 = shared.memory.lock().map(|m| m.values().sum()).unwrap_or(0);
-    if let Err((why, busy)) = crate::caps::check(&lease.spec, &shared.caps, &shared.config.data_dir, in_use) {
-        // Before anything of the job is allocated: the machine's limit, not the job's fault.
-        let outcome = if busy {
-            info!(reason = %why, "job given back until the running ones end");
-            Outcome::Released
-        } else {
-            warn!(reason = %why, "job given back: this worker cannot run it");
-            Outcome::Failed { kind: FailureKind::Machine, error: why }
-        };
-        finish(shared, deliveries, key, (outcome, None), Vec::new(), None).await;
-        return;
-    }
+    // Reads the dataset's headers: file I/O, off the async threads' budget like the spool's.
+    let checked =
+        tokio::task::block_in_place(|| crate::caps::check(&lease.spec, &shared.caps, &shared.config.data_dir, in_use));
+    let estimate = match checked {
+        Ok(bytes) => bytes,
+        Err((why, busy)) => {
+            // Before anything of the job is allocated: the machine's limit, not the job's fault.
+            let outcome = if busy {
+                info!(reason = %why, "job given back until the running ones end");
+                Outcome::Released
+            } else {
+                warn!(reason = %why, "job given back: this worker cannot run it");
+                Outcome::Failed { kind: FailureKind::Machine, error: why }
+            };
+            finish(shared, deliveries, key, (outcome, None), Vec::new(), None).await;
+            return;
+        }
+    };
+    // What this job holds of the worker's memory: the estimate with its data's real sizes.
     if let Ok(mut m) = shared.memory.lock() {
-        m.insert(key, dha_proto::memory::estimate(&lease.spec, None).bytes);
+        m.insert(key, estimate);
     }
     // Training jobs checkpoint unless their spec says 0; no-op jobs when it asks for it.
     let checkpoints = match lease.spec.system {
