@@ -286,7 +286,7 @@ fn bad_input_gets_clear_errors_and_changes_nothing() {
             let e = ask::<Value>(&session, &key, b"\xff\x00garbage".to_vec()).await;
             assert_eq!(e.unwrap_err().code, dha_proto::ErrorCode::Malformed, "{key}");
         }
-        let bad_sweep = dha_proto::encode(&dha_proto::SubmitSweep { file_name: "typo.toml".into(), source: typo_src });
+        let bad_sweep = dha_proto::encode(&dha_proto::SubmitSweep { file_name: "typo.toml".into(), source: typo_src, estimates: Vec::new() });
         let e = ask::<dha_proto::SubmitReply>(&session, &keys.submit(), bad_sweep).await.unwrap_err();
         assert_eq!(e.code, dha_proto::ErrorCode::Invalid);
         assert!(e.message.contains("typo.toml:4:") && e.message.contains("nosie"), "{e}");

@@ -119,7 +119,17 @@ impl Client {
     }
 
     pub async fn submit(&self, file_name: &str, source: &str) -> Result<SubmitReply, ClientError> {
-        let request = SubmitSweep { file_name: file_name.to_owned(), source: source.to_owned() };
+        self.submit_estimated(file_name, source, Vec::new()).await
+    }
+
+    /// [`Client::submit`] with each job's estimated seconds (see [`SubmitSweep::estimates`]).
+    pub async fn submit_estimated(
+        &self,
+        file_name: &str,
+        source: &str,
+        estimates: Vec<f64>,
+    ) -> Result<SubmitReply, ClientError> {
+        let request = SubmitSweep { file_name: file_name.to_owned(), source: source.to_owned(), estimates };
         self.request(&self.keys.submit(), &request, self.timeout).await
     }
 

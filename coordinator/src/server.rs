@@ -261,7 +261,12 @@ impl Coordinator {
 
     /// Parses and submits a sweep as the submit queryable would.
     pub async fn submit(&self, file_name: &str, source: &str) -> Reply<SubmitReply> {
-        submit(&self.ctx, SubmitSweep { file_name: file_name.to_owned(), source: source.to_owned() }).await
+        self.submit_estimated(file_name, source, Vec::new()).await
+    }
+
+    /// [`Coordinator::submit`] with each job's estimated seconds (see [`SubmitSweep::estimates`]).
+    pub async fn submit_estimated(&self, file_name: &str, source: &str, estimates: Vec<f64>) -> Reply<SubmitReply> {
+        submit(&self.ctx, SubmitSweep { file_name: file_name.to_owned(), source: source.to_owned(), estimates }).await
     }
 
     /// Stops serving, waits for the requests in flight, closes the session and lets the
@@ -576,7 +581,7 @@ async fn submit(ctx: &Handlers, s: SubmitSweep) -> Reply<SubmitReply> {
         .await
         .map_err(|e| invalid(format!("the coordinator failed to parse the sweep file: {e}")))?
         .map_err(|e| invalid(e.to_string()))?;
-    ctx.store.submit(sweep, &s.file_name, &s.source).await.map_err(refuse)
+    ctx.store.submit_estimated(sweep, &s.file_name, &s.source, s.estimates).await.map_err(refuse)
 }
 
 async fn status(ctx: &Handlers, s: StatusRequest) -> Reply<dha_proto::StatusReply> {

@@ -84,9 +84,10 @@ impl Db {
         Ok(json!({ "now": now, "workers_alive": alive, "sweeps": sweeps }))
     }
 
-    /// One sweep's progress: counts by status, rate, elapsed time, estimate of time left.
+    /// One sweep's progress: counts by status, rate, elapsed time, estimate of time left (and
+    /// what it is from: `estimate` or `rate`).
     async fn sweep_progress(&self, id: i64, now: i64) -> Result<Option<Value>, ApiError> {
-        let Some(p) = self.db.sweep_progress(id, now - RATE_WINDOW_MS).await? else {
+        let Some(p) = self.db.sweep_progress(id, now - RATE_WINDOW_MS, now).await? else {
             return Ok(None);
         };
         let mut counts = Map::new();
@@ -116,7 +117,17 @@ impl Db {
         } else {
             0.0
         };
-        let eta = (pending > 0 && rate > 0.0).then(|| pending as f64 / rate);
+        // Time left: the estimates of the jobs not finished (`dha estimate`, sent with the sweep)
+        // spread over the jobs running now, when every such job has one; else the rate of the
+        // last minute.
+        let running = counts["running"].as_i64().unwrap_or(0);
+        let (eta, eta_from) = if pending > 0 && p.unestimated == 0 {
+            (Some(p.estimated_left / running.max(1) as f64), Some("estimate"))
+        } else if pending > 0 && rate > 0.0 {
+            (Some(pending as f64 / rate), Some("rate"))
+        } else {
+            (None, None)
+        };
         Ok(Some(json!({
             "id": id,
             "name": p.name,
@@ -127,6 +138,7 @@ impl Db {
             "jobs_per_second": rate,
             "elapsed_seconds": elapsed_ms as f64 / 1000.0,
             "eta_seconds": eta,
+            "eta_from": eta_from,
             "workers": p.workers,
         })))
     }

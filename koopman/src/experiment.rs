@@ -204,7 +204,7 @@ pub fn spectral_radius(eigenvalues: &[(f64, f64, String)]) -> f64 {
     eigenvalues.iter().map(|(re, im, _)| re.hypot(*im)).fold(0.0, f64::max)
 }
 
-fn series(ts: &[Trajectory], dim: usize, map: Option<&[f64]>) -> Vec<Series<f32>> {
+pub(crate) fn series(ts: &[Trajectory], dim: usize, map: Option<&[f64]>) -> Vec<Series<f32>> {
     ts.iter().map(|t| Series::from_f64(dim, t.as_slice(), map)).collect()
 }
 
@@ -214,7 +214,7 @@ fn series(ts: &[Trajectory], dim: usize, map: Option<&[f64]>) -> Vec<Series<f32>
 /// (orthogonal actions, observables mapped to themselves), so on a set augmented with the orbit
 /// of the model's own group each transformed copy scores what its original scores, up to float
 /// rounding: the eDAE is then evaluated on the originals only, |G| times cheaper.
-fn evaluated(data: &Dataset, kind: ModelKind, ts: &[Trajectory]) -> Vec<Trajectory> {
+pub(crate) fn evaluated(data: &Dataset, kind: ModelKind, ts: &[Trajectory]) -> Vec<Trajectory> {
     if reduced(data, kind) { ts.iter().step_by(data.orbit.max(1)).cloned().collect() } else { ts.to_vec() }
 }
 

@@ -20,7 +20,8 @@
 //! - [`symmetry`]: the bridge to `dha_harmonics` (isotypic model coordinates, regular-basis
 //!   changes, group actions in a layout).
 //! - [`config`], [`experiment`]: a [`RunConfig`] and [`run`] it end to end into a [`RunReport`].
-//!   [`perf`]: FLOP counts and timings for `dha bench train`.
+//!   [`perf`]: FLOP counts and timings for `dha bench train`. [`cost`]: a run's work and this
+//!   machine's speed on it, for `dha estimate`.
 //!
 //! # Invariants
 //! - Generic over [`real::Real`]: training runs in `f32`, gradient checks in `f64`.
@@ -46,6 +47,7 @@
 pub mod artifact;
 pub mod bf16;
 pub mod config;
+pub mod cost;
 pub mod data;
 pub mod energy;
 pub mod error;

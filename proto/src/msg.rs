@@ -23,7 +23,7 @@ use crate::result::{JobResult, MetricPoint};
 
 /// The protocol version this build speaks. Bump it on any change of a message's wire form (the
 /// pinned forms of every message in this module's tests fail until it is).
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The dha release of this build, sent in every envelope.
 pub const RELEASE: &str = env!("CARGO_PKG_VERSION");
@@ -486,6 +486,10 @@ pub struct SubmitSweep {
     pub file_name: String,
     /// The TOML text.
     pub source: String,
+    /// Each job's estimated seconds on one slot, in the sweep's job order (`dha estimate`);
+    /// empty when the client made none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub estimates: Vec<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -631,7 +635,7 @@ mod tests {
             DecodeError::Version { got: 9, expected: PROTOCOL_VERSION, release: None }
         );
         assert!(matches!(decode::<LeaseRequest>(b"\x00garbage"), Err(DecodeError::Malformed(_))));
-        let wrong_shape = br#"{"v": 3, "release": "0.1.0", "body": {"worker": "w1"}}"#;
+        let wrong_shape = br#"{"v": 4, "release": "0.1.0", "body": {"worker": "w1"}}"#;
         assert!(matches!(decode::<LeaseRequest>(wrong_shape), Err(DecodeError::Malformed(_))));
     }
 
@@ -655,12 +659,12 @@ mod tests {
     }
 
     /// The version-3 wire form of every message, pinned: changing any of them requires a
-    /// version bump (and a new pin). Written as `{"v":3,"body":..}`; the envelope also carries
+    /// version bump (and a new pin). Written as `{"v":4,"body":..}`; the envelope also carries
     /// this build's release after the version.
     #[test]
-    fn version_3_wire_forms() {
+    fn version_4_wire_forms() {
         use crate::job::JobSpec;
-        let with_release = |text: &str| text.replacen(r#"{"v":3,"body""#, &format!(r#"{{"v":3,"release":"{RELEASE}","body""#), 1);
+        let with_release = |text: &str| text.replacen(r#"{"v":4,"body""#, &format!(r#"{{"v":4,"release":"{RELEASE}","body""#), 1);
         let pin = |text: &str, bytes: Vec<u8>| assert_eq!(String::from_utf8(bytes).unwrap(), with_release(text));
         let model = BlobRef { sha256: "ab".repeat(32), size: 1234 };
         let result = crate::JobResult {
@@ -683,31 +687,31 @@ mod tests {
             energy: None,
         };
         pin(
-            r#"{"v":3,"body":{"worker_id":"w","host":"h","pid":7,"slots":2,"release":"0.1.0","capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}}"#,
+            r#"{"v":4,"body":{"worker_id":"w","host":"h","pid":7,"slots":2,"release":"0.1.0","capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}}"#,
             encode(&WorkerHello { worker_id: "w".into(), host: "h".into(), pid: 7, slots: 2, release: "0.1.0".into(), capabilities: caps() }),
         );
         pin(
-            r#"{"v":3,"body":{"lease_ms":30000,"renew_every_ms":10000,"max_model_bytes":268435456,"chunk_bytes":1048576}}"#,
+            r#"{"v":4,"body":{"lease_ms":30000,"renew_every_ms":10000,"max_model_bytes":268435456,"chunk_bytes":1048576}}"#,
             encode(&HelloAck { lease_ms: 30000, renew_every_ms: 10000, max_model_bytes: 256 << 20, chunk_bytes: 1 << 20 }),
         );
-        pin(r#"{"v":3,"body":{"worker_id":"w","max_jobs":2}}"#, encode(&LeaseRequest { worker_id: "w".into(), max_jobs: 2 }));
+        pin(r#"{"v":4,"body":{"worker_id":"w","max_jobs":2}}"#, encode(&LeaseRequest { worker_id: "w".into(), max_jobs: 2 }));
         let spec = JobSpec::from_json(r#"{"system": {"kind": "noop", "sleep_ms": 5}}"#).unwrap();
         let resume = ResumeFrom { attempt: 1, epochs_done: 8, checkpoint: BlobRef { sha256: "cd".repeat(32), size: 99 } };
         let lease = Lease { job_id: 3, attempt: 2, sweep: "s".into(), spec, lease_ms: 30000, resume: Some(resume) };
         let text = String::from_utf8(encode(&LeaseGrant { leases: vec![lease], retry_after_ms: 0 })).unwrap();
-        assert!(text.starts_with(&with_release(r#"{"v":3,"body":{"leases""#)), "{text}");
+        assert!(text.starts_with(&with_release(r#"{"v":4,"body":{"leases""#)), "{text}");
         assert!(text.contains(r#"{"leases":[{"job_id":3,"attempt":2,"sweep":"s","spec":{"system":{"kind":"noop","sleep_ms":5,"metric_points":0},"#), "{text}");
         assert!(
             text.ends_with(&format!(r#""lease_ms":30000,"resume":{{"attempt":1,"epochs_done":8,"checkpoint":{{"sha256":"{}","size":99}}}}}}],"retry_after_ms":0}}}}"#, "cd".repeat(32))),
             "{text}"
         );
         pin(
-            r#"{"v":3,"body":{"worker_id":"w","attempts":[{"job_id":3,"attempt":1}]}}"#,
+            r#"{"v":4,"body":{"worker_id":"w","attempts":[{"job_id":3,"attempt":1}]}}"#,
             encode(&RenewRequest { worker_id: "w".into(), attempts: vec![AttemptRef { job_id: 3, attempt: 1 }] }),
         );
-        pin(r#"{"v":3,"body":{"revoked":[]}}"#, encode(&RenewReply { revoked: vec![] }));
+        pin(r#"{"v":4,"body":{"revoked":[]}}"#, encode(&RenewReply { revoked: vec![] }));
         pin(
-            r#"{"v":3,"body":{"worker_id":"w","job_id":3,"attempt":1,"points":[{"step":0,"name":"train_loss","value":null}]}}"#,
+            r#"{"v":4,"body":{"worker_id":"w","job_id":3,"attempt":1,"points":[{"step":0,"name":"train_loss","value":null}]}}"#,
             encode(&MetricBatch {
                 worker_id: "w".into(),
                 job_id: 3,
@@ -726,7 +730,7 @@ mod tests {
         };
         pin(
             &format!(
-                r#"{{"v":3,"body":{{"worker_id":"w","job_id":4,"attempt":1,"outcome":{{"status":"done","result":{{"state_pred_loss":0.5,"mse":null,"pred_loss_per_step":[0.25],"dt":0.1,"epochs":3,"best_epoch":2,"best_val_loss":0.75,"train_seconds":1.5,"params":10,"state_dim":2,"latent_dim":4,"hidden":8,"eigenvalues":[{{"re":1.0,"im":0.0,"isotypic":"all"}}],"spectral_radius":1.0,"observables":[],"energy":null}},"model":{{"sha256":"{}","size":1234}}}},"metric_count":2,"provenance":{{"host":"h","release":"0.1.0","isa":"avx512+amx-bf16","threads":2}}}}}}"#,
+                r#"{{"v":4,"body":{{"worker_id":"w","job_id":4,"attempt":1,"outcome":{{"status":"done","result":{{"state_pred_loss":0.5,"mse":null,"pred_loss_per_step":[0.25],"dt":0.1,"epochs":3,"best_epoch":2,"best_val_loss":0.75,"train_seconds":1.5,"params":10,"state_dim":2,"latent_dim":4,"hidden":8,"eigenvalues":[{{"re":1.0,"im":0.0,"isotypic":"all"}}],"spectral_radius":1.0,"observables":[],"energy":null}},"model":{{"sha256":"{}","size":1234}}}},"metric_count":2,"provenance":{{"host":"h","release":"0.1.0","isa":"avx512+amx-bf16","threads":2}}}}}}"#,
                 "ab".repeat(32)
             ),
             encode(&done),
@@ -738,7 +742,7 @@ mod tests {
             ..done.clone()
         };
         pin(
-            r#"{"v":3,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"too_large","error":"big"},"metric_count":0}}"#,
+            r#"{"v":4,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"too_large","error":"big"},"metric_count":0}}"#,
             encode(&failed),
         );
         let machine = Delivery {
@@ -748,54 +752,55 @@ mod tests {
             ..done.clone()
         };
         pin(
-            r#"{"v":3,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"machine","error":"no bf16"},"metric_count":0}}"#,
+            r#"{"v":4,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"machine","error":"no bf16"},"metric_count":0}}"#,
             encode(&machine),
         );
         let released = Delivery { outcome: Outcome::Released, metric_count: 0, provenance: None, ..done.clone() };
         pin(
-            r#"{"v":3,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"released"},"metric_count":0}}"#,
+            r#"{"v":4,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"released"},"metric_count":0}}"#,
             encode(&released),
         );
-        pin(r#"{"v":3,"body":{"Ok":{"ack":"need_model","received":10}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedModel { received: 10 })));
-        pin(r#"{"v":3,"body":{"Ok":{"ack":"need_metrics","stored":3}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedMetrics { stored: 3 })));
+        pin(r#"{"v":4,"body":{"Ok":{"ack":"need_model","received":10}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedModel { received: 10 })));
+        pin(r#"{"v":4,"body":{"Ok":{"ack":"need_metrics","stored":3}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedMetrics { stored: 3 })));
         pin(
-            r#"{"v":3,"body":{"Err":{"code":"unavailable","message":"busy"}}}"#,
+            r#"{"v":4,"body":{"Err":{"code":"unavailable","message":"busy"}}}"#,
             encode(&Err::<DeliveryAck, _>(ErrorReply { code: ErrorCode::Unavailable, message: "busy".into() })),
         );
         let chunk = UploadChunk::of(("w", 4, 1), (BlobKind::Model, &model), b"hello model", 6, 100);
         assert_eq!(chunk.bytes().unwrap(), b"model");
         pin(
-            &format!(r#"{{"v":3,"body":{{"worker_id":"w","job_id":4,"attempt":1,"kind":"model","blob":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
+            &format!(r#"{{"v":4,"body":{{"worker_id":"w","job_id":4,"attempt":1,"kind":"model","blob":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
             encode(&chunk),
         );
         let ck = BlobRef { sha256: "ef".repeat(32), size: 7 };
         let piece = UploadChunk::of(("w", 4, 1), (BlobKind::Checkpoint, &ck), b"ckpt", 0, 100);
         assert!(String::from_utf8(encode(&piece)).unwrap().contains(r#""kind":"checkpoint""#));
         pin(
-            &format!(r#"{{"v":3,"body":{{"worker_id":"w","job_id":4,"attempt":1,"epochs_done":6,"mid_epoch":true,"checkpoint":{{"sha256":"{}","size":7}}}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":4,"body":{{"worker_id":"w","job_id":4,"attempt":1,"epochs_done":6,"mid_epoch":true,"checkpoint":{{"sha256":"{}","size":7}}}}}}"#, "ef".repeat(32)),
             encode(&CheckpointSave { worker_id: "w".into(), job_id: 4, attempt: 1, epochs_done: 6, mid_epoch: true, checkpoint: ck.clone() }),
         );
-        pin(r#"{"v":3,"body":{"Ok":{"saved":"stored"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::Stored)));
-        pin(r#"{"v":3,"body":{"Ok":{"saved":"not_current"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NotCurrent)));
-        pin(r#"{"v":3,"body":{"Ok":{"saved":"need_bytes","received":3}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NeedBytes { received: 3 })));
+        pin(r#"{"v":4,"body":{"Ok":{"saved":"stored"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::Stored)));
+        pin(r#"{"v":4,"body":{"Ok":{"saved":"not_current"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NotCurrent)));
+        pin(r#"{"v":4,"body":{"Ok":{"saved":"need_bytes","received":3}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NeedBytes { received: 3 })));
         pin(
-            r#"{"v":3,"body":{"worker_id":"w","job_id":4,"attempt":2,"offset":0,"len":1048576}}"#,
+            r#"{"v":4,"body":{"worker_id":"w","job_id":4,"attempt":2,"offset":0,"len":1048576}}"#,
             encode(&CheckpointFetch { worker_id: "w".into(), job_id: 4, attempt: 2, offset: 0, len: 1 << 20 }),
         );
         pin(
-            &format!(r#"{{"v":3,"body":{{"checkpoint":{{"sha256":"{}","size":7}},"offset":0,"data":"Y2twdA=="}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":4,"body":{{"checkpoint":{{"sha256":"{}","size":7}},"offset":0,"data":"Y2twdA=="}}}}"#, "ef".repeat(32)),
             encode(&CheckpointPiece { checkpoint: ck.clone(), offset: 0, data: "Y2twdA==".into() }),
         );
         pin(
-            &format!(r#"{{"v":3,"body":{{"worker_id":"w","job_id":4,"attempt":2,"checkpoint":{{"sha256":"{}","size":7}},"reason":"bad"}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":4,"body":{{"worker_id":"w","job_id":4,"attempt":2,"checkpoint":{{"sha256":"{}","size":7}},"reason":"bad"}}}}"#, "ef".repeat(32)),
             encode(&CheckpointDiscard { worker_id: "w".into(), job_id: 4, attempt: 2, checkpoint: ck, reason: "bad".into() }),
         );
-        pin(r#"{"v":3,"body":{"received":11,"complete":true}}"#, encode(&UploadAck { received: 11, complete: true }));
-        pin(r#"{"v":3,"body":{"file_name":"s.toml","source":"x"}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into() }));
-        pin(r#"{"v":3,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
-        pin(r#"{"v":3,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
+        pin(r#"{"v":4,"body":{"received":11,"complete":true}}"#, encode(&UploadAck { received: 11, complete: true }));
+        pin(r#"{"v":4,"body":{"file_name":"s.toml","source":"x"}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into(), estimates: Vec::new() }));
+        pin(r#"{"v":4,"body":{"file_name":"s.toml","source":"x","estimates":[1.5,20.0]}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into(), estimates: vec![1.5, 20.0] }));
+        pin(r#"{"v":4,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
+        pin(r#"{"v":4,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
         pin(
-            r#"{"v":3,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0},"resumed":{"attempts":1,"epochs_saved":30},"waiting":[{"jobs":4,"first_job":7,"reason":"needs bf16"}]}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5,"capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
+            r#"{"v":4,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0},"resumed":{"attempts":1,"epochs_saved":30},"waiting":[{"jobs":4,"first_job":7,"reason":"needs bf16"}]}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5,"capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
             encode(&StatusReply {
                 sweeps: vec![SweepStatus {
                     name: "s".into(),
@@ -815,9 +820,9 @@ mod tests {
                 models: ModelStoreStatus { models: 2, bytes: 300, results_with_model: 2 },
             }),
         );
-        pin(r#"{"v":3,"body":{"sweep":"s"}}"#, encode(&CancelRequest { sweep: "s".into() }));
-        pin(r#"{"v":3,"body":{"sweep":"s","include_cancelled":true}}"#, encode(&RetryRequest { sweep: "s".into(), include_cancelled: true }));
-        pin(r#"{"v":3,"body":{"sweep":"s","changed":3}}"#, encode(&ChangedReply { sweep: "s".into(), changed: 3 }));
+        pin(r#"{"v":4,"body":{"sweep":"s"}}"#, encode(&CancelRequest { sweep: "s".into() }));
+        pin(r#"{"v":4,"body":{"sweep":"s","include_cancelled":true}}"#, encode(&RetryRequest { sweep: "s".into(), include_cancelled: true }));
+        pin(r#"{"v":4,"body":{"sweep":"s","changed":3}}"#, encode(&ChangedReply { sweep: "s".into(), changed: 3 }));
     }
 
     /// A peer of an older protocol (version 2 had no release in its envelope) is told what it
@@ -826,12 +831,12 @@ mod tests {
     fn other_versions_are_refused_naming_both() {
         let v2 = br#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"diverged","error":"NaN"},"metric_count":2}}"#;
         let e = decode::<Delivery>(v2).unwrap_err();
-        assert_eq!(e, DecodeError::Version { got: 2, expected: 3, release: None });
+        assert_eq!(e, DecodeError::Version { got: 2, expected: 4, release: None });
         let text = e.to_string();
-        assert!(text.contains("speaks protocol 2") && text.contains("speaks protocol 3"), "{text}");
+        assert!(text.contains("speaks protocol 2") && text.contains("speaks protocol 4"), "{text}");
         assert!(text.contains(&format!("upgrade the peer to dha {RELEASE}")), "{text}");
-        let v4 = br#"{"v":4,"release":"0.3.0","body":{}}"#;
-        let text = decode::<Delivery>(v4).unwrap_err().to_string();
-        assert!(text.contains("(dha 0.3.0) speaks protocol 4") && text.contains("upgrade this side to the peer's release (dha 0.3.0)"), "{text}");
+        let v5 = br#"{"v":5,"release":"0.3.0","body":{}}"#;
+        let text = decode::<Delivery>(v5).unwrap_err().to_string();
+        assert!(text.contains("(dha 0.3.0) speaks protocol 5") && text.contains("upgrade this side to the peer's release (dha 0.3.0)"), "{text}");
     }
 }

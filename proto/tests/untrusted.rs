@@ -312,7 +312,7 @@ fn valid_messages() -> Vec<Vec<u8>> {
                 MetricPoint { step: 2, name: "val_loss".into(), value: f64::NAN },
             ],
         }),
-        encode(&SubmitSweep { file_name: "s.toml".into(), source: SWEEP.into() }),
+        encode(&SubmitSweep { file_name: "s.toml".into(), source: SWEEP.into(), estimates: Vec::new() }),
         encode(&StatusRequest { sweep: Some("fuzz".into()) }),
         encode(&StatusRequest { sweep: None }),
         encode(&UploadChunk::of(("w-3", 5, 1), (BlobKind::Model, &blob), b"0123456789", 3, 4)),

@@ -5,10 +5,12 @@
 //! - [`soak`]: worker and coordinator processes killed and restarted during a sweep;
 //! - [`train`]: one training step at the paper's sizes;
 //! - [`checkpoint`]: what checkpoints cost a training job;
-//! - [`dashboard`]: the dashboard's answers on a big database.
+//! - [`dashboard`]: the dashboard's answers on a big database;
+//! - [`estimate`]: `dha estimate`'s prediction of sample jobs against their measured time.
 
 mod checkpoint;
 mod dashboard;
+mod estimate;
 mod orchestrator;
 mod soak;
 mod train;
@@ -44,6 +46,9 @@ pub enum BenchWhat {
     /// The dashboard's answers (sweeps page, job page, sweep page) on a database of 100,000
     /// jobs and 10 million metric points: median and p95 over repeated requests
     Dashboard(dashboard::DashboardBenchArgs),
+    /// Sample jobs of a sweep trained here: `dha estimate`'s prediction against their measured
+    /// wall time, in all and by part
+    Estimate(estimate::EstimateBenchArgs),
 }
 
 pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
@@ -55,5 +60,6 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Soak(a) => runtime(4)?.block_on(soak::soak(a)),
         BenchWhat::Dashboard(a) => dashboard::bench_dashboard(a),
         BenchWhat::Checkpoint(a) => checkpoint::checkpoint(a),
+        BenchWhat::Estimate(a) => estimate::bench_estimate(a),
     }
 }

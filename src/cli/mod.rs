@@ -2,6 +2,7 @@
 //! the async runtime and signals, the network flags and client sessions, where the datasets are,
 //! reading a sweep file.
 
+pub mod calibration;
 pub mod data_dir;
 pub mod net;
 pub mod num;

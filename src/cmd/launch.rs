@@ -23,6 +23,12 @@ pub struct LaunchArgs {
     /// Show progress until the sweep finishes; exits non-zero if a job failed
     #[arg(long)]
     pub wait: bool,
+    /// Do not estimate the sweep's cost on this machine before submitting it (`dha estimate`);
+    /// the estimate assumes workers like this machine
+    #[arg(long)]
+    pub no_estimate: bool,
+    #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::cli::data_dir::HELP)]
+    pub data_dir: Option<std::path::PathBuf>,
     #[command(flatten)]
     pub net: NetArgs,
 }
@@ -30,9 +36,23 @@ pub struct LaunchArgs {
 pub fn launch(args: &LaunchArgs) -> anyhow::Result<()> {
     init_tracing("warn,zenoh=off");
     let (file_name, source, sweep) = read_sweep(&args.sweep)?;
+    let estimates = if args.no_estimate {
+        Vec::new()
+    } else {
+        let cores = dha_worker::policy::available_cores();
+        let opts = dha_worker::cost::Options {
+            workers: 1,
+            slots: dha_worker::policy::default_slots(cores, 1, 1),
+            threads: 1,
+            cores,
+            data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
+            calibration_seconds: crate::cmd::estimate::CALIBRATION_SECONDS,
+        };
+        crate::cmd::estimate::announce(&sweep, &opts)
+    };
     runtime(2)?.block_on(async {
         let client = client(&args.net, &args.connect).await?;
-        let reply = client.submit(&file_name, &source).await.context("submit")?;
+        let reply = client.submit_estimated(&file_name, &source, estimates).await.context("submit")?;
         outln!(
             "sweep {}: {} jobs added, {} already known ({} in the file)",
             reply.sweep,

@@ -6,6 +6,7 @@ pub mod cancel;
 pub mod coordinator;
 pub mod dashboard;
 pub mod data;
+pub mod estimate;
 pub mod fidelity;
 pub mod figures;
 pub mod launch;

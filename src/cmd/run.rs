@@ -42,6 +42,10 @@ pub struct RunArgs {
     /// Do not write figures
     #[arg(long, conflicts_with = "figures")]
     pub no_figures: bool,
+    /// Do not estimate the sweep's cost before starting (`dha estimate`; measuring a kind of
+    /// job the calibration cache lacks takes a second or two)
+    #[arg(long)]
+    pub no_estimate: bool,
     /// Lease length in seconds (a hung worker's job is re-queued after this long)
     #[arg(long, value_name = "SECS", default_value_t = 30, value_parser = crate::cli::num::positive_u64)]
     pub lease_secs: u64,
@@ -62,6 +66,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if let Some(warning) = dha_worker::policy::oversubscription(cores, args.workers * slots, args.threads_per_job) {
         eprintln!("warning: {warning}");
     }
+    let estimates = if args.no_estimate {
+        Vec::new()
+    } else {
+        let opts = dha_worker::cost::Options {
+            workers: args.workers,
+            slots,
+            threads: args.threads_per_job,
+            cores,
+            data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
+            calibration_seconds: crate::cmd::estimate::CALIBRATION_SECONDS,
+        };
+        crate::cmd::estimate::announce(&sweep, &opts)
+    };
     runtime(4)?.block_on(async {
         let cluster = LocalCluster::start(&LocalConfig {
             db: args.db.clone(),
@@ -88,7 +105,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 (None, None)
             }
         };
-        let launch = Launch { file_name: &file_name, source: &source, sweep: &sweep.name, slots };
+        let launch = Launch { file_name: &file_name, source: &source, sweep: &sweep.name, slots, estimates };
         let outcome = drive(&cluster, args, launch).await;
         let summary = cluster.coordinator().reader().summary(&sweep.name).await;
         cluster.shutdown().await;
@@ -112,15 +129,18 @@ struct Launch<'a> {
     sweep: &'a str,
     /// Job slots per worker process.
     slots: usize,
+    /// Each job's estimated seconds (empty: none).
+    estimates: Vec<f64>,
 }
 
 /// Submits the sweep, starts the worker processes and follows the sweep until it finishes, a
 /// signal interrupts it, or the coordinator fails.
 async fn drive(cluster: &LocalCluster, args: &RunArgs, launch: Launch<'_>) -> anyhow::Result<()> {
-    let Launch { file_name, source, sweep, slots } = launch;
+    let Launch { file_name, source, sweep, slots, estimates } = launch;
     let coordinator = cluster.coordinator();
-    let reply =
-        coordinator.submit(file_name, source).await.map_err(|e| anyhow::anyhow!("{}", e.message)).context("submit")?;
+    let reply = coordinator
+        .submit_estimated(file_name, source, estimates)
+        .await.map_err(|e| anyhow::anyhow!("{}", e.message)).context("submit")?;
     let reader = coordinator.reader();
     let before = counts(reader, sweep).await?;
     if before.finished() {

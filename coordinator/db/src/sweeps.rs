@@ -28,7 +28,7 @@ pub struct StatusCount {
 }
 
 /// A sweep's progress, as the dashboard shows it.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct SweepProgress {
     pub id: i64,
     pub name: String,
@@ -40,6 +40,11 @@ pub struct SweepProgress {
     pub workers: i64,
     /// Jobs per status (only the statuses that have jobs).
     pub counts: Vec<StatusCount>,
+    /// The estimated seconds still to run of its queued and running jobs that have an
+    /// estimate (`jobs.est_seconds`, less the time a running job has run, at least 0), and the
+    /// queued or running jobs without one.
+    pub estimated_left: f64,
+    pub unestimated: i64,
 }
 
 /// A sweep's file as it was submitted.
@@ -272,7 +277,8 @@ impl Db {
 
     /// Sweep `id`'s progress, counting the jobs done at or after `since` (unix milliseconds);
     /// `None` when there is no such sweep.
-    pub async fn sweep_progress(&self, id: i64, since: i64) -> Result<Option<SweepProgress>, DbError> {
+    /// Sweep `id`'s progress at unix milliseconds `now`, with the jobs done since `since`.
+    pub async fn sweep_progress(&self, id: i64, since: i64, now: i64) -> Result<Option<SweepProgress>, DbError> {
         let Some(row) = sqlx::query(
             "SELECT s.id, s.name, s.description, s.created_at,
                (SELECT count(*) FROM jobs j WHERE j.sweep_id = s.id AND j.status = 'done' AND j.updated_at >= ?2),
@@ -302,6 +308,18 @@ impl Db {
                 })
             })
             .collect::<Result<_, DbError>>()?;
+        let left = sqlx::query(
+            "SELECT coalesce(sum(CASE WHEN j.status = 'queued' THEN j.est_seconds
+                                 ELSE max(0.0, j.est_seconds - (?2 - coalesce(a.started_at, ?2)) / 1000.0) END), 0.0),
+               count(*) - count(j.est_seconds)
+             FROM jobs j INDEXED BY jobs_by_sweep
+             LEFT JOIN attempts a ON a.job_id = j.id AND a.attempt = j.attempts AND a.outcome IS NULL
+             WHERE j.sweep_id = ?1 AND j.status IN ('queued', 'running')",
+        )
+        .bind(id)
+        .bind(now)
+        .fetch_one(&self.pool)
+        .await?;
         Ok(Some(SweepProgress {
             id: get(&row, 0)?,
             name: get(&row, 1)?,
@@ -310,6 +328,8 @@ impl Db {
             done_since: get(&row, 4)?,
             workers: get(&row, 5)?,
             counts,
+            estimated_left: get(&left, 0)?,
+            unestimated: get(&left, 1)?,
         }))
     }
 

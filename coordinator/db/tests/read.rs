@@ -187,15 +187,15 @@ async fn every_query_reads_what_the_coordinator_wrote() {
     assert_eq!(db.workers_alive().await.unwrap(), 1);
 
     let ids = db.sweep_ids().await.unwrap();
-    let progress = db.sweep_progress(ids[0], 0).await.unwrap().unwrap();
+    let progress = db.sweep_progress(ids[0], 0, 0).await.unwrap().unwrap();
     assert_eq!((progress.name.as_str(), progress.description.as_deref()), ("s", Some("read fixture")));
     assert_eq!((progress.done_since, progress.workers), (3, 1));
     let per: Vec<(JobStatus, i64)> = progress.counts.iter().map(|c| (c.status.clone(), c.jobs)).collect();
     for want in [(JobStatus::Done, 3), (JobStatus::Failed, 1), (JobStatus::Running, 1), (JobStatus::Queued, 1)] {
         assert!(per.contains(&want), "{per:?}");
     }
-    assert_eq!(db.sweep_progress(ids[0], i64::MAX).await.unwrap().unwrap().done_since, 0);
-    assert!(db.sweep_progress(99, 0).await.unwrap().is_none());
+    assert_eq!(db.sweep_progress(ids[0], i64::MAX, 0).await.unwrap().unwrap().done_since, 0);
+    assert!(db.sweep_progress(99, 0, 0).await.unwrap().is_none());
     let file = db.sweep_file(ids[0]).await.unwrap().unwrap();
     assert_eq!((file.name.as_str(), file.file_name.as_str(), file.source.as_str()), ("s", "s.toml", SWEEP));
 

@@ -161,17 +161,30 @@ pub(crate) struct PreparedSweep {
 impl PreparedSweep {
     const CHUNK: usize = 2000;
 
-    fn new(sweep: &Sweep, file_name: String, source: String) -> Result<Self, StoreError> {
+    fn new(sweep: &Sweep, file_name: String, source: String, estimates: &[f64]) -> Result<Self, StoreError> {
         if sweep.seeds.iter().any(|&s| s > i64::MAX as u64) {
             return Err(StoreError::Invalid("seeds must be below 2^63".into()));
+        }
+        if !estimates.is_empty() && estimates.len() != sweep.jobs.len() {
+            return Err(StoreError::Invalid(format!(
+                "{} job estimates for a sweep of {} jobs: estimate the same sweep file that is submitted",
+                estimates.len(),
+                sweep.jobs.len()
+            )));
+        }
+        if let Some(bad) = estimates.iter().find(|e| !(e.is_finite() && **e >= 0.0)) {
+            return Err(StoreError::Invalid(format!("a job estimate of {bad} seconds: estimates are finite and not negative")));
         }
         let chunks = sweep
             .jobs
             .chunks(Self::CHUNK)
-            .map(|chunk| {
-                let rows: Vec<(String, u64, String, bool, u64, Option<String>)> = chunk
+            .enumerate()
+            .map(|(c, chunk)| {
+                type Row = (String, u64, String, bool, u64, Option<String>, Option<f64>);
+                let rows: Vec<Row> = chunk
                     .iter()
-                    .map(|j| {
+                    .enumerate()
+                    .map(|(i, j)| {
                         let needs = dha_proto::Requirements::of(j);
                         (
                             j.config_hash(),
@@ -180,6 +193,7 @@ impl PreparedSweep {
                             needs.bf16,
                             needs.memory.bytes,
                             needs.dataset,
+                            estimates.get(c * Self::CHUNK + i).copied(),
                         )
                     })
                     .collect();
@@ -333,8 +347,20 @@ impl Store {
     /// million job specs is CPU work: it runs on a blocking thread, and the writer only executes
     /// the inserts.
     pub async fn submit(&self, sweep: Sweep, file_name: &str, source: &str) -> Result<SubmitReply, StoreError> {
+        self.submit_estimated(sweep, file_name, source, Vec::new()).await
+    }
+
+    /// [`Store::submit`] with each job's estimated seconds on one slot (in the sweep's job
+    /// order; empty: none), kept for the dashboard's time left.
+    pub async fn submit_estimated(
+        &self,
+        sweep: Sweep,
+        file_name: &str,
+        source: &str,
+        estimates: Vec<f64>,
+    ) -> Result<SubmitReply, StoreError> {
         let (file_name, source) = (file_name.to_owned(), source.to_owned());
-        let prepared = tokio::task::spawn_blocking(move || PreparedSweep::new(&sweep, file_name, source))
+        let prepared = tokio::task::spawn_blocking(move || PreparedSweep::new(&sweep, file_name, source, &estimates))
             .await
             .map_err(|e| StoreError::Invalid(format!("preparing the sweep's jobs failed: {e}")))??;
         self.call(|answer| Command::Submit(Box::new(prepared), answer)).await

@@ -813,8 +813,9 @@ impl Writer {
         for chunk in &sweep.chunks {
             let r = sqlx::query(
                 "INSERT OR IGNORE INTO jobs (sweep_id, config_hash, seed, spec, created_at, updated_at,
-                   needs_bf16, mem_bytes, dataset)
-                 SELECT ?1, value ->> 0, value ->> 1, value ->> 2, ?2, ?2, value ->> 3, value ->> 4, value ->> 5
+                   needs_bf16, mem_bytes, dataset, est_seconds)
+                 SELECT ?1, value ->> 0, value ->> 1, value ->> 2, ?2, ?2, value ->> 3, value ->> 4, value ->> 5,
+                   value ->> 6
                  FROM json_each(?3)",
             )
             .bind(sweep_id)

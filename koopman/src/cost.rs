@@ -1,0 +1,198 @@
+//! What a run will cost before it runs: its work counted from its configuration and dataset,
+//! this machine's speed on that work measured in a few steps, and the seconds they predict
+//! (`dha estimate`).
+//!
+//! A run's time is, to within a few percent (koopman/BENCHMARKS.md, "Where a job's time goes"):
+//! - the dataset (generated or read once),
+//! - `epochs x windows / batch` training steps, each costing what a step of a full batch costs
+//!   in proportion to its windows,
+//! - one validation pass per check (every `val_every` epochs and after the last), and
+//! - one test pass.
+//!
+//! The step is timed on the run's own model, batch, horizon, precision and thread count
+//! ([`crate::perf::time_step`]); the validation and test passes are timed on a prefix of the
+//! run's own evaluated trajectories and scaled by their matrix-product FLOPs
+//! ([`crate::perf::eval_flops`]), which is what their time is proportional to. Early stopping
+//! is not predicted: the estimate is that of the full epoch budget, an upper bound for runs that
+//! stop early.
+
+use std::time::Instant;
+
+use crate::config::{RunConfig, build_model};
+use crate::data::{Dataset, Trajectory};
+use crate::error::KoopmanError;
+use crate::eval::{EvalWork, window_loss};
+use crate::experiment::{Evaluation, evaluate_test, evaluated, series};
+use crate::par::Threads;
+use crate::perf::{eval_flops, time_step};
+use crate::train::stream;
+
+/// States of each trajectory prefix a pass is timed on: about four evaluation tasks.
+const SAMPLE_STATES: usize = 4 * crate::eval::EVAL_WINDOWS;
+
+/// The work of a run, counted from its configuration and dataset.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Workload {
+    /// Training windows per epoch.
+    pub train_windows: usize,
+    pub batch: usize,
+    /// The epoch budget (early stopping may end the run sooner).
+    pub epochs: u32,
+    /// Validation checks in `epochs`.
+    pub checks: u32,
+    /// Matrix-product FLOPs of one validation pass and of the test pass.
+    pub val_flops: f64,
+    pub test_flops: f64,
+}
+
+/// This machine's speed on a run's work.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Speed {
+    /// Seconds of one training step of a full batch (median).
+    pub step_seconds: f64,
+    /// Seconds per GFLOP of matrix products of the validation pass and of the test pass.
+    pub val_seconds_per_gflop: f64,
+    pub test_seconds_per_gflop: f64,
+}
+
+/// Predicted seconds of a run, by part.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Cost {
+    pub data: f64,
+    pub steps: f64,
+    pub validation: f64,
+    pub test: f64,
+}
+
+impl Cost {
+    pub fn total(&self) -> f64 {
+        self.data + self.steps + self.validation + self.test
+    }
+}
+
+/// Validation checks of a run of `epochs` validated every `val_every` epochs and after the last.
+pub fn checks(epochs: u32, val_every: u32) -> u32 {
+    let every = val_every.max(1);
+    epochs / every + u32::from(!epochs.is_multiple_of(every))
+}
+
+/// The work of `config` on `data` (the dataset [`crate::experiment::load_dataset`] gives it).
+pub fn workload(config: &RunConfig, data: &Dataset) -> Result<Workload, KoopmanError> {
+    let t = &config.train;
+    let model = build_model::<f32>(&config.model, &data.symmetry)?;
+    let kind = config.model.kind;
+    let lens = |ts: &[Trajectory], h: usize| -> Vec<usize> {
+        evaluated(data, kind, ts).iter().map(Trajectory::len).filter(|&l| l > h).collect()
+    };
+    let train: usize = data.train.iter().map(|tr| tr.len().saturating_sub(t.horizon)).sum();
+    Ok(Workload {
+        train_windows: train,
+        batch: t.batch_size,
+        epochs: t.epochs,
+        checks: checks(t.epochs, t.val_every),
+        val_flops: eval_flops(&model, &lens(&data.val, t.eval_horizon), t.eval_horizon),
+        test_flops: eval_flops(&model, &lens(&data.test, t.test_horizon), t.test_horizon),
+    })
+}
+
+/// Measures this machine's speed on `config`'s work for about `seconds` in all: training steps
+/// of a full batch on its model and precision, its validation pass and its test pass on a prefix
+/// of its own trajectories, on `config.train.threads` threads.
+pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed, KoopmanError> {
+    let t = &config.train;
+    let sym = &data.symmetry;
+    let model = build_model::<f32>(&config.model, sym)?;
+    let stepped = model.with_precision(t.precision)?;
+    let threads = Threads::new(t.threads)?;
+    let step = time_step(&stepped, t.batch_size, t.horizon, config.model.latent_weight, &threads, seconds / 2.0);
+    let params = model.init(&mut stream(t.seed, 1));
+    let kind = config.model.kind;
+    let map = (kind == crate::config::ModelKind::Edae).then(|| sym.to_model());
+
+    // Validation: the first evaluated trajectories (cut to prefixes) up to the sample's states.
+    let val = sample(&evaluated(data, kind, &data.val), t.eval_horizon, 1);
+    let val_series = series(&val, data.state_dim(), map);
+    let val_lens: Vec<usize> = val.iter().map(Trajectory::len).collect();
+    let val_seconds = threads.install(|par| {
+        let mut work = EvalWork::new(&model, t.eval_horizon);
+        window_loss(&model, &params, &val_series, config.model.latent_weight, &mut work, par);
+        median_of(seconds / 4.0, || {
+            window_loss(&model, &params, &val_series, config.model.latent_weight, &mut work, par);
+        })
+    });
+
+    // Test: the same through the test evaluation itself, on whole orbits of prefixes.
+    let orbit = data.orbit.max(1);
+    let mut cut = data.clone();
+    cut.test = sample(&data.test, t.test_horizon, orbit);
+    let test_lens: Vec<usize> = evaluated(&cut, kind, &cut.test).iter().map(Trajectory::len).collect();
+    let how = Evaluation { horizon: t.test_horizon, threads: t.threads };
+    let test_seconds = median_of(seconds / 4.0, || {
+        evaluate_test(&model, &params, &cut, kind, how).map(drop).expect("the sample of a checked test set");
+    });
+    evaluate_test(&model, &params, &cut, kind, how)?;
+    let per_gflop = |s: f64, flops: f64| s / (flops / 1e9).max(1e-12);
+    Ok(Speed {
+        step_seconds: step.seconds,
+        val_seconds_per_gflop: per_gflop(val_seconds, eval_flops(&model, &val_lens, t.eval_horizon)),
+        test_seconds_per_gflop: per_gflop(test_seconds, eval_flops(&model, &test_lens, t.test_horizon)),
+    })
+}
+
+/// Seconds predicted for `work` at `speed`, plus `data_seconds` for the dataset.
+pub fn predict(work: &Workload, speed: &Speed, data_seconds: f64) -> Cost {
+    let steps_per_epoch = work.train_windows as f64 / work.batch.max(1) as f64;
+    Cost {
+        data: data_seconds,
+        steps: f64::from(work.epochs) * steps_per_epoch * speed.step_seconds,
+        validation: f64::from(work.checks) * work.val_flops / 1e9 * speed.val_seconds_per_gflop,
+        test: work.test_flops / 1e9 * speed.test_seconds_per_gflop,
+    }
+}
+
+/// Prefixes of the first trajectories of `ts` (whole groups of `group` consecutive ones, as an
+/// orbit-augmented split holds them) holding about [`SAMPLE_STATES`] states each group, every one
+/// longer than `h`.
+fn sample(ts: &[Trajectory], h: usize, group: usize) -> Vec<Trajectory> {
+    let mut out = Vec::new();
+    let mut states = 0;
+    for chunk in ts.chunks(group) {
+        if states >= SAMPLE_STATES {
+            break;
+        }
+        let len = chunk.iter().map(Trajectory::len).min().unwrap_or(0);
+        if len <= h {
+            continue;
+        }
+        let keep = len.min(SAMPLE_STATES + h);
+        out.extend(chunk.iter().map(|tr| tr.prefix(keep)));
+        states += keep;
+    }
+    out
+}
+
+/// The median of at least 3 repetitions of `f` over about `seconds` (as the step's timing).
+fn median_of(seconds: f64, mut f: impl FnMut()) -> f64 {
+    let start = Instant::now();
+    let mut times = Vec::new();
+    while times.len() < 3 || start.elapsed().as_secs_f64() < seconds {
+        let t = Instant::now();
+        f();
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checks_count_every_val_every_epochs_and_the_last() {
+        assert_eq!(checks(300, 2), 150);
+        assert_eq!(checks(5, 2), 3);
+        assert_eq!(checks(1, 2), 1);
+        assert_eq!(checks(0, 2), 0);
+    }
+}

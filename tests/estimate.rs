@@ -1,0 +1,134 @@
+//! `dha estimate`: a sweep's cost from its counted work and this machine's measured speed,
+//! with the calibration cached between runs and made again from nothing for another build or
+//! machine. (How close the estimate comes to measured wall time is a benchmark, `dha bench
+//! estimate`, recorded in koopman/BENCHMARKS.md: timings do not belong in tests.)
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+const DHA: &str = env!("CARGO_BIN_EXE_dha");
+
+/// A small synthetic sweep: 2 models x 2 train ratios x 2 seeds = 8 jobs in 4 cases.
+const SWEEP: &str = r#"
+name = "estimate"
+seeds = [0, 1]
+[base]
+system = { kind = "linear", group = "C5", state_dim = 10 }
+model = { latent_ratio = 2, hidden = 32, layers = 3 }
+training = { epochs = 20, batch_size = 128 }
+[axes]
+model = ["dae", "edae"]
+train_ratio = [0.25, 1.0]
+"#;
+
+fn estimate(cache: &Path, sweep: &Path, extra: &[&str]) -> Output {
+    Command::new(DHA)
+        .args(["estimate", sweep.to_str().unwrap(), "--calibration-seconds", "0.2"])
+        .args(extra)
+        .env("DHA_CACHE_DIR", cache)
+        .output()
+        .unwrap()
+}
+
+fn json(cache: &Path, sweep: &Path, extra: &[&str]) -> Value {
+    let out = estimate(cache, sweep, &[&["--json"], extra].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn case<'a>(e: &'a Value, model: &str, ratio: f64) -> &'a Value {
+    e["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["params"]["model.kind"] == model && c["params"]["system.train_ratio"].as_f64() == Some(ratio))
+        .unwrap_or_else(|| panic!("no case {model} {ratio} in {e}"))
+}
+
+#[test]
+fn a_sweep_is_estimated_per_case_and_in_all_from_a_cached_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let sweep = dir.path().join("estimate.toml");
+    std::fs::write(&sweep, SWEEP).unwrap();
+    let cache = dir.path().join("cache");
+
+    let first = json(&cache, &sweep, &["--workers", "1", "--slots", "1"]);
+    assert_eq!(first["jobs"], 8);
+    assert_eq!(first["cases"].as_array().unwrap().len(), 4);
+    assert_eq!(first["measured"], 2, "one kind of job per model: {first}");
+    assert_eq!(first["cached"], 0);
+    assert!(cache.join("calibration.json").exists());
+    let cpu_hours = first["cpu_hours"].as_f64().unwrap();
+    let wall = first["wall_seconds"].as_f64().unwrap();
+    assert!(cpu_hours > 0.0 && wall > 0.0, "{first}");
+    // One slot runs the jobs one after the other: the wall time is the CPU time.
+    assert!((wall / 3600.0 - cpu_hours).abs() <= 1e-9 * wall, "{wall} s against {cpu_hours} CPU-hours");
+    let cases: f64 = first["cases"].as_array().unwrap().iter().map(|c| c["cpu_hours"].as_f64().unwrap()).sum();
+    assert!((cases - cpu_hours).abs() <= 1e-9 * cpu_hours, "the cases add up: {cases} against {cpu_hours}");
+
+    // The work is counted: 4x the training trajectories is about 4x the steps of a job.
+    let (small, all) = (case(&first, "dae", 0.25), case(&first, "dae", 1.0));
+    let ratio = all["parts"]["steps"].as_f64().unwrap() / small["parts"]["steps"].as_f64().unwrap();
+    assert!((3.0..5.0).contains(&ratio), "steps at train_ratio 1 against 0.25: {ratio}");
+    // Validation and test do not depend on the training subset.
+    assert_eq!(all["parts"]["validation"], small["parts"]["validation"]);
+    for c in first["cases"].as_array().unwrap() {
+        let p = &c["parts"];
+        let sum: f64 = ["data", "steps", "validation", "test"].iter().map(|k| p[k].as_f64().unwrap()).sum();
+        assert!((sum - c["job_seconds"].as_f64().unwrap()).abs() < 1e-9 * sum, "{c}");
+        assert_eq!(c["jobs"], 2, "two seeds per case");
+    }
+
+    // The second estimate measures nothing and gives the same numbers.
+    let again = json(&cache, &sweep, &["--workers", "1", "--slots", "1"]);
+    assert_eq!(again["measured"], 0);
+    assert_eq!(again["cached"], 2);
+    assert_eq!(again["cpu_hours"], first["cpu_hours"]);
+    assert_eq!(again["wall_seconds"], first["wall_seconds"]);
+
+    // Two slots of two cores share the jobs: the same CPU-hours, less wall time.
+    let two = json(&cache, &sweep, &["--workers", "2", "--slots", "1"]);
+    assert_eq!(two["cpu_hours"], first["cpu_hours"]);
+    assert!(two["wall_seconds"].as_f64().unwrap() < wall, "{two}");
+
+    // --recalibrate measures again.
+    let fresh = json(&cache, &sweep, &["--recalibrate", "--workers", "1", "--slots", "1"]);
+    assert_eq!(fresh["measured"], 2);
+
+    // A cache of another build or machine is not used.
+    let path = cache.join("calibration.json");
+    let mut stored: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    stored["build"] = Value::from("dha 0.0.0 (another build)");
+    std::fs::write(&path, serde_json::to_vec(&stored).unwrap()).unwrap();
+    let other = json(&cache, &sweep, &["--workers", "1", "--slots", "1"]);
+    assert_eq!(other["measured"], 2, "{other}");
+
+    // The table names the cases and the total.
+    let out = estimate(&cache, &sweep, &[]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("model") && text.contains("train_ratio") && text.contains("CPU-hours"), "{text}");
+    assert!(text.contains("estimate: 8 jobs"), "{text}");
+}
+
+#[test]
+fn bad_estimates_say_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let missing = estimate(&cache, &dir.path().join("nope.toml"), &[]);
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("cannot read the sweep file"));
+
+    let sweep = dir.path().join("bad.toml");
+    std::fs::write(&sweep, SWEEP.replace("\"dae\", \"edae\"", "\"dae\", \"edea\"")).unwrap();
+    let bad = estimate(&cache, &sweep, &[]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("bad.toml") && err.contains("axes.model"), "{err}");
+
+    let zero = estimate(&cache, &sweep, &["--workers", "0"]);
+    assert!(!zero.status.success());
+    assert!(String::from_utf8_lossy(&zero.stderr).contains("--workers"));
+}

@@ -1,0 +1,357 @@
+//! What a sweep will cost before it runs: CPU-hours and wall time on this machine, per case and
+//! in all (`dha estimate`, and the line `dha run` and `dha launch` print before starting).
+//!
+//! Each job's work is counted from its configuration and dataset (`dha_koopman::cost`), and
+//! this machine's speed on that work is measured once per kind of job (model, sizes, batch,
+//! horizons, precision, threads) in a second or two of real training steps and evaluation
+//! passes, and kept in a [`Calibration`] (which `dha` caches on disk until the CPU or the build
+//! changes).
+//! Wall time schedules the jobs in the coordinator's order (oldest first) on `workers x slots`
+//! slots, slowed in proportion when the slots' threads outnumber the cores.
+
+use std::collections::{BTreeMap, BinaryHeap, HashSet};
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use dha_koopman::cost::{Cost, Speed, Workload, measure, predict, workload};
+use dha_koopman::experiment::load_dataset;
+use dha_proto::job::SystemSpec;
+use dha_proto::{JobSpec, Sweep};
+use crate::execute::{ExecContext, run_config};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+/// This machine's measured speed on each kind of job and the counted work of each job
+/// configuration, for one CPU (`machine`) and one dha build (`build`): measurements of another
+/// are not to be used.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Calibration {
+    pub machine: String,
+    pub build: String,
+    speeds: BTreeMap<String, Speed>,
+    work: BTreeMap<String, Work>,
+    #[serde(skip)]
+    changed: bool,
+}
+
+/// A job configuration's counted work and the seconds its dataset took to make.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Work {
+    #[serde(flatten)]
+    work: Workload,
+    data_seconds: f64,
+}
+
+impl Calibration {
+    /// Nothing measured yet on `machine` with `build`.
+    pub fn new(machine: String, build: String) -> Calibration {
+        Calibration { machine, build, ..Calibration::default() }
+    }
+
+    pub fn speed(&self, key: &str) -> Option<Speed> {
+        self.speeds.get(key).copied()
+    }
+
+    pub fn set_speed(&mut self, key: &str, speed: Speed) {
+        self.speeds.insert(key.to_owned(), speed);
+        self.changed = true;
+    }
+
+    /// The work of configuration `key` and its dataset's seconds.
+    pub fn work(&self, key: &str) -> Option<(Workload, f64)> {
+        self.work.get(key).map(|w| (w.work.clone(), w.data_seconds))
+    }
+
+    pub fn set_work(&mut self, key: &str, work: &Workload, data_seconds: f64) {
+        self.work.insert(key.to_owned(), Work { work: work.clone(), data_seconds });
+        self.changed = true;
+    }
+
+    /// Whether anything was measured since it was made or read.
+    pub fn changed(&self) -> bool {
+        self.changed
+    }
+}
+
+/// Where and how the sweep would run.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub workers: usize,
+    /// Job slots per worker.
+    pub slots: usize,
+    /// Threads each job uses.
+    pub threads: usize,
+    /// Cores of the machine the slots share (`workers` processes on one machine like this).
+    pub cores: usize,
+    pub data_dir: PathBuf,
+    /// Seconds of measurement per kind of job not yet in the cache.
+    pub calibration_seconds: f64,
+}
+
+/// The cost of one case of a sweep: the jobs that differ only in their seed.
+#[derive(Clone, Debug, Serialize)]
+pub struct CaseEstimate {
+    /// The values of the sweep's varied parameters (`system.group`, `model.kind`, ...).
+    pub params: BTreeMap<String, Value>,
+    pub jobs: usize,
+    /// Seconds of one of its jobs on one slot, and their parts.
+    pub job_seconds: f64,
+    pub parts: Cost,
+    pub cpu_hours: f64,
+    /// Its jobs alone on the slots.
+    pub wall_seconds: f64,
+}
+
+/// The cost of a sweep.
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepEstimate {
+    pub sweep: String,
+    pub jobs: usize,
+    pub cpu_hours: f64,
+    pub wall_seconds: f64,
+    pub workers: usize,
+    pub slots: usize,
+    pub threads: usize,
+    pub cores: usize,
+    /// The CPU the calibration ran on.
+    pub machine: String,
+    /// Kinds of job measured by this estimate, and found in the calibration cache.
+    pub measured: usize,
+    pub cached: usize,
+    /// Seconds to make the estimate.
+    pub estimate_seconds: f64,
+    pub cases: Vec<CaseEstimate>,
+    /// Seconds of each job on one slot, in the sweep's job order.
+    #[serde(skip)]
+    pub per_job: Vec<f64>,
+}
+
+/// Seconds of every job of `jobs` on one slot of this machine, by part (`calibration` holds the
+/// measurements and gains the new ones; `progress` hears of each kind of job measured).
+pub fn job_costs(
+    jobs: &[JobSpec],
+    opts: &Options,
+    calibration: &mut Calibration,
+    progress: &mut dyn FnMut(&str),
+) -> anyhow::Result<(Vec<Cost>, usize, usize)> {
+    let ctx = ExecContext::new(opts.data_dir.clone(), opts.threads);
+    let mut measured = 0;
+    let mut used = HashSet::new();
+    let mut out = Vec::with_capacity(jobs.len());
+    for spec in jobs {
+        if let SystemSpec::Noop { sleep_ms, .. } = &spec.system {
+            out.push(Cost { steps: *sleep_ms as f64 / 1000.0, ..Cost::default() });
+            continue;
+        }
+        let config = run_config(spec, &ctx).map_err(|e| anyhow::anyhow!("{}", e.message))?;
+        let work_key = spec.config_hash();
+        let speed_key = speed_key(spec, &config);
+        used.insert(speed_key.clone());
+        let (work, data_seconds) = match calibration.work(&work_key) {
+            Some(known) if calibration.speed(&speed_key).is_some() => known,
+            _ => {
+                let loading = Instant::now();
+                let data = load_dataset(&config.system, config.train.horizon)
+                    .with_context(|| format!("the dataset of {}", describe(spec)))?;
+                let data_seconds = loading.elapsed().as_secs_f64();
+                let work = workload(&config, &data)?;
+                calibration.set_work(&work_key, &work, data_seconds);
+                if calibration.speed(&speed_key).is_none() {
+                    progress(&describe(spec));
+                    let s = measure(&config, &data, opts.calibration_seconds)
+                        .with_context(|| format!("measuring {}", describe(spec)))?;
+                    calibration.set_speed(&speed_key, s);
+                    measured += 1;
+                }
+                (work, data_seconds)
+            }
+        };
+        let speed = calibration.speed(&speed_key).expect("measured above when missing");
+        out.push(predict(&work, &speed, data_seconds));
+    }
+    Ok((out, measured, used.len() - measured))
+}
+
+/// The cost of `sweep` under `opts`.
+pub fn estimate(
+    sweep: &Sweep,
+    opts: &Options,
+    calibration: &mut Calibration,
+    progress: &mut dyn FnMut(&str),
+) -> anyhow::Result<SweepEstimate> {
+    let start = Instant::now();
+    let (costs, measured, cached) = job_costs(&sweep.jobs, opts, calibration, progress)?;
+    let per_job: Vec<f64> = costs.iter().map(Cost::total).collect();
+    let slow = slowdown(opts);
+    let total_slots = opts.workers * opts.slots;
+    let mut cases: Vec<(BTreeMap<String, Value>, Vec<usize>)> = Vec::new();
+    for (i, spec) in sweep.jobs.iter().enumerate() {
+        let params = varied_values(spec, &sweep.varied);
+        match cases.iter_mut().find(|(p, _)| *p == params) {
+            Some((_, members)) => members.push(i),
+            None => cases.push((params, vec![i])),
+        }
+    }
+    let cases = cases
+        .into_iter()
+        .map(|(params, members)| {
+            let n = members.len();
+            let mut parts = Cost::default();
+            for &i in &members {
+                parts.data += costs[i].data / n as f64;
+                parts.steps += costs[i].steps / n as f64;
+                parts.validation += costs[i].validation / n as f64;
+                parts.test += costs[i].test / n as f64;
+            }
+            let seconds: Vec<f64> = members.iter().map(|&i| per_job[i]).collect();
+            CaseEstimate {
+                params,
+                jobs: n,
+                job_seconds: parts.total(),
+                parts,
+                cpu_hours: cpu_hours(&seconds, opts.threads),
+                wall_seconds: schedule(&seconds, total_slots) * slow,
+            }
+        })
+        .collect();
+    Ok(SweepEstimate {
+        sweep: sweep.name.clone(),
+        jobs: sweep.jobs.len(),
+        cpu_hours: cpu_hours(&per_job, opts.threads),
+        wall_seconds: schedule(&per_job, total_slots) * slow,
+        workers: opts.workers,
+        slots: opts.slots,
+        threads: opts.threads,
+        cores: opts.cores,
+        machine: calibration.machine.clone(),
+        measured,
+        cached,
+        estimate_seconds: start.elapsed().as_secs_f64(),
+        cases,
+        per_job,
+    })
+}
+
+/// CPU-hours of jobs of these seconds on `threads` threads each.
+fn cpu_hours(seconds: &[f64], threads: usize) -> f64 {
+    seconds.iter().sum::<f64>() * threads as f64 / 3600.0
+}
+
+/// How much slower each job runs when the slots' threads outnumber the cores.
+fn slowdown(opts: &Options) -> f64 {
+    let threads = (opts.workers * opts.slots * opts.threads) as f64;
+    (threads / opts.cores.max(1) as f64).max(1.0)
+}
+
+/// The finishing time of jobs of these durations taken in order by the first free of `slots`
+/// slots (the coordinator leases the oldest queued job to whichever worker asks first).
+pub fn schedule(seconds: &[f64], slots: usize) -> f64 {
+    // Min-heap of the slots' free times, in integer microseconds for a total order.
+    let mut free: BinaryHeap<std::cmp::Reverse<u64>> = (0..slots.max(1)).map(|_| std::cmp::Reverse(0)).collect();
+    let mut end = 0;
+    for &s in seconds {
+        let std::cmp::Reverse(at) = free.pop().expect("at least one slot");
+        let done = at + (s * 1e6).round() as u64;
+        end = end.max(done);
+        free.push(std::cmp::Reverse(done));
+    }
+    end as f64 / 1e6
+}
+
+/// What determines a job's speed (not its data or budget): model, sizes, batch, horizons,
+/// precision, threads.
+fn speed_key(spec: &JobSpec, config: &dha_koopman::RunConfig) -> String {
+    let t = &config.train;
+    format!(
+        "{}|{}|{:?}|{:?}|batch {}|h {} {} {}|{:?}|threads {}",
+        spec.system_kind(),
+        spec.group().unwrap_or("-"),
+        config.model,
+        spec.model.activation,
+        t.batch_size,
+        t.horizon,
+        t.eval_horizon,
+        t.test_horizon,
+        t.precision,
+        t.threads
+    )
+}
+
+/// `dae on C10, state 50, latent 150, bf16`.
+fn describe(spec: &JobSpec) -> String {
+    let kind = serde_json::to_value(spec.model.kind).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+    let precision = serde_json::to_value(spec.training.precision).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+    format!("{kind} on {} {} ({precision})", spec.system_kind(), spec.group().unwrap_or(""))
+}
+
+/// The values of `paths` (`system.group`, ...) in `spec`'s JSON form.
+fn varied_values(spec: &JobSpec, paths: &[String]) -> BTreeMap<String, Value> {
+    let json = serde_json::to_value(spec).unwrap_or(Value::Null);
+    paths
+        .iter()
+        .map(|p| {
+            let pointer = format!("/{}", p.replace('.', "/"));
+            (p.clone(), json.pointer(&pointer).cloned().unwrap_or(Value::Null))
+        })
+        .collect()
+}
+
+/// `1.2 s`, `14 min`, `3.4 h`.
+pub fn duration(seconds: f64) -> String {
+    if seconds < 90.0 {
+        format!("{seconds:.0} s")
+    } else if seconds < 90.0 * 60.0 {
+        format!("{:.0} min", seconds / 60.0)
+    } else {
+        format!("{:.1} h", seconds / 3600.0)
+    }
+}
+
+impl SweepEstimate {
+    /// `estimate: 12 jobs, 0.07 CPU-hours, about 3 min on 2 workers x 1 slot (the full epoch
+    /// budgets; early stopping ends some jobs sooner)`.
+    pub fn summary(&self) -> String {
+        format!(
+            "estimate: {} jobs, {:.2} CPU-hours, about {} on {} worker{} x {} slot{} of this machine ({}; the full epoch budgets, early stopping ends some jobs sooner)",
+            self.jobs,
+            self.cpu_hours,
+            duration(self.wall_seconds),
+            self.workers,
+            if self.workers == 1 { "" } else { "s" },
+            self.slots,
+            if self.slots == 1 { "" } else { "s" },
+            self.machine,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jobs_are_taken_in_order_by_the_first_free_slot() {
+        assert_eq!(schedule(&[], 2), 0.0);
+        assert_eq!(schedule(&[3.0, 1.0, 1.0, 1.0], 2), 3.0);
+        assert_eq!(schedule(&[1.0, 1.0, 1.0], 1), 3.0);
+        assert_eq!(schedule(&[1.0, 3.0, 2.0], 2), 3.0);
+        assert_eq!(schedule(&[2.0, 2.0, 2.0], 2), 4.0);
+    }
+
+    #[test]
+    fn oversubscribed_slots_run_slower() {
+        let opts = |workers, slots, threads| Options {
+            workers,
+            slots,
+            threads,
+            cores: 2,
+            data_dir: PathBuf::new(),
+            calibration_seconds: 1.0,
+        };
+        assert_eq!(slowdown(&opts(2, 1, 1)), 1.0);
+        assert_eq!(slowdown(&opts(1, 1, 1)), 1.0);
+        assert_eq!(slowdown(&opts(2, 2, 1)), 2.0);
+        assert_eq!(slowdown(&opts(1, 2, 2)), 2.0);
+    }
+}
