@@ -128,6 +128,18 @@ fn bad_estimates_say_what_is_wrong() {
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("bad.toml") && err.contains("axes.model"), "{err}");
 
+    // A job larger than this machine is an error naming its size, not an allocation that ends
+    // the process.
+    let huge = dir.path().join("huge.toml");
+    std::fs::write(&huge, "name = \"huge\"\nseeds = [0]\n[base]\nsystem = { kind = \"linear\", group = \"C5\", state_dim = 10 }\nmodel = { kind = \"dae\", hidden = 65536 }\n").unwrap();
+    let out = estimate(&cache, &huge, &[]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("cannot measure dae") && err.contains("needs an estimated") && err.contains("hidden 65536"),
+        "{err}"
+    );
+
     let zero = estimate(&cache, &sweep, &["--workers", "0"]);
     assert!(!zero.status.success());
     assert!(String::from_utf8_lossy(&zero.stderr).contains("--workers"));

@@ -208,7 +208,7 @@ function sweepView(main, id) {
       el("p", { class: "summary" },
         el("span", { class: "done-count" }, s.counts.done + " / " + s.counts.total), " done, ",
         s.counts.running + " running, " + s.counts.queued + " queued, " + s.counts.failed + " failed, " + s.counts.cancelled + " cancelled; ",
-        fmt(s.jobs_per_second) + " jobs/s, elapsed " + duration(s.elapsed_seconds) + ", time left " + (s.counts.queued + s.counts.running ? duration(s.eta_seconds) : "none") + "; " + s.workers + " workers"),
+        fmt(s.jobs_per_second) + " jobs/s, elapsed " + duration(s.elapsed_seconds) + ", time left " + (s.counts.queued + s.counts.running ? duration(s.eta_seconds) + (s.eta_from === "estimate" ? " (from the jobs' estimates)" : s.eta_from === "rate" ? " (at the rate of the last minute)" : "") : "none") + "; " + s.workers + " workers"),
       (s.waiting || []).length ? el("ul", { class: "waiting" }, s.waiting.map((w) =>
         el("li", {}, (w.jobs === 1 ? "job " + w.first_job : w.jobs + " jobs (from job " + w.first_job + ")") + " waiting: " + w.reason))) : null,
       el("details", {}, el("summary", {}, "sweep file " + s.file_name), el("pre", {}, s.source)));

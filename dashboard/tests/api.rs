@@ -67,8 +67,14 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
     let (store, task, reader) = open(&path, &StoreConfig::default()).await.unwrap();
     let writer = tokio::spawn(task.run());
     store.submit(Sweep::parse("api.toml", SWEEP).unwrap(), "api.toml", SWEEP).await.unwrap();
-    let hello =
-        WorkerHello { worker_id: "w1".into(), host: "node-a".into(), pid: 42, slots: 4, release: "test".into(), capabilities: dha_test_support::capabilities() };
+    let hello = WorkerHello {
+        worker_id: "w1".into(),
+        host: "node-a".into(),
+        pid: 42,
+        slots: 4,
+        release: "test".into(),
+        capabilities: dha_test_support::capabilities(),
+    };
     store.hello(hello).await.unwrap();
     let leases = store.lease("w1", 5).await.unwrap();
     assert_eq!(leases.len(), 5);
@@ -403,4 +409,48 @@ async fn the_pages_come_from_the_binary_and_load_nothing_from_elsewhere() {
         let text = String::from_utf8(body.to_vec()).unwrap();
         assert!(!text.contains("http://") && !text.contains("https://"), "{uri} names another origin");
     }
+}
+
+/// With each job's estimate sent with the sweep (`dha run`, `dha launch`), the time left is the
+/// estimates of the jobs not finished spread over the jobs running, less what a running job has
+/// already run; estimates that do not match the sweep are refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_time_left_comes_from_the_jobs_estimates() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("results.db");
+    let (store, task, reader) = open(&path, &StoreConfig::default()).await.unwrap();
+    let writer = tokio::spawn(task.run());
+    let sweep = Sweep::parse("api.toml", SWEEP).unwrap();
+    let wrong = store.submit_estimated(sweep.clone(), "api.toml", SWEEP, vec![1.0; 5]).await.unwrap_err();
+    assert!(wrong.to_string().contains("5 job estimates for a sweep of 6 jobs"), "{wrong}");
+    let negative = store.submit_estimated(sweep.clone(), "api.toml", SWEEP, vec![-1.0; 6]).await.unwrap_err();
+    assert!(negative.to_string().contains("not negative"), "{negative}");
+    // Jobs of 100, 200, ... 600 s; two of them (the oldest: 100 and 200 s) start now.
+    let estimates: Vec<f64> = (1..=6).map(|i| 100.0 * i as f64).collect();
+    store.submit_estimated(sweep, "api.toml", SWEEP, estimates).await.unwrap();
+    let hello = WorkerHello {
+        worker_id: "w1".into(),
+        host: "node-a".into(),
+        pid: 42,
+        slots: 2,
+        release: "test".into(),
+        capabilities: dha_test_support::capabilities(),
+    };
+    store.hello(hello).await.unwrap();
+    assert_eq!(store.lease("w1", 2).await.unwrap().len(), 2);
+    reader.close().await;
+    drop(store);
+    writer.await.unwrap();
+
+    let estimated = app(&path, None).await;
+    let s = &get(&estimated, "/api/sweeps").await["sweeps"][0];
+    assert_eq!(s["eta_from"], "estimate", "{s}");
+    // (2100 s in all, less the moments the two running jobs have run) over 2 running jobs.
+    let eta = s["eta_seconds"].as_f64().unwrap();
+    assert!((1045.0..=1050.0).contains(&eta), "{s}");
+
+    // Without estimates, the rate of the last minute decides.
+    let (_dir, plain) = fixture().await;
+    let s = &get(&app(&plain, None).await, "/api/sweeps").await["sweeps"][0];
+    assert_eq!(s["eta_from"], "rate", "{s}");
 }

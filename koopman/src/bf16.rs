@@ -757,7 +757,13 @@ unsafe fn amx_blocks(a: &[u16], b: &[u16], shape: Shape, block: &mut [f32; 1024]
     unsafe { std::arch::asm!("tilerelease", options(nostack, nomem)) };
 }
 
-/// Every 32 x 32 block of the result with AVX-512 BF16, as four 16 x 16 blocks.
+/// Every 32 x 32 block of the result with AVX-512 BF16, as four 8 x 32 register blocks.
+///
+/// Each step of a register block loads two 16-column vectors of B and broadcasts one pair of
+/// A per row, for two products: half the broadcasts per product of a 16 x 16 block (one per
+/// product), which on cores that split 512-bit operations in two (AMD Zen 4) compete with the
+/// products for the same pipes. Every element still sums its pairs in the same order (tiles of
+/// k, then pairs), so the result is the same to the bit.
 ///
 /// # Safety
 /// AVX-512 F, BW and BF16; `a` and `b` packed for `shape`.
@@ -767,17 +773,23 @@ unsafe fn avx512_blocks(a: &[u16], b: &[u16], shape: Shape, block: &mut [f32; 10
     let Shape { mb, nb, kb } = shape;
     assert!(a.len() >= mb * kb * TILE && b.len() >= nb * kb * TILE);
     for jb in (0..nb).step_by(2) {
+        let b0 = &b[jb * kb * TILE..(jb + 1) * kb * TILE];
+        let b1 = &b[(jb + 1) * kb * TILE..(jb + 2) * kb * TILE];
         for ib in (0..mb).step_by(2) {
-            for (di, dj) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+            for di in 0..2 {
                 let at = &a[(ib + di) * kb * TILE..(ib + di + 1) * kb * TILE];
-                let bt = &b[(jb + dj) * kb * TILE..(jb + dj + 1) * kb * TILE];
-                // SAFETY: the features this function is compiled with; the slices hold `kb`
-                // tiles each.
-                let acc = unsafe { avx512_tile(at, bt, kb) };
-                for (r, v) in acc.iter().enumerate() {
-                    let row = &mut block[(16 * di + r) * 32 + 16 * dj..][..16];
-                    // SAFETY: `row` holds 16 f32.
-                    unsafe { _mm512_storeu_ps(row.as_mut_ptr(), *v) };
+                for half in 0..2 {
+                    // SAFETY: the features this function is compiled with; the slices hold
+                    // `kb` tiles each.
+                    let acc = unsafe { avx512_rows(at, (b0, b1), half, kb) };
+                    for (r, [v0, v1]) in acc.iter().enumerate() {
+                        let row = &mut block[(16 * di + 8 * half + r) * 32..][..32];
+                        // SAFETY: `row` holds 32 f32.
+                        unsafe {
+                            _mm512_storeu_ps(row.as_mut_ptr(), *v0);
+                            _mm512_storeu_ps(row.as_mut_ptr().add(16), *v1);
+                        }
+                    }
                 }
             }
             // SAFETY: the features this function is compiled with.
@@ -786,27 +798,31 @@ unsafe fn avx512_blocks(a: &[u16], b: &[u16], shape: Shape, block: &mut [f32; 10
     }
 }
 
-/// One 16 x 16 block: `acc[i] = sum over kb tiles and pairs r of A(i, pair r) . B(row r)`.
+/// Rows `8 half .. 8 half + 8` of a 16-row tile of A against two 16-column tiles of B:
+/// `acc[i][c] = sum over kb tiles and pairs r of A(8 half + i, pair r) . B_c(row r)`.
 ///
 /// # Safety
 /// AVX-512 F, BW and BF16.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-unsafe fn avx512_tile(a: &[u16], b: &[u16], kb: usize) -> [__m512; 16] {
-    assert!(a.len() >= kb * TILE && b.len() >= kb * TILE);
-    let mut acc = [_mm512_setzero_ps(); 16];
+unsafe fn avx512_rows(a: &[u16], (b0, b1): (&[u16], &[u16]), half: usize, kb: usize) -> [[__m512; 2]; 8] {
+    assert!(a.len() >= kb * TILE && b0.len() >= kb * TILE && b1.len() >= kb * TILE && half < 2);
+    let mut acc = [[_mm512_setzero_ps(); 2]; 8];
     for kq in 0..kb {
-        let (at, bt) = (&a[kq * TILE..(kq + 1) * TILE], &b[kq * TILE..(kq + 1) * TILE]);
+        let at = &a[kq * TILE..(kq + 1) * TILE];
+        let (t0, t1) = (&b0[kq * TILE..(kq + 1) * TILE], &b1[kq * TILE..(kq + 1) * TILE]);
         for r in 0..16 {
-            // SAFETY: row `r` of the tile has 32 bf16 (64 bytes) at `32 r`; the pair of row `i`
-            // is the u32 at element `32 i + 2 r < TILE`.
+            // SAFETY: row `r` of a B tile has 32 bf16 (64 bytes) at `32 r`; the pair of row `i`
+            // of the A tile is the u32 at element `32 i + 2 r < TILE`, `i < 16`.
             unsafe {
-                let bv: __m512bh = std::mem::transmute(_mm512_loadu_si512(bt[32 * r..].as_ptr().cast()));
-                for (i, acc) in acc.iter_mut().enumerate() {
-                    let pair = (at.as_ptr().add(32 * i + 2 * r) as *const i32).read_unaligned();
+                let v0: __m512bh = std::mem::transmute(_mm512_loadu_si512(t0[32 * r..].as_ptr().cast()));
+                let v1: __m512bh = std::mem::transmute(_mm512_loadu_si512(t1[32 * r..].as_ptr().cast()));
+                for (i, [c0, c1]) in acc.iter_mut().enumerate() {
+                    let pair = (at.as_ptr().add(32 * (8 * half + i) + 2 * r) as *const i32).read_unaligned();
                     let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair));
-                    *acc = _mm512_dpbf16_ps(*acc, av, bv);
+                    *c0 = _mm512_dpbf16_ps(*c0, av, v0);
+                    *c1 = _mm512_dpbf16_ps(*c1, av, v1);
                 }
             }
         }
@@ -1044,5 +1060,4 @@ mod tests {
         let again = std::thread::scope(|s| s.spawn(run).join().expect("no panic"));
         assert!(first == again, "a product changed between calls");
     }
-
 }

@@ -79,6 +79,7 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
         cores: dha_worker::policy::available_cores(),
         data_dir: data_dir.clone(),
         calibration_seconds: crate::cmd::estimate::CALIBRATION_SECONDS,
+        max_memory: dha_worker::caps::default_max_memory(),
     };
     let machine = cal.machine.clone();
     for (index, mut spec) in picked {
@@ -91,7 +92,9 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
         let estimated = costs[0].total();
         let ctx = ExecContext::new(data_dir.clone(), args.threads);
         let start = Instant::now();
-        let done = execute(&spec, &ctx, &mut |_| {}).map_err(|e| anyhow::anyhow!("{}", e.message)).context("the sample job")?;
+        let done = execute(&spec, &ctx, &mut |_| {})
+            .map_err(|e| anyhow::anyhow!("{}", e.message))
+            .context("the sample job")?;
         let measured = start.elapsed().as_secs_f64();
         let epochs_run = done.result.epochs;
         let mut at_run = spec.clone();
@@ -134,7 +137,10 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
                 row.ratio_for_epochs_run
             )?;
             let part = |c: &dha_koopman::cost::Cost| {
-                format!("data {:.1} s, steps {:.1} s, validation {:.1} s, test {:.1} s", c.data, c.steps, c.validation, c.test)
+                format!(
+                    "data {:.1} s, steps {:.1} s, validation {:.1} s, test {:.1} s",
+                    c.data, c.steps, c.validation, c.test
+                )
             };
             if let Some(m) = &row.measured_parts {
                 outln!("    measured  {}\n    estimated {}", part(m), part(&row.estimated_parts))?;

@@ -13,7 +13,7 @@ use dha_harmonics::{Group, Representation, Robot};
 use dha_koopman::bf16;
 use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
-use dha_koopman::perf::{matmul_gflops, matmul_gflops_bf16, step_flops, time_step};
+use dha_koopman::perf::{eval_flops, matmul_gflops, matmul_gflops_bf16, step_flops, time_eval, time_step};
 use dha_koopman::symmetry::StateSymmetry;
 use dha_koopman::{InitScheme, ModelConfig, ModelKind, Precision, build_model};
 use serde::Serialize;
@@ -61,6 +61,9 @@ pub struct TrainBenchArgs {
     /// Seconds of timing per model
     #[arg(long, value_name = "S", default_value_t = 3.0)]
     pub seconds: f64,
+    /// Also time the validation pass (f32) of each model: its rate against the step's
+    #[arg(long)]
+    pub eval: bool,
     /// One JSON object per line
     #[arg(long)]
     pub json: bool,
@@ -87,6 +90,11 @@ struct Row {
     batch: usize,
     horizon: usize,
     steps_timed: usize,
+    /// The validation pass (f32, every window of horizon `eval_horizon` of 8 trajectories of
+    /// `eval_len` states, as a job evaluates them): its matrix-product rate, for comparison with
+    /// the step's `gflops`; on f32 rows with --eval.
+    eval_gflops: Option<f64>,
+    eval_windows_per_s: Option<f64>,
 }
 
 struct Case {
@@ -97,6 +105,9 @@ struct Case {
     batch: usize,
     horizon: usize,
     activation: Activation,
+    /// Validation windows' horizon and trajectory length, as the paper's jobs have them.
+    eval_horizon: usize,
+    eval_len: usize,
 }
 
 fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
@@ -114,6 +125,8 @@ fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
                 batch: 1024,
                 horizon: 2,
                 activation: Activation::Elu,
+                eval_horizon: 20,
+                eval_len: 201,
             });
         }
     }
@@ -127,6 +140,8 @@ fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
             batch: 512,
             horizon: 30,
             activation: Activation::Relu,
+            eval_horizon: 30,
+            eval_len: 1000,
         });
     }
     Ok(out)
@@ -176,6 +191,12 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 let flops = step_flops(&model, case.batch, case.horizon);
                 let t = time_step(&model, case.batch, case.horizon, config.latent_weight, &threads, args.seconds);
                 let gflops = flops / t.seconds / 1e9;
+                let eval = (args.eval && precision == Precision::F32).then(|| {
+                    let (n, len, h) = (8, case.eval_len, case.eval_horizon);
+                    let e = time_eval(&model, n, len, h, &threads, args.seconds);
+                    let flops = eval_flops(&model, &vec![len; n], h);
+                    (flops / e.seconds / 1e9, (n * (len - h)) as f64 / e.seconds)
+                });
                 let row = Row {
                     case: case.name,
                     group: case.group.to_owned(),
@@ -195,6 +216,8 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     batch: case.batch,
                     horizon: case.horizon,
                     steps_timed: t.reps,
+                    eval_gflops: eval.map(|e| e.0),
+                    eval_windows_per_s: eval.map(|e| e.1),
                 };
                 if args.json {
                     outln!("{}", serde_json::to_string(&row)?)?;
@@ -214,6 +237,15 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                         row.gflop_per_step,
                         row.params
                     )?;
+                    if let (Some(g), Some(w)) = (row.eval_gflops, row.eval_windows_per_s) {
+                        outln!(
+                            "{:<12} {:<5} {:<4} validation pass  {w:>9.0} windows/s  {g:>6.1} GFLOP/s ({:.2}x the step's rate)",
+                            row.case,
+                            row.group,
+                            row.model,
+                            g / row.gflops
+                        )?;
+                    }
                 }
             }
         }

@@ -56,11 +56,14 @@ pub fn estimate_command(args: &EstimateArgs) -> anyhow::Result<()> {
     let cores = dha_worker::policy::available_cores();
     let opts = Options {
         workers: args.workers,
-        slots: args.slots.unwrap_or_else(|| dha_worker::policy::default_slots(cores, args.workers, args.threads_per_job)),
+        slots: args
+            .slots
+            .unwrap_or_else(|| dha_worker::policy::default_slots(cores, args.workers, args.threads_per_job)),
         threads: args.threads_per_job,
         cores,
         data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
         calibration_seconds: args.calibration_seconds,
+        max_memory: dha_worker::caps::default_max_memory(),
     };
     let e = estimate_with_progress(&sweep, &opts, args.recalibrate, !args.json)?;
     if args.json {
@@ -77,7 +80,10 @@ pub fn estimate_command(args: &EstimateArgs) -> anyhow::Result<()> {
 pub fn estimate_with_progress(sweep: &Sweep, opts: &Options, fresh: bool, show: bool) -> anyhow::Result<SweepEstimate> {
     let mut cal = calibration::load(fresh);
     let bar = if show { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("{spinner} calibrating this machine: {msg} ({elapsed})").expect("a valid template"));
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} calibrating this machine: {msg} ({elapsed})")
+            .expect("a valid template"),
+    );
     let mut progress = |what: &str| {
         bar.set_message(what.to_owned());
         bar.tick();

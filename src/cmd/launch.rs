@@ -47,6 +47,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<()> {
             cores,
             data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
             calibration_seconds: crate::cmd::estimate::CALIBRATION_SECONDS,
+            max_memory: dha_worker::caps::default_max_memory(),
         };
         crate::cmd::estimate::announce(&sweep, &opts)
     };

@@ -76,6 +76,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             cores,
             data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
             calibration_seconds: crate::cmd::estimate::CALIBRATION_SECONDS,
+            max_memory: dha_worker::caps::default_max_memory(),
         };
         crate::cmd::estimate::announce(&sweep, &opts)
     };
@@ -140,7 +141,9 @@ async fn drive(cluster: &LocalCluster, args: &RunArgs, launch: Launch<'_>) -> an
     let coordinator = cluster.coordinator();
     let reply = coordinator
         .submit_estimated(file_name, source, estimates)
-        .await.map_err(|e| anyhow::anyhow!("{}", e.message)).context("submit")?;
+        .await
+        .map_err(|e| anyhow::anyhow!("{}", e.message))
+        .context("submit")?;
     let reader = coordinator.reader();
     let before = counts(reader, sweep).await?;
     if before.finished() {

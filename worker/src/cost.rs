@@ -13,12 +13,12 @@ use std::collections::{BTreeMap, BinaryHeap, HashSet};
 use std::path::PathBuf;
 use std::time::Instant;
 
+use crate::execute::{ExecContext, run_config};
 use anyhow::Context;
 use dha_koopman::cost::{Cost, Speed, Workload, measure, predict, workload};
 use dha_koopman::experiment::load_dataset;
 use dha_proto::job::SystemSpec;
 use dha_proto::{JobSpec, Sweep};
-use crate::execute::{ExecContext, run_config};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -87,6 +87,9 @@ pub struct Options {
     pub data_dir: PathBuf,
     /// Seconds of measurement per kind of job not yet in the cache.
     pub calibration_seconds: f64,
+    /// Bytes a job measured here may hold: a job estimated above them (`dha_proto::memory`) is
+    /// an error, not an allocation that ends the process.
+    pub max_memory: u64,
 }
 
 /// The cost of one case of a sweep: the jobs that differ only in their seed.
@@ -143,6 +146,17 @@ pub fn job_costs(
         if let SystemSpec::Noop { sleep_ms, .. } = &spec.system {
             out.push(Cost { steps: *sleep_ms as f64 / 1000.0, ..Cost::default() });
             continue;
+        }
+        if dha_proto::memory::estimate(spec, None).bytes > opts.max_memory {
+            anyhow::bail!(
+                "cannot measure {} on this machine: the job {}",
+                describe(spec),
+                dha_proto::memory::too_large(
+                    spec,
+                    &format!("more than this machine may use ({})", dha_proto::memory::bytes(opts.max_memory)),
+                    "estimate it on a larger machine"
+                )
+            );
         }
         let config = run_config(spec, &ctx).map_err(|e| anyhow::anyhow!("{}", e.message))?;
         let work_key = spec.config_hash();
@@ -280,8 +294,12 @@ fn speed_key(spec: &JobSpec, config: &dha_koopman::RunConfig) -> String {
 
 /// `dae on C10, state 50, latent 150, bf16`.
 fn describe(spec: &JobSpec) -> String {
-    let kind = serde_json::to_value(spec.model.kind).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
-    let precision = serde_json::to_value(spec.training.precision).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+    let kind =
+        serde_json::to_value(spec.model.kind).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+    let precision = serde_json::to_value(spec.training.precision)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default();
     format!("{kind} on {} {} ({precision})", spec.system_kind(), spec.group().unwrap_or(""))
 }
 
@@ -348,6 +366,7 @@ mod tests {
             cores: 2,
             data_dir: PathBuf::new(),
             calibration_seconds: 1.0,
+            max_memory: 1 << 30,
         };
         assert_eq!(slowdown(&opts(2, 1, 1)), 1.0);
         assert_eq!(slowdown(&opts(1, 1, 1)), 1.0);
