@@ -127,10 +127,11 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
     cut.test = sample(&data.test, t.test_horizon, orbit);
     let test_lens: Vec<usize> = evaluated(&cut, kind, &cut.test).iter().map(Trajectory::len).collect();
     let how = Evaluation { horizon: t.test_horizon, threads: t.threads };
-    let test_seconds = median_of(seconds / 4.0, || {
-        evaluate_test(&model, &params, &cut, kind, how).map(drop).expect("the sample of a checked test set");
-    });
+    // Once for its errors (and as a warm-up), then timed: the same call cannot fail again.
     evaluate_test(&model, &params, &cut, kind, how)?;
+    let test_seconds = median_of(seconds / 4.0, || {
+        evaluate_test(&model, &params, &cut, kind, how).map(drop).expect("succeeded on the same inputs above");
+    });
     let per_gflop = |s: f64, flops: f64| s / (flops / 1e9).max(1e-12);
     Ok(Speed {
         step_seconds: step.seconds,

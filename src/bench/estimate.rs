@@ -72,15 +72,7 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
     let n = args.sample.min(firsts.len());
     let picked: Vec<(usize, JobSpec)> = (0..n).map(|k| firsts[k * firsts.len() / n].clone()).collect();
     let mut cal = calibration::load(false);
-    let opts = Options {
-        workers: 1,
-        slots: 1,
-        threads: args.threads,
-        cores: dha_worker::policy::available_cores(),
-        data_dir: data_dir.clone(),
-        calibration_seconds: crate::cmd::estimate::CALIBRATION_SECONDS,
-        max_memory: dha_worker::caps::default_max_memory(),
-    };
+    let opts = Options::this_machine(1, 1, args.threads, data_dir.clone(), crate::cmd::estimate::CALIBRATION_SECONDS);
     let machine = cal.machine.clone();
     for (index, mut spec) in picked {
         if let Some(e) = args.epochs {

@@ -54,17 +54,9 @@ pub fn estimate_command(args: &EstimateArgs) -> anyhow::Result<()> {
     }
     let (_, _, sweep) = read_sweep(&args.sweep)?;
     let cores = dha_worker::policy::available_cores();
-    let opts = Options {
-        workers: args.workers,
-        slots: args
-            .slots
-            .unwrap_or_else(|| dha_worker::policy::default_slots(cores, args.workers, args.threads_per_job)),
-        threads: args.threads_per_job,
-        cores,
-        data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
-        calibration_seconds: args.calibration_seconds,
-        max_memory: dha_worker::caps::default_max_memory(),
-    };
+    let slots = args.slots.unwrap_or_else(|| dha_worker::policy::default_slots(cores, args.workers, args.threads_per_job));
+    let data_dir = crate::cli::data_dir::resolve(args.data_dir.as_deref());
+    let opts = Options::this_machine(args.workers, slots, args.threads_per_job, data_dir, args.calibration_seconds);
     let e = estimate_with_progress(&sweep, &opts, args.recalibrate, !args.json)?;
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&e)?)?;

@@ -69,15 +69,13 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let estimates = if args.no_estimate {
         Vec::new()
     } else {
-        let opts = dha_worker::cost::Options {
-            workers: args.workers,
+        let opts = dha_worker::cost::Options::this_machine(
+            args.workers,
             slots,
-            threads: args.threads_per_job,
-            cores,
-            data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
-            calibration_seconds: crate::cmd::estimate::CALIBRATION_SECONDS,
-            max_memory: dha_worker::caps::default_max_memory(),
-        };
+            args.threads_per_job,
+            crate::cli::data_dir::resolve(args.data_dir.as_deref()),
+            crate::cmd::estimate::CALIBRATION_SECONDS,
+        );
         crate::cmd::estimate::announce(&sweep, &opts)
     };
     runtime(4)?.block_on(async {

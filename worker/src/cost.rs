@@ -92,6 +92,23 @@ pub struct Options {
     pub max_memory: u64,
 }
 
+impl Options {
+    /// `workers` processes of `slots` slots with `threads` threads per job on machines like
+    /// this one (its cores and memory), datasets under `data_dir`, `calibration_seconds` of
+    /// measurement per kind of job.
+    pub fn this_machine(workers: usize, slots: usize, threads: usize, data_dir: PathBuf, calibration_seconds: f64) -> Options {
+        Options {
+            workers,
+            slots,
+            threads,
+            cores: crate::policy::available_cores(),
+            data_dir,
+            calibration_seconds,
+            max_memory: crate::caps::default_max_memory(),
+        }
+    }
+}
+
 /// The cost of one case of a sweep: the jobs that differ only in their seed.
 #[derive(Clone, Debug, Serialize)]
 pub struct CaseEstimate {
