@@ -221,23 +221,29 @@ mod tests {
         assert!(client.status(None).await.unwrap().sweeps.is_empty());
         client.close().await;
 
-        // Workers that note their arguments and their SIGTERM, then one that ignores SIGTERM.
+        // Workers that note their SIGTERM, and then their arguments (so a line in `seen` means
+        // that worker's trap is set), then one that ignores SIGTERM.
         let seen = dir.path().join("args");
         let termed = dir.path().join("termed");
         let script = format!(
-            "echo \"$@\" > {}; trap 'echo >> {}; exit 0' TERM; while :; do sleep 0.05; done",
-            seen.display(),
-            termed.display()
+            "trap 'echo >> {}; exit 0' TERM; echo \"$@\" >> {}; while :; do sleep 0.05; done",
+            termed.display(),
+            seen.display()
         );
         let mut polite = cluster.spawn_workers(2, &shell(&script)).unwrap();
-        let mut stubborn = cluster.spawn_workers(1, &shell("trap '' TERM; while :; do sleep 0.05; done")).unwrap();
+        let deaf = dir.path().join("deaf");
+        let deaf_script = format!("trap '' TERM; echo > {}; while :; do sleep 0.05; done", deaf.display());
+        let mut stubborn = cluster.spawn_workers(1, &shell(&deaf_script)).unwrap();
         let start = Instant::now();
-        while !seen.exists() || polite.alive() + stubborn.alive() < 3 {
+        let ready = || std::fs::read_to_string(&seen).map_or(0, |s| s.lines().count());
+        while ready() < 2 || !deaf.exists() || polite.alive() + stubborn.alive() < 3 {
             assert!(start.elapsed() < Duration::from_secs(10), "the workers did not start");
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
         let args = std::fs::read_to_string(&seen).unwrap();
-        assert_eq!(args.trim(), format!("--connect {} --namespace {}", cluster.endpoint(), cluster.namespace()));
+        for line in args.lines() {
+            assert_eq!(line, format!("--connect {} --namespace {}", cluster.endpoint(), cluster.namespace()));
+        }
         polite.stop(Duration::from_secs(30)).await;
         let terms = std::fs::read_to_string(&termed).unwrap_or_default();
         assert_eq!(terms.lines().count(), 2, "both workers got SIGTERM and exited on it");
