@@ -16,9 +16,12 @@
 //!    Rounding is `VCVTNE2PS2BF16`: round to nearest even; like the dot-product instructions it
 //!    treats subnormal inputs as zero.
 //! 2. **Kernels.** For every 32 x 32 block of the result: AMX keeps it in four tile registers
-//!    and runs four `TDPBF16PS` per 32 values of `k`; AVX-512 BF16 computes it as four 16 x 16
-//!    blocks, one 16-lane register per row, one `VDPBF16PS` per row and pair of `k`. Both write
-//!    the block into a 32 x 32 f32 scratch block.
+//!    and runs four `TDPBF16PS` per 32 values of `k`; AVX-512 BF16 computes it as four 8 x 32
+//!    blocks, two 16-lane registers per row, one `VDPBF16PS` per register and pair of `k`. Both
+//!    write the block into a 32 x 32 f32 scratch block.
+//!
+//! Padding makes small products slow: a layer's product runs here only where enough of its
+//! padded work is real ([`pays`]); the others stay f32.
 //! 3. **Write-back.** `dst` (any strides) gets `alpha * block` or `dst + alpha * block` for the
 //!    part of the block inside it.
 //!
@@ -163,6 +166,47 @@ fn amx_permitted() -> bool {
     {
         false
     }
+}
+
+/// Whether the `m x n` product over `k` runs faster in bf16 than in f32 on this machine's bf16
+/// instruction set ([`pays_on`]); on a machine without one (where only the f64 reference
+/// computes bf16 products), by the AVX-512 BF16 rule. A function of the sizes alone, so a job's
+/// products, hence its bits, are the same on every run on one machine.
+pub fn pays(m: usize, k: usize, n: usize) -> bool {
+    pays_on(isa().unwrap_or(Isa(Kind::Avx512Bf16)), m, k, n)
+}
+
+/// Whether products with an `rows x cols` weight over batches of many samples (or with its
+/// transpose) pay in bf16 on this machine: whether packing the weight can pay.
+pub fn pays_for_weight(rows: usize, cols: usize) -> bool {
+    pays(rows, cols, 1 << 20)
+}
+
+/// Whether the `m x n` product over `k` runs faster in bf16 than in f32 on `isa`.
+///
+/// The kernels compute every product padded to multiples of 32 in all three sizes (the packing
+/// of both operands and the 32 x 32 blocks), so a product does the fraction
+/// `e = m k n / (m' k' n')` of useful work (`m'` = `m` rounded up to 32). On full blocks the
+/// bf16 product is 1.4-2.2x faster than faer's f32 one on AVX-512 BF16 (Zen 4, `dha bench
+/// products`: 1.4x at 32 x 32, 1.5-2.2x at 256 x 256), and several times on AMX. The rule is
+/// `e >= 0.6` on AVX-512 BF16, measured over every product of the paper's models (synthetic C10
+/// and C5 and mini-cheetah K4xC2, DAE and eDAE, `dha bench products`): the products it keeps in
+/// f32 are those whose weights have a side of at most 20 (the eDAE's first and last layers, 4
+/// to 20 rows per irrep: bf16 at 0.2-0.96x of f32), those just past a multiple of 32 (35, 40:
+/// 0.7-1.0x) and the Koopman gradient's first rollout step (10 columns: 0.46-0.88x); every
+/// product it keeps in bf16 ran at 0.98-2.2x. On AMX, whose bf16 rate is a multiple of
+/// AVX-512's, `e >= 0.25`.
+pub fn pays_on(isa: Isa, m: usize, k: usize, n: usize) -> bool {
+    if m == 0 || k == 0 || n == 0 {
+        return false;
+    }
+    let padded = |x: usize| x.next_multiple_of(32) as f64;
+    let useful = m as f64 * k as f64 * n as f64 / (padded(m) * padded(k) * padded(n));
+    useful
+        >= match isa.0 {
+            Kind::Amx => 0.25,
+            Kind::Avx512Bf16 => 0.6,
+        }
 }
 
 /// For a test that needs this machine's bf16 products: `true` when it must be skipped (this

@@ -320,7 +320,9 @@ impl<T: Real> Model<T> {
 
     /// This model with the encoder's and decoder's products at `precision`, and the Koopman
     /// operator's weight gradient (its rollout stays f32: the rollout compounds rounding over the
-    /// horizon); an error naming what the CPU lacks when it cannot run them.
+    /// horizon); an error naming what the CPU lacks when it cannot run them. In bf16, only the
+    /// blocks where bf16 products pay on this CPU for their sizes run them
+    /// ([`crate::bf16::pays`]): a model is never slower in bf16 than in f32.
     pub fn with_precision(&self, precision: Precision) -> Result<Model<T>, KoopmanError> {
         // Only f32 runs the machine's bf16 instructions; f64 computes their exact reference.
         if T::as_f32(&[]).is_some() {
@@ -329,6 +331,16 @@ impl<T: Real> Model<T> {
         let mut m = self.clone();
         m.enc.set_precision(precision);
         m.dec.set_precision(precision);
+        Ok(m)
+    }
+
+    /// [`Model::with_precision`] bf16 with every block's products in bf16, whether or not they
+    /// pay: for tests of the bf16 path at small sizes and for benchmarks of the rule.
+    pub fn with_bf16_everywhere(&self) -> Result<Model<T>, KoopmanError> {
+        let mut m = self.with_precision(Precision::Bf16)?;
+        m.enc.set_bf16_everywhere();
+        m.dec.set_bf16_everywhere();
+        m.k.set_bf16_everywhere();
         Ok(m)
     }
 
@@ -667,7 +679,8 @@ mod tests {
     /// the f64 one, per part: within operand rounding, and not equal (bf16 really used).
     fn check_bf16_gradient(shape: &ModelShape<f64>, h: usize, b: usize, seed: u64) {
         let model = Model::new(shape);
-        let bf16 = model.with_precision(Precision::Bf16).expect("bf16 available");
+        // Everywhere: at these sizes the rule would keep every product in f32.
+        let bf16 = model.with_bf16_everywhere().expect("bf16 available");
         let mut r = rng(seed);
         let params = randn(&mut r, model.n_params());
         let x = randn(&mut r, model.state_dim() * b * (h + 1));

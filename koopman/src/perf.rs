@@ -163,3 +163,152 @@ pub fn time_eval(
         })
     })
 }
+
+/// Which of a block's products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pass {
+    /// `Y = W X`.
+    Forward,
+    /// `dX = W^T dY`.
+    InputGrad,
+    /// `dW = dY X^T`.
+    WeightGrad,
+}
+
+impl Pass {
+    pub fn name(self) -> &'static str {
+        match self {
+            Pass::Forward => "forward",
+            Pass::InputGrad => "input grad",
+            Pass::WeightGrad => "weight grad",
+        }
+    }
+}
+
+/// Products of one kind that a training step issues and whose precision follows the model's
+/// (the encoder's and decoder's, and the Koopman operator's weight gradient): per chunk of the
+/// batch, `products` products with a `rows x cols` weight over `n` samples.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StepProduct {
+    /// `encoder 0`, `decoder 2`, `koopman`: the net and its linear map's index.
+    pub layer: String,
+    pub pass: Pass,
+    pub rows: usize,
+    pub cols: usize,
+    pub n: usize,
+    /// Per chunk of the batch.
+    pub products: usize,
+    /// Chunks per step.
+    pub chunks: usize,
+    /// Whether the model runs it in bf16 (a bf16 model: where [`crate::bf16::pays`] says so).
+    pub bf16: bool,
+}
+
+impl StepProduct {
+    /// Multiply-adds of one product.
+    pub fn macs(&self) -> usize {
+        self.rows * self.cols * self.n
+    }
+}
+
+/// The products of one training step of `windows` windows of horizon `horizon` whose precision
+/// follows the model's, by layer, block and pass (blocks of equal sizes in one layer merged).
+pub fn step_products(model: &Model<f32>, windows: usize, horizon: usize) -> Vec<StepProduct> {
+    let c = crate::train::chunk_windows(windows, horizon);
+    let (h, chunks) = (horizon, windows.div_ceil(c));
+    let mut out: Vec<StepProduct> = Vec::new();
+    let mut add = |layer: String, pass: Pass, shape: crate::nn::BlockShape, n: usize| {
+        let same = |p: &&mut StepProduct| {
+            p.layer == layer && p.pass == pass && (p.rows, p.cols, p.n) == (shape.rows, shape.cols, n)
+        };
+        // The product's own sizes (result rows, inner, result columns).
+        let (m, k, nn) = match pass {
+            Pass::Forward => (shape.rows, shape.cols, n),
+            Pass::InputGrad => (shape.cols, shape.rows, n),
+            Pass::WeightGrad => (shape.rows, n, shape.cols),
+        };
+        let bf16 = model.precision() == crate::Precision::Bf16
+            && (shape.bf16_everywhere || crate::bf16::pays(m, k, nn));
+        match out.iter_mut().find(same) {
+            Some(p) => p.products += shape.products,
+            None => out.push(StepProduct {
+                layer,
+                pass,
+                rows: shape.rows,
+                cols: shape.cols,
+                n,
+                products: shape.products,
+                chunks,
+                bf16,
+            }),
+        }
+    };
+    for (name, net, n) in [("encoder", model.encoder(), c * (h + 1)), ("decoder", model.decoder(), c * (2 * h + 1))] {
+        for (i, l) in net.linears().enumerate() {
+            for shape in l.block_shapes() {
+                add(format!("{name} {i}"), Pass::Forward, shape, n);
+                add(format!("{name} {i}"), Pass::WeightGrad, shape, n);
+                if name == "decoder" || i > 0 {
+                    add(format!("{name} {i}"), Pass::InputGrad, shape, n);
+                }
+            }
+        }
+    }
+    // The rollout's weight gradient in bf16: the first step's block and the other H - 1.
+    for shape in model.koopman().block_shapes() {
+        add("koopman".into(), Pass::WeightGrad, shape, c);
+        if h > 1 {
+            add("koopman".into(), Pass::WeightGrad, shape, c * (h - 1));
+        }
+    }
+    out
+}
+
+/// Times one product of `p`'s kind and sizes at `precision` (bf16 on this machine's
+/// instruction set, with the weight packed beforehand as the training step packs it) on random
+/// operands laid out as the training step lays them out: weights column-major, batches
+/// feature-major. At least 5 repetitions and about `seconds`.
+pub fn time_product(p: &StepProduct, precision: crate::Precision, seconds: f64) -> Timing {
+    use crate::nn::mat::{Buf, padded, rows, rows_mut, zeros};
+    let mut rng = stream(0, 11);
+    // 64-byte aligned, as the step's work buffers are.
+    let mut random = |len: usize| Buf::from_iter(64, (0..len).map(|_| rng.random_range(-1.0f32..1.0)));
+    let (r, c, n, ld) = (p.rows, p.cols, p.n, padded(p.n));
+    let w = random(r * c);
+    let w = MatRef::from_column_major_slice(&w, r, c);
+    let isa = crate::bf16::isa();
+    let bf16 = match precision {
+        crate::Precision::F32 => None,
+        crate::Precision::Bf16 => Some(isa.unwrap_or_else(|e| panic!("{e}"))),
+    };
+    let mut packed = crate::bf16::PackedLhs::default();
+    match p.pass {
+        Pass::Forward | Pass::InputGrad => {
+            let (wt, k, m) = if p.pass == Pass::Forward { (w, c, r) } else { (w.transpose(), r, c) };
+            let x = random(k * ld);
+            let mut y = zeros::<f32>(m * ld);
+            if bf16.is_some() {
+                packed.pack(wt);
+            }
+            timed(5, seconds, || {
+                let (x, y) = (rows(&x, k, n, ld), rows_mut(&mut y, m, n, ld));
+                match bf16 {
+                    None => gemm(y, Accum::Replace, wt, x, 1.0, Par::Seq),
+                    Some(isa) => crate::bf16::gemm_packed(isa, y, Accum::Replace, &packed, x, 1.0),
+                }
+            })
+        }
+        Pass::WeightGrad => {
+            let (dy, x) = (random(r * ld), random(c * ld));
+            let mut dw = Mat::<f32>::zeros(r, c);
+            timed(5, seconds, || {
+                let (dy, x) = (rows(&dy, r, n, ld), rows(&x, c, n, ld));
+                match bf16 {
+                    None => gemm(dw.as_mut(), Accum::Add, dy, x.transpose(), 1.0, Par::Seq),
+                    Some(isa) => crate::bf16::gemm(isa, dw.as_mut(), Accum::Add, dy, x.transpose(), 1.0),
+                }
+            })
+        }
+    }
+}

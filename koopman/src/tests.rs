@@ -201,13 +201,18 @@ fn weights_packed_once_give_the_bits_of_weights_packed_per_product() {
     for (kind, rep, latent, hidden) in cases {
         let sym = StateSymmetry::new(&rep).unwrap();
         let cfg = ModelConfig { kind, ..edae_config(latent, hidden) };
-        let model = build_model::<f32>(&cfg, &sym).unwrap().with_precision(crate::Precision::Bf16).unwrap();
+        let f32_model = build_model::<f32>(&cfg, &sym).unwrap();
+        // Every product in bf16, and the products the rule picks (here mostly f32: nothing or
+        // little packed).
+        for (everywhere, model) in
+            [(true, f32_model.with_bf16_everywhere().unwrap()), (false, f32_model.with_precision(crate::Precision::Bf16).unwrap())]
+        {
         let params = model.init(&mut stream(9, 1));
         let mut dense = vec![0.0; model.n_dense()];
         model.expand(&params, &mut dense);
         let mut packed = vec![crate::bf16::PackedLhs::default(); model.n_packs()];
         model.pack(&params, &dense, &mut packed);
-        assert!(packed.iter().any(|p| !p.is_empty()), "{kind:?}: nothing packed");
+        assert!(!everywhere || packed.iter().any(|p| !p.is_empty()), "{kind:?}: nothing packed");
         let (b, h) = (7, 3);
         let mut r = rng(46);
         let x: Vec<f32> = (0..model.state_dim() * b * (h + 1)).map(|_| r.random_range(-1.0..1.0)).collect();
@@ -223,7 +228,8 @@ fn weights_packed_once_give_the_bits_of_weights_packed_per_product() {
         };
         let each = run(Weights::new(&params, &dense));
         let once = run(Weights { params: &params, dense: &dense, packed: &packed });
-        assert!(each == once, "{kind:?} {}: packed weights changed the loss or its gradient", rep.dim());
+        assert!(each == once, "{kind:?} {} (bf16 everywhere: {everywhere}): packed weights changed the loss or its gradient", rep.dim());
+        }
     }
 }
 
@@ -244,7 +250,8 @@ fn edae_in_bf16_is_equivariant_to_bf16_rounding() {
     for (name, rep, latent, hidden) in cases {
         let sym = StateSymmetry::new(&rep).unwrap();
         let f32_model = build_model::<f32>(&edae_config(latent, hidden), &sym).unwrap();
-        let model = f32_model.with_precision(crate::Precision::Bf16).unwrap();
+        // Every product in bf16: at these sizes the rule keeps most of them in f32.
+        let model = f32_model.with_bf16_everywhere().unwrap();
         let mut params = model.init(&mut stream(7, 1));
         let at_init = equivariance_errors(&sym, &model, &params);
         trained_a_little(&model, &mut params, 50);
@@ -409,6 +416,12 @@ fn results_do_not_depend_on_the_thread_count() {
         let (mut on_epoch, cancelled) = quiet();
         let mut one = tiny_run(kind, 3, 6);
         one.train.precision = precision;
+        if precision == crate::Precision::Bf16 {
+            // Sizes where the rule runs some products in bf16 (the eDAE's 25 copies of C5's
+            // regular representation: blocks of 25 and 50) and keeps others in f32 (the state's
+            // 10 dimensions).
+            (one.model.hidden, one.model.latent_dim) = (128, 40);
+        }
         let mut two = one.clone();
         two.train.threads = 2;
         let a = crate::run_on(&data, &one, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
@@ -780,4 +793,67 @@ fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit()
             assert_eq!(replayed, (1..=clean.epochs).collect::<Vec<_>>(), "every epoch reported once, in order");
         }
     }
+}
+
+#[test]
+fn bf16_runs_only_where_the_padded_work_is_mostly_useful() {
+    use crate::bf16::pays;
+    // The rule is a function of the sizes, symmetric in the result's two sides (a column-major
+    // result is computed transposed).
+    for (m, k, n) in [(32, 32, 310), (4, 32, 310), (230, 10, 230), (51, 51, 640), (35, 32, 310), (20, 102, 640)] {
+        assert_eq!(pays(m, k, n), pays(n, k, m), "{m} x {n} over {k}");
+    }
+    assert!(!pays(0, 32, 32) && !pays(32, 0, 32) && !pays(32, 32, 0));
+    // Whole blocks of 32 pay; a side of 4 (a quarter of the padded block of 32 is real) or an
+    // inner size of 10 (the first rollout step's Koopman gradient) does not.
+    assert!(pays(32, 32, 320) && pays(256, 256, 310) && pays(256, 46, 310));
+    assert!(!pays(4, 32, 310) && !pays(230, 10, 230));
+
+    // At the paper's mini-cheetah eDAE sizes a bf16 model runs its hidden layers' 32 x 32
+    // blocks in bf16 and keeps the products with 4 to 8 rows per irrep (the state's side) in
+    // f32; f32 models run nothing in bf16.
+    let rep = Robot::builtin("mini_cheetah").unwrap().representation("K4xC2").unwrap().clone();
+    let sym = StateSymmetry::new(&rep).unwrap();
+    let cfg = ModelConfig { activation: Activation::Relu, ..edae_config(230, 256) };
+    let model = build_model::<f32>(&cfg, &sym).unwrap();
+    assert!(crate::perf::step_products(&model, 512, 30).iter().all(|p| !p.bf16));
+    let Ok(bf16) = model.with_precision(crate::Precision::Bf16) else {
+        assert!(crate::bf16::skip_without_bf16("tests::bf16_runs_only_where_the_padded_work_is_mostly_useful"));
+        return;
+    };
+    let products = crate::perf::step_products(&bf16, 512, 30);
+    let hidden = products.iter().filter(|p| (p.rows, p.cols) == (32, 32) && p.layer != "koopman");
+    assert!(hidden.clone().count() > 0 && hidden.clone().all(|p| p.bf16));
+    let thin: Vec<_> = products.iter().filter(|p| p.rows.min(p.cols) <= 8).collect();
+    assert!(!thin.is_empty() && thin.iter().all(|p| !p.bf16), "{thin:#?}");
+    let everywhere = crate::perf::step_products(&model.with_bf16_everywhere().unwrap(), 512, 30);
+    assert!(everywhere.iter().all(|p| p.bf16));
+}
+
+#[test]
+fn a_bf16_model_whose_products_all_stay_f32_computes_the_f32_bits() {
+    // State 10, hidden 20, latent 20: no product's padded work is 60% useful, so the bf16 model
+    // runs every product in f32 and must agree with the f32 model bit for bit; the same model
+    // with every product in bf16 does not.
+    let cfg = tiny_run(ModelKind::Dae, 0, 1);
+    let data = crate::experiment::load_dataset(&cfg.system, 2).unwrap();
+    let model = build_model::<f32>(&cfg.model, &data.symmetry).unwrap();
+    let Ok(bf16) = model.with_precision(crate::Precision::Bf16) else {
+        assert!(crate::bf16::skip_without_bf16("tests::a_bf16_model_whose_products_all_stay_f32_computes_the_f32_bits"));
+        return;
+    };
+    assert!(crate::perf::step_products(&bf16, 256, 2).iter().all(|p| !p.bf16));
+    let params = model.init(&mut stream(5, 1));
+    let (b, h) = (16, 2);
+    let mut r = rng(47);
+    let x: Vec<f32> = (0..model.state_dim() * b * (h + 1)).map(|_| r.random_range(-1.0..1.0)).collect();
+    let bits = |m: &Model<f32>| {
+        let mut grads = vec![0.0f32; m.n_params()];
+        let loss = m.loss(&params, Some(&mut grads), crate::model::LossBatch::whole(&x, b, 1.0), &mut m.step_work(b, h));
+        let mut v = vec![loss.total.to_bits()];
+        v.extend(grads.iter().map(|g| g.to_bits() as u64));
+        v
+    };
+    assert_eq!(bits(&model), bits(&bf16), "the rule kept everything in f32, yet the bits differ");
+    assert_ne!(bits(&model), bits(&model.with_bf16_everywhere().unwrap()), "bf16 everywhere gave the f32 bits");
 }

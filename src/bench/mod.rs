@@ -4,6 +4,7 @@
 //!   on loopback and the real SQLite writer;
 //! - [`soak`]: worker and coordinator processes killed and restarted during a sweep;
 //! - [`train`]: one training step at the paper's sizes;
+//! - [`products`]: each of its matrix products in f32 and bf16, and which one the bf16 rule picks;
 //! - [`checkpoint`]: what checkpoints cost a training job;
 //! - [`dashboard`]: the dashboard's answers on a big database;
 //! - [`estimate`]: `dha estimate`'s prediction of sample jobs against their measured time.
@@ -12,6 +13,7 @@ mod checkpoint;
 mod dashboard;
 mod estimate;
 mod orchestrator;
+mod products;
 mod soak;
 mod train;
 
@@ -36,6 +38,10 @@ pub enum BenchWhat {
     /// One training step of DAE and eDAE at the paper's sizes, against this machine's f32
     /// matrix-product rate
     Train(train::TrainBenchArgs),
+    /// Every matrix product of a training step whose precision follows the model's, timed in
+    /// f32 and in bf16 at its own sizes: where bf16 pays on this CPU, and whether the rule
+    /// that `precision = "bf16"` follows picks the faster one
+    Products(products::ProductsBenchArgs),
     /// Worker processes killed and restarted at random (and the coordinator once) during a
     /// sweep of no-op jobs with metric points: jobs lost, duplicated, points missing, the
     /// coordinator's memory, and `dha status` latency with many jobs in the database
@@ -57,6 +63,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Dispatch(a) => runtime(4)?.block_on(orchestrator::dispatch(a)),
         BenchWhat::Ingest(a) => runtime(4)?.block_on(orchestrator::ingest(a)),
         BenchWhat::Train(a) => train::bench_train(a),
+        BenchWhat::Products(a) => products::bench_products(a),
         BenchWhat::Soak(a) => runtime(4)?.block_on(soak::soak(a)),
         BenchWhat::Dashboard(a) => dashboard::bench_dashboard(a),
         BenchWhat::Checkpoint(a) => checkpoint::checkpoint(a),

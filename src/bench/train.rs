@@ -13,7 +13,7 @@ use dha_harmonics::{Group, Representation, Robot};
 use dha_koopman::bf16;
 use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
-use dha_koopman::perf::{eval_flops, matmul_gflops, matmul_gflops_bf16, step_flops, time_eval, time_step};
+use dha_koopman::perf::{Timing, eval_flops, matmul_gflops, matmul_gflops_bf16, step_flops, time_eval, time_step};
 use dha_koopman::symmetry::StateSymmetry;
 use dha_koopman::{InitScheme, ModelConfig, ModelKind, Precision, build_model};
 use serde::Serialize;
@@ -55,6 +55,10 @@ pub struct TrainBenchArgs {
     /// neither) or both (bf16 only where available)
     #[arg(long, value_enum, default_value_t = BenchPrecision::Both)]
     pub precision: BenchPrecision,
+    /// bf16 rows run every product of the encoder and decoder in bf16, also where the rule of
+    /// `precision = "bf16"` keeps it in f32 (to measure the rule)
+    #[arg(long)]
+    pub bf16_everywhere: bool,
     /// Threads for the matrix products
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads: usize,
@@ -64,9 +68,19 @@ pub struct TrainBenchArgs {
     /// Also time the validation pass (f32) of each model: its rate against the step's
     #[arg(long)]
     pub eval: bool,
+    /// Times each precision this many times, in alternation, and reports the medians (and,
+    /// with both precisions, the median of each round's bf16 / f32 speed ratio): on a machine
+    /// whose speed drifts, the ratio of one round is measured in one state
+    #[arg(long, value_name = "R", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub rounds: u32,
     /// One JSON object per line
     #[arg(long)]
     pub json: bool,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 #[derive(Debug, Serialize)]
@@ -95,22 +109,26 @@ struct Row {
     /// the step's `gflops`; on f32 rows with --eval.
     eval_gflops: Option<f64>,
     eval_windows_per_s: Option<f64>,
+    rounds: u32,
+    /// On bf16 rows timed beside f32: the bf16 step's speed over the f32 step's, the median,
+    /// least and greatest over the rounds.
+    bf16_speedup: Option<[f64; 3]>,
 }
 
-struct Case {
-    name: &'static str,
-    group: &'static str,
-    rep: Representation,
-    latent: usize,
-    batch: usize,
-    horizon: usize,
-    activation: Activation,
+pub(super) struct Case {
+    pub(super) name: &'static str,
+    pub(super) group: &'static str,
+    pub(super) rep: Representation,
+    pub(super) latent: usize,
+    pub(super) batch: usize,
+    pub(super) horizon: usize,
+    pub(super) activation: Activation,
     /// Validation windows' horizon and trajectory length, as the paper's jobs have them.
-    eval_horizon: usize,
-    eval_len: usize,
+    pub(super) eval_horizon: usize,
+    pub(super) eval_len: usize,
 }
 
-fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
+pub(super) fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
     let mut out = Vec::new();
     if matches!(which, BenchCase::Synthetic | BenchCase::All) {
         for group in ["C10", "C5"] {
@@ -147,6 +165,19 @@ fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
     Ok(out)
 }
 
+/// The model of a case: hidden 256, 5 layers, the paper's latent weights.
+pub(super) fn model_config(case: &Case, kind: ModelKind) -> ModelConfig {
+    ModelConfig {
+        kind,
+        latent_dim: case.latent,
+        hidden: 256,
+        layers: 5,
+        activation: case.activation,
+        latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
+        init: InitScheme::PAPER,
+    }
+}
+
 pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
     let threads = Threads::new(args.threads)?;
@@ -176,25 +207,42 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     for case in cases(args.case)? {
         let sym = StateSymmetry::new(&case.rep).context("decomposing the state representation")?;
         for &(kind, name) in models {
-            let config = ModelConfig {
-                kind,
-                latent_dim: case.latent,
-                hidden: 256,
-                layers: 5,
-                activation: case.activation,
-                latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
-                init: InitScheme::PAPER,
-            };
+            let config = model_config(&case, kind);
             let f32_model = build_model::<f32>(&config, &sym)?;
-            for &precision in &precisions {
-                let model = f32_model.with_precision(precision)?;
-                let flops = step_flops(&model, case.batch, case.horizon);
-                let t = time_step(&model, case.batch, case.horizon, config.latent_weight, &threads, args.seconds);
+            let models = precisions
+                .iter()
+                .map(|&precision| {
+                    if args.bf16_everywhere && precision == Precision::Bf16 {
+                        f32_model.with_bf16_everywhere()
+                    } else {
+                        f32_model.with_precision(precision)
+                    }
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            // Each precision timed `rounds` times in alternation: the ratio of each round is
+            // taken on the machine in one state.
+            let mut rounds = vec![Vec::new(); models.len()];
+            for _ in 0..args.rounds {
+                for (model, times) in models.iter().zip(&mut rounds) {
+                    times.push(time_step(model, case.batch, case.horizon, config.latent_weight, &threads, args.seconds));
+                }
+            }
+            let ratios: Vec<f64> = match &rounds[..] {
+                [f, b] => f.iter().zip(b).map(|(f, b)| f.seconds / b.seconds).collect(),
+                _ => Vec::new(),
+            };
+            for ((&precision, model), times) in precisions.iter().zip(&models).zip(&rounds) {
+                let t = Timing {
+                    seconds: median(times.iter().map(|t| t.seconds).collect()),
+                    best: times.iter().map(|t| t.best).fold(f64::INFINITY, f64::min),
+                    reps: times.iter().map(|t| t.reps).sum(),
+                };
+                let flops = step_flops(model, case.batch, case.horizon);
                 let gflops = flops / t.seconds / 1e9;
                 let eval = (args.eval && precision == Precision::F32).then(|| {
                     let (n, len, h) = (8, case.eval_len, case.eval_horizon);
-                    let e = time_eval(&model, n, len, h, &threads, args.seconds);
-                    let flops = eval_flops(&model, &vec![len; n], h);
+                    let e = time_eval(model, n, len, h, &threads, args.seconds);
+                    let flops = eval_flops(model, &vec![len; n], h);
                     (flops / e.seconds / 1e9, (n * (len - h)) as f64 / e.seconds)
                 });
                 let row = Row {
@@ -218,6 +266,12 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     steps_timed: t.reps,
                     eval_gflops: eval.map(|e| e.0),
                     eval_windows_per_s: eval.map(|e| e.1),
+                    rounds: args.rounds,
+                    bf16_speedup: (precision == Precision::Bf16 && !ratios.is_empty()).then(|| {
+                        let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+                        let hi = ratios.iter().copied().fold(0.0, f64::max);
+                        [median(ratios.clone()), lo, hi]
+                    }),
                 };
                 if args.json {
                     outln!("{}", serde_json::to_string(&row)?)?;
@@ -237,6 +291,15 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                         row.gflop_per_step,
                         row.params
                     )?;
+                    if let Some([mid, lo, hi]) = row.bf16_speedup {
+                        outln!(
+                            "{:<12} {:<5} {:<4} bf16 / f32 speed: {mid:.2}x (median of {} alternated rounds, {lo:.2}x to {hi:.2}x)",
+                            row.case,
+                            row.group,
+                            row.model,
+                            row.rounds
+                        )?;
+                    }
                     if let (Some(g), Some(w)) = (row.eval_gflops, row.eval_windows_per_s) {
                         outln!(
                             "{:<12} {:<5} {:<4} validation pass  {w:>9.0} windows/s  {g:>6.1} GFLOP/s ({:.2}x the step's rate)",

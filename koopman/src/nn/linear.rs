@@ -72,12 +72,59 @@ struct LinBlock {
     /// Index of its first packed weight (see [`Weights::packed`]): `W_s` at `pack + 2 s`, its
     /// transpose at `pack + 2 s + 1` (`s = 0` for a dense block).
     pack: usize,
+    /// Whether its products run in bf16 whenever the map's (or, for a weight gradient, the
+    /// caller's) precision is bf16 ([`IsoLinear::set_bf16_everywhere`]), rather than only those
+    /// whose sizes make bf16 pay on this CPU ([`crate::bf16::pays`]).
+    bf16_everywhere: bool,
 }
 
 impl LinBlock {
     fn dense_len(&self) -> usize {
         self.d * self.m_out * self.d * self.m_in
     }
+
+    /// `(rows, columns)` of the weight of one of its products.
+    fn weight_dims(&self) -> (usize, usize) {
+        match self.kind {
+            Products::Dense { .. } => (self.d * self.m_out, self.d * self.m_in),
+            Products::Diagonal | Products::General => (self.m_out, self.m_in),
+        }
+    }
+
+    /// Products one pass (forward, input gradient or weight gradient) issues.
+    fn products(&self) -> usize {
+        match self.kind {
+            _ if self.m_in == 0 => 0,
+            Products::Diagonal => self.d,
+            Products::Dense { .. } => 1,
+            Products::General => self.by_out.iter().map(Vec::len).sum(),
+        }
+    }
+
+    /// How its products run when the layer's run as `how`.
+    fn how(&self, how: How) -> How {
+        How { bf16_everywhere: self.bf16_everywhere, ..how }
+    }
+
+    /// Whether its weights are packed for bf16 products: when some of them may run in bf16.
+    fn packs(&self) -> bool {
+        let (rows, cols) = self.weight_dims();
+        self.m_in > 0 && (self.bf16_everywhere || crate::bf16::pays_for_weight(rows, cols))
+    }
+}
+
+/// The products of one irrep block of an [`IsoLinear`] ([`IsoLinear::block_shapes`]): each pass
+/// over a batch of `n` samples issues `products` products with a `rows x cols` weight (forward:
+/// `(rows x cols)(cols x n)`; input gradient: its transpose times `rows x n`; weight gradient:
+/// `(rows x n)(n x cols)`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlockShape {
+    pub rows: usize,
+    pub cols: usize,
+    pub products: usize,
+    /// Whether they run in bf16 whatever their sizes when the layer's precision is bf16
+    /// ([`IsoLinear::set_bf16_everywhere`]).
+    pub bf16_everywhere: bool,
 }
 
 /// How [`IsoLinear::init_random`] draws a layer's parameters. `fan_in = S M_in` is the number
@@ -258,6 +305,7 @@ impl IsoLinear {
                 _ => 2 * thetas.len(),
             };
             blocks.push(LinBlock {
+                bf16_everywhere: false,
                 irrep: ob.irrep,
                 pack,
                 d,
@@ -304,9 +352,30 @@ impl IsoLinear {
         }
     }
 
-    /// Runs this map's products (forward and backward) at `precision`.
+    /// Runs this map's products (forward and backward) at `precision`: for bf16, the products
+    /// whose sizes make bf16 pay on this CPU ([`crate::bf16::pays`]); the others stay f32.
     pub fn set_precision(&mut self, precision: Precision) {
         self.precision = precision;
+    }
+
+    /// Runs every block's products in bf16 when the precision is bf16, whether or not it pays
+    /// (for tests and benchmarks of the bf16 path at any size).
+    pub fn set_bf16_everywhere(&mut self) {
+        for b in &mut self.blocks {
+            b.bf16_everywhere = true;
+        }
+    }
+
+    /// The products of each block, in output order (blocks without input are left out).
+    pub fn block_shapes(&self) -> Vec<BlockShape> {
+        self.blocks
+            .iter()
+            .filter(|b| b.m_in > 0)
+            .map(|b| {
+                let (rows, cols) = b.weight_dims();
+                BlockShape { rows, cols, products: b.products(), bf16_everywhere: b.bf16_everywhere }
+            })
+            .collect()
     }
 
     pub fn precision(&self) -> Precision {
@@ -452,7 +521,7 @@ impl IsoLinear {
             return;
         }
         for b in &self.blocks {
-            if b.m_in == 0 {
+            if !b.packs() {
                 continue;
             }
             let mut pack = |i: usize, w: MatRef<'_, f32>| {
@@ -481,8 +550,9 @@ impl IsoLinear {
     pub fn products<T: Real>(&self, w: Weights<'_, T>, x: MatRef<'_, T>, mut y: MatMut<'_, T>, par: Par) {
         assert_eq!((x.nrows(), y.nrows(), x.ncols()), (self.dim_in, self.dim_out, y.ncols()), "dimensions");
         let params = w.params;
-        let how = How { par, precision: self.precision };
+        let how = How::new(par, self.precision);
         for b in &self.blocks {
+            let how = b.how(how);
             if b.m_in == 0 {
                 y.rb_mut().subrows_mut(b.off_out, b.d * b.m_out).fill(T::ZERO);
                 continue;
@@ -580,8 +650,9 @@ impl IsoLinear {
         par: Par,
     ) {
         assert_eq!((x.nrows(), dy.nrows(), x.ncols()), (self.dim_in, self.dim_out, dy.ncols()), "dimensions");
-        let how = How { par, precision };
+        let how = How::new(par, precision);
         for b in &self.blocks {
+            let how = b.how(how);
             if b.m_in == 0 {
                 continue;
             }
@@ -638,8 +709,9 @@ impl IsoLinear {
     ) {
         assert_eq!((dx.nrows(), dy.nrows(), dx.ncols()), (self.dim_in, self.dim_out, dy.ncols()), "dimensions");
         let params = w.params;
-        let how = How { par, precision: self.precision };
+        let how = How::new(par, self.precision);
         for b in &self.blocks {
+            let how = b.how(how);
             if b.m_in == 0 {
                 continue;
             }

@@ -42,10 +42,26 @@ pub(crate) fn gemm<T: Real>(
 pub(crate) struct How {
     pub par: Par,
     pub precision: Precision,
+    /// With bf16: every product in bf16, not only those whose sizes make it pay
+    /// ([`crate::bf16::pays`]).
+    pub bf16_everywhere: bool,
+}
+
+impl How {
+    pub fn new(par: Par, precision: Precision) -> How {
+        How { par, precision, bf16_everywhere: false }
+    }
+
+    /// Whether the `m x n` product over `k` runs in bf16.
+    #[inline]
+    fn bf16(self, m: usize, k: usize, n: usize) -> bool {
+        self.precision == Precision::Bf16 && (self.bf16_everywhere || crate::bf16::pays(m, k, n))
+    }
 }
 
 /// `dst = [dst +] alpha lhs rhs` at `how.precision`: f32 through [`gemm`], bf16 through
-/// [`Real::gemm_bf16`] (sequential: the training step's tasks are its parallelism).
+/// [`Real::gemm_bf16`] (sequential: the training step's tasks are its parallelism) where bf16
+/// pays for the product's sizes, or everywhere when `how` says so.
 #[inline]
 pub(crate) fn product<T: Real>(
     how: How,
@@ -55,12 +71,11 @@ pub(crate) fn product<T: Real>(
     rhs: MatRef<'_, T>,
     alpha: T,
 ) {
-    match how.precision {
-        Precision::F32 => gemm(dst, accum, lhs, rhs, alpha, how.par),
-        Precision::Bf16 => {
-            T::gemm_bf16(dst, accum, lhs, rhs, alpha);
-            clean_vector_state();
-        }
+    if how.bf16(dst.nrows(), lhs.ncols(), dst.ncols()) {
+        T::gemm_bf16(dst, accum, lhs, rhs, alpha);
+        clean_vector_state();
+    } else {
+        gemm(dst, accum, lhs, rhs, alpha, how.par);
     }
 }
 
@@ -75,8 +90,8 @@ pub(crate) fn product_w<T: Real>(
     rhs: MatRef<'_, T>,
     alpha: T,
 ) {
-    match (how.precision, packed) {
-        (Precision::Bf16, Some(p)) => {
+    match packed {
+        Some(p) if how.bf16(dst.nrows(), lhs.ncols(), dst.ncols()) => {
             assert_eq!(p.dims(), (lhs.nrows(), lhs.ncols()), "packed weight of another shape");
             T::gemm_bf16_packed(dst, accum, p, rhs, alpha);
             clean_vector_state();

@@ -26,7 +26,7 @@ mod simd;
 pub use act::Activation;
 pub use basis::RegularBasis;
 pub use layout::{IrrepInfo, IrrepTable, IsoBlock, IsoLayout};
-pub use linear::{Backprop, BiasInit, BlockParams, IsoLinear, LayerInit, Offsets, WeightInit, Weights};
+pub use linear::{Backprop, BiasInit, BlockParams, BlockShape, IsoLinear, LayerInit, Offsets, WeightInit, Weights};
 pub use net::{Net, NetWork, Op};
 pub use precision::Precision;
 pub use simd::isa_name as f32_isa;

@@ -116,6 +116,19 @@ impl<T: Real> Net<T> {
         }
     }
 
+    /// Runs every block of every linear map in bf16 when its precision is bf16, whether or not
+    /// it pays ([`IsoLinear::set_bf16_everywhere`]).
+    pub fn set_bf16_everywhere(&mut self) {
+        for op in &mut self.ops {
+            if let Op::Linear(l) = op {
+                l.set_bf16_everywhere();
+            }
+        }
+        for (l, _) in &mut self.stages {
+            l.set_bf16_everywhere();
+        }
+    }
+
     pub fn ops(&self) -> &[Op<T>] {
         &self.ops
     }

@@ -13,9 +13,10 @@ pub enum Precision {
     F32,
     /// Operands of the encoder's and decoder's products and of the Koopman operator's weight
     /// gradient rounded to bf16 (round to nearest even), products summed in f32
-    /// ([`crate::bf16`]); the Koopman rollout (its forward products and input gradients), the
-    /// changes of basis, activations, losses, gradients' sums, Adam, the master weights,
-    /// validation and evaluation stay f32.
+    /// ([`crate::bf16`]), for the products whose sizes make bf16 pay on this machine
+    /// ([`crate::bf16::pays`]; the others stay f32); the Koopman rollout (its forward products
+    /// and input gradients), the changes of basis, activations, losses, gradients' sums, Adam,
+    /// the master weights, validation and evaluation stay f32.
     Bf16,
 }
 
