@@ -228,8 +228,8 @@ pub fn step_products(model: &Model<f32>, windows: usize, horizon: usize) -> Vec<
             Pass::InputGrad => (shape.cols, shape.rows, n),
             Pass::WeightGrad => (shape.rows, n, shape.cols),
         };
-        let bf16 = model.precision() == crate::Precision::Bf16
-            && (shape.bf16_everywhere || crate::bf16::pays(m, k, nn));
+        let bf16 =
+            model.precision() == crate::Precision::Bf16 && (shape.bf16_everywhere || crate::bf16::pays(m, k, nn));
         match out.iter_mut().find(same) {
             Some(p) => p.products += shape.products,
             None => out.push(StepProduct {

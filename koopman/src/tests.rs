@@ -204,31 +204,36 @@ fn weights_packed_once_give_the_bits_of_weights_packed_per_product() {
         let f32_model = build_model::<f32>(&cfg, &sym).unwrap();
         // Every product in bf16, and the products the rule picks (here mostly f32: nothing or
         // little packed).
-        for (everywhere, model) in
-            [(true, f32_model.with_bf16_everywhere().unwrap()), (false, f32_model.with_precision(crate::Precision::Bf16).unwrap())]
-        {
-        let params = model.init(&mut stream(9, 1));
-        let mut dense = vec![0.0; model.n_dense()];
-        model.expand(&params, &mut dense);
-        let mut packed = vec![crate::bf16::PackedLhs::default(); model.n_packs()];
-        model.pack(&params, &dense, &mut packed);
-        assert!(!everywhere || packed.iter().any(|p| !p.is_empty()), "{kind:?}: nothing packed");
-        let (b, h) = (7, 3);
-        let mut r = rng(46);
-        let x: Vec<f32> = (0..model.state_dim() * b * (h + 1)).map(|_| r.random_range(-1.0..1.0)).collect();
-        let run = |w: Weights<'_, f32>| {
-            let mut grads = vec![0.0; model.n_params()];
-            let mut work = model.step_work(b, h);
-            let batch = crate::model::LossBatch::whole(&x, b, 0.1);
-            let sums = model.loss_sums(w, Some(&mut grads), batch, &mut work, Par::Seq);
-            let mut bits: Vec<u64> =
-                vec![sums.reconstruction.to_bits(), sums.prediction.to_bits(), sums.latent.to_bits()];
-            bits.extend(grads.iter().map(|g| g.to_bits() as u64));
-            bits
-        };
-        let each = run(Weights::new(&params, &dense));
-        let once = run(Weights { params: &params, dense: &dense, packed: &packed });
-        assert!(each == once, "{kind:?} {} (bf16 everywhere: {everywhere}): packed weights changed the loss or its gradient", rep.dim());
+        for (everywhere, model) in [
+            (true, f32_model.with_bf16_everywhere().unwrap()),
+            (false, f32_model.with_precision(crate::Precision::Bf16).unwrap()),
+        ] {
+            let params = model.init(&mut stream(9, 1));
+            let mut dense = vec![0.0; model.n_dense()];
+            model.expand(&params, &mut dense);
+            let mut packed = vec![crate::bf16::PackedLhs::default(); model.n_packs()];
+            model.pack(&params, &dense, &mut packed);
+            assert!(!everywhere || packed.iter().any(|p| !p.is_empty()), "{kind:?}: nothing packed");
+            let (b, h) = (7, 3);
+            let mut r = rng(46);
+            let x: Vec<f32> = (0..model.state_dim() * b * (h + 1)).map(|_| r.random_range(-1.0..1.0)).collect();
+            let run = |w: Weights<'_, f32>| {
+                let mut grads = vec![0.0; model.n_params()];
+                let mut work = model.step_work(b, h);
+                let batch = crate::model::LossBatch::whole(&x, b, 0.1);
+                let sums = model.loss_sums(w, Some(&mut grads), batch, &mut work, Par::Seq);
+                let mut bits: Vec<u64> =
+                    vec![sums.reconstruction.to_bits(), sums.prediction.to_bits(), sums.latent.to_bits()];
+                bits.extend(grads.iter().map(|g| g.to_bits() as u64));
+                bits
+            };
+            let each = run(Weights::new(&params, &dense));
+            let once = run(Weights { params: &params, dense: &dense, packed: &packed });
+            assert!(
+                each == once,
+                "{kind:?} {} (bf16 everywhere: {everywhere}): packed weights changed the loss or its gradient",
+                rep.dim()
+            );
         }
     }
 }
@@ -745,7 +750,6 @@ fn learns_as_fast_as_the_reference_implementation_on_its_own_data() {
     }
 }
 
-
 /// Collects every checkpoint it is offered (one at every batch boundary and after every epoch).
 struct Everything(std::sync::Mutex<Vec<crate::TrainState<f32>>>);
 
@@ -772,13 +776,28 @@ fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit()
         let clean = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
         let sink = Everything(std::sync::Mutex::new(Vec::new()));
         let checkpoints = crate::Checkpointing { sink: Some(&sink), resume: None };
-        let watched = crate::run_on_with(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }, checkpoints).unwrap();
+        let watched =
+            crate::run_on_with(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }, checkpoints)
+                .unwrap();
         let states = sink.0.into_inner().unwrap();
-        assert!(states.len() > 10 && states.iter().any(|s| s.in_epoch.is_some()) && states.iter().any(|s| s.in_epoch.is_none()));
+        assert!(
+            states.len() > 10
+                && states.iter().any(|s| s.in_epoch.is_some())
+                && states.iter().any(|s| s.in_epoch.is_none())
+        );
         let bits = |r: &crate::RunReport| {
-            let h: Vec<(u32, u64, Option<u64>)> =
-                r.history.iter().map(|e| (e.epoch, e.train_loss.to_bits(), e.val_loss.map(|v| v.total.to_bits()))).collect();
-            (r.state_pred_loss.to_bits(), r.best_epoch, r.epochs, r.model.params.iter().map(|p| p.to_bits()).collect::<Vec<_>>(), h)
+            let h: Vec<(u32, u64, Option<u64>)> = r
+                .history
+                .iter()
+                .map(|e| (e.epoch, e.train_loss.to_bits(), e.val_loss.map(|v| v.total.to_bits())))
+                .collect();
+            (
+                r.state_pred_loss.to_bits(),
+                r.best_epoch,
+                r.epochs,
+                r.model.params.iter().map(|p| p.to_bits()).collect::<Vec<_>>(),
+                h,
+            )
         };
         assert_eq!(bits(&watched), bits(&clean), "{kind:?}: taking checkpoints changes nothing");
         // Six of them, from the first to the last, mid-epoch and epoch ends among them.
@@ -788,8 +807,16 @@ fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit()
             let mut replayed = Vec::new();
             let mut on = |r: &crate::EpochReport| replayed.push(r.epoch);
             let resume = crate::Checkpointing { sink: None, resume: Some(state) };
-            let again = crate::run_on_with(&data, &cfg, &mut Hooks { on_epoch: &mut on, cancelled: &cancelled }, resume).unwrap();
-            assert_eq!(bits(&again), bits(&clean), "{kind:?}: resumed from checkpoint {i} (epoch {}, {:?})", state.epochs_done, state.in_epoch);
+            let again =
+                crate::run_on_with(&data, &cfg, &mut Hooks { on_epoch: &mut on, cancelled: &cancelled }, resume)
+                    .unwrap();
+            assert_eq!(
+                bits(&again),
+                bits(&clean),
+                "{kind:?}: resumed from checkpoint {i} (epoch {}, {:?})",
+                state.epochs_done,
+                state.in_epoch
+            );
             assert_eq!(replayed, (1..=clean.epochs).collect::<Vec<_>>(), "every epoch reported once, in order");
         }
     }
@@ -839,7 +866,9 @@ fn a_bf16_model_whose_products_all_stay_f32_computes_the_f32_bits() {
     let data = crate::experiment::load_dataset(&cfg.system, 2).unwrap();
     let model = build_model::<f32>(&cfg.model, &data.symmetry).unwrap();
     let Ok(bf16) = model.with_precision(crate::Precision::Bf16) else {
-        assert!(crate::bf16::skip_without_bf16("tests::a_bf16_model_whose_products_all_stay_f32_computes_the_f32_bits"));
+        assert!(crate::bf16::skip_without_bf16(
+            "tests::a_bf16_model_whose_products_all_stay_f32_computes_the_f32_bits"
+        ));
         return;
     };
     assert!(crate::perf::step_products(&bf16, 256, 2).iter().all(|p| !p.bf16));
@@ -849,7 +878,8 @@ fn a_bf16_model_whose_products_all_stay_f32_computes_the_f32_bits() {
     let x: Vec<f32> = (0..model.state_dim() * b * (h + 1)).map(|_| r.random_range(-1.0..1.0)).collect();
     let bits = |m: &Model<f32>| {
         let mut grads = vec![0.0f32; m.n_params()];
-        let loss = m.loss(&params, Some(&mut grads), crate::model::LossBatch::whole(&x, b, 1.0), &mut m.step_work(b, h));
+        let loss =
+            m.loss(&params, Some(&mut grads), crate::model::LossBatch::whole(&x, b, 1.0), &mut m.step_work(b, h));
         let mut v = vec![loss.total.to_bits()];
         v.extend(grads.iter().map(|g| g.to_bits() as u64));
         v

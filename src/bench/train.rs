@@ -224,7 +224,14 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
             let mut rounds = vec![Vec::new(); models.len()];
             for _ in 0..args.rounds {
                 for (model, times) in models.iter().zip(&mut rounds) {
-                    times.push(time_step(model, case.batch, case.horizon, config.latent_weight, &threads, args.seconds));
+                    times.push(time_step(
+                        model,
+                        case.batch,
+                        case.horizon,
+                        config.latent_weight,
+                        &threads,
+                        args.seconds,
+                    ));
                 }
             }
             let ratios: Vec<f64> = match &rounds[..] {

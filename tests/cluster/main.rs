@@ -5,7 +5,7 @@
 //! Root only (network namespaces, Slurm daemons), so not part of the README's test command:
 //!
 //! ```sh
-//! cargo nextest run -p dha --features cluster-tests --test cluster
+//! cargo nextest run --workspace --features dha/cluster-tests --test cluster
 //! ```
 //!
 //! Needs `ip` (iproute2), `zenohd` at the zenoh version of Cargo.lock and, for the Slurm test,

@@ -40,8 +40,8 @@ pub fn require_root() {
     assert!(
         root,
         "the cluster tests create network namespaces, veth pairs and a bridge and need root \
-         (CAP_NET_ADMIN): run them as root, e.g. `sudo -E cargo nextest run -p dha --features \
-         cluster-tests --test cluster`; the README's test command does not include them"
+         (CAP_NET_ADMIN): run them as root, e.g. `sudo -E cargo nextest run --workspace --features \
+         dha/cluster-tests --test cluster`; the README's test command does not include them"
     );
 }
 
