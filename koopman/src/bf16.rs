@@ -19,11 +19,11 @@
 //!    and runs four `TDPBF16PS` per 32 values of `k`; AVX-512 BF16 computes it as four 8 x 32
 //!    blocks, two 16-lane registers per row, one `VDPBF16PS` per register and pair of `k`. Both
 //!    write the block into a 32 x 32 f32 scratch block.
+//! 3. **Write-back.** `dst` (any strides) gets `alpha * block` or `dst + alpha * block` for the
+//!    part of the block inside it.
 //!
 //! Padding makes small products slow: a layer's product runs here only where enough of its
 //! padded work is real ([`pays`]); the others stay f32.
-//! 3. **Write-back.** `dst` (any strides) gets `alpha * block` or `dst + alpha * block` for the
-//!    part of the block inside it.
 //!
 //! A left operand used by many products (a layer's weight, over the chunks of a batch) can be
 //! packed once ([`PackedLhs`]) and handed to [`gemm_packed`]: the same bits as [`gemm`].

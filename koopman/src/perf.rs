@@ -21,7 +21,7 @@ use rand::Rng;
 use crate::eval::{EvalWork, Series, window_loss};
 use crate::model::Model;
 use crate::nn::Op;
-use crate::nn::mat::gemm;
+use crate::nn::mat::{How, gemm};
 use crate::par::Threads;
 use crate::train::{StepOptions, Stepper, stream};
 
@@ -205,13 +205,6 @@ pub struct StepProduct {
     pub bf16: bool,
 }
 
-impl StepProduct {
-    /// Multiply-adds of one product.
-    pub fn macs(&self) -> usize {
-        self.rows * self.cols * self.n
-    }
-}
-
 /// The products of one training step of `windows` windows of horizon `horizon` whose precision
 /// follows the model's, by layer, block and pass (blocks of equal sizes in one layer merged).
 pub fn step_products(model: &Model<f32>, windows: usize, horizon: usize) -> Vec<StepProduct> {
@@ -228,8 +221,8 @@ pub fn step_products(model: &Model<f32>, windows: usize, horizon: usize) -> Vec<
             Pass::InputGrad => (shape.cols, shape.rows, n),
             Pass::WeightGrad => (shape.rows, n, shape.cols),
         };
-        let bf16 =
-            model.precision() == crate::Precision::Bf16 && (shape.bf16_everywhere || crate::bf16::pays(m, k, nn));
+        let how = How { bf16_everywhere: shape.bf16_everywhere, ..How::new(Par::Seq, model.precision()) };
+        let bf16 = how.bf16(m, k, nn);
         match out.iter_mut().find(same) {
             Some(p) => p.products += shape.products,
             None => out.push(StepProduct {

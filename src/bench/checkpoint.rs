@@ -18,6 +18,7 @@ use dha_proto::{JobSpec, Sweep};
 use dha_worker::execute::{CheckpointPlan, ExecContext, execute, provenance};
 use serde::Serialize;
 
+use super::median;
 use crate::cli::out::outln;
 
 /// The paper's synthetic sizes (C10, state 50, latent ratio 3, hidden 256, 5 layers), DAE and
@@ -91,13 +92,6 @@ struct Row {
     at: u32,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 fn describe(spec: &JobSpec) -> String {
     let system = serde_json::to_value(&spec.system).ok();

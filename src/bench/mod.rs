@@ -57,6 +57,15 @@ pub enum BenchWhat {
     Estimate(estimate::EstimateBenchArgs),
 }
 
+/// The median of `v` (the upper one of an even count; NaN when empty).
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
 pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     init_tracing("warn");
     match &args.what {

@@ -8,7 +8,7 @@ use clap::Args;
 use dha_koopman::bf16;
 use dha_koopman::perf::{StepProduct, step_products, time_product};
 use dha_koopman::symmetry::StateSymmetry;
-use dha_koopman::{ModelKind, Precision, build_model};
+use dha_koopman::{Precision, build_model};
 use serde::Serialize;
 
 use super::train::{BenchCase, BenchModel, cases, model_config};
@@ -46,11 +46,7 @@ struct Row<'a> {
 
 pub fn bench_products(args: &ProductsBenchArgs) -> anyhow::Result<()> {
     let isa = bf16::isa().map_err(|e| anyhow::anyhow!("dha bench products compares bf16 with f32: {e}"))?;
-    let models: &[(ModelKind, &'static str)] = match args.model {
-        BenchModel::Dae => &[(ModelKind::Dae, "dae")],
-        BenchModel::Edae => &[(ModelKind::Edae, "edae")],
-        BenchModel::Both => &[(ModelKind::Dae, "dae"), (ModelKind::Edae, "edae")],
-    };
+    let models = args.model.kinds();
     dha_koopman::par::Threads::new(1)?.install(|_| -> anyhow::Result<()> {
         for case in cases(args.case)? {
             let sym = StateSymmetry::new(&case.rep).context("decomposing the state representation")?;

@@ -6,6 +6,7 @@
 //! 230 = ratio 5, hidden 256, 5 layers, H = 30, batch 512, ReLU). The eDAE uses the same widths:
 //! floor(256 / |G|) copies of the regular representation and ceil(|Z| / |X|) copies of the state.
 
+use super::median;
 use crate::cli::out::outln;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
@@ -23,6 +24,17 @@ pub enum BenchModel {
     Dae,
     Edae,
     Both,
+}
+
+impl BenchModel {
+    /// The models timed, with their names in the output.
+    pub(super) fn kinds(self) -> &'static [(ModelKind, &'static str)] {
+        match self {
+            BenchModel::Dae => &[(ModelKind::Dae, "dae")],
+            BenchModel::Edae => &[(ModelKind::Edae, "edae")],
+            BenchModel::Both => &[(ModelKind::Dae, "dae"), (ModelKind::Edae, "edae")],
+        }
+    }
 }
 
 /// The sizes timed: the paper's synthetic systems (state 50, C10 and C5) or the mini-cheetah.
@@ -76,11 +88,6 @@ pub struct TrainBenchArgs {
     /// One JSON object per line
     #[arg(long)]
     pub json: bool,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 #[derive(Debug, Serialize)]
@@ -199,11 +206,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
             _ => {}
         }
     }
-    let models: &[(ModelKind, &'static str)] = match args.model {
-        BenchModel::Dae => &[(ModelKind::Dae, "dae")],
-        BenchModel::Edae => &[(ModelKind::Edae, "edae")],
-        BenchModel::Both => &[(ModelKind::Dae, "dae"), (ModelKind::Edae, "edae")],
-    };
+    let models = args.model.kinds();
     for case in cases(args.case)? {
         let sym = StateSymmetry::new(&case.rep).context("decomposing the state representation")?;
         for &(kind, name) in models {

@@ -91,10 +91,10 @@ impl LinBlock {
         }
     }
 
-    /// Products one pass (forward, input gradient or weight gradient) issues.
+    /// Products one pass (forward, input gradient or weight gradient) issues (a block with
+    /// input: `m_in > 0`).
     fn products(&self) -> usize {
         match self.kind {
-            _ if self.m_in == 0 => 0,
             Products::Diagonal => self.d,
             Products::Dense { .. } => 1,
             Products::General => self.by_out.iter().map(Vec::len).sum(),

@@ -54,7 +54,7 @@ impl How {
 
     /// Whether the `m x n` product over `k` runs in bf16.
     #[inline]
-    fn bf16(self, m: usize, k: usize, n: usize) -> bool {
+    pub fn bf16(self, m: usize, k: usize, n: usize) -> bool {
         self.precision == Precision::Bf16 && (self.bf16_everywhere || crate::bf16::pays(m, k, n))
     }
 }
