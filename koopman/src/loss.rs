@@ -90,3 +90,44 @@ pub(crate) fn norm_sum_grad_both<T: Real>(
     }
     total
 }
+
+/// The reconstruction of distinct states: `norms[j] = ||a_j - b_j||` (kept for
+/// [`counted_grad`]); returns `sum_j uses_j norms[j]` and the sum of the norms of the columns
+/// `first(i)`, `i < windows`, in f64.
+pub(crate) fn counted_norms<T: Real>(
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
+    uses: &[u32],
+    first: &dyn Fn(usize) -> usize,
+    windows: usize,
+    norms: &mut [T],
+) -> (f64, f64) {
+    let n = a.ncols();
+    column_norms(a, b, norms);
+    let total = norms[..n].iter().zip(&uses[..n]).map(|(v, &u)| f64::from(u) * v.f64()).sum();
+    let firsts = (0..windows).map(|i| norms[first(i)].f64()).sum();
+    (total, firsts)
+}
+
+/// `grad_b = scale * d/db sum_j uses_j ||a_j - b_j||` (replacing), from the norms
+/// [`counted_norms`] left in `norms`.
+pub(crate) fn counted_grad<T: Real>(
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
+    uses: &[u32],
+    scale: f64,
+    mut grad_b: MatMut<'_, T>,
+    norms: &mut [T],
+) {
+    let n = a.ncols();
+    for (v, &u) in norms[..n].iter_mut().zip(&uses[..n]) {
+        *v = if *v > T::ZERO { T::of(scale * f64::from(u)) / *v } else { T::ZERO };
+    }
+    for f in 0..a.nrows() {
+        for (((g, &x), &y), &k) in
+            row_of_mut(grad_b.rb_mut(), f).iter_mut().zip(row_of(a, f)).zip(row_of(b, f)).zip(&norms[..n])
+        {
+            *g = k * (y - x);
+        }
+    }
+}

@@ -2,12 +2,18 @@
 //! its multi-step loss with a fused forward/backward pass over a batch of windows.
 //!
 //! # Batch layout
-//! A batch of `B` windows of `H + 1` states is one feature-major `|X| x B(H+1)` matrix,
-//! time-major in its columns: column `t B + b` is `x_t` of window `b`. The encoder runs once on
-//! all `B(H+1)` columns, writing `z_0..z_H` into column blocks `0..=H` of the latent matrix;
-//! the rollout `z_hat_t = K z_hat_{t-1} + b` (`z_hat_0 = z_0`) writes blocks `H+1..=2H`; the
-//! decoder then runs once on all `B(2H+1)` latent columns (`dec(z_hat_0) = dec(z_0)` is
-//! computed once and counted in both terms).
+//! A batch of `B` windows of `H + 1` states reads its states from one feature-major `|X| x n`
+//! matrix ([`LossBatch::x`]); [`States`] says which column holds `x_t` of window `b`. Either
+//! every state of every window has its own column, time-major (`n = B(H+1)`, column `t B + b`),
+//! or windows that overlap share their states: `x_t` of window `b` is column `first[b] + t`, and
+//! each distinct state is encoded and reconstructed once (the training step's windows of one
+//! trajectory overlap in all but one state at stride 1, [`crate::train::Stepper`]).
+//!
+//! The latent matrix holds `z_hat_0` (gathered from the encodings, block 0), the `n` encodings
+//! `z = enc(x)`, then the rollout `z_hat_t = K z_hat_{t-1} + b` (`t = 1..=H`); the decoder runs
+//! once on the encodings and the rollout (`n + BH` columns). The reconstruction of a state
+//! counts once for every window and step it appears in, and `dec(z_hat_0) = dec(z_0)` once more
+//! in the prediction term.
 //!
 //! # Loss (SPEC 2)
 //! ```text
@@ -30,8 +36,8 @@ use rand::Rng;
 
 use crate::bf16::PackedLhs;
 use crate::error::KoopmanError;
-use crate::loss::{norm_sum, norm_sum_grad, norm_sum_grad_both};
-use crate::nn::mat::{Buf, feature_major, padded, rows, rows_mut, zeros};
+use crate::loss::{counted_grad, counted_norms, norm_sum, norm_sum_grad, norm_sum_grad_both};
+use crate::nn::mat::{Buf, feature_major, padded, row_of, row_of_mut, rows, rows_mut, zeros};
 use crate::nn::{
     Activation, Backprop, BiasInit, IsoLayout, IsoLinear, LayerInit, Net, NetWork, Offsets, Op, Precision,
     RegularBasis, WeightInit, Weights,
@@ -161,22 +167,52 @@ pub struct LossParts {
     pub latent: f64,
 }
 
-/// What one evaluation of the loss reads: `x`, feature-major `|X| x b(H+1)` and time-major in
-/// its columns (column `t b + j` is `x_t` of window `j`), holds `b` windows of a batch of
-/// `total` (whose mean loss the gradient is of); `latent_weight` weighs the latent prediction
-/// term.
+/// What one evaluation of the loss reads: `b` windows of a batch of `total` (whose mean loss
+/// the gradient is of), their states in the feature-major `x` as `states` says;
+/// `latent_weight` weighs the latent prediction term.
 #[derive(Clone, Copy, Debug)]
 pub struct LossBatch<'a, T> {
     pub x: &'a [T],
+    pub states: States<'a>,
     pub b: usize,
     pub total: usize,
     pub latent_weight: f64,
 }
 
 impl<'a, T> LossBatch<'a, T> {
-    /// A whole batch: `b` windows in `x`.
+    /// A whole batch: `b` windows in `x`, every state in its own column ([`States::TimeMajor`]).
     pub fn whole(x: &'a [T], b: usize, latent_weight: f64) -> Self {
-        LossBatch { x, b, total: b, latent_weight }
+        LossBatch { x, states: States::TimeMajor, b, total: b, latent_weight }
+    }
+}
+
+/// Where the states of a batch's windows are in its matrix of states.
+#[derive(Clone, Copy, Debug)]
+pub enum States<'a> {
+    /// Every state of every window in its own column, time-major: `x_t` of window `j` is
+    /// column `t b + j` of `b (H + 1)`.
+    TimeMajor,
+    /// Distinct states, shared by the windows that overlap: `x_t` of window `j` is column
+    /// `first[j] + t` of `count`.
+    Shared { first: &'a [u32], count: usize },
+}
+
+impl States<'_> {
+    /// Columns of the matrix of states of `b` windows of horizon `h`.
+    pub fn count(&self, b: usize, h: usize) -> usize {
+        match *self {
+            States::TimeMajor => b * (h + 1),
+            States::Shared { count, .. } => count,
+        }
+    }
+
+    /// The column of `x_t` of window `j` of `b`.
+    #[inline]
+    pub fn column(&self, t: usize, j: usize, b: usize) -> usize {
+        match *self {
+            States::TimeMajor => t * b + j,
+            States::Shared { first, .. } => first[j] as usize + t,
+        }
     }
 }
 
@@ -216,6 +252,15 @@ pub struct StepWork<T> {
     dz: Buf<T>,
     xhat: Buf<T>,
     dxhat: Buf<T>,
+    /// `x_t` and `z_t` of every window for `t = 1..=H`, gathered (`|X| x BH`, `|Z| x BH`), and
+    /// the gradient of the latter.
+    targets: Buf<T>,
+    zt: Buf<T>,
+    dzt: Buf<T>,
+    /// For each state column: the window steps it appears in, and the times its
+    /// reconstruction counts in the gradient (once more as the prediction at `t = 0`).
+    uses: Vec<u32>,
+    grad_uses: Vec<u32>,
     norms: Vec<T>,
     scratch: Buf<T>,
     dense: Buf<T>,
@@ -450,17 +495,22 @@ impl<T: Real> Model<T> {
 
     /// Buffers for losses of up to `windows` windows of horizon `horizon`.
     pub fn step_work(&self, windows: usize, horizon: usize) -> StepWork<T> {
-        let ne = windows * (horizon + 1);
-        let nd = windows * (2 * horizon + 1);
-        let ld = padded(nd);
+        let (b, h) = (windows, horizon);
+        let (ne, nd) = (b * (h + 1), b * (2 * h + 1));
+        let ld = padded(b * (2 * h + 2));
         StepWork {
             windows,
             horizon,
             z: zeros(self.latent_dim() * ld),
             dz: zeros(self.latent_dim() * ld),
-            xhat: zeros(self.state_dim() * ld),
-            dxhat: zeros(self.state_dim() * ld),
-            norms: vec![T::ZERO; windows],
+            xhat: zeros(self.state_dim() * padded(nd)),
+            dxhat: zeros(self.state_dim() * padded(nd)),
+            targets: zeros(self.state_dim() * b * h),
+            zt: zeros(self.latent_dim() * b * h),
+            dzt: zeros(self.latent_dim() * b * h),
+            uses: vec![0; ne],
+            grad_uses: vec![0; ne],
+            norms: vec![T::ZERO; ne],
             scratch: zeros(self.k.scratch_len()),
             dense: zeros(self.n_dense),
             enc: self.enc.workspace(ne),
@@ -508,99 +558,160 @@ impl<T: Real> Model<T> {
         &self,
         w: Weights<'_, T>,
         grads: Option<&mut [T]>,
-        LossBatch { x, b, total, latent_weight }: LossBatch<'_, T>,
+        LossBatch { x, states, b, total, latent_weight }: LossBatch<'_, T>,
         work: &mut StepWork<T>,
         par: Par,
     ) -> LossSums {
         let h = work.horizon;
         assert!(b <= work.windows && b >= 1);
         let (dx, dz) = (self.state_dim(), self.latent_dim());
-        let ne = b * (h + 1);
-        let nd = b * (2 * h + 1);
-        // The latent and decoded matrices' rows start on cache lines (see `padded`).
-        let ld = padded(nd);
-        // Column block `t` of the latent and decoded matrices: z_t for t <= H, z_hat_t at H + t.
-        let zb = |t: usize| if t == 0 { 0 } else { h + t };
-        let xm = feature_major(&x[..dx * ne], dx, ne);
-        let xt = |t: usize| xm.subcols(t * b, b);
+        let n = states.count(b, h);
+        assert!(n <= work.windows * (h + 1), "{n} states for {b} windows of horizon {h}");
+        let (nz, nd) = (b + n + b * h, n + b * h);
+        // The rows of the latent and decoded matrices start on cache lines (see `padded`).
+        let (ldz, ldx) = (padded(work.windows * (2 * h + 2)), padded(work.windows * (2 * h + 1)));
+        // Column blocks of the latent matrix: z_hat_0 (gathered), the encodings, z_hat_1..=H.
+        let zh = |t: usize| if t == 0 { 0 } else { b + n + (t - 1) * b };
+        let xm = feature_major(&x[..dx * n], dx, n);
+        let col = |t: usize, j: usize| states.column(t, j, b);
 
-        self.enc.forward(w, xm, rows_mut(&mut work.z, dz, nd, ld).subcols_mut(0, ne), &mut work.enc, par);
-        for t in 1..=h {
-            let (lo, hi) = rows_mut(&mut work.z, dz, nd, ld).split_at_col_mut(zb(t) * b);
-            self.k.forward(w, lo.rb().subcols(zb(t - 1) * b, b), hi.subcols_mut(0, b), par);
+        // Every window step's column, and the times each state counts in the loss.
+        let (uses, grad_uses) = (&mut work.uses[..n], &mut work.grad_uses[..n]);
+        uses.fill(0);
+        grad_uses.fill(0);
+        for t in 0..=h {
+            for j in 0..b {
+                let c = col(t, j);
+                uses[c] += 1;
+                grad_uses[c] += if t == 0 { 2 } else { 1 };
+            }
         }
-        self.dec.forward(w, rows(&work.z, dz, nd, ld), rows_mut(&mut work.xhat, dx, nd, ld), &mut work.dec, par);
+
+        self.enc.forward(w, xm, rows_mut(&mut work.z, dz, nz, ldz).subcols_mut(b, n), &mut work.enc, par);
+        {
+            let mut zm = rows_mut(&mut work.z, dz, nz, ldz);
+            gather(&mut zm, b, &|j| b + col(0, j), 0);
+        }
+        for t in 1..=h {
+            let (lo, hi) = rows_mut(&mut work.z, dz, nz, ldz).split_at_col_mut(zh(t));
+            self.k.forward(w, lo.rb().subcols(zh(t - 1), b), hi.subcols_mut(0, b), par);
+        }
+        let zm = rows(&work.z, dz, nz, ldz);
+        self.dec.forward(w, zm.subcols(b, nd), rows_mut(&mut work.xhat, dx, nd, ldx), &mut work.dec, par);
+        // The targets of the rollout: x_t and z_t of every window, t = 1..=H, in blocks of b.
+        let mut xt = rows_mut(&mut work.targets, dx, b * h, b * h);
+        let mut ztm = rows_mut(&mut work.zt, dz, b * h, b * h);
+        for t in 1..=h {
+            copy_columns(xm, xt.rb_mut().subcols_mut((t - 1) * b, b), |j| col(t, j));
+            copy_columns(zm, ztm.rb_mut().subcols_mut((t - 1) * b, b), |j| b + col(t, j));
+        }
+        let (xt, ztm) = (xt.rb(), ztm.rb());
 
         let inv = 1.0 / (total * (h + 1)) as f64;
         let coef = latent_weight * self.gamma() * inv;
-        let zm = rows(&work.z, dz, nd, ld);
-        let xh = rows(&work.xhat, dx, nd, ld);
-        let norms = &mut work.norms[..b];
+        let xh = rows(&work.xhat, dx, nd, ldx);
+        let norms = &mut work.norms[..];
         let mut sums = LossSums::default();
+        // Reconstruction (and the prediction at t = 0): each state once, counted as often as it
+        // appears.
+        let (recon, first) = counted_norms(xm, xh.subcols(0, n), uses, &|j| col(0, j), b, norms);
+        sums.reconstruction += recon;
+        sums.prediction += first;
         let Some(grads) = grads else {
-            for t in 0..=h {
-                let r = norm_sum(xt(t), xh.subcols(t * b, b), norms);
-                sums.reconstruction += r;
-                if t == 0 {
-                    sums.prediction += r;
-                } else {
-                    sums.prediction += norm_sum(xt(t), xh.subcols((h + t) * b, b), norms);
-                    sums.latent += norm_sum(zm.subcols(t * b, b), zm.subcols((h + t) * b, b), norms);
-                }
+            if h >= 1 {
+                sums.prediction += norm_sum(xt, xh.subcols(n, b * h), norms);
+                sums.latent += norm_sum(ztm, zm.subcols(b + n, b * h), norms);
             }
             return sums;
         };
 
-        // dL/dx_hat: block 0 serves both the reconstruction and the prediction term.
-        let mut dxh = rows_mut(&mut work.dxhat, dx, nd, ld);
-        for t in 0..=h {
-            let scale = if t == 0 { 2.0 * inv } else { inv };
-            let r = norm_sum_grad(xt(t), xh.subcols(t * b, b), scale, dxh.rb_mut().subcols_mut(t * b, b), norms);
-            sums.reconstruction += r;
-            if t == 0 {
-                sums.prediction += r;
-            } else {
-                let c = (h + t) * b;
-                sums.prediction += norm_sum_grad(xt(t), xh.subcols(c, b), inv, dxh.rb_mut().subcols_mut(c, b), norms);
-            }
+        // dL/dx_hat: the reconstructions (norms still in `norms`), then the predictions.
+        let mut dxh = rows_mut(&mut work.dxhat, dx, nd, ldx);
+        counted_grad(xm, xh.subcols(0, n), grad_uses, inv, dxh.rb_mut().subcols_mut(0, n), norms);
+        if h >= 1 {
+            sums.prediction += norm_sum_grad(xt, xh.subcols(n, b * h), inv, dxh.rb_mut().subcols_mut(n, b * h), norms);
         }
-        let mut dzm = rows_mut(&mut work.dz, dz, nd, ld);
-        let pass = Backprop { x: zm, dy: rows(&work.dxhat, dx, nd, ld), dx: Some((dzm.rb_mut(), Accum::Replace)) };
+        let mut dzm = rows_mut(&mut work.dz, dz, nz, ldz);
+        let pass = Backprop {
+            x: zm.subcols(b, nd),
+            dy: rows(&work.dxhat, dx, nd, ldx),
+            dx: Some((dzm.rb_mut().subcols_mut(b, nd), Accum::Replace)),
+        };
         self.dec.backward(w, grads, pass, &mut work.dec, par);
-        for t in 1..=h {
-            let (lo, hi) = dzm.rb_mut().split_at_col_mut((h + t) * b);
-            let (za, zh) = (zm.subcols(t * b, b), zm.subcols((h + t) * b, b));
-            sums.latent += norm_sum_grad_both(za, zh, coef, lo.subcols_mut(t * b, b), hi.subcols_mut(0, b), norms);
+        let mut dzt = rows_mut(&mut work.dzt, dz, b * h, b * h);
+        if h >= 1 {
+            dzt.fill(T::ZERO);
+            let dzh = dzm.rb_mut().subcols_mut(b + n, b * h);
+            sums.latent += norm_sum_grad_both(ztm, zm.subcols(b + n, b * h), coef, dzt.rb_mut(), dzh, norms);
         }
         // Back through the rollout: dz_hat_{t-1} += K^T dz_hat_t, dK += dz_hat_t z_hat_{t-1}^T.
         // In f32 step by step. With a bf16 encoder and decoder, dK is instead summed after the
         // sweep in two bf16 products over all the steps (operands rounded like every other
         // weight gradient's; the rollout and its input gradients stay f32): the mini-cheetah's
         // 30 products of `b = 10` columns each cost a tenth of its bf16 step.
+        dzm.rb_mut().subcols_mut(0, b).fill(T::ZERO);
         let whole_rollout = self.precision() == Precision::Bf16;
         for t in (1..=h).rev() {
-            let (src, dst) = (zb(t - 1), zb(t));
-            let (lo, hi) = dzm.rb_mut().split_at_col_mut(dst * b);
-            let dprev = lo.subcols_mut(src * b, b);
+            let (src, dst) = (zh(t - 1), zh(t));
+            let (lo, hi) = dzm.rb_mut().split_at_col_mut(dst);
+            let dprev = lo.subcols_mut(src, b);
             let dz_next = hi.rb().subcols(0, b);
             self.k.bias_backward(grads, dz_next);
             if whole_rollout {
                 self.k.input_grad(w, dz_next, dprev, Accum::Add, par);
             } else {
-                let pass = Backprop { x: zm.subcols(src * b, b), dy: dz_next, dx: Some((dprev, Accum::Add)) };
+                let pass = Backprop { x: zm.subcols(src, b), dy: dz_next, dx: Some((dprev, Accum::Add)) };
                 self.k.backward(w, grads, pass, &mut work.scratch, par);
             }
         }
         if whole_rollout && h >= 1 {
-            // dz_hat_t (t = 1..=H) are the column blocks H + 1 ..= 2H; their inputs z_hat_{t-1}
-            // are block 0 (t = 1) and the blocks H + 1 .. 2H - 1.
+            // dz_hat_t (t = 1..=H) are the last H blocks; their inputs z_hat_{t-1} are block 0
+            // (t = 1) and the blocks of z_hat_1 .. z_hat_{H-1}.
             let (dzr, scratch) = (dzm.rb(), &mut work.scratch);
-            self.k.weight_grads(grads, (zm.subcols(0, b), dzr.subcols((h + 1) * b, b)), scratch, Precision::Bf16, par);
-            let (x, dy) = (zm.subcols((h + 1) * b, (h - 1) * b), dzr.subcols((h + 2) * b, (h - 1) * b));
+            self.k.weight_grads(grads, (zm.subcols(0, b), dzr.subcols(zh(1), b)), scratch, Precision::Bf16, par);
+            let (x, dy) = (zm.subcols(zh(1), (h - 1) * b), dzr.subcols(zh(1) + b, (h - 1) * b));
             self.k.weight_grads(grads, (x, dy), scratch, Precision::Bf16, par);
         }
-        self.enc.backward(w, grads, Backprop { x: xm, dy: dzm.rb().subcols(0, ne), dx: None }, &mut work.enc, par);
+        // Every gradient that reached a window's z_t goes to the encoding it was gathered from.
+        let (dz0, mut dzu) = dzm.rb_mut().split_at_col_mut(b);
+        let dzu = dzu.rb_mut().subcols_mut(0, n);
+        scatter_add(dz0.rb(), dzu, |j| col(0, j));
+        for t in 1..=h {
+            let dzu = dzm.rb_mut().subcols_mut(b, n);
+            scatter_add(dzt.rb().subcols((t - 1) * b, b), dzu, |j| col(t, j));
+        }
+        self.enc.backward(w, grads, Backprop { x: xm, dy: dzm.rb().subcols(b, n), dx: None }, &mut work.enc, par);
         sums
+    }
+}
+
+/// Copies columns `cols(j)` of `src` into column `j` of `dst`.
+fn copy_columns<T: Real>(src: MatRef<'_, T>, mut dst: MatMut<'_, T>, cols: impl Fn(usize) -> usize) {
+    for r in 0..src.nrows() {
+        let (s, d) = (row_of(src, r), row_of_mut(dst.rb_mut(), r));
+        for (j, v) in d.iter_mut().enumerate() {
+            *v = s[cols(j)];
+        }
+    }
+}
+
+/// Copies columns `cols(j)` of `m` into its columns `at + j`, `j < b` (the blocks do not overlap).
+fn gather<T: Real>(m: &mut MatMut<'_, T>, b: usize, cols: &dyn Fn(usize) -> usize, at: usize) {
+    for r in 0..m.nrows() {
+        let row = row_of_mut(m.rb_mut(), r);
+        for j in 0..b {
+            row[at + j] = row[cols(j)];
+        }
+    }
+}
+
+/// Adds column `j` of `src` into column `cols(j)` of `dst`, in the order of `j`.
+fn scatter_add<T: Real>(src: MatRef<'_, T>, mut dst: MatMut<'_, T>, cols: impl Fn(usize) -> usize) {
+    for r in 0..src.nrows() {
+        let (s, d) = (row_of(src, r), row_of_mut(dst.rb_mut(), r));
+        for (j, &v) in s.iter().enumerate() {
+            d[cols(j)] += v;
+        }
     }
 }
 
@@ -629,6 +740,57 @@ mod tests {
             |p| model.loss(p, None, LossBatch::whole(&x, b, w), &mut work2).total,
             1e-6,
         );
+    }
+
+    /// Windows that overlap (and some that do not), their states shared: the loss and gradient
+    /// are those of every window with its own states, and the gradient that of the loss.
+    fn check_shared_states(shape: &ModelShape<f64>, h: usize, seed: u64) {
+        let model = Model::new(shape);
+        let dx = model.state_dim();
+        let mut r = rng(seed);
+        let params = randn(&mut r, model.n_params());
+        let trajs: Vec<crate::eval::Series<f64>> =
+            [12, 9].iter().map(|&len| crate::eval::Series { len, data: randn(&mut r, dx * len) }).collect();
+        // Sorted: a run of neighbours, a gap, a window inside the run's span, another trajectory.
+        let windows = [(0u32, 0u32), (0, 1), (0, 2), (0, 7), (0, 8), (1, 0), (1, 4)];
+        let b = windows.len();
+        let mut full = vec![0.0; dx * b * (h + 1)];
+        crate::train::fill_batch(dx, &trajs, &windows, h, &mut full);
+        let mut shared = vec![0.0; dx * b * (h + 1)];
+        let mut first = vec![0u32; b];
+        let count = crate::train::fill_states(dx, &trajs, &windows, h, &mut shared, &mut first);
+        assert!(count < b * (h + 1), "the windows share states");
+        let batch =
+            LossBatch { x: &shared, states: States::Shared { first: &first, count }, b, total: b, latent_weight: 0.7 };
+        let (mut work, mut work2) = (model.step_work(b, h), model.step_work(b, h));
+        let (mut g_full, mut g_shared) = (vec![0.0; model.n_params()], vec![0.0; model.n_params()]);
+        let l_full = model.loss(&params, Some(&mut g_full), LossBatch::whole(&full, b, 0.7), &mut work);
+        let l_shared = model.loss(&params, Some(&mut g_shared), batch, &mut work2);
+        assert_eq!(l_shared, model.loss(&params, None, batch, &mut work2));
+        for (a, e) in
+            [(l_shared.total, l_full.total), (l_shared.latent, l_full.latent), (l_shared.prediction, l_full.prediction)]
+        {
+            assert!((a - e).abs() <= 1e-13 * e.abs(), "shared states: loss {a} against {e}");
+        }
+        let scale = g_full.iter().fold(0.0f64, |m, g| m.max(g.abs()));
+        for (i, (a, e)) in g_shared.iter().zip(&g_full).enumerate() {
+            assert!((a - e).abs() <= 1e-12 * scale, "shared states: gradient {i} is {a}, every state's own {e}");
+        }
+        check_grad(
+            "model loss, shared states",
+            &params,
+            &g_shared,
+            |p| model.loss(p, None, batch, &mut work2).total,
+            1e-6,
+        );
+    }
+
+    #[test]
+    fn shared_states_give_the_loss_and_gradient_of_every_window() {
+        for h in [1, 3] {
+            check_shared_states(&small_dae(), h, 31 + h as u64);
+            check_shared_states(&small_edae(), h, 41 + h as u64);
+        }
     }
 
     /// A small DAE: state 5, latent 7, hidden 6, 3 layers.

@@ -17,6 +17,7 @@ use std::time::Instant;
 
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use rand::Rng;
+use rand::seq::SliceRandom;
 
 use crate::eval::{EvalWork, Series, window_loss};
 use crate::model::Model;
@@ -37,9 +38,15 @@ fn net_macs(ops: &[Op<f32>]) -> Vec<(f64, bool)> {
 }
 
 /// Floating-point operations of the matrix products of one training step of `windows` windows
-/// of horizon `horizon` (see the module documentation).
+/// of horizon `horizon`, every state its own (see the module documentation).
 pub fn step_flops(model: &Model<f32>, windows: usize, horizon: usize) -> f64 {
-    let (b, h) = (windows as f64, horizon as f64);
+    step_flops_on(model, windows, horizon, windows * (horizon + 1))
+}
+
+/// As [`step_flops`] for a step that encodes and reconstructs `states` distinct states (the
+/// windows share the others, [`crate::train::step_states`]).
+pub fn step_flops_on(model: &Model<f32>, windows: usize, horizon: usize, states: usize) -> f64 {
+    let (b, h, n) = (windows as f64, horizon as f64, states as f64);
     let net = |ops: &[Op<f32>], n: f64, first_needs_dx: bool| -> f64 {
         net_macs(ops)
             .iter()
@@ -50,8 +57,8 @@ pub fn step_flops(model: &Model<f32>, windows: usize, horizon: usize) -> f64 {
             })
             .sum()
     };
-    let enc = net(model.encoder().ops(), b * (h + 1.0), false);
-    let dec = net(model.decoder().ops(), b * (2.0 * h + 1.0), true);
+    let enc = net(model.encoder().ops(), n, false);
+    let dec = net(model.decoder().ops(), n + b * h, true);
     let k = 3.0 * model.koopman().macs_per_sample() as f64 * b * h;
     2.0 * (enc + dec + k)
 }
@@ -137,6 +144,54 @@ pub fn time_step(
         timed(5, seconds, || {
             stepper.step(model, &mut params, windows, StepOptions::plain(latent_weight), par);
         })
+    })
+}
+
+/// Times optimisation steps as a job runs them on trajectories of lengths `lens` (random
+/// states): batches of `batch` windows drawn from all their windows at stride 1, reshuffled
+/// when used up, so the batches' windows share states as a job's do. Two warm-up steps, then
+/// at least 5 steps and about `seconds`. Returns the timing and the mean distinct states a
+/// step encoded ([`crate::train::step_states`]).
+pub fn time_step_on(
+    model: &Model<f32>,
+    (lens, batch): (&[usize], usize),
+    horizon: usize,
+    latent_weight: f64,
+    threads: &Threads,
+    seconds: f64,
+) -> (Timing, f64) {
+    let mut rng = stream(0, 8);
+    let trajs: Vec<Series<f32>> = lens
+        .iter()
+        .map(|&len| Series { len, data: (0..len * model.state_dim()).map(|_| rng.random_range(-1.0..1.0)).collect() })
+        .collect();
+    let mut all = crate::train::windows(&trajs, horizon);
+    assert!(all.len() >= batch, "{} windows for a batch of {batch}", all.len());
+    let mut next = all.len();
+    // The next batch: the next `batch` windows of the shuffled order (reshuffled when used up).
+    let mut draw = |all: &mut Vec<(u32, u32)>| -> Vec<(u32, u32)> {
+        if next + batch > all.len() {
+            all.shuffle(&mut rng);
+            next = 0;
+        }
+        next += batch;
+        all[next - batch..next].to_vec()
+    };
+    let (mut states, mut steps, mut sorted) = (0usize, 0usize, Vec::new());
+    threads.install(|par| {
+        let mut params = model.init(&mut stream(0, 1));
+        let mut stepper = Stepper::new(model, batch, horizon, 1e-4);
+        for _ in 0..2 {
+            let w = draw(&mut all);
+            stepper.step_on(model, &mut params, (&trajs, &w), StepOptions::plain(latent_weight), par);
+        }
+        let timing = timed(5, seconds, || {
+            let w = draw(&mut all);
+            states += crate::train::step_states(&w, batch, horizon, &mut sorted);
+            steps += 1;
+            stepper.step_on(model, &mut params, (&trajs, &w), StepOptions::plain(latent_weight), par);
+        });
+        (timing, states as f64 / steps.max(1) as f64)
     })
 }
 

@@ -4,6 +4,7 @@
 use dha_harmonics::{Group, Representation, Robot};
 use faer::Par;
 use rand::Rng;
+use rand::seq::SliceRandom;
 
 use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
 use crate::data::linear::LinearConfig;
@@ -596,6 +597,54 @@ fn a_step_reports_the_loss_of_its_own_windows() {
                 expected.total
             );
         }
+    }
+}
+
+#[test]
+fn a_step_on_windows_does_not_depend_on_their_order() {
+    // The stepper sorts a batch's windows so that its chunks share states: any order of the
+    // same windows gives the same bits, and the shared states give the loss of every window.
+    let sym = StateSymmetry::new(&regular_copies("C5", 2)).unwrap();
+    for kind in [ModelKind::Dae, ModelKind::Edae] {
+        let model = build_model::<f32>(&ModelConfig { kind, ..edae_config(20, 20) }, &sym).unwrap();
+        let (dx, h) = (model.state_dim(), 3);
+        let mut r = rng(47);
+        let trajs: Vec<crate::eval::Series<f32>> = (0..3)
+            .map(|_| crate::eval::Series { len: 40, data: (0..dx * 40).map(|_| r.random_range(-1.0..1.0)).collect() })
+            .collect();
+        let mut all = crate::train::windows(&trajs, h);
+        all.shuffle(&mut r);
+        let batch = &all[..60];
+        let mut sorted = batch.to_vec();
+        sorted.sort_unstable();
+        let params = model.init(&mut stream(8, 1));
+        let step = |windows: &[(u32, u32)]| {
+            let mut p = params.clone();
+            let mut stepper = Stepper::new(&model, windows.len(), h, 1e-3);
+            let l = stepper.step_on(&model, &mut p, (&trajs, windows), StepOptions::plain(0.5), Par::Seq);
+            (l, p)
+        };
+        let (l_shuffled, p_shuffled) = step(batch);
+        let (l_sorted, p_sorted) = step(&sorted);
+        assert_eq!(l_shuffled, l_sorted, "{kind:?}");
+        assert!(
+            p_shuffled.iter().zip(&p_sorted).all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{kind:?}: parameters differ"
+        );
+        let mut x = vec![0.0f32; dx * batch.len() * (h + 1)];
+        crate::train::fill_batch(dx, &trajs, batch, h, &mut x);
+        let expected = model.loss(
+            &params,
+            None,
+            crate::model::LossBatch::whole(&x, batch.len(), 0.5),
+            &mut model.step_work(batch.len(), h),
+        );
+        assert!(
+            (l_sorted.total - expected.total).abs() < 1e-5 * expected.total,
+            "{kind:?}: {} against {}",
+            l_sorted.total,
+            expected.total
+        );
     }
 }
 

@@ -29,7 +29,7 @@ use crate::config::TrainConfig;
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, window_loss};
 use crate::hooks::{EpochReport, Hooks, Progress};
-use crate::model::{LossBatch, LossParts, LossSums, Model, StepWork};
+use crate::model::{LossBatch, LossParts, LossSums, Model, States, StepWork};
 use crate::nn::Weights;
 use crate::nn::mat::{Buf, feature_major, feature_major_mut, gemm, mat, zeros};
 use crate::optim::{Adam, AdamState};
@@ -86,6 +86,8 @@ struct Work<T> {
     /// A chunk's batch (filled from windows, or transformed by an augmentation).
     x: Buf<T>,
     xg: Buf<T>,
+    /// The column of each window's first state in `x` (shared states).
+    first: Vec<u32>,
 }
 
 /// Everything one optimisation step needs, allocated once.
@@ -101,6 +103,8 @@ pub struct Stepper<T> {
     packed: Vec<PackedLhs>,
     slots: Vec<RwLock<Slot<T>>>,
     works: Vec<Work<T>>,
+    /// The windows of a [`Stepper::step_on`] batch in `(trajectory, first state)` order.
+    sorted: Vec<(u32, u32)>,
     adam: Adam<T>,
 }
 
@@ -126,8 +130,9 @@ impl<T> StepOptions<'_, T> {
 enum Source<'a, T> {
     /// The first windows of [`Stepper::batch_mut`], already filled.
     Buffer(usize),
-    /// Windows `(trajectory, first state)` of these trajectories, gathered chunk by chunk.
-    Windows(&'a [Series<T>], &'a [(u32, u32)]),
+    /// The windows in [`Stepper::sorted`], of these trajectories, gathered chunk by chunk as
+    /// shared states.
+    Sorted(&'a [Series<T>]),
 }
 
 impl<T: Real> Stepper<T> {
@@ -147,6 +152,7 @@ impl<T: Real> Stepper<T> {
                 .map(|_| RwLock::new(Slot { grads: zeros(model.n_params()), sums: LossSums::default() }))
                 .collect(),
             works: Vec::new(),
+            sorted: Vec::with_capacity(windows),
             adam: Adam::new(model.n_params(), lr),
         };
         s.ensure_workers(model, 1);
@@ -165,6 +171,7 @@ impl<T: Real> Stepper<T> {
                 step: model.step_work(self.chunk, self.horizon),
                 x: zeros(per_chunk),
                 xg: zeros(per_chunk),
+                first: vec![0; self.chunk],
             });
         }
     }
@@ -212,7 +219,10 @@ impl<T: Real> Stepper<T> {
     }
 
     /// As [`Stepper::step`] on the windows `(trajectory, first state)` of `trajs`, gathered by
-    /// the chunks' tasks themselves.
+    /// the chunks' tasks themselves. The step takes the windows in `(trajectory, first state)`
+    /// order (the batch's gradient does not depend on it, up to the order of its sums), so
+    /// that the windows of a chunk overlap: each state they share is gathered, encoded and
+    /// reconstructed once ([`fill_states`], [`States::Shared`]).
     pub fn step_on(
         &mut self,
         model: &Model<T>,
@@ -221,7 +231,10 @@ impl<T: Real> Stepper<T> {
         opts: StepOptions<'_, T>,
         par: Par,
     ) -> LossParts {
-        self.run(model, params, Source::Windows(trajs, windows), opts, par)
+        self.sorted.clear();
+        self.sorted.extend_from_slice(windows);
+        self.sorted.sort_unstable();
+        self.run(model, params, Source::Sorted(trajs), opts, par)
     }
 
     fn run(
@@ -234,7 +247,7 @@ impl<T: Real> Stepper<T> {
     ) -> LossParts {
         let b = match source {
             Source::Buffer(b) => b,
-            Source::Windows(_, windows) => windows.len(),
+            Source::Sorted(_) => self.sorted.len(),
         };
         assert!(b >= 1 && b <= self.windows, "a step of {b} windows on a stepper for {}", self.windows);
         let (h, dx) = (self.horizon, model.state_dim());
@@ -243,25 +256,26 @@ impl<T: Real> Stepper<T> {
         model.expand(params, &mut self.dense);
         model.pack(params, &self.dense, &mut self.packed);
         let per_chunk = self.per_chunk();
-        let Stepper { x, dense, packed, slots, works, adam, .. } = &mut *self;
-        let (x, slots) = (&*x, &*slots);
+        let Stepper { x, dense, packed, slots, works, sorted, adam, .. } = &mut *self;
+        let (x, slots, sorted) = (&*x, &*slots, &*sorted);
         let w = Weights { params: &*params, dense, packed };
         run_tasks(par, works, plan.groups, |gi, work| {
             let mut slot = slots[gi].write().expect("no task panicked");
             let Slot { grads, sums } = &mut *slot;
             grads.fill(T::ZERO);
             *sums = LossSums::default();
-            let Work { step, x: xbuf, xg } = work;
+            let Work { step, x: xbuf, xg, first } = work;
             for c in plan.group(gi) {
                 let wins = plan.windows(c);
-                let (bc, n) = (wins.len(), wins.len() * (h + 1));
-                let xc: &[T] = match source {
-                    Source::Buffer(_) => &x[c * per_chunk..c * per_chunk + dx * n],
-                    Source::Windows(trajs, windows) => {
-                        fill_batch(dx, trajs, &windows[wins], h, xbuf);
-                        &xbuf[..dx * n]
+                let bc = wins.len();
+                let (xc, states): (&[T], States<'_>) = match source {
+                    Source::Buffer(_) => (&x[c * per_chunk..c * per_chunk + dx * bc * (h + 1)], States::TimeMajor),
+                    Source::Sorted(trajs) => {
+                        let count = fill_states(dx, trajs, &sorted[wins], h, xbuf, first);
+                        (&xbuf[..dx * count], States::Shared { first: &first[..bc], count })
                     }
                 };
+                let n = states.count(bc, h);
                 let xc = match g {
                     Some(g) => {
                         gemm(
@@ -276,7 +290,7 @@ impl<T: Real> Stepper<T> {
                     }
                     None => xc,
                 };
-                let batch = LossBatch { x: xc, b: bc, total: b, latent_weight };
+                let batch = LossBatch { x: xc, states, b: bc, total: b, latent_weight };
                 sums.add(&model.loss_sums(w, Some(grads), batch, step, Par::Seq));
             }
         });
@@ -317,6 +331,75 @@ pub fn fill_batch<T: Real>(dim: usize, trajs: &[Series<T>], windows: &[(u32, u32
             }
         }
     }
+}
+
+/// Copies the distinct states of windows `(trajectory, first state)` of `h + 1` states, sorted
+/// by trajectory and first state, into `out` as one feature-major `dim x n` matrix, in the
+/// order of the trajectories and their states, and sets `first[j]` to the column of window
+/// `j`'s first state (its state `t` is column `first[j] + t`, [`States::Shared`]). Returns `n`.
+///
+/// # Panics
+/// If the windows are not sorted.
+pub fn fill_states<T: Real>(
+    dim: usize,
+    trajs: &[Series<T>],
+    windows: &[(u32, u32)],
+    h: usize,
+    out: &mut [T],
+    first: &mut [u32],
+) -> usize {
+    let n = shared_columns(windows, h, Some(first));
+    // The states themselves, column by column.
+    for (j, &(i, s)) in windows.iter().enumerate() {
+        let src = &trajs[i as usize].data;
+        for t in 0..=h {
+            let (f, col) = (s as usize + t, first[j] as usize + t);
+            for (r, &v) in src[f * dim..(f + 1) * dim].iter().enumerate() {
+                out[r * n + col] = v;
+            }
+        }
+    }
+    n
+}
+
+/// The distinct states of windows of `h + 1` states sorted by `(trajectory, first state)`, and
+/// with `first` the column of each window's first state in their order ([`fill_states`]).
+///
+/// # Panics
+/// If the windows are not sorted.
+fn shared_columns(windows: &[(u32, u32)], h: usize, mut first: Option<&mut [u32]>) -> usize {
+    assert!(windows.is_sorted(), "fill_states takes windows in (trajectory, first state) order");
+    // Runs of overlapping windows: each window adds its states past the run's end.
+    let mut n = 0usize;
+    let mut run: Option<(u32, usize, usize)> = None; // (trajectory, first frame, first column)
+    let mut end = 0usize;
+    for (j, &(i, s)) in windows.iter().enumerate() {
+        let s = s as usize;
+        let column = match run {
+            Some((ri, f0, c0)) if ri == i && s < end => c0 + s - f0,
+            _ => {
+                run = Some((i, s, n));
+                end = s;
+                n
+            }
+        };
+        if let Some(first) = first.as_deref_mut() {
+            first[j] = column as u32;
+        }
+        n += (s + h + 1).saturating_sub(end);
+        end = end.max(s + h + 1);
+    }
+    n
+}
+
+/// The states a training step of these windows encodes, on a [`Stepper`] for batches of up to
+/// `capacity` windows: the distinct states of each chunk of the sorted batch. `sorted` is
+/// scratch space.
+pub fn step_states(batch: &[(u32, u32)], capacity: usize, h: usize, sorted: &mut Vec<(u32, u32)>) -> usize {
+    sorted.clear();
+    sorted.extend_from_slice(batch);
+    sorted.sort_unstable();
+    sorted.chunks(chunk_windows(capacity, h)).map(|c| shared_columns(c, h, None)).sum()
 }
 
 /// `(trajectory, first state)` of every window of `h + 1` states.
@@ -534,22 +617,23 @@ fn train_loop<T: Real>(
             });
         }
     }
-    let snapshot = |epochs_done: u32, in_epoch: Option<EpochProgress>, s: &Snapshot<'_, T>| -> Option<TrainState<f32>> {
-        state_to_f32(TrainState {
-            epochs_done,
-            in_epoch,
-            params: s.params.to_vec(),
-            adam: s.adam.clone(),
-            order: s.order.to_vec(),
-            order_rng: s.order_rng,
-            aug_rng: s.aug_rng,
-            best: s.best.to_vec(),
-            best_val: s.best_val,
-            best_epoch: s.best_epoch,
-            bad_checks: s.bad_checks,
-            history: s.history.to_vec(),
-        })
-    };
+    let snapshot =
+        |epochs_done: u32, in_epoch: Option<EpochProgress>, s: &Snapshot<'_, T>| -> Option<TrainState<f32>> {
+            state_to_f32(TrainState {
+                epochs_done,
+                in_epoch,
+                params: s.params.to_vec(),
+                adam: s.adam.clone(),
+                order: s.order.to_vec(),
+                order_rng: s.order_rng,
+                aug_rng: s.aug_rng,
+                best: s.best.to_vec(),
+                best_val: s.best_val,
+                best_epoch: s.best_epoch,
+                bad_checks: s.bad_checks,
+                history: s.history.to_vec(),
+            })
+        };
     while epoch < config.epochs {
         epoch += 1;
         let (mut sum, mut seen, skip) = match resumed.take() {
@@ -568,8 +652,16 @@ fn train_loop<T: Real>(
                 && sink.due(Boundary { epochs_done: epoch - 1, end_of_epoch: false })
             {
                 let s = Snapshot {
-                    params: &params, adam: &stepper.adam.state(), order: &all, order_rng: order_rng.get_word_pos(),
-                    aug_rng: aug_rng.get_word_pos(), best: &best, best_val, best_epoch, bad_checks, history: &history,
+                    params: &params,
+                    adam: &stepper.adam.state(),
+                    order: &all,
+                    order_rng: order_rng.get_word_pos(),
+                    aug_rng: aug_rng.get_word_pos(),
+                    best: &best,
+                    best_val,
+                    best_epoch,
+                    bad_checks,
+                    history: &history,
                 };
                 if let Some(state) = snapshot(epoch - 1, Some(EpochProgress { batches: bi, sum, seen }), &s) {
                     sink.save(&state);
@@ -648,8 +740,16 @@ fn train_loop<T: Real>(
             && sink.due(Boundary { epochs_done: epoch, end_of_epoch: true })
         {
             let s = Snapshot {
-                params: &params, adam: &stepper.adam.state(), order: &all, order_rng: order_rng.get_word_pos(),
-                aug_rng: aug_rng.get_word_pos(), best: &best, best_val, best_epoch, bad_checks, history: &history,
+                params: &params,
+                adam: &stepper.adam.state(),
+                order: &all,
+                order_rng: order_rng.get_word_pos(),
+                aug_rng: aug_rng.get_word_pos(),
+                best: &best,
+                best_val,
+                best_epoch,
+                bad_checks,
+                history: &history,
             };
             if let Some(state) = snapshot(epoch, None, &s) {
                 sink.save(&state);
@@ -689,7 +789,11 @@ fn stopped_early(history: &[EpochReport], config: &TrainConfig) -> bool {
 /// these `windows`.
 fn check_state<T>(state: &TrainState<T>, n_params: usize, windows: &[(u32, u32)]) -> Result<(), KoopmanError> {
     let bad = |what: String| Err(KoopmanError::config("checkpoint", what));
-    if state.params.len() != n_params || state.best.len() != n_params || state.adam.m.len() != n_params || state.adam.v.len() != n_params {
+    if state.params.len() != n_params
+        || state.best.len() != n_params
+        || state.adam.m.len() != n_params
+        || state.adam.v.len() != n_params
+    {
         return bad(format!("a model of {} parameters, not {n_params}", state.params.len()));
     }
     if state.order.len() != windows.len() {
@@ -756,4 +860,44 @@ struct Snapshot<'a, T> {
     best_epoch: u32,
     bad_checks: u32,
     history: &'a [EpochReport],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overlapping_windows_share_their_states() {
+        let dim = 2;
+        // State f of trajectory i is (10 i + f, -(10 i + f)).
+        let trajs: Vec<Series<f32>> = (0..2)
+            .map(|i| Series {
+                len: 9,
+                data: (0..9).flat_map(|f| [(10 * i + f) as f32, -((10 * i + f) as f32)]).collect(),
+            })
+            .collect();
+        let (h, windows) = (2, [(0u32, 0u32), (0, 1), (0, 5), (0, 6), (1, 0)]);
+        let mut out = vec![f32::NAN; dim * windows.len() * (h + 1)];
+        let mut first = vec![0u32; windows.len()];
+        let n = fill_states(dim, &trajs, &windows, h, &mut out, &mut first);
+        // Frames 0..=3 and 5..=8 of trajectory 0, 0..=2 of trajectory 1.
+        assert_eq!(n, 4 + 4 + 3);
+        assert_eq!(first, [0, 1, 4, 5, 8]);
+        let expected: Vec<f32> = [0, 1, 2, 3, 5, 6, 7, 8, 10, 11, 12].map(|v| v as f32).to_vec();
+        assert_eq!(&out[..n], expected.as_slice());
+        assert_eq!(out[n..2 * n].iter().map(|v| -v).collect::<Vec<_>>(), expected);
+        // Every window's state t is column first + t.
+        for (j, &(i, s)) in windows.iter().enumerate() {
+            for t in 0..=h {
+                assert_eq!(out[first[j] as usize + t], (10 * i + s) as f32 + t as f32);
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "(trajectory, first state) order")]
+    fn shared_states_need_sorted_windows() {
+        let trajs = [Series { len: 5, data: vec![0.0f32; 5] }];
+        fill_states(1, &trajs, &[(0, 2), (0, 1)], 1, &mut [0.0; 8], &mut [0; 2]);
+    }
 }

@@ -14,7 +14,9 @@ use dha_harmonics::{Group, Representation, Robot};
 use dha_koopman::bf16;
 use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
-use dha_koopman::perf::{Timing, eval_flops, matmul_gflops, matmul_gflops_bf16, step_flops, time_eval, time_step};
+use dha_koopman::perf::{
+    Timing, eval_flops, matmul_gflops, matmul_gflops_bf16, step_flops_on, time_eval, time_step, time_step_on,
+};
 use dha_koopman::symmetry::StateSymmetry;
 use dha_koopman::{InitScheme, ModelConfig, ModelKind, Precision, build_model};
 use serde::Serialize;
@@ -57,6 +59,13 @@ pub enum BenchPrecision {
 }
 
 /// Time one training step (forward, backward, Adam) of DAE and eDAE at the paper's sizes
+/// The windows of a benchmarked step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum BenchWindows {
+    Recording,
+    Distinct,
+}
+
 #[derive(Debug, Args)]
 pub struct TrainBenchArgs {
     #[arg(long, value_enum, default_value_t = BenchModel::Both)]
@@ -80,6 +89,13 @@ pub struct TrainBenchArgs {
     /// Also time the validation pass (f32) of each model: its rate against the step's
     #[arg(long)]
     pub eval: bool,
+    /// Which windows the steps train on: `recording` draws batches from every window at
+    /// stride 1 of trajectories shaped as the paper's full training split (118 trajectories of
+    /// 200 states; the flat recording's 5,439 states), as a job does, so that neighbouring
+    /// windows share states that are encoded once; `distinct` gives every window its own
+    /// states (what PyTorch and JAX compute, koopman/bench)
+    #[arg(long, value_enum, default_value_t = BenchWindows::Recording)]
+    pub windows: BenchWindows,
     /// Times each precision this many times, in alternation, and reports the medians (and,
     /// with both precisions, the median of each round's bf16 / f32 speed ratio): on a machine
     /// whose speed drifts, the ratio of one round is measured in one state
@@ -110,6 +126,11 @@ struct Row {
     params: usize,
     batch: usize,
     horizon: usize,
+    /// `recording` or `distinct` (`--windows`).
+    windows: &'static str,
+    /// The distinct states a step encodes (median over the rounds; `batch (horizon + 1)` with
+    /// distinct windows): `gflop_per_step` counts the products these need.
+    states_per_step: usize,
     steps_timed: usize,
     /// The validation pass (f32, every window of horizon `eval_horizon` of 8 trajectories of
     /// `eval_len` states, as a job evaluates them): its matrix-product rate, for comparison with
@@ -130,6 +151,8 @@ pub(super) struct Case {
     pub(super) batch: usize,
     pub(super) horizon: usize,
     pub(super) activation: Activation,
+    /// The training split's trajectory lengths at train ratio 1.
+    pub(super) train_lens: Vec<usize>,
     /// Validation windows' horizon and trajectory length, as the paper's jobs have them.
     pub(super) eval_horizon: usize,
     pub(super) eval_len: usize,
@@ -150,6 +173,7 @@ pub(super) fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
                 batch: 1024,
                 horizon: 2,
                 activation: Activation::Elu,
+                train_lens: vec![dha_koopman::data::linear::FRAMES; dha_koopman::data::linear::TRAIN_TRAJECTORIES],
                 eval_horizon: 20,
                 eval_len: 201,
             });
@@ -165,6 +189,8 @@ pub(super) fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
             batch: 512,
             horizon: 30,
             activation: Activation::Relu,
+            // The training split of the flat recording's 7,771 frames (70%).
+            train_lens: vec![5439],
             eval_horizon: 30,
             eval_len: 1000,
         });
@@ -227,27 +253,28 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
             let mut rounds = vec![Vec::new(); models.len()];
             for _ in 0..args.rounds {
                 for (model, times) in models.iter().zip(&mut rounds) {
-                    times.push(time_step(
-                        model,
-                        case.batch,
-                        case.horizon,
-                        config.latent_weight,
-                        &threads,
-                        args.seconds,
-                    ));
+                    let (b, h, w) = (case.batch, case.horizon, config.latent_weight);
+                    times.push(match args.windows {
+                        BenchWindows::Distinct => (time_step(model, b, h, w, &threads, args.seconds), b * (h + 1)),
+                        BenchWindows::Recording => {
+                            let (t, states) = time_step_on(model, (&case.train_lens, b), h, w, &threads, args.seconds);
+                            (t, states.round() as usize)
+                        }
+                    });
                 }
             }
             let ratios: Vec<f64> = match &rounds[..] {
-                [f, b] => f.iter().zip(b).map(|(f, b)| f.seconds / b.seconds).collect(),
+                [f, b] => f.iter().zip(b).map(|((f, _), (b, _))| f.seconds / b.seconds).collect(),
                 _ => Vec::new(),
             };
             for ((&precision, model), times) in precisions.iter().zip(&models).zip(&rounds) {
                 let t = Timing {
-                    seconds: median(times.iter().map(|t| t.seconds).collect()),
-                    best: times.iter().map(|t| t.best).fold(f64::INFINITY, f64::min),
-                    reps: times.iter().map(|t| t.reps).sum(),
+                    seconds: median(times.iter().map(|t| t.0.seconds).collect()),
+                    best: times.iter().map(|t| t.0.best).fold(f64::INFINITY, f64::min),
+                    reps: times.iter().map(|t| t.0.reps).sum(),
                 };
-                let flops = step_flops(model, case.batch, case.horizon);
+                let states = median(times.iter().map(|t| t.1 as f64).collect()).round() as usize;
+                let flops = step_flops_on(model, case.batch, case.horizon, states);
                 let gflops = flops / t.seconds / 1e9;
                 let eval = (args.eval && precision == Precision::F32).then(|| {
                     let (n, len, h) = (8, case.eval_len, case.eval_horizon);
@@ -273,6 +300,11 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     params: model.n_params(),
                     batch: case.batch,
                     horizon: case.horizon,
+                    windows: match args.windows {
+                        BenchWindows::Recording => "recording",
+                        BenchWindows::Distinct => "distinct",
+                    },
+                    states_per_step: states,
                     steps_timed: t.reps,
                     eval_gflops: eval.map(|e| e.0),
                     eval_windows_per_s: eval.map(|e| e.1),
