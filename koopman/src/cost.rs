@@ -4,15 +4,20 @@
 //!
 //! A run's time is, to within a few percent (koopman/BENCHMARKS.md, "Where a job's time goes"):
 //! - the dataset (generated or read once),
-//! - `epochs x windows / batch` training steps, each costing what a step of a full batch costs
-//!   in proportion to its windows,
+//! - `epochs x windows / batch` training steps, each costing in proportion to the matrix-product
+//!   FLOPs of its windows and of the distinct states they share
+//!   ([`crate::train::step_states`]): the fewer states the windows of a training split have,
+//!   the more of them a batch's windows share,
 //! - one validation pass per check (every `val_every` epochs and after the last), and
 //! - one test pass.
 //!
-//! The step is timed on the run's own model, batch, horizon, precision and thread count
-//! ([`crate::perf::time_step`]); the validation and test passes are timed on a prefix of the
-//! run's own evaluated trajectories and scaled by their matrix-product FLOPs
-//! ([`crate::perf::eval_flops`]), which is what their time is proportional to. Early stopping
+//! The step is timed on the run's own model, batch, horizon, precision and thread count, on
+//! batches drawn from windows of trajectories shaped as the run's training split
+//! ([`crate::perf::time_step_on`]), and scaled by the FLOPs of the steps of each run
+//! ([`crate::perf::step_flops_on`]), counted on its own split's batches (the step runs at the
+//! same rate whether its windows share states or not: `dha bench train --windows`). The
+//! validation and test passes are timed on a prefix of the run's own evaluated trajectories
+//! and scaled by their matrix-product FLOPs ([`crate::perf::eval_flops`]). Early stopping
 //! is not predicted: the estimate is that of the full epoch budget, an upper bound for runs that
 //! stop early.
 
@@ -24,8 +29,8 @@ use crate::error::KoopmanError;
 use crate::eval::{EvalWork, window_loss};
 use crate::experiment::{Evaluation, evaluate_test, evaluated, series};
 use crate::par::Threads;
-use crate::perf::{eval_flops, time_step};
-use crate::train::stream;
+use crate::perf::{eval_flops, step_flops_on, time_step_on};
+use crate::train::{step_states, stream};
 
 /// States of each trajectory prefix a pass is timed on: about four evaluation tasks.
 const SAMPLE_STATES: usize = 4 * crate::eval::EVAL_WINDOWS;
@@ -36,6 +41,9 @@ pub struct Workload {
     /// Training windows per epoch.
     pub train_windows: usize,
     pub batch: usize,
+    /// Matrix-product FLOPs of the training steps of one epoch, over the steps of a full batch
+    /// it holds (`train_windows / batch`): a step's mean.
+    pub step_flops: f64,
     /// The epoch budget (early stopping may end the run sooner).
     pub epochs: u32,
     /// Validation checks in `epochs`.
@@ -48,8 +56,8 @@ pub struct Workload {
 /// This machine's speed on a run's work.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Speed {
-    /// Seconds of one training step of a full batch (median).
-    pub step_seconds: f64,
+    /// Seconds per GFLOP of matrix products of the training step.
+    pub step_seconds_per_gflop: f64,
     /// Seconds per GFLOP of matrix products of the validation pass and of the test pass.
     pub val_seconds_per_gflop: f64,
     pub test_seconds_per_gflop: f64,
@@ -88,11 +96,35 @@ pub fn workload(config: &RunConfig, data: &Dataset) -> Result<Workload, KoopmanE
     Ok(Workload {
         train_windows: train,
         batch: t.batch_size,
+        step_flops: epoch_step_flops(&model, data, t.batch_size, t.horizon) * t.batch_size as f64 / train.max(1) as f64,
         epochs: t.epochs,
         checks: checks(t.epochs, t.val_every),
         val_flops: eval_flops(&model, &lens(&data.val, t.eval_horizon), t.eval_horizon),
         test_flops: eval_flops(&model, &lens(&data.test, t.test_horizon), t.test_horizon),
     })
+}
+
+/// Epochs whose batches [`epoch_step_flops`] counts (their mean).
+const COUNTED_EPOCHS: usize = 2;
+
+/// Matrix-product FLOPs of one epoch's training steps on `data`'s training split (the mean over
+/// [`COUNTED_EPOCHS`] shuffles): every batch's windows and the distinct states they share.
+fn epoch_step_flops(model: &crate::model::Model<f32>, data: &Dataset, batch: usize, h: usize) -> f64 {
+    use rand::seq::SliceRandom;
+    let mut all: Vec<(u32, u32)> = data
+        .train
+        .iter()
+        .enumerate()
+        .flat_map(|(i, tr)| (0..tr.len().saturating_sub(h)).map(move |s| (i as u32, s as u32)))
+        .collect();
+    let (mut rng, mut sorted, mut flops) = (stream(0, 2), Vec::new(), 0.0);
+    for _ in 0..COUNTED_EPOCHS {
+        all.shuffle(&mut rng);
+        for b in all.chunks(batch.max(1)) {
+            flops += step_flops_on(model, b.len(), h, step_states(b, batch, h, &mut sorted));
+        }
+    }
+    flops / COUNTED_EPOCHS as f64
 }
 
 /// Measures this machine's speed on `config`'s work for about `seconds` in all: training steps
@@ -104,7 +136,11 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
     let model = build_model::<f32>(&config.model, sym)?;
     let stepped = model.with_precision(t.precision)?;
     let threads = Threads::new(t.threads)?;
-    let step = time_step(&stepped, t.batch_size, t.horizon, config.model.latent_weight, &threads, seconds / 2.0);
+    let lens: Vec<usize> = data.train.iter().map(Trajectory::len).collect();
+    let on = (lens.as_slice(), t.batch_size);
+    let (step, states) = time_step_on(&stepped, on, t.horizon, config.model.latent_weight, &threads, seconds / 2.0);
+    let windows = lens.iter().map(|l| l.saturating_sub(t.horizon)).sum::<usize>().min(t.batch_size);
+    let step_gflop = step_flops_on(&model, windows, t.horizon, states.round() as usize) / 1e9;
     let params = model.init(&mut stream(t.seed, 1));
     let kind = config.model.kind;
     let map = (kind == crate::config::ModelKind::Edae).then(|| sym.to_model());
@@ -134,7 +170,7 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
     });
     let per_gflop = |s: f64, flops: f64| s / (flops / 1e9).max(1e-12);
     Ok(Speed {
-        step_seconds: step.seconds,
+        step_seconds_per_gflop: step.seconds / step_gflop.max(1e-12),
         val_seconds_per_gflop: per_gflop(val_seconds, eval_flops(&model, &val_lens, t.eval_horizon)),
         test_seconds_per_gflop: per_gflop(test_seconds, eval_flops(&model, &test_lens, t.test_horizon)),
     })
@@ -145,7 +181,7 @@ pub fn predict(work: &Workload, speed: &Speed, data_seconds: f64) -> Cost {
     let steps_per_epoch = work.train_windows as f64 / work.batch.max(1) as f64;
     Cost {
         data: data_seconds,
-        steps: f64::from(work.epochs) * steps_per_epoch * speed.step_seconds,
+        steps: f64::from(work.epochs) * steps_per_epoch * work.step_flops / 1e9 * speed.step_seconds_per_gflop,
         validation: f64::from(work.checks) * work.val_flops / 1e9 * speed.val_seconds_per_gflop,
         test: work.test_flops / 1e9 * speed.test_seconds_per_gflop,
     }

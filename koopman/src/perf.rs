@@ -150,8 +150,8 @@ pub fn time_step(
 /// Times optimisation steps as a job runs them on trajectories of lengths `lens` (random
 /// states): batches of `batch` windows drawn from all their windows at stride 1, reshuffled
 /// when used up, so the batches' windows share states as a job's do. Two warm-up steps, then
-/// at least 5 steps and about `seconds`. Returns the timing and the mean distinct states a
-/// step encoded ([`crate::train::step_states`]).
+/// at least 5 steps and about `seconds` (with fewer windows than `batch`, every step trains on
+/// all of them). Returns the timing and the mean distinct states a step encoded ([`crate::train::step_states`]).
 pub fn time_step_on(
     model: &Model<f32>,
     (lens, batch): (&[usize], usize),
@@ -166,7 +166,9 @@ pub fn time_step_on(
         .map(|&len| Series { len, data: (0..len * model.state_dim()).map(|_| rng.random_range(-1.0..1.0)).collect() })
         .collect();
     let mut all = crate::train::windows(&trajs, horizon);
-    assert!(all.len() >= batch, "{} windows for a batch of {batch}", all.len());
+    assert!(!all.is_empty(), "no windows of horizon {horizon} in trajectories of {lens:?} states");
+    // A split with fewer windows than a batch trains on all of them in every step.
+    let (capacity, batch) = (batch, batch.min(all.len()));
     let mut next = all.len();
     // The next batch: the next `batch` windows of the shuffled order (reshuffled when used up).
     let mut draw = |all: &mut Vec<(u32, u32)>| -> Vec<(u32, u32)> {
@@ -180,14 +182,14 @@ pub fn time_step_on(
     let (mut states, mut steps, mut sorted) = (0usize, 0usize, Vec::new());
     threads.install(|par| {
         let mut params = model.init(&mut stream(0, 1));
-        let mut stepper = Stepper::new(model, batch, horizon, 1e-4);
+        let mut stepper = Stepper::new(model, capacity, horizon, 1e-4);
         for _ in 0..2 {
             let w = draw(&mut all);
             stepper.step_on(model, &mut params, (&trajs, &w), StepOptions::plain(latent_weight), par);
         }
         let timing = timed(5, seconds, || {
             let w = draw(&mut all);
-            states += crate::train::step_states(&w, batch, horizon, &mut sorted);
+            states += crate::train::step_states(&w, capacity, horizon, &mut sorted);
             steps += 1;
             stepper.step_on(model, &mut params, (&trajs, &w), StepOptions::plain(latent_weight), par);
         });
