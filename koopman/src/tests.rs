@@ -570,7 +570,7 @@ fn a_step_reports_the_loss_of_its_own_windows() {
     let sym = StateSymmetry::new(&regular_copies("C5", 2)).unwrap();
     for kind in [ModelKind::Dae, ModelKind::Edae] {
         let model = build_model::<f32>(&ModelConfig { kind, ..edae_config(20, 20) }, &sym).unwrap();
-        let (dx, h, cap) = (model.state_dim(), 2, 300);
+        let (dx, h, cap) = (model.state_dim(), 2, 500);
         let mut r = rng(46);
         let traj = crate::eval::Series {
             len: cap + h + 60,

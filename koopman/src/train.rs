@@ -9,11 +9,14 @@
 //!
 //! # The step
 //! [`Stepper::step`] splits a batch of `b` windows into chunks of `chunk_windows(B, H)` windows
-//! (about [`CHUNK_COLUMNS`] decoder columns, so a layer's input and output stay in L2), and the
-//! chunks into at most [`MAX_GROUPS`] contiguous gradient groups. A group is a task: it runs the
+//! (at most [`CHUNK_COLUMNS`] decoder columns, fewer where its windows share states, so a
+//! layer's input and output stay in L2), and the chunks into at most [`MAX_GROUPS`] contiguous gradient groups. A group is a task: it runs the
 //! fused forward/backward pass of its chunks one after the other, accumulating their gradient
 //! into its own buffer. The batch gradient is then the sum of the group buffers in group order,
 //! computed piecewise inside the Adam update. Chunks and groups depend on `B`, `H` and `b` only.
+//! [`Stepper::step_on`] first sorts the batch's windows, so that a chunk's windows are
+//! neighbours that share most of their states, each encoded and reconstructed once
+//! ([`fill_states`]).
 //! Nothing is allocated after the first step at a given parallelism.
 
 use std::sync::RwLock;
@@ -36,8 +39,12 @@ use crate::optim::{Adam, AdamState};
 use crate::par::{Threads, run_tasks, workers};
 use crate::real::Real;
 
-/// Decoder columns (windows times `2H + 1`) a chunk of a training batch aims at.
-pub const CHUNK_COLUMNS: usize = 640;
+/// Decoder columns a chunk of a training batch would have if its windows shared no state
+/// (windows times `2H + 1`). A training split's windows share many: a mini-cheetah chunk of 15
+/// sorted windows decodes about 630 columns, so a layer's input and output stay in L2. Measured
+/// by `dha bench train` (mini-cheetah DAE, bf16 windows/s; AMD EPYC Zen 4): 640 columns 1,595,
+/// 960 columns 1,736, 1,280 columns 1,670; the synthetic sizes are the same at 640 and 960.
+pub const CHUNK_COLUMNS: usize = 960;
 /// Most gradient groups of a batch, hence most threads one step can use.
 pub const MAX_GROUPS: usize = 8;
 
