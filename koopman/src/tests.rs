@@ -645,6 +645,19 @@ fn a_step_on_windows_does_not_depend_on_their_order() {
             l_sorted.total,
             expected.total
         );
+        // With an augmentation's transform (any matrix): the loss of the transformed windows.
+        let g: Vec<f32> = (0..dx * dx).map(|_| r.random_range(-0.5..0.5)).collect();
+        let mut stepper = Stepper::new(&model, batch.len(), h, 1e-3);
+        let opts = StepOptions { latent_weight: 0.5, transform: Some(&g) };
+        let l_g = stepper.step_on(&model, &mut params.clone(), (&trajs, batch), opts, Par::Seq);
+        let n = batch.len() * (h + 1);
+        let mut gx = vec![0.0f32; x.len()];
+        let (gm, xm) = (crate::nn::mat::mat(&g, dx, dx), feature_major(&x, dx, n));
+        crate::nn::mat::gemm(feature_major_mut(&mut gx, dx, n), faer::Accum::Replace, gm, xm, 1.0, Par::Seq);
+        let whole = crate::model::LossBatch::whole(&gx, batch.len(), 0.5);
+        let expected = model.loss(&params, None, whole, &mut model.step_work(batch.len(), h));
+        let rel = (l_g.total - expected.total).abs() / expected.total;
+        assert!(rel < 1e-5, "{kind:?} transformed: {} against {}", l_g.total, expected.total);
     }
 }
 
