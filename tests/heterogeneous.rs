@@ -124,7 +124,7 @@ model = { kind = "dae", hidden = 65536 }
     assert_eq!(huge["attempts"], 0, "never leased: {huge:#}");
     let error = huge["error"].as_str().unwrap();
     assert!(
-        error.contains("needs an estimated 1.1 TiB of memory")
+        error.contains("needs an estimated 998.1 GiB of memory")
             && error.contains("hidden 65536")
             && error.contains("the largest --max-memory is 2.0 GiB"),
         "{error}"

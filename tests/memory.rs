@@ -69,7 +69,7 @@ fn dha_train_refuses_a_job_larger_than_the_machine_before_allocating() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "an error exit, not an abort: {stderr}");
     assert!(
-        stderr.contains("huge.json: the job needs an estimated 1.1 TiB of memory (model 1.1 TiB")
+        stderr.contains("huge.json: the job needs an estimated 998.1 GiB of memory (model 996.7 GiB")
             && stderr.contains("hidden 65536")
             && stderr.contains("more than this machine may use"),
         "{stderr}"

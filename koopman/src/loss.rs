@@ -98,7 +98,7 @@ pub(crate) fn counted_norms<T: Real>(
     a: MatRef<'_, T>,
     b: MatRef<'_, T>,
     uses: &[u32],
-    first: &dyn Fn(usize) -> usize,
+    first: impl Fn(usize) -> usize,
     windows: usize,
     norms: &mut [T],
 ) -> (f64, f64) {

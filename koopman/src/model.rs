@@ -590,7 +590,7 @@ impl<T: Real> Model<T> {
         self.enc.forward(w, xm, rows_mut(&mut work.z, dz, nz, ldz).subcols_mut(b, n), &mut work.enc, par);
         {
             let mut zm = rows_mut(&mut work.z, dz, nz, ldz);
-            gather(&mut zm, b, &|j| b + col(0, j), 0);
+            gather(&mut zm, b, |j| b + col(0, j));
         }
         for t in 1..=h {
             let (lo, hi) = rows_mut(&mut work.z, dz, nz, ldz).split_at_col_mut(zh(t));
@@ -614,7 +614,7 @@ impl<T: Real> Model<T> {
         let mut sums = LossSums::default();
         // Reconstruction (and the prediction at t = 0): each state once, counted as often as it
         // appears.
-        let (recon, first) = counted_norms(xm, xh.subcols(0, n), uses, &|j| col(0, j), b, norms);
+        let (recon, first) = counted_norms(xm, xh.subcols(0, n), uses, |j| col(0, j), b, norms);
         sums.reconstruction += recon;
         sums.prediction += first;
         let Some(grads) = grads else {
@@ -648,7 +648,7 @@ impl<T: Real> Model<T> {
         // In f32 step by step. With a bf16 encoder and decoder, dK is instead summed after the
         // sweep in two bf16 products over all the steps (operands rounded like every other
         // weight gradient's; the rollout and its input gradients stay f32): the mini-cheetah's
-        // 30 products of `b = 10` columns each cost a tenth of its bf16 step.
+        // 30 products of a chunk's `b` columns each (10 when measured) cost a tenth of its bf16 step.
         dzm.rb_mut().subcols_mut(0, b).fill(T::ZERO);
         let whole_rollout = self.precision() == Precision::Bf16;
         for t in (1..=h).rev() {
@@ -695,12 +695,12 @@ fn copy_columns<T: Real>(src: MatRef<'_, T>, mut dst: MatMut<'_, T>, cols: impl 
     }
 }
 
-/// Copies columns `cols(j)` of `m` into its columns `at + j`, `j < b` (the blocks do not overlap).
-fn gather<T: Real>(m: &mut MatMut<'_, T>, b: usize, cols: &dyn Fn(usize) -> usize, at: usize) {
+/// Copies columns `cols(j) >= b` of `m` into its columns `j < b`.
+fn gather<T: Real>(m: &mut MatMut<'_, T>, b: usize, cols: impl Fn(usize) -> usize) {
     for r in 0..m.nrows() {
         let row = row_of_mut(m.rb_mut(), r);
         for j in 0..b {
-            row[at + j] = row[cols(j)];
+            row[j] = row[cols(j)];
         }
     }
 }

@@ -27,9 +27,9 @@ const RESIDENT_DATA: u64 = 1213;
 const RESIDENT_WORK: u64 = 472;
 
 /// Training windows a chunk of a batch aims at: the trainer's `CHUNK_COLUMNS` decoder columns.
-const CHUNK_COLUMNS: usize = 640;
+pub const CHUNK_COLUMNS: usize = 960;
 /// Gradient groups of a training step at most (the trainer's `MAX_GROUPS`).
-const MAX_GROUPS: usize = 8;
+pub const MAX_GROUPS: usize = 8;
 /// Windows of one evaluation task (the evaluator's `EVAL_WINDOWS`).
 const EVAL_WINDOWS: usize = 256;
 
@@ -189,16 +189,18 @@ pub fn estimate(spec: &JobSpec, shape: Option<&DataShape>) -> MemoryEstimate {
 
     // One step workspace (one thread per job unless told otherwise): per network, its hidden
     // values (and the eDAE's group-basis values), the two gradient buffers of the widest layer,
-    // and the latent and output buffers of the decoder's columns.
+    // the latent and output buffers of the decoder's columns (the latent ones with the gathered
+    // first states), and the rollout's gathered targets.
     let threads = 1u64;
     let ne = padded(chunk * (hz + 1));
     let nd = padded(chunk * (2 * hz + 1));
+    let nz = padded(chunk * (2 * hz + 2));
     let ws = |cap: u64, widest: u64| {
         let vals = hidden_layers * h * cap * if edae { 2 } else { 1 };
         let pre = if edae { h * cap } else { 0 };
         vals + pre + 2 * widest.max(h) * cap
     };
-    let step = ws(ne, x.max(z)) + ws(nd, x.max(z)) + 2 * (z + x) * nd;
+    let step = ws(ne, x.max(z)) + ws(nd, x.max(z)) + 2 * z * nz + 2 * x * nd + (x + 2 * z) * chunk * hz;
     let eval_frames = padded(EVAL_WINDOWS as u64 + t.eval_horizon.max(t.test_horizon) as u64);
     let eval = ws(eval_frames, x.max(z)) + 3 * (x + z) * eval_frames;
     let batch = x * chunks * chunk * (hz + 1) * 2;
@@ -297,7 +299,7 @@ mod tests {
     fn hidden_65536_is_estimated_beyond_a_workstation() {
         let e = estimate(&spec(r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30}, "model": {"kind": "dae", "hidden": 65536}}"#), None);
         assert!(e.bytes > 64 << 30, "{}", e.describe());
-        assert!(e.describe().starts_with("1.1 TiB (model"), "{}", e.describe());
+        assert!(e.describe().starts_with("998.5 GiB (model"), "{}", e.describe());
     }
 
     #[test]

@@ -183,6 +183,13 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_memory_estimate_chunks_a_batch_as_the_trainer_does() {
+        // The protocol crate is pure data and cannot ask the trainer: it restates its sizes.
+        assert_eq!(dha_proto::memory::CHUNK_COLUMNS, dha_koopman::train::CHUNK_COLUMNS);
+        assert_eq!(dha_proto::memory::MAX_GROUPS, dha_koopman::train::MAX_GROUPS);
+    }
+
+    #[test]
     fn the_repository_data_lists_its_recordings() {
         let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data");
         let found = datasets(&data);
