@@ -30,7 +30,7 @@ use crate::eval::{EvalWork, window_loss};
 use crate::experiment::{Evaluation, evaluate_test, evaluated, series};
 use crate::par::Threads;
 use crate::perf::{eval_flops, step_flops_on, time_step_on};
-use crate::train::{step_states, stream};
+use crate::train::{step_states, stream, windows_of};
 
 /// States of each trajectory prefix a pass is timed on: about four evaluation tasks.
 const SAMPLE_STATES: usize = 4 * crate::eval::EVAL_WINDOWS;
@@ -111,12 +111,7 @@ const COUNTED_EPOCHS: usize = 2;
 /// [`COUNTED_EPOCHS`] shuffles): every batch's windows and the distinct states they share.
 fn epoch_step_flops(model: &crate::model::Model<f32>, data: &Dataset, batch: usize, h: usize) -> f64 {
     use rand::seq::SliceRandom;
-    let mut all: Vec<(u32, u32)> = data
-        .train
-        .iter()
-        .enumerate()
-        .flat_map(|(i, tr)| (0..tr.len().saturating_sub(h)).map(move |s| (i as u32, s as u32)))
-        .collect();
+    let mut all = windows_of(data.train.iter().map(Trajectory::len), h);
     let (mut rng, mut sorted, mut flops) = (stream(0, 2), Vec::new(), 0.0);
     for _ in 0..COUNTED_EPOCHS {
         all.shuffle(&mut rng);

@@ -356,15 +356,18 @@ pub fn fill_states<T: Real>(
     first: &mut [u32],
 ) -> usize {
     let n = shared_columns(windows, h, Some(first));
-    // The states themselves, column by column.
+    // The states themselves, each once: a window's columns past those written so far.
+    let mut written = 0usize;
     for (j, &(i, s)) in windows.iter().enumerate() {
         let src = &trajs[i as usize].data;
-        for t in 0..=h {
-            let (f, col) = (s as usize + t, first[j] as usize + t);
+        let c0 = first[j] as usize;
+        for t in written.saturating_sub(c0)..=h {
+            let f = s as usize + t;
             for (r, &v) in src[f * dim..(f + 1) * dim].iter().enumerate() {
-                out[r * n + col] = v;
+                out[r * n + c0 + t] = v;
             }
         }
+        written = written.max(c0 + h + 1);
     }
     n
 }
@@ -411,9 +414,14 @@ pub fn step_states(batch: &[(u32, u32)], capacity: usize, h: usize, sorted: &mut
 
 /// `(trajectory, first state)` of every window of `h + 1` states.
 pub fn windows<T>(trajs: &[Series<T>], h: usize) -> Vec<(u32, u32)> {
+    windows_of(trajs.iter().map(|t| t.len), h)
+}
+
+/// `(trajectory, first state)` of every window of `h + 1` states of trajectories of these lengths.
+pub fn windows_of(lens: impl IntoIterator<Item = usize>, h: usize) -> Vec<(u32, u32)> {
     let mut out = Vec::new();
-    for (i, t) in trajs.iter().enumerate() {
-        for s in 0..t.len.saturating_sub(h) {
+    for (i, len) in lens.into_iter().enumerate() {
+        for s in 0..len.saturating_sub(h) {
             out.push((i as u32, s as u32));
         }
     }
@@ -624,6 +632,23 @@ fn train_loop<T: Real>(
             });
         }
     }
+    // The run's state where the loop stands, for a checkpoint.
+    macro_rules! now {
+        () => {
+            Snapshot {
+                params: &params,
+                adam: &stepper.adam.state(),
+                order: &all,
+                order_rng: order_rng.get_word_pos(),
+                aug_rng: aug_rng.get_word_pos(),
+                best: &best,
+                best_val,
+                best_epoch,
+                bad_checks,
+                history: &history,
+            }
+        };
+    }
     let snapshot =
         |epochs_done: u32, in_epoch: Option<EpochProgress>, s: &Snapshot<'_, T>| -> Option<TrainState<f32>> {
             state_to_f32(TrainState {
@@ -658,18 +683,7 @@ fn train_loop<T: Real>(
                 && let Some(sink) = checkpoints.sink
                 && sink.due(Boundary { epochs_done: epoch - 1, end_of_epoch: false })
             {
-                let s = Snapshot {
-                    params: &params,
-                    adam: &stepper.adam.state(),
-                    order: &all,
-                    order_rng: order_rng.get_word_pos(),
-                    aug_rng: aug_rng.get_word_pos(),
-                    best: &best,
-                    best_val,
-                    best_epoch,
-                    bad_checks,
-                    history: &history,
-                };
+                let s = now!();
                 if let Some(state) = snapshot(epoch - 1, Some(EpochProgress { batches: bi, sum, seen }), &s) {
                     sink.save(&state);
                 }
@@ -746,18 +760,7 @@ fn train_loop<T: Real>(
             && let Some(sink) = checkpoints.sink
             && sink.due(Boundary { epochs_done: epoch, end_of_epoch: true })
         {
-            let s = Snapshot {
-                params: &params,
-                adam: &stepper.adam.state(),
-                order: &all,
-                order_rng: order_rng.get_word_pos(),
-                aug_rng: aug_rng.get_word_pos(),
-                best: &best,
-                best_val,
-                best_epoch,
-                bad_checks,
-                history: &history,
-            };
+            let s = now!();
             if let Some(state) = snapshot(epoch, None, &s) {
                 sink.save(&state);
             }
