@@ -81,6 +81,26 @@ fn a_sweep_is_estimated_per_case_and_in_all_from_a_cached_calibration() {
         assert_eq!(c["jobs"], 2, "two seeds per case");
     }
 
+    // The work in GFLOP: the cases add up to the sweep's, and a part's seconds are its GFLOP at
+    // the rate measured for its kind of job (the same for both training subsets of the DAE).
+    let gflop = first["gflop"].as_f64().unwrap();
+    let by_case: f64 = first["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            let g = &c["job_gflop"];
+            assert_eq!(g["data"], 0.0, "{c}");
+            let one: f64 = ["steps", "validation", "test"].iter().map(|k| g[k].as_f64().unwrap()).sum();
+            one * c["jobs"].as_f64().unwrap()
+        })
+        .sum();
+    assert!(gflop > 0.0 && (by_case - gflop).abs() <= 1e-9 * gflop, "{by_case} against {gflop}");
+    for part in ["steps", "validation", "test"] {
+        let rate = |c: &Value| c["parts"][part].as_f64().unwrap() / c["job_gflop"][part].as_f64().unwrap();
+        assert!((rate(small) / rate(all) - 1.0).abs() < 1e-9, "{part}: {small} against {all}");
+    }
+
     // The second estimate measures nothing and gives the same numbers.
     let again = json(&cache, &sweep, &["--workers", "1", "--slots", "1"]);
     assert_eq!(again["measured"], 0);
@@ -96,6 +116,7 @@ fn a_sweep_is_estimated_per_case_and_in_all_from_a_cached_calibration() {
     // --recalibrate measures again.
     let fresh = json(&cache, &sweep, &["--recalibrate", "--workers", "1", "--slots", "1"]);
     assert_eq!(fresh["measured"], 2);
+    assert_eq!(fresh["gflop"], first["gflop"], "the work does not depend on the calibration");
 
     // A cache of another build or machine is not used.
     let path = cache.join("calibration.json");

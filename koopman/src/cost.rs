@@ -53,6 +53,21 @@ pub struct Workload {
     pub test_flops: f64,
 }
 
+impl Workload {
+    /// GFLOP of matrix products of the whole epoch budget, by part (`data` is 0): what
+    /// [`predict`] turns into seconds, and what bounds a run from below on any machine at its
+    /// peak rate.
+    pub fn gflop(&self) -> Cost {
+        let steps_per_epoch = self.train_windows as f64 / self.batch.max(1) as f64;
+        Cost {
+            data: 0.0,
+            steps: f64::from(self.epochs) * steps_per_epoch * self.step_flops / 1e9,
+            validation: f64::from(self.checks) * self.val_flops / 1e9,
+            test: self.test_flops / 1e9,
+        }
+    }
+}
+
 /// This machine's speed on a run's work.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Speed {
@@ -63,7 +78,7 @@ pub struct Speed {
     pub test_seconds_per_gflop: f64,
 }
 
-/// Predicted seconds of a run, by part.
+/// A run's predicted seconds by part ([`predict`]), or its GFLOP ([`Workload::gflop`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Cost {
     pub data: f64,
@@ -173,12 +188,12 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
 
 /// Seconds predicted for `work` at `speed`, plus `data_seconds` for the dataset.
 pub fn predict(work: &Workload, speed: &Speed, data_seconds: f64) -> Cost {
-    let steps_per_epoch = work.train_windows as f64 / work.batch.max(1) as f64;
+    let gflop = work.gflop();
     Cost {
         data: data_seconds,
-        steps: f64::from(work.epochs) * steps_per_epoch * work.step_flops / 1e9 * speed.step_seconds_per_gflop,
-        validation: f64::from(work.checks) * work.val_flops / 1e9 * speed.val_seconds_per_gflop,
-        test: work.test_flops / 1e9 * speed.test_seconds_per_gflop,
+        steps: gflop.steps * speed.step_seconds_per_gflop,
+        validation: gflop.validation * speed.val_seconds_per_gflop,
+        test: gflop.test * speed.test_seconds_per_gflop,
     }
 }
 

@@ -79,7 +79,7 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
             spec.training.epochs = e;
         }
         let case = serde_json::to_string(&spec.model.kind)? + " " + &describe_system(&spec);
-        let (costs, _, _) = job_costs(std::slice::from_ref(&spec), &opts, &mut cal, &mut |_| {})?;
+        let costs = job_costs(std::slice::from_ref(&spec), &opts, &mut cal, &mut |_| {})?.seconds;
         calibration::save(&cal)?;
         let estimated = costs[0].total();
         let ctx = ExecContext::new(data_dir.clone(), args.threads);
@@ -91,7 +91,7 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
         let epochs_run = done.result.epochs;
         let mut at_run = spec.clone();
         at_run.training.epochs = epochs_run.max(1);
-        let (run_costs, _, _) = job_costs(std::slice::from_ref(&at_run), &opts, &mut cal, &mut |_| {})?;
+        let run_costs = job_costs(std::slice::from_ref(&at_run), &opts, &mut cal, &mut |_| {})?.seconds;
         let estimated_run = run_costs[0].total();
         let row = Row {
             sweep: sweep.name.clone(),

@@ -118,6 +118,8 @@ pub struct CaseEstimate {
     /// Seconds of one of its jobs on one slot, and their parts.
     pub job_seconds: f64,
     pub parts: Cost,
+    /// GFLOP of matrix products of one of its jobs' whole epoch budget, by part (`data` is 0).
+    pub job_gflop: Cost,
     pub cpu_hours: f64,
     /// Its jobs alone on the slots.
     pub wall_seconds: f64,
@@ -130,6 +132,9 @@ pub struct SweepEstimate {
     pub jobs: usize,
     pub cpu_hours: f64,
     pub wall_seconds: f64,
+    /// GFLOP of matrix products of all its jobs' whole epoch budgets: at a rate of `r` GFLOP/s
+    /// they take at least `gflop / r / 3600` CPU-hours.
+    pub gflop: f64,
     pub workers: usize,
     pub slots: usize,
     pub threads: usize,
@@ -147,21 +152,38 @@ pub struct SweepEstimate {
     pub per_job: Vec<f64>,
 }
 
-/// Seconds of every job of `jobs` on one slot of this machine, by part (`calibration` holds the
+/// What [`job_costs`] finds of every job of a list, in its order.
+#[derive(Clone, Debug, Default)]
+pub struct JobCosts {
+    /// Seconds on one slot of this machine, by part.
+    pub seconds: Vec<Cost>,
+    /// GFLOP of matrix products of the whole epoch budget, by part ([`Workload::gflop`]).
+    pub gflop: Vec<Cost>,
+    /// Kinds of job measured now, and found in the calibration.
+    pub measured: usize,
+    pub cached: usize,
+}
+
+/// The cost of every job of `jobs` on one slot of this machine (`calibration` holds the
 /// measurements and gains the new ones; `progress` hears of each kind of job measured).
 pub fn job_costs(
     jobs: &[JobSpec],
     opts: &Options,
     calibration: &mut Calibration,
     progress: &mut dyn FnMut(&str),
-) -> anyhow::Result<(Vec<Cost>, usize, usize)> {
+) -> anyhow::Result<JobCosts> {
     let ctx = ExecContext::new(opts.data_dir.clone(), opts.threads);
     let mut measured = 0;
     let mut used = HashSet::new();
-    let mut out = Vec::with_capacity(jobs.len());
+    let mut out = JobCosts {
+        seconds: Vec::with_capacity(jobs.len()),
+        gflop: Vec::with_capacity(jobs.len()),
+        ..JobCosts::default()
+    };
     for spec in jobs {
         if let SystemSpec::Noop { sleep_ms, .. } = &spec.system {
-            out.push(Cost { steps: *sleep_ms as f64 / 1000.0, ..Cost::default() });
+            out.seconds.push(Cost { steps: *sleep_ms as f64 / 1000.0, ..Cost::default() });
+            out.gflop.push(Cost::default());
             continue;
         }
         if dha_proto::memory::estimate(spec, None).bytes > opts.max_memory {
@@ -199,9 +221,12 @@ pub fn job_costs(
             }
         };
         let speed = calibration.speed(&speed_key).expect("measured above when missing");
-        out.push(predict(&work, &speed, data_seconds));
+        out.seconds.push(predict(&work, &speed, data_seconds));
+        out.gflop.push(work.gflop());
     }
-    Ok((out, measured, used.len() - measured))
+    out.measured = measured;
+    out.cached = used.len() - measured;
+    Ok(out)
 }
 
 /// The cost of `sweep` under `opts`.
@@ -212,7 +237,7 @@ pub fn estimate(
     progress: &mut dyn FnMut(&str),
 ) -> anyhow::Result<SweepEstimate> {
     let start = Instant::now();
-    let (costs, measured, cached) = job_costs(&sweep.jobs, opts, calibration, progress)?;
+    let JobCosts { seconds: costs, gflop, measured, cached } = job_costs(&sweep.jobs, opts, calibration, progress)?;
     let per_job: Vec<f64> = costs.iter().map(Cost::total).collect();
     let slow = slowdown(opts);
     let total_slots = opts.workers * opts.slots;
@@ -228,19 +253,24 @@ pub fn estimate(
         .into_iter()
         .map(|(params, members)| {
             let n = members.len();
-            let mut parts = Cost::default();
-            for &i in &members {
-                parts.data += costs[i].data / n as f64;
-                parts.steps += costs[i].steps / n as f64;
-                parts.validation += costs[i].validation / n as f64;
-                parts.test += costs[i].test / n as f64;
-            }
+            let mean = |of: &[Cost]| {
+                let mut m = Cost::default();
+                for &i in &members {
+                    m.data += of[i].data / n as f64;
+                    m.steps += of[i].steps / n as f64;
+                    m.validation += of[i].validation / n as f64;
+                    m.test += of[i].test / n as f64;
+                }
+                m
+            };
+            let (parts, job_gflop) = (mean(&costs), mean(&gflop));
             let seconds: Vec<f64> = members.iter().map(|&i| per_job[i]).collect();
             CaseEstimate {
                 params,
                 jobs: n,
                 job_seconds: parts.total(),
                 parts,
+                job_gflop,
                 cpu_hours: cpu_hours(&seconds, opts.threads),
                 wall_seconds: schedule(&seconds, total_slots) * slow,
             }
@@ -251,6 +281,7 @@ pub fn estimate(
         jobs: sweep.jobs.len(),
         cpu_hours: cpu_hours(&per_job, opts.threads),
         wall_seconds: schedule(&per_job, total_slots) * slow,
+        gflop: gflop.iter().map(Cost::total).sum(),
         workers: opts.workers,
         slots: opts.slots,
         threads: opts.threads,
