@@ -209,6 +209,49 @@ pub fn pays_on(isa: Isa, m: usize, k: usize, n: usize) -> bool {
         }
 }
 
+/// This core's register-only bf16 rate in GFLOP/s on AVX-512 BF16: `VDPBF16PS` on 16
+/// independent accumulators, no memory operands, `iters` times each (2 FLOPs per bf16 pair, 32
+/// pairs per instruction). The upper limit of any AVX-512 BF16 product here, for comparison with
+/// [`crate::perf::matmul_gflops_bf16`]; `None` without AVX-512 BF16.
+pub fn register_peak_gflops(iters: usize) -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        isa().ok()?;
+        let start = std::time::Instant::now();
+        // SAFETY: `isa()` succeeded, so this CPU has AVX-512 F, BW and BF16.
+        let sink = unsafe { dpbf16_loop(iters) };
+        let seconds = start.elapsed().as_secs_f64();
+        std::hint::black_box(sink);
+        Some(16.0 * 64.0 * iters as f64 / seconds / 1e9)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = iters;
+        None
+    }
+}
+
+/// `iters` rounds of 16 independent `VDPBF16PS`; returns the sum of the accumulators' lanes so
+/// that nothing is optimised away.
+///
+/// # Safety
+/// AVX-512 F, BW and BF16.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn dpbf16_loop(iters: usize) -> f32 {
+    // Operands the compiler cannot see, so it cannot fold the rounds.
+    let (x, y) = std::hint::black_box((1e-3f32, 0.5f32));
+    let a: __m512bh = _mm512_cvtne2ps_pbh(_mm512_set1_ps(x), _mm512_set1_ps(-x));
+    let b: __m512bh = _mm512_cvtne2ps_pbh(_mm512_set1_ps(y), _mm512_set1_ps(y));
+    let mut acc = [_mm512_setzero_ps(); 16];
+    for _ in 0..iters {
+        for c in acc.iter_mut() {
+            *c = _mm512_dpbf16_ps(*c, a, b);
+        }
+    }
+    acc.iter().map(|&c| _mm512_reduce_add_ps(c)).sum()
+}
+
 /// For a test that needs this machine's bf16 products: `true` when it must be skipped (this
 /// CPU or kernel has neither AMX nor AVX-512 BF16). A skip is never silent: it is printed and
 /// appended as `test<TAB>reason` to the file `DHA_SKIP_LOG` names, which `.ci/run` summarises;

@@ -6,13 +6,16 @@
 //! once; only the predictions `dec(K^t z_s (+ affine terms))`, one per window and step, are
 //! computed per window, all windows of a task advancing together.
 //!
-//! The work is split into tasks of [`EVAL_WINDOWS`] windows of one trajectory (a task encodes
-//! the `EVAL_WINDOWS + H` states its windows touch and reconstructs the states it owns). Tasks
-//! run in parallel when asked, each into its own partial sums, which are added in task order:
-//! the result does not depend on the thread count (see [`crate::par`]).
+//! The work is split into tasks of up to [`EVAL_WINDOWS`] windows: a part of a long trajectory,
+//! or several consecutive short trajectories taken whole, so that a task's products are about
+//! as wide whatever the trajectories' lengths (a task encodes the states its windows touch and
+//! reconstructs the states it owns). Tasks run in parallel when asked, each into its own
+//! partial sums, which are added in task order: the result does not depend on the thread count
+//! (see [`crate::par`]).
 
 use std::sync::Mutex;
 
+use faer::prelude::ReborrowMut;
 use faer::{MatRef, Par};
 
 use crate::data::{Observable, ObservableKind, Standardization};
@@ -22,7 +25,7 @@ use crate::nn::{NetWork, Weights};
 use crate::par::{run_tasks, workers};
 use crate::real::Real;
 
-/// Windows per evaluation task.
+/// Windows per evaluation task, at most.
 pub const EVAL_WINDOWS: usize = 256;
 
 /// A trajectory in model coordinates and precision: `dim x len`, column-major (sample-major:
@@ -53,7 +56,8 @@ impl<T: Real> Series<T> {
     }
 }
 
-/// The buffers of one evaluation worker (a task of up to `EVAL_WINDOWS` windows of horizon `h`).
+/// The buffers of one evaluation worker (a task of up to `EVAL_WINDOWS` windows and
+/// `EVAL_WINDOWS + h` frames of horizon `h`).
 #[derive(Clone, Debug)]
 struct EvalBufs<T> {
     /// The horizon the buffers are for.
@@ -138,63 +142,148 @@ fn col_dist<T: Real>(a: MatRef<'_, T>, b: MatRef<'_, T>, out: &mut [f64]) {
     }
 }
 
-/// One task: windows `s0 .. s1` of `traj`, and the reconstruction of frames `s0 .. s1` (of all
-/// remaining frames when `last`).
+/// Windows `s0 .. s1` of trajectory `traj`, part of a task; `last` when they are its last ones
+/// (the segment then also reconstructs the trajectory's last `h` frames).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Segment {
+    traj: usize,
+    s0: usize,
+    s1: usize,
+    last: bool,
+}
+
+impl Segment {
+    fn windows(&self) -> usize {
+        self.s1 - self.s0
+    }
+}
+
+/// The tasks of trajectories of these lengths: a trajectory of more than [`EVAL_WINDOWS`]
+/// windows is split into tasks of that many (the last one shorter); shorter trajectories are
+/// taken whole, consecutive ones together while their states add up to at most
+/// `EVAL_WINDOWS + h` (the frames of a task of a long trajectory), so that the products of
+/// every task are about as wide. Tasks and their segments are in trajectory and window order.
+fn tasks(lens: impl IntoIterator<Item = usize>, h: usize) -> Vec<Vec<Segment>> {
+    let mut tasks: Vec<Vec<Segment>> = Vec::new();
+    let mut open: Vec<Segment> = Vec::new();
+    let mut open_frames = 0;
+    for (traj, len) in lens.into_iter().enumerate() {
+        assert!(len > h, "a trajectory of {len} states for windows of {}", h + 1);
+        let windows = len - h;
+        if !open.is_empty() && (windows > EVAL_WINDOWS || open_frames + len > EVAL_WINDOWS + h) {
+            tasks.push(std::mem::take(&mut open));
+            open_frames = 0;
+        }
+        if windows > EVAL_WINDOWS {
+            let mut s0 = 0;
+            while s0 < windows {
+                let s1 = (s0 + EVAL_WINDOWS).min(windows);
+                tasks.push(vec![Segment { traj, s0, s1, last: s1 == windows }]);
+                s0 = s1;
+            }
+        } else {
+            open.push(Segment { traj, s0: 0, s1: windows, last: true });
+            open_frames += len;
+        }
+    }
+    if !open.is_empty() {
+        tasks.push(open);
+    }
+    tasks
+}
+
+/// One task: the windows of its segments (one part of a long trajectory, or several whole
+/// trajectories), and the reconstruction of the frames each segment owns (its windows' first
+/// frames, and all of the trajectory's remaining frames when `last`). Every product runs on
+/// all of the task's columns at once; visits are per segment.
 fn run_task<T: Real>(
     model: &Model<T>,
     w: Weights<'_, T>,
     trajs: &[Series<T>],
-    (i, s0, s1, last): (usize, usize, usize, bool),
+    segs: &[Segment],
     b: &mut EvalBufs<T>,
     visit: &mut dyn FnMut(Visit<'_, T>),
 ) {
     let h = b.h;
     let (dx, dz) = (model.state_dim(), model.latent_dim());
-    let nf = s1 + h - s0;
-    let nw = s1 - s0;
-    let traj = &trajs[i];
-    to_feature_major(&traj.data[s0 * dx..(s0 + nf) * dx], feature_major_mut(&mut b.x, dx, nf));
+    // Frame and window offsets of the segments in the task's columns.
+    let frames = |s: &Segment| s.windows() + h;
+    let nf: usize = segs.iter().map(frames).sum();
+    let nw: usize = segs.iter().map(Segment::windows).sum();
+    assert!(nw <= EVAL_WINDOWS && nf <= EVAL_WINDOWS + h, "a task of {nw} windows and {nf} frames");
+    let mut xm = feature_major_mut(&mut b.x, dx, nf);
+    let mut off = 0;
+    for s in segs {
+        let traj = &trajs[s.traj];
+        to_feature_major(&traj.data[s.s0 * dx..(s.s0 + frames(s)) * dx], xm.rb_mut().subcols_mut(off, frames(s)));
+        off += frames(s);
+    }
     let x = feature_major(&b.x, dx, nf);
     model.encode(w, x, feature_major_mut(&mut b.z, dz, nf), &mut b.enc, Par::Seq);
     let z = feature_major(&b.z, dz, nf);
-    let nr = if last { nf } else { nw };
+    // A task of several segments holds whole trajectories: it reconstructs all of its frames.
+    let owned = |s: &Segment| if s.last { frames(s) } else { s.windows() };
+    let whole = segs.iter().all(|s| s.last);
+    let nr = if whole { nf } else { segs.iter().map(owned).sum() };
+    assert!(whole || segs.len() == 1, "a task of several segments holds whole trajectories");
     model.decode(w, z.subcols(0, nr), feature_major_mut(&mut b.xhat, dx, nr), &mut b.dec, Par::Seq);
     col_dist(x.subcols(0, nr), feature_major(&b.xhat, dx, nr), &mut b.dist);
-    visit(Visit::Reconstruction {
-        traj: i,
-        first: s0,
-        truth: x.subcols(0, nr),
-        estimate: feature_major(&b.xhat, dx, nr),
-        dist: &b.dist[..nr],
-    });
+    let mut off = 0;
+    for s in segs {
+        let n = owned(s);
+        visit(Visit::Reconstruction {
+            traj: s.traj,
+            first: s.s0,
+            truth: x.subcols(off, n),
+            estimate: feature_major(&b.xhat, dx, nr).subcols(off, n),
+            dist: &b.dist[off..off + n],
+        });
+        off += frames(s);
+    }
+    // The windows' first latents, gathered: the rollout advances all of them together.
+    let mut start = feature_major_mut(&mut b.zb, dz, nw);
+    let (mut off, mut woff) = (0, 0);
+    for s in segs {
+        start.rb_mut().subcols_mut(woff, s.windows()).copy_from(z.subcols(off, s.windows()));
+        off += frames(s);
+        woff += s.windows();
+    }
     for t in 1..=h {
-        if t == 1 {
-            model.advance(w, z.subcols(0, nw), feature_major_mut(&mut b.za, dz, nw), Par::Seq);
-        } else {
-            model.advance(w, feature_major(&b.zb, dz, nw), feature_major_mut(&mut b.za, dz, nw), Par::Seq);
-        }
+        model.advance(w, feature_major(&b.zb, dz, nw), feature_major_mut(&mut b.za, dz, nw), Par::Seq);
         let zh = feature_major(&b.za, dz, nw);
         model.decode(w, zh, feature_major_mut(&mut b.xhat, dx, nw), &mut b.dec, Par::Seq);
-        let (truth, est) = (x.subcols(t, nw), feature_major(&b.xhat, dx, nw));
-        col_dist(truth, est, &mut b.dist);
-        col_dist(z.subcols(t, nw), zh, &mut b.latent);
-        visit(Visit::Prediction {
-            traj: i,
-            first: s0,
-            t,
-            truth,
-            estimate: est,
-            dist: &b.dist[..nw],
-            latent: &b.latent[..nw],
-        });
+        let est = feature_major(&b.xhat, dx, nw);
+        let (mut off, mut woff) = (0, 0);
+        for s in segs {
+            let n = s.windows();
+            col_dist(x.subcols(off + t, n), est.subcols(woff, n), &mut b.dist[woff..]);
+            col_dist(z.subcols(off + t, n), zh.subcols(woff, n), &mut b.latent[woff..]);
+            off += frames(s);
+            woff += n;
+        }
+        let (mut off, mut woff) = (0, 0);
+        for s in segs {
+            let n = s.windows();
+            visit(Visit::Prediction {
+                traj: s.traj,
+                first: s.s0,
+                t,
+                truth: x.subcols(off + t, n),
+                estimate: est.subcols(woff, n),
+                dist: &b.dist[woff..woff + n],
+                latent: &b.latent[woff..woff + n],
+            });
+            off += frames(s);
+            woff += n;
+        }
         std::mem::swap(&mut b.za, &mut b.zb);
     }
 }
 
 /// Evaluates every window of `h + 1` states of every trajectory (each `len > h`, `h` the
-/// horizon of `work`): per task, a fresh accumulator from `init`, fed by `visit`
-/// (reconstructions first, then predictions by step); returns the accumulators in task order
-/// (trajectories in order, windows in order).
+/// horizon of `work`): per task ([`EVAL_WINDOWS`]), a fresh accumulator from `init`, fed by
+/// `visit` (reconstructions first, then predictions by step; per step, the task's segments in
+/// order); returns the accumulators in task order (trajectories in order, windows in order).
 pub fn visit_trajectories<T: Real, A: Send>(
     model: &Model<T>,
     params: &[T],
@@ -203,25 +292,14 @@ pub fn visit_trajectories<T: Real, A: Send>(
     par: Par,
     (init, visit): (impl Fn() -> A + Sync, impl Fn(&mut A, Visit<'_, T>) + Sync),
 ) -> Vec<A> {
-    let h = work.h;
-    let mut tasks = Vec::new();
-    for (i, traj) in trajs.iter().enumerate() {
-        assert!(traj.len > h, "a trajectory of {} states for windows of {}", traj.len, h + 1);
-        let windows = traj.len - h;
-        let mut s0 = 0;
-        while s0 < windows {
-            let s1 = (s0 + EVAL_WINDOWS).min(windows);
-            tasks.push((i, s0, s1, s1 == windows));
-            s0 = s1;
-        }
-    }
+    let tasks = tasks(trajs.iter().map(|t| t.len), work.h);
     work.ensure(model, workers(par, tasks.len()));
     model.expand(params, &mut work.dense);
     let w = Weights::new(params, &work.dense);
     let results: Vec<Mutex<Option<A>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
     run_tasks(par, &mut work.bufs, tasks.len(), |k, bufs| {
         let mut acc = init();
-        run_task(model, w, trajs, tasks[k], bufs, &mut |v| visit(&mut acc, v));
+        run_task(model, w, trajs, &tasks[k], bufs, &mut |v| visit(&mut acc, v));
         *results[k].lock().expect("no task panicked") = Some(acc);
     });
     results.into_iter().map(|m| m.into_inner().expect("no task panicked").expect("every task ran")).collect()
@@ -467,5 +545,48 @@ pub fn test_metrics<T: Real>(
             .map(|(i, o)| (o.name.clone(), obs_sq[i] / (samples * obs_coords[i].max(1) as f64), obs_norm[i] / samples))
             .collect(),
         windows,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tasks_cover_every_window_once_in_order_within_their_size() {
+        let h = 20;
+        let long = 2 * EVAL_WINDOWS + 50 + h;
+        let lens = [201, 201, 30, long, 201, 21, 201, EVAL_WINDOWS + h, 201, 201, 201];
+        let tasks = tasks(lens, h);
+        let segs: Vec<Segment> = tasks.iter().flatten().copied().collect();
+        // Every window of every trajectory once, in trajectory and window order.
+        let mut expect = Vec::new();
+        for (traj, &len) in lens.iter().enumerate() {
+            expect.extend((0..len - h).map(|s| (traj, s)));
+        }
+        let got: Vec<(usize, usize)> = segs.iter().flat_map(|s| (s.s0..s.s1).map(move |w| (s.traj, w))).collect();
+        assert_eq!(got, expect);
+        for task in &tasks {
+            let windows: usize = task.iter().map(Segment::windows).sum();
+            let frames: usize = task.iter().map(|s| s.windows() + h).sum();
+            assert!(windows <= EVAL_WINDOWS && frames <= EVAL_WINDOWS + h, "{task:?}");
+            assert!(
+                task.len() == 1 || task.iter().all(|s| s.last && s.s0 == 0),
+                "only whole trajectories share: {task:?}"
+            );
+            for s in task {
+                assert_eq!(s.last, s.s1 == lens[s.traj] - h, "{s:?}");
+            }
+        }
+        // Short neighbours are taken together, long trajectories alone and split.
+        let of = |traj: usize| tasks.iter().position(|t| t.iter().any(|s| s.traj == traj)).unwrap();
+        assert_eq!(tasks.iter().filter(|t| t[0].traj == 3).count(), 3, "{tasks:?}");
+        assert!(tasks.iter().filter(|t| t.iter().any(|s| s.traj == 3)).all(|t| t.len() == 1));
+        assert_eq!(tasks.iter().filter(|t| t.iter().any(|s| s.traj == 7)).count(), 1, "exactly EVAL_WINDOWS windows");
+        if 2 * 201 <= EVAL_WINDOWS + h {
+            assert_eq!(of(0), of(1), "{tasks:?}");
+            assert_eq!(of(8), of(9), "{tasks:?}");
+        }
+        assert_eq!(of(4), of(5), "a short one joins its neighbour: {tasks:?}");
     }
 }

@@ -86,6 +86,19 @@ pub fn matmul_gflops_bf16(isa: crate::bf16::Isa, seconds: f64) -> f64 {
     product_rate(seconds, |c, a, b| crate::bf16::gemm(isa, c, Accum::Replace, a, b, 1.0))
 }
 
+/// This core's register-only peaks in GFLOP/s, the limit any product here can reach: f32 fused
+/// multiply-adds ([`crate::nn::f32_register_peak_gflops`]) and, on AVX-512 BF16,
+/// `VDPBF16PS` ([`crate::bf16::register_peak_gflops`]; `None` without it). The best of 7 runs
+/// of 4 million rounds each, on the calling thread.
+pub fn register_peaks() -> (f64, Option<f64>) {
+    const ITERS: usize = 1 << 22;
+    let best = |f: &dyn Fn() -> Option<f64>| {
+        (0..7).filter_map(|_| f()).fold(None, |b: Option<f64>, x| Some(b.map_or(x, |b| b.max(x))))
+    };
+    let f32_peak = best(&|| Some(crate::nn::f32_register_peak_gflops(ITERS))).unwrap_or(0.0);
+    (f32_peak, best(&|| crate::bf16::register_peak_gflops(ITERS)))
+}
+
 /// GFLOP/s of the best of at least 3 repetitions of `product` on random `512 x 512` and
 /// `512 x 2048` operands, over about `seconds`.
 fn product_rate(seconds: f64, mut product: impl FnMut(MatMut<'_, f32>, MatRef<'_, f32>, MatRef<'_, f32>)) -> f64 {

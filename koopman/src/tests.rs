@@ -505,6 +505,50 @@ fn trajectory_evaluation_matches_the_batch_loss() {
 }
 
 #[test]
+fn evaluation_tasks_of_many_trajectories_give_the_batch_loss() {
+    // Trajectories short enough to share a task and one split into several: the validation loss
+    // and the test metric over all of their windows are those of one batch of every window.
+    let sym = StateSymmetry::new(&regular_copies("C5", 2)).unwrap();
+    let model = build_model::<f64>(&ModelConfig { kind: ModelKind::Dae, ..edae_config(20, 20) }, &sym).unwrap();
+    let mut params = model.init(&mut stream(4, 2));
+    let mut r = rng(46);
+    for p in &mut params[model.koopman().param_range()] {
+        *p += r.random_range(-0.05..0.05);
+    }
+    let (dx, h) = (model.state_dim(), 3);
+    let lens = [40, 12, 2 * crate::eval::EVAL_WINDOWS + 7, 9, 100, 4];
+    let trajs: Vec<crate::eval::Series<f64>> = lens
+        .iter()
+        .map(|&len| crate::eval::Series { len, data: (0..dx * len).map(|_| r.random_range(-1.0..1.0)).collect() })
+        .collect();
+    let mut eval = crate::eval::EvalWork::new(&model, h);
+    let v = crate::eval::window_loss(&model, &params, &trajs, 0.3, &mut eval, Par::Seq);
+    let units = crate::eval::Units { to_dataset: None, standardization: None, observables: &[] };
+    let m = crate::eval::test_metrics(&model, &params, &trajs, &units, &mut eval, Par::Seq);
+    let windows = crate::train::windows(&trajs, h);
+    let b = windows.len();
+    assert_eq!(b, lens.iter().map(|l| l - h).sum::<usize>());
+    let mut stepper = Stepper::new(&model, b, h, 1e-3);
+    crate::train::fill_batch(dx, &trajs, &windows, h, stepper.batch_mut());
+    let mut work = model.step_work(b, h);
+    let l = model.loss(&params, None, crate::model::LossBatch::whole(stepper.batch_mut(), b, 0.3), &mut work);
+    for (what, got, want) in [
+        ("total", v.total, l.total),
+        ("reconstruction", v.reconstruction, l.reconstruction),
+        ("prediction", v.prediction, l.prediction),
+        ("test state_pred_loss", m.state_pred_loss, l.prediction),
+    ] {
+        assert!((got - want).abs() < 1e-12 * want, "{what}: {got} against {want}");
+    }
+    assert_eq!(m.windows, b);
+    // Two threads: the same bits.
+    let two = crate::par::Threads::new(2)
+        .unwrap()
+        .install(|par| crate::eval::window_loss(&model, &params, &trajs, 0.3, &mut eval, par));
+    assert_eq!(two.total.to_bits(), v.total.to_bits());
+}
+
+#[test]
 fn edae_scores_every_orbit_copy_like_its_original() {
     // What lets `run_on` evaluate the eDAE on the original trajectories only: on the
     // orbit-augmented mini-cheetah validation set (8 copies), every metric, per-observable errors

@@ -30,8 +30,9 @@ const RESIDENT_WORK: u64 = 472;
 pub const CHUNK_COLUMNS: usize = 960;
 /// Gradient groups of a training step at most (the trainer's `MAX_GROUPS`).
 pub const MAX_GROUPS: usize = 8;
-/// Windows of one evaluation task (the evaluator's `EVAL_WINDOWS`).
-const EVAL_WINDOWS: usize = 256;
+/// Windows of one evaluation task at most (the evaluator's `EVAL_WINDOWS`; a task holds at most
+/// `EVAL_WINDOWS + h` states).
+pub const EVAL_WINDOWS: usize = 256;
 
 /// The linear systems' trajectories per split (train, validation, test).
 const LINEAR_SPLITS: (u64, u64, u64) = (118, 26, 26);

@@ -15,7 +15,8 @@ use dha_koopman::bf16;
 use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
 use dha_koopman::perf::{
-    Timing, eval_flops, matmul_gflops, matmul_gflops_bf16, step_flops_on, time_eval, time_step, time_step_on,
+    Timing, eval_flops, matmul_gflops, matmul_gflops_bf16, register_peaks, step_flops_on, time_eval, time_step,
+    time_step_on,
 };
 use dha_koopman::symmetry::StateSymmetry;
 use dha_koopman::{InitScheme, ModelConfig, ModelKind, Precision, build_model};
@@ -89,6 +90,11 @@ pub struct TrainBenchArgs {
     /// Also time the validation pass (f32) of each model: its rate against the step's
     #[arg(long)]
     pub eval: bool,
+    /// With --eval: trajectories of this many states (at least the horizon + 1) in place of the
+    /// case's own (201 synthetic, 1,000 mini-cheetah), as many as hold the same windows: how
+    /// the pass does on short recordings
+    #[arg(long, value_name = "STATES", requires = "eval")]
+    pub eval_len: Option<usize>,
     /// Which windows the steps train on: `recording` draws batches from every window at
     /// stride 1 of trajectories shaped as the paper's full training split (118 trajectories of
     /// 200 states; the flat recording's 5,439 states), as a job does, so that neighbouring
@@ -123,6 +129,11 @@ struct Row {
     machine_gflops: f64,
     /// This machine's bf16 product rate (bf16 operands, f32 sums) with the same kernels.
     machine_bf16_gflops: Option<f64>,
+    /// This core's register-only f32 FMA rate (`koopman::perf::register_peaks`): the limit of
+    /// any f32 product here.
+    peak_gflops: f64,
+    /// The same for `VDPBF16PS`, on CPUs with AVX-512 BF16.
+    peak_bf16_gflops: Option<f64>,
     params: usize,
     batch: usize,
     horizon: usize,
@@ -132,11 +143,13 @@ struct Row {
     /// distinct windows): `gflop_per_step` counts the products these need.
     states_per_step: usize,
     steps_timed: usize,
-    /// The validation pass (f32, every window of horizon `eval_horizon` of 8 trajectories of
-    /// `eval_len` states, as a job evaluates them): its matrix-product rate, for comparison with
-    /// the step's `gflops`; on f32 rows with --eval.
+    /// The validation pass (f32, every window of the case's validation horizon of 8
+    /// trajectories of the case's length, or of as many windows of trajectories of `eval_len`
+    /// states, as a job evaluates them): its matrix-product rate, for comparison with the
+    /// step's `gflops`; on f32 rows with --eval.
     eval_gflops: Option<f64>,
     eval_windows_per_s: Option<f64>,
+    eval_len: Option<usize>,
     rounds: u32,
     /// On bf16 rows timed beside f32: the bf16 step's speed over the f32 step's, the median,
     /// least and greatest over the rounds.
@@ -213,6 +226,14 @@ pub(super) fn model_config(case: &Case, kind: ModelKind) -> ModelConfig {
 
 pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
+    if let Some(len) = args.eval_len {
+        let h = cases(args.case)?.iter().map(|c| c.eval_horizon).max().unwrap_or(0);
+        anyhow::ensure!(
+            len > h,
+            "--eval-len {len}: a trajectory needs at least {} states for windows of horizon {h}",
+            h + 1
+        );
+    }
     let threads = Threads::new(args.threads)?;
     let isa = bf16::isa();
     let precisions = match (args.precision, &isa) {
@@ -224,7 +245,13 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     };
     let machine = threads.install(|par| matmul_gflops(par, 1.0));
     let machine_bf16 = isa.as_ref().ok().map(|&isa| threads.install(|_| matmul_gflops_bf16(isa, 1.0)));
+    let (peak, peak_bf16) = threads.install(|_| register_peaks());
     if !args.json {
+        let bf16_peak = peak_bf16.map(|p| format!(", VDPBF16PS {p:.1}")).unwrap_or_default();
+        outln!(
+            "register-only peak of one core: f32 FMA ({}) {peak:.1}{bf16_peak} GFLOP/s",
+            dha_koopman::nn::f32_isa()
+        )?;
         outln!("f32 matmul (512 x 512 x 2048, faer, {} thread(s)): {machine:.1} GFLOP/s", args.threads)?;
         match (&isa, machine_bf16) {
             (Ok(isa), Some(rate)) => outln!("bf16 matmul (512 x 512 x 2048, {isa}, one thread): {rate:.1} GFLOP/s")?,
@@ -277,7 +304,10 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 let flops = step_flops_on(model, case.batch, case.horizon, states);
                 let gflops = flops / t.seconds / 1e9;
                 let eval = (args.eval && precision == Precision::F32).then(|| {
-                    let (n, len, h) = (8, case.eval_len, case.eval_horizon);
+                    let h = case.eval_horizon;
+                    let len = args.eval_len.unwrap_or(case.eval_len);
+                    // The windows of 8 trajectories of the case's own length.
+                    let n = (8 * (case.eval_len - h)).div_ceil(len - h);
                     let e = time_eval(model, n, len, h, &threads, args.seconds);
                     let flops = eval_flops(model, &vec![len; n], h);
                     (flops / e.seconds / 1e9, (n * (len - h)) as f64 / e.seconds)
@@ -297,6 +327,8 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     gflop_per_step: flops / 1e9,
                     machine_gflops: machine,
                     machine_bf16_gflops: machine_bf16,
+                    peak_gflops: peak,
+                    peak_bf16_gflops: peak_bf16,
                     params: model.n_params(),
                     batch: case.batch,
                     horizon: case.horizon,
@@ -308,6 +340,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     steps_timed: t.reps,
                     eval_gflops: eval.map(|e| e.0),
                     eval_windows_per_s: eval.map(|e| e.1),
+                    eval_len: eval.map(|_| args.eval_len.unwrap_or(case.eval_len)),
                     rounds: args.rounds,
                     bf16_speedup: (precision == Precision::Bf16 && !ratios.is_empty()).then(|| {
                         let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);

@@ -183,10 +183,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_memory_estimate_chunks_a_batch_as_the_trainer_does() {
+    fn the_memory_estimate_sizes_the_work_as_the_trainer_does() {
         // The protocol crate is pure data and cannot ask the trainer: it restates its sizes.
         assert_eq!(dha_proto::memory::CHUNK_COLUMNS, dha_koopman::train::CHUNK_COLUMNS);
         assert_eq!(dha_proto::memory::MAX_GROUPS, dha_koopman::train::MAX_GROUPS);
+        assert_eq!(dha_proto::memory::EVAL_WINDOWS, dha_koopman::eval::EVAL_WINDOWS);
     }
 
     #[test]

@@ -30,6 +30,7 @@ pub use linear::{Backprop, BiasInit, BlockParams, BlockShape, IsoLinear, LayerIn
 pub use net::{Net, NetWork, Op};
 pub use precision::Precision;
 pub use simd::isa_name as f32_isa;
+pub use simd::register_peak_gflops as f32_register_peak_gflops;
 
 #[cfg(test)]
 pub(crate) mod tests;

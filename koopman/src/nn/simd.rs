@@ -411,3 +411,38 @@ pub fn isa_name() -> &'static str {
     }
     "scalar"
 }
+
+/// This core's register-only f32 rate in GFLOP/s on the instruction set of [`isa_name`]: fused
+/// multiply-adds on 16 independent vector accumulators, no memory operands, `iters` times each.
+/// The upper limit of any f32 product here, for comparison with faer's measured product rate.
+pub fn register_peak_gflops(iters: usize) -> f64 {
+    let start = std::time::Instant::now();
+    let sink = Arch::new().dispatch(FmaLoop { iters });
+    let seconds = start.elapsed().as_secs_f64();
+    std::hint::black_box(sink);
+    2.0 * 16.0 * sink.1 as f64 * iters as f64 / seconds / 1e9
+}
+
+/// `iters` rounds of 16 independent FMAs; returns the sum of the accumulators' lanes (so that
+/// nothing is optimised away) and the lanes of a vector.
+struct FmaLoop {
+    iters: usize,
+}
+
+impl WithSimd for FmaLoop {
+    type Output = (f32, usize);
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, s: S) -> (f32, usize) {
+        // Operands the compiler cannot see, so it cannot fold the rounds.
+        let (x, y) = std::hint::black_box((0.999_f32, 1e-3_f32));
+        let (a, b) = (s.splat_f32s(x), s.splat_f32s(y));
+        let mut acc = [s.splat_f32s(0.0); 16];
+        for _ in 0..self.iters {
+            for c in acc.iter_mut() {
+                *c = s.mul_add_f32s(a, *c, b);
+            }
+        }
+        let total = acc.iter().fold(s.splat_f32s(0.0), |t, &c| s.add_f32s(t, c));
+        (s.reduce_sum_f32s(total), S::F32_LANES)
+    }
+}
