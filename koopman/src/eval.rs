@@ -221,11 +221,12 @@ fn run_task<T: Real>(
     let x = feature_major(&b.x, dx, nf);
     model.encode(w, x, feature_major_mut(&mut b.z, dz, nf), &mut b.enc, Par::Seq);
     let z = feature_major(&b.z, dz, nf);
-    // A task of several segments holds whole trajectories: it reconstructs all of its frames.
+    // A segment reconstructs its windows' first frames, and the rest when it is its
+    // trajectory's last; a task of several segments holds whole trajectories, so the frames it
+    // reconstructs are a prefix of its columns (all of them, or one segment's windows).
     let owned = |s: &Segment| if s.last { frames(s) } else { s.windows() };
-    let whole = segs.iter().all(|s| s.last);
-    let nr = if whole { nf } else { segs.iter().map(owned).sum() };
-    assert!(whole || segs.len() == 1, "a task of several segments holds whole trajectories");
+    assert!(segs.len() == 1 || segs.iter().all(|s| s.last), "a task of several segments holds whole trajectories");
+    let nr: usize = segs.iter().map(owned).sum();
     model.decode(w, z.subcols(0, nr), feature_major_mut(&mut b.xhat, dx, nr), &mut b.dec, Par::Seq);
     col_dist(x.subcols(0, nr), feature_major(&b.xhat, dx, nr), &mut b.dist);
     let mut off = 0;
