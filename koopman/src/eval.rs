@@ -192,6 +192,18 @@ fn tasks(lens: impl IntoIterator<Item = usize>, h: usize) -> Vec<Vec<Segment>> {
     tasks
 }
 
+/// The segments of a task with where they start in its columns: `(segment, first frame column,
+/// first window column)` (each segment's frames follow the previous one's, and so do its
+/// windows).
+fn placed(segs: &[Segment], h: usize) -> impl Iterator<Item = (&Segment, usize, usize)> {
+    segs.iter().scan((0, 0), move |(off, woff), s| {
+        let at = (s, *off, *woff);
+        *off += s.windows() + h;
+        *woff += s.windows();
+        Some(at)
+    })
+}
+
 /// One task: the windows of its segments (one part of a long trajectory, or several whole
 /// trajectories), and the reconstruction of the frames each segment owns (its windows' first
 /// frames, and all of the trajectory's remaining frames when `last`). Every product runs on
@@ -206,17 +218,14 @@ fn run_task<T: Real>(
 ) {
     let h = b.h;
     let (dx, dz) = (model.state_dim(), model.latent_dim());
-    // Frame and window offsets of the segments in the task's columns.
     let frames = |s: &Segment| s.windows() + h;
     let nf: usize = segs.iter().map(frames).sum();
     let nw: usize = segs.iter().map(Segment::windows).sum();
     assert!(nw <= EVAL_WINDOWS && nf <= EVAL_WINDOWS + h, "a task of {nw} windows and {nf} frames");
     let mut xm = feature_major_mut(&mut b.x, dx, nf);
-    let mut off = 0;
-    for s in segs {
+    for (s, off, _) in placed(segs, h) {
         let traj = &trajs[s.traj];
         to_feature_major(&traj.data[s.s0 * dx..(s.s0 + frames(s)) * dx], xm.rb_mut().subcols_mut(off, frames(s)));
-        off += frames(s);
     }
     let x = feature_major(&b.x, dx, nf);
     model.encode(w, x, feature_major_mut(&mut b.z, dz, nf), &mut b.enc, Par::Seq);
@@ -229,8 +238,7 @@ fn run_task<T: Real>(
     let nr: usize = segs.iter().map(owned).sum();
     model.decode(w, z.subcols(0, nr), feature_major_mut(&mut b.xhat, dx, nr), &mut b.dec, Par::Seq);
     col_dist(x.subcols(0, nr), feature_major(&b.xhat, dx, nr), &mut b.dist);
-    let mut off = 0;
-    for s in segs {
+    for (s, off, _) in placed(segs, h) {
         let n = owned(s);
         visit(Visit::Reconstruction {
             traj: s.traj,
@@ -239,32 +247,21 @@ fn run_task<T: Real>(
             estimate: feature_major(&b.xhat, dx, nr).subcols(off, n),
             dist: &b.dist[off..off + n],
         });
-        off += frames(s);
     }
     // The windows' first latents, gathered: the rollout advances all of them together.
     let mut start = feature_major_mut(&mut b.zb, dz, nw);
-    let (mut off, mut woff) = (0, 0);
-    for s in segs {
+    for (s, off, woff) in placed(segs, h) {
         start.rb_mut().subcols_mut(woff, s.windows()).copy_from(z.subcols(off, s.windows()));
-        off += frames(s);
-        woff += s.windows();
     }
     for t in 1..=h {
         model.advance(w, feature_major(&b.zb, dz, nw), feature_major_mut(&mut b.za, dz, nw), Par::Seq);
         let zh = feature_major(&b.za, dz, nw);
         model.decode(w, zh, feature_major_mut(&mut b.xhat, dx, nw), &mut b.dec, Par::Seq);
         let est = feature_major(&b.xhat, dx, nw);
-        let (mut off, mut woff) = (0, 0);
-        for s in segs {
+        for (s, off, woff) in placed(segs, h) {
             let n = s.windows();
             col_dist(x.subcols(off + t, n), est.subcols(woff, n), &mut b.dist[woff..]);
             col_dist(z.subcols(off + t, n), zh.subcols(woff, n), &mut b.latent[woff..]);
-            off += frames(s);
-            woff += n;
-        }
-        let (mut off, mut woff) = (0, 0);
-        for s in segs {
-            let n = s.windows();
             visit(Visit::Prediction {
                 traj: s.traj,
                 first: s.s0,
@@ -274,8 +271,6 @@ fn run_task<T: Real>(
                 dist: &b.dist[woff..woff + n],
                 latent: &b.latent[woff..woff + n],
             });
-            off += frames(s);
-            woff += n;
         }
         std::mem::swap(&mut b.za, &mut b.zb);
     }

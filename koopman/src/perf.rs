@@ -92,11 +92,9 @@ pub fn matmul_gflops_bf16(isa: crate::bf16::Isa, seconds: f64) -> f64 {
 /// of 4 million rounds each, on the calling thread.
 pub fn register_peaks() -> (f64, Option<f64>) {
     const ITERS: usize = 1 << 22;
-    let best = |f: &dyn Fn() -> Option<f64>| {
-        (0..7).filter_map(|_| f()).fold(None, |b: Option<f64>, x| Some(b.map_or(x, |b| b.max(x))))
-    };
-    let f32_peak = best(&|| Some(crate::nn::f32_register_peak_gflops(ITERS))).unwrap_or(0.0);
-    (f32_peak, best(&|| crate::bf16::register_peak_gflops(ITERS)))
+    let f32_peak = (0..7).map(|_| crate::nn::f32_register_peak_gflops(ITERS)).fold(0.0, f64::max);
+    let bf16_peak = (0..7).filter_map(|_| crate::bf16::register_peak_gflops(ITERS)).reduce(f64::max);
+    (f32_peak, bf16_peak)
 }
 
 /// GFLOP/s of the best of at least 3 repetitions of `product` on random `512 x 512` and

@@ -310,7 +310,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     let n = (8 * (case.eval_len - h)).div_ceil(len - h);
                     let e = time_eval(model, n, len, h, &threads, args.seconds);
                     let flops = eval_flops(model, &vec![len; n], h);
-                    (flops / e.seconds / 1e9, (n * (len - h)) as f64 / e.seconds)
+                    (flops / e.seconds / 1e9, (n * (len - h)) as f64 / e.seconds, len)
                 });
                 let row = Row {
                     case: case.name,
@@ -340,7 +340,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     steps_timed: t.reps,
                     eval_gflops: eval.map(|e| e.0),
                     eval_windows_per_s: eval.map(|e| e.1),
-                    eval_len: eval.map(|_| args.eval_len.unwrap_or(case.eval_len)),
+                    eval_len: eval.map(|e| e.2),
                     rounds: args.rounds,
                     bf16_speedup: (precision == Precision::Bf16 && !ratios.is_empty()).then(|| {
                         let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
