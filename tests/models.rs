@@ -319,7 +319,7 @@ fn noop_model(j: &Value) -> Vec<u8> {
     let spec = dha_proto::JobSpec::from_json(&text).unwrap();
     assert_eq!(spec.config_hash(), j["config_hash"].as_str().unwrap(), "the job's own spec");
     let dha_proto::SystemSpec::Noop { model_bytes: Some(n), .. } = spec.system else { panic!("a no-op job with a model") };
-    dha_koopman::artifact::save_noop(dha_worker::execute::provenance(&spec), env!("CARGO_PKG_VERSION"), n as usize, spec.seed).unwrap()
+    dha_koopman::artifact::save_noop(dha_exec::execute::provenance(&spec), env!("CARGO_PKG_VERSION"), n as usize, spec.seed).unwrap()
 }
 
 #[test]

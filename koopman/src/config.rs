@@ -1,31 +1,24 @@
 //! Configuration of a run: the system (dataset), the model and the training. A [`RunConfig`]
-//! fully determines a run's numbers on one machine and thread count.
+//! fully determines a run's numbers on one machine.
+//!
+//! The hyper-parameters are the job's own words ([`ModelSpec`], [`TrainingSpec`] and the
+//! choices in them, from `dha-vocab`), taken as they are: this module adds only what a run needs
+//! beyond them (the sizes resolved for a state dimension, the initialisation, the seed and the
+//! threads).
 
-use serde::{Deserialize, Serialize};
+pub use dha_vocab::{Activation, ModelKind, ModelSpec, Precision, TrainingSpec};
 
 use crate::data::linear::LinearConfig;
 use crate::data::mini_cheetah::MiniCheetahConfig;
 use crate::data::trajectories::TrajectoriesConfig;
 use crate::error::KoopmanError;
 use crate::model::{Hidden, InitScheme, Model, ModelShape};
-pub use crate::nn::Precision;
-use crate::nn::{Activation, IsoLayout};
+use crate::nn::IsoLayout;
 use crate::real::Real;
 use crate::symmetry::StateSymmetry;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ModelKind {
-    /// Dynamics autoencoder without symmetry.
-    Dae,
-    /// DAE trained with one uniformly drawn group element applied to every state of each
-    /// mini-batch.
-    DaeAug,
-    /// Equivariant DAE.
-    Edae,
-}
-
-/// The architecture.
+/// The shape a model is built with: its kind and sizes, resolved from a job's
+/// [`ModelSpec`] and the state's dimension ([`ModelConfig::of`]), and how it starts.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModelConfig {
     pub kind: ModelKind,
@@ -37,34 +30,38 @@ pub struct ModelConfig {
     /// Linear maps per encoder and per decoder (`layers - 1` hidden layers and a head).
     pub layers: usize,
     pub activation: Activation,
-    /// Weight `w` of the latent prediction loss.
-    pub latent_weight: f64,
     /// How the encoder and decoder start.
     pub init: InitScheme,
 }
 
-/// The optimisation.
+impl ModelConfig {
+    /// The model a job's `spec` names for states of `state_dim` dimensions: `|Z| = ceil(ratio
+    /// |X|)` and the hidden width raised to the next power of two below `|Z|` (SPEC 7,
+    /// [`ModelSpec::latent_dim`], [`ModelSpec::effective_hidden`]), started as the paper's code
+    /// starts it.
+    pub fn of(spec: &ModelSpec, state_dim: usize) -> ModelConfig {
+        ModelConfig {
+            kind: spec.kind,
+            latent_dim: spec.latent_dim(state_dim),
+            hidden: spec.effective_hidden(state_dim),
+            layers: spec.layers,
+            activation: spec.activation,
+            init: InitScheme::PAPER,
+        }
+    }
+}
+
+/// How a model is trained: the job's training hyper-parameters as the job names them, the
+/// weight of the loss's latent term, the seed and the threads.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainConfig {
-    pub epochs: u32,
-    pub batch_size: usize,
-    pub lr: f64,
-    /// Horizon `H` of the training windows.
-    pub horizon: usize,
-    /// Horizon of the validation windows.
-    pub eval_horizon: usize,
-    /// Horizon of the test windows.
-    pub test_horizon: usize,
-    /// Early-stopping patience in validation checks.
-    pub patience: u32,
-    /// Epochs between validation checks.
-    pub val_every: u32,
+    pub hyper: TrainingSpec,
+    /// Weight `w` of the latent prediction loss (a job's `model.latent_weight`).
+    pub latent_weight: f64,
     /// Seed of the initialisation, the mini-batch order and the augmentation draws.
     pub seed: u64,
-    /// Threads for the matrix products (1: sequential).
+    /// Threads for the matrix products (1: sequential). No number depends on it.
     pub threads: usize,
-    /// Precision of the training step's products.
-    pub precision: Precision,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -82,6 +79,12 @@ pub struct RunConfig {
 }
 
 impl TrainConfig {
+    /// The training of a job: its `training` section, the latent weight of its `model`
+    /// section, its seed.
+    pub fn of(model: &ModelSpec, training: &TrainingSpec, seed: u64, threads: usize) -> TrainConfig {
+        TrainConfig { hyper: training.clone(), latent_weight: model.latent_weight, seed, threads }
+    }
+
     /// The parallelism of the matrix products.
     pub fn par(&self) -> faer::Par {
         crate::par::parallelism(self.threads)

@@ -101,7 +101,7 @@ pub fn checks(epochs: u32, val_every: u32) -> u32 {
 
 /// The work of `config` on `data` (the dataset [`crate::experiment::load_dataset`] gives it).
 pub fn workload(config: &RunConfig, data: &Dataset) -> Result<Workload, KoopmanError> {
-    let t = &config.train;
+    let t = &config.train.hyper;
     let model = build_model::<f32>(&config.model, &data.symmetry)?;
     let kind = config.model.kind;
     let lens = |ts: &[Trajectory], h: usize| -> Vec<usize> {
@@ -141,17 +141,17 @@ fn epoch_step_flops(model: &crate::model::Model<f32>, data: &Dataset, batch: usi
 /// of a full batch on its model and precision, its validation pass and its test pass on a prefix
 /// of its own trajectories, on `config.train.threads` threads.
 pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed, KoopmanError> {
-    let t = &config.train;
+    let (t, train) = (&config.train.hyper, &config.train);
     let sym = &data.symmetry;
     let model = build_model::<f32>(&config.model, sym)?;
     let stepped = model.with_precision(t.precision)?;
-    let threads = Threads::new(t.threads)?;
+    let threads = Threads::new(train.threads)?;
     let lens: Vec<usize> = data.train.iter().map(Trajectory::len).collect();
     let on = (lens.as_slice(), t.batch_size);
-    let (step, states) = time_step_on(&stepped, on, t.horizon, config.model.latent_weight, &threads, seconds / 2.0);
+    let (step, states) = time_step_on(&stepped, on, t.horizon, train.latent_weight, &threads, seconds / 2.0);
     let windows = lens.iter().map(|l| l.saturating_sub(t.horizon)).sum::<usize>().min(t.batch_size);
     let step_gflop = step_flops_on(&model, windows, t.horizon, states.round() as usize) / 1e9;
-    let params = model.init(&mut stream(t.seed, 1));
+    let params = model.init(&mut stream(train.seed, 1));
     let kind = config.model.kind;
     let map = (kind == crate::config::ModelKind::Edae).then(|| sym.to_model());
 
@@ -161,9 +161,9 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
     let val_lens: Vec<usize> = val.iter().map(Trajectory::len).collect();
     let val_seconds = threads.install(|par| {
         let mut work = EvalWork::new(&model, t.eval_horizon);
-        window_loss(&model, &params, &val_series, config.model.latent_weight, &mut work, par);
+        window_loss(&model, &params, &val_series, train.latent_weight, &mut work, par);
         median_of(seconds / 4.0, || {
-            window_loss(&model, &params, &val_series, config.model.latent_weight, &mut work, par);
+            window_loss(&model, &params, &val_series, train.latent_weight, &mut work, par);
         })
     });
 
@@ -172,7 +172,7 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
     let mut cut = data.clone();
     cut.test = sample(&data.test, t.test_horizon, orbit);
     let test_lens: Vec<usize> = evaluated(&cut, kind, &cut.test).iter().map(Trajectory::len).collect();
-    let how = Evaluation { horizon: t.test_horizon, threads: t.threads };
+    let how = Evaluation { horizon: t.test_horizon, threads: train.threads };
     // Once for its errors (and as a warm-up), then timed: the same call cannot fail again.
     evaluate_test(&model, &params, &cut, kind, how)?;
     let test_seconds = median_of(seconds / 4.0, || {

@@ -25,8 +25,8 @@ use crate::nn::{NetWork, Weights};
 use crate::par::{run_tasks, workers};
 use crate::real::Real;
 
-/// Windows per evaluation task, at most.
-pub const EVAL_WINDOWS: usize = 256;
+/// Windows per evaluation task, at most (the vocabulary's, which the memory estimate counts by).
+pub use dha_vocab::sizes::EVAL_WINDOWS;
 
 /// A trajectory in model coordinates and precision: `dim x len`, column-major (sample-major:
 /// state `f` at `f dim ..`).

@@ -91,7 +91,7 @@ pub fn load_dataset(system: &SystemConfig, train_horizon: usize) -> Result<Datas
 /// Runs `config` end to end.
 pub fn run(config: &RunConfig, hooks: &mut Hooks<'_>) -> Result<RunReport, KoopmanError> {
     let loading = std::time::Instant::now();
-    let data = load_dataset(&config.system, config.train.horizon)?;
+    let data = load_dataset(&config.system, config.train.hyper.horizon)?;
     let data_seconds = loading.elapsed().as_secs_f64();
     let mut report = run_on(&data, config, hooks)?;
     report.timing.data = data_seconds;
@@ -106,7 +106,7 @@ pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Resu
 /// [`run`] with checkpoints of its training (see [`crate::train::train_with`]).
 pub fn run_with(config: &RunConfig, hooks: &mut Hooks<'_>, checkpoints: Checkpointing<'_>) -> Result<RunReport, KoopmanError> {
     let loading = std::time::Instant::now();
-    let data = load_dataset(&config.system, config.train.horizon)?;
+    let data = load_dataset(&config.system, config.train.hyper.horizon)?;
     let data_seconds = loading.elapsed().as_secs_f64();
     let mut report = run_on_with(&data, config, hooks, checkpoints)?;
     report.timing.data = data_seconds;
@@ -120,14 +120,14 @@ pub fn run_on_with(
     hooks: &mut Hooks<'_>,
     checkpoints: Checkpointing<'_>,
 ) -> Result<RunReport, KoopmanError> {
-    let t = &config.train;
+    let t = &config.train.hyper;
     data.check_horizons(Horizons { train: t.horizon, eval: t.eval_horizon, test: t.test_horizon })?;
     let sym = &data.symmetry;
     let model = build_model::<f32>(&config.model, sym)?;
     let kind = config.model.kind;
     let map = (kind == ModelKind::Edae).then(|| sym.to_model());
     let (train_s, val_s) = (series(&data.train, data.state_dim(), map), series(&evaluated(data, kind, &data.val), data.state_dim(), map));
-    let test_h = config.train.test_horizon;
+    let test_h = config.train.hyper.test_horizon;
     check_test_horizon(data, kind, test_h)?;
     let augment: Vec<Vec<f32>> = if kind == ModelKind::DaeAug {
         sym.representation().matrices().iter().map(|m| m.iter().map(|&v| v as f32).collect()).collect()
@@ -135,7 +135,7 @@ pub fn run_on_with(
         Vec::new()
     };
     let training = TrainingData { train: &train_s, val: &val_s, augment: &augment };
-    let trained = train_with(&model, training, (&config.train, config.model.latent_weight), hooks, checkpoints)?;
+    let trained = train_with(&model, training, &config.train, hooks, checkpoints)?;
     if (hooks.cancelled)() {
         return Err(KoopmanError::Cancelled);
     }
@@ -175,7 +175,8 @@ pub fn run_on_with(
         resumed_epochs: trained.resumed_epochs,
         model: TrainedModel {
             config: config.model.clone(),
-            precision: config.train.precision,
+            latent_weight: config.train.latent_weight,
+            precision: config.train.hyper.precision,
             params: trained.params,
             symmetry: sym.clone(),
             standardization: data.standardization.clone(),
@@ -189,6 +190,8 @@ pub fn run_on_with(
 #[derive(Clone, Debug)]
 pub struct TrainedModel {
     pub config: ModelConfig,
+    /// The weight of its loss's latent term (recorded in its file; a forecast never reads it).
+    pub latent_weight: f64,
     /// The precision of its training step's products (evaluation is always f32).
     pub precision: Precision,
     pub params: Vec<f32>,

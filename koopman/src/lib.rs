@@ -64,7 +64,7 @@ pub mod real;
 pub mod symmetry;
 pub mod train;
 
-pub use config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
+pub use config::{Activation, ModelConfig, ModelKind, ModelSpec, RunConfig, SystemConfig, TrainConfig, TrainingSpec, build_model};
 pub use error::KoopmanError;
 pub use experiment::{
     Evaluation, RunReport, TestEvaluation, Timing, TrainedModel, evaluate_test, run, run_on, run_on_with, run_with,

@@ -371,7 +371,7 @@ impl<T: Real> Model<T> {
     pub fn with_precision(&self, precision: Precision) -> Result<Model<T>, KoopmanError> {
         // Only f32 runs the machine's bf16 instructions; f64 computes their exact reference.
         if T::as_f32(&[]).is_some() {
-            precision.check()?;
+            crate::nn::precision::check(precision)?;
         }
         let mut m = self.clone();
         m.enc.set_precision(precision);

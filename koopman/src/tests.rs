@@ -6,7 +6,7 @@ use faer::Par;
 use rand::Rng;
 use rand::seq::SliceRandom;
 
-use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, build_model};
+use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, TrainingSpec, build_model};
 use crate::data::linear::LinearConfig;
 use crate::eval::koopman_eigenvalues;
 use crate::hooks::Hooks;
@@ -62,7 +62,6 @@ fn edae_config(latent: usize, hidden: usize) -> ModelConfig {
         hidden,
         layers: 4,
         activation: Activation::Elu,
-        latent_weight: 0.1,
         init: InitScheme::PAPER,
     }
 }
@@ -354,21 +353,24 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
             hidden: 20,
             layers: 3,
             activation: Activation::Elu,
-            latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
             init: InitScheme::PAPER,
         },
         train: TrainConfig {
-            epochs,
-            batch_size: 256,
-            lr: 3e-3,
-            horizon: 2,
-            eval_horizon: 10,
-            test_horizon: 20,
-            patience: 50,
-            val_every: 2,
+            hyper: TrainingSpec {
+                epochs,
+                batch_size: 256,
+                lr: 3e-3,
+                horizon: 2,
+                eval_horizon: 10,
+                test_horizon: 20,
+                patience: 50,
+                val_every: 2,
+                precision: crate::Precision::F32,
+                checkpoint_every: None,
+            },
+            latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
             seed,
             threads: 1,
-            precision: crate::Precision::F32,
         },
     }
 }
@@ -421,7 +423,7 @@ fn results_do_not_depend_on_the_thread_count() {
     {
         let (mut on_epoch, cancelled) = quiet();
         let mut one = tiny_run(kind, 3, 6);
-        one.train.precision = precision;
+        one.train.hyper.precision = precision;
         if precision == crate::Precision::Bf16 {
             // Sizes where the rule runs some products in bf16 (the eDAE's 25 copies of C5's
             // regular representation: blocks of 25 and 50) and keeps others in f32 (the state's
@@ -790,21 +792,24 @@ pub(crate) fn reference_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfi
             hidden: 128,
             layers: 5,
             activation: Activation::Elu,
-            latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
             init: InitScheme::PAPER,
         },
         train: TrainConfig {
-            epochs,
-            batch_size: 1024,
-            lr: 1e-3,
-            horizon: 2,
-            eval_horizon: 20,
-            test_horizon: 99,
-            patience: 50,
-            val_every: epochs,
+            hyper: TrainingSpec {
+                epochs,
+                batch_size: 1024,
+                lr: 1e-3,
+                horizon: 2,
+                eval_horizon: 20,
+                test_horizon: 99,
+                patience: 50,
+                val_every: epochs,
+                precision: crate::Precision::F32,
+                checkpoint_every: None,
+            },
+            latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
             seed,
             threads: 1,
-            precision: crate::Precision::F32,
         },
     }
 }
@@ -838,7 +843,6 @@ fn learns_as_fast_as_the_reference_implementation_on_its_own_data() {
                 &model,
                 crate::train::TrainingData { train: &train_s, val: &val_s, augment: &[] },
                 &cfg.train,
-                cfg.model.latent_weight,
                 &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
             )
             .unwrap();
@@ -875,9 +879,9 @@ fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit()
     for kind in [ModelKind::DaeAug, ModelKind::Edae] {
         let mut cfg = tiny_run(kind, 9, 7);
         // Several batches an epoch, a validation every other epoch, early stopping possible.
-        cfg.train.batch_size = 64;
-        cfg.train.patience = 2;
-        let data = crate::experiment::load_dataset(&cfg.system, cfg.train.horizon).unwrap();
+        cfg.train.hyper.batch_size = 64;
+        cfg.train.hyper.patience = 2;
+        let data = crate::experiment::load_dataset(&cfg.system, cfg.train.hyper.horizon).unwrap();
         let (mut on_epoch, cancelled) = quiet();
         let clean = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
         let sink = Everything(std::sync::Mutex::new(Vec::new()));

@@ -39,19 +39,8 @@ use crate::optim::{Adam, AdamState};
 use crate::par::{Threads, run_tasks, workers};
 use crate::real::Real;
 
-/// Decoder columns a chunk of a training batch would have if its windows shared no state
-/// (windows times `2H + 1`). A training split's windows share many: a mini-cheetah chunk of 15
-/// sorted windows decodes about 630 columns, so a layer's input and output stay in L2. Measured
-/// by `dha bench train` (mini-cheetah DAE, bf16 windows/s; AMD EPYC Zen 4): 640 columns 1,595,
-/// 960 columns 1,736, 1,280 columns 1,670; the synthetic sizes are the same at 640 and 960.
-pub const CHUNK_COLUMNS: usize = 960;
-/// Most gradient groups of a batch, hence most threads one step can use.
-pub const MAX_GROUPS: usize = 8;
-
-/// Windows per chunk for batches of up to `windows` windows of horizon `h`.
-pub fn chunk_windows(windows: usize, h: usize) -> usize {
-    (CHUNK_COLUMNS / (2 * h + 1)).clamp(1, windows.max(1))
-}
+/// The step's sizes are the vocabulary's, which the memory estimate counts by too.
+pub use dha_vocab::sizes::{CHUNK_COLUMNS, MAX_GROUPS, chunk_windows};
 
 /// Chunks and groups of a step of `b` windows.
 #[derive(Clone, Copy, Debug)]
@@ -65,7 +54,7 @@ struct Plan {
 impl Plan {
     fn new(b: usize, chunk: usize) -> Plan {
         let chunks = b.div_ceil(chunk);
-        Plan { b, chunk, chunks, groups: chunks.min(MAX_GROUPS) }
+        Plan { b, chunk, chunks, groups: dha_vocab::sizes::groups(chunks) }
     }
 
     /// Chunks of group `g`.
@@ -537,10 +526,9 @@ pub fn train<T: Real>(
     model: &Model<T>,
     data: TrainingData<'_, T>,
     config: &TrainConfig,
-    latent_weight: f64,
     hooks: &mut Hooks<'_>,
 ) -> Result<Trained<T>, KoopmanError> {
-    train_with(model, data, (config, latent_weight), hooks, Checkpointing::default())
+    train_with(model, data, config, hooks, Checkpointing::default())
 }
 
 /// [`train`] with checkpoints: `checkpoints.resume` continues a run from a state its sink saved
@@ -549,27 +537,25 @@ pub fn train<T: Real>(
 pub fn train_with<T: Real>(
     model: &Model<T>,
     data: TrainingData<'_, T>,
-    (config, latent_weight): (&TrainConfig, f64),
+    config: &TrainConfig,
     hooks: &mut Hooks<'_>,
     checkpoints: Checkpointing<'_>,
 ) -> Result<Trained<T>, KoopmanError> {
     let threads = Threads::new(config.threads)?;
-    threads.run_with_hooks(hooks, |progress, par| {
-        train_loop(model, data, config, latent_weight, (progress, checkpoints), par)
-    })
+    threads.run_with_hooks(hooks, |progress, par| train_loop(model, data, config, (progress, checkpoints), par))
 }
 
 fn train_loop<T: Real>(
     model: &Model<T>,
     TrainingData { train, val, augment }: TrainingData<'_, T>,
     config: &TrainConfig,
-    latent_weight: f64,
     (progress, checkpoints): (&mut dyn Progress, Checkpointing<'_>),
     par: Par,
 ) -> Result<Trained<T>, KoopmanError> {
     let start = Instant::now();
+    let latent_weight = config.latent_weight;
     let mut validation_seconds = 0.0;
-    let h = config.horizon;
+    let h = config.hyper.horizon;
     let mut all = windows(train, h);
     if all.is_empty() {
         return Err(KoopmanError::config(
@@ -577,24 +563,24 @@ fn train_loop<T: Real>(
             format!("no training window of {} states fits the data", h + 1),
         ));
     }
-    if let Some(short) = val.iter().find(|v| v.len <= config.eval_horizon) {
+    if let Some(short) = val.iter().find(|v| v.len <= config.hyper.eval_horizon) {
         return Err(KoopmanError::config(
             "training.eval_horizon",
             format!(
                 "a validation trajectory has {} states, too few for windows of {}",
                 short.len,
-                config.eval_horizon + 1
+                config.hyper.eval_horizon + 1
             ),
         ));
     }
-    let batch = config.batch_size.min(all.len()).max(1);
+    let batch = config.hyper.batch_size.min(all.len()).max(1);
     let mut params = model.init(&mut stream(config.seed, 1));
     // The step runs at the configured precision; validation (and evaluation) in f32.
-    let stepped = model.with_precision(config.precision)?;
+    let stepped = model.with_precision(config.hyper.precision)?;
     let mut order_rng = stream(config.seed, 2);
     let mut aug_rng = stream(config.seed, 3);
-    let mut stepper = Stepper::new(&stepped, batch, h, config.lr);
-    let mut eval = EvalWork::new(model, config.eval_horizon);
+    let mut stepper = Stepper::new(&stepped, batch, h, config.hyper.lr);
+    let mut eval = EvalWork::new(model, config.hyper.eval_horizon);
     let mut best = params.clone();
     let mut best_val = f64::INFINITY;
     let mut best_epoch = 0;
@@ -618,7 +604,7 @@ fn train_loop<T: Real>(
         history = state.history.clone();
         epoch = state.epochs_done;
         resumed = state.in_epoch;
-        if resumed.is_none() && epoch > 0 && (epoch >= config.epochs || stopped_early(&history, config)) {
+        if resumed.is_none() && epoch > 0 && (epoch >= config.hyper.epochs || stopped_early(&history, config)) {
             // The run had ended: nothing left but its result.
             return Ok(Trained {
                 params: best,
@@ -666,7 +652,7 @@ fn train_loop<T: Real>(
                 history: s.history.to_vec(),
             })
         };
-    while epoch < config.epochs {
+    while epoch < config.hyper.epochs {
         epoch += 1;
         let (mut sum, mut seen, skip) = match resumed.take() {
             Some(p) => (p.sum, p.seen, p.batches),
@@ -720,7 +706,7 @@ fn train_loop<T: Real>(
             prediction: sum.prediction / s,
             latent: sum.latent / s,
         };
-        let validate = epoch % config.val_every == 0 || epoch == config.epochs;
+        let validate = epoch % config.hyper.val_every == 0 || epoch == config.hyper.epochs;
         let mut val_loss = None;
         if validate {
             if progress.cancelled() {
@@ -753,10 +739,10 @@ fn train_loop<T: Real>(
         };
         progress.epoch(&report);
         history.push(report);
-        if validate && bad_checks >= config.patience {
+        if validate && bad_checks >= config.hyper.patience {
             break;
         }
-        if epoch < config.epochs
+        if epoch < config.hyper.epochs
             && let Some(sink) = checkpoints.sink
             && sink.due(Boundary { epochs_done: epoch, end_of_epoch: true })
         {
@@ -792,13 +778,13 @@ fn stopped_early(history: &[EpochReport], config: &TrainConfig) -> bool {
             }
         }
     }
-    history.last().is_some_and(|r| r.val_loss.is_some()) && bad >= config.patience
+    history.last().is_some_and(|r| r.val_loss.is_some()) && bad >= config.hyper.patience
 }
 
 /// A state a run can resume from: the sizes of this model and data, and an order of exactly
 /// these `windows`.
 fn check_state<T>(state: &TrainState<T>, n_params: usize, windows: &[(u32, u32)]) -> Result<(), KoopmanError> {
-    let bad = |what: String| Err(KoopmanError::config("checkpoint", what));
+    let bad = |what: String| Err(KoopmanError::Checkpoint(what));
     if state.params.len() != n_params
         || state.best.len() != n_params
         || state.adam.m.len() != n_params

@@ -71,7 +71,6 @@ fn allocations_per_five_steps(kind: ModelKind, precision: Precision, threads: us
         hidden: 40,
         layers: 4,
         activation: Activation::Elu,
-        latent_weight: 0.5,
         init: InitScheme::PAPER,
     };
     let model = build_model::<f32>(&config, &sym).unwrap().with_precision(precision).unwrap();
@@ -104,7 +103,7 @@ fn allocations_per_five_steps(kind: ModelKind, precision: Precision, threads: us
 
 /// f32, and bf16 where this CPU has it.
 fn precisions() -> Vec<Precision> {
-    Precision::ALL.into_iter().filter(|p| p.check().is_ok()).collect()
+    Precision::ALL.into_iter().filter(|p| dha_koopman::nn::precision::check(*p).is_ok()).collect()
 }
 
 #[test]

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::sync::{Mutex, OnceLock};
 
 use dha_koopman::artifact::{self, ModelFile, Record, SaveInput, Tensor, Values, container};
-use dha_koopman::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig};
+use dha_koopman::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, TrainingSpec};
 use dha_koopman::data::linear::{self, LinearConfig};
 use dha_koopman::data::npy;
 use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
@@ -471,21 +471,24 @@ fn run_config() -> RunConfig {
             hidden: 20,
             layers: 3,
             activation: Activation::Elu,
-            latent_weight: 0.1,
             init: InitScheme::PAPER,
         },
         train: TrainConfig {
-            epochs: 2,
-            batch_size: 256,
-            lr: 3e-3,
-            horizon: 2,
-            eval_horizon: 10,
-            test_horizon: 20,
-            patience: 50,
-            val_every: 1,
+            hyper: TrainingSpec {
+                epochs: 2,
+                batch_size: 256,
+                lr: 3e-3,
+                horizon: 2,
+                eval_horizon: 10,
+                test_horizon: 20,
+                patience: 50,
+                val_every: 1,
+                precision: Precision::F32,
+                checkpoint_every: None,
+            },
+            latent_weight: 0.1,
             seed: 4,
             threads: 1,
-            precision: Precision::F32,
         },
     }
 }
@@ -560,8 +563,8 @@ fn check_checkpoint(bytes: &[u8]) {
     let Ok(state) = artifact::load_checkpoint(bytes, &job()) else { return };
     let config = run_config();
     match quiet(|h| dha_koopman::experiment::run_with(&config, h, Checkpointing { sink: None, resume: Some(&state) })) {
-        Ok(report) => assert!(report.epochs <= config.train.epochs.max(state.epochs_done)),
-        Err(KoopmanError::Config { field, .. }) => assert_eq!(field, "checkpoint"),
+        Ok(report) => assert!(report.epochs <= config.train.hyper.epochs.max(state.epochs_done)),
+        Err(KoopmanError::Checkpoint(_)) => {}
         Err(KoopmanError::Diverged { .. }) => {}
         Err(e) => panic!("resuming from a checkpoint that loads: {e}"),
     }
@@ -628,7 +631,8 @@ fn a_checkpoint_naming_windows_that_do_not_exist_is_refused() {
         let config = run_config();
         let e = quiet(|h| dha_koopman::experiment::run_with(&config, h, Checkpointing { sink: None, resume: Some(&back) }))
             .unwrap_err();
-        assert!(matches!(&e, KoopmanError::Config { field, .. } if field == "checkpoint"), "{e}");
+        assert!(matches!(&e, KoopmanError::Checkpoint(_)), "{e}");
+        assert!(e.to_string().starts_with("checkpoint: "), "{e}");
         assert!(e.to_string().contains("window"), "{e}");
     }
 }

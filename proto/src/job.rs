@@ -4,9 +4,13 @@
 //! spec (with its seed) alone determines the run's numbers on one machine. Users write partial
 //! specs ([`JobDraft`], the same shape with optional fields); [`JobDraft::resolve`] fills the
 //! defaults of SPEC section 7 (which depend on the system and the model kind) and validates.
+//! The model's and the training's hyper-parameters are the vocabulary's ([`ModelSpec`],
+//! [`TrainingSpec`], from `dha-vocab`), which the trainer takes as they are; this module adds
+//! the system, the seed, the drafts with their defaults, validation and the job's identity.
 //!
 //! Since protocol version 1.
 
+pub use dha_vocab::{Activation, ModelKind, ModelSpec, Precision, TrainingSpec};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -122,119 +126,6 @@ pub enum NoopFailure {
     Nan,
     /// Reports invalid input data.
     BadData,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ModelKind {
-    /// Dynamics autoencoder, no symmetry.
-    Dae,
-    /// DAE trained with one random group element applied to each mini-batch.
-    DaeAug,
-    /// Equivariant DAE.
-    Edae,
-}
-
-impl ModelKind {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            ModelKind::Dae => "dae",
-            ModelKind::DaeAug => "dae_aug",
-            ModelKind::Edae => "edae",
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    Elu,
-    Relu,
-}
-
-impl Activation {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Activation::Elu => "elu",
-            Activation::Relu => "relu",
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ModelSpec {
-    pub kind: ModelKind,
-    /// |Z| = ceil(latent_ratio |X|).
-    pub latent_ratio: f64,
-    /// Hidden width before the power-of-two rule (raised to the next power of two when |Z| is
-    /// larger).
-    pub hidden: usize,
-    /// Layers of the encoder and of the decoder: layers - 1 hidden layers, then a linear head.
-    pub layers: usize,
-    pub activation: Activation,
-    /// Weight w of the latent prediction loss.
-    pub latent_weight: f64,
-}
-
-/// The precision of the training step's matrix products.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Precision {
-    /// f32 everywhere (the default).
-    #[default]
-    F32,
-    /// The encoder's and decoder's products with bf16 operands and f32 sums (AMX or AVX-512
-    /// BF16); everything else f32.
-    Bf16,
-}
-
-impl Precision {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Precision::F32 => "f32",
-            Precision::Bf16 => "bf16",
-        }
-    }
-
-    /// Whether this is the default (`f32`): left out of the spec's serialised form, so jobs
-    /// written before the field existed keep their identity (`config_hash`).
-    pub fn is_default(&self) -> bool {
-        *self == Precision::F32
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrainingSpec {
-    pub epochs: u32,
-    pub batch_size: usize,
-    pub lr: f64,
-    /// Prediction horizon H of the training windows (H + 1 states).
-    pub horizon: usize,
-    /// Horizon of the validation windows.
-    pub eval_horizon: usize,
-    /// Horizon of the test windows.
-    pub test_horizon: usize,
-    /// Early-stopping patience, counted in validation checks.
-    pub patience: u32,
-    /// Epochs between validation checks.
-    pub val_every: u32,
-    /// Precision of the training step's products (omitted when `f32`).
-    #[serde(default, skip_serializing_if = "Precision::is_default")]
-    pub precision: Precision,
-    /// A checkpoint every this many epochs (the worker's `--checkpoint-secs` sets the least time
-    /// between two); 0 turns checkpoints off; absent: every 10. Not part of the job's identity
-    /// (`config_hash`): it changes no number.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub checkpoint_every: Option<u32>,
-}
-
-impl TrainingSpec {
-    /// Epochs between checkpoints (0: none).
-    pub fn checkpoint_every(&self) -> u32 {
-        self.checkpoint_every.unwrap_or(10)
-    }
 }
 
 /// A job as users write it: the shape of [`JobSpec`] with every defaultable field optional.
@@ -363,10 +254,7 @@ impl JobDraft {
                 Family::Synthetic => Activation::Elu,
                 Family::MiniCheetah => Activation::Relu,
             }),
-            latent_weight: m.latent_weight.unwrap_or(match kind {
-                ModelKind::Edae => 0.1,
-                ModelKind::Dae | ModelKind::DaeAug => 1.0,
-            }),
+            latent_weight: m.latent_weight.unwrap_or(default_latent_weight(kind)),
         };
         let t = &self.training;
         let training = match family {
@@ -398,6 +286,15 @@ impl JobDraft {
         let spec = JobSpec { system, model, training, seed: self.seed.unwrap_or(0) };
         spec.validate()?;
         Ok(spec)
+    }
+}
+
+/// The latent loss weight the paper's code used for a model kind: 0.1 for the eDAE, 1.0 for
+/// the DAE and DAE_aug (SPEC 7).
+pub fn default_latent_weight(kind: ModelKind) -> f64 {
+    match kind {
+        ModelKind::Edae => 0.1,
+        ModelKind::Dae | ModelKind::DaeAug => 1.0,
     }
 }
 
@@ -586,16 +483,15 @@ impl JobSpec {
         Ok(())
     }
 
-    /// |Z| = ceil(latent_ratio |X|).
+    /// |Z| = ceil(latent_ratio |X|) ([`ModelSpec::latent_dim`]).
     pub fn latent_dim(&self, state_dim: usize) -> usize {
-        (self.model.latent_ratio * state_dim as f64 - 1e-9).ceil().max(1.0) as usize
+        self.model.latent_dim(state_dim)
     }
 
-    /// The hidden width actually used: `model.hidden`, raised to the next power of two when
-    /// |Z| exceeds it (|Z| = 150 with hidden 128 gives 256).
+    /// The hidden width actually used ([`ModelSpec::effective_hidden`]): `model.hidden`, raised
+    /// to the next power of two when |Z| exceeds it (|Z| = 150 with hidden 128 gives 256).
     pub fn effective_hidden(&self, state_dim: usize) -> usize {
-        let latent = self.latent_dim(state_dim);
-        if latent > self.model.hidden { latent.next_power_of_two() } else { self.model.hidden }
+        self.model.effective_hidden(state_dim)
     }
 
     /// Canonical hash of everything but the seed: two jobs with the same hash and seed are the

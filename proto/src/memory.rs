@@ -26,13 +26,9 @@ const RESIDENT_MODEL: u64 = 865;
 const RESIDENT_DATA: u64 = 1213;
 const RESIDENT_WORK: u64 = 472;
 
-/// Training windows a chunk of a batch aims at: the trainer's `CHUNK_COLUMNS` decoder columns.
-pub const CHUNK_COLUMNS: usize = 960;
-/// Gradient groups of a training step at most (the trainer's `MAX_GROUPS`).
-pub const MAX_GROUPS: usize = 8;
-/// Windows of one evaluation task at most (the evaluator's `EVAL_WINDOWS`; a task holds at most
-/// `EVAL_WINDOWS + h` states).
-pub const EVAL_WINDOWS: usize = 256;
+// The trainer's own sizes: its chunks of a batch, gradient groups, evaluation tasks and row
+// padding are the vocabulary's, which the trainer allocates by.
+use dha_vocab::sizes::{EVAL_WINDOWS, chunk_windows, groups};
 
 /// The linear systems' trajectories per split (train, validation, test).
 const LINEAR_SPLITS: (u64, u64, u64) = (118, 26, 26);
@@ -146,7 +142,7 @@ pub fn known_shape(spec: &JobSpec) -> Option<DataShape> {
 
 /// Rows rounded up to whole 16-sample panels, as the trainer's buffers are.
 fn padded(n: u64) -> u64 {
-    n.div_ceil(16) * 16
+    dha_vocab::sizes::padded(n as usize) as u64
 }
 
 /// The peak memory of `spec` on data of `shape` (`None`: [`known_shape`], when there is one).
@@ -181,9 +177,9 @@ pub fn estimate(spec: &JobSpec, shape: Option<&DataShape>) -> MemoryEstimate {
 
     let t = &spec.training;
     let (b, hz) = (t.batch_size as u64, t.horizon as u64);
-    let chunk = ((CHUNK_COLUMNS as u64) / (2 * hz + 1)).clamp(1, b);
+    let chunk = chunk_windows(t.batch_size, t.horizon) as u64;
     let chunks = b.div_ceil(chunk);
-    let groups = chunks.min(MAX_GROUPS as u64);
+    let groups = groups(chunks as usize) as u64;
     // Parameters, their best copy, Adam's two moments, one gradient per group, and the dense
     // form of the weights (the step's, each workspace's, the evaluation's).
     let model = 4 * (params * (4 + groups) + dense * if edae { 3 } else { 2 });

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::Args;
 use dha_proto::{JobSpec, Sweep};
-use dha_worker::execute::{CheckpointPlan, ExecContext, execute, provenance};
+use dha_exec::execute::{CheckpointPlan, ExecContext, execute, provenance};
 use serde::Serialize;
 
 use super::median;

@@ -8,8 +8,8 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 use dha_proto::JobSpec;
-use dha_worker::cost::{Options, job_costs};
-use dha_worker::execute::{ExecContext, execute};
+use dha_exec::cost::{Options, job_costs};
+use dha_exec::execute::{ExecContext, execute};
 use serde::Serialize;
 
 use crate::cli::calibration;

@@ -194,7 +194,7 @@ async fn upload_models(
     let start = Instant::now();
     let mut done = 0;
     for lease in leases {
-        let job = dha_worker::execute::provenance(&lease.spec);
+        let job = dha_exec::execute::provenance(&lease.spec);
         let file = dha_koopman::artifact::save_noop(job, env!("CARGO_PKG_VERSION"), bytes, lease.spec.seed)?;
         let reference = BlobRef { sha256: dha_koopman::artifact::sha256_hex(&file), size: file.len() as u64 };
         let mut from = 0;
@@ -206,7 +206,7 @@ async fn upload_models(
             }
             from = ack.received;
         }
-        let result = dha_worker::execute::execute(&lease.spec, &dha_worker::execute::ExecContext::new(".".into(), 1), &mut |_| {})
+        let result = dha_exec::execute::execute(&lease.spec, &dha_exec::execute::ExecContext::new(".".into(), 1), &mut |_| {})
             .map_err(|f| anyhow::anyhow!("{}", f.message))?
             .result;
         let delivery = Delivery {

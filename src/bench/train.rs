@@ -211,18 +211,11 @@ pub(super) fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
     Ok(out)
 }
 
-/// The model of a case: hidden 256, 5 layers, the paper's latent weights.
+/// The model of a case: hidden 256, 5 layers.
 pub(super) fn model_config(case: &Case, kind: ModelKind) -> ModelConfig {
-    ModelConfig {
-        kind,
-        latent_dim: case.latent,
-        hidden: 256,
-        layers: 5,
-        activation: case.activation,
-        latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
-        init: InitScheme::PAPER,
-    }
+    ModelConfig { kind, latent_dim: case.latent, hidden: 256, layers: 5, activation: case.activation, init: InitScheme::PAPER }
 }
+
 
 pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
@@ -280,7 +273,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
             let mut rounds = vec![Vec::new(); models.len()];
             for _ in 0..args.rounds {
                 for (model, times) in models.iter().zip(&mut rounds) {
-                    let (b, h, w) = (case.batch, case.horizon, config.latent_weight);
+                    let (b, h, w) = (case.batch, case.horizon, dha_proto::job::default_latent_weight(config.kind));
                     times.push(match args.windows {
                         BenchWindows::Distinct => (time_step(model, b, h, w, &threads, args.seconds), b * (h + 1)),
                         BenchWindows::Recording => {
@@ -316,7 +309,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     case: case.name,
                     group: case.group.to_owned(),
                     model: name,
-                    precision: precision.name(),
+                    precision: precision.as_str(),
                     isa: (precision == Precision::Bf16).then(|| isa.as_ref().map(|i| i.name()).unwrap_or("none")),
                     threads: args.threads,
                     windows_per_s: case.batch as f64 / t.seconds,

@@ -10,7 +10,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use dha_worker::cost::Calibration;
+use dha_exec::cost::Calibration;
 
 /// The calibration of this machine and build: read from the cache at its default place (an
 /// empty one when the file is missing, unreadable or of another machine or build, or when

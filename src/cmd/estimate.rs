@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 use dha_proto::Sweep;
-use dha_worker::cost::{Options, SweepEstimate, duration, estimate};
+use dha_exec::cost::{Options, SweepEstimate, duration, estimate};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::calibration;
@@ -53,8 +53,8 @@ pub fn estimate_command(args: &EstimateArgs) -> anyhow::Result<()> {
         anyhow::bail!("--calibration-seconds: give a positive number of seconds");
     }
     let (_, _, sweep) = read_sweep(&args.sweep)?;
-    let cores = dha_worker::policy::available_cores();
-    let slots = args.slots.unwrap_or_else(|| dha_worker::policy::default_slots(cores, args.workers, args.threads_per_job));
+    let cores = dha_exec::policy::available_cores();
+    let slots = args.slots.unwrap_or_else(|| dha_exec::policy::default_slots(cores, args.workers, args.threads_per_job));
     let data_dir = crate::cli::data_dir::resolve(args.data_dir.as_deref());
     let opts = Options::this_machine(args.workers, slots, args.threads_per_job, data_dir, args.calibration_seconds);
     let e = estimate_with_progress(&sweep, &opts, args.recalibrate, !args.json)?;
@@ -85,7 +85,7 @@ pub fn estimate_with_progress(sweep: &Sweep, opts: &Options, fresh: bool, show: 
     if let Err(e) = calibration::save(&cal) {
         eprintln!("warning: the calibration was not cached: {e:#}");
     }
-    result
+    Ok(result?)
 }
 
 /// One row per case: its varied values, jobs, one job's time and its parts, CPU-hours, wall.

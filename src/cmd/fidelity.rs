@@ -1,6 +1,6 @@
 //! `dha fidelity`: train dha's models on a reference dataset with the configuration the paper's
 //! own code used there, and compare the learning curves and test metrics with that code's runs
-//! (`<dataset>/curves/*.json`). The comparison and its checks are `dha_worker::fidelity`'s; this
+//! (`<dataset>/curves/*.json`). The comparison and its checks are `dha_exec::fidelity`'s; this
 //! module parses the flags, prints the table and writes the files.
 
 use std::path::PathBuf;
@@ -11,8 +11,8 @@ use dha_experiments::{Curve, CurvesPlot, draw_curves};
 use dha_koopman::data::reference::{ReferenceRun, read_curves, read_train_subset};
 use dha_koopman::{BiasInit, DenseInit, EpochReport, EquivariantWeights, InitScheme};
 use dha_proto::ModelKind;
-use dha_worker::execute::ExecContext;
-use dha_worker::fidelity::{self, CHECKPOINTS, Check, Planned, Run, Subject, band, compare, job_for, reference_for};
+use dha_exec::execute::ExecContext;
+use dha_exec::fidelity::{self, CHECKPOINTS, Check, Planned, Run, Subject, band, compare, job_for, reference_for};
 use serde_json::json;
 
 use crate::cli::out::{out, outln};

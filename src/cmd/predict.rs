@@ -10,7 +10,7 @@ use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
 use dha_koopman::data::{Dataset, npy};
 use dha_koopman::{Evaluation, evaluate_test, experiment};
 use dha_proto::JobSpec;
-use dha_worker::execute::{ExecContext, run_config};
+use dha_exec::execute::{ExecContext, run_config};
 use serde_json::json;
 
 use crate::cli::out::outln;
@@ -115,7 +115,7 @@ fn dataset(args: &PredictArgs, m: &SavedModel) -> anyhow::Result<(Dataset, Strin
     };
     let ctx = ExecContext::new(data_dir, args.threads as usize);
     let config = run_config(&spec, &ctx).map_err(|f| anyhow::anyhow!("the model's job: {}", f.message))?;
-    let data = experiment::load_dataset(&config.system, config.train.horizon)?;
+    let data = experiment::load_dataset(&config.system, config.train.hyper.horizon)?;
     Ok((data, format!("the job's own dataset ({})", spec.system_kind())))
 }
 

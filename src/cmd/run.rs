@@ -59,17 +59,17 @@ pub struct RunArgs {
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     init_tracing("warn");
     let (file_name, source, sweep) = read_sweep(&args.sweep)?;
-    let cores = dha_worker::policy::available_cores();
+    let cores = dha_exec::policy::available_cores();
     let slots = args
         .slots_per_worker
-        .unwrap_or_else(|| dha_worker::policy::default_slots(cores, args.workers, args.threads_per_job));
-    if let Some(warning) = dha_worker::policy::oversubscription(cores, args.workers * slots, args.threads_per_job) {
+        .unwrap_or_else(|| dha_exec::policy::default_slots(cores, args.workers, args.threads_per_job));
+    if let Some(warning) = dha_exec::policy::oversubscription(cores, args.workers * slots, args.threads_per_job) {
         eprintln!("warning: {warning}");
     }
     let estimates = if args.no_estimate {
         Vec::new()
     } else {
-        let opts = dha_worker::cost::Options::this_machine(
+        let opts = dha_exec::cost::Options::this_machine(
             args.workers,
             slots,
             args.threads_per_job,

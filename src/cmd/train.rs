@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use clap::Args;
 use dha_proto::JobSpec;
-use dha_worker::execute::{ExecContext, execute};
+use dha_exec::execute::{ExecContext, execute};
 
 /// Train and evaluate one job locally and print its result as JSON
 #[derive(Debug, Args)]
@@ -39,7 +39,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     let spec = JobSpec::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.job.display()))?;
     // Refused before anything is allocated: a job larger than this machine would end the
     // process when an allocation fails.
-    let limit = dha_worker::caps::default_max_memory();
+    let limit = dha_exec::machine::default_max_memory();
     let estimate = dha_proto::memory::estimate(&spec, None);
     if estimate.bytes > limit {
         bail!(

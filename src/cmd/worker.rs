@@ -75,9 +75,9 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
     let keys = args.net.keys()?;
     let mut net = args.net.client_settings(&args.connect)?;
     net.connect_timeout_ms = None;
-    let cores = dha_worker::policy::available_cores();
-    let slots = args.slots.unwrap_or_else(|| dha_worker::policy::default_slots(cores, 1, args.threads_per_job));
-    if let Some(warning) = dha_worker::policy::oversubscription(cores, slots, args.threads_per_job) {
+    let cores = dha_exec::policy::available_cores();
+    let slots = args.slots.unwrap_or_else(|| dha_exec::policy::default_slots(cores, 1, args.threads_per_job));
+    if let Some(warning) = dha_exec::policy::oversubscription(cores, slots, args.threads_per_job) {
         tracing::warn!("{warning}");
     }
     let config = WorkerConfig {

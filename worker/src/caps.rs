@@ -10,51 +10,10 @@ use dha_proto::{Capabilities, JobSpec, Provenance, Requirements, SystemSpec, Unm
 #[derive(Debug, Clone)]
 pub struct CapsConfig {
     pub threads_per_job: usize,
-    /// `--max-memory`; `None`: [`default_max_memory`].
+    /// `--max-memory`; `None`: [`dha_exec::machine::default_max_memory`].
     pub max_memory: Option<u64>,
     /// `--no-bf16`: announce and behave as a CPU without bf16 products.
     pub no_bf16: bool,
-}
-
-/// The memory a worker's jobs may use by default: nine tenths of the machine's memory or of the
-/// process's cgroup limit (a Slurm allocation, a container), whichever is smaller; the rest is
-/// the system's and the worker's own.
-pub fn default_max_memory() -> u64 {
-    let total = machine_memory().unwrap_or(4 << 30);
-    let limit = cgroup_limit().map_or(total, |c| c.min(total));
-    limit / 10 * 9
-}
-
-/// `MemTotal` of `/proc/meminfo`.
-pub fn machine_memory() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
-}
-
-/// The memory limit of this process's cgroup (v2 `memory.max`, else v1
-/// `memory.limit_in_bytes`), when there is one.
-pub fn cgroup_limit() -> Option<u64> {
-    let own = std::fs::read_to_string("/proc/self/cgroup").ok()?;
-    for line in own.lines() {
-        let mut parts = line.splitn(3, ':');
-        let (_, controllers, path) = (parts.next()?, parts.next()?, parts.next()?);
-        let file = if controllers.is_empty() {
-            format!("/sys/fs/cgroup{path}/memory.max")
-        } else if controllers.split(',').any(|c| c == "memory") {
-            format!("/sys/fs/cgroup/memory{path}/memory.limit_in_bytes")
-        } else {
-            continue;
-        };
-        if let Ok(text) = std::fs::read_to_string(&file)
-            && let Ok(v) = text.trim().parse::<u64>()
-            && v < (1 << 60)
-        {
-            return Some(v);
-        }
-    }
-    None
 }
 
 /// The datasets under `data_dir`: `mini_cheetah/<terrain>` for every recording directory (one
@@ -93,11 +52,11 @@ pub fn datasets(data_dir: &Path) -> Vec<String> {
 pub fn detect(config: &CapsConfig, data_dir: &Path) -> Capabilities {
     let bf16 = if config.no_bf16 { None } else { dha_koopman::bf16::isa().ok().map(|i| i.name().to_owned()) };
     Capabilities {
-        cores: crate::policy::available_cores() as u32,
+        cores: dha_exec::policy::available_cores() as u32,
         threads_per_job: config.threads_per_job as u32,
         f32_isa: dha_koopman::nn::f32_isa().to_owned(),
         bf16,
-        max_memory: config.max_memory.unwrap_or_else(default_max_memory),
+        max_memory: config.max_memory.unwrap_or_else(dha_exec::machine::default_max_memory),
         datasets: datasets(data_dir),
     }
 }
@@ -183,26 +142,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_memory_estimate_sizes_the_work_as_the_trainer_does() {
-        // The protocol crate is pure data and cannot ask the trainer: it restates its sizes.
-        assert_eq!(dha_proto::memory::CHUNK_COLUMNS, dha_koopman::train::CHUNK_COLUMNS);
-        assert_eq!(dha_proto::memory::MAX_GROUPS, dha_koopman::train::MAX_GROUPS);
-        assert_eq!(dha_proto::memory::EVAL_WINDOWS, dha_koopman::eval::EVAL_WINDOWS);
-    }
-
-    #[test]
     fn the_repository_data_lists_its_recordings() {
         let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data");
         let found = datasets(&data);
         assert!(found.contains(&"mini_cheetah/flat".to_owned()), "{found:?}");
         assert!(found.contains(&"mini_cheetah/uneven_hard_squares".to_owned()), "{found:?}");
-    }
-
-    #[test]
-    fn the_default_memory_is_below_the_machine() {
-        let total = machine_memory().expect("Linux has /proc/meminfo");
-        let d = default_max_memory();
-        assert!(d > 0 && d < total, "{d} of {total}");
     }
 
     #[test]

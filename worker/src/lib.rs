@@ -2,21 +2,15 @@
 //!
 //! - [`run`]: the worker's tasks (lease loop, jobs on blocking threads, metric streaming,
 //!   lease renewal, delivery until acknowledged, graceful shutdown).
+//! - [`rpc`]: one request to a coordinator queryable and its errors.
 //! - [`spool`]: outcomes on local disk until the coordinator acknowledges them.
 //! - [`caps`]: what this worker can run (told in its hello), and the check of a leased job.
-//! - [`execute`]: one job, synchronous (the numerics).
-//! - [`cost`]: what a sweep's jobs will cost on this machine (`dha estimate`), from their
-//!   counted work and a [`cost::Calibration`] of this machine's speed.
-//! - [`fidelity`]: dha's learning curves against the paper's own code's (`dha fidelity`): the
-//!   reference runs' jobs trained locally, and checks with their bands and verdicts.
 //!
-//! The worker never touches SQLite; everything it knows about jobs comes in leases.
+//! A job itself runs through `dha_exec::execute`, as `dha train` runs it: this crate only
+//! talks to the coordinator. The worker never touches SQLite; everything it knows about jobs
+//! comes in leases.
 
 pub mod caps;
-pub mod cost;
-pub mod execute;
-pub mod fidelity;
-pub mod policy;
 pub mod rpc;
 pub mod run;
 pub mod spool;

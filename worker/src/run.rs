@@ -24,7 +24,7 @@ use tokio::task::JoinSet;
 use tracing::{Instrument, debug, error, info, info_span, warn};
 use zenoh::qos::CongestionControl;
 
-use crate::execute::{ExecContext, execute};
+use dha_exec::execute::{ExecContext, execute};
 use crate::rpc::{RpcError, request};
 use crate::spool::{Spool, SpoolEntry};
 
@@ -52,7 +52,7 @@ pub struct WorkerConfig {
     pub checkpoint_interval: Duration,
     /// How long a shutdown waits for running jobs to checkpoint and deliveries to finish.
     pub grace: Duration,
-    /// `--max-memory` (`None`: the machine's or cgroup's, [`crate::caps::default_max_memory`]).
+    /// `--max-memory` (`None`: the machine's or cgroup's, [`dha_exec::machine::default_max_memory`]).
     pub max_memory: Option<u64>,
     /// `--no-bf16`: announce and behave as a CPU without bf16 products.
     pub no_bf16: bool,
@@ -559,7 +559,7 @@ async fn run_job(
             let (ctx_tx, ctx_rx) = mpsc::unbounded_channel::<(Vec<u8>, u32, bool)>();
             uploader = Some(tokio::spawn(upload_checkpoints(shared.clone(), key, ctx_rx)));
             let discard_to = (shared.clone(), key, lease.resume.clone(), tokio::runtime::Handle::current());
-            Some(crate::execute::CheckpointPlan {
+            Some(dha_exec::execute::CheckpointPlan {
                 every: lease.spec.training.checkpoint_every(),
                 min_interval: shared.config.checkpoint_interval,
                 preempt: preempt.clone(),

@@ -561,7 +561,7 @@ pub fn save(input: &SaveInput<'_>) -> Result<Vec<u8>, KoopmanError> {
             hidden: tm.config.hidden,
             layers: tm.config.layers,
             activation: tm.config.activation,
-            latent_weight: tm.config.latent_weight,
+            latent_weight: tm.latent_weight,
         },
         sizes: Sizes { state: d, latent: model.latent_dim(), hidden: model.hidden_dim(), params: model.n_params() },
         precision: tm.precision,
@@ -806,7 +806,6 @@ pub fn load(bytes: &[u8], limit: u64) -> Result<ModelFile, ModelFileError> {
         hidden: header.config.hidden,
         layers: header.config.layers,
         activation: header.config.activation,
-        latent_weight: header.config.latent_weight,
         init: InitScheme::PAPER,
     };
     let model = build_model::<f32>(&config, &symmetry).map_err(|e| inconsistent(format!("model configuration: {e}")))?;

@@ -17,7 +17,7 @@ use crate::tests::{check_equivariance, tiny_run};
 const LIMIT: u64 = 1 << 30;
 
 fn trained(config: &RunConfig) -> (Dataset, RunReport) {
-    let data = load_dataset(&config.system, config.train.horizon).unwrap();
+    let data = load_dataset(&config.system, config.train.hyper.horizon).unwrap();
     let (mut on_epoch, cancelled) = (|_: &crate::hooks::EpochReport| {}, || false);
     let report = run_on(&data, config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
     (data, report)
@@ -39,7 +39,7 @@ fn record(r: &RunReport, test_horizon: usize) -> Record {
 fn saved(config: &RunConfig, r: &RunReport) -> Vec<u8> {
     save(&SaveInput {
         model: &r.model,
-        record: record(r, config.train.test_horizon),
+        record: record(r, config.train.hyper.test_horizon),
         job: json!({"spec": "a job", "config_hash": "abc"}),
         dha_version: "test",
     })
@@ -135,7 +135,7 @@ fn round_trip(config: &RunConfig, steps: usize) -> (SavedModel, Vec<u8>) {
     );
     assert_eq!(loaded.header.record.state_pred_loss, Some(report.state_pred_loss));
     loaded.check_dataset(&data).unwrap();
-    let how = Evaluation { horizon: config.train.test_horizon, threads: 1 };
+    let how = Evaluation { horizon: config.train.hyper.test_horizon, threads: 1 };
     let again = evaluate_test(&loaded.model, &loaded.params, &data, loaded.kind(), how).unwrap();
     assert_eq!(again.metrics.state_pred_loss.to_bits(), report.state_pred_loss.to_bits(), "{:?}", loaded.kind());
     // Forecasts from test states, structured (f32) against dense (f64).
@@ -171,8 +171,8 @@ fn a_standardised_mini_cheetah_edae_round_trips() {
     });
     config.model.hidden = 16;
     config.model.latent_dim = 46;
-    config.train.horizon = 5;
-    config.train.test_horizon = 10;
+    config.train.hyper.horizon = 5;
+    config.train.hyper.test_horizon = 10;
     let (loaded, _) = round_trip(&config, 10);
     assert!(loaded.standardization.is_some());
     assert_eq!(loaded.header.group.name, "K4xC2");

@@ -5,24 +5,46 @@
 //! accuracy); `f64` (gradient checks) the scalar code below with the standard library's `exp`.
 
 use pulp::Simd;
-use serde::{Deserialize, Serialize};
 
 use super::simd::{self, PointwiseFn};
 use crate::real::Real;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    /// `x` for `x > 0`, `exp(x) - 1` otherwise.
-    Elu,
-    /// `max(x, 0)`.
-    Relu,
+pub use dha_vocab::Activation;
+
+/// The math of an [`Activation`]: values and derivatives, scalar and over feature-major rows.
+pub trait ActivationFn: Copy {
+    /// The activation of one value (scalar reference).
+    fn apply<T: Real>(self, x: T) -> T;
+
+    /// `g` times the derivative, from the activation's output `y` (ELU: `1` where `y > 0`, else
+    /// `y + 1 = exp(x)`; ReLU: `1` where `y > 0`, else `0`).
+    fn grad_at<T: Real>(self, y: T, g: T) -> T;
+
+    /// Applies the activation in place.
+    fn forward<T: Real>(self, v: &mut [T]) {
+        let n = v.len();
+        self.forward_rows(v, n, n, None);
+    }
+
+    /// Multiplies the gradient `g` in place by the derivative, computed from the activation's
+    /// output `y`.
+    fn backward<T: Real>(self, y: &[T], g: &mut [T]) {
+        let n = g.len();
+        self.backward_rows(y, g, n, n, None);
+    }
+
+    /// `v = act(v + bias)` on the first `n` columns of a feature-major `rows x ld` buffer,
+    /// `bias` one value per row.
+    fn forward_rows<T: Real>(self, v: &mut [T], n: usize, ld: usize, bias: Option<&[T]>);
+
+    /// `g *= act'(y)` on the first `n` columns of `rows x ld` buffers; adds the row sums of
+    /// the result to `db` (the bias gradient of the layer before) when given.
+    fn backward_rows<T: Real>(self, y: &[T], g: &mut [T], n: usize, ld: usize, db: Option<&mut [T]>);
 }
 
-impl Activation {
-    /// The activation of one value (scalar reference).
+impl ActivationFn for Activation {
     #[inline]
-    pub(crate) fn apply<T: Real>(self, x: T) -> T {
+    fn apply<T: Real>(self, x: T) -> T {
         match self {
             Activation::Elu => {
                 if x > T::ZERO {
@@ -41,10 +63,8 @@ impl Activation {
         }
     }
 
-    /// `g` times the derivative, from the activation's output `y` (ELU: `1` where `y > 0`, else
-    /// `y + 1 = exp(x)`; ReLU: `1` where `y > 0`, else `0`).
     #[inline]
-    pub(crate) fn grad<T: Real>(self, y: T, g: T) -> T {
+    fn grad_at<T: Real>(self, y: T, g: T) -> T {
         if y > T::ZERO {
             g
         } else {
@@ -55,22 +75,7 @@ impl Activation {
         }
     }
 
-    /// Applies the activation in place.
-    pub fn forward<T: Real>(self, v: &mut [T]) {
-        let n = v.len();
-        self.forward_rows(v, n, n, None);
-    }
-
-    /// Multiplies the gradient `g` in place by the derivative, computed from the activation's
-    /// output `y`.
-    pub fn backward<T: Real>(self, y: &[T], g: &mut [T]) {
-        let n = g.len();
-        self.backward_rows(y, g, n, n, None);
-    }
-
-    /// `v = act(v + bias)` on the first `n` columns of a feature-major `rows x ld` buffer,
-    /// `bias` one value per row.
-    pub fn forward_rows<T: Real>(self, v: &mut [T], n: usize, ld: usize, bias: Option<&[T]>) {
+    fn forward_rows<T: Real>(self, v: &mut [T], n: usize, ld: usize, bias: Option<&[T]>) {
         if let Some(v32) = T::as_f32_mut(v) {
             return simd::act_rows(self, v32, n, ld, bias.map(|b| T::as_f32(b).expect("same type")));
         }
@@ -83,9 +88,7 @@ impl Activation {
         }
     }
 
-    /// `g *= act'(y)` on the first `n` columns of `rows x ld` buffers; adds the row sums of
-    /// the result to `db` (the bias gradient of the layer before) when given.
-    pub fn backward_rows<T: Real>(self, y: &[T], g: &mut [T], n: usize, ld: usize, db: Option<&mut [T]>) {
+    fn backward_rows<T: Real>(self, y: &[T], g: &mut [T], n: usize, ld: usize, db: Option<&mut [T]>) {
         if let (Some(g32), Some(y32)) = (T::as_f32_mut(g), T::as_f32(y)) {
             return simd::act_rows_backward(self, y32, g32, n, ld, db.map(|d| T::as_f32_mut(d).expect("same type")));
         }
@@ -94,7 +97,7 @@ impl Activation {
             let (gr, yr) = (&mut gr[..n], &yr[..n]);
             let mut sum = T::ZERO;
             for (g, &y) in gr.iter_mut().zip(yr) {
-                *g = self.grad(y, *g);
+                *g = self.grad_at(y, *g);
                 sum += *g;
             }
             if let Some(db) = db.as_deref_mut() {

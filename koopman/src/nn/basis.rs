@@ -15,7 +15,7 @@
 //! is the choice of rows to load), changed to the group-element basis, activated, stored for
 //! the backward pass, changed back and scattered, all in registers.
 
-use super::act::Activation;
+use super::act::{Activation, ActivationFn};
 use super::simd;
 use crate::real::Real;
 
@@ -135,7 +135,7 @@ impl<T: Real> RegularBasis<T> {
             );
         }
         // The orthogonal changes move gradients back with their inverses: Q then Q^T again.
-        self.scalar(dout, din, (n, ld), |i, v| a.grad(y[i], v));
+        self.scalar(dout, din, (n, ld), |i, v| a.grad_at(y[i], v));
     }
 
     /// The scalar reference of the fused kernels: `a = Q v` per copy and sample, `a = f(i, a)`

@@ -144,7 +144,7 @@ pub(crate) fn feature_major_mut<T>(s: &mut [T], d: usize, n: usize) -> MatMut<'_
 /// padding is never read or written).
 #[inline]
 pub(crate) fn padded(n: usize) -> usize {
-    n.next_multiple_of(16)
+    dha_vocab::sizes::padded(n)
 }
 
 /// The feature-major `d x n` matrix at the start of `s` with rows `ld >= n` values apart.

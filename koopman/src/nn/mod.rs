@@ -20,10 +20,10 @@ mod layout;
 mod linear;
 pub(crate) mod mat;
 mod net;
-mod precision;
+pub mod precision;
 mod simd;
 
-pub use act::Activation;
+pub use act::{Activation, ActivationFn};
 pub use basis::RegularBasis;
 pub use layout::{IrrepInfo, IrrepTable, IsoBlock, IsoLayout};
 pub use linear::{Backprop, BiasInit, BlockParams, BlockShape, IsoLinear, LayerInit, Offsets, WeightInit, Weights};

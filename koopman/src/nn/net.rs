@@ -6,7 +6,7 @@ use std::sync::Arc;
 use faer::reborrow::ReborrowMut;
 use faer::{Accum, MatMut, MatRef, Par};
 
-use super::act::Activation;
+use super::act::{Activation, ActivationFn};
 use super::basis::RegularBasis;
 use super::linear::{Backprop, IsoLinear, Weights};
 use super::mat::{Buf, padded, rows, rows_mut, zeros};

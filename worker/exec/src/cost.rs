@@ -14,8 +14,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use crate::execute::{ExecContext, run_config};
-use anyhow::Context;
 use dha_koopman::cost::{Cost, Speed, Workload, measure, predict, workload};
+use dha_koopman::KoopmanError;
 use dha_koopman::experiment::load_dataset;
 use dha_proto::job::SystemSpec;
 use dha_proto::{JobSpec, Sweep};
@@ -104,7 +104,7 @@ impl Options {
             cores: crate::policy::available_cores(),
             data_dir,
             calibration_seconds,
-            max_memory: crate::caps::default_max_memory(),
+            max_memory: crate::machine::default_max_memory(),
         }
     }
 }
@@ -164,6 +164,22 @@ pub struct JobCosts {
     pub cached: usize,
 }
 
+/// Why a sweep's cost cannot be told on this machine.
+#[derive(Debug, thiserror::Error)]
+pub enum CostError {
+    /// A job needs more memory than this machine may use: it cannot be measured here.
+    #[error("cannot measure {job} on this machine: the job {why}")]
+    TooLarge { job: String, why: String },
+    /// A job that cannot be run (its message names the field).
+    #[error("{0}")]
+    Job(String),
+    /// Making a job's dataset or measuring it failed.
+    #[error("{what}: {error}")]
+    Context { what: String, error: KoopmanError },
+    #[error(transparent)]
+    Koopman(#[from] KoopmanError),
+}
+
 /// The cost of every job of `jobs` on one slot of this machine (`calibration` holds the
 /// measurements and gains the new ones; `progress` hears of each kind of job measured).
 pub fn job_costs(
@@ -171,7 +187,7 @@ pub fn job_costs(
     opts: &Options,
     calibration: &mut Calibration,
     progress: &mut dyn FnMut(&str),
-) -> anyhow::Result<JobCosts> {
+) -> Result<JobCosts, CostError> {
     let ctx = ExecContext::new(opts.data_dir.clone(), opts.threads);
     let mut measured = 0;
     let mut used = HashSet::new();
@@ -187,17 +203,16 @@ pub fn job_costs(
             continue;
         }
         if dha_proto::memory::estimate(spec, None).bytes > opts.max_memory {
-            anyhow::bail!(
-                "cannot measure {} on this machine: the job {}",
-                describe(spec),
-                dha_proto::memory::too_large(
+            return Err(CostError::TooLarge {
+                job: describe(spec),
+                why: dha_proto::memory::too_large(
                     spec,
                     &format!("more than this machine may use ({})", dha_proto::memory::bytes(opts.max_memory)),
-                    "estimate it on a larger machine"
-                )
-            );
+                    "estimate it on a larger machine",
+                ),
+            });
         }
-        let config = run_config(spec, &ctx).map_err(|e| anyhow::anyhow!("{}", e.message))?;
+        let config = run_config(spec, &ctx).map_err(|e| CostError::Job(e.message))?;
         let work_key = spec.config_hash();
         let speed_key = speed_key(spec, &config);
         used.insert(speed_key.clone());
@@ -205,15 +220,15 @@ pub fn job_costs(
             Some(known) if calibration.speed(&speed_key).is_some() => known,
             _ => {
                 let loading = Instant::now();
-                let data = load_dataset(&config.system, config.train.horizon)
-                    .with_context(|| format!("the dataset of {}", describe(spec)))?;
+                let data = load_dataset(&config.system, config.train.hyper.horizon)
+                    .map_err(|error| CostError::Context { what: format!("the dataset of {}", describe(spec)), error })?;
                 let data_seconds = loading.elapsed().as_secs_f64();
                 let work = workload(&config, &data)?;
                 calibration.set_work(&work_key, &work, data_seconds);
                 if calibration.speed(&speed_key).is_none() {
                     progress(&describe(spec));
                     let s = measure(&config, &data, opts.calibration_seconds)
-                        .with_context(|| format!("measuring {}", describe(spec)))?;
+                        .map_err(|error| CostError::Context { what: format!("measuring {}", describe(spec)), error })?;
                     calibration.set_speed(&speed_key, s);
                     measured += 1;
                 }
@@ -235,7 +250,7 @@ pub fn estimate(
     opts: &Options,
     calibration: &mut Calibration,
     progress: &mut dyn FnMut(&str),
-) -> anyhow::Result<SweepEstimate> {
+) -> Result<SweepEstimate, CostError> {
     let start = Instant::now();
     let JobCosts { seconds: costs, gflop, measured, cached } = job_costs(&sweep.jobs, opts, calibration, progress)?;
     let per_job: Vec<f64> = costs.iter().map(Cost::total).collect();
@@ -324,7 +339,7 @@ pub fn schedule(seconds: &[f64], slots: usize) -> f64 {
 /// What determines a job's speed (not its data or budget): model, sizes, batch, horizons,
 /// precision, threads.
 fn speed_key(spec: &JobSpec, config: &dha_koopman::RunConfig) -> String {
-    let t = &config.train;
+    let t = &config.train.hyper;
     format!(
         "{}|{}|{:?}|{:?}|batch {}|h {} {} {}|{:?}|threads {}",
         spec.system_kind(),
@@ -336,7 +351,7 @@ fn speed_key(spec: &JobSpec, config: &dha_koopman::RunConfig) -> String {
         t.eval_horizon,
         t.test_horizon,
         t.precision,
-        t.threads
+        config.train.threads
     )
 }
 

@@ -10,13 +10,12 @@ use std::time::{Duration, Instant};
 use dha_koopman::data::linear::LinearConfig;
 use dha_koopman::data::mini_cheetah::MiniCheetahConfig;
 use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
-use dha_koopman::{
-    Hooks, InitScheme, KoopmanError, ModelConfig, ModelKind, Precision, RunConfig, RunReport, SystemConfig, TrainConfig,
-};
+use dha_koopman::error::Retry;
+use dha_koopman::{Hooks, KoopmanError, ModelConfig, RunConfig, RunReport, SystemConfig, TrainConfig};
 use dha_proto::job::cyclic_order;
 use dha_proto::{
-    Activation, Eigenvalue, EnergyDecomposition, EnergyShare, FailureKind, JobResult, JobSpec, MetricPoint,
-    ModelKind as SpecModel, NoopFailure, ObservableError, SystemSpec,
+    Eigenvalue, EnergyDecomposition, EnergyShare, FailureKind, JobResult, JobSpec, MetricPoint, NoopFailure,
+    ObservableError, SystemSpec,
 };
 
 /// Where and how a job runs.
@@ -177,9 +176,9 @@ pub fn execute(
     }
 }
 
-/// The koopman configuration of a training job. The sizes follow SPEC 7: `|Z| = ceil(ratio
-/// |X|)` and the hidden width raised to the next power of two below `|Z|`
-/// ([`JobSpec::latent_dim`], [`JobSpec::effective_hidden`]).
+/// The koopman configuration of a training job: its system's dataset, and its `model` and
+/// `training` sections as they are (the trainer speaks the job's vocabulary,
+/// `dha_koopman::config`), with the sizes of SPEC 7 resolved for the state's dimension.
 pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFailure> {
     let bad = |m: String| JobFailure::new(FailureKind::BadInput, m);
     let (system, state_dim) = match &spec.system {
@@ -216,42 +215,10 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
         }
         SystemSpec::Noop { .. } => return Err(bad("a no-op job has no training configuration".to_owned())),
     };
-    let m = &spec.model;
-    let t = &spec.training;
     Ok(RunConfig {
         system,
-        model: ModelConfig {
-            kind: match m.kind {
-                SpecModel::Dae => ModelKind::Dae,
-                SpecModel::DaeAug => ModelKind::DaeAug,
-                SpecModel::Edae => ModelKind::Edae,
-            },
-            latent_dim: spec.latent_dim(state_dim),
-            hidden: spec.effective_hidden(state_dim),
-            layers: m.layers,
-            activation: match m.activation {
-                Activation::Elu => dha_koopman::nn::Activation::Elu,
-                Activation::Relu => dha_koopman::nn::Activation::Relu,
-            },
-            latent_weight: m.latent_weight,
-            init: InitScheme::PAPER,
-        },
-        train: TrainConfig {
-            epochs: t.epochs,
-            batch_size: t.batch_size,
-            lr: t.lr,
-            horizon: t.horizon,
-            eval_horizon: t.eval_horizon,
-            test_horizon: t.test_horizon,
-            patience: t.patience,
-            val_every: t.val_every,
-            seed: spec.seed,
-            threads: ctx.threads,
-            precision: match t.precision {
-                dha_proto::job::Precision::F32 => Precision::F32,
-                dha_proto::job::Precision::Bf16 => Precision::Bf16,
-            },
-        },
+        model: ModelConfig::of(&spec.model, state_dim),
+        train: TrainConfig::of(&spec.model, &spec.training, spec.seed, ctx.threads),
     })
 }
 
@@ -299,13 +266,13 @@ fn run_training(
                     None
                 }
             });
-            let data = dha_koopman::experiment::load_dataset(&config.system, config.train.horizon).map_err(failure)?;
+            let data = dha_koopman::experiment::load_dataset(&config.system, config.train.hyper.horizon).map_err(failure)?;
             let checkpoints = dha_koopman::Checkpointing { sink: Some(&sink), resume: resume.as_ref() };
             let mut hooks = Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled };
             match dha_koopman::run_on_with(&data, &config, &mut hooks, checkpoints) {
                 // A checkpoint that reads well but does not fit this run (another release's
                 // window order, say): loudly start over.
-                Err(KoopmanError::Config { field, message }) if field == "checkpoint" && resume.is_some() => {
+                Err(KoopmanError::Checkpoint(message)) if resume.is_some() => {
                     (plan.discard)(format!("it does not fit this run: {message}"));
                     let checkpoints = dha_koopman::Checkpointing { sink: Some(&sink), resume: None };
                     dha_koopman::run_on_with(&data, &config, &mut hooks, checkpoints)
@@ -327,7 +294,7 @@ pub fn save_model(spec: &JobSpec, config: &RunConfig, report: &RunReport) -> Res
         epochs: report.epochs,
         best_epoch: report.best_epoch,
         best_val_loss: finite(report.best_val_loss),
-        test_horizon: config.train.test_horizon,
+        test_horizon: config.train.hyper.test_horizon,
         test_windows: report.test_windows,
         state_pred_loss: finite(report.state_pred_loss),
         mse: finite(report.mse),
@@ -338,15 +305,18 @@ pub fn save_model(spec: &JobSpec, config: &RunConfig, report: &RunReport) -> Res
     save(&input).map_err(|e| JobFailure::new(FailureKind::Internal, format!("saving the trained model: {e}")))
 }
 
-/// How a koopman error is reported.
+/// How a koopman error is reported: by what a retry could do ([`KoopmanError::retry`]), then by
+/// kind.
 pub fn failure(e: KoopmanError) -> JobFailure {
-    let kind = match &e {
-        KoopmanError::Cancelled => return JobFailure::interrupted(),
-        KoopmanError::Diverged { .. } => FailureKind::Diverged,
+    let kind = match (e.retry(), &e) {
+        (Retry::Stopped, _) => return JobFailure::interrupted(),
         // bf16 products this CPU lacks: the machine's limit, another worker may run the job.
-        KoopmanError::Config { field, .. } if field == "training.precision" => FailureKind::Machine,
-        KoopmanError::Data { .. } | KoopmanError::Config { .. } => FailureKind::BadInput,
-        KoopmanError::Symmetry(_) | KoopmanError::Numerics(_) => FailureKind::Internal,
+        (Retry::Elsewhere, _) => FailureKind::Machine,
+        (_, KoopmanError::Diverged { .. }) => FailureKind::Diverged,
+        (_, KoopmanError::Data { .. } | KoopmanError::Config { .. } | KoopmanError::Checkpoint(_)) => {
+            FailureKind::BadInput
+        }
+        (_, _) => FailureKind::Internal,
     };
     JobFailure::new(kind, e.to_string())
 }
