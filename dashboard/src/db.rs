@@ -49,7 +49,7 @@ impl From<DbError> for ApiError {
 impl Db {
     /// Opens `path` read-only. Fails when it is missing, not a dha results database, or of
     /// another schema version than this release's.
-    pub async fn open(path: &Path) -> anyhow::Result<Db> {
+    pub async fn open(path: &Path) -> Result<Db, dha_db::DbError> {
         let options = OpenOptions { busy_timeout: Duration::from_secs(5), ..OpenOptions::default() };
         let db = dha_db::Db::open_with(path, &options).await?;
         Ok(Db { db, columns: Arc::default() })

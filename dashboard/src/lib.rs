@@ -23,7 +23,6 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use anyhow::Context;
 use axum::Json;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
@@ -73,14 +72,35 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// Why a dashboard cannot start or stopped serving. Each is fixed by the user (another token,
+/// address or database), none by waiting, except [`ServeError::Listen`] when another program
+/// frees the address.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(
+        "a dashboard token needs at least 12 characters of A-Z a-z 0-9 - . _ ~; make one with \
+         `head -c 18 /dev/urandom | base64 | tr '+/' '-_'`"
+    )]
+    BadToken,
+    #[error(
+        "--listen {0} would show the results to anyone who can reach this machine: pass --token-file FILE \
+         (or --token T) so every request needs it, or keep the default 127.0.0.1 and open it from elsewhere \
+         through an SSH port forward (`ssh -L 8080:127.0.0.1:8080 HOST`)"
+    )]
+    OpenWithoutToken(SocketAddr),
+    #[error(transparent)]
+    Database(#[from] dha_db::DbError),
+    #[error("cannot listen on {addr}; is another dashboard running there?: {error}")]
+    Listen { addr: SocketAddr, error: std::io::Error },
+    #[error("the dashboard server failed: {0}")]
+    Serve(std::io::Error),
+}
+
 /// Checks that a token can be sent in a header, a cookie and a URL as it is.
-pub fn check_token(token: &str) -> anyhow::Result<()> {
+pub fn check_token(token: &str) -> Result<(), ServeError> {
     let ok = token.len() >= 12 && token.bytes().all(|b| b.is_ascii_alphanumeric() || b"-._~".contains(&b));
     if !ok {
-        anyhow::bail!(
-            "a dashboard token needs at least 12 characters of A-Z a-z 0-9 - . _ ~; make one with \
-             `head -c 18 /dev/urandom | base64 | tr '+/' '-_'`"
-        );
+        return Err(ServeError::BadToken);
     }
     Ok(())
 }
@@ -97,23 +117,17 @@ pub struct Dashboard {
 impl Dashboard {
     /// Opens the database read-only and binds the address. Refuses a non-loopback address
     /// without a token.
-    pub async fn bind(config: &DashboardConfig) -> anyhow::Result<Dashboard> {
+    pub async fn bind(config: &DashboardConfig) -> Result<Dashboard, ServeError> {
         if let Some(t) = &config.token {
             check_token(t)?;
         }
         if !config.listen.ip().is_loopback() && config.token.is_none() {
-            anyhow::bail!(
-                "--listen {} would show the results to anyone who can reach this machine: pass --token-file FILE \
-                 (or --token T) so every request needs it, or keep the default 127.0.0.1 and open it from elsewhere \
-                 through an SSH port forward (`ssh -L 8080:127.0.0.1:8080 HOST`)",
-                config.listen
-            );
+            return Err(ServeError::OpenWithoutToken(config.listen));
         }
         let db = Db::open(&config.db).await?;
-        let listener = tokio::net::TcpListener::bind(config.listen)
-            .await
-            .with_context(|| format!("cannot listen on {}; is another dashboard running there?", config.listen))?;
-        let addr = listener.local_addr()?;
+        let listen = |error| ServeError::Listen { addr: config.listen, error };
+        let listener = tokio::net::TcpListener::bind(config.listen).await.map_err(listen)?;
+        let addr = listener.local_addr().map_err(listen)?;
         Ok(Dashboard { listener, app: router(db, config.token.clone()), addr, has_token: config.token.is_some() })
     }
 
@@ -133,10 +147,7 @@ impl Dashboard {
     }
 
     /// Serves until `shutdown` completes.
-    pub async fn serve(self, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
-        axum::serve(self.listener, self.app)
-            .with_graceful_shutdown(shutdown)
-            .await
-            .context("the dashboard server failed")
+    pub async fn serve(self, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), ServeError> {
+        axum::serve(self.listener, self.app).with_graceful_shutdown(shutdown).await.map_err(ServeError::Serve)
     }
 }

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::Result;
+use crate::error::{FigureError, Result};
 use dha_proto::ModelKind;
 
 use crate::data::{Body, FigureSpec, LinesChart, SeriesLine, Stat};
@@ -35,7 +35,11 @@ pub struct CurvesPlot {
 /// Draws `plot` as `<out_dir>/<stem>.png` and `.svg` (the same content), its numbers in `.json`.
 pub fn draw_curves(plot: &CurvesPlot, out_dir: &Path) -> Result<crate::Figure> {
     style::register_fonts()?;
-    std::fs::create_dir_all(out_dir)?;
+    std::fs::create_dir_all(out_dir).map_err(|error| FigureError::Io {
+        what: "create the figure directory",
+        path: out_dir.to_owned(),
+        error,
+    })?;
     let series = plot
         .curves
         .iter()

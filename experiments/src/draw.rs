@@ -6,7 +6,6 @@
 
 use std::path::Path;
 
-use anyhow::{Result, anyhow};
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint, Ranged};
 use plotters::element::DashedPathElement;
@@ -26,18 +25,19 @@ const TICK_SIZE: f64 = 17.0;
 const LEGEND_SIZE: f64 = 18.0;
 const GREY: RGBColor = RGBColor(90, 90, 90);
 
-/// Writes `spec` to `png` and to `svg`.
-pub(crate) fn figure(spec: &FigureSpec, png: &Path, svg: &Path) -> Result<()> {
+/// Writes `spec` to `png` and to `svg`; an error is plotters' message with the file it was
+/// drawing.
+pub(crate) fn figure(spec: &FigureSpec, png: &Path, svg: &Path) -> Result<(), String> {
     let size = canvas_size(spec);
     {
         let root = BitMapBackend::new(png, size).into_drawing_area();
-        draw(&root, spec).map_err(|e| anyhow!("{}: {e}", png.display()))?;
-        root.present().map_err(|e| anyhow!("cannot write {}: {e}", png.display()))?;
+        draw(&root, spec).map_err(|e| format!("{}: {e}", png.display()))?;
+        root.present().map_err(|e| format!("cannot write {}: {e}", png.display()))?;
     }
     {
         let root = SVGBackend::new(svg, size).into_drawing_area();
-        draw(&root, spec).map_err(|e| anyhow!("{}: {e}", svg.display()))?;
-        root.present().map_err(|e| anyhow!("cannot write {}: {e}", svg.display()))?;
+        draw(&root, spec).map_err(|e| format!("{}: {e}", svg.display()))?;
+        root.present().map_err(|e| format!("cannot write {}: {e}", svg.display()))?;
     }
     Ok(())
 }

@@ -27,6 +27,7 @@
 mod curves;
 mod data;
 mod draw;
+mod error;
 mod html;
 pub mod spectrum;
 mod style;
@@ -34,10 +35,10 @@ mod style;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
 use dha_db::{Db, JobStatus, StoredJob, StoredSweep};
 
 pub use curves::{Curve, CurvesPlot, draw_curves};
+pub use error::{FigureError, Result};
 
 /// What [`render`] draws.
 #[derive(Debug, Clone, Default)]
@@ -181,28 +182,31 @@ impl fmt::Display for Report {
 /// or a file cannot be written; a sweep without done results, or whose stored sweep file no
 /// longer parses, is skipped and says why in its [`SweepReport`].
 pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Result<Report> {
-    let pool = Db::open(db).await?;
+    let pool = Db::open(db).await.map_err(FigureError::Open)?;
     let sweeps = pool.stored_sweeps(None).await;
     pool.close().await;
-    let sweeps = sweeps.with_context(|| format!("cannot read the results database {}", db.display()))?;
+    let sweeps = sweeps.map_err(|error| FigureError::Read { path: db.to_owned(), error })?;
     let known: Vec<&str> = sweeps.iter().map(|s| s.name.as_str()).collect();
     for wanted in &options.sweeps {
         if !known.contains(&wanted.as_str()) {
-            anyhow::bail!(
-                "no sweep named `{wanted}` in {}; it holds: {}",
-                db.display(),
-                if known.is_empty() { "no sweeps".to_owned() } else { known.join(", ") }
-            );
+            return Err(FigureError::NoSweep {
+                name: wanted.clone(),
+                db: db.to_owned(),
+                held: if known.is_empty() { "no sweeps".to_owned() } else { known.join(", ") },
+            });
         }
     }
-    std::fs::create_dir_all(out_dir)
-        .with_context(|| format!("cannot create the figure directory {}", out_dir.display()))?;
+    std::fs::create_dir_all(out_dir).map_err(|error| FigureError::Io {
+        what: "create the figure directory",
+        path: out_dir.to_owned(),
+        error,
+    })?;
     let db = db.to_path_buf();
     let out_dir = out_dir.to_path_buf();
     let options = options.clone();
     tokio::task::spawn_blocking(move || draw_all(db, out_dir, &options, sweeps))
         .await
-        .context("the figure drawing task panicked")?
+        .map_err(|_| FigureError::Panicked("drawing"))?
 }
 
 /// One sweep's figures as data, for a caller that draws them itself (the dashboard).
@@ -224,7 +228,7 @@ pub async fn figure_data(db: &Db, sweep: &str) -> Result<Option<SweepFigures>> {
     let mut sweeps = db
         .stored_sweeps(Some(sweep))
         .await
-        .with_context(|| format!("cannot read the results database {}", db.path().display()))?;
+        .map_err(|error| FigureError::Read { path: db.path().to_owned(), error })?;
     let Some(stored) = sweeps.pop() else {
         return Ok(None);
     };
@@ -238,7 +242,7 @@ pub async fn figure_data(db: &Db, sweep: &str) -> Result<Option<SweepFigures>> {
         }
     })
     .await
-    .context("the figure planning task panicked")?;
+    .map_err(|_| FigureError::Panicked("planning"))?;
     Ok(Some(plan))
 }
 
@@ -248,9 +252,11 @@ fn write_figure(figure: &data::FigureSpec, out_dir: &Path) -> Result<Figure> {
     let png = out_dir.join(format!("{}.png", figure.stem));
     let svg = out_dir.join(format!("{}.svg", figure.stem));
     let json = out_dir.join(format!("{}.json", figure.stem));
-    draw::figure(figure, &png, &svg).with_context(|| format!("cannot draw {}", figure.stem))?;
-    let data = serde_json::to_string_pretty(&figure.data()).context("rendering a figure's data")? + "\n";
-    std::fs::write(&json, data).with_context(|| format!("cannot write {}", json.display()))?;
+    draw::figure(figure, &png, &svg).map_err(|message| FigureError::Draw { stem: figure.stem.clone(), message })?;
+    let data = serde_json::to_string_pretty(&figure.data())
+        .map_err(|e| FigureError::Draw { stem: figure.stem.clone(), message: format!("rendering its data: {e}") })?
+        + "\n";
+    std::fs::write(&json, data).map_err(|error| FigureError::Io { what: "write", path: json.clone(), error })?;
     Ok(Figure { stem: figure.stem.clone(), png, svg, json, caption: figure.caption.clone() })
 }
 
@@ -279,6 +285,6 @@ fn draw_all(db: PathBuf, out_dir: PathBuf, options: &FigureOptions, sweeps: Vec<
     }
     let index = out_dir.join("index.html");
     let text = html::index(&db, &out_dir, &pages);
-    std::fs::write(&index, text).with_context(|| format!("cannot write {}", index.display()))?;
+    std::fs::write(&index, text).map_err(|error| FigureError::Io { what: "write", path: index.clone(), error })?;
     Ok(Report { db, out_dir, index, sweeps: reports })
 }

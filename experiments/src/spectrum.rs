@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use anyhow::Result;
+use crate::error::Result;
 
 use crate::Figure;
 use crate::data::{Body, EigenChart, FigureSpec};

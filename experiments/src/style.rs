@@ -3,7 +3,7 @@
 
 use std::sync::OnceLock;
 
-use anyhow::Result;
+use crate::error::{FigureError, Result};
 use dha_proto::ModelKind;
 use plotters::style::{FontStyle, RGBColor};
 
@@ -13,7 +13,7 @@ pub(crate) const FONT: &str = "sans-serif";
 
 /// Registers DejaVu Sans (regular, bold, oblique) as [`FONT`] once per process.
 pub(crate) fn register_fonts() -> Result<()> {
-    static DONE: OnceLock<Result<(), String>> = OnceLock::new();
+    static DONE: OnceLock<Result<(), ()>> = OnceLock::new();
     DONE.get_or_init(|| {
         for (style, bytes) in [
             (FontStyle::Normal, dejavu::sans::regular()),
@@ -21,13 +21,11 @@ pub(crate) fn register_fonts() -> Result<()> {
             (FontStyle::Oblique, dejavu::sans::oblique()),
             (FontStyle::Italic, dejavu::sans::oblique()),
         ] {
-            plotters::style::register_font(FONT, style, bytes)
-                .map_err(|_| "the embedded DejaVu Sans is not a valid font".to_owned())?;
+            plotters::style::register_font(FONT, style, bytes).map_err(|_| ())?;
         }
         Ok(())
     })
-    .clone()
-    .map_err(anyhow::Error::msg)
+    .map_err(|()| FigureError::Font)
 }
 
 /// A line's dash pattern.

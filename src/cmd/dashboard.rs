@@ -55,6 +55,6 @@ pub fn dashboard(args: &DashboardArgs) -> anyhow::Result<()> {
         let dashboard = Dashboard::bind(&config).await?;
         eprintln!("dashboard of {} (read-only) at {}", args.db.display(), dashboard.url());
         eprintln!("stop it with Ctrl-C");
-        dashboard.serve(shutdown_signal()).await
+        Ok(dashboard.serve(shutdown_signal()).await?)
     })
 }

@@ -41,5 +41,5 @@ pub fn write(db: &Path, out: &Path, sweeps: &[String]) -> anyhow::Result<Report>
         .build()
         .context("cannot start the async runtime")?;
     let options = FigureOptions { sweeps: sweeps.to_vec() };
-    runtime.block_on(dha_experiments::render(db, out, &options))
+    Ok(runtime.block_on(dha_experiments::render(db, out, &options))?)
 }
