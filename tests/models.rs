@@ -51,7 +51,12 @@ struct Cluster {
 impl Drop for Cluster {
     fn drop(&mut self) {
         if std::thread::panicking() {
-            for (name, p) in self.coordinator.iter().map(|c| ("coordinator", c)).chain(self.workers.iter().map(|(n, p)| (n.as_str(), p))) {
+            for (name, p) in self
+                .coordinator
+                .iter()
+                .map(|c| ("coordinator", c))
+                .chain(self.workers.iter().map(|(n, p)| (n.as_str(), p)))
+            {
                 let text = fs::read_to_string(&p.log).unwrap_or_default();
                 eprintln!("----- {name} (last lines) -----");
                 for line in text.lines().rev().take(30).collect::<Vec<_>>().iter().rev() {
@@ -94,10 +99,8 @@ impl Cluster {
     }
 
     fn start_coordinator(&mut self, extra: &[&str]) {
-        let mut args: Vec<String> = ["coordinator", "--db", self.db.to_str().unwrap(), "--listen"]
-            .iter()
-            .map(|s| (*s).to_owned())
-            .collect();
+        let mut args: Vec<String> =
+            ["coordinator", "--db", self.db.to_str().unwrap(), "--listen"].iter().map(|s| (*s).to_owned()).collect();
         args.push(format!("tcp/127.0.0.1:{}", self.port));
         args.extend(["--namespace".to_owned(), self.namespace.clone()]);
         args.extend(extra.iter().map(|s| (*s).to_owned()));
@@ -189,7 +192,9 @@ fn sha256(bytes: &[u8]) -> String {
 
 #[test]
 fn every_job_keeps_its_model_and_the_model_reproduces_the_job() {
-    let bf16 = !dha_koopman::bf16::skip_without_bf16("models::every_job_keeps_its_model_and_the_model_reproduces_the_job (its bf16 jobs)");
+    let bf16 = !dha_koopman::bf16::skip_without_bf16(
+        "models::every_job_keeps_its_model_and_the_model_reproduces_the_job (its bf16 jobs)",
+    );
     let precisions = if bf16 { r#"["f32", "bf16"]"# } else { r#"["f32"]"# };
     let sweep = format!(
         r#"name = "kept"
@@ -238,11 +243,32 @@ precision = {precisions}
     let edae: Vec<&Value> = results.iter().filter(|j| j["model"] == "edae").collect();
     let best = edae
         .iter()
-        .min_by(|a, b| a["result"]["state_pred_loss"].as_f64().unwrap().total_cmp(&b["result"]["state_pred_loss"].as_f64().unwrap()))
+        .min_by(|a, b| {
+            a["result"]["state_pred_loss"]
+                .as_f64()
+                .unwrap()
+                .total_cmp(&b["result"]["state_pred_loss"].as_f64().unwrap())
+        })
         .unwrap();
     let file = c.path("best.safetensors");
-    let out = dha(&["model", "export", "--db", &db, "--sweep", "kept", "--best", "--filter", "model=edae", "--out", file.to_str().unwrap()]);
-    assert!(String::from_utf8_lossy(&out.stdout).starts_with(&format!("job {} ", best["job_id"])), "{}", String::from_utf8_lossy(&out.stdout));
+    let out = dha(&[
+        "model",
+        "export",
+        "--db",
+        &db,
+        "--sweep",
+        "kept",
+        "--best",
+        "--filter",
+        "model=edae",
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert!(
+        String::from_utf8_lossy(&out.stdout).starts_with(&format!("job {} ", best["job_id"])),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     // `dha status` reports the store.
     let status = Command::new(DHA)
         .args(["status", "--connect", &format!("tcp/127.0.0.1:{}", c.port), "--namespace", &c.namespace])
@@ -263,8 +289,14 @@ fn the_numpy_reference_forecasts_what_dha_predicts() {
     assert!(has_numpy, "this test needs {python} with numpy (`pip install numpy`, which .ci/run does)");
     let reference = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/dha_model.py");
     let jobs = [
-        ("dae", r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30, "train_ratio": 0.1}, "model": {"kind": "dae", "hidden": 32, "layers": 3, "latent_ratio": 2}, "training": {"epochs": 3, "eval_horizon": 5, "test_horizon": 10}, "seed": 2}"#),
-        ("edae", r#"{"system": {"kind": "mini_cheetah", "train_ratio": 0.05}, "model": {"kind": "edae", "hidden": 32, "layers": 3, "latent_ratio": 1}, "training": {"epochs": 1, "horizon": 5, "eval_horizon": 5, "test_horizon": 10}, "seed": 1}"#),
+        (
+            "dae",
+            r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30, "train_ratio": 0.1}, "model": {"kind": "dae", "hidden": 32, "layers": 3, "latent_ratio": 2}, "training": {"epochs": 3, "eval_horizon": 5, "test_horizon": 10}, "seed": 2}"#,
+        ),
+        (
+            "edae",
+            r#"{"system": {"kind": "mini_cheetah", "train_ratio": 0.05}, "model": {"kind": "edae", "hidden": 32, "layers": 3, "latent_ratio": 1}, "training": {"epochs": 1, "horizon": 5, "eval_horizon": 5, "test_horizon": 10}, "seed": 1}"#,
+        ),
     ];
     for (name, job) in jobs {
         let p = |f: &str| dir.path().join(format!("{name}-{f}")).display().to_string();
@@ -285,7 +317,17 @@ fn the_numpy_reference_forecasts_what_dha_predicts() {
             }
         }
         dha_koopman::data::npy::write(Path::new(&p("x0.npy")), &[5, d], &x0, true).unwrap();
-        dha(&["predict", "--model", &p("model.safetensors"), "--initial", &p("x0.npy"), "--steps", "30", "--out", &p("dha.npy")]);
+        dha(&[
+            "predict",
+            "--model",
+            &p("model.safetensors"),
+            "--initial",
+            &p("x0.npy"),
+            "--steps",
+            "30",
+            "--out",
+            &p("dha.npy"),
+        ]);
         let out = Command::new(&python)
             .args([reference, "forecast", &p("model.safetensors"), &p("x0.npy"), "30", &p("numpy.npy")])
             .output()
@@ -318,8 +360,16 @@ fn noop_model(j: &Value) -> Vec<u8> {
     );
     let spec = dha_proto::JobSpec::from_json(&text).unwrap();
     assert_eq!(spec.config_hash(), j["config_hash"].as_str().unwrap(), "the job's own spec");
-    let dha_proto::SystemSpec::Noop { model_bytes: Some(n), .. } = spec.system else { panic!("a no-op job with a model") };
-    dha_koopman::artifact::save_noop(dha_exec::execute::provenance(&spec), env!("CARGO_PKG_VERSION"), n as usize, spec.seed).unwrap()
+    let dha_proto::SystemSpec::Noop { model_bytes: Some(n), .. } = spec.system else {
+        panic!("a no-op job with a model")
+    };
+    dha_koopman::artifact::save_noop(
+        dha_exec::execute::provenance(&spec),
+        env!("CARGO_PKG_VERSION"),
+        n as usize,
+        spec.seed,
+    )
+    .unwrap()
 }
 
 #[test]
@@ -379,14 +429,26 @@ fn a_model_above_the_limit_fails_its_job_clearly_and_the_worker_goes_on() {
     // Asking for the failed job's model says why there is none; a no-op model predicts nothing.
     let db = c.db.to_str().unwrap();
     let out = Command::new(DHA)
-        .args(["model", "export", "--db", db, "--job", &big["job_id"].to_string(), "--out", c.path("x.safetensors").to_str().unwrap()])
+        .args([
+            "model",
+            "export",
+            "--db",
+            db,
+            "--job",
+            &big["job_id"].to_string(),
+            "--out",
+            c.path("x.safetensors").to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("has no result (it is failed)"), "{err}");
     let small_file = c.path("small.safetensors");
     dha(&["model", "export", "--db", db, "--job", &small["job_id"].to_string(), "--out", small_file.to_str().unwrap()]);
-    let out = Command::new(DHA).args(["predict", "--model", small_file.to_str().unwrap(), "--split", "test"]).output().unwrap();
+    let out = Command::new(DHA)
+        .args(["predict", "--model", small_file.to_str().unwrap(), "--split", "test"])
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("no-op job"), "{err}");
     let info = String::from_utf8(dha(&["model", "info", small_file.to_str().unwrap()]).stdout).unwrap();
@@ -436,7 +498,18 @@ fn predict_over_a_dataset_directory() {
     fs::write(p("job.json"), job).unwrap();
     dha(&["train", &p("job.json"), "--out", &p("result.json"), "--save-model", &p("m.safetensors")]);
     let result: Value = serde_json::from_str(&fs::read_to_string(p("result.json")).unwrap()).unwrap();
-    let out = dha(&["predict", "--model", &p("m.safetensors"), "--split", "test", "--dataset", data, "--json", "--out", &p("t.npy")]);
+    let out = dha(&[
+        "predict",
+        "--model",
+        &p("m.safetensors"),
+        "--split",
+        "test",
+        "--dataset",
+        data,
+        "--json",
+        "--out",
+        &p("t.npy"),
+    ]);
     let eval: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(eval["state_pred_loss"].as_f64(), result["state_pred_loss"].as_f64());
     assert_eq!(eval["horizon"], 15);
@@ -444,7 +517,17 @@ fn predict_over_a_dataset_directory() {
     assert_eq!(&t.shape[1..], &[16, 30], "one forecast of 15 steps per test trajectory");
     // A dataset of another dimension is refused, naming both.
     let out = Command::new(DHA)
-        .args(["predict", "--model", &p("m.safetensors"), "--initial", &p("t.npy"), "--steps", "3", "--out", &p("u.npy")])
+        .args([
+            "predict",
+            "--model",
+            &p("m.safetensors"),
+            "--initial",
+            &p("t.npy"),
+            "--steps",
+            "3",
+            "--out",
+            &p("u.npy"),
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);

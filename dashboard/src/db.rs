@@ -154,9 +154,19 @@ impl Db {
         progress["metric"] = json!(metric);
         // Queued jobs no attached worker can run, and why (as `dha status` says).
         let status = self.db.status(Some(&file.name)).await?;
-        progress["waiting"] = json!(status.sweeps.first().map(|s| s.waiting.iter().map(|w| json!({
-            "jobs": w.jobs, "first_job": w.first_job, "reason": w.reason,
-        })).collect::<Vec<_>>()).unwrap_or_default());
+        progress["waiting"] = json!(
+            status
+                .sweeps
+                .first()
+                .map(|s| s
+                    .waiting
+                    .iter()
+                    .map(|w| json!({
+                        "jobs": w.jobs, "first_job": w.first_job, "reason": w.reason,
+                    }))
+                    .collect::<Vec<_>>())
+                .unwrap_or_default()
+        );
         Ok(progress)
     }
 

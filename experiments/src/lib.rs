@@ -225,10 +225,8 @@ pub struct SweepFigures {
 /// The figures of the sweep `sweep` as data, read from `db` in one read-only transaction;
 /// `None` when the database has no sweep of that name.
 pub async fn figure_data(db: &Db, sweep: &str) -> Result<Option<SweepFigures>> {
-    let mut sweeps = db
-        .stored_sweeps(Some(sweep))
-        .await
-        .map_err(|error| FigureError::Read { path: db.path().to_owned(), error })?;
+    let mut sweeps =
+        db.stored_sweeps(Some(sweep)).await.map_err(|error| FigureError::Read { path: db.path().to_owned(), error })?;
     let Some(stored) = sweeps.pop() else {
         return Ok(None);
     };

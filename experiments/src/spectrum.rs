@@ -11,7 +11,13 @@ use crate::data::{Body, EigenChart, FigureSpec};
 
 /// Draws `eigenvalues` (`(re, im, isotypic subspace)`, discrete time with step `dt` seconds) as
 /// `<out_dir>/<stem>.png`, `.svg` and `.json`; `what` names the model in the caption.
-pub fn eigenvalue_figure(out_dir: &Path, stem: &str, what: &str, dt: f64, eigenvalues: &[(f64, f64, String)]) -> Result<Figure> {
+pub fn eigenvalue_figure(
+    out_dir: &Path,
+    stem: &str,
+    what: &str,
+    dt: f64,
+    eigenvalues: &[(f64, f64, String)],
+) -> Result<Figure> {
     crate::style::register_fonts()?;
     let mut subspaces: Vec<String> = Vec::new();
     let mut values = Vec::new();

@@ -21,8 +21,6 @@
 //! is not predicted: the estimate is that of the full epoch budget, an upper bound for runs that
 //! stop early.
 
-use std::time::Instant;
-
 use crate::config::{RunConfig, build_model};
 use crate::data::{Dataset, Trajectory};
 use crate::error::KoopmanError;
@@ -219,16 +217,8 @@ fn sample(ts: &[Trajectory], h: usize, group: usize) -> Vec<Trajectory> {
 }
 
 /// The median of at least 3 repetitions of `f` over about `seconds` (as the step's timing).
-fn median_of(seconds: f64, mut f: impl FnMut()) -> f64 {
-    let start = Instant::now();
-    let mut times = Vec::new();
-    while times.len() < 3 || start.elapsed().as_secs_f64() < seconds {
-        let t = Instant::now();
-        f();
-        times.push(t.elapsed().as_secs_f64());
-    }
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+fn median_of(seconds: f64, f: impl FnMut()) -> f64 {
+    crate::perf::timed(3, seconds, f).seconds
 }
 
 #[cfg(test)]

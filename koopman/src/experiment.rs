@@ -88,33 +88,24 @@ pub fn load_dataset(system: &SystemConfig, train_horizon: usize) -> Result<Datas
     }
 }
 
-/// Runs `config` end to end.
-pub fn run(config: &RunConfig, hooks: &mut Hooks<'_>) -> Result<RunReport, KoopmanError> {
+/// Runs `config` end to end: its dataset, then [`run_on`]. `checkpoints` are those of its
+/// training (see [`crate::train::train_with`]; `Checkpointing::default()` for none).
+pub fn run(
+    config: &RunConfig,
+    hooks: &mut Hooks<'_>,
+    checkpoints: Checkpointing<'_>,
+) -> Result<RunReport, KoopmanError> {
     let loading = std::time::Instant::now();
     let data = load_dataset(&config.system, config.train.hyper.horizon)?;
     let data_seconds = loading.elapsed().as_secs_f64();
-    let mut report = run_on(&data, config, hooks)?;
+    let mut report = run_on(&data, config, hooks, checkpoints)?;
     report.timing.data = data_seconds;
     Ok(report)
 }
 
-/// Runs `config` on an already loaded dataset (its `system` part is ignored).
-pub fn run_on(data: &Dataset, config: &RunConfig, hooks: &mut Hooks<'_>) -> Result<RunReport, KoopmanError> {
-    run_on_with(data, config, hooks, Checkpointing::default())
-}
-
-/// [`run`] with checkpoints of its training (see [`crate::train::train_with`]).
-pub fn run_with(config: &RunConfig, hooks: &mut Hooks<'_>, checkpoints: Checkpointing<'_>) -> Result<RunReport, KoopmanError> {
-    let loading = std::time::Instant::now();
-    let data = load_dataset(&config.system, config.train.hyper.horizon)?;
-    let data_seconds = loading.elapsed().as_secs_f64();
-    let mut report = run_on_with(&data, config, hooks, checkpoints)?;
-    report.timing.data = data_seconds;
-    Ok(report)
-}
-
-/// [`run_on`] with checkpoints of its training.
-pub fn run_on_with(
+/// Runs `config` on an already loaded dataset (its `system` part is ignored): training,
+/// the test evaluation of the best validation check, the spectrum and the energy shares.
+pub fn run_on(
     data: &Dataset,
     config: &RunConfig,
     hooks: &mut Hooks<'_>,
@@ -126,7 +117,8 @@ pub fn run_on_with(
     let model = build_model::<f32>(&config.model, sym)?;
     let kind = config.model.kind;
     let map = (kind == ModelKind::Edae).then(|| sym.to_model());
-    let (train_s, val_s) = (series(&data.train, data.state_dim(), map), series(&evaluated(data, kind, &data.val), data.state_dim(), map));
+    let (train_s, val_s) =
+        (series(&data.train, data.state_dim(), map), series(&evaluated(data, kind, &data.val), data.state_dim(), map));
     let test_h = config.train.hyper.test_horizon;
     check_test_horizon(data, kind, test_h)?;
     let augment: Vec<Vec<f32>> = if kind == ModelKind::DaeAug {
@@ -140,7 +132,13 @@ pub fn run_on_with(
         return Err(KoopmanError::Cancelled);
     }
     let testing = std::time::Instant::now();
-    let test = evaluate_test(&model, &trained.params, data, kind, Evaluation { horizon: test_h, threads: config.train.threads })?;
+    let test = evaluate_test(
+        &model,
+        &trained.params,
+        data,
+        kind,
+        Evaluation { horizon: test_h, threads: config.train.threads },
+    )?;
     let test_seconds = testing.elapsed().as_secs_f64();
     let analysing = std::time::Instant::now();
     let eigenvalues = koopman_eigenvalues(&model, &trained.params).map_err(KoopmanError::Numerics)?;

@@ -64,16 +64,17 @@ pub mod real;
 pub mod symmetry;
 pub mod train;
 
-pub use config::{Activation, ModelConfig, ModelKind, ModelSpec, RunConfig, SystemConfig, TrainConfig, TrainingSpec, build_model};
+pub use config::{
+    Activation, ModelConfig, ModelKind, ModelSpec, RunConfig, SystemConfig, TrainConfig, TrainingSpec, build_model,
+};
 pub use error::KoopmanError;
 pub use experiment::{
-    Evaluation, RunReport, TestEvaluation, Timing, TrainedModel, evaluate_test, run, run_on, run_on_with, run_with,
-    spectral_radius,
+    Evaluation, RunReport, TestEvaluation, Timing, TrainedModel, evaluate_test, run, run_on, spectral_radius,
 };
-pub use train::{Boundary, CheckpointSink, Checkpointing, EpochProgress, TrainState};
 pub use hooks::{EpochReport, Hooks};
 pub use model::{DenseInit, EquivariantWeights, InitScheme};
 pub use nn::{BiasInit, Precision};
+pub use train::{Boundary, CheckpointSink, Checkpointing, EpochProgress, TrainState};
 
 #[cfg(test)]
 mod tests;

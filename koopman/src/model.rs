@@ -373,20 +373,20 @@ impl<T: Real> Model<T> {
         if T::as_f32(&[]).is_some() {
             crate::nn::precision::check(precision)?;
         }
-        let mut m = self.clone();
-        m.enc.set_precision(precision);
-        m.dec.set_precision(precision);
-        Ok(m)
+        let m = self.clone();
+        Ok(Model { enc: m.enc.with_precision(precision), dec: m.dec.with_precision(precision), ..m })
     }
 
     /// [`Model::with_precision`] bf16 with every block's products in bf16, whether or not they
     /// pay: for tests of the bf16 path at small sizes and for benchmarks of the rule.
     pub fn with_bf16_everywhere(&self) -> Result<Model<T>, KoopmanError> {
-        let mut m = self.with_precision(Precision::Bf16)?;
-        m.enc.set_bf16_everywhere();
-        m.dec.set_bf16_everywhere();
-        m.k.set_bf16_everywhere();
-        Ok(m)
+        let m = self.with_precision(Precision::Bf16)?;
+        Ok(Model {
+            enc: m.enc.with_bf16_everywhere(),
+            dec: m.dec.with_bf16_everywhere(),
+            k: m.k.with_bf16_everywhere(),
+            ..m
+        })
     }
 
     /// The precision of the encoder's and decoder's products.

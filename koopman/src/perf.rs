@@ -119,16 +119,24 @@ pub struct Timing {
     pub reps: usize,
 }
 
-fn timed(min_reps: usize, seconds: f64, mut f: impl FnMut()) -> Timing {
+/// Runs `f` at least `min_reps` times and for at least `seconds`, timing each run.
+pub(crate) fn timed(min_reps: usize, seconds: f64, mut f: impl FnMut()) -> Timing {
     let mut times = Vec::new();
     let start = Instant::now();
-    while times.len() < min_reps || start.elapsed().as_secs_f64() < seconds {
+    while times.len() < min_reps.max(1) || start.elapsed().as_secs_f64() < seconds {
         let t = Instant::now();
         f();
         times.push(t.elapsed().as_secs_f64());
     }
-    times.sort_by(f64::total_cmp);
-    Timing { seconds: times[times.len() / 2], best: times[0], reps: times.len() }
+    let seconds = median(&mut times);
+    Timing { seconds, best: times[0], reps: times.len() }
+}
+
+/// The median of `values` (the upper one of an even count; NaN when empty), sorting them in
+/// place: the one median of every benchmark and timing of the workspace.
+pub fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values.get(values.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 /// Times optimisation steps on random windows (the cost does not depend on the data) on

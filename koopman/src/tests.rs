@@ -6,6 +6,7 @@ use faer::Par;
 use rand::Rng;
 use rand::seq::SliceRandom;
 
+use crate::Checkpointing;
 use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, TrainingSpec, build_model};
 use crate::data::linear::LinearConfig;
 use crate::eval::koopman_eigenvalues;
@@ -385,13 +386,25 @@ fn training_learns_and_repeats_bit_for_bit() {
     for kind in [ModelKind::Dae, ModelKind::DaeAug, ModelKind::Edae] {
         let cfg = tiny_run(kind, 5, 12);
         let (mut on_epoch, cancelled) = quiet();
-        let a = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let a = crate::run_on(
+            &data,
+            &cfg,
+            &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+            Checkpointing::default(),
+        )
+        .unwrap();
         let first = a.history.first().unwrap().train_loss;
         let last = a.history.last().unwrap().train_loss;
         assert!(last < 0.5 * first, "{kind:?}: training loss {first} -> {last}");
         assert!(a.best_val_loss.is_finite() && a.state_pred_loss.is_finite());
         assert_eq!(a.pred_loss_per_step.len(), 21);
-        let b = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let b = crate::run_on(
+            &data,
+            &cfg,
+            &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+            Checkpointing::default(),
+        )
+        .unwrap();
         assert_eq!(a.state_pred_loss.to_bits(), b.state_pred_loss.to_bits(), "{kind:?}");
         let losses = |r: &crate::RunReport| {
             r.history
@@ -400,9 +413,13 @@ fn training_learns_and_repeats_bit_for_bit() {
                 .collect::<Vec<_>>()
         };
         assert_eq!(losses(&a), losses(&b), "{kind:?}");
-        let other =
-            crate::run_on(&data, &tiny_run(kind, 6, 12), &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled })
-                .unwrap();
+        let other = crate::run_on(
+            &data,
+            &tiny_run(kind, 6, 12),
+            &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+            Checkpointing::default(),
+        )
+        .unwrap();
         assert_ne!(a.state_pred_loss, other.state_pred_loss);
     }
 }
@@ -432,8 +449,20 @@ fn results_do_not_depend_on_the_thread_count() {
         }
         let mut two = one.clone();
         two.train.threads = 2;
-        let a = crate::run_on(&data, &one, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
-        let b = crate::run_on(&data, &two, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let a = crate::run_on(
+            &data,
+            &one,
+            &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+            Checkpointing::default(),
+        )
+        .unwrap();
+        let b = crate::run_on(
+            &data,
+            &two,
+            &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+            Checkpointing::default(),
+        )
+        .unwrap();
         let bits = |r: &crate::RunReport| {
             let mut v: Vec<u64> = r
                 .history
@@ -459,7 +488,8 @@ fn cancellation_stops_between_batches() {
         count.set(count.get() + 1);
         count.get() > 3
     };
-    let err = crate::run(&cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap_err();
+    let err = crate::run(&cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }, Checkpointing::default())
+        .unwrap_err();
     assert!(matches!(err, crate::KoopmanError::Cancelled), "{err}");
     // It stopped at the first `true` (the fourth check), inside the first epoch: no epoch was
     // reported, and an epoch asks more than four times (once per batch).
@@ -470,7 +500,12 @@ fn cancellation_stops_between_batches() {
         false
     };
     let mut quiet = |_: &crate::hooks::EpochReport| {};
-    crate::run(&tiny_run(ModelKind::Dae, 0, 1), &mut Hooks { on_epoch: &mut quiet, cancelled: &never }).unwrap();
+    crate::run(
+        &tiny_run(ModelKind::Dae, 0, 1),
+        &mut Hooks { on_epoch: &mut quiet, cancelled: &never },
+        Checkpointing::default(),
+    )
+    .unwrap();
     assert!(asked.get() > 4, "one epoch checks {} times", asked.get());
 }
 
@@ -883,11 +918,17 @@ fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit()
         cfg.train.hyper.patience = 2;
         let data = crate::experiment::load_dataset(&cfg.system, cfg.train.hyper.horizon).unwrap();
         let (mut on_epoch, cancelled) = quiet();
-        let clean = crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+        let clean = crate::run_on(
+            &data,
+            &cfg,
+            &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+            Checkpointing::default(),
+        )
+        .unwrap();
         let sink = Everything(std::sync::Mutex::new(Vec::new()));
         let checkpoints = crate::Checkpointing { sink: Some(&sink), resume: None };
         let watched =
-            crate::run_on_with(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }, checkpoints)
+            crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }, checkpoints)
                 .unwrap();
         let states = sink.0.into_inner().unwrap();
         assert!(
@@ -918,8 +959,7 @@ fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit()
             let mut on = |r: &crate::EpochReport| replayed.push(r.epoch);
             let resume = crate::Checkpointing { sink: None, resume: Some(state) };
             let again =
-                crate::run_on_with(&data, &cfg, &mut Hooks { on_epoch: &mut on, cancelled: &cancelled }, resume)
-                    .unwrap();
+                crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on, cancelled: &cancelled }, resume).unwrap();
             assert_eq!(
                 bits(&again),
                 bits(&clean),

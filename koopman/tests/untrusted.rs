@@ -107,8 +107,20 @@ fn json_value() -> impl Strategy<Value = Value> {
         ])
         .prop_map(|n| if n < 0 { Value::from(n as i64) } else { Value::from(n as u64) }),
         any::<f64>().prop_map(Value::from),
-        prop::sample::select(vec!["", "C5", "D5", "C1", "K4", "C1024", "rep_state.npy", "eye.npy", "x", "plain", "../x.npy"])
-            .prop_map(Value::from),
+        prop::sample::select(vec![
+            "",
+            "C5",
+            "D5",
+            "C1",
+            "K4",
+            "C1024",
+            "rep_state.npy",
+            "eye.npy",
+            "x",
+            "plain",
+            "../x.npy"
+        ])
+        .prop_map(Value::from),
         ".{0,8}".prop_map(Value::from),
     ];
     leaf.prop_recursive(3, 40, 6, |inner| {
@@ -116,7 +128,16 @@ fn json_value() -> impl Strategy<Value = Value> {
             prop::collection::vec(inner.clone(), 0..5).prop_map(Value::Array),
             prop::collection::btree_map(
                 prop::sample::select(vec![
-                    "elements", "generators", "name", "start", "end", "kind", "group", "dt", "format", "x",
+                    "elements",
+                    "generators",
+                    "name",
+                    "start",
+                    "end",
+                    "kind",
+                    "group",
+                    "dt",
+                    "format",
+                    "x",
                 ])
                 .prop_map(str::to_owned),
                 inner,
@@ -407,7 +428,8 @@ fn check_dataset(dir: &Path, text: &str) {
     if let Err(e) = trajectories::summary(dir) {
         names_a_file(e);
     }
-    let config = TrajectoriesConfig { dir: dir.to_owned(), group: None, train: TrainSelection::Ratio { ratio: 1.0, seed: 0 } };
+    let config =
+        TrajectoriesConfig { dir: dir.to_owned(), group: None, train: TrainSelection::Ratio { ratio: 1.0, seed: 0 } };
     match trajectories::dataset(&config) {
         Ok(data) => assert!(!data.train.is_empty() && data.val.len() == data.orbit * linear::VAL_TRAJECTORIES),
         Err(e) => names_a_file(e),
@@ -428,8 +450,11 @@ fn the_datasets_to_mutate_are_valid() {
     let dir = scratch_dir();
     for meta in [metadata(), generated_metadata()] {
         std::fs::write(dir.path().join(trajectories::METADATA), meta.to_string()).unwrap();
-        let config =
-            TrajectoriesConfig { dir: dir.path().to_owned(), group: None, train: TrainSelection::Ratio { ratio: 1.0, seed: 0 } };
+        let config = TrajectoriesConfig {
+            dir: dir.path().to_owned(),
+            group: None,
+            train: TrainSelection::Ratio { ratio: 1.0, seed: 0 },
+        };
         let data = trajectories::dataset(&config).unwrap();
         assert_eq!((data.orbit, data.val.len()), (5, 5 * linear::VAL_TRAJECTORIES));
     }
@@ -517,8 +542,9 @@ fn files() -> &'static (Vec<u8>, Vec<u8>) {
     FILES.get_or_init(|| {
         let keep = Keep(Mutex::new(Vec::new()));
         let config = run_config();
-        let report = quiet(|h| dha_koopman::experiment::run_with(&config, h, Checkpointing { sink: Some(&keep), resume: None }))
-            .unwrap();
+        let report =
+            quiet(|h| dha_koopman::experiment::run(&config, h, Checkpointing { sink: Some(&keep), resume: None }))
+                .unwrap();
         let record = Record {
             epochs: report.epochs,
             best_epoch: report.best_epoch,
@@ -529,7 +555,9 @@ fn files() -> &'static (Vec<u8>, Vec<u8>) {
             mse: artifact::finite(report.mse),
             spectral_radius: artifact::finite(report.spectral_radius),
         };
-        let model = artifact::save(&SaveInput { model: &report.model, record, job: json!({"job": 1}), dha_version: "t" }).unwrap();
+        let model =
+            artifact::save(&SaveInput { model: &report.model, record, job: json!({"job": 1}), dha_version: "t" })
+                .unwrap();
         let state = keep.0.lock().unwrap().first().cloned().expect("a checkpoint after epoch 1");
         let checkpoint = artifact::save_checkpoint(&state, job(), "t").unwrap();
         (model, checkpoint)
@@ -562,7 +590,7 @@ fn check_model(bytes: &[u8]) -> bool {
 fn check_checkpoint(bytes: &[u8]) {
     let Ok(state) = artifact::load_checkpoint(bytes, &job()) else { return };
     let config = run_config();
-    match quiet(|h| dha_koopman::experiment::run_with(&config, h, Checkpointing { sink: None, resume: Some(&state) })) {
+    match quiet(|h| dha_koopman::experiment::run(&config, h, Checkpointing { sink: None, resume: Some(&state) })) {
         Ok(report) => assert!(report.epochs <= config.train.hyper.epochs.max(state.epochs_done)),
         Err(KoopmanError::Checkpoint(_)) => {}
         Err(KoopmanError::Diverged { .. }) => {}
@@ -629,7 +657,7 @@ fn a_checkpoint_naming_windows_that_do_not_exist_is_refused() {
         let bytes = artifact::save_checkpoint(&state, job(), "t").unwrap();
         let back = artifact::load_checkpoint(&bytes, &job()).unwrap();
         let config = run_config();
-        let e = quiet(|h| dha_koopman::experiment::run_with(&config, h, Checkpointing { sink: None, resume: Some(&back) }))
+        let e = quiet(|h| dha_koopman::experiment::run(&config, h, Checkpointing { sink: None, resume: Some(&back) }))
             .unwrap_err();
         assert!(matches!(&e, KoopmanError::Checkpoint(_)), "{e}");
         assert!(e.to_string().starts_with("checkpoint: "), "{e}");
@@ -655,9 +683,12 @@ fn written(header: &Value, tensors: &BTreeMap<String, Tensor>) -> Vec<u8> {
 fn model_files_claiming_sizes_beyond_their_values_are_refused() {
     let (model, _) = files();
     let (header, tensors) = parts(model);
-    for (pointer, value) in
-        [("/config/hidden", 1u64 << 40), ("/config/latent_dim", 1 << 40), ("/config/layers", 1 << 33), ("/sizes/params", 1 << 40)]
-    {
+    for (pointer, value) in [
+        ("/config/hidden", 1u64 << 40),
+        ("/config/latent_dim", 1 << 40),
+        ("/config/layers", 1 << 33),
+        ("/sizes/params", 1 << 40),
+    ] {
         let mut h = header.clone();
         *h.pointer_mut(pointer).unwrap() = json!(value);
         let e = artifact::load(&written(&h, &tensors), LIMIT).unwrap_err().to_string();
@@ -769,4 +800,3 @@ proptest! {
         check_checkpoint(&recontained(checkpoint, Some((at, value)), tensor_edit));
     }
 }
-

@@ -483,6 +483,15 @@ impl JobSpec {
         Ok(())
     }
 
+    /// This job with `change` applied, validated again: the way to derive one job from another
+    /// (a benchmark's shorter budget, say) without holding a spec no check has seen.
+    pub fn modified(&self, change: impl FnOnce(&mut JobSpec)) -> Result<JobSpec, SpecError> {
+        let mut spec = self.clone();
+        change(&mut spec);
+        spec.validate()?;
+        Ok(spec)
+    }
+
     /// |Z| = ceil(latent_ratio |X|) ([`ModelSpec::latent_dim`]).
     pub fn latent_dim(&self, state_dim: usize) -> usize {
         self.model.latent_dim(state_dim)

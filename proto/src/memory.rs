@@ -154,7 +154,14 @@ pub fn estimate(spec: &JobSpec, shape: Option<&DataShape>) -> MemoryEstimate {
     let known = shape.copied().or_else(|| known_shape(spec));
     let data_known = known.is_some();
     // Without the data's sizes: the model's, on the smallest state a dataset may have.
-    let d = known.unwrap_or(DataShape { state_dim: 1, group_order: 1, orbit: 1, train_states: 0, val_states: 0, test_states: 0 });
+    let d = known.unwrap_or(DataShape {
+        state_dim: 1,
+        group_order: 1,
+        orbit: 1,
+        train_states: 0,
+        val_states: 0,
+        test_states: 0,
+    });
     let x = d.state_dim.max(1) as u64;
     let z = spec.latent_dim(d.state_dim.max(1)) as u64;
     let edae = spec.model.kind == ModelKind::Edae;
@@ -211,8 +218,7 @@ pub fn estimate(spec: &JobSpec, shape: Option<&DataShape>) -> MemoryEstimate {
     let data = 8 * x * (d.train_states + copies * (d.val_states + d.test_states))
         + 4 * x * (d.train_states + evaluated * d.val_states.max(d.test_states));
 
-    let (model, data, work) =
-        (model * RESIDENT_MODEL / 1000, data * RESIDENT_DATA / 1000, work * RESIDENT_WORK / 1000);
+    let (model, data, work) = (model * RESIDENT_MODEL / 1000, data * RESIDENT_DATA / 1000, work * RESIDENT_WORK / 1000);
     MemoryEstimate { bytes: PROCESS_BYTES + model + data + work, model, data, work, data_known }
 }
 
@@ -237,7 +243,8 @@ pub fn parse_bytes(text: &str) -> Result<u64, String> {
     let t = text.trim();
     let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(t.len());
     let (number, unit) = t.split_at(split);
-    let value: f64 = number.parse().map_err(|_| format!("`{text}` is not a size: expected e.g. 8G, 512M or 1073741824"))?;
+    let value: f64 =
+        number.parse().map_err(|_| format!("`{text}` is not a size: expected e.g. 8G, 512M or 1073741824"))?;
     let scale: f64 = match unit.trim().to_ascii_uppercase().as_str() {
         "" | "B" => 1.0,
         "K" | "KB" | "KIB" => 1024.0,
@@ -277,7 +284,12 @@ mod tests {
 
     #[test]
     fn the_estimate_grows_with_every_size() {
-        let base = estimate(&spec(r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30}, "model": {"kind": "dae", "hidden": 256}}"#), None);
+        let base = estimate(
+            &spec(
+                r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30}, "model": {"kind": "dae", "hidden": 256}}"#,
+            ),
+            None,
+        );
         assert!(base.data_known && base.bytes > PROCESS_BYTES);
         for bigger in [
             r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30}, "model": {"kind": "dae", "hidden": 1024}}"#,
@@ -294,7 +306,12 @@ mod tests {
     /// allocation before it was checked), and the estimate says so.
     #[test]
     fn hidden_65536_is_estimated_beyond_a_workstation() {
-        let e = estimate(&spec(r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30}, "model": {"kind": "dae", "hidden": 65536}}"#), None);
+        let e = estimate(
+            &spec(
+                r#"{"system": {"kind": "linear", "group": "C10", "state_dim": 30}, "model": {"kind": "dae", "hidden": 65536}}"#,
+            ),
+            None,
+        );
         assert!(e.bytes > 64 << 30, "{}", e.describe());
         assert!(e.describe().starts_with("998.5 GiB (model"), "{}", e.describe());
     }
@@ -304,9 +321,15 @@ mod tests {
         let s = spec(r#"{"system": {"kind": "trajectories", "path": "ring"}, "model": {"kind": "dae"}}"#);
         let unknown = estimate(&s, None);
         assert!(!unknown.data_known && unknown.data == 0);
-        let shape = DataShape { state_dim: 24, group_order: 6, orbit: 6, train_states: 10_000, val_states: 2000, test_states: 2000 };
+        let shape = DataShape {
+            state_dim: 24,
+            group_order: 6,
+            orbit: 6,
+            train_states: 10_000,
+            val_states: 2000,
+            test_states: 2000,
+        };
         let read = estimate(&s, Some(&shape));
         assert!(read.data_known && read.data > 0 && read.bytes > unknown.bytes);
     }
 }
-

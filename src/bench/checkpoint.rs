@@ -11,11 +11,10 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-
 use anyhow::{Context, bail};
 use clap::Args;
-use dha_proto::{JobSpec, Sweep};
 use dha_exec::execute::{CheckpointPlan, ExecContext, execute, provenance};
+use dha_proto::{JobSpec, Sweep};
 use serde::Serialize;
 
 use super::median;
@@ -92,7 +91,6 @@ struct Row {
     at: u32,
 }
 
-
 fn describe(spec: &JobSpec) -> String {
     let system = serde_json::to_value(&spec.system).ok();
     let kind = system.as_ref().and_then(|s| s.get("kind")).and_then(|k| k.as_str()).unwrap_or("?").to_owned();
@@ -146,8 +144,7 @@ pub fn checkpoint(a: &CheckpointBenchArgs) -> anyhow::Result<()> {
 }
 
 fn time_job(spec: &JobSpec, a: &CheckpointBenchArgs, data_dir: &std::path::Path) -> anyhow::Result<Row> {
-    let mut spec = spec.clone();
-    spec.training.checkpoint_every = Some(a.every);
+    let spec = spec.modified(|s| s.training.checkpoint_every = Some(a.every))?;
     let saved: Arc<Mutex<Vec<Vec<u8>>>> = Arc::new(Mutex::new(Vec::new()));
     let plan = {
         let saved = saved.clone();
@@ -165,7 +162,8 @@ fn time_job(spec: &JobSpec, a: &CheckpointBenchArgs, data_dir: &std::path::Path)
         if with {
             ctx.checkpoints = Some(plan.clone());
         }
-        let done = execute(&spec, &ctx, &mut |_| {}).map_err(|f| anyhow::anyhow!("{}: {}", describe(&spec), f.message))?;
+        let done =
+            execute(&spec, &ctx, &mut |_| {}).map_err(|f| anyhow::anyhow!("{}: {}", describe(&spec), f.message))?;
         // The training's own time: data loading and the test evaluation are not checkpointed.
         Ok((done.result.train_seconds, done.result.epochs, done.result.params))
     };

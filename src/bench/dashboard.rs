@@ -86,7 +86,7 @@ pub fn bench_dashboard(a: &DashboardBenchArgs) -> anyhow::Result<()> {
             }
             times.sort();
             let ms = |d: Duration| d.as_secs_f64() * 1000.0;
-            let median = ms(times[times.len() / 2].0);
+            let median = super::median(times.iter().map(|&(t, _)| ms(t)).collect());
             let p95 = ms(times[((times.len() as f64 * 0.95).ceil() as usize).clamp(1, times.len()) - 1].0);
             rows.push(json!({ "request": what, "uri": uri, "median_ms": median, "p95_ms": p95, "bytes": times[0].1 }));
         }

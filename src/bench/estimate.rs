@@ -7,9 +7,9 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use dha_proto::JobSpec;
 use dha_exec::cost::{Options, job_costs};
 use dha_exec::execute::{ExecContext, execute};
+use dha_proto::JobSpec;
 use serde::Serialize;
 
 use crate::cli::calibration;
@@ -74,10 +74,11 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
     let mut cal = calibration::load(false);
     let opts = Options::this_machine(1, 1, args.threads, data_dir.clone(), crate::cmd::estimate::CALIBRATION_SECONDS);
     let machine = cal.machine.clone();
-    for (index, mut spec) in picked {
-        if let Some(e) = args.epochs {
-            spec.training.epochs = e;
-        }
+    for (index, spec) in picked {
+        let spec = match args.epochs {
+            Some(e) => spec.modified(|s| s.training.epochs = e)?,
+            None => spec,
+        };
         let case = serde_json::to_string(&spec.model.kind)? + " " + &describe_system(&spec);
         let costs = job_costs(std::slice::from_ref(&spec), &opts, &mut cal, &mut |_| {})?.seconds;
         calibration::save(&cal)?;
@@ -89,8 +90,7 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
             .context("the sample job")?;
         let measured = start.elapsed().as_secs_f64();
         let epochs_run = done.result.epochs;
-        let mut at_run = spec.clone();
-        at_run.training.epochs = epochs_run.max(1);
+        let at_run = spec.modified(|s| s.training.epochs = epochs_run.max(1))?;
         let run_costs = job_costs(std::slice::from_ref(&at_run), &opts, &mut cal, &mut |_| {})?.seconds;
         let estimated_run = run_costs[0].total();
         let row = Row {

@@ -57,13 +57,9 @@ pub enum BenchWhat {
     Estimate(estimate::EstimateBenchArgs),
 }
 
-/// The median of `v` (the upper one of an even count; NaN when empty).
+/// The median of `v` (the upper one of an even count; NaN when empty): `koopman::perf`'s.
 fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    dha_koopman::perf::median(&mut v)
 }
 
 pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {

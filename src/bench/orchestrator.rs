@@ -190,7 +190,7 @@ async fn upload_models(
     bytes: usize,
     chunk: u64,
 ) -> anyhow::Result<(u64, f64)> {
-    use dha_proto::{Delivery, DeliveryAck, UploadChunk, BlobRef, Outcome, UploadAck};
+    use dha_proto::{BlobRef, Delivery, DeliveryAck, Outcome, UploadAck, UploadChunk};
     let start = Instant::now();
     let mut done = 0;
     for lease in leases {
@@ -199,16 +199,24 @@ async fn upload_models(
         let reference = BlobRef { sha256: dha_koopman::artifact::sha256_hex(&file), size: file.len() as u64 };
         let mut from = 0;
         loop {
-            let piece = UploadChunk::of((worker_id, lease.job_id, lease.attempt), (dha_proto::BlobKind::Model, &reference), &file, from, chunk);
-            let ack: UploadAck = dha_worker::rpc::request(session, &keys.upload(), &piece, Duration::from_secs(10)).await?;
+            let piece = UploadChunk::of(
+                (worker_id, lease.job_id, lease.attempt),
+                (dha_proto::BlobKind::Model, &reference),
+                &file,
+                from,
+                chunk,
+            );
+            let ack: UploadAck =
+                dha_worker::rpc::request(session, &keys.upload(), &piece, Duration::from_secs(10)).await?;
             if ack.complete {
                 break;
             }
             from = ack.received;
         }
-        let result = dha_exec::execute::execute(&lease.spec, &dha_exec::execute::ExecContext::new(".".into(), 1), &mut |_| {})
-            .map_err(|f| anyhow::anyhow!("{}", f.message))?
-            .result;
+        let result =
+            dha_exec::execute::execute(&lease.spec, &dha_exec::execute::ExecContext::new(".".into(), 1), &mut |_| {})
+                .map_err(|f| anyhow::anyhow!("{}", f.message))?
+                .result;
         let delivery = Delivery {
             worker_id: worker_id.to_owned(),
             job_id: lease.job_id,
@@ -218,7 +226,8 @@ async fn upload_models(
             metrics: None,
             provenance: None,
         };
-        let ack: DeliveryAck = dha_worker::rpc::request(session, &keys.deliver(), &delivery, Duration::from_secs(10)).await?;
+        let ack: DeliveryAck =
+            dha_worker::rpc::request(session, &keys.deliver(), &delivery, Duration::from_secs(10)).await?;
         if ack != DeliveryAck::Committed {
             bail!("a model delivery was answered {ack:?}");
         }
@@ -273,12 +282,15 @@ pub async fn ingest(a: &IngestArgs) -> anyhow::Result<()> {
     )
     .await?;
     let lease = grant.leases.iter().find(|l| l.sweep == "bench-ingest").context("no job leased")?.clone();
-    let model_leases: Vec<dha_proto::Lease> = grant.leases.iter().filter(|l| l.sweep != "bench-ingest").cloned().collect();
+    let model_leases: Vec<dha_proto::Lease> =
+        grant.leases.iter().filter(|l| l.sweep != "bench-ingest").cloned().collect();
     // The model traffic, from the same session, while the points are published.
     let uploads = {
         let (session, keys, worker_id) = (session.clone(), keys.clone(), worker_id.clone());
         let bytes = a.model_bytes as usize;
-        tokio::spawn(async move { upload_models(&session, &keys, &worker_id, model_leases, bytes, ack.chunk_bytes).await })
+        tokio::spawn(
+            async move { upload_models(&session, &keys, &worker_id, model_leases, bytes, ack.chunk_bytes).await },
+        )
     };
     let publisher = session
         .declare_publisher(keys.metrics(&worker_id))

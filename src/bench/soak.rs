@@ -163,8 +163,11 @@ impl Rng {
 
 fn sweep(name: &str, jobs: u64, sleep_ms: u64, points: u64, checkpoint_every: u32) -> String {
     let seeds: Vec<String> = (0..jobs).map(|s| s.to_string()).collect();
-    let training =
-        if checkpoint_every > 0 { format!("training = {{ checkpoint_every = {checkpoint_every} }}\n") } else { String::new() };
+    let training = if checkpoint_every > 0 {
+        format!("training = {{ checkpoint_every = {checkpoint_every} }}\n")
+    } else {
+        String::new()
+    };
     // A job may be hit by several kills in a row; give it room before it counts as failed.
     format!(
         "name = \"{name}\"\nmax_attempts = 10\nseeds = [{}]\n[base]\nsystem = {{ kind = \"noop\", sleep_ms = {sleep_ms}, metric_points = {points} }}\n{training}",
@@ -235,7 +238,10 @@ async fn run(s: &mut Soak<'_>) -> anyhow::Result<Figures> {
     }
     let slots_total = (a.workers * a.slots) as u64;
     let sleep_ms = (slots_total * a.seconds * 1000 / a.jobs).max(1);
-    client.submit("soak.toml", &sweep("soak", a.jobs, sleep_ms, a.points, a.checkpoint_every)).await.context("submit")?;
+    client
+        .submit("soak.toml", &sweep("soak", a.jobs, sleep_ms, a.points, a.checkpoint_every))
+        .await
+        .context("submit")?;
     let point_seconds = sleep_ms as f64 / 1000.0 / a.points.max(1) as f64;
     let start = Instant::now();
     tokio::time::sleep(Duration::from_secs(2)).await;
@@ -356,10 +362,7 @@ async fn status_latency(s: &Soak<'_>, client: &Client, f: &mut Figures) -> anyho
     }
     let total = client.status(None).await?.sweeps.iter().map(|sw| sw.counts.total()).sum::<u64>();
     f.status_jobs = total;
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    let median = super::median;
     let mut query = Vec::new();
     for _ in 0..11 {
         let t = Instant::now();

@@ -213,9 +213,15 @@ pub(super) fn cases(which: BenchCase) -> anyhow::Result<Vec<Case>> {
 
 /// The model of a case: hidden 256, 5 layers.
 pub(super) fn model_config(case: &Case, kind: ModelKind) -> ModelConfig {
-    ModelConfig { kind, latent_dim: case.latent, hidden: 256, layers: 5, activation: case.activation, init: InitScheme::PAPER }
+    ModelConfig {
+        kind,
+        latent_dim: case.latent,
+        hidden: 256,
+        layers: 5,
+        activation: case.activation,
+        init: InitScheme::PAPER,
+    }
 }
-
 
 pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");

@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use dha_proto::Sweep;
 use dha_exec::cost::{Options, SweepEstimate, duration, estimate};
+use dha_proto::Sweep;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::calibration;
@@ -54,7 +54,8 @@ pub fn estimate_command(args: &EstimateArgs) -> anyhow::Result<()> {
     }
     let (_, _, sweep) = read_sweep(&args.sweep)?;
     let cores = dha_exec::policy::available_cores();
-    let slots = args.slots.unwrap_or_else(|| dha_exec::policy::default_slots(cores, args.workers, args.threads_per_job));
+    let slots =
+        args.slots.unwrap_or_else(|| dha_exec::policy::default_slots(cores, args.workers, args.threads_per_job));
     let data_dir = crate::cli::data_dir::resolve(args.data_dir.as_deref());
     let opts = Options::this_machine(args.workers, slots, args.threads_per_job, data_dir, args.calibration_seconds);
     let e = estimate_with_progress(&sweep, &opts, args.recalibrate, !args.json)?;

@@ -7,12 +7,12 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use dha_exec::execute::ExecContext;
+use dha_exec::fidelity::{self, CHECKPOINTS, Check, Planned, Run, Subject, band, compare, job_for, reference_for};
 use dha_experiments::{Curve, CurvesPlot, draw_curves};
 use dha_koopman::data::reference::{ReferenceRun, read_curves, read_train_subset};
 use dha_koopman::{BiasInit, DenseInit, EpochReport, EquivariantWeights, InitScheme};
 use dha_proto::ModelKind;
-use dha_exec::execute::ExecContext;
-use dha_exec::fidelity::{self, CHECKPOINTS, Check, Planned, Run, Subject, band, compare, job_for, reference_for};
 use serde_json::json;
 
 use crate::cli::out::{out, outln};

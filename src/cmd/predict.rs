@@ -5,12 +5,12 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
+use dha_exec::execute::{ExecContext, run_config};
 use dha_koopman::artifact::SavedModel;
 use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
 use dha_koopman::data::{Dataset, npy};
 use dha_koopman::{Evaluation, evaluate_test, experiment};
 use dha_proto::JobSpec;
-use dha_exec::execute::{ExecContext, run_config};
 use serde_json::json;
 
 use crate::cli::out::outln;
@@ -80,7 +80,10 @@ fn from_initial(args: &PredictArgs, m: &SavedModel, path: &std::path::Path) -> a
     let n = match a.shape.as_slice() {
         [x] if *x == d => 1,
         [n, x] if *x == d => *n,
-        shape => bail!("{}: shape {shape:?}; the model's states have {d} dimensions: give [n, {d}] (or [{d}])", path.display()),
+        shape => bail!(
+            "{}: shape {shape:?}; the model's states have {d} dimensions: give [n, {d}] (or [{d}])",
+            path.display()
+        ),
     };
     if let Some(i) = a.data.iter().position(|v| !v.is_finite()) {
         bail!("{}: value {i} (state {}, coordinate {}) is not finite", path.display(), i / d, i % d);
@@ -107,7 +110,8 @@ fn dataset(args: &PredictArgs, m: &SavedModel) -> anyhow::Result<(Dataset, Strin
             Some(dha_proto::SystemSpec::Trajectories { group, .. }) => group.clone(),
             _ => None,
         };
-        let config = TrajectoriesConfig { dir: dir.clone(), group, train: TrainSelection::Ratio { ratio: 1.0, seed: 0 } };
+        let config =
+            TrajectoriesConfig { dir: dir.clone(), group, train: TrainSelection::Ratio { ratio: 1.0, seed: 0 } };
         return Ok((trajectories::dataset(&config)?, dir.display().to_string()));
     }
     let Some(spec) = spec else {
@@ -155,7 +159,9 @@ fn over_split(args: &PredictArgs, m: &SavedModel, split: Split) -> anyhow::Resul
         npy::write(out, &[data.test.len(), horizon + 1, d], &traj, false)?;
         eprintln!("{} forecasts of {horizon} steps written to {}", data.test.len(), out.display());
     }
-    let relative = recorded.filter(|_| same_windows).map(|r| (e.metrics.state_pred_loss - r).abs() / r.abs().max(f64::MIN_POSITIVE));
+    let relative = recorded
+        .filter(|_| same_windows)
+        .map(|r| (e.metrics.state_pred_loss - r).abs() / r.abs().max(f64::MIN_POSITIVE));
     if args.json {
         let doc = json!({
             "split": name,

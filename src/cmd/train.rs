@@ -7,8 +7,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use dha_proto::JobSpec;
 use dha_exec::execute::{ExecContext, execute};
+use dha_proto::JobSpec;
 
 /// Train and evaluate one job locally and print its result as JSON
 #[derive(Debug, Args)]
@@ -47,7 +47,10 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
             args.job.display(),
             dha_proto::memory::too_large(
                 &spec,
-                &format!("more than this machine may use ({}, nine tenths of its memory or cgroup limit)", dha_proto::memory::bytes(limit)),
+                &format!(
+                    "more than this machine may use ({}, nine tenths of its memory or cgroup limit)",
+                    dha_proto::memory::bytes(limit)
+                ),
                 "run it on a worker of a larger machine",
             )
         );

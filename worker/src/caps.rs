@@ -85,7 +85,8 @@ pub fn check(spec: &JobSpec, caps: &Capabilities, data_dir: &Path, in_use: u64) 
             let name = group.clone().or(summary.group.clone());
             let order = name.and_then(|g| dha_harmonics::Group::parse(&g).ok()).map_or(1, |g| g.order());
             // Orbit copies are made on loading unless the files hold them.
-            let copies = if summary.orbit == dha_koopman::data::trajectories::OrbitLayout::Absent { order as u64 } else { 1 };
+            let copies =
+                if summary.orbit == dha_koopman::data::trajectories::OrbitLayout::Absent { order as u64 } else { 1 };
             let states = |(n, t): (usize, usize)| (n * t) as u64;
             let shape = dha_proto::memory::DataShape {
                 state_dim: summary.state_dim,
@@ -160,7 +161,10 @@ mod tests {
             max_memory: mem,
             datasets: datasets(&data),
         };
-        let bf16 = JobSpec::from_json(r#"{"system": {"kind": "mini_cheetah"}, "model": {"kind": "dae"}, "training": {"precision": "bf16"}}"#).unwrap();
+        let bf16 = JobSpec::from_json(
+            r#"{"system": {"kind": "mini_cheetah"}, "model": {"kind": "dae"}, "training": {"precision": "bf16"}}"#,
+        )
+        .unwrap();
         let estimate = check(&bf16, &caps(true, 8 << 30), &data, 0).unwrap();
         assert_eq!(estimate, Requirements::of(&bf16).memory.bytes);
         let (why, busy) = check(&bf16, &caps(false, 8 << 30), &data, 0).unwrap_err();
@@ -169,7 +173,10 @@ mod tests {
         assert!(why.contains("memory") && busy, "{why}");
         let (why, busy) = check(&bf16, &caps(true, 1 << 20), &data, 0).unwrap_err();
         assert!(why.contains("--max-memory") && !busy, "{why}");
-        let forest = JobSpec::from_json(r#"{"system": {"kind": "trajectories", "path": "no/such/set"}, "model": {"kind": "dae"}}"#).unwrap();
+        let forest = JobSpec::from_json(
+            r#"{"system": {"kind": "trajectories", "path": "no/such/set"}, "model": {"kind": "dae"}}"#,
+        )
+        .unwrap();
         let (why, _) = check(&forest, &caps(true, 8 << 30), &data, 0).unwrap_err();
         assert!(why.contains("no/such/set"), "{why}");
         let p = provenance(&bf16, &caps(true, 8 << 30));

@@ -15,8 +15,9 @@ use std::time::Duration;
 
 use dha_proto::net::NetSettings;
 use dha_proto::{
-    AttemptRef, Capabilities, DecodeError, Delivery, DeliveryAck, ErrorCode, FailureKind, HelloAck, Keys, Lease, LeaseGrant,
-    LeaseRequest, MetricPoint, UploadChunk, BlobKind, BlobRef, Outcome, RenewReply, RenewRequest, UploadAck, WorkerHello,
+    AttemptRef, BlobKind, BlobRef, Capabilities, DecodeError, Delivery, DeliveryAck, ErrorCode, FailureKind, HelloAck,
+    Keys, Lease, LeaseGrant, LeaseRequest, MetricPoint, Outcome, RenewReply, RenewRequest, UploadAck, UploadChunk,
+    WorkerHello,
 };
 use serde::Serialize;
 use tokio::sync::{Semaphore, mpsc, watch};
@@ -24,9 +25,9 @@ use tokio::task::JoinSet;
 use tracing::{Instrument, debug, error, info, info_span, warn};
 use zenoh::qos::CongestionControl;
 
-use dha_exec::execute::{ExecContext, execute};
 use crate::rpc::{RpcError, request};
 use crate::spool::{Spool, SpoolEntry};
+use dha_exec::execute::{ExecContext, execute};
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
@@ -211,7 +212,11 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
         } => unreachable!(),
     };
     let caps = crate::caps::detect(
-        &crate::caps::CapsConfig { threads_per_job: config.threads_per_job, max_memory: config.max_memory, no_bf16: config.no_bf16 },
+        &crate::caps::CapsConfig {
+            threads_per_job: config.threads_per_job,
+            max_memory: config.max_memory,
+            no_bf16: config.no_bf16,
+        },
         &config.data_dir,
     );
     info!(
@@ -576,11 +581,15 @@ async fn run_job(
                             job_id: key.job_id,
                             attempt: key.attempt,
                             checkpoint: r.checkpoint.clone(),
-                            reason: format!("checkpoint of attempt {} (epoch {}) discarded: {reason}", r.attempt, r.epochs_done),
+                            reason: format!(
+                                "checkpoint of attempt {} (epoch {}) discarded: {reason}",
+                                r.attempt, r.epochs_done
+                            ),
                         };
                         let (shared, rt) = (shared.clone(), rt.clone());
                         rt.spawn(async move {
-                            let _ = request::<_, ()>(&shared.session, &shared.config.keys.discard(), &d, RPC_TIMEOUT).await;
+                            let _ =
+                                request::<_, ()>(&shared.session, &shared.config.keys.discard(), &d, RPC_TIMEOUT).await;
                         });
                     }
                 }),
@@ -649,7 +658,8 @@ async fn run_job(
         Err(e) => Outcome::Failed { kind: dha_proto::FailureKind::Internal, error: format!("the job panicked: {e}") },
     };
     shared.forget_memory(key);
-    finish(shared, deliveries, key, (outcome, Some(crate::caps::provenance(&lease.spec, &shared.caps))), points, model).await;
+    finish(shared, deliveries, key, (outcome, Some(crate::caps::provenance(&lease.spec, &shared.caps))), points, model)
+        .await;
 }
 
 /// Hands an attempt's outcome to the coordinator: a release at once (best effort), anything
@@ -787,7 +797,9 @@ async fn fetch_checkpoint(shared: &Shared, key: AttemptRef, from: &dha_proto::Re
             offset: bytes.len() as u64,
             len: chunk,
         };
-        match request::<_, dha_proto::CheckpointPiece>(&shared.session, &shared.config.keys.fetch(), &req, RPC_TIMEOUT).await {
+        match request::<_, dha_proto::CheckpointPiece>(&shared.session, &shared.config.keys.fetch(), &req, RPC_TIMEOUT)
+            .await
+        {
             Ok(piece) => {
                 if piece.checkpoint != reference {
                     // A newer one replaced it meanwhile: start over with that.
@@ -796,7 +808,9 @@ async fn fetch_checkpoint(shared: &Shared, key: AttemptRef, from: &dha_proto::Re
                     continue;
                 }
                 match piece.bytes() {
-                    Ok(data) if !data.is_empty() && piece.offset == bytes.len() as u64 => bytes.extend_from_slice(&data),
+                    Ok(data) if !data.is_empty() && piece.offset == bytes.len() as u64 => {
+                        bytes.extend_from_slice(&data)
+                    }
                     Ok(_) => break "the coordinator sent a piece that does not continue it".to_owned(),
                     Err(e) => break e.to_string(),
                 }
@@ -826,7 +840,11 @@ async fn fetch_checkpoint(shared: &Shared, key: AttemptRef, from: &dha_proto::Re
 /// Sends a job's checkpoints to the coordinator as they come, newest first: one still waiting
 /// when a newer one arrives is skipped. Ends when the job drops its sender (its last
 /// checkpoint committed) or the attempt is not current any more.
-async fn upload_checkpoints(shared: Arc<Shared>, key: AttemptRef, mut rx: mpsc::UnboundedReceiver<(Vec<u8>, u32, bool)>) {
+async fn upload_checkpoints(
+    shared: Arc<Shared>,
+    key: AttemptRef,
+    mut rx: mpsc::UnboundedReceiver<(Vec<u8>, u32, bool)>,
+) {
     let worker_id = shared.config.worker_id.clone();
     while let Some(mut next) = rx.recv().await {
         while let Ok(newer) = rx.try_recv() {
@@ -844,8 +862,23 @@ async fn upload_checkpoints(shared: Arc<Shared>, key: AttemptRef, mut rx: mpsc::
         };
         let mut from = 0;
         for tries in 1..=5u32 {
-            let sent = match upload(&shared, (&worker_id, key.job_id, key.attempt), (BlobKind::Checkpoint, &reference, &bytes), from).await {
-                Ok(()) => request::<_, dha_proto::CheckpointAck>(&shared.session, &shared.config.keys.checkpoint(), &save, RPC_TIMEOUT).await,
+            let sent = match upload(
+                &shared,
+                (&worker_id, key.job_id, key.attempt),
+                (BlobKind::Checkpoint, &reference, &bytes),
+                from,
+            )
+            .await
+            {
+                Ok(()) => {
+                    request::<_, dha_proto::CheckpointAck>(
+                        &shared.session,
+                        &shared.config.keys.checkpoint(),
+                        &save,
+                        RPC_TIMEOUT,
+                    )
+                    .await
+                }
                 Err(e) => Err(e),
             };
             match sent {

@@ -17,7 +17,6 @@ use crate::train::{EpochProgress, TrainState};
 /// The `kind` of a checkpoint file.
 pub const CHECKPOINT_KIND: &str = "checkpoint";
 
-
 /// Exact in JSON: f64 values are written as their bit patterns where they could be non-finite.
 fn bits(x: f64) -> u64 {
     x.to_bits()
@@ -74,7 +73,8 @@ pub fn save_checkpoint(state: &TrainState<f32>, job: Value, dha_version: &str) -
     tensors.insert("best".to_owned(), Tensor::f32(vec![n], state.best.clone()));
     tensors.insert("adam.m".to_owned(), Tensor::f32(vec![n], state.adam.m.clone()));
     tensors.insert("adam.v".to_owned(), Tensor::f32(vec![n], state.adam.v.clone()));
-    let order: Vec<u8> = state.order.iter().flat_map(|&(t, s)| t.to_le_bytes().into_iter().chain(s.to_le_bytes())).collect();
+    let order: Vec<u8> =
+        state.order.iter().flat_map(|&(t, s)| t.to_le_bytes().into_iter().chain(s.to_le_bytes())).collect();
     tensors.insert("order".to_owned(), Tensor { shape: vec![state.order.len(), 2, 4], values: Values::U8(order) });
     let header = Header {
         kind: CHECKPOINT_KIND.to_owned(),
@@ -118,7 +118,8 @@ pub fn load_checkpoint(bytes: &[u8], job: &Value) -> Result<TrainState<f32>, Mod
         return Err(ModelFileError::NotDha("not a checkpoint".into()));
     }
     map.remove("tensors");
-    let h: Header = serde_json::from_value(Value::Object(map)).map_err(|e| inconsistent(format!("checkpoint header: {e}")))?;
+    let h: Header =
+        serde_json::from_value(Value::Object(map)).map_err(|e| inconsistent(format!("checkpoint header: {e}")))?;
     if h.job != *job {
         return Err(inconsistent(format!("the checkpoint belongs to another job ({}), not this one ({job})", h.job)));
     }
@@ -130,7 +131,9 @@ pub fn load_checkpoint(bytes: &[u8], job: &Value) -> Result<TrainState<f32>, Mod
     let order = match c.tensors.get("order") {
         Some(Tensor { shape, values: Values::U8(b) }) if shape.len() == 3 && shape[1..] == [2, 4] => b
             .chunks_exact(8)
-            .map(|w| (u32::from_le_bytes(w[..4].try_into().expect("4")), u32::from_le_bytes(w[4..].try_into().expect("4"))))
+            .map(|w| {
+                (u32::from_le_bytes(w[..4].try_into().expect("4")), u32::from_le_bytes(w[4..].try_into().expect("4")))
+            })
             .collect(),
         _ => return Err(inconsistent("checkpoint tensor `order` missing or malformed")),
     };
@@ -203,7 +206,12 @@ mod tests {
             epoch: e,
             train_loss: 0.5 / f64::from(e),
             parts: LossParts { total: 0.5 / f64::from(e), reconstruction: 0.1, prediction: 0.3, latent: 1.0 / 3.0 },
-            val_loss: val.then_some(LossParts { total: f64::NAN, reconstruction: 0.2, prediction: f64::INFINITY, latent: 0.0 }),
+            val_loss: val.then_some(LossParts {
+                total: f64::NAN,
+                reconstruction: 0.2,
+                prediction: f64::INFINITY,
+                latent: 0.0,
+            }),
             best_val_loss: f64::INFINITY,
             elapsed: 0.125,
         };

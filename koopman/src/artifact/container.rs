@@ -40,7 +40,9 @@ pub enum ModelFileError {
         "the file is in dha model format version {found}; this release reads version {FORMAT_VERSION}: use the dha release that wrote it (or a newer one)"
     )]
     UnsupportedVersion { found: u32 },
-    #[error("checksum mismatch: the {what} of the file changed after it was written (a damaged copy?): refusing to use it")]
+    #[error(
+        "checksum mismatch: the {what} of the file changed after it was written (a damaged copy?): refusing to use it"
+    )]
     Checksum { what: &'static str },
     #[error("inconsistent model file: {0}")]
     Inconsistent(String),
@@ -222,11 +224,11 @@ fn safetensors_error(e: SafeTensorError, len: usize) -> ModelFileError {
 pub fn read(bytes: &[u8]) -> Result<Container, ModelFileError> {
     let st = SafeTensors::deserialize(bytes).map_err(|e| safetensors_error(e, bytes.len()))?;
     let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(|e| safetensors_error(e, bytes.len()))?;
-    let entry = metadata
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get(METADATA_KEY))
-        .ok_or_else(|| ModelFileError::NotDha(format!("its metadata has no `{METADATA_KEY}` entry (a safetensors file of another tool?)")))?;
+    let entry = metadata.metadata().as_ref().and_then(|m| m.get(METADATA_KEY)).ok_or_else(|| {
+        ModelFileError::NotDha(format!(
+            "its metadata has no `{METADATA_KEY}` entry (a safetensors file of another tool?)"
+        ))
+    })?;
     let probe: Probe = serde_json::from_str(entry)
         .map_err(|e| ModelFileError::NotDha(format!("its `{METADATA_KEY}` entry is not a JSON object: {e}")))?;
     if probe.format.as_deref() != Some(FORMAT) {
@@ -254,8 +256,12 @@ pub fn read(bytes: &[u8]) -> Result<Container, ModelFileError> {
     for (name, view) in st.tensors() {
         let raw = view.data();
         let values = match view.dtype() {
-            Dtype::F32 => Values::F32(raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4"))).collect()),
-            Dtype::F64 => Values::F64(raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8"))).collect()),
+            Dtype::F32 => {
+                Values::F32(raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4"))).collect())
+            }
+            Dtype::F64 => {
+                Values::F64(raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8"))).collect())
+            }
             Dtype::U8 => Values::U8(raw.to_vec()),
             other => {
                 return Err(ModelFileError::Inconsistent(format!(
@@ -267,7 +273,8 @@ pub fn read(bytes: &[u8]) -> Result<Container, ModelFileError> {
     }
     let header: Map<String, Value> = serde_json::from_str(&envelope.header)
         .map_err(|e| ModelFileError::Inconsistent(format!("the header is not a JSON object: {e}")))?;
-    let declared = header.get("tensors").ok_or_else(|| ModelFileError::Inconsistent("the header declares no tensors".into()))?;
+    let declared =
+        header.get("tensors").ok_or_else(|| ModelFileError::Inconsistent("the header declares no tensors".into()))?;
     if *declared != declaration(&tensors) {
         let names = |v: &Value| v.as_object().map(|m| m.keys().cloned().collect::<Vec<_>>()).unwrap_or_default();
         return Err(ModelFileError::Inconsistent(format!(
@@ -326,7 +333,10 @@ mod tests {
         let bytes = write(h.clone(), &t).unwrap();
         assert!(matches!(read(&bytes[..bytes.len() - 3]), Err(ModelFileError::Truncated(_))));
         assert!(matches!(read(&bytes[..5]), Err(ModelFileError::Truncated(_))));
-        assert!(matches!(read(b"PK\x03\x04 a zip file, say"), Err(ModelFileError::NotSafetensors(_) | ModelFileError::Truncated(_))));
+        assert!(matches!(
+            read(b"PK\x03\x04 a zip file, say"),
+            Err(ModelFileError::NotSafetensors(_) | ModelFileError::Truncated(_))
+        ));
         let foreign = safetensors::serialize(t.iter().map(|(k, v)| (k.as_str(), v)), None).unwrap();
         assert!(matches!(read(&foreign), Err(ModelFileError::NotDha(_))));
         let newer = serialize(&t, r#"{"format":"dha-model","format_version":7,"what":"ever"}"#.into()).unwrap();

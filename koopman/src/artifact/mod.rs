@@ -297,7 +297,9 @@ impl Dense {
             for k in 0..self.cols {
                 let a = self.data[i * self.cols + k];
                 if a != 0.0 {
-                    for (o, &v) in data[i * b.cols..(i + 1) * b.cols].iter_mut().zip(&b.data[k * b.cols..(k + 1) * b.cols]) {
+                    for (o, &v) in
+                        data[i * b.cols..(i + 1) * b.cols].iter_mut().zip(&b.data[k * b.cols..(k + 1) * b.cols])
+                    {
                         *o += a * v;
                     }
                 }
@@ -307,7 +309,9 @@ impl Dense {
     }
 
     fn mul_vec(&self, v: &[f64]) -> Vec<f64> {
-        (0..self.rows).map(|i| self.data[i * self.cols..(i + 1) * self.cols].iter().zip(v).map(|(a, b)| a * b).sum()).collect()
+        (0..self.rows)
+            .map(|i| self.data[i * self.cols..(i + 1) * self.cols].iter().zip(v).map(|(a, b)| a * b).sum())
+            .collect()
     }
 }
 
@@ -344,7 +348,9 @@ fn hidden_to_elements(sym: &StateSymmetry, hidden: usize) -> Dense {
 fn dense_form(model: &Model<f32>, kind: ModelKind, sym: &StateSymmetry, params: &[f32]) -> Parts<DenseMap> {
     let m = model_map(kind, sym);
     let e = (kind == ModelKind::Edae).then(|| hidden_to_elements(sym, model.hidden_dim()));
-    let iso = |l: &IsoLinear| (Dense::from_col_major(l.dim_out(), l.dim_in(), &l.dense_matrix(params)), l.bias_vector(params));
+    let iso = |l: &IsoLinear| {
+        (Dense::from_col_major(l.dim_out(), l.dim_in(), &l.dense_matrix(params)), l.bias_vector(params))
+    };
     let net = |linears: Vec<&IsoLinear>, activation: Activation, input: Option<&Dense>, output: Option<&Dense>| {
         let n = linears.len();
         linears
@@ -484,7 +490,10 @@ pub fn save(input: &SaveInput<'_>) -> Result<Vec<u8>, KoopmanError> {
     let sym = &tm.symmetry;
     let model = build_model::<f32>(&tm.config, sym)?;
     if model.n_params() != tm.params.len() {
-        return Err(KoopmanError::config("model", format!("{} parameters for a model of {}", tm.params.len(), model.n_params())));
+        return Err(KoopmanError::config(
+            "model",
+            format!("{} parameters for a model of {}", tm.params.len(), model.n_params()),
+        ));
     }
     let params = &tm.params;
     let mut tensors = BTreeMap::new();
@@ -518,7 +527,14 @@ pub fn save(input: &SaveInput<'_>) -> Result<Vec<u8>, KoopmanError> {
                 structured_layer(l, params, &format!("encoder.{i}"), (a, p), &mut tensors, layout)
             })
             .collect(),
-        koopman: structured_layer(model.koopman(), params, "koopman", (None, plain.then_some(&dense_desc.koopman)), &mut tensors, layout),
+        koopman: structured_layer(
+            model.koopman(),
+            params,
+            "koopman",
+            (None, plain.then_some(&dense_desc.koopman)),
+            &mut tensors,
+            layout,
+        ),
         decoder: dec
             .iter()
             .enumerate()
@@ -599,7 +615,11 @@ pub fn save(input: &SaveInput<'_>) -> Result<Vec<u8>, KoopmanError> {
 pub enum ModelFile {
     Koopman(Box<SavedModel>),
     /// The stand-in model of a no-op job: its header and payload size.
-    Noop { header: Map<String, Value>, payload: usize, tensors_sha256: String },
+    Noop {
+        header: Map<String, Value>,
+        payload: usize,
+        tensors_sha256: String,
+    },
 }
 
 impl ModelFile {
@@ -627,22 +647,39 @@ fn inconsistent(message: impl Into<String>) -> ModelFileError {
     ModelFileError::Inconsistent(message.into())
 }
 
-fn tensor<'a>(tensors: &'a BTreeMap<String, Tensor>, name: &str, shape: &[usize]) -> Result<&'a Tensor, ModelFileError> {
-    let t = tensors.get(name).ok_or_else(|| inconsistent(format!("the header names tensor `{name}`, which the file lacks")))?;
+fn tensor<'a>(
+    tensors: &'a BTreeMap<String, Tensor>,
+    name: &str,
+    shape: &[usize],
+) -> Result<&'a Tensor, ModelFileError> {
+    let t = tensors
+        .get(name)
+        .ok_or_else(|| inconsistent(format!("the header names tensor `{name}`, which the file lacks")))?;
     if t.shape != shape {
-        return Err(inconsistent(format!("tensor `{name}` has shape {:?}; the header's sizes need {shape:?}", t.shape)));
+        return Err(inconsistent(format!(
+            "tensor `{name}` has shape {:?}; the header's sizes need {shape:?}",
+            t.shape
+        )));
     }
     Ok(t)
 }
 
-fn f32_tensor<'a>(tensors: &'a BTreeMap<String, Tensor>, name: &str, shape: &[usize]) -> Result<&'a [f32], ModelFileError> {
+fn f32_tensor<'a>(
+    tensors: &'a BTreeMap<String, Tensor>,
+    name: &str,
+    shape: &[usize],
+) -> Result<&'a [f32], ModelFileError> {
     match &tensor(tensors, name, shape)?.values {
         Values::F32(v) => Ok(v),
         _ => Err(inconsistent(format!("tensor `{name}` must be F32"))),
     }
 }
 
-fn f64_tensor<'a>(tensors: &'a BTreeMap<String, Tensor>, name: &str, shape: &[usize]) -> Result<&'a [f64], ModelFileError> {
+fn f64_tensor<'a>(
+    tensors: &'a BTreeMap<String, Tensor>,
+    name: &str,
+    shape: &[usize],
+) -> Result<&'a [f64], ModelFileError> {
     match &tensor(tensors, name, shape)?.values {
         Values::F64(v) => Ok(v),
         _ => Err(inconsistent(format!("tensor `{name}` must be F64"))),
@@ -701,7 +738,12 @@ fn load_layer(
     Ok(())
 }
 
-fn check_dense(name: &str, stored: &DenseLayer, computed: &DenseMap, tensors: &BTreeMap<String, Tensor>) -> Result<(), ModelFileError> {
+fn check_dense(
+    name: &str,
+    stored: &DenseLayer,
+    computed: &DenseMap,
+    tensors: &BTreeMap<String, Tensor>,
+) -> Result<(), ModelFileError> {
     let w = f32_tensor(tensors, &stored.weight, &[computed.w.rows, computed.w.cols])?;
     let b = f32_tensor(tensors, &stored.bias, &[computed.b.len()])?;
     let scale = computed.w.data.iter().chain(&computed.b).fold(1.0f64, |m, v| m.max(v.abs()));
@@ -748,7 +790,9 @@ fn check_sizes(header: &Header, tensors: &BTreeMap<String, Tensor>) -> Result<()
     }
     for (what, n) in sizes {
         if n > values {
-            return Err(inconsistent(format!("the header's {what} is {n}, more than the {values} values the file holds")));
+            return Err(inconsistent(format!(
+                "the header's {what} is {n}, more than the {values} values the file holds"
+            )));
         }
     }
     Ok(())
@@ -763,14 +807,17 @@ pub fn load(bytes: &[u8], limit: u64) -> Result<ModelFile, ModelFileError> {
     let c = container::read(bytes)?;
     let mut header = c.header;
     if header.get("kind").and_then(Value::as_str) == Some(CHECKPOINT_KIND) {
-        return Err(ModelFileError::NotDha("a training checkpoint, not a model (it resumes a job; it is not run)".into()));
+        return Err(ModelFileError::NotDha(
+            "a training checkpoint, not a model (it resumes a job; it is not run)".into(),
+        ));
     }
     if header.get("kind").and_then(Value::as_str) == Some(NOOP_KIND) {
         let payload = c.tensors.get("noop.payload").map_or(0, Tensor::len);
         return Ok(ModelFile::Noop { header, payload, tensors_sha256: c.tensors_sha256 });
     }
     header.remove("tensors");
-    let header: Header = serde_json::from_value(Value::Object(header)).map_err(|e| inconsistent(format!("header: {e}")))?;
+    let header: Header =
+        serde_json::from_value(Value::Object(header)).map_err(|e| inconsistent(format!("header: {e}")))?;
     let t = &c.tensors;
     check_sizes(&header, t)?;
     let d = header.sizes.state;
@@ -808,16 +855,30 @@ pub fn load(bytes: &[u8], limit: u64) -> Result<ModelFile, ModelFileError> {
         activation: header.config.activation,
         init: InitScheme::PAPER,
     };
-    let model = build_model::<f32>(&config, &symmetry).map_err(|e| inconsistent(format!("model configuration: {e}")))?;
-    let built = Sizes { state: model.state_dim(), latent: model.latent_dim(), hidden: model.hidden_dim(), params: model.n_params() };
+    let model =
+        build_model::<f32>(&config, &symmetry).map_err(|e| inconsistent(format!("model configuration: {e}")))?;
+    let built = Sizes {
+        state: model.state_dim(),
+        latent: model.latent_dim(),
+        hidden: model.hidden_dim(),
+        params: model.n_params(),
+    };
     if built != header.sizes {
-        return Err(inconsistent(format!("its configuration builds a model of sizes {built:?}, the header says {:?}", header.sizes)));
+        return Err(inconsistent(format!(
+            "its configuration builds a model of sizes {built:?}, the header says {:?}",
+            header.sizes
+        )));
     }
     let enc: Vec<&IsoLinear> = model.encoder().linears().collect();
     let dec: Vec<&IsoLinear> = model.decoder().linears().collect();
     let s = &header.structured;
     if s.encoder.len() != enc.len() || s.decoder.len() != dec.len() {
-        return Err(inconsistent(format!("{} encoder and {} decoder layers; the configuration has {} each", s.encoder.len(), s.decoder.len(), enc.len())));
+        return Err(inconsistent(format!(
+            "{} encoder and {} decoder layers; the configuration has {} each",
+            s.encoder.len(),
+            s.decoder.len(),
+            enc.len()
+        )));
     }
     let mut params = vec![0.0f32; model.n_params()];
     let mut written = vec![false; model.n_params()];
@@ -880,7 +941,14 @@ pub fn load(bytes: &[u8], limit: u64) -> Result<ModelFile, ModelFileError> {
             Some(Standardization { mean: f64_tensor(t, &sd.mean, &[d])?.to_vec(), std })
         }
     };
-    Ok(ModelFile::Koopman(Box::new(SavedModel { header, model, params, symmetry, standardization, tensors_sha256: c.tensors_sha256 })))
+    Ok(ModelFile::Koopman(Box::new(SavedModel {
+        header,
+        model,
+        params,
+        symmetry,
+        standardization,
+        tensors_sha256: c.tensors_sha256,
+    })))
 }
 
 /// The stand-in model file of a no-op job: `payload` bytes derived from `seed`, so two runs of one
@@ -958,7 +1026,13 @@ impl SavedModel {
             for t in 1..=steps {
                 self.model.advance(w, feature_major(&za, dz, c), feature_major_mut(&mut zb, dz, c), Par::Seq);
                 std::mem::swap(&mut za, &mut zb);
-                self.model.decode(w, feature_major(&za, dz, c), feature_major_mut(&mut xhat, d, c), &mut dec_ws, Par::Seq);
+                self.model.decode(
+                    w,
+                    feature_major(&za, dz, c),
+                    feature_major_mut(&mut xhat, d, c),
+                    &mut dec_ws,
+                    Par::Seq,
+                );
                 for j in 0..c {
                     let col: Vec<f64> = (0..d).map(|f| f64::from(xhat[f * c + j])).collect();
                     let mut y = mt.mul_vec(&col);
@@ -1010,7 +1084,9 @@ impl SavedModel {
             let n = b.dim();
             let block = faer::Mat::<f64>::from_fn(n, n, |i, j| w[(b.offset + j) * dz + b.offset + i]);
             let id = layout.irreps().irreps[b.irrep].id.clone();
-            let eig = block.eigen().map_err(|e| KoopmanError::Numerics(format!("eigenvectors of the {id} block of K: {e:?}")))?;
+            let eig = block
+                .eigen()
+                .map_err(|e| KoopmanError::Numerics(format!("eigenvectors of the {id} block of K: {e:?}")))?;
             let (u, s) = (eig.U(), eig.S());
             let eigenvalues: Vec<(f64, f64)> = (0..n).map(|i| (s[i].re, s[i].im)).collect();
             let modes = (0..n).map(|i| (0..n).map(|r| (u[(r, i)].re, u[(r, i)].im)).collect()).collect();

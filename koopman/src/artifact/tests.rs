@@ -19,7 +19,13 @@ const LIMIT: u64 = 1 << 30;
 fn trained(config: &RunConfig) -> (Dataset, RunReport) {
     let data = load_dataset(&config.system, config.train.hyper.horizon).unwrap();
     let (mut on_epoch, cancelled) = (|_: &crate::hooks::EpochReport| {}, || false);
-    let report = run_on(&data, config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }).unwrap();
+    let report = run_on(
+        &data,
+        config,
+        &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+        crate::Checkpointing::default(),
+    )
+    .unwrap();
     (data, report)
 }
 
@@ -181,7 +187,10 @@ fn a_standardised_mini_cheetah_edae_round_trips() {
 
 /// Rewrites a valid file with `edit` applied to its header and tensors, checksums recomputed:
 /// what a careless (or malicious) tool would produce.
-fn rewritten(bytes: &[u8], edit: impl FnOnce(&mut serde_json::Map<String, Value>, &mut BTreeMap<String, Tensor>)) -> Vec<u8> {
+fn rewritten(
+    bytes: &[u8],
+    edit: impl FnOnce(&mut serde_json::Map<String, Value>, &mut BTreeMap<String, Tensor>),
+) -> Vec<u8> {
     let mut c = container::read(bytes).unwrap();
     c.header.remove("tensors");
     edit(&mut c.header, &mut c.tensors);

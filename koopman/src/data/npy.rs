@@ -83,7 +83,9 @@ impl Literal<'_> {
                 self.at += 1;
                 Ok(())
             }
-            Some(b) => Err(format!("expected `{}` at byte {} of the header, found `{}`", c as char, self.at, b as char)),
+            Some(b) => {
+                Err(format!("expected `{}` at byte {} of the header, found `{}`", c as char, self.at, b as char))
+            }
             None => Err(format!("expected `{}` at the end of the header", c as char)),
         }
     }
@@ -252,9 +254,10 @@ fn parse_header(text: &[u8], data_bytes: u64) -> Result<Header, String> {
             .collect::<Result<Vec<usize>, String>>()?,
         other => return Err(format!("the header's 'shape' is {}, not a tuple", describe(&other))),
     };
-    let values = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).filter(|&n| n <= MAX_VALUES).ok_or_else(|| {
-        format!("shape {shape:?} declares more than {MAX_VALUES} (2^31) values, the most an array may hold")
-    })?;
+    let values =
+        shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).filter(|&n| n <= MAX_VALUES).ok_or_else(|| {
+            format!("shape {shape:?} declares more than {MAX_VALUES} (2^31) values, the most an array may hold")
+        })?;
     let expected = values as u64 * width as u64;
     if expected != data_bytes {
         let dtype = if width == 4 { "float32" } else { "float64" };
@@ -286,14 +289,21 @@ fn read_header(r: &mut impl Read, len: u64) -> Result<Header, String> {
             r.read_exact(&mut rest).map_err(|_| "truncated: the file ends inside its preamble".to_owned())?;
             (u32::from_le_bytes([pre[8], pre[9], rest[0], rest[1]]) as usize, 12)
         }
-        v => return Err(format!("not a .npy file this reader knows: format version {v}.{} (1, 2 and 3 are read)", pre[7])),
+        v => {
+            return Err(format!(
+                "not a .npy file this reader knows: format version {v}.{} (1, 2 and 3 are read)",
+                pre[7]
+            ));
+        }
     };
     if header_len > MAX_HEADER_BYTES {
         return Err(format!("a header of {header_len} bytes, more than the {MAX_HEADER_BYTES} accepted"));
     }
     let data_start = pre_len + header_len as u64;
     if data_start > len {
-        return Err(format!("truncated: the preamble declares a header of {header_len} bytes, but the file has {len} bytes"));
+        return Err(format!(
+            "truncated: the preamble declares a header of {header_len} bytes, but the file has {len} bytes"
+        ));
     }
     let mut text = vec![0u8; header_len];
     r.read_exact(&mut text).map_err(|e| format!("cannot read the header: {e}"))?;
@@ -468,9 +478,12 @@ mod tests {
         let ok = parse(Path::new("a.npy"), &npy("{'descr': '<f4', 'fortran_order': False, 'shape': (3, 24), }", &data));
         assert_eq!(ok.unwrap().shape, [3, 24]);
         let be: Vec<u8> = [1.5f64, -2.0].iter().flat_map(|x| x.to_be_bytes()).collect();
-        let a = parse(Path::new("a.npy"), &npy("{\"descr\": \">f8\", \"fortran_order\": False, \"shape\": (2L,)}", &be)).unwrap();
+        let a =
+            parse(Path::new("a.npy"), &npy("{\"descr\": \">f8\", \"fortran_order\": False, \"shape\": (2L,)}", &be))
+                .unwrap();
         assert_eq!((a.shape, a.data), (vec![2], vec![1.5, -2.0]));
-        let scalar = parse(Path::new("a.npy"), &npy("{'descr': '<f8', 'fortran_order': True, 'shape': ()}", &be[..8])).unwrap();
+        let scalar =
+            parse(Path::new("a.npy"), &npy("{'descr': '<f8', 'fortran_order': True, 'shape': ()}", &be[..8])).unwrap();
         assert_eq!((scalar.shape.len(), scalar.data.len()), (0, 1));
     }
 
@@ -487,7 +500,10 @@ mod tests {
             (&npy("{'descr': [('a', '<f4')], 'fortran_order': False, 'shape': (1,)}", &[0; 4]), "structured dtype"),
             (&npy("{'descr': '<f4', 'fortran_order': 0, 'shape': (1,)}", &[0; 4]), "not True or False"),
             (&npy("{'descr': '<f4', 'fortran_order': False, 'shape': (-1,)}", &[0; 4]), "negative"),
-            (&npy("{'descr': '<f4', 'fortran_order': False, 'shape': (99999999999999999999999,)}", &[0; 4]), "too large"),
+            (
+                &npy("{'descr': '<f4', 'fortran_order': False, 'shape': (99999999999999999999999,)}", &[0; 4]),
+                "too large",
+            ),
             (&npy("{'descr': '<f4', 'fortran_order': False, 'shape': (1,), 'x': 1}", &[0; 4]), "key 'x'"),
             (&npy("{'descr': '<f4', 'descr': '<f4', 'fortran_order': False, 'shape': (1,)}", &[0; 4]), "twice"),
             (&npy(&format!("{}{}", "(".repeat(5000), ")".repeat(5000)), &[]), "nests deeper than 8"),

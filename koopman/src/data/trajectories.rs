@@ -280,13 +280,18 @@ fn parse_metadata(text: &str) -> Result<Metadata, String> {
         let path = e.path().to_string();
         let inner = e.into_inner();
         match (path.as_str(), inner.classify()) {
-            (_, serde_json::error::Category::Syntax | serde_json::error::Category::Eof) => format!("not valid JSON: {inner}"),
+            (_, serde_json::error::Category::Syntax | serde_json::error::Category::Eof) => {
+                format!("not valid JSON: {inner}")
+            }
             (".", _) => format!("{inner}"),
             (key, _) => format!("`{key}` {inner}"),
         }
     })?;
     if meta.subgroups.len() > MAX_SUBGROUPS {
-        return Err(format!("`subgroups` declares {} groups, more than the {MAX_SUBGROUPS} accepted", meta.subgroups.len()));
+        return Err(format!(
+            "`subgroups` declares {} groups, more than the {MAX_SUBGROUPS} accepted",
+            meta.subgroups.len()
+        ));
     }
     Ok(meta)
 }
@@ -301,7 +306,9 @@ fn read_metadata(dir: &Path) -> Result<Metadata, KoopmanError> {
     if len > MAX_METADATA_BYTES {
         return Err(KoopmanError::data(
             &path,
-            format!("{len} bytes, more than the {MAX_METADATA_BYTES} a dataset.json may have: store large matrices in a .npy file of the directory and name it"),
+            format!(
+                "{len} bytes, more than the {MAX_METADATA_BYTES} a dataset.json may have: store large matrices in a .npy file of the directory and name it"
+            ),
         ));
     }
     let text = std::fs::read_to_string(&path).map_err(read_err)?;
@@ -520,7 +527,9 @@ fn subgroup(dir: &Path, label: &str, source: &Matrices, full: &Representation) -
         if error.is_nan() || error > TOLERANCE {
             return Err(KoopmanError::data(
                 &path,
-                format!("{what}: matrix {k} is not orthogonal: max |M^T M - I| = {error:.3e}, above the tolerance {TOLERANCE:e}"),
+                format!(
+                    "{what}: matrix {k} is not orthogonal: max |M^T M - I| = {error:.3e}, above the tolerance {TOLERANCE:e}"
+                ),
             ));
         }
     }
@@ -987,14 +996,21 @@ mod tests {
         let e = err(r#""group": "C5", "representation": {}"#);
         assert!(e.contains("`representation` gives neither `elements` nor `generators`"), "{e}");
         let e = err(r#""group": "C5", "representation": {"elements": 5}"#);
-        assert!(e.contains("`representation.elements` expected a .npy file name") && e.contains("found a number"), "{e}");
+        assert!(
+            e.contains("`representation.elements` expected a .npy file name") && e.contains("found a number"),
+            "{e}"
+        );
         let e = err(r#""group": "C5", "representation": {"generators": [[[1, 0], ["a", 1]]]}"#);
         assert!(e.contains("`representation.generators` matrix 0: row 1 holds something that is not a number"), "{e}");
-        let e = err(r#""group": "C5", "representation": {"elements": "rep.npy"}, "subgroups": {"C1": {"elements": "rep.npy"}}"#);
+        let e = err(
+            r#""group": "C5", "representation": {"elements": "rep.npy"}, "subgroups": {"C1": {"elements": "rep.npy"}}"#,
+        );
         assert!(e.contains("`subgroups.C1") && e.contains("unknown field `elements`"), "{e}");
         let e = err(r#""group": "C5", "representation": {"elements": "rep.npy"}, "standardize": "yes""#);
         assert!(e.contains("`standardize` invalid type: string \"yes\", expected a boolean"), "{e}");
-        let e = err(r#""group": "C5", "representation": {"elements": "rep.npy"}, "observables": [{"name": "x", "start": 0, "end": 3, "kind": "polar"}]"#);
+        let e = err(
+            r#""group": "C5", "representation": {"elements": "rep.npy"}, "observables": [{"name": "x", "start": 0, "end": 3, "kind": "polar"}]"#,
+        );
         assert!(e.contains("`observables[0].kind` unknown variant `polar`"), "{e}");
         std::fs::write(f.dir.path().join(METADATA), "{\"format\": 1,\n  \"dt\": 0.1,,}").unwrap();
         let e = dataset(&config(f.dir.path())).unwrap_err().to_string();
@@ -1009,7 +1025,8 @@ mod tests {
         let mut m: Vec<Vec<f64>> = (0..10).map(|i| (0..10).map(|j| f64::from(u8::from(i == j))).collect()).collect();
         m[3][4] = 0.01;
         let meta = std::fs::read_to_string(f.dir.path().join(METADATA)).unwrap();
-        let sub = format!(r#""subgroups": {{"C1": {{"generators": {}}}}}, "name""#, serde_json::to_string(&[m]).unwrap());
+        let sub =
+            format!(r#""subgroups": {{"C1": {{"generators": {}}}}}, "name""#, serde_json::to_string(&[m]).unwrap());
         std::fs::write(f.dir.path().join(METADATA), meta.replace(r#""name""#, &sub)).unwrap();
         let e = dataset(&config(f.dir.path())).unwrap_err().to_string();
         assert!(
@@ -1031,7 +1048,10 @@ mod tests {
         let e = h(2, 20, frames + 5).unwrap_err().to_string();
         assert!(e.contains("test.npy: test trajectories") && e.contains("training.test_horizon"), "{e}");
         let e = h(frames + 1, 20, 99).unwrap_err().to_string();
-        assert!(e.contains("train.npy: no training trajectory is longer than") && e.contains("training.horizon"), "{e}");
+        assert!(
+            e.contains("train.npy: no training trajectory is longer than") && e.contains("training.horizon"),
+            "{e}"
+        );
     }
 
     /// The orbit of a split is bounded before anything is read: the header of a (sparse) file
@@ -1048,7 +1068,12 @@ mod tests {
         bytes.extend_from_slice(header.as_bytes());
         let path = f.dir.path().join("val.npy");
         std::fs::write(&path, &bytes).unwrap();
-        std::fs::OpenOptions::new().write(true).open(&path).unwrap().set_len(bytes.len() as u64 + 4 * n * t * d).unwrap();
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(&path)
+            .unwrap()
+            .set_len(bytes.len() as u64 + 4 * n * t * d)
+            .unwrap();
         let e = dataset(&config(f.dir.path())).unwrap_err().to_string();
         assert!(e.contains("val.npy: validation with its group orbit would hold 1073742000 values"), "{e}");
         assert!(e.contains("|G| = 5 copies (C5)") && e.contains("more than the 1073741824 (2^30"), "{e}");

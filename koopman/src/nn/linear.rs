@@ -73,7 +73,7 @@ struct LinBlock {
     /// transpose at `pack + 2 s + 1` (`s = 0` for a dense block).
     pack: usize,
     /// Whether its products run in bf16 whenever the map's (or, for a weight gradient, the
-    /// caller's) precision is bf16 ([`IsoLinear::set_bf16_everywhere`]), rather than only those
+    /// caller's) precision is bf16 ([`IsoLinear::with_bf16_everywhere`]), rather than only those
     /// whose sizes make bf16 pay on this CPU ([`crate::bf16::pays`]).
     bf16_everywhere: bool,
 }
@@ -123,7 +123,7 @@ pub struct BlockShape {
     pub cols: usize,
     pub products: usize,
     /// Whether they run in bf16 whatever their sizes when the layer's precision is bf16
-    /// ([`IsoLinear::set_bf16_everywhere`]).
+    /// ([`IsoLinear::with_bf16_everywhere`]).
     pub bf16_everywhere: bool,
 }
 
@@ -224,7 +224,7 @@ pub struct IsoLinear {
     offset: usize,
     len: usize,
     dense: std::ops::Range<usize>,
-    /// Precision of the products (f32 unless [`IsoLinear::set_precision`] says otherwise).
+    /// Precision of the products (f32 unless [`IsoLinear::with_precision`] says otherwise).
     precision: Precision,
 }
 
@@ -354,16 +354,17 @@ impl IsoLinear {
 
     /// Runs this map's products (forward and backward) at `precision`: for bf16, the products
     /// whose sizes make bf16 pay on this CPU ([`crate::bf16::pays`]); the others stay f32.
-    pub fn set_precision(&mut self, precision: Precision) {
-        self.precision = precision;
+    pub(crate) fn with_precision(self, precision: Precision) -> IsoLinear {
+        IsoLinear { precision, ..self }
     }
 
     /// Runs every block's products in bf16 when the precision is bf16, whether or not it pays
     /// (for tests and benchmarks of the bf16 path at any size).
-    pub fn set_bf16_everywhere(&mut self) {
+    pub(crate) fn with_bf16_everywhere(mut self) -> IsoLinear {
         for b in &mut self.blocks {
             b.bf16_everywhere = true;
         }
+        self
     }
 
     /// The products of each block, in output order (blocks without input are left out).

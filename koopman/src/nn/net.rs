@@ -104,29 +104,28 @@ impl<T: Real> Net<T> {
         self.output_dim
     }
 
-    /// Runs the products of every linear map at `precision`.
-    pub fn set_precision(&mut self, precision: super::Precision) {
-        for op in &mut self.ops {
-            if let Op::Linear(l) = op {
-                l.set_precision(precision);
-            }
-        }
-        for (l, _) in &mut self.stages {
-            l.set_precision(precision);
-        }
+    /// This net with the products of every linear map at `precision`.
+    pub(crate) fn with_precision(self, precision: super::Precision) -> Net<T> {
+        self.map_linears(|l| l.with_precision(precision))
     }
 
-    /// Runs every block of every linear map in bf16 when its precision is bf16, whether or not
-    /// it pays ([`IsoLinear::set_bf16_everywhere`]).
-    pub fn set_bf16_everywhere(&mut self) {
-        for op in &mut self.ops {
-            if let Op::Linear(l) = op {
-                l.set_bf16_everywhere();
-            }
-        }
-        for (l, _) in &mut self.stages {
-            l.set_bf16_everywhere();
-        }
+    /// This net with every block of every linear map in bf16 when its precision is bf16,
+    /// whether or not it pays ([`IsoLinear::with_bf16_everywhere`]).
+    pub(crate) fn with_bf16_everywhere(self) -> Net<T> {
+        self.map_linears(IsoLinear::with_bf16_everywhere)
+    }
+
+    fn map_linears(self, f: impl Fn(IsoLinear) -> IsoLinear) -> Net<T> {
+        let ops = self
+            .ops
+            .into_iter()
+            .map(|op| match op {
+                Op::Linear(l) => Op::Linear(f(l)),
+                other => other,
+            })
+            .collect();
+        let stages = self.stages.into_iter().map(|(l, after)| (f(l), after)).collect();
+        Net { ops, stages, ..self }
     }
 
     pub fn ops(&self) -> &[Op<T>] {

@@ -10,9 +10,8 @@ use crate::error::KoopmanError;
 pub fn check(precision: Precision) -> Result<(), KoopmanError> {
     match precision {
         Precision::F32 => Ok(()),
-        Precision::Bf16 => crate::bf16::isa().map(|_| ()).map_err(|e| KoopmanError::Unsupported {
-            field: "training.precision",
-            message: e.to_string(),
-        }),
+        Precision::Bf16 => crate::bf16::isa()
+            .map(|_| ())
+            .map_err(|e| KoopmanError::Unsupported { field: "training.precision", message: e.to_string() }),
     }
 }

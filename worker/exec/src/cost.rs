@@ -14,8 +14,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use crate::execute::{ExecContext, run_config};
-use dha_koopman::cost::{Cost, Speed, Workload, measure, predict, workload};
 use dha_koopman::KoopmanError;
+use dha_koopman::cost::{Cost, Speed, Workload, measure, predict, workload};
 use dha_koopman::experiment::load_dataset;
 use dha_proto::job::SystemSpec;
 use dha_proto::{JobSpec, Sweep};
@@ -53,7 +53,8 @@ impl Calibration {
         self.speeds.get(key).copied()
     }
 
-    pub fn set_speed(&mut self, key: &str, speed: Speed) {
+    /// Records a measured speed of kind of job `key`.
+    pub fn record_speed(&mut self, key: &str, speed: Speed) {
         self.speeds.insert(key.to_owned(), speed);
         self.changed = true;
     }
@@ -63,7 +64,8 @@ impl Calibration {
         self.work.get(key).map(|w| (w.work.clone(), w.data_seconds))
     }
 
-    pub fn set_work(&mut self, key: &str, work: &Workload, data_seconds: f64) {
+    /// Records the counted work of configuration `key` and its dataset's seconds.
+    pub fn record_work(&mut self, key: &str, work: &Workload, data_seconds: f64) {
         self.work.insert(key.to_owned(), Work { work: work.clone(), data_seconds });
         self.changed = true;
     }
@@ -96,7 +98,13 @@ impl Options {
     /// `workers` processes of `slots` slots with `threads` threads per job on machines like
     /// this one (its cores and memory), datasets under `data_dir`, `calibration_seconds` of
     /// measurement per kind of job.
-    pub fn this_machine(workers: usize, slots: usize, threads: usize, data_dir: PathBuf, calibration_seconds: f64) -> Options {
+    pub fn this_machine(
+        workers: usize,
+        slots: usize,
+        threads: usize,
+        data_dir: PathBuf,
+        calibration_seconds: f64,
+    ) -> Options {
         Options {
             workers,
             slots,
@@ -220,16 +228,17 @@ pub fn job_costs(
             Some(known) if calibration.speed(&speed_key).is_some() => known,
             _ => {
                 let loading = Instant::now();
-                let data = load_dataset(&config.system, config.train.hyper.horizon)
-                    .map_err(|error| CostError::Context { what: format!("the dataset of {}", describe(spec)), error })?;
+                let data = load_dataset(&config.system, config.train.hyper.horizon).map_err(|error| {
+                    CostError::Context { what: format!("the dataset of {}", describe(spec)), error }
+                })?;
                 let data_seconds = loading.elapsed().as_secs_f64();
                 let work = workload(&config, &data)?;
-                calibration.set_work(&work_key, &work, data_seconds);
+                calibration.record_work(&work_key, &work, data_seconds);
                 if calibration.speed(&speed_key).is_none() {
                     progress(&describe(spec));
                     let s = measure(&config, &data, opts.calibration_seconds)
                         .map_err(|error| CostError::Context { what: format!("measuring {}", describe(spec)), error })?;
-                    calibration.set_speed(&speed_key, s);
+                    calibration.record_speed(&speed_key, s);
                     measured += 1;
                 }
                 (work, data_seconds)

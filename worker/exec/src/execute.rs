@@ -163,8 +163,13 @@ pub fn execute(
             let result = run_noop(&noop, provenance(spec), ctx, metric)?;
             let model = match model_bytes {
                 Some(n) => Some(
-                    dha_koopman::artifact::save_noop(provenance(spec), env!("CARGO_PKG_VERSION"), *n as usize, spec.seed)
-                        .map_err(|e| JobFailure::new(FailureKind::Internal, format!("the stand-in model: {e}")))?,
+                    dha_koopman::artifact::save_noop(
+                        provenance(spec),
+                        env!("CARGO_PKG_VERSION"),
+                        *n as usize,
+                        spec.seed,
+                    )
+                    .map_err(|e| JobFailure::new(FailureKind::Internal, format!("the stand-in model: {e}")))?,
                 ),
                 None => None,
             };
@@ -249,7 +254,9 @@ fn run_training(
     };
     let cancelled = || ctx.cancelled();
     let report = match &ctx.checkpoints {
-        None => dha_koopman::run(&config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }),
+        None => {
+            dha_koopman::run(&config, &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled }, Default::default())
+        }
         Some(plan) => {
             let job = provenance(spec);
             let sink = PlanSink {
@@ -259,23 +266,25 @@ fn run_training(
                 cancel: &ctx.cancel,
                 preempted: AtomicBool::new(false),
             };
-            let resume = plan.resume.as_ref().and_then(|bytes| match dha_koopman::artifact::load_checkpoint(bytes, &job) {
-                Ok(state) => Some(state),
-                Err(e) => {
-                    (plan.discard)(e.to_string());
-                    None
-                }
-            });
-            let data = dha_koopman::experiment::load_dataset(&config.system, config.train.hyper.horizon).map_err(failure)?;
+            let resume =
+                plan.resume.as_ref().and_then(|bytes| match dha_koopman::artifact::load_checkpoint(bytes, &job) {
+                    Ok(state) => Some(state),
+                    Err(e) => {
+                        (plan.discard)(e.to_string());
+                        None
+                    }
+                });
+            let data =
+                dha_koopman::experiment::load_dataset(&config.system, config.train.hyper.horizon).map_err(failure)?;
             let checkpoints = dha_koopman::Checkpointing { sink: Some(&sink), resume: resume.as_ref() };
             let mut hooks = Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled };
-            match dha_koopman::run_on_with(&data, &config, &mut hooks, checkpoints) {
+            match dha_koopman::run_on(&data, &config, &mut hooks, checkpoints) {
                 // A checkpoint that reads well but does not fit this run (another release's
                 // window order, say): loudly start over.
                 Err(KoopmanError::Checkpoint(message)) if resume.is_some() => {
                     (plan.discard)(format!("it does not fit this run: {message}"));
                     let checkpoints = dha_koopman::Checkpointing { sink: Some(&sink), resume: None };
-                    dha_koopman::run_on_with(&data, &config, &mut hooks, checkpoints)
+                    dha_koopman::run_on(&data, &config, &mut hooks, checkpoints)
                 }
                 other => other,
             }
@@ -511,7 +520,9 @@ mod tests {
         let again = execute(&spec, &ctx, &mut |_| {}).unwrap();
         assert_eq!(again.result.state_pred_loss.to_bits(), result.state_pred_loss.to_bits());
         assert_eq!(again.model, done.model);
-        let Ok(dha_koopman::artifact::ModelFile::Koopman(m)) = dha_koopman::artifact::load(done.model.as_ref().unwrap(), u64::MAX) else {
+        let Ok(dha_koopman::artifact::ModelFile::Koopman(m)) =
+            dha_koopman::artifact::load(done.model.as_ref().unwrap(), u64::MAX)
+        else {
             panic!("a Koopman model file");
         };
         assert_eq!(m.header.job["config_hash"], spec.config_hash());

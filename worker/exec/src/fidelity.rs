@@ -260,8 +260,9 @@ fn train_one(
         history.push(r.clone());
     };
     let cancelled = || false;
-    let report = dha_koopman::run(&config, &mut Hooks { on_epoch: &mut record, cancelled: &cancelled })
-        .map_err(|e| failed(e.to_string()))?;
+    let report =
+        dha_koopman::run(&config, &mut Hooks { on_epoch: &mut record, cancelled: &cancelled }, Default::default())
+            .map_err(|e| failed(e.to_string()))?;
     Ok(Run {
         model: job.model,
         seed: job.seed,
