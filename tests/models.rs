@@ -7,38 +7,16 @@
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
+use dha_test_support::{Proc, free_port, wait_for};
 use serde_json::Value;
 
 const DHA: &str = env!("CARGO_BIN_EXE_dha");
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(start.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-struct Proc {
-    child: Child,
-    log: PathBuf,
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// A coordinator and workers of one test, in a temporary directory.
+/// A coordinator and workers of one test, in a temporary directory (each process's log shown
+/// when the test fails, by [`Proc`]).
 struct Cluster {
     dir: tempfile::TempDir,
     db: PathBuf,
@@ -46,25 +24,6 @@ struct Cluster {
     namespace: String,
     coordinator: Option<Proc>,
     workers: BTreeMap<String, Proc>,
-}
-
-impl Drop for Cluster {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            for (name, p) in self
-                .coordinator
-                .iter()
-                .map(|c| ("coordinator", c))
-                .chain(self.workers.iter().map(|(n, p)| (n.as_str(), p)))
-            {
-                let text = fs::read_to_string(&p.log).unwrap_or_default();
-                eprintln!("----- {name} (last lines) -----");
-                for line in text.lines().rev().take(30).collect::<Vec<_>>().iter().rev() {
-                    eprintln!("{line}");
-                }
-            }
-        }
-    }
 }
 
 impl Cluster {
@@ -85,17 +44,9 @@ impl Cluster {
     }
 
     fn spawn(&self, name: &str, args: &[String]) -> Proc {
-        let log = self.path(&format!("{name}.log"));
-        let file = fs::File::create(&log).unwrap();
-        let child = Command::new(DHA)
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(file.try_clone().unwrap())
-            .stderr(file)
-            .spawn()
-            .unwrap();
-        Proc { child, log }
+        let mut command = Command::new(DHA);
+        command.args(args).env("RUST_LOG", "info,zenoh=warn");
+        Proc::spawn(name, command, &self.path(&format!("{name}.log")))
     }
 
     fn start_coordinator(&mut self, extra: &[&str]) {
@@ -110,8 +61,7 @@ impl Cluster {
 
     fn kill_coordinator(&mut self) {
         if let Some(mut c) = self.coordinator.take() {
-            let _ = Command::new("kill").args(["-KILL", &c.child.id().to_string()]).status();
-            let _ = c.child.wait();
+            c.kill9();
         }
     }
 
@@ -125,7 +75,7 @@ impl Cluster {
     }
 
     fn log(&self, worker: &str) -> String {
-        fs::read_to_string(&self.workers[worker].log).unwrap_or_default()
+        self.workers[worker].log_text()
     }
 
     fn launch(&self, name: &str, toml: &str) {
@@ -469,7 +419,7 @@ fn a_worker_killed_mid_upload_delivers_from_its_spool_when_it_comes_back() {
         assert!(start.elapsed() < Duration::from_secs(60), "no upload started");
         std::thread::sleep(Duration::from_millis(2));
     }
-    let pid = c.workers["w1"].child.id();
+    let pid = c.workers["w1"].pid();
     let _ = Command::new("kill").args(["-KILL", &pid.to_string()]).status();
     c.workers.remove("w1");
     // The same worker id on the same spool: it adopts what it left and delivers it.

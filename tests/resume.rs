@@ -6,31 +6,12 @@
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
+use dha_test_support::{Proc, free_port, wait_for};
+
 const DHA: &str = env!("CARGO_BIN_EXE_dha");
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(start.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-struct Proc(Child, PathBuf);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 struct Cluster {
     dir: tempfile::TempDir,
@@ -39,20 +20,6 @@ struct Cluster {
     namespace: String,
     procs: BTreeMap<String, Proc>,
     rt: tokio::runtime::Runtime,
-}
-
-impl Drop for Cluster {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            for (name, p) in &self.procs {
-                let text = fs::read_to_string(&p.1).unwrap_or_default();
-                eprintln!("----- {name} -----");
-                for line in text.lines().rev().take(25).collect::<Vec<_>>().iter().rev() {
-                    eprintln!("{line}");
-                }
-            }
-        }
-    }
 }
 
 /// A metric point with its value as bits: (step, name, value).
@@ -79,23 +46,25 @@ impl Cluster {
     }
 
     fn spawn(&mut self, name: &str, args: &[String]) {
-        let log = self.dir.path().join(format!("{name}.log"));
-        let file = fs::File::create(&log).unwrap();
-        let child = Command::new(DHA)
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(file.try_clone().unwrap())
-            .stderr(file)
-            .spawn()
-            .unwrap();
-        self.procs.insert(name.to_owned(), Proc(child, log));
+        let mut command = Command::new(DHA);
+        command.args(args).env("RUST_LOG", "info,zenoh=warn");
+        let proc = Proc::spawn(name, command, &self.dir.path().join(format!("{name}.log")));
+        self.procs.insert(name.to_owned(), proc);
     }
 
     fn coordinator(&mut self) {
         let args: Vec<String> = [
-            "coordinator", "--db", self.db.to_str().unwrap(), "--listen", &self.endpoint(), "--namespace", &self.namespace,
-            "--grace-secs", "1", "--lease-secs", "5",
+            "coordinator",
+            "--db",
+            self.db.to_str().unwrap(),
+            "--listen",
+            &self.endpoint(),
+            "--namespace",
+            &self.namespace,
+            "--grace-secs",
+            "1",
+            "--lease-secs",
+            "5",
         ]
         .iter()
         .map(|s| (*s).to_owned())
@@ -106,9 +75,21 @@ impl Cluster {
 
     fn worker(&mut self, id: &str) {
         let args: Vec<String> = [
-            "worker", "--connect", &self.endpoint(), "--namespace", &self.namespace, "--worker-id", id, "--slots", "1",
-            "--spool", self.dir.path().join("spool").to_str().unwrap(), "--checkpoint-secs", "0",
-            "--metric-flush-ms", "20",
+            "worker",
+            "--connect",
+            &self.endpoint(),
+            "--namespace",
+            &self.namespace,
+            "--worker-id",
+            id,
+            "--slots",
+            "1",
+            "--spool",
+            self.dir.path().join("spool").to_str().unwrap(),
+            "--checkpoint-secs",
+            "0",
+            "--metric-flush-ms",
+            "20",
         ]
         .iter()
         .map(|s| (*s).to_owned())
@@ -117,8 +98,7 @@ impl Cluster {
     }
 
     fn signal(&mut self, id: &str, sig: &str) {
-        let pid = self.procs[id].0.id();
-        assert!(Command::new("kill").args([&format!("-{sig}"), &pid.to_string()]).status().unwrap().success());
+        self.procs[id].signal(sig);
     }
 
     fn launch(&self, toml: &str) {
@@ -205,7 +185,7 @@ fn a_killed_and_a_preempted_worker_cost_at_most_a_checkpoint_interval_and_change
     let start = Instant::now();
     let mut status = None;
     while status.is_none() {
-        status = c.procs.get_mut("w2").unwrap().0.try_wait().unwrap();
+        status = c.procs.get_mut("w2").unwrap().exited();
         assert!(start.elapsed() < Duration::from_secs(40), "the preempted worker exits within its grace");
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -240,8 +220,9 @@ fn a_killed_and_a_preempted_worker_cost_at_most_a_checkpoint_interval_and_change
     assert!(interruptions >= 2, "{trained:?}");
     assert!(total <= clean_total + 2 * interruptions, "{total} epochs trained against {clean_total} ({trained:?})");
     // The preempted worker's attempt was given back, with a checkpoint taken at the signal.
-    let released: Vec<(i64,)> = c.query("SELECT count(*) FROM attempts WHERE worker_id = 'w2' AND outcome = 'released'");
+    let released: Vec<(i64,)> =
+        c.query("SELECT count(*) FROM attempts WHERE worker_id = 'w2' AND outcome = 'released'");
     assert_eq!(released[0].0, 1);
-    let (log, _) = (fs::read_to_string(&c.procs["w2"].1).unwrap(), ());
+    let log = c.procs["w2"].log_text();
     assert!(log.contains("checkpointing and giving back"), "{log}");
 }

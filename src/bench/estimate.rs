@@ -72,7 +72,7 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
     let n = args.sample.min(firsts.len());
     let picked: Vec<(usize, JobSpec)> = (0..n).map(|k| firsts[k * firsts.len() / n].clone()).collect();
     let mut cal = calibration::load(false);
-    let opts = Options::this_machine(1, 1, args.threads, data_dir.clone(), crate::cmd::estimate::CALIBRATION_SECONDS);
+    let opts = Options::this_machine(1, 1, args.threads, data_dir.clone(), crate::cli::estimate::CALIBRATION_SECONDS);
     let machine = cal.machine.clone();
     for (index, spec) in picked {
         let spec = match args.epochs {

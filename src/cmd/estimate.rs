@@ -3,16 +3,11 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use dha_exec::cost::{Options, SweepEstimate, duration, estimate};
-use dha_proto::Sweep;
-use indicatif::{ProgressBar, ProgressStyle};
+use dha_exec::cost::{Options, SweepEstimate, duration};
 
-use crate::cli::calibration;
+use crate::cli::estimate::{CALIBRATION_SECONDS, estimate_with_progress};
 use crate::cli::out::{out, outln};
 use crate::cli::sweep_file::read_sweep;
-
-/// Seconds of measurement per kind of job, by default.
-pub const CALIBRATION_SECONDS: f64 = 2.0;
 
 /// Estimate a sweep's CPU-hours and wall time on this machine, per case and in all
 ///
@@ -68,27 +63,6 @@ pub fn estimate_command(args: &EstimateArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The estimate of `sweep`, calibrating what the cache lacks behind a progress bar (on stderr,
-/// when `show`), the cache updated.
-pub fn estimate_with_progress(sweep: &Sweep, opts: &Options, fresh: bool, show: bool) -> anyhow::Result<SweepEstimate> {
-    let mut cal = calibration::load(fresh);
-    let bar = if show { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} calibrating this machine: {msg} ({elapsed})")
-            .expect("a valid template"),
-    );
-    let mut progress = |what: &str| {
-        bar.set_message(what.to_owned());
-        bar.tick();
-    };
-    let result = estimate(sweep, opts, &mut cal, &mut progress);
-    bar.finish_and_clear();
-    if let Err(e) = calibration::save(&cal) {
-        eprintln!("warning: the calibration was not cached: {e:#}");
-    }
-    Ok(result?)
-}
-
 /// One row per case: its varied values, jobs, one job's time and its parts, CPU-hours, wall.
 fn table(e: &SweepEstimate) -> String {
     let keys: Vec<String> = e.cases.first().map(|c| c.params.keys().cloned().collect()).unwrap_or_default();
@@ -115,19 +89,4 @@ fn table(e: &SweepEstimate) -> String {
         rows.push(row);
     }
     crate::cli::table::render(&rows)
-}
-
-/// Prints the estimate of `sweep` on stderr before it starts (`dha run`, `dha launch`) and
-/// returns each job's seconds; an estimate that cannot be made is a warning, not an error.
-pub fn announce(sweep: &Sweep, opts: &Options) -> Vec<f64> {
-    match estimate_with_progress(sweep, opts, false, true) {
-        Ok(e) => {
-            eprintln!("{}", e.summary());
-            e.per_job
-        }
-        Err(e) => {
-            eprintln!("warning: no estimate of the sweep's cost: {e:#}");
-            Vec::new()
-        }
-    }
 }

@@ -42,8 +42,8 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<()> {
         let slots = dha_exec::policy::default_slots(dha_exec::policy::available_cores(), 1, 1);
         let data_dir = crate::cli::data_dir::resolve(args.data_dir.as_deref());
         let opts =
-            dha_exec::cost::Options::this_machine(1, slots, 1, data_dir, crate::cmd::estimate::CALIBRATION_SECONDS);
-        crate::cmd::estimate::announce(&sweep, &opts)
+            dha_exec::cost::Options::this_machine(1, slots, 1, data_dir, crate::cli::estimate::CALIBRATION_SECONDS);
+        crate::cli::estimate::announce(&sweep, &opts)
     };
     runtime(2)?.block_on(async {
         let client = client(&args.net, &args.connect).await?;

@@ -1,17 +1,15 @@
 //! `dha model export | info | analyze`: the trained models a results database keeps, as files.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 use dha_db::{Db, JobFilter, JobStatus};
-use dha_koopman::artifact::{self, ModelFile, SavedModel};
+use dha_exec::model_file::{self, READ_LIMIT, read_koopman, write_atomically};
+use dha_koopman::artifact::{self, ModelFile};
 use serde_json::{Value, json};
 
 use crate::cli::out::{out, outln};
-
-/// The largest model file the commands read (the coordinator's own limit is at most 4 GiB).
-pub const READ_LIMIT: u64 = 4 << 30;
 
 /// Work with trained models: export one from a results database, describe a model file, analyse
 /// its Koopman spectrum
@@ -108,36 +106,6 @@ pub fn model(args: &ModelArgs) -> anyhow::Result<()> {
     }
 }
 
-/// Reads and checks a model file.
-pub fn read_model(path: &Path) -> anyhow::Result<(ModelFile, u64)> {
-    let meta = std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
-    if meta.len() > READ_LIMIT {
-        bail!("{}: {} bytes, larger than any dha model ({READ_LIMIT} bytes at most)", path.display(), meta.len());
-    }
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let file = artifact::load(&bytes, READ_LIMIT).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    Ok((file, bytes.len() as u64))
-}
-
-/// A Koopman model file (not a no-op job's stand-in).
-pub fn read_koopman(path: &Path) -> anyhow::Result<SavedModel> {
-    match read_model(path)?.0 {
-        ModelFile::Koopman(m) => Ok(*m),
-        ModelFile::Noop { .. } => {
-            bail!("{}: the stand-in model of a no-op job: it has no dynamics to run or analyse", path.display())
-        }
-    }
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same directory.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().context("the output path names no file")?.to_string_lossy();
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
-}
-
 fn parse_filters(filters: &[String]) -> anyhow::Result<Vec<(String, String)>> {
     filters
         .iter()
@@ -157,8 +125,11 @@ fn export(args: &ExportArgs) -> anyhow::Result<()> {
             Some(id) => Ok((id, String::new())),
             None => {
                 let sweep = args.sweep.clone().expect("clap requires --sweep with --best");
-                let filter =
-                    JobFilter { sweep: Some(sweep.clone()), status: Some(JobStatus::Done), equals: parse_filters(&args.filter)? };
+                let filter = JobFilter {
+                    sweep: Some(sweep.clone()),
+                    status: Some(JobStatus::Done),
+                    equals: parse_filters(&args.filter)?,
+                };
                 let jobs = reader.jobs(&filter).await.context("query")?;
                 let field = args.by.field();
                 let best = jobs
@@ -217,8 +188,11 @@ pub fn stability(radius: Option<f64>, horizon: Option<usize>) -> String {
     match radius {
         None => "-".into(),
         Some(r) if artifact::is_unstable(r) => {
-            let growth = horizon.map_or(String::new(), |h| format!("; x{:.3} over the {h}-step test horizon", r.powi(h as i32)));
-            format!("{r:.4} (UNSTABLE: an eigenvalue of K outside the unit circle, forecasts grow without bound{growth})")
+            let growth =
+                horizon.map_or(String::new(), |h| format!("; x{:.3} over the {h}-step test horizon", r.powi(h as i32)));
+            format!(
+                "{r:.4} (UNSTABLE: an eigenvalue of K outside the unit circle, forecasts grow without bound{growth})"
+            )
         }
         Some(r) => format!("{r:.4} (stable)"),
     }
@@ -229,7 +203,7 @@ fn fmt(v: Option<f64>) -> String {
 }
 
 fn info(args: &InfoArgs) -> anyhow::Result<()> {
-    let (file, size) = read_model(&args.model)?;
+    let (file, size) = model_file::read(&args.model)?;
     let m = match file {
         ModelFile::Noop { header, payload, tensors_sha256 } => {
             if args.json {
@@ -272,24 +246,40 @@ fn info(args: &InfoArgs) -> anyhow::Result<()> {
     row("group", format!("{} (order {})", h.group.name, h.group.order));
     row("state", format!("{} dims: {}", h.sizes.state, subspaces(&h.isotypic.state)));
     row("latent", format!("{} dims: {}", h.sizes.latent, subspaces(&h.isotypic.latent)));
-    row("hidden", format!("{} wide, {} layers per encoder and decoder, {:?}", h.sizes.hidden, h.config.layers, h.config.activation).to_lowercase());
+    row(
+        "hidden",
+        format!(
+            "{} wide, {} layers per encoder and decoder, {:?}",
+            h.sizes.hidden, h.config.layers, h.config.activation
+        )
+        .to_lowercase(),
+    );
     row("parameters", h.sizes.params.to_string());
     row("precision", format!("{:?} training step", h.precision).to_lowercase());
-    row("standardised", if m.standardization.is_some() { "yes (mean and std in the file)".into() } else { "no".into() });
+    row(
+        "standardised",
+        if m.standardization.is_some() { "yes (mean and std in the file)".into() } else { "no".into() },
+    );
     row("epochs", format!("{} (best validation at epoch {}, loss {})", r.epochs, r.best_epoch, fmt(r.best_val_loss)));
-    row("test state_pred_loss", format!("{} over {} windows of {} states", fmt(r.state_pred_loss), r.test_windows, r.test_horizon + 1));
+    row(
+        "test state_pred_loss",
+        format!("{} over {} windows of {} states", fmt(r.state_pred_loss), r.test_windows, r.test_horizon + 1),
+    );
     row("test mse", fmt(r.mse));
     row("spectral radius", stability(r.spectral_radius, Some(r.test_horizon)));
     row("dt", format!("{} s", h.dt));
-    row("job", match (spec, job.get("config_hash").and_then(Value::as_str)) {
-        (Some(s), Some(hash)) => format!(
-            "{} seed {}, config_hash {}",
-            s.get("system").and_then(|x| x.get("kind")).and_then(Value::as_str).unwrap_or("?"),
-            s.get("seed").map(Value::to_string).unwrap_or_default(),
-            &hash[..hash.len().min(16)]
-        ),
-        _ => job.to_string(),
-    });
+    row(
+        "job",
+        match (spec, job.get("config_hash").and_then(Value::as_str)) {
+            (Some(s), Some(hash)) => format!(
+                "{} seed {}, config_hash {}",
+                s.get("system").and_then(|x| x.get("kind")).and_then(Value::as_str).unwrap_or("?"),
+                s.get("seed").map(Value::to_string).unwrap_or_default(),
+                &hash[..hash.len().min(16)]
+            ),
+            _ => job.to_string(),
+        },
+    );
     row("written by", format!("dha {}", h.dha_version));
     row("file", format!("{} ({size} bytes, tensors sha256 {}…)", args.model.display(), &m.tensors_sha256[..16]));
     out!("{}", crate::cli::table::render(&rows))?;
@@ -341,10 +331,8 @@ fn analyze(args: &AnalyzeArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let json_path = dir.join("spectrum.json");
         std::fs::write(&json_path, &text).with_context(|| format!("cannot write {}", json_path.display()))?;
-        let values: Vec<(f64, f64, String)> = spectrum
-            .iter()
-            .flat_map(|s| s.eigenvalues.iter().map(|&(re, im)| (re, im, s.isotypic.clone())))
-            .collect();
+        let values: Vec<(f64, f64, String)> =
+            spectrum.iter().flat_map(|s| s.eigenvalues.iter().map(|&(re, im)| (re, im, s.isotypic.clone()))).collect();
         let what = format!("{} on {}, {}", m.kind_name(), m.header.group.name, args.model.display());
         let figure = dha_experiments::spectrum::eigenvalue_figure(dir, "eigenvalues", &what, dt, &values)?;
         eprintln!("wrote {}, {} and {}", json_path.display(), figure.png.display(), figure.svg.display());

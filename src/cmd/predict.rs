@@ -62,7 +62,7 @@ pub struct PredictArgs {
 }
 
 pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
-    let m = crate::cmd::model::read_koopman(&args.model)?;
+    let m = dha_exec::model_file::read_koopman(&args.model)?;
     match (&args.initial, args.split) {
         (Some(x0), _) => from_initial(args, &m, x0),
         (None, Some(split)) => over_split(args, &m, split),

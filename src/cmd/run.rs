@@ -74,9 +74,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             slots,
             args.threads_per_job,
             crate::cli::data_dir::resolve(args.data_dir.as_deref()),
-            crate::cmd::estimate::CALIBRATION_SECONDS,
+            crate::cli::estimate::CALIBRATION_SECONDS,
         );
-        crate::cmd::estimate::announce(&sweep, &opts)
+        crate::cli::estimate::announce(&sweep, &opts)
     };
     runtime(4)?.block_on(async {
         let cluster = LocalCluster::start(&LocalConfig {

@@ -98,7 +98,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.save_model {
         match &done.model {
             Some(bytes) => {
-                crate::cmd::model::write_atomically(path, bytes)?;
+                dha_exec::model_file::write_atomically(path, bytes)?;
                 eprintln!("model written to {} ({} bytes)", path.display(), bytes.len());
             }
             None => eprintln!("this job has no model to save (a no-op job without system.model_bytes)"),
