@@ -9,6 +9,7 @@ use serde_json::{Value, json};
 use super::container::{self, Tensor, Values};
 use super::*;
 use crate::config::{ModelKind, RunConfig, SystemConfig};
+use crate::data::Dataset;
 use crate::data::mini_cheetah::MiniCheetahConfig;
 use crate::experiment::{Evaluation, RunReport, evaluate_test, load_dataset, run_on};
 use crate::hooks::Hooks;
