@@ -8,13 +8,15 @@ use std::path::Path;
 use dha_test_support::graph::{Graph, cycle};
 
 /// The source directory of every crate of the workspace.
-const CRATES: [&str; 11] = [
+const CRATES: [&str; 13] = [
     "src",
     "proto/src",
+    "proto/vocab/src",
     "proto/zenoh/src",
     "harmonics/src",
     "koopman/src",
     "worker/src",
+    "worker/exec/src",
     "coordinator/src",
     "coordinator/db/src",
     "experiments/src",
@@ -47,7 +49,7 @@ fn the_graph_sees_the_uses_that_matter() {
     assert!(koopman.files.len() >= 30, "{:?}", koopman.files);
     assert!(koopman.uses("nn/act.rs", "nn/simd.rs"));
     assert!(koopman.uses("nn/mat.rs", "bf16.rs"));
-    assert!(koopman.uses("train.rs", "par.rs") || koopman.uses("par.rs", "train.rs"));
+    assert!(koopman.uses("train/mod.rs", "par.rs") && koopman.uses("train/step.rs", "par.rs"));
     let top = koopman.top_level();
     assert!(top["nn"].contains("real") && top["nn"].contains("bf16"), "{top:?}");
     let dashboard = Graph::of_crate(&root.join("dashboard/src"));

@@ -13,7 +13,9 @@
 //! to the [`Envelope`], the worker's [`Capabilities`] to its [`WorkerHello`] (the coordinator
 //! leases a job only to a worker that can run it), the [`Provenance`] of a [`Delivery`],
 //! [`FailureKind::Machine`], and what queued jobs wait for ([`SweepStatus::waiting`]) and what
-//! each worker offers ([`WorkerStatus::capabilities`]) in [`StatusReply`].
+//! each worker offers ([`WorkerStatus::capabilities`]) in [`StatusReply`]. Version 4 added each
+//! job's estimated seconds to a submitted sweep ([`SubmitSweep::estimates`], from `dha
+//! estimate`, for the dashboard's time left); nothing else changed its form.
 
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
@@ -487,7 +489,7 @@ pub struct SubmitSweep {
     /// The TOML text.
     pub source: String,
     /// Each job's estimated seconds on one slot, in the sweep's job order (`dha estimate`);
-    /// empty when the client made none.
+    /// empty when the client made none. Since version 4.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub estimates: Vec<f64>,
 }
