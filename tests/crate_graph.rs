@@ -39,7 +39,7 @@ const ARROWS: &[(&str, &[&str])] = &[
     ("dha-db", &["dha-proto"]),
     ("dha-koopman", &["dha-harmonics", "dha-vocab"]),
     ("dha-exec", &["dha-proto", "dha-koopman"]),
-    ("dha-worker", &["dha-proto", "dha-zenoh", "dha-exec", "dha-koopman", "dha-harmonics"]),
+    ("dha-worker", &["dha-proto", "dha-zenoh", "dha-exec", "dha-koopman"]),
     ("dha-coordinator", &["dha-proto", "dha-zenoh", "dha-db"]),
     ("dha-experiments", &["dha-proto", "dha-db"]),
     ("dha-dashboard", &["dha-proto", "dha-db", "dha-experiments"]),

@@ -10,7 +10,7 @@ pub use dha_vocab::{Activation, ModelKind, ModelSpec, Precision, TrainingSpec};
 
 use crate::data::linear::LinearConfig;
 use crate::data::mini_cheetah::MiniCheetahConfig;
-use crate::data::trajectories::TrajectoriesConfig;
+use crate::data::trajectories::{Recorded, TrainSelection, TrajectoriesConfig};
 use crate::error::KoopmanError;
 use crate::model::{Hidden, InitScheme, Model, ModelShape};
 use crate::nn::IsoLayout;
@@ -68,7 +68,27 @@ pub struct TrainConfig {
 pub enum SystemConfig {
     Linear(LinearConfig),
     MiniCheetah(MiniCheetahConfig),
+    /// Recorded trajectories in a dataset directory.
     Trajectories(TrajectoriesConfig),
+    /// Recorded trajectories already in memory (a dataset a caller handed over as arrays, or
+    /// read once for several runs).
+    Recorded(RecordedConfig),
+}
+
+/// A run on a recorded dataset in memory: its model group and training trajectories, as
+/// [`TrajectoriesConfig`] chooses them for a directory.
+#[derive(Clone, Debug)]
+pub struct RecordedConfig {
+    pub data: std::sync::Arc<Recorded>,
+    pub group: Option<String>,
+    pub train: TrainSelection,
+}
+
+impl PartialEq for RecordedConfig {
+    /// The same data (the same allocation), group and selection.
+    fn eq(&self, other: &RecordedConfig) -> bool {
+        std::sync::Arc::ptr_eq(&self.data, &other.data) && self.group == other.group && self.train == other.train
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -85,6 +85,7 @@ pub fn load_dataset(system: &SystemConfig, train_horizon: usize) -> Result<Datas
         SystemConfig::Linear(c) => linear::dataset(c),
         SystemConfig::MiniCheetah(c) => mini_cheetah::dataset(c, train_horizon),
         SystemConfig::Trajectories(c) => trajectories::dataset(c),
+        SystemConfig::Recorded(c) => c.data.dataset(c.group.as_deref(), &c.train),
     }
 }
 

@@ -65,7 +65,8 @@ pub mod symmetry;
 pub mod train;
 
 pub use config::{
-    Activation, ModelConfig, ModelKind, ModelSpec, RunConfig, SystemConfig, TrainConfig, TrainingSpec, build_model,
+    Activation, ModelConfig, ModelKind, ModelSpec, RecordedConfig, RunConfig, SystemConfig, TrainConfig, TrainingSpec,
+    build_model,
 };
 pub use error::KoopmanError;
 pub use experiment::{

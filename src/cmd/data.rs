@@ -6,9 +6,7 @@ use std::path::PathBuf;
 use crate::cli::out::{out, outln};
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use dha_koopman::data::Horizons;
-use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
-use dha_proto::job::{JobDraft, SystemDraft};
+use dha_koopman::data::trajectories;
 
 /// Check or import datasets of kind `trajectories` (a directory of train/val/test .npy arrays and
 /// a dataset.json; see the README's "Bring your own trajectories")
@@ -100,66 +98,10 @@ fn parse_horizon(s: &str) -> Result<usize, String> {
 pub fn data(args: &DataArgs) -> anyhow::Result<()> {
     match &args.command {
         DataCommand::Check { dir, group, horizon, eval_horizon, test_horizon } => {
-            let summary = trajectories::summary(dir)?;
-            let config = TrajectoriesConfig {
-                dir: dir.clone(),
-                group: group.clone(),
-                train: TrainSelection::Ratio { ratio: 1.0, seed: 0 },
-            };
-            let data = trajectories::dataset(&config)?;
-            // The horizons a job on this dataset gets unless it sets them.
-            let draft = JobDraft {
-                system: Some(SystemDraft::Trajectories {
-                    path: Some(dir.display().to_string()),
-                    group: None,
-                    train_ratio: None,
-                    train_trajectories: None,
-                }),
-                ..JobDraft::default()
-            };
-            let defaults = draft.resolve().context("the job defaults")?.training;
-            let horizons = Horizons {
-                train: horizon.unwrap_or(defaults.horizon),
-                eval: eval_horizon.unwrap_or(defaults.eval_horizon),
-                test: test_horizon.unwrap_or(defaults.test_horizon),
-            };
-            data.check_horizons(horizons)?;
-            let sym = &data.symmetry;
-            let mults: Vec<String> = sym
-                .decomposition()
-                .subspaces()
-                .iter()
-                .map(|s| format!("{} x{}", sym.irrep_id(s.irrep()), s.multiplicity()))
-                .collect();
-            outln!("dataset       {}", summary.name)?;
-            outln!("directory     {}", dir.display())?;
-            outln!("dt            {} s", summary.dt)?;
-            outln!("state         {} dims", summary.state_dim)?;
-            outln!("train         {} trajectories of {} frames", summary.train.0, summary.train.1)?;
-            outln!(
-                "val / test    {} / {} trajectories (orbit {} as stored), {} / {} with the orbit",
-                summary.val.0,
-                summary.test.0,
-                summary.orbit,
-                data.val.len(),
-                data.test.len()
-            )?;
-            outln!("group         {} (order {})", sym.group().name(), sym.order())?;
-            outln!("isotypic      {}", mults.join(", "))?;
-            if !summary.subgroups.is_empty() {
-                outln!("subgroups     {}", summary.subgroups.join(", "))?;
-            }
-            outln!(
-                "horizons      training {}, validation {}, test {} (windows of H + 1 states fit every split{})",
-                horizons.train,
-                horizons.eval,
-                horizons.test,
-                if horizon.is_none() && eval_horizon.is_none() && test_horizon.is_none() { "; a job's defaults" } else { "" }
-            )?;
-            outln!("standardised  {}", if data.standardization.is_some() { "yes" } else { "no" })?;
-            for o in &data.observables {
-                outln!("observable    {} {}..{}", o.name, o.range.start, o.range.end)?;
-            }
+            let recorded = trajectories::read(dir)?;
+            let report =
+                dha_exec::data_check::check(&recorded, group.as_deref(), [*horizon, *eval_horizon, *test_horizon])?;
+            out!("{report}")?;
             Ok(())
         }
         DataCommand::ExportLinear { group, state_dim, noise_level, n_constraints, data_seed, out } => {

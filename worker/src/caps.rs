@@ -82,20 +82,7 @@ pub fn check(spec: &JobSpec, caps: &Capabilities, data_dir: &Path, in_use: u64) 
         }
         let dir = if absolute { Path::new(path).to_owned() } else { data_dir.join(path) };
         if let Ok(summary) = dha_koopman::data::trajectories::summary(&dir) {
-            let name = group.clone().or(summary.group.clone());
-            let order = name.and_then(|g| dha_harmonics::Group::parse(&g).ok()).map_or(1, |g| g.order());
-            // Orbit copies are made on loading unless the files hold them.
-            let copies =
-                if summary.orbit == dha_koopman::data::trajectories::OrbitLayout::Absent { order as u64 } else { 1 };
-            let states = |(n, t): (usize, usize)| (n * t) as u64;
-            let shape = dha_proto::memory::DataShape {
-                state_dim: summary.state_dim,
-                group_order: order,
-                orbit: copies,
-                train_states: (states(summary.train) as f64 * train_ratio).ceil() as u64,
-                val_states: states(summary.val),
-                test_states: states(summary.test),
-            };
+            let shape = dha_exec::execute::recorded_shape(&summary, group.as_deref(), *train_ratio);
             needs.memory = estimate(spec, Some(&shape));
         }
     }

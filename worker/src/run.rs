@@ -602,6 +602,7 @@ async fn run_job(
         threads: shared.config.threads_per_job.max(1),
         cancel: control.cancel.clone(),
         checkpoints: plan,
+        dataset: None,
     };
     let spec = lease.spec.clone();
     let blocking = tokio::task::spawn_blocking(move || {

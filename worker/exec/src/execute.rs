@@ -9,10 +9,11 @@ use std::time::{Duration, Instant};
 
 use dha_koopman::data::linear::LinearConfig;
 use dha_koopman::data::mini_cheetah::MiniCheetahConfig;
-use dha_koopman::data::trajectories::{self, TrainSelection, TrajectoriesConfig};
+use dha_koopman::data::trajectories::{self, OrbitLayout, Recorded, Summary, TrainSelection, TrajectoriesConfig};
 use dha_koopman::error::Retry;
-use dha_koopman::{Hooks, KoopmanError, ModelConfig, RunConfig, RunReport, SystemConfig, TrainConfig};
+use dha_koopman::{Hooks, KoopmanError, ModelConfig, RecordedConfig, RunConfig, RunReport, SystemConfig, TrainConfig};
 use dha_proto::job::cyclic_order;
+use dha_proto::memory::{DataShape, MemoryEstimate};
 use dha_proto::{
     Eigenvalue, EnergyDecomposition, EnergyShare, FailureKind, JobResult, JobSpec, MetricPoint, NoopFailure,
     ObservableError, SystemSpec,
@@ -31,6 +32,9 @@ pub struct ExecContext {
     /// Checkpoints of a training job: where they go, the one to resume from (none: no
     /// checkpoints, as `dha train`).
     pub checkpoints: Option<CheckpointPlan>,
+    /// A recorded dataset in memory that a `trajectories` job trains on instead of reading its
+    /// `path` (a dataset handed over as arrays; the Python package's `train(job, dataset)`).
+    pub dataset: Option<Arc<Recorded>>,
 }
 
 /// How a training job checkpoints, for the worker that runs it.
@@ -100,7 +104,13 @@ impl dha_koopman::CheckpointSink for PlanSink<'_> {
 
 impl ExecContext {
     pub fn new(data_dir: PathBuf, threads: usize) -> ExecContext {
-        ExecContext { data_dir, threads: threads.max(1), cancel: Arc::new(AtomicBool::new(false)), checkpoints: None }
+        ExecContext {
+            data_dir,
+            threads: threads.max(1),
+            cancel: Arc::new(AtomicBool::new(false)),
+            checkpoints: None,
+            dataset: None,
+        }
     }
 
     fn cancelled(&self) -> bool {
@@ -210,13 +220,24 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
             dha_proto::job::MINI_CHEETAH_STATE_DIM,
         ),
         SystemSpec::Trajectories { path, group, train_ratio, train_trajectories } => {
-            let dir = ctx.dataset_dir(path);
-            let summary = trajectories::summary(&dir).map_err(failure)?;
             let train = match train_trajectories {
                 Some(idx) => TrainSelection::Indices(idx.iter().map(|&i| i as usize).collect()),
                 None => TrainSelection::Ratio { ratio: *train_ratio, seed: spec.seed },
             };
-            (SystemConfig::Trajectories(TrajectoriesConfig { dir, group: group.clone(), train }), summary.state_dim)
+            match &ctx.dataset {
+                Some(data) => {
+                    let config = RecordedConfig { data: data.clone(), group: group.clone(), train };
+                    (SystemConfig::Recorded(config), data.state_dim())
+                }
+                None => {
+                    let dir = ctx.dataset_dir(path);
+                    let summary = trajectories::summary(&dir).map_err(failure)?;
+                    (
+                        SystemConfig::Trajectories(TrajectoriesConfig { dir, group: group.clone(), train }),
+                        summary.state_dim,
+                    )
+                }
+            }
         }
         SystemSpec::Noop { .. } => return Err(bad("a no-op job has no training configuration".to_owned())),
     };
@@ -225,6 +246,35 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
         model: ModelConfig::of(&spec.model, state_dim),
         train: TrainConfig::of(&spec.model, &spec.training, spec.seed, ctx.threads),
     })
+}
+
+/// The sizes of a recorded dataset for the memory estimate (`dha_proto::memory`), from its
+/// summary: the model's `group` (none: the dataset's), `train_ratio` of its training states.
+pub fn recorded_shape(summary: &Summary, group: Option<&str>, train_ratio: f64) -> DataShape {
+    let name = group.or(summary.group.as_deref());
+    let order = name.and_then(|g| dha_koopman::data::trajectories::group_order(g)).unwrap_or(1);
+    // Orbit copies are made on loading unless the files hold them.
+    let copies = if summary.orbit == OrbitLayout::Absent { order as u64 } else { 1 };
+    let states = |(n, t): (usize, usize)| (n * t) as u64;
+    DataShape {
+        state_dim: summary.state_dim,
+        group_order: order,
+        orbit: copies,
+        train_states: (states(summary.train) as f64 * train_ratio).ceil() as u64,
+        val_states: states(summary.val),
+        test_states: states(summary.test),
+    }
+}
+
+/// The peak memory of `spec` run in `ctx`: with the sizes of the dataset in memory when the
+/// context holds one, else as its spec tells them.
+pub fn memory_estimate(spec: &JobSpec, ctx: &ExecContext) -> MemoryEstimate {
+    match (&spec.system, &ctx.dataset) {
+        (SystemSpec::Trajectories { group, train_ratio, .. }, Some(data)) => {
+            dha_proto::memory::estimate(spec, Some(&recorded_shape(&data.summary(), group.as_deref(), *train_ratio)))
+        }
+        _ => dha_proto::memory::estimate(spec, None),
+    }
 }
 
 /// Trains and evaluates a linear or mini-cheetah job, streaming `train_loss`,

@@ -8,6 +8,7 @@
 //!   counted work and a [`cost::Calibration`] of this machine's speed.
 //! - [`fidelity`]: dha's learning curves against the paper's own code's (`dha fidelity`): the
 //!   reference runs' jobs trained locally, and checks with their bands and verdicts.
+//! - [`data_check`]: what `dha data check` reports of a recorded dataset.
 //! - [`model_file`]: model files read and checked, and written whole.
 //! - [`policy`]: how many jobs run at once, on how many threads each. [`machine`]: this
 //!   machine's memory.
@@ -16,6 +17,7 @@
 //! and runs them through [`execute`].
 
 pub mod cost;
+pub mod data_check;
 pub mod execute;
 pub mod fidelity;
 pub mod machine;
