@@ -20,10 +20,21 @@ pub struct EpochReport {
     pub elapsed: f64,
 }
 
+/// What a caller says after an epoch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Flow {
+    /// Train on.
+    Continue,
+    /// End training now, as early stopping ends it: the best validation check so far is the
+    /// run's model (the initial parameters when no check was made yet).
+    Stop,
+}
+
 /// How a caller follows and stops a run.
 pub struct Hooks<'a> {
-    /// Called after every epoch.
-    pub on_epoch: &'a mut dyn FnMut(&EpochReport),
+    /// Called after every epoch, on the calling thread, before the next epoch starts (so a run
+    /// that a hook stops stops at the same epoch at any thread count).
+    pub on_epoch: &'a mut dyn FnMut(&EpochReport) -> Flow,
     /// Polled between mini-batches; `true` stops the run with [`crate::KoopmanError::Cancelled`].
     pub cancelled: &'a dyn Fn() -> bool,
 }
@@ -37,6 +48,6 @@ impl std::fmt::Debug for Hooks<'_> {
 /// What the training loop calls: the caller's [`Hooks`] directly, or through the channel of a
 /// job's own thread pool.
 pub(crate) trait Progress {
-    fn epoch(&mut self, report: &EpochReport);
+    fn epoch(&mut self, report: &EpochReport) -> Flow;
     fn cancelled(&mut self) -> bool;
 }

@@ -72,7 +72,7 @@ pub use error::KoopmanError;
 pub use experiment::{
     Evaluation, RunReport, TestEvaluation, Timing, TrainedModel, evaluate_test, run, run_on, spectral_radius,
 };
-pub use hooks::{EpochReport, Hooks};
+pub use hooks::{EpochReport, Flow, Hooks};
 pub use model::{DenseInit, EquivariantWeights, InitScheme};
 pub use nn::{BiasInit, Precision};
 pub use train::{Boundary, CheckpointSink, Checkpointing, EpochProgress, TrainState};

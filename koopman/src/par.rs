@@ -19,7 +19,7 @@ use faer::Par;
 use rayon::prelude::*;
 
 use crate::error::KoopmanError;
-use crate::hooks::{EpochReport, Hooks, Progress};
+use crate::hooks::{EpochReport, Flow, Hooks, Progress};
 
 /// The threads a job runs on.
 /// The parallelism of the matrix products on `threads` threads (1: sequential).
@@ -101,18 +101,22 @@ impl Threads {
         let Some(pool) = &self.pool else {
             return f(&mut Direct(hooks), par);
         };
-        let (tx, rx) = sync_channel::<EpochReport>(64);
+        let (tx, rx) = sync_channel::<EpochReport>(1);
+        let (answer_tx, answer_rx) = sync_channel::<Flow>(1);
         let cancel = AtomicBool::new((hooks.cancelled)());
         let mut out = None;
         pool.in_place_scope(|s| {
             let (cancel, out) = (&cancel, &mut out);
             s.spawn(move |_| {
-                let mut proxy = Proxy { tx, cancel };
+                let mut proxy = Proxy { tx, answers: answer_rx, cancel };
                 *out = Some(f(&mut proxy, par));
             });
             loop {
                 match rx.recv_timeout(Duration::from_millis(20)) {
-                    Ok(report) => (hooks.on_epoch)(&report),
+                    // The task waits for the answer: it stops at this epoch or not at all.
+                    Ok(report) => {
+                        let _ = answer_tx.send((hooks.on_epoch)(&report));
+                    }
                     Err(RecvTimeoutError::Timeout) => {}
                     Err(RecvTimeoutError::Disconnected) => break,
                 }
@@ -129,8 +133,8 @@ impl Threads {
 struct Direct<'a, 'b>(&'a mut Hooks<'b>);
 
 impl Progress for Direct<'_, '_> {
-    fn epoch(&mut self, report: &EpochReport) {
-        (self.0.on_epoch)(report);
+    fn epoch(&mut self, report: &EpochReport) -> Flow {
+        (self.0.on_epoch)(report)
     }
     fn cancelled(&mut self) -> bool {
         (self.0.cancelled)()
@@ -139,13 +143,17 @@ impl Progress for Direct<'_, '_> {
 
 struct Proxy<'a> {
     tx: std::sync::mpsc::SyncSender<EpochReport>,
+    answers: std::sync::mpsc::Receiver<Flow>,
     cancel: &'a AtomicBool,
 }
 
 impl Progress for Proxy<'_> {
-    fn epoch(&mut self, report: &EpochReport) {
-        // The receiver lives until this sender is dropped.
-        let _ = self.tx.send(report.clone());
+    fn epoch(&mut self, report: &EpochReport) -> Flow {
+        // The receiver lives until this sender is dropped, and answers every report.
+        if self.tx.send(report.clone()).is_err() {
+            return Flow::Continue;
+        }
+        self.answers.recv().unwrap_or(Flow::Continue)
     }
     fn cancelled(&mut self) -> bool {
         self.cancel.load(Ordering::Relaxed)

@@ -10,7 +10,7 @@ use crate::Checkpointing;
 use crate::config::{ModelConfig, ModelKind, RunConfig, SystemConfig, TrainConfig, TrainingSpec, build_model};
 use crate::data::linear::LinearConfig;
 use crate::eval::koopman_eigenvalues;
-use crate::hooks::Hooks;
+use crate::hooks::{Flow, Hooks};
 use crate::model::{InitScheme, Model};
 use crate::nn::mat::{feature_major, feature_major_mut};
 use crate::nn::{Activation, Weights};
@@ -376,8 +376,8 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
     }
 }
 
-fn quiet() -> (impl FnMut(&crate::hooks::EpochReport), impl Fn() -> bool) {
-    (|_: &crate::hooks::EpochReport| {}, || false)
+fn quiet() -> (impl FnMut(&crate::hooks::EpochReport) -> Flow, impl Fn() -> bool) {
+    (|_: &crate::hooks::EpochReport| Flow::Continue, || false)
 }
 
 #[test]
@@ -479,10 +479,43 @@ fn results_do_not_depend_on_the_thread_count() {
 }
 
 #[test]
+fn a_hook_that_stops_ends_training_at_that_epoch_at_any_thread_count() {
+    let data = crate::experiment::load_dataset(&tiny_run(ModelKind::Edae, 0, 1).system, 2).unwrap();
+    let stop_at = 5;
+    let run = |threads: usize| {
+        let mut cfg = tiny_run(ModelKind::Edae, 2, 40);
+        cfg.train.threads = threads;
+        let mut seen = Vec::new();
+        let mut on_epoch = |r: &crate::EpochReport| {
+            seen.push(r.epoch);
+            if r.epoch == stop_at { Flow::Stop } else { Flow::Continue }
+        };
+        let cancelled = || false;
+        let hooks = &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled };
+        let report = crate::run_on(&data, &cfg, hooks, Checkpointing::default()).unwrap();
+        (report, seen)
+    };
+    let (one, seen) = run(1);
+    assert_eq!(seen, (1..=stop_at).collect::<Vec<_>>());
+    assert_eq!((one.epochs, one.history.len()), (stop_at, stop_at as usize));
+    // The best check of the epochs trained is the tested model: validation every 2 epochs.
+    assert_eq!(one.best_epoch % 2, 0);
+    assert!(one.best_epoch <= stop_at && one.state_pred_loss.is_finite());
+    let (two, seen) = run(2);
+    assert_eq!(seen, (1..=stop_at).collect::<Vec<_>>());
+    assert_eq!(two.epochs, stop_at);
+    assert_eq!(two.state_pred_loss.to_bits(), one.state_pred_loss.to_bits());
+    assert_eq!(two.model.params, one.model.params);
+}
+
+#[test]
 fn cancellation_stops_between_batches() {
     let cfg = tiny_run(ModelKind::Dae, 0, 100);
     let mut epochs = 0;
-    let mut on_epoch = |_: &crate::hooks::EpochReport| epochs += 1;
+    let mut on_epoch = |_: &crate::hooks::EpochReport| {
+        epochs += 1;
+        Flow::Continue
+    };
     let count = std::cell::Cell::new(0);
     let cancelled = || {
         count.set(count.get() + 1);
@@ -499,7 +532,7 @@ fn cancellation_stops_between_batches() {
         asked.set(asked.get() + 1);
         false
     };
-    let mut quiet = |_: &crate::hooks::EpochReport| {};
+    let mut quiet = |_: &crate::hooks::EpochReport| Flow::Continue;
     crate::run(
         &tiny_run(ModelKind::Dae, 0, 1),
         &mut Hooks { on_epoch: &mut quiet, cancelled: &never },
@@ -956,7 +989,10 @@ fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit()
         for i in [0, n / 5, 2 * n / 5 + 1, 3 * n / 5, 4 * n / 5 + 1, n - 1] {
             let state = &states[i];
             let mut replayed = Vec::new();
-            let mut on = |r: &crate::EpochReport| replayed.push(r.epoch);
+            let mut on = |r: &crate::EpochReport| {
+                replayed.push(r.epoch);
+                Flow::Continue
+            };
             let resume = crate::Checkpointing { sink: None, resume: Some(state) };
             let again =
                 crate::run_on(&data, &cfg, &mut Hooks { on_epoch: &mut on, cancelled: &cancelled }, resume).unwrap();

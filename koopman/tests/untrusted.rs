@@ -532,7 +532,7 @@ impl CheckpointSink for Keep {
 }
 
 fn quiet<T>(f: impl FnOnce(&mut Hooks<'_>) -> T) -> T {
-    let (mut on_epoch, cancelled) = (|_: &dha_koopman::EpochReport| {}, || false);
+    let (mut on_epoch, cancelled) = (|_: &dha_koopman::EpochReport| dha_koopman::Flow::Continue, || false);
     f(&mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled })
 }
 

@@ -603,6 +603,7 @@ async fn run_job(
         cancel: control.cancel.clone(),
         checkpoints: plan,
         dataset: None,
+        observer: None,
     };
     let spec = lease.spec.clone();
     let blocking = tokio::task::spawn_blocking(move || {

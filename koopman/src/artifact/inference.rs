@@ -4,6 +4,10 @@ use faer::Par;
 use serde::Serialize;
 
 use super::{SavedModel, model_map};
+use crate::par::Threads;
+
+/// States forecast together (one chunk of the networks' products; a task of a threaded forecast).
+const FORECAST_CHUNK: usize = 256;
 use crate::config::ModelKind;
 use crate::data::Dataset;
 use crate::error::KoopmanError;
@@ -26,58 +30,91 @@ impl SavedModel {
     pub fn forecast(&self, x0: &[f64], steps: usize) -> Vec<f64> {
         let d = self.state_dim();
         assert!(x0.len().is_multiple_of(d), "whole states");
-        let n = x0.len() / d;
+        let cap = FORECAST_CHUNK.min(x0.len() / d);
+        let mut out = vec![0.0f64; x0.len() / d * (steps + 1) * d];
+        let dense = self.dense_weights();
+        for (x, o) in x0.chunks(FORECAST_CHUNK * d).zip(out.chunks_mut(FORECAST_CHUNK * (steps + 1) * d)) {
+            self.forecast_chunk((&dense, cap), x, steps, o);
+        }
+        out
+    }
+
+    /// [`SavedModel::forecast`] on `threads` threads: the states go in chunks of 256, each
+    /// computed as the sequential forecast computes it, so the numbers are the same at any
+    /// thread count.
+    pub fn forecast_on(&self, x0: &[f64], steps: usize, threads: usize) -> Result<Vec<f64>, KoopmanError> {
+        use rayon::prelude::*;
+        let d = self.state_dim();
+        assert!(x0.len().is_multiple_of(d), "whole states");
+        if threads <= 1 {
+            return Ok(self.forecast(x0, steps));
+        }
+        let cap = FORECAST_CHUNK.min(x0.len() / d);
+        let mut out = vec![0.0f64; x0.len() / d * (steps + 1) * d];
+        let dense = self.dense_weights();
+        Threads::new(threads)?.install(|_| {
+            x0.par_chunks(FORECAST_CHUNK * d)
+                .zip(out.par_chunks_mut(FORECAST_CHUNK * (steps + 1) * d))
+                .for_each(|(x, o)| self.forecast_chunk((&dense, cap), x, steps, o));
+        });
+        Ok(out)
+    }
+
+    /// The dense form of the parameters the networks run with.
+    fn dense_weights(&self) -> Vec<f32> {
+        let mut dense = vec![0.0f32; self.model.n_dense()];
+        self.model.expand(&self.params, &mut dense);
+        dense
+    }
+
+    /// The forecasts of at most [`FORECAST_CHUNK`] states `x0` into `out`, with the dense
+    /// weights and work buffers for `cap` states (every chunk of one forecast the same).
+    fn forecast_chunk(&self, (dense, cap): (&[f32], usize), x0: &[f64], steps: usize, out: &mut [f64]) {
+        let d = self.state_dim();
+        assert!(x0.len().is_multiple_of(d), "whole states");
+        let c = x0.len() / d;
+        if c == 0 {
+            return;
+        }
         let dz = self.model.latent_dim();
         let m = model_map(self.kind(), &self.symmetry);
         let mt = m.transpose();
-        let mut dense = vec![0.0f32; self.model.n_dense()];
-        self.model.expand(&self.params, &mut dense);
-        let w = Weights::new(&self.params, &dense);
-        const CHUNK: usize = 256;
-        let cap = CHUNK.min(n.max(1));
+        let w = Weights::new(&self.params, dense);
         let (mut enc_ws, mut dec_ws): (NetWork<f32>, NetWork<f32>) =
             (self.model.encoder().workspace(cap), self.model.decoder().workspace(cap));
-        let mut out = vec![0.0f64; n * (steps + 1) * d];
-        let (mut x, mut xhat) = (vec![0.0f32; d * cap], vec![0.0f32; d * cap]);
-        let (mut za, mut zb) = (vec![0.0f32; dz * cap], vec![0.0f32; dz * cap]);
-        let mut state = vec![0.0f64; d];
-        for c0 in (0..n).step_by(CHUNK) {
-            let c = CHUNK.min(n - c0);
-            for j in 0..c {
-                let xs = &x0[(c0 + j) * d..(c0 + j + 1) * d];
-                out[(c0 + j) * (steps + 1) * d..][..d].copy_from_slice(xs);
-                state.copy_from_slice(xs);
-                if let Some(s) = &self.standardization {
-                    for ((v, mu), sd) in state.iter_mut().zip(&s.mean).zip(&s.std) {
-                        *v = (*v - mu) / sd;
-                    }
-                }
-                for (f, v) in m.mul_vec(&state).into_iter().enumerate() {
-                    x[f * c + j] = v as f32;
+        let (mut x, mut xhat) = (vec![0.0f32; d * c], vec![0.0f32; d * c]);
+        let (mut za, mut zb) = (vec![0.0f32; dz * c], vec![0.0f32; dz * c]);
+        let (mut state, mut mapped, mut col) = (vec![0.0f64; d], vec![0.0f64; d], vec![0.0f64; d]);
+        for j in 0..c {
+            let xs = &x0[j * d..(j + 1) * d];
+            out[j * (steps + 1) * d..][..d].copy_from_slice(xs);
+            state.copy_from_slice(xs);
+            if let Some(s) = &self.standardization {
+                for ((v, mu), sd) in state.iter_mut().zip(&s.mean).zip(&s.std) {
+                    *v = (*v - mu) / sd;
                 }
             }
-            self.model.encode(w, feature_major(&x, d, c), feature_major_mut(&mut za, dz, c), &mut enc_ws, Par::Seq);
-            for t in 1..=steps {
-                self.model.advance(w, feature_major(&za, dz, c), feature_major_mut(&mut zb, dz, c), Par::Seq);
-                std::mem::swap(&mut za, &mut zb);
-                self.model.decode(
-                    w,
-                    feature_major(&za, dz, c),
-                    feature_major_mut(&mut xhat, d, c),
-                    &mut dec_ws,
-                    Par::Seq,
-                );
-                for j in 0..c {
-                    let col: Vec<f64> = (0..d).map(|f| f64::from(xhat[f * c + j])).collect();
-                    let mut y = mt.mul_vec(&col);
-                    if let Some(s) = &self.standardization {
-                        s.undo(&mut y);
-                    }
-                    out[((c0 + j) * (steps + 1) + t) * d..][..d].copy_from_slice(&y);
+            m.mul_vec_into(&state, &mut mapped);
+            for (f, &v) in mapped.iter().enumerate() {
+                x[f * c + j] = v as f32;
+            }
+        }
+        self.model.encode(w, feature_major(&x, d, c), feature_major_mut(&mut za, dz, c), &mut enc_ws, Par::Seq);
+        for t in 1..=steps {
+            self.model.advance(w, feature_major(&za, dz, c), feature_major_mut(&mut zb, dz, c), Par::Seq);
+            std::mem::swap(&mut za, &mut zb);
+            self.model.decode(w, feature_major(&za, dz, c), feature_major_mut(&mut xhat, d, c), &mut dec_ws, Par::Seq);
+            for j in 0..c {
+                for (f, v) in col.iter_mut().enumerate() {
+                    *v = f64::from(xhat[f * c + j]);
+                }
+                let y = &mut out[(j * (steps + 1) + t) * d..][..d];
+                mt.mul_vec_into(&col, y);
+                if let Some(s) = &self.standardization {
+                    s.undo(y);
                 }
             }
         }
-        out
     }
 
     /// Whether `data` is a dataset this model can be evaluated on: the same state dimension, and

@@ -312,9 +312,16 @@ impl Dense {
     }
 
     fn mul_vec(&self, v: &[f64]) -> Vec<f64> {
-        (0..self.rows)
-            .map(|i| self.data[i * self.cols..(i + 1) * self.cols].iter().zip(v).map(|(a, b)| a * b).sum())
-            .collect()
+        let mut out = vec![0.0; self.rows];
+        self.mul_vec_into(v, &mut out);
+        out
+    }
+
+    /// `out = self v`, each entry summed in column order.
+    fn mul_vec_into(&self, v: &[f64], out: &mut [f64]) {
+        for (i, o) in out.iter_mut().enumerate().take(self.rows) {
+            *o = self.data[i * self.cols..(i + 1) * self.cols].iter().zip(v).map(|(a, b)| a * b).sum();
+        }
     }
 }
 

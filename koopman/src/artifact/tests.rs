@@ -19,7 +19,7 @@ const LIMIT: u64 = 1 << 30;
 
 fn trained(config: &RunConfig) -> (Dataset, RunReport) {
     let data = load_dataset(&config.system, config.train.hyper.horizon).unwrap();
-    let (mut on_epoch, cancelled) = (|_: &crate::hooks::EpochReport| {}, || false);
+    let (mut on_epoch, cancelled) = (|_: &crate::hooks::EpochReport| crate::Flow::Continue, || false);
     let report = run_on(
         &data,
         config,

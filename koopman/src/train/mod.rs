@@ -29,7 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::TrainConfig;
 use crate::error::KoopmanError;
 use crate::eval::{EvalWork, Series, window_loss};
-use crate::hooks::{EpochReport, Hooks, Progress};
+use crate::hooks::{EpochReport, Flow, Hooks, Progress};
 use crate::model::{LossParts, Model};
 use crate::par::Threads;
 use crate::real::Real;
@@ -150,8 +150,9 @@ fn train_loop<T: Real>(
         aug_rng.set_word_pos(state.aug_rng);
         best.copy_from_slice(&state.best);
         (best_val, best_epoch, bad_checks) = (state.best_val, state.best_epoch, state.bad_checks);
+        // Replayed: the epochs are done, whatever the caller answers.
         for report in &state.history {
-            progress.epoch(report);
+            let _ = progress.epoch(report);
         }
         history = state.history.clone();
         epoch = state.epochs_done;
@@ -289,9 +290,9 @@ fn train_loop<T: Real>(
             best_val_loss: best_val,
             elapsed: start.elapsed().as_secs_f64(),
         };
-        progress.epoch(&report);
+        let flow = progress.epoch(&report);
         history.push(report);
-        if validate && bad_checks >= config.hyper.patience {
+        if flow == Flow::Stop || (validate && bad_checks >= config.hyper.patience) {
             break;
         }
         if epoch < config.hyper.epochs

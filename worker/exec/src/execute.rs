@@ -11,7 +11,9 @@ use dha_koopman::data::linear::LinearConfig;
 use dha_koopman::data::mini_cheetah::MiniCheetahConfig;
 use dha_koopman::data::trajectories::{self, OrbitLayout, Recorded, Summary, TrainSelection, TrajectoriesConfig};
 use dha_koopman::error::Retry;
-use dha_koopman::{Hooks, KoopmanError, ModelConfig, RecordedConfig, RunConfig, RunReport, SystemConfig, TrainConfig};
+use dha_koopman::{
+    Flow, Hooks, KoopmanError, ModelConfig, RecordedConfig, RunConfig, RunReport, SystemConfig, TrainConfig,
+};
 use dha_proto::job::cyclic_order;
 use dha_proto::memory::{DataShape, MemoryEstimate};
 use dha_proto::{
@@ -35,6 +37,19 @@ pub struct ExecContext {
     /// A recorded dataset in memory that a `trajectories` job trains on instead of reading its
     /// `path` (a dataset handed over as arrays; the Python package's `train(job, dataset)`).
     pub dataset: Option<Arc<Recorded>>,
+    /// Told of every epoch after its metric points; [`Flow::Stop`] ends training as early
+    /// stopping does (the best validation check so far is tested and kept).
+    pub observer: Option<EpochObserver>,
+}
+
+/// Told of every epoch of a training job (on the training thread).
+#[derive(Clone)]
+pub struct EpochObserver(pub Arc<dyn Fn(&dha_koopman::EpochReport) -> Flow + Send + Sync>);
+
+impl std::fmt::Debug for EpochObserver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("EpochObserver")
+    }
 }
 
 /// How a training job checkpoints, for the worker that runs it.
@@ -110,6 +125,7 @@ impl ExecContext {
             cancel: Arc::new(AtomicBool::new(false)),
             checkpoints: None,
             dataset: None,
+            observer: None,
         }
     }
 
@@ -301,6 +317,7 @@ fn run_training(
             emit("val_prediction", v.prediction);
             emit("val_latent", v.latent);
         }
+        ctx.observer.as_ref().map_or(Flow::Continue, |o| (o.0)(r))
     };
     let cancelled = || ctx.cancelled();
     let report = match &ctx.checkpoints {

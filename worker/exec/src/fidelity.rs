@@ -18,7 +18,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use dha_koopman::data::reference::ReferenceRun;
-use dha_koopman::{EpochReport, Hooks, InitScheme};
+use dha_koopman::{EpochReport, Flow, Hooks, InitScheme};
 use dha_proto::{JobSpec, ModelKind};
 use serde_json::{Value, json};
 
@@ -258,6 +258,7 @@ fn train_one(
     let mut record = |r: &EpochReport| {
         on_epoch(job, r);
         history.push(r.clone());
+        Flow::Continue
     };
     let cancelled = || false;
     let report =

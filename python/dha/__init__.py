@@ -1,0 +1,4 @@
+"""dha: dynamics harmonic analysis of symmetric robots."""
+from ._dha import __version__
+
+__all__ = ["__version__"]
