@@ -44,6 +44,7 @@ const ARROWS: &[(&str, &[&str])] = &[
     ("dha-experiments", &["dha-proto", "dha-db"]),
     ("dha-dashboard", &["dha-proto", "dha-db", "dha-experiments"]),
     ("dha-test-support", &["dha-proto", "dha-db"]),
+    ("dha-python", &["dha-proto", "dha-harmonics", "dha-koopman", "dha-exec", "dha-db", "dha-coordinator"]),
 ];
 
 fn ours(deps: &BTreeSet<String>) -> BTreeSet<String> {

@@ -8,7 +8,7 @@ use std::path::Path;
 use dha_test_support::graph::{Graph, cycle};
 
 /// The source directory of every crate of the workspace.
-const CRATES: [&str; 13] = [
+const CRATES: [&str; 14] = [
     "src",
     "proto/src",
     "proto/vocab/src",
@@ -21,6 +21,7 @@ const CRATES: [&str; 13] = [
     "coordinator/db/src",
     "experiments/src",
     "dashboard/src",
+    "python/src",
     "tests/support/src",
 ];
 

@@ -18,6 +18,8 @@ use dha_zenoh::ConfigError;
 pub enum ClientError {
     #[error(transparent)]
     Config(#[from] ConfigError),
+    #[error("namespace: {0}")]
+    Namespace(#[from] dha_proto::keys::NamespaceError),
     #[error(
         "cannot reach a router at {endpoints}: {message}; check --connect, that the coordinator runs, and the credentials"
     )]
@@ -42,6 +44,48 @@ impl ClientError {
             ClientError::Refused(e) => e.code.retryable(),
             _ => false,
         }
+    }
+}
+
+/// The default router endpoint of clients and workers.
+pub const DEFAULT_CONNECT: &str = "tcp/127.0.0.1:7447";
+
+/// How a client reaches a coordinator: what `dha launch`, `dha status`, `dha cancel`, `dha
+/// retry` and the Python package's `launch`, `status`, `cancel` and `retry` take, and one way
+/// to open the session from it ([`Client::open`]).
+#[derive(Debug, Clone)]
+pub struct ClientOptions {
+    /// Router endpoints (`tcp/HOST:7447`, `tls/HOST:7447`); none: [`DEFAULT_CONNECT`], unless a
+    /// Zenoh configuration file says where.
+    pub connect: Vec<String>,
+    /// The deployment's namespace (keys under `dha/<namespace>`).
+    pub namespace: String,
+    /// `(user, password)` for Zenoh's username/password authentication.
+    pub credentials: Option<(String, String)>,
+    /// The CA certificate (PEM) that signed the router's TLS certificate, as an absolute path.
+    pub tls_ca: Option<String>,
+    /// A Zenoh configuration file (JSON5) applied first.
+    pub zenoh_config: Option<std::path::PathBuf>,
+    /// How long to wait for the router and for each answer.
+    pub timeout: Duration,
+}
+
+impl ClientOptions {
+    /// The client-side session settings.
+    pub fn settings(&self) -> NetSettings {
+        let mut s = NetSettings::new(dha_proto::net::Mode::Client);
+        s.deterministic = self.zenoh_config.is_none();
+        s.connect = if self.connect.is_empty() && self.zenoh_config.is_none() {
+            vec![DEFAULT_CONNECT.to_owned()]
+        } else {
+            self.connect.clone()
+        };
+        s.credentials = self.credentials.clone();
+        if let Some(ca) = &self.tls_ca {
+            s.tls = Some(dha_proto::net::TlsFiles { ca: Some(ca.clone()), ..dha_proto::net::TlsFiles::default() });
+        }
+        s.connect_timeout_ms = Some(self.timeout.as_millis() as u64);
+        s
     }
 }
 
@@ -70,6 +114,14 @@ impl Client {
         let session =
             zenoh::open(config).await.map_err(|e| ClientError::Connect { endpoints, message: e.to_string() })?;
         Ok(Client { session, keys, timeout: Duration::from_secs(10) })
+    }
+
+    /// Connects as `options` say, with its timeout for every answer.
+    pub async fn open(options: &ClientOptions) -> Result<Client, ClientError> {
+        let keys = Keys::new(&options.namespace)?;
+        let mut client = Client::connect(options.settings(), keys, options.zenoh_config.as_deref()).await?;
+        client.timeout = options.timeout;
+        Ok(client)
     }
 
     pub fn session(&self) -> &zenoh::Session {

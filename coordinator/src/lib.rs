@@ -19,5 +19,5 @@ pub mod server;
 pub mod store;
 pub mod uploads;
 
-pub use client::{Client, ClientError};
+pub use client::{Client, ClientError, ClientOptions};
 pub use server::{Coordinator, CoordinatorConfig, StartError};

@@ -12,7 +12,7 @@ use dha_exec::execute::{ExecContext, execute};
 use dha_proto::JobSpec;
 use serde::Serialize;
 
-use crate::cli::calibration;
+use dha_exec::calibration;
 use crate::cli::out::outln;
 use crate::cli::sweep_file::read_sweep;
 
@@ -71,7 +71,7 @@ pub fn bench_estimate(args: &EstimateBenchArgs) -> anyhow::Result<()> {
     }
     let n = args.sample.min(firsts.len());
     let picked: Vec<(usize, JobSpec)> = (0..n).map(|k| firsts[k * firsts.len() / n].clone()).collect();
-    let mut cal = calibration::load(false);
+    let mut cal = calibration::load(false, &crate::cli::estimate::build());
     let opts = Options::this_machine(1, 1, args.threads, data_dir.clone(), crate::cli::estimate::CALIBRATION_SECONDS);
     let machine = cal.machine.clone();
     for (index, spec) in picked {

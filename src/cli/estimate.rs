@@ -5,7 +5,12 @@ use dha_exec::cost::{Options, SweepEstimate, estimate};
 use dha_proto::Sweep;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::cli::calibration;
+use dha_exec::calibration;
+
+/// This `dha` build, as the calibration cache names it (a rebuilt binary is measured again).
+pub fn build() -> String {
+    calibration::build_of("dha", std::env::current_exe().ok().as_deref())
+}
 
 /// Seconds of measurement per kind of job, by default.
 pub const CALIBRATION_SECONDS: f64 = 2.0;
@@ -13,7 +18,7 @@ pub const CALIBRATION_SECONDS: f64 = 2.0;
 /// The estimate of `sweep`, calibrating what the cache lacks behind a progress bar (on stderr,
 /// when `show`), the cache updated.
 pub fn estimate_with_progress(sweep: &Sweep, opts: &Options, fresh: bool, show: bool) -> anyhow::Result<SweepEstimate> {
-    let mut cal = calibration::load(fresh);
+    let mut cal = calibration::load(fresh, &build());
     let bar = if show { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{spinner} calibrating this machine: {msg} ({elapsed})")

@@ -2,7 +2,6 @@
 //! the async runtime and signals, the network flags and client sessions, where the datasets are,
 //! reading a sweep file, a sweep's estimate shown before it runs.
 
-pub mod calibration;
 pub mod data_dir;
 pub mod estimate;
 pub mod net;

@@ -5,12 +5,10 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
-use dha_coordinator::Client;
+use dha_coordinator::{Client, ClientOptions};
 use dha_proto::Keys;
-use dha_proto::net::{Mode, NetSettings, TlsFiles, parse_credentials};
+use dha_proto::net::{NetSettings, parse_credentials};
 
-/// The default router endpoint of clients and workers.
-pub const DEFAULT_CONNECT: &str = "tcp/127.0.0.1:7447";
 
 /// Namespace, credentials, TLS and Zenoh config: shared by every networked command.
 #[derive(Debug, Clone, Args)]
@@ -58,20 +56,25 @@ impl NetArgs {
         Ok(self.user.clone().zip(self.password.clone()))
     }
 
-    /// Client-side settings: connect to `connect` (or the default endpoint).
+    /// How a client command reaches the coordinator at `connect` (or the default endpoint).
+    pub fn client_options(&self, connect: &[String]) -> anyhow::Result<ClientOptions> {
+        self.keys()?;
+        Ok(ClientOptions {
+            connect: connect.to_vec(),
+            namespace: self.namespace.clone(),
+            credentials: self.credentials()?,
+            tls_ca: self.tls_ca.as_deref().map(path_string).transpose()?,
+            zenoh_config: self.zenoh_config.clone(),
+            timeout: self.timeout,
+        })
+    }
+}
+
+impl NetArgs {
+    /// Client-side session settings (a worker's): connect to `connect` (or the default
+    /// endpoint).
     pub fn client_settings(&self, connect: &[String]) -> anyhow::Result<NetSettings> {
-        let mut s = NetSettings::new(Mode::Client);
-        s.deterministic = self.zenoh_config.is_none();
-        s.connect = if connect.is_empty() && self.zenoh_config.is_none() {
-            vec![DEFAULT_CONNECT.to_owned()]
-        } else {
-            connect.to_vec()
-        };
-        s.credentials = self.credentials()?;
-        if let Some(ca) = &self.tls_ca {
-            s.tls = Some(TlsFiles { ca: Some(path_string(ca)?), ..TlsFiles::default() });
-        }
-        Ok(s)
+        Ok(self.client_options(connect)?.settings())
     }
 }
 
@@ -98,9 +101,5 @@ pub fn parse_secs(s: &str) -> Result<Duration, String> {
 /// A client session to the coordinator at `connect` (or the default endpoint), with the
 /// answer timeout of `--timeout`.
 pub async fn client(net: &NetArgs, connect: &[String]) -> anyhow::Result<Client> {
-    let mut settings = net.client_settings(connect)?;
-    settings.connect_timeout_ms = Some(net.timeout.as_millis() as u64);
-    let mut client = Client::connect(settings, net.keys()?, net.zenoh_config.as_deref()).await?;
-    client.timeout = net.timeout;
-    Ok(client)
+    Ok(Client::open(&net.client_options(connect)?).await?)
 }

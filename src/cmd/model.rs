@@ -288,44 +288,9 @@ fn info(args: &InfoArgs) -> anyhow::Result<()> {
 
 fn analyze(args: &AnalyzeArgs) -> anyhow::Result<()> {
     let m = read_koopman(&args.model)?;
-    let dt = m.header.dt;
-    let spectrum = m.spectrum()?;
-    let subspaces: Vec<Value> = spectrum
-        .iter()
-        .map(|s| {
-            let eig: Vec<Value> = s
-                .eigenvalues
-                .iter()
-                .map(|&(re, im)| {
-                    let modulus = re.hypot(im);
-                    json!({
-                        "re": re, "im": im, "modulus": modulus,
-                        // Continuous-time rate and frequency of lambda = exp((sigma + i omega) dt).
-                        "growth_rate": modulus.ln() / dt,
-                        "frequency_hz": im.atan2(re) / (2.0 * std::f64::consts::PI * dt),
-                    })
-                })
-                .collect();
-            json!({
-                "isotypic": s.isotypic,
-                "latent_rows": [s.rows.0, s.rows.0 + s.rows.1],
-                "spectral_radius": s.eigenvalues.iter().map(|(re, im)| re.hypot(*im)).fold(0.0, f64::max),
-                "eigenvalues": eig,
-                "modes": s.modes.iter().map(|v| v.iter().map(|&(re, im)| json!([re, im])).collect::<Vec<_>>()).collect::<Vec<_>>(),
-            })
-        })
-        .collect();
-    let radius = spectrum.iter().flat_map(|s| &s.eigenvalues).map(|(re, im)| re.hypot(*im)).fold(0.0, f64::max);
-    let doc = json!({
-        "model": args.model.display().to_string(),
-        "kind": m.kind_name(),
-        "group": m.header.group.name,
-        "dt": dt,
-        "spectral_radius": radius,
-        "unstable": artifact::is_unstable(radius),
-        "modes": "eigenvectors of each isotypic block of K, unit norm, over that block's latent rows; [re, im] per entry",
-        "subspaces": subspaces,
-    });
+    let (dt, spectrum) = (m.header.dt, m.spectrum()?);
+    let mut doc = m.spectrum_report()?;
+    doc["model"] = json!(args.model.display().to_string());
     let text = serde_json::to_string_pretty(&doc)? + "\n";
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;

@@ -70,12 +70,17 @@ pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
             let all: Vec<Value> = jobs.iter().map(to_json).collect();
             serde_json::to_string_pretty(&all)? + "\n"
         }
-        Format::Csv => crate::cli::table::csv(&rows(&jobs, false)),
+        Format::Csv => {
+            let (header, rows) = dha_db::table::results_table(&jobs);
+            let mut cells = vec![header];
+            cells.extend(rows.iter().map(|r| r.iter().map(|v| cell(Some(v))).collect()));
+            crate::cli::table::csv(&cells)
+        }
         Format::Table => {
             if jobs.is_empty() {
                 "no jobs match\n".to_owned()
             } else {
-                crate::cli::table::render(&rows(&jobs, true))
+                crate::cli::table::render(&narrow_rows(&jobs))
             }
         }
     };
@@ -133,11 +138,10 @@ fn format_float(f: f64) -> String {
     }
 }
 
-const RESULT_FIELDS: [&str; 7] =
-    ["state_pred_loss", "mse", "best_epoch", "best_val_loss", "train_seconds", "params", "latent_dim"];
-
-/// Header plus one row per job. `narrow`: only parameters that differ between the jobs.
-fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
+/// The table of `dha results`: a header and one row per job with the parameters that differ
+/// between the jobs shown, the metric, the model and where it ran (the CSV is
+/// `dha_db::table::results_table`, every column).
+fn narrow_rows(jobs: &[JobRecord]) -> Vec<Vec<String>> {
     // Every parameter some job has, in the order they first appear; each job's cells by name.
     let mut params: Vec<&'static str> = Vec::new();
     let mut seen: HashSet<&'static str> = HashSet::new();
@@ -151,35 +155,24 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
         }
     }
     let cell_of = |i: usize, p: &str| cells[i].get(p).cloned().unwrap_or_default();
-    if narrow {
-        params.retain(|k| {
-            let distinct: BTreeSet<String> = (0..jobs.len()).map(|i| cell_of(i, k)).collect();
-            distinct.len() > 1
-        });
-    }
-    let results: &[&str] = if narrow { &RESULT_FIELDS[..2] } else { &RESULT_FIELDS };
+    params.retain(|k| {
+        let distinct: BTreeSet<String> = (0..jobs.len()).map(|i| cell_of(i, k)).collect();
+        distinct.len() > 1
+    });
+    let results = &dha_db::table::RESULT_FIELDS[..2];
     let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"].iter().map(|s| (*s).to_owned()).collect();
     header.extend(params.iter().map(|p| (*p).to_owned()));
     header.extend(results.iter().map(|r| (*r).to_owned()));
     header.push("spectral_radius".into());
-    header.push(if narrow { "model" } else { "model_sha256" }.into());
-    // Shown in the table only when some job's result came from a resumed attempt.
-    let resumed = !narrow || jobs.iter().any(|j| j.resumed.is_some());
+    header.push("model".into());
+    // Shown only when some job's result came from a resumed attempt, or says where it ran.
+    let resumed = jobs.iter().any(|j| j.resumed.is_some());
     if resumed {
         header.push("resumed".into());
     }
-    // Where results were computed: in the table as one column, when some result says.
-    let ran_on = !narrow || jobs.iter().any(|j| j.provenance.is_some());
+    let ran_on = jobs.iter().any(|j| j.provenance.is_some());
     if ran_on {
-        if narrow {
-            header.push("ran_on".into());
-        } else {
-            header.extend(["host", "release", "isa", "threads"].map(String::from));
-        }
-    }
-    if !narrow {
-        header.push("attempts".into());
-        header.push("worker_id".into());
+        header.push("ran_on".into());
     }
     header.push("error".into());
     let mut out = vec![header];
@@ -193,29 +186,16 @@ fn rows(jobs: &[JobRecord], narrow: bool) -> Vec<Vec<String>> {
         }
         let radius = j.result.as_ref().and_then(|v| v.get("spectral_radius")).and_then(Value::as_f64);
         row.push(match radius {
-            Some(r) if narrow && dha_koopman::artifact::is_unstable(r) => format!("{} UNSTABLE", format_float(r)),
+            Some(r) if dha_koopman::artifact::is_unstable(r) => format!("{} UNSTABLE", format_float(r)),
             Some(r) => format_float(r),
             None => String::new(),
         });
-        row.push(match (&j.model_sha256, narrow) {
-            (Some(sha), true) => format!("{}…", &sha[..sha.len().min(12)]),
-            (Some(sha), false) => sha.clone(),
-            (None, _) => String::new(),
-        });
+        row.push(j.model_sha256.as_ref().map_or(String::new(), |sha| format!("{}…", &sha[..sha.len().min(12)])));
         if resumed {
             row.push(j.resumed.map(|r| format!("epoch {} from attempt {}", r.epoch, r.from_attempt)).unwrap_or_default());
         }
         if ran_on {
-            match (&j.provenance, narrow) {
-                (Some(p), true) => row.push(format!("{} {} x{}", p.host, p.isa, p.threads)),
-                (Some(p), false) => row.extend([p.host.clone(), p.release.clone(), p.isa.clone(), p.threads.to_string()]),
-                (None, true) => row.push(String::new()),
-                (None, false) => row.extend(std::iter::repeat_n(String::new(), 4)),
-            }
-        }
-        if !narrow {
-            row.push(j.attempts.to_string());
-            row.push(j.worker_id.clone().unwrap_or_default());
+            row.push(j.provenance.as_ref().map_or(String::new(), |p| format!("{} {} x{}", p.host, p.isa, p.threads)));
         }
         row.push(j.error.clone().unwrap_or_default());
         out.push(row);

@@ -604,6 +604,7 @@ async fn run_job(
         checkpoints: plan,
         dataset: None,
         observer: None,
+        poll: None,
     };
     let spec = lease.spec.clone();
     let blocking = tokio::task::spawn_blocking(move || {

@@ -29,6 +29,9 @@
 //! | [`Db::attempt_holder`], [`Db::checkpoint_piece`] | the worker holding an attempt; a byte range of a job's checkpoint | (`None`: no such attempt, no checkpoint) |
 //! | [`Db::stored_sweeps`] | sweeps with every job's spec and result decoded as far as they decode, read in one transaction | |
 //!
+//! [`table::results_table`] lays the jobs of [`Db::jobs`] out as the columns of `dha results
+//! --format csv`.
+//!
 //! Deliberately absent: any write, any SQL text built from a caller's values (values are bound;
 //! column names come from [`dha_proto::params::PARAMS`] and [`schema::JOB_COLUMNS`] alone).
 //!
@@ -46,6 +49,7 @@ mod runs;
 pub mod schema;
 mod stored;
 mod sweeps;
+pub mod table;
 mod workers;
 
 use std::path::{Path, PathBuf};

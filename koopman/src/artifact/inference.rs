@@ -60,6 +60,103 @@ impl SavedModel {
         Ok(out)
     }
 
+    /// The latent states `z = enc(x)` of the `n` states of `x` (row-major `n x |X|`, original
+    /// units), row-major `n x |Z|`, in the model's latent coordinates (for the eDAE the isotypic
+    /// basis of [`SavedModel::koopman_matrix`] and the spectrum), with the forecast's products.
+    pub fn encode(&self, x: &[f64]) -> Vec<f64> {
+        let (d, dz) = (self.state_dim(), self.model.latent_dim());
+        assert!(x.len().is_multiple_of(d), "whole states");
+        let n = x.len() / d;
+        let dense = self.dense_weights();
+        let w = Weights::new(&self.params, &dense);
+        let m = model_map(self.kind(), &self.symmetry);
+        let cap = FORECAST_CHUNK.min(n.max(1));
+        let mut ws: NetWork<f32> = self.model.encoder().workspace(cap);
+        let (mut xb, mut zb) = (vec![0.0f32; d * cap], vec![0.0f32; dz * cap]);
+        let (mut state, mut mapped) = (vec![0.0f64; d], vec![0.0f64; d]);
+        let mut out = vec![0.0f64; n * dz];
+        for c0 in (0..n).step_by(FORECAST_CHUNK) {
+            let c = FORECAST_CHUNK.min(n - c0);
+            for j in 0..c {
+                state.copy_from_slice(&x[(c0 + j) * d..(c0 + j + 1) * d]);
+                if let Some(s) = &self.standardization {
+                    for ((v, mu), sd) in state.iter_mut().zip(&s.mean).zip(&s.std) {
+                        *v = (*v - mu) / sd;
+                    }
+                }
+                m.mul_vec_into(&state, &mut mapped);
+                for (f, &v) in mapped.iter().enumerate() {
+                    xb[f * c + j] = v as f32;
+                }
+            }
+            self.model.encode(w, feature_major(&xb, d, c), feature_major_mut(&mut zb, dz, c), &mut ws, Par::Seq);
+            for j in 0..c {
+                for f in 0..dz {
+                    out[(c0 + j) * dz + f] = f64::from(zb[f * c + j]);
+                }
+            }
+        }
+        out
+    }
+
+    /// The states `x = dec(z)` of the `n` latent states of `z` (row-major `n x |Z|`, the
+    /// coordinates of [`SavedModel::encode`]), row-major `n x |X|` in original units.
+    pub fn decode(&self, z: &[f64]) -> Vec<f64> {
+        let (d, dz) = (self.state_dim(), self.model.latent_dim());
+        assert!(z.len().is_multiple_of(dz), "whole latent states");
+        let n = z.len() / dz;
+        let dense = self.dense_weights();
+        let w = Weights::new(&self.params, &dense);
+        let mt = model_map(self.kind(), &self.symmetry).transpose();
+        let cap = FORECAST_CHUNK.min(n.max(1));
+        let mut ws: NetWork<f32> = self.model.decoder().workspace(cap);
+        let (mut zb, mut xb) = (vec![0.0f32; dz * cap], vec![0.0f32; d * cap]);
+        let mut col = vec![0.0f64; d];
+        let mut out = vec![0.0f64; n * d];
+        for c0 in (0..n).step_by(FORECAST_CHUNK) {
+            let c = FORECAST_CHUNK.min(n - c0);
+            for j in 0..c {
+                for f in 0..dz {
+                    zb[f * c + j] = z[(c0 + j) * dz + f] as f32;
+                }
+            }
+            self.model.decode(w, feature_major(&zb, dz, c), feature_major_mut(&mut xb, d, c), &mut ws, Par::Seq);
+            for j in 0..c {
+                for (f, v) in col.iter_mut().enumerate() {
+                    *v = f64::from(xb[f * c + j]);
+                }
+                let y = &mut out[(c0 + j) * d..][..d];
+                mt.mul_vec_into(&col, y);
+                if let Some(s) = &self.standardization {
+                    s.undo(y);
+                }
+            }
+        }
+        out
+    }
+
+    /// The Koopman operator as a dense `|Z| x |Z|` matrix (row-major) and its bias, in the
+    /// latent coordinates: `z_{t+1} = K z_t + b`. For the eDAE it is block diagonal over the
+    /// latent isotypic subspaces ([`SavedModel::spectrum`]'s `rows`).
+    pub fn koopman_matrix(&self) -> (Vec<f64>, Vec<f64>) {
+        let k = self.model.koopman();
+        let dz = self.model.latent_dim();
+        let col_major = k.dense_matrix(&self.params);
+        let mut w = vec![0.0; dz * dz];
+        for i in 0..dz {
+            for j in 0..dz {
+                w[i * dz + j] = col_major[j * dz + i];
+            }
+        }
+        (w, k.bias_vector(&self.params))
+    }
+
+    /// The latent isotypic blocks of `K`: `(irrep id, first row, rows)` each.
+    pub fn koopman_blocks(&self) -> Vec<(String, usize, usize)> {
+        let layout = self.model.latent_layout();
+        layout.blocks().iter().map(|b| (layout.irreps().irreps[b.irrep].id.clone(), b.offset, b.dim())).collect()
+    }
+
     /// The dense form of the parameters the networks run with.
     fn dense_weights(&self) -> Vec<f32> {
         let mut dense = vec![0.0f32; self.model.n_dense()];
@@ -180,6 +277,50 @@ pub struct SubspaceSpectrum {
 }
 
 impl SavedModel {
+    /// What `dha model analyze` reports: the eigenvalues of `K` per isotypic subspace with their
+    /// continuous-time growth rates and frequencies, the eigenvectors (modes), the spectral
+    /// radius and whether it exceeds 1.
+    pub fn spectrum_report(&self) -> Result<serde_json::Value, KoopmanError> {
+        use serde_json::json;
+        let dt = self.header.dt;
+        let spectrum = self.spectrum()?;
+        let subspaces: Vec<serde_json::Value> = spectrum
+            .iter()
+            .map(|s| {
+                let eig: Vec<serde_json::Value> = s
+                    .eigenvalues
+                    .iter()
+                    .map(|&(re, im)| {
+                        let modulus = re.hypot(im);
+                        json!({
+                            "re": re, "im": im, "modulus": modulus,
+                            // Continuous-time rate and frequency of lambda = exp((sigma + i omega) dt).
+                            "growth_rate": modulus.ln() / dt,
+                            "frequency_hz": im.atan2(re) / (2.0 * std::f64::consts::PI * dt),
+                        })
+                    })
+                    .collect();
+                json!({
+                    "isotypic": s.isotypic,
+                    "latent_rows": [s.rows.0, s.rows.0 + s.rows.1],
+                    "spectral_radius": s.eigenvalues.iter().map(|(re, im)| re.hypot(*im)).fold(0.0, f64::max),
+                    "eigenvalues": eig,
+                    "modes": s.modes.iter().map(|v| v.iter().map(|&(re, im)| json!([re, im])).collect::<Vec<_>>()).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let radius = spectrum.iter().flat_map(|s| &s.eigenvalues).map(|(re, im)| re.hypot(*im)).fold(0.0, f64::max);
+        Ok(json!({
+            "kind": self.kind_name(),
+            "group": self.header.group.name,
+            "dt": dt,
+            "spectral_radius": radius,
+            "unstable": super::is_unstable(radius),
+            "modes": "eigenvectors of each isotypic block of K, unit norm, over that block's latent rows; [re, im] per entry",
+            "subspaces": subspaces,
+        }))
+    }
+
     /// The header's kind name (`dae`, `dae_aug`, `edae`).
     pub fn kind_name(&self) -> &'static str {
         self.kind().as_str()

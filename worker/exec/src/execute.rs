@@ -40,6 +40,19 @@ pub struct ExecContext {
     /// Told of every epoch after its metric points; [`Flow::Stop`] ends training as early
     /// stopping does (the best validation check so far is tested and kept).
     pub observer: Option<EpochObserver>,
+    /// Polled between batches, on the thread that called [`execute`]; `true` stops the job as
+    /// [`ExecContext::cancel`] does (an interpreter's Ctrl-C).
+    pub poll: Option<Poll>,
+}
+
+/// A caller's own cancellation check (see [`ExecContext::poll`]).
+#[derive(Clone)]
+pub struct Poll(pub Arc<dyn Fn() -> bool + Send + Sync>);
+
+impl std::fmt::Debug for Poll {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Poll")
+    }
 }
 
 /// Told of every epoch of a training job (on the training thread).
@@ -126,11 +139,19 @@ impl ExecContext {
             checkpoints: None,
             dataset: None,
             observer: None,
+            poll: None,
         }
     }
 
     fn cancelled(&self) -> bool {
-        self.cancel.load(Ordering::Relaxed)
+        if self.cancel.load(Ordering::Relaxed) {
+            return true;
+        }
+        let stop = self.poll.as_ref().is_some_and(|p| (p.0)());
+        if stop {
+            self.cancel.store(true, Ordering::Relaxed);
+        }
+        stop
     }
 
     /// The directory of a `trajectories` dataset: `path` itself when absolute, else under the

@@ -5,7 +5,8 @@
 //!   (`dha_koopman`) and back to a [`dha_proto::JobResult`] and a model file, with metric points
 //!   as they come, checkpoints and cancellation.
 //! - [`cost`]: what a sweep's jobs will cost on this machine (`dha estimate`), from their
-//!   counted work and a [`cost::Calibration`] of this machine's speed.
+//!   counted work and a [`cost::Calibration`] of this machine's speed, cached between runs
+//!   ([`calibration`]).
 //! - [`fidelity`]: dha's learning curves against the paper's own code's (`dha fidelity`): the
 //!   reference runs' jobs trained locally, and checks with their bands and verdicts.
 //! - [`data_check`]: what `dha data check` reports of a recorded dataset.
@@ -16,6 +17,7 @@
 //! Nothing here opens a socket or a database: the worker (`dha-worker`) brings jobs over Zenoh
 //! and runs them through [`execute`].
 
+pub mod calibration;
 pub mod cost;
 pub mod data_check;
 pub mod execute;

@@ -3,24 +3,32 @@
 //! JSON file
 //! (`$DHA_CACHE_DIR/calibration.json`, else `$XDG_CACHE_HOME/dha/`, else `~/.cache/dha/`).
 //!
-//! The file holds the measurements of one CPU and one dha build: when either changes, it is
-//! measured again from nothing. Written whole to a temporary file and renamed, so concurrent
-//! writers leave one complete file.
+//! The file holds the measurements of one CPU and one dha build (the `dha` binary, or the Python
+//! package's extension module): when either changes, it is measured again from nothing. Written
+//! whole to a temporary file and renamed, so concurrent writers leave one complete file.
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
-use dha_exec::cost::Calibration;
+use crate::cost::Calibration;
 
-/// The calibration of this machine and build: read from the cache at its default place (an
-/// empty one when the file is missing, unreadable or of another machine or build, or when
-/// `fresh`).
-pub fn load(fresh: bool) -> Calibration {
-    load_from(default_path().as_deref(), fresh)
+/// A cache file that cannot be written.
+#[derive(Debug, thiserror::Error)]
+#[error("{what} {}: {error}", path.display())]
+pub struct CacheError {
+    what: &'static str,
+    path: PathBuf,
+    error: std::io::Error,
 }
 
-pub fn load_from(path: Option<&Path>, fresh: bool) -> Calibration {
-    let (machine, build) = (machine(), build());
+/// The calibration of this machine and `build` (see [`build_of`]): read from the cache at its
+/// default place (an empty one when the file is missing, unreadable or of another machine or
+/// build, or when `fresh`).
+pub fn load(fresh: bool, build: &str) -> Calibration {
+    load_from(default_path().as_deref(), fresh, build)
+}
+
+pub fn load_from(path: Option<&Path>, fresh: bool, build: &str) -> Calibration {
+    let (machine, build) = (machine(), build.to_owned());
     path.filter(|_| !fresh)
         .and_then(|p| std::fs::read(p).ok())
         .and_then(|bytes| serde_json::from_slice::<Calibration>(&bytes).ok())
@@ -30,19 +38,20 @@ pub fn load_from(path: Option<&Path>, fresh: bool) -> Calibration {
 
 /// Writes `calibration` to the cache at its default place if anything was measured; returns
 /// the path written.
-pub fn save(calibration: &Calibration) -> anyhow::Result<Option<PathBuf>> {
+pub fn save(calibration: &Calibration) -> Result<Option<PathBuf>, CacheError> {
     match default_path() {
         Some(path) if calibration.changed() => save_to(calibration, &path).map(|()| Some(path)),
         _ => Ok(None),
     }
 }
 
-pub fn save_to(calibration: &Calibration, path: &Path) -> anyhow::Result<()> {
+pub fn save_to(calibration: &Calibration, path: &Path) -> Result<(), CacheError> {
     let dir = path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).with_context(|| format!("cannot write in {}", dir.display()))?;
-    serde_json::to_writer_pretty(&mut tmp, calibration)?;
-    tmp.persist(path).with_context(|| format!("cannot write {}", path.display()))?;
+    let fail = |what: &'static str, path: &Path, error| CacheError { what, path: path.to_owned(), error };
+    std::fs::create_dir_all(dir).map_err(|e| fail("cannot create", dir, e))?;
+    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| fail("cannot write in", dir, e))?;
+    serde_json::to_writer_pretty(&mut tmp, calibration).map_err(|e| fail("cannot write", path, e.into()))?;
+    tmp.persist(path).map_err(|e| fail("cannot write", path, e.error))?;
     Ok(())
 }
 
@@ -79,10 +88,11 @@ pub fn machine() -> String {
     )
 }
 
-/// This dha build: its version and its executable's size and modification time (a rebuild is
-/// measured again).
-fn build() -> String {
-    let exe = std::env::current_exe().ok().and_then(|p| std::fs::metadata(p).ok());
+/// A dha build: `what` (`dha`, `dha python`), the version, and the size and modification time
+/// of the file its code is in (`file`: the executable, or an extension module), so a rebuild
+/// is measured again.
+pub fn build_of(what: &str, file: Option<&Path>) -> String {
+    let exe = file.and_then(|p| std::fs::metadata(p).ok());
     let stamp = exe
         .map(|m| {
             let modified = m
@@ -93,5 +103,5 @@ fn build() -> String {
             format!("{} bytes, modified {modified}", m.len())
         })
         .unwrap_or_default();
-    format!("dha {} ({stamp})", env!("CARGO_PKG_VERSION"))
+    format!("{what} {} ({stamp})", env!("CARGO_PKG_VERSION"))
 }

@@ -1,0 +1,59 @@
+//! The jobs of a results database as one table: the columns `dha results --format csv` prints
+//! and the Python package's `results()` returns, with the values as they are stored (the CSV
+//! formats them, a DataFrame keeps them).
+
+use serde_json::{Value, json};
+
+use crate::JobRecord;
+
+/// The scalar fields of a result, as columns.
+pub const RESULT_FIELDS: [&str; 7] =
+    ["state_pred_loss", "mse", "best_epoch", "best_val_loss", "train_seconds", "params", "latent_dim"];
+
+/// A header and one row per job: `job_id`, `sweep`, `status`, `seed`, every parameter some job
+/// has (in [`dha_proto::params::PARAMS`] order as they first appear), the result's scalar
+/// fields, `spectral_radius`, `model_sha256`, `resumed`, where the result was computed
+/// (`host`, `release`, `isa`, `threads`), `attempts`, `worker_id` and `error`. A cell a job
+/// lacks is null.
+pub fn results_table(jobs: &[JobRecord]) -> (Vec<String>, Vec<Vec<Value>>) {
+    let mut params: Vec<&'static str> = Vec::new();
+    for j in jobs {
+        for (k, _) in &j.params {
+            if !params.contains(k) {
+                params.push(k);
+            }
+        }
+    }
+    let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"].map(str::to_owned).to_vec();
+    header.extend(params.iter().map(|p| (*p).to_owned()));
+    header.extend(RESULT_FIELDS.iter().map(|r| (*r).to_owned()));
+    header.extend(
+        ["spectral_radius", "model_sha256", "resumed", "host", "release", "isa", "threads", "attempts", "worker_id", "error"]
+            .map(str::to_owned),
+    );
+    let rows = jobs
+        .iter()
+        .map(|j| {
+            let mut row = vec![json!(j.id), json!(j.sweep), json!(j.status.as_str()), json!(j.seed)];
+            for p in &params {
+                row.push(j.params.iter().find(|(k, _)| k == p).map_or(Value::Null, |(_, v)| v.clone()));
+            }
+            let result = |field: &str| j.result.as_ref().and_then(|v| v.get(field)).cloned().unwrap_or(Value::Null);
+            for r in RESULT_FIELDS {
+                row.push(result(r));
+            }
+            row.push(result("spectral_radius"));
+            row.push(json!(j.model_sha256));
+            row.push(j.resumed.map_or(Value::Null, |r| json!(format!("epoch {} from attempt {}", r.epoch, r.from_attempt))));
+            match &j.provenance {
+                Some(p) => row.extend([json!(p.host), json!(p.release), json!(p.isa), json!(p.threads)]),
+                None => row.extend(std::iter::repeat_n(Value::Null, 4)),
+            }
+            row.push(json!(j.attempts));
+            row.push(json!(j.worker_id));
+            row.push(json!(j.error));
+            row
+        })
+        .collect();
+    (header, rows)
+}
