@@ -36,8 +36,18 @@ def results(
         os.fspath(db), sweep, None if filter is None else dumps(dict(filter), "filter"), status
     )
     table = json.loads(text)
-    frame = pd.DataFrame(table["rows"], columns=table["columns"])
-    return frame.convert_dtypes(convert_string=False, convert_boolean=False)
+    columns = {}
+    for i, name in enumerate(table["columns"]):
+        values = [row[i] for row in table["rows"]]
+        present = [v for v in values if v is not None]
+        if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
+            # Whole numbers stay whole where some are missing (pandas' nullable Int64).
+            columns[name] = pd.array(values, dtype="Int64")
+        elif present and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
+            columns[name] = pd.array([float("nan") if v is None else float(v) for v in values], dtype="float64")
+        else:
+            columns[name] = pd.array(values, dtype=object)
+    return pd.DataFrame(columns, columns=table["columns"])
 
 
 def metrics(db: PathLike, job: int, attempt: Optional[int] = None):

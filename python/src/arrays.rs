@@ -108,7 +108,11 @@ fn index_text(mut i: usize, shape: &[usize]) -> String {
 }
 
 /// `values` (C order) as a float64 array of `shape`, without a copy.
-pub(crate) fn to_numpy<'py>(py: Python<'py>, shape: &[usize], values: Vec<f64>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+pub(crate) fn to_numpy<'py>(
+    py: Python<'py>,
+    shape: &[usize],
+    values: Vec<f64>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let array = ArrayD::from_shape_vec(IxDyn(shape), values)
         .map_err(|e| PyErr::from(Error::new(Kind::Internal, format!("an array of shape {shape:?}: {e}"))))?;
     Ok(array.into_pyarray(py))
@@ -119,7 +123,10 @@ pub(crate) fn matrices(obj: &Bound<'_, PyAny>, name: &str) -> Result<Vec<nalgebr
     let (shape, values) = floats(obj, name, &[3], "matrices of shape [k, |X|, |X|]")?;
     let (k, r, c) = (shape[0], shape[1], shape[2]);
     if r != c {
-        return Err(Error::arg(name, format!("matrices of shape [k, |X|, |X|] are square, got {}", shape_text(&shape))));
+        return Err(Error::arg(
+            name,
+            format!("matrices of shape [k, |X|, |X|] are square, got {}", shape_text(&shape)),
+        ));
     }
     if k == 0 {
         return Err(Error::arg(name, "give at least one matrix"));
@@ -138,7 +145,10 @@ pub(crate) fn matrices_to_numpy<'py>(
 }
 
 /// One matrix as a float64 array `[r, c]`.
-pub(crate) fn matrix_to_numpy<'py>(py: Python<'py>, m: &nalgebra::DMatrix<f64>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+pub(crate) fn matrix_to_numpy<'py>(
+    py: Python<'py>,
+    m: &nalgebra::DMatrix<f64>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let values = (0..m.nrows()).flat_map(|i| (0..m.ncols()).map(move |j| m[(i, j)])).collect();
     to_numpy(py, &[m.nrows(), m.ncols()], values)
 }

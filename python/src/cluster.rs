@@ -31,13 +31,18 @@ impl Net {
         let credentials = match (&self.credentials, &self.user, &self.password) {
             (Some(path), None, None) => {
                 let text = std::fs::read_to_string(path).map_err(|e| {
-                    Error::new(crate::errors::Kind::NotFound, format!("cannot read the credentials file {}: {e}", path.display()))
+                    Error::new(
+                        crate::errors::Kind::NotFound,
+                        format!("cannot read the credentials file {}: {e}", path.display()),
+                    )
                 })?;
                 Some(dha_proto::net::parse_credentials(&text).ok_or_else(|| {
                     Error::arg("credentials", format!("{}: expected a first line `user:password`", path.display()))
                 })?)
             }
-            (Some(_), _, _) => return Err(Error::arg("credentials", "give a credentials file or user and password, not both")),
+            (Some(_), _, _) => {
+                return Err(Error::arg("credentials", "give a credentials file or user and password, not both"));
+            }
             (None, Some(u), Some(p)) => Some((u.clone(), p.clone())),
             (None, None, None) => None,
             (None, _, _) => return Err(Error::arg("user", "user and password go together")),
@@ -63,11 +68,7 @@ impl Net {
 }
 
 /// Runs `f` with a client session, closed afterwards.
-fn with_client<T>(
-    py: Python<'_>,
-    net: &Net,
-    f: impl AsyncFnOnce(&Client) -> Result<T, Error> + Send,
-) -> PyResult<T>
+fn with_client<T>(py: Python<'_>, net: &Net, f: impl AsyncFnOnce(&Client) -> Result<T, Error> + Send) -> PyResult<T>
 where
     T: Send,
 {
@@ -125,10 +126,16 @@ pub fn retry(py: Python<'_>, net: Net, sweep: String, include_cancelled: bool) -
 /// sends), or none when it cannot be made; and the summary line `dha launch` prints.
 #[pyfunction]
 #[pyo3(signature = (file_name, source, data_dir=None))]
-pub fn estimate(py: Python<'_>, file_name: String, source: String, data_dir: Option<PathBuf>) -> PyResult<(Vec<f64>, String)> {
+pub fn estimate(
+    py: Python<'_>,
+    file_name: String,
+    source: String,
+    data_dir: Option<PathBuf>,
+) -> PyResult<(Vec<f64>, String)> {
     let sweep = dha_proto::Sweep::parse(&file_name, &source).map_err(|e| Error::config(e.to_string()))?;
     let data_dir = crate::data::resolve_data_dir(data_dir);
-    let module: Option<PathBuf> = py.import("dha._dha").and_then(|m| m.getattr("__file__")).and_then(|f| f.extract()).ok();
+    let module: Option<PathBuf> =
+        py.import("dha._dha").and_then(|m| m.getattr("__file__")).and_then(|f| f.extract()).ok();
     let build = dha_exec::calibration::build_of("dha python", module.as_deref());
     Ok(py.detach(|| {
         let slots = dha_exec::policy::default_slots(dha_exec::policy::available_cores(), 1, 1);

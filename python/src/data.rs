@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use dha_exec::execute::{ExecContext, run_config};
 use dha_koopman::data::trajectories::{
-    self, Arrays, OrbitLayout, RepMatrices, Recorded, Split, SplitArray, TrainSelection,
+    self, Arrays, OrbitLayout, Recorded, RepMatrices, Split, SplitArray, TrainSelection,
 };
 use dha_koopman::data::{Dataset as Loaded, Observable, ObservableKind, Trajectory};
 use dha_proto::job::JobDraft;
@@ -141,7 +141,9 @@ fn observables(obj: &Bound<'_, PyAny>) -> Result<Vec<Observable>, Error> {
                 get("name").and_then(|v| v.extract().ok()).ok_or_else(|| bad(i, "has no str `name`"))?,
                 get("start").and_then(|v| v.extract().ok()).ok_or_else(|| bad(i, "has no int `start`"))?,
                 get("end").and_then(|v| v.extract().ok()).ok_or_else(|| bad(i, "has no int `end`"))?,
-                get("kind").map_or(Ok("plain".to_owned()), |v| v.extract()).map_err(|_| bad(i, "has a `kind` that is not a str"))?,
+                get("kind")
+                    .map_or(Ok("plain".to_owned()), |v| v.extract())
+                    .map_err(|_| bad(i, "has a `kind` that is not a str"))?,
             )
         } else if let Ok((name, start, end)) = item.extract::<(String, usize, usize)>() {
             (name, start, end, "plain".to_owned())
@@ -222,7 +224,8 @@ impl Dataset {
         let mut subs = BTreeMap::new();
         if let Some(d) = subgroups {
             for (k, v) in d.iter() {
-                let label: String = k.extract().map_err(|_| Error::arg("subgroups", "its keys are group labels (str)"))?;
+                let label: String =
+                    k.extract().map_err(|_| Error::arg("subgroups", "its keys are group labels (str)"))?;
                 subs.insert(label.clone(), matrices(&v, &format!("subgroups[{label:?}]"))?);
             }
         }
@@ -290,7 +293,6 @@ impl Dataset {
         Dataset::from_system_json(&text, data_dir)
     }
 
-
     /// Its name.
     #[getter]
     fn name(&self) -> String {
@@ -347,7 +349,9 @@ impl Dataset {
     #[getter]
     fn group(&self, py: Python<'_>) -> PyResult<String> {
         match &self.source {
-            Source::Recorded(r) => Ok(r.group().map_or_else(|| r.representation().group().name().to_owned(), str::to_owned)),
+            Source::Recorded(r) => {
+                Ok(r.group().map_or_else(|| r.representation().group().name().to_owned(), str::to_owned))
+            }
             Source::Builtin { .. } => Ok(py.detach(|| self.load())?.symmetry.group().name().to_owned()),
         }
     }
@@ -413,7 +417,9 @@ impl Dataset {
         match &self.source {
             Source::Recorded(r) => {
                 let r = r.clone();
-                let report = py.detach(move || dha_exec::data_check::check(&r, group.as_deref(), horizons)).map_err(Error::from)?;
+                let report = py
+                    .detach(move || dha_exec::data_check::check(&r, group.as_deref(), horizons))
+                    .map_err(Error::from)?;
                 Ok(DataCheck { text: report.to_string(), json: serde_json::to_string(&report).unwrap_or_default() })
             }
             Source::Builtin { system, .. } => {

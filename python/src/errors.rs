@@ -144,7 +144,7 @@ impl From<ReadError> for Error {
 impl From<dha_coordinator::ClientError> for Error {
     fn from(e: dha_coordinator::ClientError) -> Error {
         let kind = match &e {
-            dha_coordinator::ClientError::Config(_) => Kind::Config,
+            dha_coordinator::ClientError::Config(_) | dha_coordinator::ClientError::Namespace(_) => Kind::Config,
             _ => Kind::Cluster,
         };
         Error::new(kind, e.to_string())

@@ -121,7 +121,10 @@ impl Group {
         if g < self.inner.order() {
             Ok(())
         } else {
-            Err(Error::arg("element", format!("{g} is not an element of {} (0 .. {})", self.inner.name(), self.inner.order())))
+            Err(Error::arg(
+                "element",
+                format!("{g} is not an element of {} (0 .. {})", self.inner.name(), self.inner.order()),
+            ))
         }
     }
 }
@@ -436,7 +439,11 @@ impl EquivariantMaps {
     fn matrix<'py>(&self, py: Python<'py>, theta: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let (shape, values) = floats(theta, "theta", &[1], "parameters of shape [dim]")?;
         if shape[0] != self.inner.num_params() {
-            return Err(Error::arg("theta", format!("{} parameters, the maps have {}", shape[0], self.inner.num_params())).into());
+            return Err(Error::arg(
+                "theta",
+                format!("{} parameters, the maps have {}", shape[0], self.inner.num_params()),
+            )
+            .into());
         }
         let m = values.with_slice(|v| self.inner.matrix(v)).map_err(Error::from)?;
         matrix_to_numpy(py, &m)
@@ -451,7 +458,10 @@ impl EquivariantMaps {
 fn matrix_arg(obj: &Bound<'_, PyAny>, name: &str, (r, c): (usize, usize)) -> Result<DMatrix<f64>, Error> {
     let (shape, values) = floats(obj, name, &[2], &format!("a matrix of shape [{r}, {c}]"))?;
     if shape != [r, c] {
-        return Err(Error::new(Kind::Config, format!("{name}: expected a matrix of shape ({r}, {c}), got {}", crate::arrays::shape_text(&shape))));
+        return Err(Error::new(
+            Kind::Config,
+            format!("{name}: expected a matrix of shape ({r}, {c}), got {}", crate::arrays::shape_text(&shape)),
+        ));
     }
     Ok(values.with_slice(|v| DMatrix::from_row_slice(r, c, v)))
 }

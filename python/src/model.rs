@@ -35,7 +35,13 @@ impl Model {
     }
 
     /// States `x` (`[n, |X|]` or `[|X|]`): the values in C order and `n`.
-    fn states<'py>(&self, x: &Bound<'py, PyAny>, name: &str, dim: usize, what: &str) -> Result<(usize, crate::arrays::Floats<'py>), Error> {
+    fn states<'py>(
+        &self,
+        x: &Bound<'py, PyAny>,
+        name: &str,
+        dim: usize,
+        what: &str,
+    ) -> Result<(usize, crate::arrays::Floats<'py>), Error> {
         let (shape, values) = floats(x, name, &[1, 2], what)?;
         let n = match shape[..] {
             [d] if d == dim => 1,
@@ -43,7 +49,10 @@ impl Model {
             _ => {
                 return Err(Error::new(
                     Kind::Config,
-                    format!("{name}: expected {what} ({dim} per state), got shape {}", crate::arrays::shape_text(&shape)),
+                    format!(
+                        "{name}: expected {what} ({dim} per state), got shape {}",
+                        crate::arrays::shape_text(&shape)
+                    ),
                 ));
             }
         };
@@ -64,10 +73,16 @@ impl Model {
             if meta.len() > model_file::READ_LIMIT {
                 return Err(Error::new(
                     Kind::ModelFile,
-                    format!("{}: {} bytes, larger than any dha model ({} bytes at most)", path.display(), meta.len(), model_file::READ_LIMIT),
+                    format!(
+                        "{}: {} bytes, larger than any dha model ({} bytes at most)",
+                        path.display(),
+                        meta.len(),
+                        model_file::READ_LIMIT
+                    ),
                 ));
             }
-            let bytes = std::fs::read(&path).map_err(|e| Error::new(Kind::Internal, format!("cannot read {}: {e}", path.display())))?;
+            let bytes = std::fs::read(&path)
+                .map_err(|e| Error::new(Kind::Internal, format!("cannot read {}: {e}", path.display())))?;
             Ok((bytes, path.display().to_string()))
         })?;
         Ok(py.detach(|| Model::from_file_bytes(bytes, &what))?)
@@ -104,14 +119,23 @@ impl Model {
     /// bit). ``threads`` splits the states in chunks of 256 over that many threads; the numbers
     /// do not depend on it.
     #[pyo3(signature = (x0, steps, threads=1))]
-    fn predict<'py>(&self, py: Python<'py>, x0: &Bound<'py, PyAny>, steps: usize, threads: usize) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    fn predict<'py>(
+        &self,
+        py: Python<'py>,
+        x0: &Bound<'py, PyAny>,
+        steps: usize,
+        threads: usize,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let d = self.saved.state_dim();
         let (n, values) = self.states(x0, "x0", d, "initial states of shape [n, |X|]")?;
         let total = n.checked_mul(steps + 1).and_then(|v| v.checked_mul(d)).filter(|&v| v <= 1 << 31);
         if total.is_none() {
             return Err(Error::new(
                 Kind::Config,
-                format!("{n} states x {} steps x {d} dimensions is too large a forecast (at most 2^31 values)", steps + 1),
+                format!(
+                    "{n} states x {} steps x {d} dimensions is too large a forecast (at most 2^31 values)",
+                    steps + 1
+                ),
             )
             .into());
         }
@@ -119,9 +143,7 @@ impl Model {
             return Err(Error::arg("threads", "at least 1").into());
         }
         let saved = self.saved.clone();
-        let traj = values
-            .with_slice(|v| py.detach(|| saved.forecast_on(v, steps, threads)))
-            .map_err(Error::from)?;
+        let traj = values.with_slice(|v| py.detach(|| saved.forecast_on(v, steps, threads))).map_err(Error::from)?;
         to_numpy(py, &[n, steps + 1, d], traj)
     }
 
@@ -170,7 +192,8 @@ impl Model {
             .koopman_blocks()
             .into_iter()
             .map(|(id, start, n)| {
-                let block: Vec<f64> = (start..start + n).flat_map(|i| k[i * dz + start..i * dz + start + n].to_vec()).collect();
+                let block: Vec<f64> =
+                    (start..start + n).flat_map(|i| k[i * dz + start..i * dz + start + n].to_vec()).collect();
                 let d = PyDict::new(py);
                 d.set_item("isotypic", id)?;
                 d.set_item("start", start)?;

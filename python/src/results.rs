@@ -70,7 +70,12 @@ pub fn metric_points(py: Python<'_>, db: PathBuf, job: i64, attempt: Option<i64>
                     Some(a) => a,
                     None => match reader.metrics_attempt(job).await? {
                         Some(a) => a,
-                        None => return Err(Error::new(crate::errors::Kind::NotFound, format!("no job {job} in {}", db.display()))),
+                        None => {
+                            return Err(Error::new(
+                                crate::errors::Kind::NotFound,
+                                format!("no job {job} in {}", db.display()),
+                            ));
+                        }
                     },
                 };
                 let points = reader.metric_points(job, attempt, 0, i64::MAX).await?;

@@ -71,8 +71,7 @@ fn resolve(job_json: &str, dataset: Option<&Dataset>) -> Result<JobSpec, Error> 
     let Some(d) = dataset else {
         return Ok(draft.resolve()?);
     };
-    let mut value: serde_json::Value =
-        serde_json::from_str(job_json).map_err(|e| Error::arg("job", e))?;
+    let mut value: serde_json::Value = serde_json::from_str(job_json).map_err(|e| Error::arg("job", e))?;
     let system = d.system_value();
     match value.get_mut("system") {
         None | Some(serde_json::Value::Null) => value["system"] = system,
@@ -132,7 +131,9 @@ pub fn train_job(
         SystemSpec::Trajectories { path, .. } if ctx.dataset.is_none() => {
             let dir = ctx.dataset_dir(path);
             if !dir.is_dir() {
-                return Err(Error::new(Kind::NotFound, format!("system.path: no dataset directory {}", dir.display())).into());
+                return Err(
+                    Error::new(Kind::NotFound, format!("system.path: no dataset directory {}", dir.display())).into()
+                );
             }
         }
         SystemSpec::MiniCheetah { terrain, .. } => {
@@ -155,7 +156,10 @@ pub fn train_job(
             "the job {}",
             dha_proto::memory::too_large(
                 &spec,
-                &format!("more than this machine may use ({}, nine tenths of its memory or cgroup limit)", dha_proto::memory::bytes(limit)),
+                &format!(
+                    "more than this machine may use ({}, nine tenths of its memory or cgroup limit)",
+                    dha_proto::memory::bytes(limit)
+                ),
                 "run it on a worker of a larger machine",
             )
         ))
@@ -173,7 +177,12 @@ pub fn train_job(
                 let Some(f) = &on_epoch else { return Flow::Continue };
                 let metrics = epoch_metrics(r);
                 match f.call1(py, (r.epoch, metrics)) {
-                    Ok(answer) if answer.bind(py).is_instance_of::<PyBool>() && !answer.bind(py).is_truthy().unwrap_or(true) => Flow::Stop,
+                    Ok(answer)
+                        if answer.bind(py).is_instance_of::<PyBool>()
+                            && !answer.bind(py).is_truthy().unwrap_or(true) =>
+                    {
+                        Flow::Stop
+                    }
                     Ok(_) => Flow::Continue,
                     Err(e) => {
                         *callback_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(e);

@@ -9,7 +9,6 @@ use dha_coordinator::{Client, ClientOptions};
 use dha_proto::Keys;
 use dha_proto::net::{NetSettings, parse_credentials};
 
-
 /// Namespace, credentials, TLS and Zenoh config: shared by every networked command.
 #[derive(Debug, Clone, Args)]
 pub struct NetArgs {

@@ -105,13 +105,14 @@ fn to_json(j: &JobRecord) -> Value {
     m.insert("result_attempt".into(), json!(j.result_attempt));
     m.insert("model_sha256".into(), json!(j.model_sha256));
     // The result's attempt continued from a checkpoint of an earlier attempt.
-    m.insert(
-        "resumed".into(),
-        json!(j.resumed.map(|r| json!({"from_attempt": r.from_attempt, "epoch": r.epoch}))),
-    );
+    m.insert("resumed".into(), json!(j.resumed.map(|r| json!({"from_attempt": r.from_attempt, "epoch": r.epoch}))));
     m.insert(
         "provenance".into(),
-        json!(j.provenance.as_ref().map(|p| json!({"host": p.host, "release": p.release, "isa": p.isa, "threads": p.threads}))),
+        json!(
+            j.provenance
+                .as_ref()
+                .map(|p| json!({"host": p.host, "release": p.release, "isa": p.isa, "threads": p.threads}))
+        ),
     );
     m.insert("result".into(), j.result.clone().unwrap_or(Value::Null));
     Value::Object(m)
@@ -192,7 +193,9 @@ fn narrow_rows(jobs: &[JobRecord]) -> Vec<Vec<String>> {
         });
         row.push(j.model_sha256.as_ref().map_or(String::new(), |sha| format!("{}…", &sha[..sha.len().min(12)])));
         if resumed {
-            row.push(j.resumed.map(|r| format!("epoch {} from attempt {}", r.epoch, r.from_attempt)).unwrap_or_default());
+            row.push(
+                j.resumed.map(|r| format!("epoch {} from attempt {}", r.epoch, r.from_attempt)).unwrap_or_default(),
+            );
         }
         if ran_on {
             row.push(j.provenance.as_ref().map_or(String::new(), |p| format!("{} {} x{}", p.host, p.isa, p.threads)));

@@ -28,8 +28,19 @@ pub fn results_table(jobs: &[JobRecord]) -> (Vec<String>, Vec<Vec<Value>>) {
     header.extend(params.iter().map(|p| (*p).to_owned()));
     header.extend(RESULT_FIELDS.iter().map(|r| (*r).to_owned()));
     header.extend(
-        ["spectral_radius", "model_sha256", "resumed", "host", "release", "isa", "threads", "attempts", "worker_id", "error"]
-            .map(str::to_owned),
+        [
+            "spectral_radius",
+            "model_sha256",
+            "resumed",
+            "host",
+            "release",
+            "isa",
+            "threads",
+            "attempts",
+            "worker_id",
+            "error",
+        ]
+        .map(str::to_owned),
     );
     let rows = jobs
         .iter()
@@ -44,7 +55,9 @@ pub fn results_table(jobs: &[JobRecord]) -> (Vec<String>, Vec<Vec<Value>>) {
             }
             row.push(result("spectral_radius"));
             row.push(json!(j.model_sha256));
-            row.push(j.resumed.map_or(Value::Null, |r| json!(format!("epoch {} from attempt {}", r.epoch, r.from_attempt))));
+            row.push(
+                j.resumed.map_or(Value::Null, |r| json!(format!("epoch {} from attempt {}", r.epoch, r.from_attempt))),
+            );
             match &j.provenance {
                 Some(p) => row.extend([json!(p.host), json!(p.release), json!(p.isa), json!(p.threads)]),
                 None => row.extend(std::iter::repeat_n(Value::Null, 4)),
