@@ -31,6 +31,7 @@ impl Group {
         Ok(Group { inner })
     }
 
+    /// Its name (``"K4xC2"``).
     #[getter]
     fn name(&self) -> String {
         self.inner.name().to_owned()
@@ -243,11 +244,13 @@ impl Representation {
         Ok(Representation { inner: HRep::direct_sum(parts.iter().map(|p| &p.inner)).map_err(Error::from)? })
     }
 
+    /// The group it represents.
     #[getter]
     fn group(&self) -> Group {
         Group { inner: self.inner.group().clone() }
     }
 
+    /// The number of coordinates it acts on.
     #[getter]
     fn dim(&self) -> usize {
         self.inner.dim()
