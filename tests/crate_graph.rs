@@ -44,7 +44,11 @@ const ARROWS: &[(&str, &[&str])] = &[
     ("dha-experiments", &["dha-proto", "dha-db"]),
     ("dha-dashboard", &["dha-proto", "dha-db", "dha-experiments"]),
     ("dha-test-support", &["dha-proto", "dha-db"]),
-    ("dha-python", &["dha-proto", "dha-harmonics", "dha-koopman", "dha-exec", "dha-db", "dha-coordinator"]),
+    (
+        "dha-python",
+        &["dha-proto", "dha-harmonics", "dha-koopman", "dha-exec", "dha-db", "dha-coordinator", "dha-wheel-reuse"],
+    ),
+    ("dha-wheel-reuse", &[]),
 ];
 
 fn ours(deps: &BTreeSet<String>) -> BTreeSet<String> {
@@ -81,14 +85,30 @@ fn every_crate_depends_on_what_the_architecture_says() {
     );
 }
 
+/// The crate without code whose dependencies only set features (python/reuse).
+const FEATURES_ONLY: &str = "dha-wheel-reuse";
+
 #[test]
 fn anyhow_is_the_binarys_alone() {
     let users: Vec<String> = packages()
         .into_iter()
-        .filter(|(name, (_, deps))| name != "dha" && deps.contains("anyhow"))
+        .filter(|(name, (_, deps))| name != "dha" && name != FEATURES_ONLY && deps.contains("anyhow"))
         .map(|(name, _)| name)
         .collect();
     assert!(users.is_empty(), "library crates return error types, not anyhow: {users:?}");
+}
+
+#[test]
+fn the_features_only_crate_has_no_code() {
+    let (dir, _) = &packages()[FEATURES_ONLY];
+    let lib = std::fs::read_to_string(dir.join("src/lib.rs")).unwrap();
+    let code: Vec<&str> = lib.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with("//")).collect();
+    assert!(
+        code.is_empty(),
+        "{FEATURES_ONLY} sets features and holds no code (it is exempt from the anyhow rule): {code:?}"
+    );
+    let files = walk(dir);
+    assert_eq!(files.len(), 1, "{FEATURES_ONLY}: one source file, its empty lib.rs: {files:?}");
 }
 
 /// The crates of ours `name` depends on, directly or through others.

@@ -273,7 +273,7 @@ impl Dataset {
     #[staticmethod]
     #[pyo3(signature = (**fields))]
     fn linear(fields: Option<&Bound<'_, PyDict>>) -> PyResult<Dataset> {
-        Dataset::builtin_kind(fields, "linear")
+        Dataset::builtin_kind(fields, "linear", None)
     }
 
     /// The mini-cheetah's closed-loop trotting recordings: the fields of a ``mini_cheetah``
@@ -281,16 +281,7 @@ impl Dataset {
     #[staticmethod]
     #[pyo3(signature = (data_dir=None, **fields))]
     fn mini_cheetah(data_dir: Option<PathBuf>, fields: Option<&Bound<'_, PyDict>>) -> PyResult<Dataset> {
-        let py = fields.map(|f| f.py());
-        let text = match (fields, py) {
-            (Some(f), Some(_)) => {
-                let d = f.copy()?;
-                d.set_item("kind", "mini_cheetah")?;
-                crate::py_to_json(d.as_any(), "system")?
-            }
-            _ => r#"{"kind": "mini_cheetah"}"#.to_owned(),
-        };
-        Dataset::from_system_json(&text, data_dir)
+        Dataset::builtin_kind(fields, "mini_cheetah", data_dir)
     }
 
     /// Its name.
@@ -476,17 +467,13 @@ impl Dataset {
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
         match &self.source {
             Source::Recorded(r) => Ok(py.detach(|| r.write(&path)).map_err(Error::from)?),
-            Source::Builtin { system: SystemSpec::Linear { group, state_dim, noise_level, n_constraints, data_seed, .. }, .. } => {
-                let order = dha_proto::job::cyclic_order(group).ok_or_else(|| Error::arg("system.group", "not C<n>"))?;
-                let config = dha_koopman::data::linear::LinearConfig {
-                    order,
-                    state_dim: *state_dim,
-                    noise_level: *noise_level,
-                    n_constraints: *n_constraints,
-                    train_ratio: 1.0,
-                    data_seed: *data_seed,
+            Source::Builtin { system: system @ SystemSpec::Linear { .. }, data_dir } => {
+                let config = run_config(&spec_of(system)?, &ExecContext::new(data_dir.clone(), 1)).map_err(Error::from)?;
+                let dha_koopman::SystemConfig::Linear(linear) = config.system else {
+                    return Err(Error::new(Kind::Internal, "a linear system maps onto a linear dataset").into());
                 };
-                Ok(py.detach(|| dha_koopman::data::linear::export(&config, &path)).map_err(Error::from)?)
+                let all = dha_koopman::data::linear::LinearConfig { train_ratio: 1.0, ..linear };
+                Ok(py.detach(|| dha_koopman::data::linear::export(&all, &path)).map_err(Error::from)?)
             }
             Source::Builtin { .. } => Err(Error::config(
                 "the mini-cheetah recordings are files already: they are in the data directory (mini_cheetah/<terrain>/)",
@@ -558,7 +545,8 @@ impl DataCheck {
 }
 
 impl Dataset {
-    fn builtin_kind(fields: Option<&Bound<'_, PyDict>>, kind: &str) -> PyResult<Dataset> {
+    /// A built-in system of `kind` with the fields of a keyword call.
+    fn builtin_kind(fields: Option<&Bound<'_, PyDict>>, kind: &str, data_dir: Option<PathBuf>) -> PyResult<Dataset> {
         let text = match fields {
             Some(f) => {
                 let d = f.copy()?;
@@ -567,9 +555,10 @@ impl Dataset {
             }
             None => format!(r#"{{"kind": "{kind}"}}"#),
         };
-        Dataset::from_system_json(&text, None)
+        Dataset::from_system_json(&text, data_dir)
     }
 
+    /// A built-in system from a job file's `system` section as JSON text.
     fn from_system_json(system_json: &str, data_dir: Option<PathBuf>) -> PyResult<Dataset> {
         // Parsed and resolved as a job file's `system` is, its errors naming the field.
         let spec = JobDraft::from_json(&format!(r#"{{"system": {system_json}}}"#))

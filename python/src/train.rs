@@ -149,21 +149,8 @@ pub fn train_job(
         _ => {}
     }
     // Refused before anything is allocated, as `dha train` refuses it.
-    let limit = dha_exec::machine::default_max_memory();
-    let estimate = memory_estimate(&spec, &ctx);
-    if estimate.bytes > limit {
-        return Err(Error::config(format!(
-            "the job {}",
-            dha_proto::memory::too_large(
-                &spec,
-                &format!(
-                    "more than this machine may use ({}, nine tenths of its memory or cgroup limit)",
-                    dha_proto::memory::bytes(limit)
-                ),
-                "run it on a worker of a larger machine",
-            )
-        ))
-        .into());
+    if let Some(why) = dha_exec::machine::too_large_here(&spec, &memory_estimate(&spec, &ctx)) {
+        return Err(Error::config(why).into());
     }
     // Ctrl-C: polled at every batch (the training thread is the caller's, the main thread).
     let interrupt: Arc<Mutex<Option<PyErr>>> = Arc::new(Mutex::new(None));

@@ -39,21 +39,9 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     let spec = JobSpec::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.job.display()))?;
     // Refused before anything is allocated: a job larger than this machine would end the
     // process when an allocation fails.
-    let limit = dha_exec::machine::default_max_memory();
     let estimate = dha_proto::memory::estimate(&spec, None);
-    if estimate.bytes > limit {
-        bail!(
-            "{}: the job {}",
-            args.job.display(),
-            dha_proto::memory::too_large(
-                &spec,
-                &format!(
-                    "more than this machine may use ({}, nine tenths of its memory or cgroup limit)",
-                    dha_proto::memory::bytes(limit)
-                ),
-                "run it on a worker of a larger machine",
-            )
-        );
+    if let Some(why) = dha_exec::machine::too_large_here(&spec, &estimate) {
+        bail!("{}: {why}", args.job.display());
     }
     let ctx = ExecContext::new(crate::cli::data_dir::resolve(args.data_dir.as_deref()), args.threads);
     let mut metrics = match &args.metrics {

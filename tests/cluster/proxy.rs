@@ -2,8 +2,10 @@
 //! network namespace and forwards every connection to an upstream address, with
 //!
 //! - **delay**: each chunk is forwarded this long after it arrived (latency, not a rate limit);
-//! - **loss**: each chunk is lost with this probability and, as TCP would, resent after a
-//!   retransmission timeout of 200 ms; later chunks wait behind it (head-of-line blocking);
+//! - **loss**: this fraction of the chunks is lost and, as TCP would, resent after a
+//!   retransmission timeout of 200 ms; later chunks wait behind it (head-of-line blocking).
+//!   The losses are evenly spread and deterministic, the first chunk of each direction of each
+//!   connection among them: a test that sets a loss sees losses however little it sends;
 //! - **stall**: nothing is forwarded in either direction while stalled (a black hole that keeps
 //!   the connections open), then everything buffered flows again;
 //! - **drop**: each new connection is dropped (accepted and closed at once, nothing forwarded)
@@ -177,10 +179,10 @@ async fn pipe(mut from: tokio::net::tcp::OwnedReadHalf, mut to: tokio::net::tcp:
         }
     };
     let write = async move {
-        let mut rng = Rng::new();
+        let mut losses = Losses::default();
         while let Some((arrived, chunk)) = rx.recv().await {
             let mut due = arrived + Duration::from_millis(f.delay_ms.load(Ordering::SeqCst));
-            if rng.below_ppm(f.loss_ppm.load(Ordering::SeqCst)) {
+            if losses.next_lost(f.loss_ppm.load(Ordering::SeqCst)) {
                 f.lost_chunks.fetch_add(1, Ordering::SeqCst);
                 due += RTO;
             }
@@ -196,6 +198,34 @@ async fn pipe(mut from: tokio::net::tcp::OwnedReadHalf, mut to: tokio::net::tcp:
         let _ = to.shutdown().await;
     };
     tokio::join!(read, write);
+}
+
+/// Which chunks are lost: error diffusion over the loss rate, so that a rate p loses one chunk
+/// in every 1/p, starting with the first.
+#[derive(Default)]
+struct Losses {
+    /// Loss owed, in parts per million; a chunk is lost when it reaches one whole chunk.
+    owed_ppm: u64,
+    started: bool,
+}
+
+impl Losses {
+    fn next_lost(&mut self, ppm: u32) -> bool {
+        if ppm == 0 {
+            return false;
+        }
+        if !self.started {
+            self.started = true;
+            self.owed_ppm = 1_000_000;
+        } else {
+            self.owed_ppm += u64::from(ppm);
+        }
+        let lost = self.owed_ppm >= 1_000_000;
+        if lost {
+            self.owed_ppm -= 1_000_000;
+        }
+        lost
+    }
 }
 
 /// xorshift64*: enough randomness for fault injection, no dependency.

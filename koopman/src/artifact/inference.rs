@@ -111,7 +111,7 @@ impl SavedModel {
         let cap = FORECAST_CHUNK.min(n.max(1));
         let mut ws: NetWork<f32> = self.model.decoder().workspace(cap);
         let (mut zb, mut xb) = (vec![0.0f32; dz * cap], vec![0.0f32; d * cap]);
-        let mut col = vec![0.0f64; d];
+        let mut acc = vec![0.0f64; cap];
         let mut out = vec![0.0f64; n * d];
         for c0 in (0..n).step_by(FORECAST_CHUNK) {
             let c = FORECAST_CHUNK.min(n - c0);
@@ -121,13 +121,9 @@ impl SavedModel {
                 }
             }
             self.model.decode(w, feature_major(&zb, dz, c), feature_major_mut(&mut xb, d, c), &mut ws, Par::Seq);
-            for j in 0..c {
-                for (f, v) in col.iter_mut().enumerate() {
-                    *v = f64::from(xb[f * c + j]);
-                }
-                let y = &mut out[(c0 + j) * d..][..d];
-                mt.mul_vec_into(&col, y);
-                if let Some(s) = &self.standardization {
+            map_columns(&mt, &xb[..d * c], &mut acc[..c], |j, i, v| out[(c0 + j) * d + i] = v);
+            if let Some(s) = &self.standardization {
+                for y in out[c0 * d..(c0 + c) * d].chunks_exact_mut(d) {
                     s.undo(y);
                 }
             }
@@ -181,7 +177,7 @@ impl SavedModel {
             (self.model.encoder().workspace(cap), self.model.decoder().workspace(cap));
         let (mut x, mut xhat) = (vec![0.0f32; d * c], vec![0.0f32; d * c]);
         let (mut za, mut zb) = (vec![0.0f32; dz * c], vec![0.0f32; dz * c]);
-        let (mut state, mut mapped, mut col) = (vec![0.0f64; d], vec![0.0f64; d], vec![0.0f64; d]);
+        let (mut state, mut mapped, mut acc) = (vec![0.0f64; d], vec![0.0f64; d], vec![0.0f64; c]);
         for j in 0..c {
             let xs = &x0[j * d..(j + 1) * d];
             out[j * (steps + 1) * d..][..d].copy_from_slice(xs);
@@ -201,14 +197,10 @@ impl SavedModel {
             self.model.advance(w, feature_major(&za, dz, c), feature_major_mut(&mut zb, dz, c), Par::Seq);
             std::mem::swap(&mut za, &mut zb);
             self.model.decode(w, feature_major(&za, dz, c), feature_major_mut(&mut xhat, d, c), &mut dec_ws, Par::Seq);
-            for j in 0..c {
-                for (f, v) in col.iter_mut().enumerate() {
-                    *v = f64::from(xhat[f * c + j]);
-                }
-                let y = &mut out[(j * (steps + 1) + t) * d..][..d];
-                mt.mul_vec_into(&col, y);
-                if let Some(s) = &self.standardization {
-                    s.undo(y);
+            map_columns(&mt, &xhat, &mut acc, |j, i, v| out[(j * (steps + 1) + t) * d + i] = v);
+            if let Some(s) = &self.standardization {
+                for j in 0..c {
+                    s.undo(&mut out[(j * (steps + 1) + t) * d..][..d]);
                 }
             }
         }
@@ -274,6 +266,25 @@ pub struct SubspaceSpectrum {
     pub eigenvalues: Vec<(f64, f64)>,
     /// `modes[i]`: the eigenvector of eigenvalue `i` (unit norm), over the block's rows, `(re, im)`.
     pub modes: Vec<Vec<(f64, f64)>>,
+}
+
+/// `y_j = M x_j` for every column `x_j` of the feature-major `M.cols x c` buffer `x` (`c =
+/// acc.len()`), entry `i` handed to `write(j, i, value)`. Each entry is summed in column order
+/// from `-0.0`, as `Dense::mul_vec` sums it (so the bits are those of a mat-vec per column), with
+/// the columns side by side so the loop runs in vector registers.
+fn map_columns(m: &super::Dense, x: &[f32], acc: &mut [f64], mut write: impl FnMut(usize, usize, f64)) {
+    let c = acc.len();
+    for i in 0..m.rows {
+        acc.fill(-0.0);
+        for (k, &a) in m.data[i * m.cols..(i + 1) * m.cols].iter().enumerate() {
+            for (s, &v) in acc.iter_mut().zip(&x[k * c..(k + 1) * c]) {
+                *s += a * f64::from(v);
+            }
+        }
+        for (j, &v) in acc.iter().enumerate() {
+            write(j, i, v);
+        }
+    }
 }
 
 impl SavedModel {

@@ -41,6 +41,26 @@ pub fn cgroup_limit() -> Option<u64> {
     None
 }
 
+/// Why `spec` must not run here: its estimated memory exceeds what this machine lets a job use
+/// ([`default_max_memory`]); `None` when it fits. `dha train` and the Python package refuse such
+/// a job before anything is allocated (an allocation that fails would end the process).
+pub fn too_large_here(spec: &dha_proto::JobSpec, estimate: &dha_proto::memory::MemoryEstimate) -> Option<String> {
+    let limit = default_max_memory();
+    (estimate.bytes > limit).then(|| {
+        format!(
+            "the job {}",
+            dha_proto::memory::too_large(
+                spec,
+                &format!(
+                    "more than this machine may use ({}, nine tenths of its memory or cgroup limit)",
+                    dha_proto::memory::bytes(limit)
+                ),
+                "run it on a worker of a larger machine",
+            )
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
