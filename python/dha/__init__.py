@@ -25,7 +25,7 @@ from ._errors import (
     TrainingError,
     UnsupportedError,
 )
-from . import _dha
+from . import _dha, _errors
 from ._dha import (
     DataCheck,
     Dataset,
@@ -76,13 +76,5 @@ __all__ = [
     "retry",
     "Net",
     "bf16_isa",
-    "Error",
-    "ConfigError",
-    "DataError",
-    "NotFoundError",
-    "ModelFileError",
-    "TrainingError",
-    "UnsupportedError",
-    "DatabaseError",
-    "ClusterError",
+    *_errors.__all__,
 ]
