@@ -3,9 +3,10 @@
 1. ``dha.train(job)`` against ``dha train JOB.json`` (the wall time of the command, process start
    included), alternated, on jobs at the paper's sizes with short budgets;
 2. ``Model.predict`` of 10,000 initial states for 100 steps against ``docs/dha_model.py`` (the
-   numpy reader of the model format) on the same model file, at 1 and 2 threads; the reader
-   with numpy's BLAS at its default thread count (in this process) and at one thread (in a
-   child process started with ``OPENBLAS_NUM_THREADS=1``, as numpy reads it only at import).
+   numpy reader of the model format) on the same model file, on one thread and by default (one
+   per core this process may use); the reader with numpy's BLAS at its default thread count (in
+   this process) and at one thread (in a child process started with ``OPENBLAS_NUM_THREADS=1``,
+   as numpy reads it only at import).
 
     python python/bench/bench_python.py --dha target/release/dha [--rounds 5] [--json]
 
@@ -141,8 +142,8 @@ def main() -> None:
         times = {}
         for what, f in [
             ("dha_model.py (numpy)", lambda: ref.forecast(header, tensors, x0, 100)),
-            ("Model.predict, 1 thread", lambda: model.predict(x0, 100)),
-            ("Model.predict, 2 threads", lambda: model.predict(x0, 100, threads=2)),
+            ("Model.predict, 1 thread", lambda: model.predict(x0, 100, threads=1)),
+            (f"Model.predict, default ({len(os.sched_getaffinity(0))} threads)", lambda: model.predict(x0, 100)),
         ]:
             f()
             runs = []

@@ -116,16 +116,17 @@ impl Model {
     /// Forecasts ``steps`` steps from each initial state of ``x0`` (``[n, |X|]``, or ``[|X|]``
     /// for one, float32 or float64, in the data's own units): ``[n, steps + 1, |X|]`` float64,
     /// the initial states first, as ``dha predict`` writes them (the same numbers, bit for
-    /// bit). ``threads`` splits the states in chunks of 256 over that many threads; the numbers
-    /// do not depend on it.
-    #[pyo3(signature = (x0, steps, threads=1))]
+    /// bit). ``threads`` splits the states in chunks of 256 over that many threads, by default
+    /// one per core this process may use (as numpy's BLAS does); the numbers do not depend on it.
+    #[pyo3(signature = (x0, steps, threads=None))]
     fn predict<'py>(
         &self,
         py: Python<'py>,
         x0: &Bound<'py, PyAny>,
         steps: usize,
-        threads: usize,
+        threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZero::get));
         let d = self.saved.state_dim();
         let (n, values) = self.states(x0, "x0", d, "initial states of shape [n, |X|]")?;
         let total = n.checked_mul(steps + 1).and_then(|v| v.checked_mul(d)).filter(|&v| v <= 1 << 31);

@@ -98,5 +98,16 @@ def test_a_jobs_model_from_the_database_is_the_exported_file(cli, db, tmp_path):
     cli("predict", "--model", tmp_path / "m.safetensors", "--initial", tmp_path / "x0.npy", "--steps", 12,
         "--out", tmp_path / "traj.npy")
     assert np.array_equal(model.predict(x0, 12), np.load(tmp_path / "traj.npy"))
+    # Three chunks of 256 states and a part: the CLI's numbers on one thread, three, or one per
+    # core (the default).
+    x0 = np.random.default_rng(6).normal(size=(600, 10))
+    np.save(tmp_path / "x0.npy", x0)
+    cli("predict", "--model", tmp_path / "m.safetensors", "--initial", tmp_path / "x0.npy", "--steps", 7,
+        "--out", tmp_path / "traj.npy")
+    expected = np.load(tmp_path / "traj.npy")
+    for threads in (None, 1, 3):
+        assert np.array_equal(model.predict(x0, 7, threads=threads), expected), threads
+    with pytest.raises(dha.ConfigError, match="threads"):
+        model.predict(x0, 7, threads=0)
     with pytest.raises(dha.NotFoundError, match="999"):
         dha.Model.from_db(db, 999)
