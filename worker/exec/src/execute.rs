@@ -289,7 +289,7 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
 /// summary: the model's `group` (none: the dataset's), `train_ratio` of its training states.
 pub fn recorded_shape(summary: &Summary, group: Option<&str>, train_ratio: f64) -> DataShape {
     let name = group.or(summary.group.as_deref());
-    let order = name.and_then(|g| dha_koopman::data::trajectories::group_order(g)).unwrap_or(1);
+    let order = name.and_then(dha_koopman::data::trajectories::group_order).unwrap_or(1);
     // Orbit copies are made on loading unless the files hold them.
     let copies = if summary.orbit == OrbitLayout::Absent { order as u64 } else { 1 };
     let states = |(n, t): (usize, usize)| (n * t) as u64;
