@@ -126,7 +126,7 @@ impl Model {
         steps: usize,
         threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZero::get));
+        let threads = threads.unwrap_or_else(dha_exec::policy::available_cores);
         let d = self.saved.state_dim();
         let (n, values) = self.states(x0, "x0", d, "initial states of shape [n, |X|]")?;
         let total = n.checked_mul(steps + 1).and_then(|v| v.checked_mul(d)).filter(|&v| v <= 1 << 31);
