@@ -29,6 +29,7 @@ mod data;
 mod draw;
 mod error;
 mod html;
+pub mod paper;
 pub mod spectrum;
 mod style;
 
@@ -46,6 +47,9 @@ pub struct FigureOptions {
     /// Render only these sweeps (by name); empty renders every sweep in the database. A name
     /// that is not in the database is an error. `index.html` still lists every sweep.
     pub sweeps: Vec<String>,
+    /// Draw the paper's published points and curves (`paper::published`) beside ours, on
+    /// every panel whose runs have a paper point's settings.
+    pub paper: bool,
 }
 
 /// What [`render`] did.
@@ -209,7 +213,32 @@ pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Resul
         .map_err(|_| FigureError::Panicked("drawing"))?
 }
 
-/// One sweep's figures as data, for a caller that draws them itself (the dashboard).
+/// The sweep `sweep` of the database at `db` beside the paper's published points
+/// ([`paper::compare`]), read in one read-only transaction.
+pub async fn compare_with_paper(db: &Path, sweep: &str) -> Result<paper::Comparison> {
+    let pool = Db::open(db).await.map_err(FigureError::Open)?;
+    let found = pool.stored_sweeps(Some(sweep)).await;
+    // Only when the sweep is missing: every sweep, to name those the database holds.
+    let others = match &found {
+        Ok(f) if f.is_empty() => Some(pool.stored_sweeps(None).await),
+        _ => None,
+    };
+    pool.close().await;
+    let read = |error| FigureError::Read { path: db.to_owned(), error };
+    let mut found = found.map_err(read)?;
+    let Some(stored) = found.pop() else {
+        let held: Vec<String> = others.transpose().map_err(read)?.unwrap_or_default().into_iter().map(|s| s.name).collect();
+        return Err(FigureError::NoSweep {
+            name: sweep.to_owned(),
+            db: db.to_owned(),
+            held: if held.is_empty() { "no sweeps".to_owned() } else { held.join(", ") },
+        });
+    };
+    tokio::task::spawn_blocking(move || paper::compare(&stored)).await.map_err(|_| FigureError::Panicked("comparison"))
+}
+
+/// One sweep's figures as data, for a caller that draws them itself (the dashboard), with the
+/// paper's published points and curves beside ours where they meet.
 #[derive(Debug, Clone)]
 pub struct SweepFigures {
     /// Each figure's plotted numbers, the same JSON `dha figures` writes beside it as
@@ -232,7 +261,7 @@ pub async fn figure_data(db: &Db, sweep: &str) -> Result<Option<SweepFigures>> {
     };
     // Planning parses the sweep file and groups every job: CPU work, off the async threads.
     let plan = tokio::task::spawn_blocking(move || {
-        let plan = data::plan(&stored);
+        let plan = data::plan(&stored, true);
         SweepFigures {
             figures: plan.figures.iter().map(|f| f.data()).collect(),
             skipped: plan.skipped,
@@ -264,7 +293,7 @@ fn draw_all(db: PathBuf, out_dir: PathBuf, options: &FigureOptions, sweeps: Vec<
     let mut pages = Vec::new();
     for stored in &sweeps {
         let selected = options.sweeps.is_empty() || options.sweeps.contains(&stored.name);
-        let plan = data::plan(stored);
+        let plan = data::plan(stored, options.paper);
         let mut report = SweepReport {
             name: stored.name.clone(),
             selected,

@@ -72,6 +72,11 @@ fn model_color(kind: ModelKind) -> RGBColor {
     }
 }
 
+/// `color` moved a share `t` of the way to mid grey.
+pub(crate) fn mix_grey(color: RGBColor, t: f64) -> RGBColor {
+    mix(color, RGBColor(128, 128, 128), t)
+}
+
 fn mix(a: RGBColor, b: RGBColor, t: f64) -> RGBColor {
     let m = |x: u8, y: u8| (x as f64 * (1.0 - t) + y as f64 * t).round() as u8;
     RGBColor(m(a.0, b.0), m(a.1, b.1), m(a.2, b.2))

@@ -7,6 +7,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use dha_experiments::paper::published;
 use dha_experiments::{FigureOptions, Report, render};
 use dha_proto::{
     Eigenvalue, EnergyDecomposition, EnergyShare, JobResult, JobSpec, ModelKind, ObservableError, Sweep, SystemSpec,
@@ -566,10 +567,10 @@ async fn filters_name_existing_sweeps() {
     writer.close().await.unwrap();
     let out = dir.path().join("figures");
 
-    let err = render(&db, &out, &FigureOptions { sweeps: vec!["fig9".into()] }).await.unwrap_err().to_string();
+    let err = render(&db, &out, &FigureOptions { sweeps: vec!["fig9".into()], paper: false }).await.unwrap_err().to_string();
     assert!(err.contains("no sweep named `fig9`") && err.contains("quickstart, fig2d_noise"), "{err}");
 
-    let report = render(&db, &out, &FigureOptions { sweeps: vec!["quickstart".into()] }).await.unwrap();
+    let report = render(&db, &out, &FigureOptions { sweeps: vec!["quickstart".into()], paper: false }).await.unwrap();
     assert!(out.join("quickstart.png").is_file());
     assert!(!out.join("fig2d_noise.png").exists());
     let index = std::fs::read_to_string(&report.index).unwrap();
@@ -578,4 +579,132 @@ async fn filters_name_existing_sweeps() {
 
     let missing = render(&dir.path().join("nope.db"), &out, &FigureOptions::default()).await.unwrap_err().to_string();
     assert!(missing.contains("no results database at"), "{missing}");
+}
+
+/// The paper's Fig. 2(a) point (mean, min, max) for a job of the fig2a sweep file.
+fn fig2a_point(job: &JobSpec) -> (f64, f64, f64) {
+    let SystemSpec::Linear { group, train_ratio, .. } = &job.system else { panic!("a linear job") };
+    let model = serde_json::to_value(job.model.kind).unwrap();
+    let p = published()
+        .points
+        .iter()
+        .find(|p| {
+            p.panel == "fig2a"
+                && p.matching["system.group"] == group.as_str()
+                && p.matching["model.kind"] == model
+                && (p.matching["system.train_ratio"].as_f64().unwrap() - train_ratio).abs() < 1e-12
+        })
+        .expect("every fig2a job has its point");
+    (p.mean, p.min, p.max)
+}
+
+/// Where each (group, model) of the fig2a sweep puts its error against the paper's point.
+fn placed(job: &JobSpec) -> f64 {
+    let (mean, _, max) = fig2a_point(job);
+    match (job.group(), job.model.kind) {
+        (Some("C10"), ModelKind::Dae) => mean,
+        (Some("C10"), _) => 2.0 * max,
+        (_, ModelKind::Dae) => 0.5 * mean,
+        _ => 1.05 * max,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_beside_the_papers_points() {
+    use dha_experiments::paper::Verdict;
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("results.db");
+    let mut writer = create_db(&db).await;
+    let source = sweep_source("fig2a_sample_efficiency");
+    let jobs = Sweep::parse("fig2a", &source).unwrap().jobs;
+    let with_error = |job: &JobSpec| {
+        let mut r = fake_result(job);
+        r.state_pred_loss = placed(job);
+        Outcome::Done(Box::new(r))
+    };
+    // Stored under another name: points are found by the jobs' settings, not the sweep's name.
+    insert_sweep(&mut writer, "my_own_name", &source, &jobs, |_, j| with_error(j)).await;
+    // The same grid at a tenth of the budget, another learning rate and one seed.
+    let quick = source.replace("seeds = [0, 1, 2, 3]", "seeds = [0]").replace(
+        "model = { latent_ratio = 3 }",
+        "model = { latent_ratio = 3 }\ntraining = { epochs = 30, lr = 0.01 }",
+    );
+    let quick_jobs = Sweep::parse("quick", &quick).unwrap().jobs;
+    insert_sweep(&mut writer, "quick", &quick, &quick_jobs, |_, j| with_error(j)).await;
+    let qs = sweep_source("quickstart");
+    insert_sweep(&mut writer, "quickstart", &qs, &Sweep::parse("quickstart", &qs).unwrap().jobs, |_, j| done(j)).await;
+    writer.close().await.unwrap();
+
+    let c = dha_experiments::compare_with_paper(&db, "my_own_name").await.unwrap();
+    // 28 configurations meet their Fig. 2(a) point; the 4 at all of the data also meet Fig.
+    // 2(b)'s point at |X| 50 and Fig. 2(d)'s at noise 2 (the paper's other runs there).
+    assert_eq!(c.rows.len(), 28 + 4 + 4);
+    assert!(c.unmatched.is_empty() && c.pending_jobs == 0, "{:?}", c.unmatched);
+    let fig2a: Vec<_> = c.rows.iter().filter(|r| r.panel == "fig2a").collect();
+    assert_eq!(fig2a.len(), 28);
+    for r in &fig2a {
+        let expected = match (r.point.contains("C10"), r.point.contains("edae")) {
+            (true, false) => Verdict::Inside,
+            (true, true) => Verdict::Above,
+            (false, false) => Verdict::Below,
+            (false, true) => Verdict::Within10pct,
+        };
+        assert_eq!(r.verdict, expected, "{}", r.point);
+        assert_eq!(r.ours_seeds, [0, 1, 2, 3]);
+        assert!(r.budget.is_empty() && r.settings.is_empty() && r.seeds.is_none() && r.paper_settings, "{r:?}");
+        assert!((r.ratio - r.ours_mean / r.paper_mean).abs() < 1e-12);
+        if r.point.contains("C10 dae") {
+            assert!((r.ratio - 1.0).abs() < 1e-12, "{}: {}", r.point, r.ratio);
+        }
+    }
+    let json = serde_json::to_value(&c).unwrap();
+    for key in ["ours_mean", "paper_mean", "ratio", "verdict"] {
+        assert!(json["rows"][0].get(key).is_some(), "the JSON row lacks {key}");
+    }
+
+    let q = dha_experiments::compare_with_paper(&db, "quick").await.unwrap();
+    assert_eq!(q.rows.len(), 36);
+    for r in &q.rows {
+        assert_eq!(r.budget, ["epochs 30 (paper 300)"], "{}", r.point);
+        assert_eq!(r.seeds, Some(format!("1 seed (paper {} runs)", r.paper_runs)), "{}", r.point);
+        assert_eq!(r.settings, ["lr 0.01 (paper 0.001)"], "{}", r.point);
+        assert!(!r.paper_settings);
+    }
+
+    let none = dha_experiments::compare_with_paper(&db, "quickstart").await.unwrap();
+    assert!(none.rows.is_empty());
+    assert_eq!(none.unmatched.len(), 6, "one line per configuration: {:?}", none.unmatched);
+    assert!(none.unmatched.iter().all(|u| u.contains("the nearest, fig2")), "{:?}", none.unmatched);
+
+    let err = dha_experiments::compare_with_paper(&db, "fig9").await.unwrap_err().to_string();
+    assert!(err.contains("no sweep named `fig9`") && err.contains("my_own_name, quick, quickstart"), "{err}");
+
+    // `dha figures --paper`: the paper's points beside ours, with its band.
+    let out = dir.path().join("figures");
+    let options = FigureOptions { sweeps: vec!["my_own_name".into()], paper: true };
+    render(&db, &out, &options).await.unwrap();
+    let data: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("my_own_name.json")).unwrap()).unwrap();
+    let series = data["chart"]["series"].as_array().unwrap();
+    let paper: Vec<_> = series.iter().filter(|s| s["label"].as_str().unwrap().starts_with("paper: ")).collect();
+    assert_eq!(paper.len(), 4, "one paper series per group and model");
+    for s in &paper {
+        let label = s["label"].as_str().unwrap();
+        let ours = series.iter().find(|o| format!("paper: {}", o["label"].as_str().unwrap()) == label).unwrap();
+        assert_eq!(s["points"].as_array().unwrap().len(), 7, "{label}");
+        for (p, o) in s["points"].as_array().unwrap().iter().zip(ours["points"].as_array().unwrap()) {
+            assert_eq!(p["x"], o["x"]);
+            assert!(p["lo"].as_f64().unwrap() <= p["mean"].as_f64().unwrap());
+            assert!(p["hi"].as_f64().unwrap() >= p["mean"].as_f64().unwrap());
+            if label.contains("DAE C10") && !label.contains("eDAE") {
+                // Ours were put at the paper's mean.
+                assert!((p["mean"].as_f64().unwrap() - o["mean"].as_f64().unwrap()).abs() < 1e-12, "{label}");
+            }
+        }
+    }
+    assert!(svg_text(&out.join("my_own_name.svg")).contains("paper: "));
+    // Without --paper, no paper series.
+    render(&db, &out, &FigureOptions { sweeps: vec!["my_own_name".into()], paper: false }).await.unwrap();
+    let plain = std::fs::read_to_string(out.join("my_own_name.json")).unwrap();
+    assert!(!plain.contains("\"paper: "), "{plain}");
 }

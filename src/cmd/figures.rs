@@ -22,24 +22,27 @@ pub struct FiguresArgs {
     /// Only this sweep (repeatable); default: every sweep in the database
     #[arg(long, value_name = "NAME")]
     pub sweep: Vec<String>,
+    /// Draw the paper's published points (mean and min-max band over its runs) beside ours on
+    /// every panel whose runs have a paper point's settings (`dha compare --paper` lists them)
+    #[arg(long)]
+    pub paper: bool,
 }
 
 pub fn figures(args: &FiguresArgs) -> anyhow::Result<()> {
-    let report = write(&args.db, &args.out, &args.sweep)?;
+    let report = write(&args.db, &args.out, &FigureOptions { sweeps: args.sweep.clone(), paper: args.paper })?;
     out!("{report}")?;
     Ok(())
 }
 
-/// Renders the figures of `sweeps` (all when empty) into `out` and returns what was drawn and
+/// Renders the figures `options` names (every sweep when it names none) into `out` and returns what was drawn and
 /// skipped; `Report` displays as the lines `dha figures` prints. Starts its own runtime: call
 /// it from synchronous code, not from inside a Tokio runtime (there, await
 /// `dha_experiments::render` instead).
-pub fn write(db: &Path, out: &Path, sweeps: &[String]) -> anyhow::Result<Report> {
+pub fn write(db: &Path, out: &Path, options: &FigureOptions) -> anyhow::Result<Report> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let options = FigureOptions { sweeps: sweeps.to_vec() };
-    Ok(runtime.block_on(dha_experiments::render(db, out, &options))?)
+    Ok(runtime.block_on(dha_experiments::render(db, out, options))?)
 }

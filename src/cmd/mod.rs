@@ -3,6 +3,7 @@
 
 pub mod analyze;
 pub mod cancel;
+pub mod compare;
 pub mod coordinator;
 pub mod dashboard;
 pub mod data;

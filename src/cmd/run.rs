@@ -224,7 +224,7 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
 
 /// The sweep's figures at the end of `dha run`, from the database alone, and where they are.
 async fn write_figures(db: &Path, dir: &Path, sweep: &str) -> anyhow::Result<()> {
-    let options = dha_experiments::FigureOptions { sweeps: vec![sweep.to_owned()] };
+    let options = dha_experiments::FigureOptions { sweeps: vec![sweep.to_owned()], paper: false };
     let report = dha_experiments::render(db, dir, &options)
         .await
         .with_context(|| format!("cannot write the figures to {}", dir.display()))?;

@@ -7,6 +7,7 @@ use dha_proto::sweep::short_name;
 use dha_proto::{ModelKind, Sweep};
 use serde_json::Value;
 
+use super::overlay;
 use super::grouping::{Run, describe_run, group, note_extra, representative, show};
 use super::labels::{
     capitalise, file_safe, metric_label, metric_value, seconds, seeds_line, series_name, summarise, unit, x_label,
@@ -14,11 +15,13 @@ use super::labels::{
 use super::spec::{BarsChart, Body, EigenChart, EnergyChart, FigureSpec, LinesChart, MainFigure, SeriesLine};
 use super::stats::{Band, stat};
 
+/// `paper`: draw the paper's points beside ours, preferring those of this sweep file name.
 pub(crate) fn axis_figure(
     sweep: &Sweep,
     runs: &[Run],
     band: Band,
     metric: &str,
+    paper: Option<&str>,
     notes: &mut Vec<String>,
 ) -> Result<MainFigure, String> {
     let x_path = match &sweep.plot.x {
@@ -53,6 +56,12 @@ pub(crate) fn axis_figure(
         }
         series.push(SeriesLine { label: g.label.clone(), style: g.style, points });
     }
+    let published: Vec<SeriesLine> = match paper {
+        Some(prefer) => grouping.groups.iter().filter_map(|g| overlay::point_series(g, &position, metric, prefer)).collect(),
+        None => Vec::new(),
+    };
+    let drawn_paper = !published.is_empty();
+    series.extend(published);
     if !diverged.is_empty() {
         notes.push(format!(
             "{} runs with a non-finite {metric} (diverged) are left out of the means: {}",
@@ -71,7 +80,8 @@ pub(crate) fn axis_figure(
         marker_every: 1,
         series,
     };
-    let subtitle = vec![format!("line: mean over seeds; {}; {}", band.describe(), seeds_line(sweep))];
+    let mut subtitle = vec![format!("line: mean over seeds; {}; {}", band.describe(), seeds_line(sweep))];
+    paper_line(paper, drawn_paper, &mut subtitle, notes);
     let caption = format!(
         "{} against {}, one line per {}; mean over seeds with a {} band.",
         chart.y_label,
@@ -85,10 +95,12 @@ pub(crate) fn axis_figure(
     Ok(Some((Body::Lines(chart), subtitle, caption)))
 }
 
+/// `paper`: draw the paper's curves beside ours.
 pub(crate) fn horizon_figure(
     sweep: &Sweep,
     runs: &[Run],
     band: Band,
+    paper: bool,
     notes: &mut Vec<String>,
 ) -> Result<MainFigure, String> {
     let grouping = group(sweep, runs, None)?;
@@ -111,6 +123,10 @@ pub(crate) fn horizon_figure(
         }
         series.push(SeriesLine { label: g.label.clone(), style: g.style, points });
     }
+    let published: Vec<SeriesLine> =
+        if paper { grouping.groups.iter().filter_map(overlay::curve_series).collect() } else { Vec::new() };
+    let drawn_paper = !published.is_empty();
+    series.extend(published);
     if dts.len() > 1 {
         notes.push(format!(
             "runs report different time steps ({}): each series uses its first run's",
@@ -128,7 +144,8 @@ pub(crate) fn horizon_figure(
         marker_every: (steps / 8).max(1),
         series,
     };
-    let subtitle = vec![format!("line: mean over seeds; {}; {}", band.describe(), seeds_line(sweep))];
+    let mut subtitle = vec![format!("line: mean over seeds; {}; {}", band.describe(), seeds_line(sweep))];
+    paper_line(paper.then_some(""), drawn_paper, &mut subtitle, notes);
     let caption = format!(
         "Test state prediction error against prediction time (step x dt), one line per {}; mean over seeds with a {} band.",
         series_name(sweep, None),
@@ -138,6 +155,15 @@ pub(crate) fn horizon_figure(
         }
     );
     Ok(Some((Body::Lines(chart), subtitle, caption)))
+}
+
+/// The subtitle line for the paper's series, or the note that none meets our runs.
+fn paper_line(paper: Option<&str>, drawn: bool, subtitle: &mut Vec<String>, notes: &mut Vec<String>) {
+    match (paper, drawn) {
+        (Some(_), true) => subtitle.push(overlay::DRAWN.to_owned()),
+        (Some(_), false) => notes.push(overlay::NONE.to_owned()),
+        (None, _) => {}
+    }
 }
 
 pub(crate) fn observables_figure(

@@ -11,6 +11,7 @@
 mod figures;
 mod grouping;
 mod labels;
+mod overlay;
 mod spec;
 mod stats;
 
@@ -36,8 +37,9 @@ pub(crate) struct Plan {
     pub notes: Vec<String>,
 }
 
-/// Plans the figures of one stored sweep.
-pub(crate) fn plan(stored: &StoredSweep) -> Plan {
+/// Plans the figures of one stored sweep; `paper`: with the paper's published points and
+/// curves beside ours where our runs have their settings.
+pub(crate) fn plan(stored: &StoredSweep, paper: bool) -> Plan {
     let mut notes = Vec::new();
     let sweep = match Sweep::parse(&stored.file_name, &stored.source) {
         Ok(s) => s,
@@ -51,42 +53,12 @@ pub(crate) fn plan(stored: &StoredSweep) -> Plan {
         }
     };
 
-    let mut runs = Vec::new();
-    let mut unreadable = Vec::new();
     for job in &stored.jobs {
         if let Status::Other(s) = &job.status {
             notes.push(format!("job {} has an unknown status `{s}`", job.id));
         }
-        if job.status != Status::Done {
-            continue;
-        }
-        let spec = match &job.spec {
-            Ok(s) => s.clone(),
-            Err(e) => {
-                unreadable.push(format!("job {}: spec: {e}", job.id));
-                continue;
-            }
-        };
-        let result = match &job.result {
-            Some(Ok(r)) => r.clone(),
-            Some(Err(e)) => {
-                unreadable.push(format!("job {}: result: {e}", job.id));
-                continue;
-            }
-            None => {
-                unreadable.push(format!("job {}: done but has no result row", job.id));
-                continue;
-            }
-        };
-        runs.push(Run {
-            job_id: job.id,
-            seed: job.seed,
-            hash: spec.config_hash(),
-            leaves: leaves(&spec),
-            spec,
-            result,
-        });
     }
+    let (runs, unreadable) = decode_runs(stored);
     if !unreadable.is_empty() {
         notes.push(format!(
             "{} done jobs are left out, they do not decode: {}",
@@ -121,9 +93,14 @@ pub(crate) fn plan(stored: &StoredSweep) -> Plan {
 
     let mut figures = Vec::new();
     let main = match kind.as_str() {
-        "horizon" => horizon_figure(&sweep, &runs, band, &mut notes),
-        "observables" => observables_figure(&sweep, &runs, band, &metric, &mut notes),
-        _ => axis_figure(&sweep, &runs, band, &metric, &mut notes),
+        "horizon" => horizon_figure(&sweep, &runs, band, paper, &mut notes),
+        "observables" => {
+            if paper {
+                notes.push("the paper's per-observable errors are not drawn on bars: `dha compare --paper` lists them".to_owned());
+            }
+            observables_figure(&sweep, &runs, band, &metric, &mut notes)
+        }
+        _ => axis_figure(&sweep, &runs, band, &metric, paper.then_some(stored.file_name.as_str()), &mut notes),
     };
     match main {
         Ok(Some((body, mut subtitle, caption))) => {
@@ -138,6 +115,44 @@ pub(crate) fn plan(stored: &StoredSweep) -> Plan {
 
     let skipped = figures.is_empty().then(|| "no drawable results (see the notes)".to_owned());
     Plan { sweep: Some(sweep), figures, skipped, notes }
+}
+
+/// The done jobs of `stored` whose spec and result decode, and why the others do not.
+pub(crate) fn decode_runs(stored: &StoredSweep) -> (Vec<Run>, Vec<String>) {
+    let mut runs = Vec::new();
+    let mut unreadable = Vec::new();
+    for job in &stored.jobs {
+        if job.status != Status::Done {
+            continue;
+        }
+        let spec = match &job.spec {
+            Ok(s) => s.clone(),
+            Err(e) => {
+                unreadable.push(format!("job {}: spec: {e}", job.id));
+                continue;
+            }
+        };
+        let result = match &job.result {
+            Some(Ok(r)) => r.clone(),
+            Some(Err(e)) => {
+                unreadable.push(format!("job {}: result: {e}", job.id));
+                continue;
+            }
+            None => {
+                unreadable.push(format!("job {}: done but has no result row", job.id));
+                continue;
+            }
+        };
+        runs.push(Run {
+            job_id: job.id,
+            seed: job.seed,
+            hash: spec.config_hash(),
+            leaves: leaves(&spec),
+            spec,
+            result,
+        });
+    }
+    (runs, unreadable)
 }
 
 /// What the sweep file expands to but the database has no done result for.

@@ -1,0 +1,497 @@
+//! The paper's published numbers and a sweep's results beside them.
+//!
+//! [`published`] is every point of the paper's Fig. 2(a)-(d) and Fig. 3(a)-(d) (mean, min, max
+//! and count over the paper's own runs) and the per-time-step curves of Fig. 3(b), as
+//! `experiments/paper/extract.py` extracted them from the paper's repository
+//! (`experiments/paper/points.json`, compiled into the binary).
+//!
+//! [`compare`] sets a stored sweep's done jobs beside those points. A job meets a point when
+//! it has the point's settings (system, group, sizes, noise, train ratio, model and latent
+//! ratio: [`Point::matching`]), whatever its sweep is called; every other difference from
+//! the paper's configuration is named on the row: the budget (epochs, early stopping), the
+//! number of seeds, and any other setting (learning rate, precision, a system drawn from
+//! another data seed). Configurations are never pooled: two configurations that meet one
+//! point are two rows.
+
+use std::collections::BTreeMap;
+use std::sync::OnceLock;
+
+use dha_db::StoredSweep;
+use dha_proto::sweep::short_name;
+use dha_proto::{JobDraft, JobResult, JobSpec};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::data::{Run, decode_runs, leaves, show};
+
+/// The paper's published numbers (see the module documentation).
+#[derive(Debug, Deserialize)]
+pub struct Published {
+    /// What the file is and where it comes from.
+    pub about: String,
+    /// The paper's repository (`Danfoa/DynamicsHarmonicsAnalysis`).
+    pub repository: String,
+    /// The commit whose `data/results/*.csv` the points were extracted from.
+    pub commit: String,
+    pub points: Vec<Point>,
+    pub curves: Vec<Curve>,
+}
+
+/// One point of a panel: the paper's runs of one model, group and x value.
+#[derive(Debug, Clone, Deserialize)]
+pub struct Point {
+    /// `fig2a` .. `fig3d`.
+    pub panel: String,
+    /// The export it comes from, in the paper's repository.
+    pub source: String,
+    /// Our sweep file that reproduces it, when one can (`None` for runs on recordings that
+    /// are not public).
+    pub sweep: Option<String>,
+    /// The axis values of that sweep file that give this point.
+    pub case: BTreeMap<String, Value>,
+    /// The job settings that identify the point, by dotted path (`system.group`, ...).
+    #[serde(rename = "match")]
+    pub matching: BTreeMap<String, Value>,
+    /// The paper's training budget for the point.
+    pub budget: Budget,
+    /// `state_pred_loss`, or `observable:<name>` (the mean error of one observable).
+    pub metric: String,
+    pub runs: usize,
+    pub mean: f64,
+    pub min: f64,
+    pub max: f64,
+    /// Sample standard deviation over the runs.
+    pub std: f64,
+    pub values: Vec<f64>,
+    pub seeds: Vec<u64>,
+    /// What limits the comparison (the terrain of the paper's runs, ...).
+    #[serde(default)]
+    pub note: Option<String>,
+}
+
+/// Epochs and early-stopping patience (validation checks without improvement).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+pub struct Budget {
+    pub epochs: u32,
+    pub patience: u32,
+}
+
+/// The paper's error against prediction time (Fig. 3(b)) for one model and group.
+#[derive(Debug, Clone, Deserialize)]
+pub struct Curve {
+    pub panel: String,
+    pub source: String,
+    #[serde(rename = "match")]
+    pub matching: BTreeMap<String, Value>,
+    pub budget: Budget,
+    pub runs: usize,
+    pub steps: Vec<CurveStep>,
+    #[serde(default)]
+    pub note: Option<String>,
+}
+
+/// One prediction time of a [`Curve`], over the paper's runs.
+#[derive(Debug, Clone, Deserialize)]
+pub struct CurveStep {
+    pub time: f64,
+    pub mean: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+const POINTS_JSON: &str = include_str!("../paper/points.json");
+
+/// The paper's numbers, parsed once.
+pub fn published() -> &'static Published {
+    static PUBLISHED: OnceLock<Published> = OnceLock::new();
+    // The file is part of the source tree and checked by this crate's tests.
+    PUBLISHED.get_or_init(|| serde_json::from_str(POINTS_JSON).expect("experiments/paper/points.json parses"))
+}
+
+/// Numbers equal to 1e-9 relative (JSON writes 1 and 1.0 alike), anything else exactly.
+fn same(a: &Value, b: &Value) -> bool {
+    match (a.as_f64(), b.as_f64()) {
+        (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1.0),
+        _ => a == b,
+    }
+}
+
+/// Whether settings (by dotted path) have every value of `matching`.
+pub(crate) fn meets(matching: &BTreeMap<String, Value>, settings: &BTreeMap<String, Value>) -> bool {
+    matching.iter().all(|(k, v)| settings.get(k).is_some_and(|s| same(s, v)))
+}
+
+/// The keys of `matching` that `settings` does not have, with both values.
+fn mismatches<'a>(
+    matching: &'a BTreeMap<String, Value>,
+    settings: &BTreeMap<String, Value>,
+) -> Vec<(&'a str, &'a Value, Value)> {
+    matching
+        .iter()
+        .filter(|(k, v)| !settings.get(*k).is_some_and(|s| same(s, v)))
+        .map(|(k, v)| (k.as_str(), v, settings.get(k).cloned().unwrap_or(Value::Null)))
+        .collect()
+}
+
+impl Point {
+    /// The point in words: `fig2a C10 DAE train_ratio=1` (the panel, then its case).
+    pub fn label(&self) -> String {
+        let mut parts = vec![self.panel.clone()];
+        for key in ["group", "model"] {
+            if let Some(v) = self.case.get(key) {
+                parts.push(show(v));
+            }
+        }
+        for (key, v) in &self.case {
+            if key != "group" && key != "model" {
+                parts.push(format!("{key}={}", show(v)));
+            }
+        }
+        if let Some(o) = self.metric.strip_prefix("observable:") {
+            parts.push(o.to_owned());
+        }
+        parts.join(" ")
+    }
+
+    /// This point's metric in a result, when the result has it.
+    pub fn value_in(&self, result: &JobResult) -> Option<f64> {
+        match self.metric.strip_prefix("observable:") {
+            None => Some(result.state_pred_loss),
+            Some(name) => result.observables.iter().find(|o| o.name == name).map(|o| o.mean_error),
+        }
+    }
+}
+
+/// Where a mean lies against the paper's runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// Within the paper's min-max over its runs.
+    Inside,
+    /// Outside it, but within it widened by 10% (0.9 min to 1.1 max).
+    Within10pct,
+    /// Above 1.1 times the paper's max: worse.
+    Above,
+    /// Below 0.9 times the paper's min: better.
+    Below,
+}
+
+impl Verdict {
+    pub fn of(mean: f64, min: f64, max: f64) -> Verdict {
+        if (min..=max).contains(&mean) {
+            Verdict::Inside
+        } else if (0.9 * min..=1.1 * max).contains(&mean) {
+            Verdict::Within10pct
+        } else if mean > max {
+            Verdict::Above
+        } else {
+            Verdict::Below
+        }
+    }
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            Verdict::Inside => "inside",
+            Verdict::Within10pct => "within 10%",
+            Verdict::Above => "above (worse)",
+            Verdict::Below => "below (better)",
+        }
+    }
+}
+
+/// One of our configurations beside one paper point.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub panel: String,
+    /// The paper point in words ([`Point::label`]).
+    pub point: String,
+    pub metric: String,
+    /// Mean, min and max over our done seeds (finite values).
+    pub ours_mean: f64,
+    pub ours_min: f64,
+    pub ours_max: f64,
+    pub ours_seeds: Vec<u64>,
+    /// Our job ids behind the row.
+    pub jobs: Vec<i64>,
+    /// Seeds whose metric is not finite (diverged), left out of the mean.
+    pub diverged: Vec<u64>,
+    pub paper_mean: f64,
+    pub paper_min: f64,
+    pub paper_max: f64,
+    pub paper_runs: usize,
+    /// ours_mean / paper_mean.
+    pub ratio: f64,
+    pub verdict: Verdict,
+    /// Epochs and patience where ours differ from the paper's (`epochs 30 (paper 300)`).
+    pub budget: Vec<String>,
+    /// Fewer seeds than the paper's runs, when so.
+    pub seeds: Option<String>,
+    /// Other settings that differ from the paper's configuration.
+    pub settings: Vec<String>,
+    /// Whether only the budget and the number of seeds differ from the paper's.
+    pub paper_settings: bool,
+    /// What limits the comparison (from the point).
+    pub note: Option<String>,
+    /// The export and our sweep file for the point.
+    pub source: String,
+    pub sweep_file: Option<String>,
+}
+
+/// A sweep against the paper.
+#[derive(Debug, Clone, Serialize)]
+pub struct Comparison {
+    pub sweep: String,
+    pub repository: String,
+    pub commit: String,
+    pub rows: Vec<Row>,
+    /// Our configurations that meet no paper point, with the nearest points' differences.
+    pub unmatched: Vec<String>,
+    /// Jobs not drawn from: not done yet, or done but undecodable.
+    pub pending_jobs: usize,
+    pub notes: Vec<String>,
+}
+
+impl Comparison {
+    /// Counts of rows by verdict, in the order inside, within 10%, above, below.
+    pub fn tally(&self) -> [usize; 4] {
+        let mut t = [0; 4];
+        for r in &self.rows {
+            t[match r.verdict {
+                Verdict::Inside => 0,
+                Verdict::Within10pct => 1,
+                Verdict::Above => 2,
+                Verdict::Below => 3,
+            }] += 1;
+        }
+        t
+    }
+}
+
+/// The paper's configuration for a job's point: the job's system and model kind and latent
+/// ratio, every other setting at dha's defaults (which are the paper's, SPEC 7).
+fn paper_configuration(spec: &JobSpec) -> Option<JobSpec> {
+    let draft = serde_json::json!({
+        "system": serde_json::to_value(&spec.system).ok()?,
+        "model": { "kind": spec.model.kind, "latent_ratio": spec.model.latent_ratio },
+        "seed": spec.seed,
+    });
+    JobDraft::from_json(&draft.to_string()).ok()?.resolve().ok()
+}
+
+/// How a configuration differs from the paper's, apart from the point's own settings:
+/// (budget, other settings).
+fn differences(spec: &JobSpec, point: &Point) -> (Vec<String>, Vec<String>) {
+    let mut budget = Vec::new();
+    if spec.training.epochs != point.budget.epochs {
+        budget.push(format!("epochs {} (paper {})", spec.training.epochs, point.budget.epochs));
+    }
+    if spec.training.patience != point.budget.patience {
+        budget.push(format!("patience {} (paper {})", spec.training.patience, point.budget.patience));
+    }
+    let mut settings = Vec::new();
+    let ours = leaves(spec);
+    if let Some(seed) = ours.get("system.data_seed").and_then(Value::as_u64)
+        && seed != 0
+    {
+        settings.push(format!("system drawn from data_seed {seed}"));
+    }
+    match paper_configuration(spec) {
+        Some(paper) => {
+            let theirs = leaves(&paper);
+            for (path, value) in &ours {
+                let section = path.split('.').next().unwrap_or("");
+                if !matches!(section, "model" | "training")
+                    || point.matching.contains_key(path)
+                    || matches!(path.as_str(), "training.epochs" | "training.patience" | "training.checkpoint_every")
+                {
+                    continue;
+                }
+                let default = theirs.get(path).cloned().unwrap_or(Value::Null);
+                if !same(value, &default) {
+                    settings.push(format!("{} {} (paper {})", short_name(path), show(value), show(&default)));
+                }
+            }
+        }
+        None => settings.push("the paper's configuration for this job cannot be resolved".to_owned()),
+    }
+    (budget, settings)
+}
+
+/// Our done jobs of `stored` beside every paper point they meet.
+pub fn compare(stored: &StoredSweep) -> Comparison {
+    let paper = published();
+    let (runs, unreadable) = decode_runs(stored);
+    let mut notes = Vec::new();
+    if !unreadable.is_empty() {
+        notes.push(format!("{} done jobs do not decode and are left out", unreadable.len()));
+    }
+    let pending_jobs = stored.jobs.len() - runs.len();
+
+    // Configurations (spec minus seed), in job order.
+    let mut configs: Vec<(String, Vec<&Run>)> = Vec::new();
+    for run in &runs {
+        match configs.iter_mut().find(|(h, _)| *h == run.hash) {
+            Some((_, rs)) => rs.push(run),
+            None => configs.push((run.hash.clone(), vec![run])),
+        }
+    }
+
+    let mut rows = Vec::new();
+    let mut unmatched = Vec::new();
+    for (_, config) in &configs {
+        let first = config[0];
+        let points: Vec<&Point> = paper.points.iter().filter(|p| meets(&p.matching, &first.leaves)).collect();
+        if points.is_empty() {
+            unmatched.push(nearest(first, &paper.points));
+            continue;
+        }
+        for point in points {
+            if let Some(row) = row(point, config) {
+                rows.push(row);
+            }
+        }
+    }
+    rows.sort_by(|a, b| a.panel.cmp(&b.panel));
+    Comparison {
+        sweep: stored.name.clone(),
+        repository: paper.repository.clone(),
+        commit: paper.commit.clone(),
+        rows,
+        unmatched,
+        pending_jobs,
+        notes,
+    }
+}
+
+fn row(point: &Point, config: &[&Run]) -> Option<Row> {
+    let mut values = Vec::new();
+    let mut seeds = Vec::new();
+    let mut diverged = Vec::new();
+    for run in config {
+        let v = point.value_in(&run.result)?;
+        if v.is_finite() {
+            values.push(v);
+            seeds.push(run.seed);
+        } else {
+            diverged.push(run.seed);
+        }
+    }
+    if values.is_empty() {
+        return None;
+    }
+    let mean = values.iter().sum::<f64>() / values.len() as f64;
+    let (budget, settings) = differences(&config[0].spec, point);
+    let seeds_note = (seeds.len() < point.runs)
+        .then(|| format!("{} seed{} (paper {} runs)", seeds.len(), if seeds.len() == 1 { "" } else { "s" }, point.runs));
+    Some(Row {
+        panel: point.panel.clone(),
+        point: point.label(),
+        metric: point.metric.clone(),
+        ours_mean: mean,
+        ours_min: values.iter().copied().fold(f64::INFINITY, f64::min),
+        ours_max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        ours_seeds: seeds,
+        jobs: config.iter().map(|r| r.job_id).collect(),
+        diverged,
+        paper_mean: point.mean,
+        paper_min: point.min,
+        paper_max: point.max,
+        paper_runs: point.runs,
+        ratio: mean / point.mean,
+        verdict: Verdict::of(mean, point.min, point.max),
+        paper_settings: settings.is_empty(),
+        budget,
+        seeds: seeds_note,
+        settings,
+        note: point.note.clone(),
+        source: point.source.clone(),
+        sweep_file: point.sweep.clone(),
+    })
+}
+
+/// A configuration that meets no point, in words, with the nearest point (fewest differing
+/// settings; the first of those in the paper's order) and what it differs in.
+fn nearest(run: &Run, points: &[Point]) -> String {
+    let described: Vec<String> = ["system.kind", "system.group", "model.kind"]
+        .iter()
+        .filter_map(|k| run.leaves.get(*k).map(show))
+        .collect();
+    let scored: Vec<(&Point, Vec<(&str, &Value, Value)>)> =
+        points.iter().map(|p| (p, mismatches(&p.matching, &run.leaves))).collect();
+    let Some(fewest) = scored.iter().map(|(_, m)| m.len()).min() else {
+        return format!("{} (job {}): the paper has no points", described.join(" "), run.job_id);
+    };
+    let ties: Vec<&(&Point, Vec<(&str, &Value, Value)>)> = scored.iter().filter(|(_, m)| m.len() == fewest).collect();
+    let (point, diff) = ties[0];
+    let diff: Vec<String> =
+        diff.iter().map(|(k, theirs, ours)| format!("{} {} (paper {})", short_name(k), show(ours), show(theirs))).collect();
+    let others = match ties.len() - 1 {
+        0 => String::new(),
+        1 => " (and 1 other point as near)".to_owned(),
+        n => format!(" (and {n} other points as near)"),
+    };
+    format!(
+        "{} (job {}): no paper point has these settings; the nearest, {}, differs in {}{others}",
+        described.join(" "),
+        run.job_id,
+        point.label(),
+        diff.join(", ")
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_published_points_parse_and_hold_every_panel() {
+        let p = published();
+        assert_eq!(p.repository, "Danfoa/DynamicsHarmonicsAnalysis");
+        assert_eq!(p.commit.len(), 40);
+        let count = |panel: &str| p.points.iter().filter(|q| q.panel == panel).count();
+        // 2 groups x 2 models x the x values of each Fig. 2 panel.
+        assert_eq!(count("fig2a"), 28);
+        assert_eq!(count("fig2b"), 20);
+        assert_eq!(count("fig2c"), 24);
+        assert_eq!(count("fig2d"), 24);
+        // 7 model/group cases x 6 ratios x 2 terrains; x 5 latent ratios x 2 terrains.
+        assert_eq!(count("fig3a"), 84);
+        assert_eq!(count("fig3c"), 70);
+        assert!(count("fig3b") > 0 && count("fig3d") > 0);
+        assert_eq!(p.curves.len(), 7);
+        for q in &p.points {
+            assert_eq!(q.values.len(), q.runs, "{}", q.label());
+            let mean = q.values.iter().sum::<f64>() / q.runs as f64;
+            assert!((mean - q.mean).abs() <= 1e-12 * mean.abs(), "{}", q.label());
+            assert!(q.min <= q.mean && q.mean <= q.max, "{}", q.label());
+            assert!(q.values.iter().all(|v| v.is_finite() && *v > 0.0), "{}", q.label());
+        }
+    }
+
+    #[test]
+    fn the_verdict_is_the_band_then_the_band_widened_by_a_tenth() {
+        assert_eq!(Verdict::of(1.0, 1.0, 2.0), Verdict::Inside);
+        assert_eq!(Verdict::of(2.0, 1.0, 2.0), Verdict::Inside);
+        assert_eq!(Verdict::of(2.19, 1.0, 2.0), Verdict::Within10pct);
+        assert_eq!(Verdict::of(0.91, 1.0, 2.0), Verdict::Within10pct);
+        assert_eq!(Verdict::of(2.21, 1.0, 2.0), Verdict::Above);
+        assert_eq!(Verdict::of(0.89, 1.0, 2.0), Verdict::Below);
+    }
+
+    #[test]
+    fn numbers_match_across_integer_and_float_spellings() {
+        let matching: BTreeMap<String, Value> =
+            [("system.train_ratio".to_owned(), serde_json::json!(1)), ("system.group".to_owned(), "C10".into())].into();
+        let mut settings: BTreeMap<String, Value> = [
+            ("system.train_ratio".to_owned(), serde_json::json!(1.0)),
+            ("system.group".to_owned(), "C10".into()),
+            ("model.kind".to_owned(), "dae".into()),
+        ]
+        .into();
+        assert!(meets(&matching, &settings));
+        settings.insert("system.group".to_owned(), "C5".into());
+        assert!(!meets(&matching, &settings));
+        settings.remove("system.train_ratio");
+        assert_eq!(mismatches(&matching, &settings).len(), 2);
+    }
+}

@@ -1,0 +1,95 @@
+//! The paper's published points against our sweep files: every point names a sweep file and a
+//! case, and that file expands to a job with the point's settings and the paper's budget.
+
+use std::path::{Path, PathBuf};
+
+use dha_experiments::paper::published;
+use dha_proto::Sweep;
+use serde_json::Value;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn leaves(job: &dha_proto::JobSpec) -> std::collections::BTreeMap<String, Value> {
+    let mut out = std::collections::BTreeMap::new();
+    let value = serde_json::to_value(job).unwrap();
+    for (section, fields) in value.as_object().unwrap() {
+        if let Some(fields) = fields.as_object() {
+            for (k, v) in fields {
+                out.insert(format!("{section}.{k}"), v.clone());
+            }
+        }
+    }
+    out
+}
+
+fn same(a: &Value, b: &Value) -> bool {
+    match (a.as_f64(), b.as_f64()) {
+        (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * x.abs().max(1.0),
+        _ => a == b,
+    }
+}
+
+#[test]
+fn every_public_point_is_reproduced_by_the_sweep_file_it_names() {
+    let paper = published();
+    let mut mapped = 0;
+    for point in &paper.points {
+        let Some(file) = &point.sweep else {
+            // Only runs on recordings that are not public have no sweep of ours.
+            assert!(
+                point.note.as_deref().is_some_and(|n| n.contains("not public") || n.contains("no flat run")),
+                "{}: no sweep file and no reason",
+                point.label()
+            );
+            assert_eq!(point.matching.get("system.terrain"), Some(&Value::from("uneven_easy")), "{}", point.label());
+            continue;
+        };
+        let path = repo().join(file);
+        let source = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let sweep = Sweep::parse(file, &source).unwrap();
+        let jobs: Vec<_> = sweep
+            .jobs
+            .iter()
+            .filter(|job| {
+                let l = leaves(job);
+                point.matching.iter().all(|(k, v)| l.get(k).is_some_and(|o| same(o, v)))
+            })
+            .collect();
+        assert!(!jobs.is_empty(), "{}: {file} has no job with the settings {:?}", point.label(), point.matching);
+        for job in &jobs {
+            assert_eq!(job.training.epochs, point.budget.epochs, "{}: {file}'s epochs", point.label());
+            assert_eq!(job.training.patience, point.budget.patience, "{}: {file}'s patience", point.label());
+            let l = leaves(job);
+            for (key, value) in &point.case {
+                let path = dha_proto::sweep::axis_path(key).unwrap();
+                assert!(same(&l[&path], value), "{}: case {key} = {value} against {}", point.label(), l[&path]);
+            }
+        }
+        // As many of our seeds as the paper has runs, or more.
+        assert!(jobs.len() >= point.runs.min(4), "{}: {} seeds in {file}", point.label(), jobs.len());
+        mapped += 1;
+    }
+    // Fig. 2: 96 points; Fig. 3(a) and (c) on flat terrain: 42 + 35.
+    assert_eq!(mapped, 96 + 42 + 35);
+}
+
+#[test]
+fn the_spot_checks_meet_paper_points_at_the_papers_budget() {
+    let file = "experiments/sweeps/paper_spot_checks.toml";
+    let sweep = Sweep::parse(file, &std::fs::read_to_string(repo().join(file)).unwrap()).unwrap();
+    assert!(sweep.jobs.len() >= 12);
+    for job in &sweep.jobs {
+        let l = leaves(job);
+        let points: Vec<_> = published()
+            .points
+            .iter()
+            .filter(|p| p.matching.iter().all(|(k, v)| l.get(k).is_some_and(|o| same(o, v))))
+            .collect();
+        assert!(!points.is_empty(), "spot check {l:?} meets no paper point");
+        for p in points {
+            assert_eq!((job.training.epochs, job.training.patience), (p.budget.epochs, p.budget.patience), "{}", p.label());
+        }
+    }
+}
