@@ -152,6 +152,9 @@ function figureChart(box, fig, previous) {
       xLabel: c.x_label, yLabel: c.y_label, logX: c.log_x, logY: c.log_y, xCategories: c.x_categories,
       series: c.series.map((s) => ({
         label: s.label,
+        // The paper's published runs: drawn dashed, in the colour of the series they stand beside.
+        of: s.paper && s.label.startsWith("paper: ") ? s.label.slice("paper: ".length) : undefined,
+        dashed: !!s.paper,
         points: s.points.map((p) => [p.x, p.mean]),
         band: s.points.map((p) => [p.x, p.lo, p.hi]),
         n: s.points.map((p) => p.n),

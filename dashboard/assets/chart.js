@@ -69,11 +69,17 @@ class Chart {
 
   destroy() { window.removeEventListener("resize", this.resize); this.root.remove(); }
 
-  // data: { series: [{ label, points: [[x, y]], band: [[x, lo, hi]] | null }], xLabel, yLabel,
-  //         logX, logY, xCategories }
+  // data: { series: [{ label, points: [[x, y]], band: [[x, lo, hi]] | null, dashed?, of? }],
+  //         xLabel, yLabel, logX, logY, xCategories }; `of` names the series whose colour a
+  //         reference series (the paper's runs) takes
   setData(data) {
     this.data = data;
     this.series = data.series.map((s, i) => Object.assign({ color: PALETTE[i % PALETTE.length] }, s));
+    // A reference series (`of`: the label of the series it stands beside) takes that colour.
+    for (const s of this.series) {
+      const mate = s.of && this.series.find((o) => o.label === s.of);
+      if (mate) s.color = mate.color;
+    }
     this.root.dataset.series = String(this.series.length);
     this.root.dataset.points = String(this.series.reduce((n, s) => n + s.points.length, 0));
     this.ylabel.textContent = (data.yLabel || "") + (data.logY ? " (log scale)" : "");
@@ -199,6 +205,7 @@ class Chart {
       }
       c.strokeStyle = ser.color; c.fillStyle = ser.color; c.lineWidth = 2;
       if (this.opts.mode === "lines") {
+        c.setLineDash(ser.dashed ? [9, 5] : []);
         c.beginPath();
         let pen = false;
         for (const [x, y] of ser.points) {
@@ -207,6 +214,7 @@ class Chart {
           pen = true;
         }
         c.stroke();
+        c.setLineDash([]);
       }
       const every = this.opts.mode === "points" || ser.points.length <= 40;
       if (every) for (const [x, y] of ser.points) if (ok(x, y)) { c.beginPath(); c.arc(s.x(x), s.y(y), 3, 0, 2 * Math.PI); c.fill(); }

@@ -454,3 +454,65 @@ async fn the_time_left_comes_from_the_jobs_estimates() {
     let s = &get(&app(&plain, None).await, "/api/sweeps").await["sweeps"][0];
     assert_eq!(s["eta_from"], "rate", "{s}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_at_the_papers_settings_shows_the_papers_points() {
+    // Fig. 2(a)'s C10 DAE at two train ratios, one seed each, done with made-up errors.
+    const PAPER: &str = r#"
+name = "at_paper"
+seeds = [0]
+[base]
+system = { kind = "linear", group = "C10", state_dim = 50, noise_level = 2 }
+model = { latent_ratio = 3 }
+[axes]
+train_ratio = [0.5, 1.0]
+[plot]
+x = "train_ratio"
+"#;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("results.db");
+    let (store, task, reader) = open(&path, &StoreConfig::default()).await.unwrap();
+    let writer = tokio::spawn(task.run());
+    store.submit(Sweep::parse("at_paper.toml", PAPER).unwrap(), "at_paper.toml", PAPER).await.unwrap();
+    let hello = WorkerHello {
+        worker_id: "w1".into(),
+        host: "node-a".into(),
+        pid: 42,
+        slots: 2,
+        release: "test".into(),
+        capabilities: dha_test_support::capabilities(),
+    };
+    store.hello(hello).await.unwrap();
+    const MODEL: &[u8] = b"a model file";
+    for lease in store.lease("w1", 2).await.unwrap() {
+        let blob = dha_proto::BlobRef { sha256: dha_coordinator::store::sha256_hex(MODEL), size: MODEL.len() as u64 };
+        let outcome = Outcome::Done { result: result(0.2), model: Some(blob) };
+        let d = Delivery {
+            worker_id: "w1".into(),
+            job_id: lease.job_id,
+            attempt: lease.attempt,
+            outcome,
+            metric_count: 0,
+            metrics: None,
+            provenance: None,
+        };
+        store.deliver(d, Some(MODEL.to_vec())).await.unwrap();
+    }
+    reader.close().await;
+    drop(store);
+    writer.await.unwrap();
+
+    let app = app(&path, None).await;
+    let id = get(&app, "/api/sweeps").await["sweeps"][0]["id"].as_i64().unwrap();
+    let figures = get(&app, &format!("/api/sweeps/{id}/figures")).await;
+    let series = figures["figures"][0]["chart"]["series"].as_array().unwrap().clone();
+    assert_eq!(series.len(), 2, "ours and the paper's: {series:?}");
+    assert_eq!(series[0]["paper"], false);
+    assert_eq!(series[1]["paper"], true);
+    assert_eq!(series[1]["label"], format!("paper: {}", series[0]["label"].as_str().unwrap()));
+    // The paper's Fig. 2(a) C10 DAE at all of the data: 4 runs, mean 0.156.
+    let at_one = series[1]["points"].as_array().unwrap().iter().find(|p| p["x"] == 1.0).unwrap();
+    assert_eq!(at_one["n"], 4);
+    assert!((at_one["mean"].as_f64().unwrap() - 0.156).abs() < 0.001, "{at_one}");
+    assert!(at_one["lo"].as_f64().unwrap() < at_one["hi"].as_f64().unwrap());
+}

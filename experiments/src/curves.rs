@@ -52,6 +52,7 @@ pub fn draw_curves(plot: &CurvesPlot, out_dir: &Path) -> Result<crate::Figure> {
                 label: c.label.clone(),
                 style,
                 points: c.points.iter().map(|&(x, mean, lo, hi, n)| (x, Stat { mean, lo, hi, n })).collect(),
+                published: c.reference,
             }
         })
         .collect();

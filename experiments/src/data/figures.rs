@@ -54,7 +54,7 @@ pub(crate) fn axis_figure(
                 points.push((position(x), s));
             }
         }
-        series.push(SeriesLine { label: g.label.clone(), style: g.style, points });
+        series.push(SeriesLine { label: g.label.clone(), style: g.style, points, published: false });
     }
     let published: Vec<SeriesLine> = match paper {
         Some(prefer) => grouping.groups.iter().filter_map(|g| overlay::point_series(g, &position, metric, prefer)).collect(),
@@ -121,7 +121,7 @@ pub(crate) fn horizon_figure(
                 points.push((t as f64 * dt, s));
             }
         }
-        series.push(SeriesLine { label: g.label.clone(), style: g.style, points });
+        series.push(SeriesLine { label: g.label.clone(), style: g.style, points, published: false });
     }
     let published: Vec<SeriesLine> =
         if paper { grouping.groups.iter().filter_map(overlay::curve_series).collect() } else { Vec::new() };

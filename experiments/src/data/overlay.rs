@@ -34,7 +34,7 @@ pub(crate) fn point_series(g: &Group<'_>, position: &dyn Fn(&Value) -> f64, metr
         }
     }
     points.sort_by(|a, b| a.0.total_cmp(&b.0));
-    (!points.is_empty()).then(|| SeriesLine { label: format!("paper: {}", g.label), style: paper_style(g.style), points })
+    (!points.is_empty()).then(|| SeriesLine { label: format!("paper: {}", g.label), style: paper_style(g.style), points, published: true })
 }
 
 /// The paper's error against prediction time beside series `g` of a horizon figure.
@@ -43,7 +43,7 @@ pub(crate) fn curve_series(g: &Group<'_>) -> Option<SeriesLine> {
     let curve = published().curves.iter().find(|c| meets(&c.matching, &run.leaves))?;
     let points =
         curve.steps.iter().map(|s| (s.time, Stat { mean: s.mean, lo: s.min, hi: s.max, n: curve.runs })).collect();
-    Some(SeriesLine { label: format!("paper: {}", g.label), style: paper_style(g.style), points })
+    Some(SeriesLine { label: format!("paper: {}", g.label), style: paper_style(g.style), points, published: true })
 }
 
 /// The sentence under a figure's title when the paper's series are drawn, or the note when

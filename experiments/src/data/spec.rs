@@ -29,6 +29,8 @@ pub(crate) struct SeriesLine {
     pub style: SeriesStyle,
     /// (x, stat), x ascending.
     pub points: Vec<(f64, Stat)>,
+    /// The paper's published runs, not ours (`dha figures --paper`, the dashboard).
+    pub published: bool,
 }
 
 /// Lines with bands: `axis` and `horizon` plots.
@@ -91,6 +93,7 @@ impl FigureSpec {
                 "x_categories": c.x_categories,
                 "series": c.series.iter().map(|s| json!({
                     "label": s.label,
+                    "paper": s.published,
                     "points": s.points.iter().map(|(x, p)| {
                         let mut v = stat(p);
                         v["x"] = json!(x);
