@@ -93,3 +93,36 @@ fn the_spot_checks_meet_paper_points_at_the_papers_budget() {
         }
     }
 }
+
+#[test]
+fn each_panels_sweep_file_names_the_papers_numbers_it_reproduces() {
+    for entry in std::fs::read_dir(repo().join("experiments/sweeps")).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        let Some(panel) = name.strip_prefix("fig").and_then(|r| r.get(..2)).map(|p| format!("fig{p}")) else {
+            continue;
+        };
+        let source = std::fs::read_to_string(repo().join("experiments/sweeps").join(&name)).unwrap();
+        let header: String = source.lines().take_while(|l| l.starts_with('#')).collect::<Vec<_>>().join("\n");
+        assert!(
+            header.contains("experiments/paper/points.json") && header.contains(&format!("panel {panel}")),
+            "{name}: its header does not name the paper's numbers"
+        );
+        // The numbers it quotes are those of points.json, to three digits.
+        let quoted: Vec<f64> = header
+            .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .filter(|w| w.starts_with("0.") || (w.contains('.') && w.len() > 3))
+            .filter_map(|w| w.trim_end_matches('.').parse().ok())
+            .filter(|v: &f64| *v < 10.0 && *v > 0.01)
+            .collect();
+        for v in quoted {
+            // Train ratios and noise levels are axis values, not results: skip exact ones.
+            if [0.05, 0.1, 0.15, 0.25, 0.5, 0.75, 1.0].contains(&v) {
+                continue;
+            }
+            let close = published().points.iter().filter(|p| p.panel == panel).any(|p| {
+                [p.mean, p.min, p.max].iter().any(|x| (x - v).abs() <= 0.0051 * x.max(0.1))
+            });
+            assert!(close, "{name}: {v} in its header is no mean, min or max of the paper's {panel}");
+        }
+    }
+}
