@@ -121,15 +121,20 @@ pub(crate) fn meets(matching: &BTreeMap<String, Value>, settings: &BTreeMap<Stri
     matching.iter().all(|(k, v)| settings.get(k).is_some_and(|s| same(s, v)))
 }
 
+/// A setting of a point that a configuration does not have.
+#[derive(Debug)]
+struct Mismatch<'a> {
+    key: &'a str,
+    paper: &'a Value,
+    ours: Value,
+}
+
 /// The keys of `matching` that `settings` does not have, with both values.
-fn mismatches<'a>(
-    matching: &'a BTreeMap<String, Value>,
-    settings: &BTreeMap<String, Value>,
-) -> Vec<(&'a str, &'a Value, Value)> {
+fn mismatches<'a>(matching: &'a BTreeMap<String, Value>, settings: &BTreeMap<String, Value>) -> Vec<Mismatch<'a>> {
     matching
         .iter()
         .filter(|(k, v)| !settings.get(*k).is_some_and(|s| same(s, v)))
-        .map(|(k, v)| (k.as_str(), v, settings.get(k).cloned().unwrap_or(Value::Null)))
+        .map(|(k, v)| Mismatch { key: k, paper: v, ours: settings.get(k).cloned().unwrap_or(Value::Null) })
         .collect()
 }
 
@@ -381,8 +386,9 @@ fn row(point: &Point, config: &[&Run]) -> Option<Row> {
     }
     let mean = values.iter().sum::<f64>() / values.len() as f64;
     let (budget, settings) = differences(&config[0].spec, point);
-    let seeds_note = (seeds.len() < point.runs)
-        .then(|| format!("{} seed{} (paper {} runs)", seeds.len(), if seeds.len() == 1 { "" } else { "s" }, point.runs));
+    let seeds_note = (seeds.len() < point.runs).then(|| {
+        format!("{} seed{} (paper {} runs)", seeds.len(), if seeds.len() == 1 { "" } else { "s" }, point.runs)
+    });
     Some(Row {
         panel: point.panel.clone(),
         point: point.label(),
@@ -412,19 +418,17 @@ fn row(point: &Point, config: &[&Run]) -> Option<Row> {
 /// A configuration that meets no point, in words, with the nearest point (fewest differing
 /// settings; the first of those in the paper's order) and what it differs in.
 fn nearest(run: &Run, points: &[Point]) -> String {
-    let described: Vec<String> = ["system.kind", "system.group", "model.kind"]
-        .iter()
-        .filter_map(|k| run.leaves.get(*k).map(show))
-        .collect();
-    let scored: Vec<(&Point, Vec<(&str, &Value, Value)>)> =
+    let described: Vec<String> =
+        ["system.kind", "system.group", "model.kind"].iter().filter_map(|k| run.leaves.get(*k).map(show)).collect();
+    let scored: Vec<(&Point, Vec<Mismatch<'_>>)> =
         points.iter().map(|p| (p, mismatches(&p.matching, &run.leaves))).collect();
     let Some(fewest) = scored.iter().map(|(_, m)| m.len()).min() else {
         return format!("{} (job {}): the paper has no points", described.join(" "), run.job_id);
     };
-    let ties: Vec<&(&Point, Vec<(&str, &Value, Value)>)> = scored.iter().filter(|(_, m)| m.len() == fewest).collect();
+    let ties: Vec<&(&Point, Vec<Mismatch<'_>>)> = scored.iter().filter(|(_, m)| m.len() == fewest).collect();
     let (point, diff) = ties[0];
     let diff: Vec<String> =
-        diff.iter().map(|(k, theirs, ours)| format!("{} {} (paper {})", short_name(k), show(ours), show(theirs))).collect();
+        diff.iter().map(|m| format!("{} {} (paper {})", short_name(m.key), show(&m.ours), show(m.paper))).collect();
     let others = match ties.len() - 1 {
         0 => String::new(),
         1 => " (and 1 other point as near)".to_owned(),

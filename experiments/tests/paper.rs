@@ -89,7 +89,12 @@ fn the_spot_checks_meet_paper_points_at_the_papers_budget() {
             .collect();
         assert!(!points.is_empty(), "spot check {l:?} meets no paper point");
         for p in points {
-            assert_eq!((job.training.epochs, job.training.patience), (p.budget.epochs, p.budget.patience), "{}", p.label());
+            assert_eq!(
+                (job.training.epochs, job.training.patience),
+                (p.budget.epochs, p.budget.patience),
+                "{}",
+                p.label()
+            );
         }
     }
 }
@@ -119,9 +124,11 @@ fn each_panels_sweep_file_names_the_papers_numbers_it_reproduces() {
             if [0.05, 0.1, 0.15, 0.25, 0.5, 0.75, 1.0].contains(&v) {
                 continue;
             }
-            let close = published().points.iter().filter(|p| p.panel == panel).any(|p| {
-                [p.mean, p.min, p.max].iter().any(|x| (x - v).abs() <= 0.0051 * x.max(0.1))
-            });
+            let close = published()
+                .points
+                .iter()
+                .filter(|p| p.panel == panel)
+                .any(|p| [p.mean, p.min, p.max].iter().any(|x| (x - v).abs() <= 0.0051 * x.max(0.1)));
             assert!(close, "{name}: {v} in its header is no mean, min or max of the paper's {panel}");
         }
     }

@@ -81,7 +81,16 @@ fn table(c: &Comparison) -> String {
     } else {
         let mut cells = vec![
             [
-                "point", "ours", "min-max", "seeds", "paper", "min-max", "runs", "ratio", "verdict", "differs from the paper",
+                "point",
+                "ours",
+                "min-max",
+                "seeds",
+                "paper",
+                "min-max",
+                "runs",
+                "ratio",
+                "verdict",
+                "differs from the paper",
             ]
             .map(str::to_owned)
             .to_vec(),
