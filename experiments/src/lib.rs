@@ -30,6 +30,7 @@ mod draw;
 mod error;
 mod html;
 pub mod paper;
+mod published;
 pub mod spectrum;
 mod style;
 

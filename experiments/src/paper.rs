@@ -1,9 +1,7 @@
 //! The paper's published numbers and a sweep's results beside them.
 //!
-//! [`published`] is every point of the paper's Fig. 2(a)-(d) and Fig. 3(a)-(d) (mean, min, max
-//! and count over the paper's own runs) and the per-time-step curves of Fig. 3(b), as
-//! `experiments/paper/extract.py` extracted them from the paper's repository
-//! (`experiments/paper/points.json`, compiled into the binary).
+//! [`published`] (re-exported from `published`) is every point of the paper's Fig. 2(a)-(d)
+//! and Fig. 3(a)-(d) and the curves of Fig. 3(b).
 //!
 //! [`compare`] sets a stored sweep's done jobs beside those points. A job meets a point when
 //! it has the point's settings (system, group, sizes, noise, train ratio, model and latent
@@ -14,112 +12,17 @@
 //! point are two rows.
 
 use std::collections::BTreeMap;
-use std::sync::OnceLock;
 
 use dha_db::StoredSweep;
+use dha_proto::JobDraft;
+use dha_proto::JobSpec;
 use dha_proto::sweep::short_name;
-use dha_proto::{JobDraft, JobResult, JobSpec};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use serde_json::Value;
 
 use crate::data::{Run, decode_runs, leaves, show};
-
-/// The paper's published numbers (see the module documentation).
-#[derive(Debug, Deserialize)]
-pub struct Published {
-    /// What the file is and where it comes from.
-    pub about: String,
-    /// The paper's repository (`Danfoa/DynamicsHarmonicsAnalysis`).
-    pub repository: String,
-    /// The commit whose `data/results/*.csv` the points were extracted from.
-    pub commit: String,
-    pub points: Vec<Point>,
-    pub curves: Vec<Curve>,
-}
-
-/// One point of a panel: the paper's runs of one model, group and x value.
-#[derive(Debug, Clone, Deserialize)]
-pub struct Point {
-    /// `fig2a` .. `fig3d`.
-    pub panel: String,
-    /// The export it comes from, in the paper's repository.
-    pub source: String,
-    /// Our sweep file that reproduces it, when one can (`None` for runs on recordings that
-    /// are not public).
-    pub sweep: Option<String>,
-    /// The axis values of that sweep file that give this point.
-    pub case: BTreeMap<String, Value>,
-    /// The job settings that identify the point, by dotted path (`system.group`, ...).
-    #[serde(rename = "match")]
-    pub matching: BTreeMap<String, Value>,
-    /// The paper's training budget for the point.
-    pub budget: Budget,
-    /// `state_pred_loss`, or `observable:<name>` (the mean error of one observable).
-    pub metric: String,
-    pub runs: usize,
-    pub mean: f64,
-    pub min: f64,
-    pub max: f64,
-    /// Sample standard deviation over the runs.
-    pub std: f64,
-    pub values: Vec<f64>,
-    pub seeds: Vec<u64>,
-    /// What limits the comparison (the terrain of the paper's runs, ...).
-    #[serde(default)]
-    pub note: Option<String>,
-}
-
-/// Epochs and early-stopping patience (validation checks without improvement).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
-pub struct Budget {
-    pub epochs: u32,
-    pub patience: u32,
-}
-
-/// The paper's error against prediction time (Fig. 3(b)) for one model and group.
-#[derive(Debug, Clone, Deserialize)]
-pub struct Curve {
-    pub panel: String,
-    pub source: String,
-    #[serde(rename = "match")]
-    pub matching: BTreeMap<String, Value>,
-    pub budget: Budget,
-    pub runs: usize,
-    pub steps: Vec<CurveStep>,
-    #[serde(default)]
-    pub note: Option<String>,
-}
-
-/// One prediction time of a [`Curve`], over the paper's runs.
-#[derive(Debug, Clone, Deserialize)]
-pub struct CurveStep {
-    pub time: f64,
-    pub mean: f64,
-    pub min: f64,
-    pub max: f64,
-}
-
-const POINTS_JSON: &str = include_str!("../paper/points.json");
-
-/// The paper's numbers, parsed once.
-pub fn published() -> &'static Published {
-    static PUBLISHED: OnceLock<Published> = OnceLock::new();
-    // The file is part of the source tree and checked by this crate's tests.
-    PUBLISHED.get_or_init(|| serde_json::from_str(POINTS_JSON).expect("experiments/paper/points.json parses"))
-}
-
-/// Numbers equal to 1e-9 relative (JSON writes 1 and 1.0 alike), anything else exactly.
-fn same(a: &Value, b: &Value) -> bool {
-    match (a.as_f64(), b.as_f64()) {
-        (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1.0),
-        _ => a == b,
-    }
-}
-
-/// Whether settings (by dotted path) have every value of `matching`.
-pub(crate) fn meets(matching: &BTreeMap<String, Value>, settings: &BTreeMap<String, Value>) -> bool {
-    matching.iter().all(|(k, v)| settings.get(k).is_some_and(|s| same(s, v)))
-}
+use crate::published::same;
+pub use crate::published::{Budget, Curve, CurveStep, Point, Published, meets, published};
 
 /// A setting of a point that a configuration does not have.
 #[derive(Debug)]
@@ -136,35 +39,6 @@ fn mismatches<'a>(matching: &'a BTreeMap<String, Value>, settings: &BTreeMap<Str
         .filter(|(k, v)| !settings.get(*k).is_some_and(|s| same(s, v)))
         .map(|(k, v)| Mismatch { key: k, paper: v, ours: settings.get(k).cloned().unwrap_or(Value::Null) })
         .collect()
-}
-
-impl Point {
-    /// The point in words: `fig2a C10 DAE train_ratio=1` (the panel, then its case).
-    pub fn label(&self) -> String {
-        let mut parts = vec![self.panel.clone()];
-        for key in ["group", "model"] {
-            if let Some(v) = self.case.get(key) {
-                parts.push(show(v));
-            }
-        }
-        for (key, v) in &self.case {
-            if key != "group" && key != "model" {
-                parts.push(format!("{key}={}", show(v)));
-            }
-        }
-        if let Some(o) = self.metric.strip_prefix("observable:") {
-            parts.push(o.to_owned());
-        }
-        parts.join(" ")
-    }
-
-    /// This point's metric in a result, when the result has it.
-    pub fn value_in(&self, result: &JobResult) -> Option<f64> {
-        match self.metric.strip_prefix("observable:") {
-            None => Some(result.state_pred_loss),
-            Some(name) => result.observables.iter().find(|o| o.name == name).map(|o| o.mean_error),
-        }
-    }
 }
 
 /// Where a mean lies against the paper's runs.
@@ -356,6 +230,7 @@ pub fn compare(stored: &StoredSweep) -> Comparison {
             }
         }
     }
+    notes.extend(disagreements(&rows));
     rows.sort_by(|a, b| a.panel.cmp(&b.panel));
     Comparison {
         sweep: stored.name.clone(),
@@ -413,6 +288,35 @@ fn row(point: &Point, config: &[&Run]) -> Option<Row> {
         source: point.source.clone(),
         sweep_file: point.sweep.clone(),
     })
+}
+
+/// Where one configuration meets points of several panels whose bands do not overlap: the
+/// paper's own runs at the same settings disagree (its panels were trained on different draws
+/// of the system, each band is model seeds on one draw).
+fn disagreements(rows: &[Row]) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut seen: Vec<&[i64]> = Vec::new();
+    for r in rows {
+        if seen.contains(&r.jobs.as_slice()) {
+            continue;
+        }
+        seen.push(&r.jobs);
+        let same: Vec<&Row> = rows.iter().filter(|o| o.jobs == r.jobs && o.metric == r.metric).collect();
+        let lo = same.iter().map(|o| o.paper_max).fold(f64::INFINITY, f64::min);
+        let hi = same.iter().map(|o| o.paper_min).fold(f64::NEG_INFINITY, f64::max);
+        if same.len() > 1 && hi > lo {
+            let listed: Vec<String> = same
+                .iter()
+                .map(|o| format!("{} {:.4} ({:.4}-{:.4})", o.point, o.paper_mean, o.paper_min, o.paper_max))
+                .collect();
+            out.push(format!(
+                "the paper's own runs at these settings disagree beyond their bands: {} (its panels used different draws \
+                 of the system; a band is model seeds on one draw)",
+                listed.join(", ")
+            ));
+        }
+    }
+    out
 }
 
 /// A configuration that meets no point, in words, with the nearest point (fewest differing

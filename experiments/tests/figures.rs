@@ -657,6 +657,8 @@ async fn a_sweep_beside_the_papers_points() {
             assert!((r.ratio - 1.0).abs() < 1e-12, "{}: {}", r.point, r.ratio);
         }
     }
+    // The paper's Fig. 2(d) at noise 2 is another draw of the system than its Fig. 2(a).
+    assert_eq!(c.notes.iter().filter(|n| n.contains("disagree beyond their bands")).count(), 4, "{:?}", c.notes);
     let json = serde_json::to_value(&c).unwrap();
     for key in ["ours_mean", "paper_mean", "ratio", "verdict"] {
         assert!(json["rows"][0].get(key).is_some(), "the JSON row lacks {key}");

@@ -43,14 +43,7 @@ pub(crate) fn leaves(spec: &JobSpec) -> BTreeMap<String, Value> {
     out
 }
 
-/// A setting's value for labels: strings bare, numbers as written.
-pub(crate) fn show(value: &Value) -> String {
-    match value {
-        Value::String(s) => s.clone(),
-        Value::Null => "-".to_owned(),
-        other => other.to_string(),
-    }
-}
+pub(crate) use crate::published::show;
 
 /// One series of runs, grouped by every setting that tells configurations apart except x.
 #[derive(Debug)]

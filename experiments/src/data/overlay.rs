@@ -6,7 +6,7 @@ use serde_json::Value;
 use super::grouping::Group;
 use super::spec::SeriesLine;
 use super::stats::Stat;
-use crate::paper::{Point, meets, published};
+use crate::published::{Point, meets, published};
 use crate::style::{Marker, SeriesStyle, Stroke, mix_grey};
 
 /// The paper's series look like ours, in a greyer shade, long-dashed with hollow diamonds.
