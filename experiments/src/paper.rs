@@ -84,6 +84,10 @@ pub struct Row {
     pub panel: String,
     /// The paper point in words ([`Point::label`]).
     pub point: String,
+    /// The point without its model ([`Point::setting`]).
+    pub setting: String,
+    /// The model kind (`dae`, `dae_aug`, `edae`).
+    pub model: String,
     pub metric: String,
     /// Mean, min and max over our done seeds (finite values).
     pub ours_mean: f64,
@@ -116,6 +120,48 @@ pub struct Row {
     pub sweep_file: Option<String>,
 }
 
+/// A model against the DAE at one point, ours and the paper's: the paper's claim (the eDAE's
+/// error a fraction of the DAE's) measured on both sides, each on its own system.
+#[derive(Debug, Clone, Serialize)]
+pub struct Claim {
+    pub panel: String,
+    /// The point without its model.
+    pub setting: String,
+    pub metric: String,
+    /// `edae` or `dae_aug`, set against the DAE.
+    pub model: String,
+    /// ours_mean(model) / ours_mean(DAE).
+    pub ours: f64,
+    /// paper_mean(model) / paper_mean(DAE).
+    pub paper: f64,
+}
+
+/// The claims of `rows`: every non-DAE row beside the DAE row of its point.
+fn claims(rows: &[Row]) -> Vec<Claim> {
+    let mut out = Vec::new();
+    for r in rows.iter().filter(|r| r.model != "dae") {
+        let dae = rows.iter().find(|d| {
+            d.model == "dae"
+                && d.panel == r.panel
+                && d.setting == r.setting
+                && d.metric == r.metric
+                && d.budget == r.budget
+                && d.settings == r.settings
+        });
+        if let Some(d) = dae {
+            out.push(Claim {
+                panel: r.panel.clone(),
+                setting: r.setting.clone(),
+                metric: r.metric.clone(),
+                model: r.model.clone(),
+                ours: r.ours_mean / d.ours_mean,
+                paper: r.paper_mean / d.paper_mean,
+            });
+        }
+    }
+    out
+}
+
 /// A sweep against the paper.
 #[derive(Debug, Clone, Serialize)]
 pub struct Comparison {
@@ -123,6 +169,9 @@ pub struct Comparison {
     pub repository: String,
     pub commit: String,
     pub rows: Vec<Row>,
+    /// The paper's claim at each point: a model's error against the DAE's, ours and the
+    /// paper's, where the sweep has both models at the point.
+    pub claims: Vec<Claim>,
     /// Our configurations that meet no paper point, with the nearest points' differences.
     pub unmatched: Vec<String>,
     /// Jobs not drawn from: not done yet, or done but undecodable.
@@ -232,11 +281,13 @@ pub fn compare(stored: &StoredSweep) -> Comparison {
     }
     notes.extend(disagreements(&rows));
     rows.sort_by(|a, b| a.panel.cmp(&b.panel));
+    let claims = claims(&rows);
     Comparison {
         sweep: stored.name.clone(),
         repository: paper.repository.clone(),
         commit: paper.commit.clone(),
         rows,
+        claims,
         unmatched,
         pending_jobs,
         notes,
@@ -267,6 +318,8 @@ fn row(point: &Point, config: &[&Run]) -> Option<Row> {
     Some(Row {
         panel: point.panel.clone(),
         point: point.label(),
+        setting: point.setting(),
+        model: point.case.get("model").map(show).unwrap_or_default(),
         metric: point.metric.clone(),
         ours_mean: mean,
         ours_min: values.iter().copied().fold(f64::INFINITY, f64::min),

@@ -120,9 +120,18 @@ pub fn meets(matching: &BTreeMap<String, Value>, settings: &BTreeMap<String, Val
 impl Point {
     /// The point in words: `fig2a C10 DAE train_ratio=1` (the panel, then its case).
     pub fn label(&self) -> String {
+        self.label_with(true)
+    }
+
+    /// The point in words without its model: what the models of a panel share at this x.
+    pub fn setting(&self) -> String {
+        self.label_with(false)
+    }
+
+    fn label_with(&self, model: bool) -> String {
         let mut parts = vec![self.panel.clone()];
-        for key in ["group", "model"] {
-            if let Some(v) = self.case.get(key) {
+        for key in if model { &["group", "model"][..] } else { &["group"][..] } {
+            if let Some(v) = self.case.get(*key) {
                 parts.push(show(v));
             }
         }
@@ -145,4 +154,3 @@ impl Point {
         }
     }
 }
-

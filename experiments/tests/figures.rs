@@ -659,6 +659,18 @@ async fn a_sweep_beside_the_papers_points() {
     }
     // The paper's Fig. 2(d) at noise 2 is another draw of the system than its Fig. 2(a).
     assert_eq!(c.notes.iter().filter(|n| n.contains("disagree beyond their bands")).count(), 4, "{:?}", c.notes);
+    // The claim on each point, eDAE against DAE, ours and the paper's.
+    assert_eq!(c.claims.len(), 36 / 2);
+    for k in &c.claims {
+        assert_eq!(k.model, "edae");
+        let row = |m: &str| c.rows.iter().find(|r| r.panel == k.panel && r.setting == k.setting && r.model == m).unwrap();
+        let (e, d) = (row("edae"), row("dae"));
+        assert!((k.ours - e.ours_mean / d.ours_mean).abs() < 1e-12 && (k.paper - e.paper_mean / d.paper_mean).abs() < 1e-12);
+        if k.panel == "fig2a" && k.setting.contains("C10") {
+            // Ours: twice the eDAE's max against the DAE's mean (of Fig. 2(a)'s points).
+            assert!((k.ours - 2.0 * e.paper_max / d.paper_mean).abs() < 1e-9, "{k:?}");
+        }
+    }
     let json = serde_json::to_value(&c).unwrap();
     for key in ["ours_mean", "paper_mean", "ratio", "verdict"] {
         assert!(json["rows"][0].get(key).is_some(), "the JSON row lacks {key}");

@@ -118,6 +118,20 @@ fn table(c: &Comparison) -> String {
             c.repository,
             &c.commit[..7]
         ));
+        if !c.claims.is_empty() {
+            let mut cells =
+                vec![["the paper's claim at", "model", "ours / DAE", "paper / DAE"].map(str::to_owned).to_vec()];
+            for k in &c.claims {
+                cells.push(vec![
+                    k.setting.clone(),
+                    k.model.clone(),
+                    format!("{:.3}", k.ours),
+                    format!("{:.3}", k.paper),
+                ]);
+            }
+            text.push('\n');
+            text.push_str(&crate::cli::table::render(&cells));
+        }
         let mut notes: Vec<&str> = c.rows.iter().filter_map(|r| r.note.as_deref()).collect();
         notes.dedup();
         for n in notes {
