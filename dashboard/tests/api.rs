@@ -59,6 +59,18 @@ fn points(from: u64, to: u64) -> Vec<MetricPoint> {
         .collect()
 }
 
+/// Worker `w1` on `node-a` with `slots` slots.
+fn worker(slots: u32) -> WorkerHello {
+    WorkerHello {
+        worker_id: "w1".into(),
+        host: "node-a".into(),
+        pid: 42,
+        slots,
+        release: "test".into(),
+        capabilities: dha_test_support::capabilities(),
+    }
+}
+
 /// A database of the sweep `api` (6 jobs): 3 done with 3 epochs of metrics each, 1 failed, 1
 /// running with 2 epochs streamed, 1 queued. The writer is stopped before it is returned.
 async fn fixture() -> (tempfile::TempDir, PathBuf) {
@@ -67,15 +79,7 @@ async fn fixture() -> (tempfile::TempDir, PathBuf) {
     let (store, task, reader) = open(&path, &StoreConfig::default()).await.unwrap();
     let writer = tokio::spawn(task.run());
     store.submit(Sweep::parse("api.toml", SWEEP).unwrap(), "api.toml", SWEEP).await.unwrap();
-    let hello = WorkerHello {
-        worker_id: "w1".into(),
-        host: "node-a".into(),
-        pid: 42,
-        slots: 4,
-        release: "test".into(),
-        capabilities: dha_test_support::capabilities(),
-    };
-    store.hello(hello).await.unwrap();
+    store.hello(worker(4)).await.unwrap();
     let leases = store.lease("w1", 5).await.unwrap();
     assert_eq!(leases.len(), 5);
     for (i, lease) in leases.iter().enumerate() {
@@ -428,15 +432,7 @@ async fn the_time_left_comes_from_the_jobs_estimates() {
     // Jobs of 100, 200, ... 600 s; two of them (the oldest: 100 and 200 s) start now.
     let estimates: Vec<f64> = (1..=6).map(|i| 100.0 * i as f64).collect();
     store.submit_estimated(sweep, "api.toml", SWEEP, estimates).await.unwrap();
-    let hello = WorkerHello {
-        worker_id: "w1".into(),
-        host: "node-a".into(),
-        pid: 42,
-        slots: 2,
-        release: "test".into(),
-        capabilities: dha_test_support::capabilities(),
-    };
-    store.hello(hello).await.unwrap();
+    store.hello(worker(2)).await.unwrap();
     assert_eq!(store.lease("w1", 2).await.unwrap().len(), 2);
     reader.close().await;
     drop(store);
@@ -474,15 +470,7 @@ x = "train_ratio"
     let (store, task, reader) = open(&path, &StoreConfig::default()).await.unwrap();
     let writer = tokio::spawn(task.run());
     store.submit(Sweep::parse("at_paper.toml", PAPER).unwrap(), "at_paper.toml", PAPER).await.unwrap();
-    let hello = WorkerHello {
-        worker_id: "w1".into(),
-        host: "node-a".into(),
-        pid: 42,
-        slots: 2,
-        release: "test".into(),
-        capabilities: dha_test_support::capabilities(),
-    };
-    store.hello(hello).await.unwrap();
+    store.hello(worker(2)).await.unwrap();
     const MODEL: &[u8] = b"a model file";
     for lease in store.lease("w1", 2).await.unwrap() {
         let blob = dha_proto::BlobRef { sha256: dha_coordinator::store::sha256_hex(MODEL), size: MODEL.len() as u64 };
