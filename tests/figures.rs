@@ -138,3 +138,64 @@ log_y = true
         std::fs::read(regenerated.join("tiny.svg")).unwrap()
     );
 }
+
+#[test]
+fn a_trained_sweep_at_the_papers_settings_is_compared_with_the_paper() {
+    // Fig. 2(b)'s C10 point at |X| 10, both models, trained for real at a tiny budget.
+    let tmp = tempfile::tempdir().unwrap();
+    let sweep = tmp.path().join("small.toml");
+    std::fs::write(
+        &sweep,
+        r#"
+name = "small"
+seeds = [0]
+[base]
+system = { kind = "linear", group = "C10", state_dim = 10, noise_level = 2 }
+model = { latent_ratio = 3 }
+training = { epochs = 2 }
+[axes]
+model = ["dae", "edae"]
+"#,
+    )
+    .unwrap();
+    let db = tmp.path().join("results.db");
+    let db_arg = db.to_str().unwrap();
+    dha(&["run", sweep.to_str().unwrap(), "--workers", "2", "--db", db_arg, "--no-estimate"]);
+
+    let table =
+        String::from_utf8_lossy(&dha(&["compare", "--db", db_arg, "--sweep", "small", "--paper"]).stdout).into_owned();
+    for expected in
+        ["fig2b C10 dae state_dim=10", "fig2b C10 edae state_dim=10", "epochs 2 (paper 300)", "1 seed (paper 4 runs)"]
+    {
+        assert!(table.contains(expected), "{expected} missing from:\n{table}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_slice(&dha(&["compare", "--db", db_arg, "--sweep", "small", "--paper", "--json"]).stdout)
+            .unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    let results: serde_json::Value =
+        serde_json::from_slice(&dha(&["results", "--db", db_arg, "--format", "json"]).stdout).unwrap();
+    for row in rows {
+        let model = row["model"].as_str().unwrap();
+        let ours =
+            results.as_array().unwrap().iter().find(|j| j["model"] == model).unwrap()["result"]["state_pred_loss"]
+                .as_f64()
+                .unwrap();
+        assert_eq!(row["ours_mean"].as_f64().unwrap(), ours, "the row holds the database's number");
+        let ratio = row["ratio"].as_f64().unwrap();
+        assert!((ratio - ours / row["paper_mean"].as_f64().unwrap()).abs() < 1e-12);
+        assert!(["inside", "within10pct", "above", "below"].contains(&row["verdict"].as_str().unwrap()), "{row}");
+        assert_eq!(row["paper_runs"], 4);
+    }
+    assert_eq!(json["claims"].as_array().unwrap().len(), 1, "the eDAE against the DAE");
+
+    let figures = tmp.path().join("figures");
+    dha(&["figures", "--db", db_arg, "--out", figures.to_str().unwrap(), "--paper"]);
+    let data = std::fs::read_to_string(figures.join("small.json")).unwrap();
+    assert!(data.contains("\"paper: "), "the paper's series are drawn");
+
+    let missing = Command::new(DHA).args(["compare", "--db", db_arg, "--sweep", "nope", "--paper"]).output().unwrap();
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("no sweep named `nope`"));
+}

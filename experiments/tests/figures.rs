@@ -567,7 +567,8 @@ async fn filters_name_existing_sweeps() {
     writer.close().await.unwrap();
     let out = dir.path().join("figures");
 
-    let err = render(&db, &out, &FigureOptions { sweeps: vec!["fig9".into()], paper: false }).await.unwrap_err().to_string();
+    let err =
+        render(&db, &out, &FigureOptions { sweeps: vec!["fig9".into()], paper: false }).await.unwrap_err().to_string();
     assert!(err.contains("no sweep named `fig9`") && err.contains("quickstart, fig2d_noise"), "{err}");
 
     let report = render(&db, &out, &FigureOptions { sweeps: vec!["quickstart".into()], paper: false }).await.unwrap();
@@ -625,10 +626,9 @@ async fn a_sweep_beside_the_papers_points() {
     // Stored under another name: points are found by the jobs' settings, not the sweep's name.
     insert_sweep(&mut writer, "my_own_name", &source, &jobs, |_, j| with_error(j)).await;
     // The same grid at a tenth of the budget, another learning rate and one seed.
-    let quick = source.replace("seeds = [0, 1, 2, 3]", "seeds = [0]").replace(
-        "model = { latent_ratio = 3 }",
-        "model = { latent_ratio = 3 }\ntraining = { epochs = 30, lr = 0.01 }",
-    );
+    let quick = source
+        .replace("seeds = [0, 1, 2, 3]", "seeds = [0]")
+        .replace("model = { latent_ratio = 3 }", "model = { latent_ratio = 3 }\ntraining = { epochs = 30, lr = 0.01 }");
     let quick_jobs = Sweep::parse("quick", &quick).unwrap().jobs;
     insert_sweep(&mut writer, "quick", &quick, &quick_jobs, |_, j| with_error(j)).await;
     let qs = sweep_source("quickstart");
@@ -663,9 +663,12 @@ async fn a_sweep_beside_the_papers_points() {
     assert_eq!(c.claims.len(), 36 / 2);
     for k in &c.claims {
         assert_eq!(k.model, "edae");
-        let row = |m: &str| c.rows.iter().find(|r| r.panel == k.panel && r.setting == k.setting && r.model == m).unwrap();
+        let row =
+            |m: &str| c.rows.iter().find(|r| r.panel == k.panel && r.setting == k.setting && r.model == m).unwrap();
         let (e, d) = (row("edae"), row("dae"));
-        assert!((k.ours - e.ours_mean / d.ours_mean).abs() < 1e-12 && (k.paper - e.paper_mean / d.paper_mean).abs() < 1e-12);
+        assert!(
+            (k.ours - e.ours_mean / d.ours_mean).abs() < 1e-12 && (k.paper - e.paper_mean / d.paper_mean).abs() < 1e-12
+        );
         if k.panel == "fig2a" && k.setting.contains("C10") {
             // Ours: twice the eDAE's max against the DAE's mean (of Fig. 2(a)'s points).
             assert!((k.ours - 2.0 * e.paper_max / d.paper_mean).abs() < 1e-9, "{k:?}");
