@@ -29,4 +29,15 @@ pub enum FigureError {
     Panicked(&'static str),
 }
 
+impl FigureError {
+    /// No sweep `name` in the database `db`, which holds the sweeps `held`.
+    pub(crate) fn no_sweep(name: &str, db: &std::path::Path, held: &[&str]) -> FigureError {
+        FigureError::NoSweep {
+            name: name.to_owned(),
+            db: db.to_owned(),
+            held: if held.is_empty() { "no sweeps".to_owned() } else { held.join(", ") },
+        }
+    }
+}
+
 pub type Result<T, E = FigureError> = std::result::Result<T, E>;

@@ -194,11 +194,7 @@ pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Resul
     let known: Vec<&str> = sweeps.iter().map(|s| s.name.as_str()).collect();
     for wanted in &options.sweeps {
         if !known.contains(&wanted.as_str()) {
-            return Err(FigureError::NoSweep {
-                name: wanted.clone(),
-                db: db.to_owned(),
-                held: if known.is_empty() { "no sweeps".to_owned() } else { known.join(", ") },
-            });
+            return Err(FigureError::no_sweep(wanted, db, &known));
         }
     }
     std::fs::create_dir_all(out_dir).map_err(|error| FigureError::Io {
@@ -219,21 +215,19 @@ pub async fn render(db: &Path, out_dir: &Path, options: &FigureOptions) -> Resul
 pub async fn compare_with_paper(db: &Path, sweep: &str) -> Result<paper::Comparison> {
     let pool = Db::open(db).await.map_err(FigureError::Open)?;
     let found = pool.stored_sweeps(Some(sweep)).await;
-    // Only when the sweep is missing: every sweep, to name those the database holds.
+    // Only when the sweep is missing: the sweeps' names (their job counts, not their jobs), to
+    // say what the database holds.
     let others = match &found {
-        Ok(f) if f.is_empty() => Some(pool.stored_sweeps(None).await),
+        Ok(f) if f.is_empty() => Some(pool.status(None).await),
         _ => None,
     };
     pool.close().await;
     let read = |error| FigureError::Read { path: db.to_owned(), error };
     let mut found = found.map_err(read)?;
     let Some(stored) = found.pop() else {
-        let held: Vec<String> = others.transpose().map_err(read)?.unwrap_or_default().into_iter().map(|s| s.name).collect();
-        return Err(FigureError::NoSweep {
-            name: sweep.to_owned(),
-            db: db.to_owned(),
-            held: if held.is_empty() { "no sweeps".to_owned() } else { held.join(", ") },
-        });
+        let held = others.transpose().map_err(read)?.map(|s| s.sweeps).unwrap_or_default();
+        let names: Vec<&str> = held.iter().map(|s| s.name.as_str()).collect();
+        return Err(FigureError::no_sweep(sweep, db, &names));
     };
     tokio::task::spawn_blocking(move || paper::compare(&stored)).await.map_err(|_| FigureError::Panicked("comparison"))
 }

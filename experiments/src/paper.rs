@@ -22,7 +22,7 @@ use serde_json::Value;
 
 use crate::data::{Run, decode_runs, leaves, show};
 use crate::published::same;
-pub use crate::published::{Budget, Curve, CurveStep, Point, Published, meets, published};
+pub use crate::published::{Budget, Curve, CurveStep, Point, Published, meets, published, settings};
 
 /// A setting of a point that a configuration does not have.
 #[derive(Debug)]

@@ -7,9 +7,33 @@
 use std::collections::BTreeMap;
 use std::sync::OnceLock;
 
-use dha_proto::JobResult;
+use dha_proto::{JobResult, JobSpec};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+
+/// The scalar settings of a spec by dotted path (`system.group`, `model.kind`, ...), seed
+/// left out: what [`meets`] compares with a point's settings.
+pub fn settings(spec: &JobSpec) -> BTreeMap<String, Value> {
+    fn walk(prefix: &str, value: &Value, out: &mut BTreeMap<String, Value>) {
+        match value {
+            Value::Object(map) => {
+                for (key, v) in map {
+                    let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+                    walk(&path, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_owned(), other.clone());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    if let Ok(value) = serde_json::to_value(spec) {
+        walk("", &value, &mut out);
+    }
+    out.remove("seed");
+    out
+}
 
 /// A setting's value for labels: strings bare, numbers as written, null as `-`.
 pub(crate) fn show(value: &Value) -> String {

@@ -3,32 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
-use dha_experiments::paper::published;
+use dha_experiments::paper::{meets, published, settings};
 use dha_proto::Sweep;
 use serde_json::Value;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn leaves(job: &dha_proto::JobSpec) -> std::collections::BTreeMap<String, Value> {
-    let mut out = std::collections::BTreeMap::new();
-    let value = serde_json::to_value(job).unwrap();
-    for (section, fields) in value.as_object().unwrap() {
-        if let Some(fields) = fields.as_object() {
-            for (k, v) in fields {
-                out.insert(format!("{section}.{k}"), v.clone());
-            }
-        }
-    }
-    out
-}
-
-fn same(a: &Value, b: &Value) -> bool {
-    match (a.as_f64(), b.as_f64()) {
-        (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * x.abs().max(1.0),
-        _ => a == b,
-    }
 }
 
 #[test]
@@ -49,22 +29,16 @@ fn every_public_point_is_reproduced_by_the_sweep_file_it_names() {
         let path = repo().join(file);
         let source = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let sweep = Sweep::parse(file, &source).unwrap();
-        let jobs: Vec<_> = sweep
-            .jobs
-            .iter()
-            .filter(|job| {
-                let l = leaves(job);
-                point.matching.iter().all(|(k, v)| l.get(k).is_some_and(|o| same(o, v)))
-            })
-            .collect();
+        let jobs: Vec<_> = sweep.jobs.iter().filter(|job| meets(&point.matching, &settings(job))).collect();
         assert!(!jobs.is_empty(), "{}: {file} has no job with the settings {:?}", point.label(), point.matching);
         for job in &jobs {
             assert_eq!(job.training.epochs, point.budget.epochs, "{}: {file}'s epochs", point.label());
             assert_eq!(job.training.patience, point.budget.patience, "{}: {file}'s patience", point.label());
-            let l = leaves(job);
+            let l = settings(job);
             for (key, value) in &point.case {
                 let path = dha_proto::sweep::axis_path(key).unwrap();
-                assert!(same(&l[&path], value), "{}: case {key} = {value} against {}", point.label(), l[&path]);
+                let one = [(path.clone(), value.clone())].into();
+                assert!(meets(&one, &l), "{}: case {key} = {value} against {}", point.label(), l[&path]);
             }
         }
         // As many of our seeds as the paper has runs, or more.
@@ -81,12 +55,8 @@ fn the_spot_checks_meet_paper_points_at_the_papers_budget() {
     let sweep = Sweep::parse(file, &std::fs::read_to_string(repo().join(file)).unwrap()).unwrap();
     assert!(sweep.jobs.len() >= 12);
     for job in &sweep.jobs {
-        let l = leaves(job);
-        let points: Vec<_> = published()
-            .points
-            .iter()
-            .filter(|p| p.matching.iter().all(|(k, v)| l.get(k).is_some_and(|o| same(o, v))))
-            .collect();
+        let l = settings(job);
+        let points: Vec<_> = published().points.iter().filter(|p| meets(&p.matching, &l)).collect();
         assert!(!points.is_empty(), "spot check {l:?} meets no paper point");
         for p in points {
             assert_eq!(

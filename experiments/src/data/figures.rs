@@ -7,11 +7,11 @@ use dha_proto::sweep::short_name;
 use dha_proto::{ModelKind, Sweep};
 use serde_json::Value;
 
-use super::overlay;
 use super::grouping::{Run, describe_run, group, note_extra, representative, show};
 use super::labels::{
     capitalise, file_safe, metric_label, metric_value, seconds, seeds_line, series_name, summarise, unit, x_label,
 };
+use super::overlay;
 use super::spec::{BarsChart, Body, EigenChart, EnergyChart, FigureSpec, LinesChart, MainFigure, SeriesLine};
 use super::stats::{Band, stat};
 
@@ -57,7 +57,9 @@ pub(crate) fn axis_figure(
         series.push(SeriesLine { label: g.label.clone(), style: g.style, points, published: false });
     }
     let published: Vec<SeriesLine> = match paper {
-        Some(prefer) => grouping.groups.iter().filter_map(|g| overlay::point_series(g, &position, metric, prefer)).collect(),
+        Some(prefer) => {
+            grouping.groups.iter().filter_map(|g| overlay::point_series(g, &position, metric, prefer)).collect()
+        }
         None => Vec::new(),
     };
     let drawn_paper = !published.is_empty();

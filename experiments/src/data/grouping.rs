@@ -19,31 +19,7 @@ pub(crate) struct Run {
     pub leaves: BTreeMap<String, Value>,
 }
 
-/// The scalar settings of a spec by dotted path (`system.group`, `model.kind`, ...), seed
-/// left out.
-pub(crate) fn leaves(spec: &JobSpec) -> BTreeMap<String, Value> {
-    fn walk(prefix: &str, value: &Value, out: &mut BTreeMap<String, Value>) {
-        match value {
-            Value::Object(map) => {
-                for (key, v) in map {
-                    let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
-                    walk(&path, v, out);
-                }
-            }
-            other => {
-                out.insert(prefix.to_owned(), other.clone());
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    if let Ok(value) = serde_json::to_value(spec) {
-        walk("", &value, &mut out);
-    }
-    out.remove("seed");
-    out
-}
-
-pub(crate) use crate::published::show;
+pub(crate) use crate::published::{settings as leaves, show};
 
 /// One series of runs, grouped by every setting that tells configurations apart except x.
 #[derive(Debug)]

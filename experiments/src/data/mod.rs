@@ -96,7 +96,10 @@ pub(crate) fn plan(stored: &StoredSweep, paper: bool) -> Plan {
         "horizon" => horizon_figure(&sweep, &runs, band, paper, &mut notes),
         "observables" => {
             if paper {
-                notes.push("the paper's per-observable errors are not drawn on bars: `dha compare --paper` lists them".to_owned());
+                notes.push(
+                    "the paper's per-observable errors are not drawn on bars: `dha compare --paper` lists them"
+                        .to_owned(),
+                );
             }
             observables_figure(&sweep, &runs, band, &metric, &mut notes)
         }
