@@ -243,7 +243,8 @@ unsafe fn dpbf16_loop(iters: usize) -> f32 {
     let (x, y) = std::hint::black_box((1e-3f32, 0.5f32));
     let a: __m512bh = _mm512_cvtne2ps_pbh(_mm512_set1_ps(x), _mm512_set1_ps(-x));
     let b: __m512bh = _mm512_cvtne2ps_pbh(_mm512_set1_ps(y), _mm512_set1_ps(y));
-    let mut acc = [_mm512_setzero_ps(); 16];
+    // Distinct starts, so that no compiler can merge equal chains into one.
+    let mut acc: [__m512; 16] = std::array::from_fn(|i| _mm512_set1_ps(y * i as f32));
     for _ in 0..iters {
         for c in acc.iter_mut() {
             *c = _mm512_dpbf16_ps(*c, a, b);

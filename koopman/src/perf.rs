@@ -87,7 +87,8 @@ pub fn matmul_gflops_bf16(isa: crate::bf16::Isa, seconds: f64) -> f64 {
 }
 
 /// This core's register-only peaks in GFLOP/s, the limit any product here can reach: f32 fused
-/// multiply-adds ([`crate::nn::f32_register_peak_gflops`]) and, on AVX-512 BF16,
+/// multiply-adds ([`crate::nn::f32_register_peak_gflops`], as many chains as the instruction
+/// set's register file holds: [`crate::nn::f32_fitted_chains`]) and, on AVX-512 BF16,
 /// `VDPBF16PS` ([`crate::bf16::register_peak_gflops`]; `None` without it). The best of 7 runs
 /// of 4 million rounds each, on the calling thread.
 pub fn register_peaks() -> (f64, Option<f64>) {

@@ -4,6 +4,7 @@
 //!   on loopback and the real SQLite writer;
 //! - [`soak`]: worker and coordinator processes killed and restarted during a sweep;
 //! - [`train`]: one training step at the paper's sizes;
+//! - [`peaks`]: the core's register-only peaks per instruction set and FMA chain count;
 //! - [`products`]: each of its matrix products in f32 and bf16, and which one the bf16 rule picks;
 //! - [`checkpoint`]: what checkpoints cost a training job;
 //! - [`dashboard`]: the dashboard's answers on a big database;
@@ -13,6 +14,7 @@ mod checkpoint;
 mod dashboard;
 mod estimate;
 mod orchestrator;
+mod peaks;
 mod products;
 mod soak;
 mod train;
@@ -42,6 +44,10 @@ pub enum BenchWhat {
     /// f32 and in bf16 at its own sizes: where bf16 pays on this CPU, and whether the rule
     /// that `precision = "bf16"` follows picks the faster one
     Products(products::ProductsBenchArgs),
+    /// This core's register-only f32 and bf16 peaks (the limit every share of the peak is
+    /// measured against) on each instruction set it runs and at each number of independent FMA
+    /// chains, the fitted count marked
+    Peaks(peaks::PeaksBenchArgs),
     /// Worker processes killed and restarted at random (and the coordinator once) during a
     /// sweep of no-op jobs with metric points: jobs lost, duplicated, points missing, the
     /// coordinator's memory, and `dha status` latency with many jobs in the database
@@ -69,6 +75,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Ingest(a) => runtime(4)?.block_on(orchestrator::ingest(a)),
         BenchWhat::Train(a) => train::bench_train(a),
         BenchWhat::Products(a) => products::bench_products(a),
+        BenchWhat::Peaks(a) => peaks::bench_peaks(a),
         BenchWhat::Soak(a) => runtime(4)?.block_on(soak::soak(a)),
         BenchWhat::Dashboard(a) => dashboard::bench_dashboard(a),
         BenchWhat::Checkpoint(a) => checkpoint::checkpoint(a),

@@ -413,30 +413,78 @@ pub fn isa_name() -> &'static str {
 }
 
 /// This core's register-only f32 rate in GFLOP/s on the instruction set of [`isa_name`]: fused
-/// multiply-adds on 16 independent vector accumulators, no memory operands, `iters` times each.
-/// The upper limit of any f32 product here, for comparison with faer's measured product rate.
+/// multiply-adds on independent vector accumulators ([`fitted_chains`] of them), no memory
+/// operands, `iters` times each. The upper limit of any f32 product here, for comparison with
+/// faer's measured product rate.
 pub fn register_peak_gflops(iters: usize) -> f64 {
-    let start = std::time::Instant::now();
-    let sink = Arch::new().dispatch(FmaLoop { iters });
-    let seconds = start.elapsed().as_secs_f64();
-    std::hint::black_box(sink);
-    2.0 * 16.0 * sink.1 as f64 * iters as f64 / seconds / 1e9
+    register_peak_gflops_on(isa_name(), None, iters).expect("this CPU runs its own instruction set")
 }
 
-/// `iters` rounds of 16 independent FMAs; returns the sum of the accumulators' lanes (so that
+/// Independent accumulators the register-only loop keeps on `isa`: as many as its vector
+/// register file holds beside the two operands and two spares, at most 16 (enough to cover the
+/// FMA latency times the FMA pipes of every x86 core so far: 4 cycles x 2 pipes needs 8, Zen 3's
+/// 5 x 2 needs 10). AVX-512 has 32 zmm registers: 16 chains. AVX2 (and scalar SSE) has 16 ymm
+/// (xmm) registers: 12 chains; 16 chains there need 18 registers, so the loop spills to the
+/// stack and reads about 55% of the real peak (measured on Zen 3: 56.6-57.6 GFLOP/s against
+/// 102.4-102.7 of a C loop of 12 chains; on Zen 5's AVX2 path the same; see koopman/BENCHMARKS.md).
+pub fn fitted_chains(isa: &str) -> usize {
+    let registers = match isa {
+        "avx512" => 32,
+        // x86's AVX2 and SSE; aarch64's NEON has 32 but its loop here is the scalar one.
+        _ => 16,
+    };
+    (registers - 4).min(16)
+}
+
+/// The register-only f32 rate on the instruction set `isa` (`avx512`, `avx2` or `scalar`) with
+/// `chains` accumulators (default [`fitted_chains`]; one of 4, 8, 10, 12, 14, 16, 20, 24), or
+/// `None` when this CPU cannot run `isa` or `chains` is not one of those. For checking the fit:
+/// `dha bench peaks` prints the rate at every chain count beside the fitted one.
+pub fn register_peak_gflops_on(isa: &str, chains: Option<usize>, iters: usize) -> Option<f64> {
+    let chains = chains.unwrap_or_else(|| fitted_chains(isa));
+    let start = std::time::Instant::now();
+    let sink = match isa {
+        #[cfg(target_arch = "x86_64")]
+        "avx512" => fma_loop(pulp::x86::V4::try_new()?, chains, iters)?,
+        #[cfg(target_arch = "x86_64")]
+        "avx2" => fma_loop(pulp::x86::V3::try_new()?, chains, iters)?,
+        "scalar" => fma_loop(pulp::Scalar::new(), chains, iters)?,
+        _ => return None,
+    };
+    let seconds = start.elapsed().as_secs_f64();
+    std::hint::black_box(sink);
+    Some(2.0 * (chains * sink.1) as f64 * iters as f64 / seconds / 1e9)
+}
+
+/// [`FmaLoop`] of `chains` accumulators on `s` (`None`: not a supported count).
+fn fma_loop<S: Simd>(s: S, chains: usize, iters: usize) -> Option<(f32, usize)> {
+    macro_rules! chains {
+        ($($n:literal)*) => {
+            match chains {
+                $($n => Some(s.vectorize(FmaLoop::<$n> { iters })),)*
+                _ => None,
+            }
+        };
+    }
+    chains!(4 8 10 12 14 16 20 24)
+}
+
+/// `iters` rounds of `N` independent FMAs; returns the sum of the accumulators' lanes (so that
 /// nothing is optimised away) and the lanes of a vector.
-struct FmaLoop {
+struct FmaLoop<const N: usize> {
     iters: usize,
 }
 
-impl WithSimd for FmaLoop {
+impl<const N: usize> WithSimd for FmaLoop<N> {
     type Output = (f32, usize);
     #[inline(always)]
     fn with_simd<S: Simd>(self, s: S) -> (f32, usize) {
         // Operands the compiler cannot see, so it cannot fold the rounds.
         let (x, y) = std::hint::black_box((0.999_f32, 1e-3_f32));
         let (a, b) = (s.splat_f32s(x), s.splat_f32s(y));
-        let mut acc = [s.splat_f32s(0.0); 16];
+        // Distinct starts: chains that start equal compute equal values, which a compiler may
+        // merge into one chain (gcc does, in the C loop of koopman/bench/peak.c).
+        let mut acc: [S::f32s; N] = std::array::from_fn(|i| s.splat_f32s(y * i as f32));
         for _ in 0..self.iters {
             for c in acc.iter_mut() {
                 *c = s.mul_add_f32s(a, *c, b);
@@ -446,3 +494,22 @@ impl WithSimd for FmaLoop {
         (s.reduce_sum_f32s(total), S::F32_LANES)
     }
 }
+
+#[cfg(test)]
+mod peak_tests {
+    use super::*;
+
+    #[test]
+    fn the_peak_loop_keeps_as_many_chains_as_the_register_file_holds() {
+        // 32 zmm registers: 16 chains; 16 ymm (or xmm) registers: 12 chains beside the operands.
+        assert_eq!(fitted_chains("avx512"), 16);
+        assert_eq!(fitted_chains("avx2"), 12);
+        assert_eq!(fitted_chains("scalar"), 12);
+        // Counts the loop is not compiled for, and instruction sets that do not exist, are refused.
+        assert_eq!(register_peak_gflops_on("avx2", Some(13), 1), None);
+        assert_eq!(register_peak_gflops_on("sse9", None, 1), None);
+        let here = register_peak_gflops_on(isa_name(), None, 1 << 10).expect("this CPU runs its own instruction set");
+        assert!(here.is_finite() && here > 0.0, "{here}");
+    }
+}
+
