@@ -62,6 +62,9 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Threads for the matrix products (1: sequential). No number depends on it.
     pub threads: usize,
+    /// Threads the caller may lend the run beyond `threads` while it trains (none by default).
+    /// No number depends on them either.
+    pub extra_threads: crate::par::ExtraThreads,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -102,7 +105,13 @@ impl TrainConfig {
     /// The training of a job: its `training` section, the latent weight of its `model`
     /// section, its seed.
     pub fn of(model: &ModelSpec, training: &TrainingSpec, seed: u64, threads: usize) -> TrainConfig {
-        TrainConfig { hyper: training.clone(), latent_weight: model.latent_weight, seed, threads }
+        TrainConfig {
+            hyper: training.clone(),
+            latent_weight: model.latent_weight,
+            seed,
+            threads,
+            extra_threads: Default::default(),
+        }
     }
 
     /// The parallelism of the matrix products.

@@ -21,12 +21,53 @@ use rayon::prelude::*;
 use crate::error::KoopmanError;
 use crate::hooks::{EpochReport, Flow, Hooks, Progress};
 
-/// The threads a job runs on.
 /// The parallelism of the matrix products on `threads` threads (1: sequential).
 pub fn parallelism(threads: usize) -> Par {
     if threads <= 1 { Par::Seq } else { Par::rayon(threads) }
 }
 
+/// Threads a running job may use beyond its own, granted and taken back by its caller while it
+/// runs: a worker lends a job the idle cores of its machine, so that a sweep's last jobs do not
+/// run on one core while the others wait. The training loop reads the grant at every batch
+/// boundary and validation check; no number depends on it (see the module documentation).
+///
+/// Clones share the grant. The default lends nothing.
+#[derive(Clone, Debug, Default)]
+pub struct ExtraThreads {
+    max: usize,
+    granted: std::sync::Arc<AtomicUsize>,
+}
+
+impl ExtraThreads {
+    /// Up to `max` extra threads, none granted yet.
+    pub fn new(max: usize) -> ExtraThreads {
+        ExtraThreads { max, granted: Default::default() }
+    }
+
+    /// The most that can be granted: the job's pool has this many threads beyond its own.
+    pub fn max(&self) -> usize {
+        self.max
+    }
+
+    /// Grants `n` extra threads (at most [`ExtraThreads::max`]) from the next batch on.
+    pub fn grant(&self, n: usize) {
+        self.granted.store(n.min(self.max), Ordering::Relaxed);
+    }
+
+    /// The extra threads granted now.
+    pub fn granted(&self) -> usize {
+        self.granted.load(Ordering::Relaxed).min(self.max)
+    }
+}
+
+/// Equal when they may grant as much: the grant is the caller's state, not configuration.
+impl PartialEq for ExtraThreads {
+    fn eq(&self, other: &ExtraThreads) -> bool {
+        self.max == other.max
+    }
+}
+
+/// The threads a job runs on.
 #[derive(Debug)]
 pub struct Threads {
     pool: Option<rayon::ThreadPool>,
@@ -36,26 +77,44 @@ pub struct Threads {
 impl Threads {
     /// `count` threads (1: the calling thread alone; 0 is an error).
     pub fn new(count: usize) -> Result<Threads, KoopmanError> {
+        Threads::with_spare(count, 0)
+    }
+
+    /// `count` threads and a pool of `spare` more that [`ExtraThreads`] can lend the job (a pool
+    /// of `count + spare`; the calling thread alone for `1 + 0`). The job's own threads are warmed
+    /// up now; a spare one allocates its packing buffer in its first product.
+    pub fn with_spare(count: usize, spare: usize) -> Result<Threads, KoopmanError> {
         if count == 0 {
             return Err(KoopmanError::config("threads", "must be at least 1"));
         }
-        let pool = if count == 1 {
+        let size = count + spare;
+        let pool = if size == 1 {
             None
         } else {
             Some(
                 rayon::ThreadPoolBuilder::new()
-                    .num_threads(count)
+                    .num_threads(size)
                     .thread_name(|i| format!("koopman-{i}"))
                     .build()
-                    .map_err(|e| KoopmanError::Numerics(format!("cannot start {count} threads: {e}")))?,
+                    .map_err(|e| KoopmanError::Numerics(format!("cannot start {size} threads: {e}")))?,
             )
         };
         let threads = Threads { pool, count };
         // faer's x86 kernels allocate a thread-local packing buffer (the size of the L3 cache) in
         // a thread's first product. Do that now on every pool thread, or a thread that happened to
-        // sit out the warm-up steps would allocate in a later training step.
-        if threads.pool.is_some() {
-            threads.on_each_thread(crate::nn::mat::warm_up_thread);
+        // sit out the warm-up steps would allocate in a later training step. Spare threads are
+        // not warmed: most never run (they would hold an L3-sized buffer each for nothing).
+        if let Some(pool) = &threads.pool {
+            if spare == 0 {
+                threads.on_each_thread(crate::nn::mat::warm_up_thread);
+            } else {
+                let warmed = AtomicUsize::new(0);
+                pool.broadcast(|_| {
+                    if warmed.fetch_add(1, Ordering::Relaxed) < count {
+                        crate::nn::mat::warm_up_thread();
+                    }
+                });
+            }
         }
         Ok(threads)
     }

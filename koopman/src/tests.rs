@@ -372,6 +372,7 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
             latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
             seed,
             threads: 1,
+            extra_threads: Default::default(),
         },
     }
 }
@@ -475,6 +476,33 @@ fn results_do_not_depend_on_the_thread_count() {
             v
         };
         assert_eq!(bits(&a), bits(&b), "{kind:?} {precision}: 1 and 2 threads differ");
+        // Threads lent and taken back while it trains (a worker lending its machine's idle
+        // cores): 0, 1 or 2 extra threads, changed at every poll and after every epoch.
+        let mut lent = one.clone();
+        lent.train.extra_threads = crate::par::ExtraThreads::new(2);
+        let extra = lent.train.extra_threads.clone();
+        let polls = std::cell::Cell::new(0usize);
+        let (mut granted, mut seen) = (Vec::new(), std::collections::BTreeSet::new());
+        let toggle = || {
+            polls.set(polls.get() + 1);
+            extra.grant(polls.get() % 3);
+            false
+        };
+        let mut on_epoch_lent = |r: &crate::EpochReport| {
+            extra.grant(r.epoch as usize % 3);
+            granted.push(extra.granted());
+            Flow::Continue
+        };
+        let c = crate::run_on(
+            &data,
+            &lent,
+            &mut Hooks { on_epoch: &mut on_epoch_lent, cancelled: &toggle },
+            Checkpointing::default(),
+        )
+        .unwrap();
+        seen.extend(granted);
+        assert_eq!(seen.into_iter().collect::<Vec<_>>(), [0, 1, 2], "every grant was in force at some epoch");
+        assert_eq!(bits(&a), bits(&c), "{kind:?} {precision}: threads lent while training changed a number");
     }
 }
 
@@ -878,6 +906,7 @@ pub(crate) fn reference_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfi
             latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
             seed,
             threads: 1,
+            extra_threads: Default::default(),
         },
     }
 }

@@ -514,6 +514,7 @@ fn run_config() -> RunConfig {
             latent_weight: 0.1,
             seed: 4,
             threads: 1,
+            extra_threads: Default::default(),
         },
     }
 }

@@ -21,7 +21,6 @@ pub use step::*;
 
 use std::time::Instant;
 
-use faer::Par;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -93,8 +92,8 @@ pub fn train_with<T: Real>(
     hooks: &mut Hooks<'_>,
     checkpoints: Checkpointing<'_>,
 ) -> Result<Trained<T>, KoopmanError> {
-    let threads = Threads::new(config.threads)?;
-    threads.run_with_hooks(hooks, |progress, par| train_loop(model, data, config, (progress, checkpoints), par))
+    let threads = Threads::with_spare(config.threads, config.extra_threads.max())?;
+    threads.run_with_hooks(hooks, |progress, _| train_loop(model, data, config, (progress, checkpoints)))
 }
 
 fn train_loop<T: Real>(
@@ -102,9 +101,10 @@ fn train_loop<T: Real>(
     TrainingData { train, val, augment }: TrainingData<'_, T>,
     config: &TrainConfig,
     (progress, checkpoints): (&mut dyn Progress, Checkpointing<'_>),
-    par: Par,
 ) -> Result<Trained<T>, KoopmanError> {
     let start = Instant::now();
+    // The job's threads and those lent to it now: read at every batch and validation check.
+    let par = || crate::par::parallelism(config.threads + config.extra_threads.granted());
     let latent_weight = config.latent_weight;
     let mut validation_seconds = 0.0;
     let h = config.hyper.horizon;
@@ -240,7 +240,7 @@ fn train_loop<T: Real>(
                 &mut params,
                 (train, chunk),
                 StepOptions { latent_weight, transform: g },
-                par,
+                par(),
             );
             if !loss.total.is_finite() {
                 return Err(KoopmanError::Diverged { epoch, what: "training loss", value: loss.total });
@@ -266,7 +266,7 @@ fn train_loop<T: Real>(
                 return Err(KoopmanError::Cancelled);
             }
             let checked = Instant::now();
-            let parts = window_loss(model, &params, val, latent_weight, &mut eval, par);
+            let parts = window_loss(model, &params, val, latent_weight, &mut eval, par());
             validation_seconds += checked.elapsed().as_secs_f64();
             let v = parts.total;
             if !v.is_finite() {
