@@ -34,6 +34,11 @@ pub struct RunArgs {
     /// Threads each job uses (never changes a job's numbers)
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = crate::cli::num::positive)]
     pub threads_per_job: usize,
+    /// Threads a job may reach when cores are idle (a sweep's last jobs; `dha worker
+    /// --max-threads-per-job`). Default: the machine's cores, at most 8; `--threads-per-job`'s
+    /// value turns lending off
+    #[arg(long, value_name = "N", value_parser = crate::cli::num::positive)]
+    pub max_threads_per_job: Option<usize>,
     #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::cli::data_dir::HELP)]
     pub data_dir: Option<PathBuf>,
     /// Directory for the sweep's figures (PNG, SVG, index.html), written at the end
@@ -168,7 +173,10 @@ async fn drive(cluster: &LocalCluster, args: &RunArgs, launch: Launch<'_>) -> an
             args.threads_per_job.to_string(),
             "--data-dir".to_owned(),
             crate::cli::data_dir::resolve(args.data_dir.as_deref()).display().to_string(),
-        ],
+        ]
+        .into_iter()
+        .chain(args.max_threads_per_job.map(|n| format!("--max-threads-per-job={n}")))
+        .collect(),
         log: "warn".to_owned(),
     };
     let mut workers = cluster.spawn_workers(args.workers, &worker)?;

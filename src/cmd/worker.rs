@@ -27,6 +27,17 @@ pub struct WorkerArgs {
     /// about 1.9x faster, 2 jobs on 1 thread each 2x)
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = crate::cli::num::positive)]
     pub threads_per_job: usize,
+    /// Threads a training job may reach when the machine has idle cores: the workers of a
+    /// machine lend each other the threads of their idle slots, so that a sweep's last jobs
+    /// do not run on one core each while the others wait (threads join and leave at batch
+    /// boundaries; no number depends on them). Default: the machine's cores, at most 8;
+    /// `--threads-per-job`'s value turns it off
+    #[arg(long, value_name = "N", value_parser = crate::cli::num::positive)]
+    pub max_threads_per_job: Option<usize>,
+    /// The directory through which the workers of this machine lend each other idle cores
+    /// (default: $XDG_RUNTIME_DIR/dha/cores, else a per-user one in the temporary directory)
+    #[arg(long, value_name = "DIR")]
+    pub cores_dir: Option<PathBuf>,
     #[arg(long, value_name = "DIR", env = "DHA_DATA_DIR", help = crate::cli::data_dir::HELP)]
     pub data_dir: Option<PathBuf>,
     /// Outcomes are kept here until the coordinator acknowledges them (default:
@@ -88,6 +99,8 @@ pub fn worker(args: &WorkerArgs) -> anyhow::Result<()> {
         worker_id: args.worker_id.clone().unwrap_or_else(WorkerConfig::default_worker_id),
         slots,
         threads_per_job: args.threads_per_job,
+        max_threads_per_job: args.max_threads_per_job.unwrap_or(cores.min(8)).max(args.threads_per_job),
+        cores_dir: Some(args.cores_dir.clone().unwrap_or_else(dha_worker::cores::Cores::default_dir)),
         data_dir: crate::cli::data_dir::resolve(args.data_dir.as_deref()),
         metric_batch: args.metric_batch,
         metric_flush: Duration::from_millis(args.metric_flush_ms),

@@ -11,6 +11,7 @@
 //! comes in leases.
 
 pub mod caps;
+pub mod cores;
 pub mod rpc;
 pub mod run;
 pub mod spool;

@@ -5,11 +5,12 @@
 //!
 //! Tasks: the lease loop (this function), one task per job (with a metric forwarder next to
 //! its blocking thread), one delivery task per outcome, and the renewal task. They stop on the
-//! shutdown signal (a `watch` channel).
+//! shutdown signal (a `watch` channel). Beside them a thread lends the threads of idle slots to
+//! the machine's running jobs and borrows idle threads for this worker's ([`crate::cores`]).
 
 use std::collections::HashMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -41,6 +42,12 @@ pub struct WorkerConfig {
     pub slots: usize,
     /// Threads each job may use.
     pub threads_per_job: usize,
+    /// Threads a training job may reach with the idle cores of its machine lent to it
+    /// ([`crate::cores`]); at most `threads_per_job` turns lending off for this worker's jobs.
+    pub max_threads_per_job: usize,
+    /// The machine's loan directory, shared by its workers (`None`: this worker neither lends
+    /// its idle slots' threads nor borrows any).
+    pub cores_dir: Option<PathBuf>,
     /// Datasets (`mini_cheetah/<terrain>/*.npy`).
     pub data_dir: PathBuf,
     /// The spool root; this worker uses `<spool>/<worker_id>`.
@@ -102,6 +109,8 @@ struct Running {
     /// Set on shutdown when the job checkpoints: it saves one at its next batch boundary and
     /// stops (`None`: it is stopped through `cancel` at once).
     preempt: Option<Arc<AtomicBool>>,
+    /// The threads lent to a training job (`None`: an attempt being delivered, a no-op job).
+    extra: Option<dha_koopman::par::ExtraThreads>,
 }
 
 struct Shared {
@@ -146,6 +155,7 @@ impl Shared {
                     cancel: Arc::new(AtomicBool::new(false)),
                     revoked: AtomicBool::new(false),
                     preempt: None,
+                    extra: None,
                 })
             });
         }
@@ -242,6 +252,16 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
     info!(slots = config.slots, lease_ms = ack.lease_ms, spool = %spool.dir().display(), "worker ready");
 
     let slots = Arc::new(Semaphore::new(config.slots.max(1)));
+    let cores = match &config.cores_dir {
+        Some(dir) => match crate::cores::Cores::open(dir, &config.worker_id) {
+            Ok(c) => Some(c),
+            Err(e) => {
+                warn!(dir = %dir.display(), error = %e, "cannot use the machine's loan directory: idle cores are not lent");
+                None
+            }
+        },
+        None => None,
+    };
     let shared = Arc::new(Shared {
         config,
         session,
@@ -260,6 +280,9 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
         spawn_delivery(&shared, &deliveries, entry, None);
     }
     let renewer = tokio::spawn(renew_loop(shared.clone(), Duration::from_millis(ack.renew_every_ms.max(20))));
+    // Slots asking the coordinator for jobs: idle until it answers.
+    let asking = Arc::new(AtomicUsize::new(0));
+    let lending = cores.map(|cores| Lending::start(cores, shared.clone(), slots.clone(), asking.clone()));
 
     let mut backoff = Duration::from_millis(100);
     'lease: loop {
@@ -271,12 +294,15 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
         while let Ok(p) = slots.clone().try_acquire_owned() {
             permits.push(p);
         }
+        asking.store(permits.len(), Ordering::Relaxed);
         let req = LeaseRequest { worker_id: shared.config.worker_id.clone(), max_jobs: permits.len() as u32 };
         let lease_key = shared.config.keys.lease();
         let grant: Result<LeaseGrant, RpcError> = tokio::select! {
             r = request(&shared.session, &lease_key, &req, RPC_TIMEOUT) => r,
             _ = shutdown.changed() => break,
         };
+        // The permits are held by granted jobs or about to be dropped: counted as they are.
+        asking.store(0, Ordering::Relaxed);
         match grant {
             Ok(grant) => {
                 backoff = Duration::from_millis(100);
@@ -378,6 +404,9 @@ async fn run_inner(config: WorkerConfig, mut shutdown: watch::Receiver<bool>) ->
     }
     renewer.abort();
     let _ = renewer.await;
+    if let Some(lending) = lending {
+        lending.stop();
+    }
     drop(publisher);
     drop(token);
     if tokio::time::timeout(Duration::from_secs(3), shared.session.close()).await.is_err() {
@@ -535,10 +564,15 @@ async fn run_job(
         dha_proto::SystemSpec::Noop { .. } => lease.spec.training.checkpoint_every.is_some_and(|e| e > 0),
         _ => lease.spec.training.checkpoint_every() > 0,
     };
+    let training = !matches!(lease.spec.system, dha_proto::SystemSpec::Noop { .. });
+    let spare = shared.config.max_threads_per_job.saturating_sub(shared.config.threads_per_job.max(1));
+    let extra = (training && spare > 0 && shared.config.cores_dir.is_some())
+        .then(|| dha_koopman::par::ExtraThreads::new(spare));
     let control = Arc::new(Running {
         cancel: Arc::new(AtomicBool::new(*shared.shutdown.borrow())),
         revoked: AtomicBool::new(false),
         preempt: checkpoints.then(|| Arc::new(AtomicBool::new(false))),
+        extra: extra.clone(),
     });
     if let Ok(mut running) = shared.running.lock() {
         running.insert(key, control.clone());
@@ -600,6 +634,7 @@ async fn run_job(
     let ctx = ExecContext {
         data_dir: shared.config.data_dir.clone(),
         threads: shared.config.threads_per_job.max(1),
+        extra_threads: extra.unwrap_or_default(),
         cancel: control.cancel.clone(),
         checkpoints: plan,
         dataset: None,
@@ -1036,5 +1071,84 @@ async fn renew_loop(shared: Arc<Shared>, every: Duration) {
             }
             Err(e) => debug!(error = %e, "renewal not answered; the jobs go on"),
         }
+    }
+}
+
+/// The thread that lends this worker's idle slots' threads to the machine's running jobs and
+/// borrows idle threads for its own ([`crate::cores`]), every [`Lending::EVERY`].
+struct Lending {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Lending {
+    const EVERY: Duration = Duration::from_millis(50);
+
+    fn start(
+        mut cores: crate::cores::Cores,
+        shared: Arc<Shared>,
+        slots: Arc<Semaphore>,
+        asking: Arc<AtomicUsize>,
+    ) -> Lending {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let span = tracing::Span::current();
+        let thread = std::thread::Builder::new()
+            .name("lending".into())
+            .spawn(move || {
+                let _span = span.enter();
+                let per_slot = shared.config.threads_per_job.max(1);
+                let mut loans: HashMap<AttemptRef, Vec<crate::cores::Loan>> = HashMap::new();
+                let mut taken = std::collections::HashSet::new();
+                let mut warned = false;
+                while !flag.load(Ordering::Relaxed) {
+                    let idle = slots.available_permits() + asking.load(Ordering::Relaxed);
+                    let jobs: Vec<(AttemptRef, dha_koopman::par::ExtraThreads)> = shared
+                        .running
+                        .lock()
+                        .map(|m| m.iter().filter_map(|(k, r)| Some((*k, r.extra.clone()?))).collect())
+                        .unwrap_or_default();
+                    let mut result = cores.lend(idle * per_slot);
+                    loans.retain(|key, held| {
+                        let running = jobs.iter().any(|(k, _)| k == key);
+                        if !running {
+                            let _ = cores.borrow(held, 0, &mut taken);
+                        }
+                        running
+                    });
+                    for (key, extra) in &jobs {
+                        let held = loans.entry(*key).or_default();
+                        result = result.and(cores.borrow(held, extra.max(), &mut taken));
+                        if held.len() != extra.granted() {
+                            debug!(
+                                job_id = key.job_id,
+                                attempt = key.attempt,
+                                threads = per_slot + held.len(),
+                                "threads lent to the job"
+                            );
+                            extra.grant(held.len());
+                        }
+                    }
+                    match result {
+                        Err(e) if !warned => {
+                            warn!(error = %e, "lending idle cores failed; trying on");
+                            warned = true;
+                        }
+                        _ => {}
+                    }
+                    std::thread::sleep(Self::EVERY);
+                }
+                for (_, mut held) in loans {
+                    let _ = cores.borrow(&mut held, 0, &mut taken);
+                }
+            })
+            .expect("a thread for lending idle cores");
+        Lending { stop, thread }
+    }
+
+    /// Stops lending and borrowing: this worker's loans are recalled.
+    fn stop(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        let _ = self.thread.join();
     }
 }

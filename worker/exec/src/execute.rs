@@ -28,6 +28,9 @@ pub struct ExecContext {
     pub data_dir: PathBuf,
     /// Threads the job may use for its matrix products.
     pub threads: usize,
+    /// Threads lent to the job while it trains, beyond `threads` (a worker lends it its
+    /// machine's idle cores: [`dha_koopman::par::ExtraThreads`]). None by default.
+    pub extra_threads: dha_koopman::par::ExtraThreads,
     /// Set to stop the job early (lease revoked, shutdown); the job then fails with
     /// [`JobFailure::interrupted`].
     pub cancel: Arc<AtomicBool>,
@@ -135,6 +138,7 @@ impl ExecContext {
         ExecContext {
             data_dir,
             threads: threads.max(1),
+            extra_threads: Default::default(),
             cancel: Arc::new(AtomicBool::new(false)),
             checkpoints: None,
             dataset: None,
@@ -281,7 +285,10 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
     Ok(RunConfig {
         system,
         model: ModelConfig::of(&spec.model, state_dim),
-        train: TrainConfig::of(&spec.model, &spec.training, spec.seed, ctx.threads),
+        train: TrainConfig {
+            extra_threads: ctx.extra_threads.clone(),
+            ..TrainConfig::of(&spec.model, &spec.training, spec.seed, ctx.threads)
+        },
     })
 }
 
