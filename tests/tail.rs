@@ -81,12 +81,10 @@ fn the_idle_workers_core_goes_to_the_last_job_and_comes_back_and_no_number_chang
     // The job's numbers do not depend on the threads it was lent: `dha train`, one thread.
     let results = c.results_json(&["--sweep", "long"]);
     let lent = &results[0]["result"];
-    let job = format!(
-        r#"{{"system": {{"kind": "linear", "group": "C5", "state_dim": 20, "noise_level": 2, "train_ratio": 1.0}},
-            "model": {{"kind": "dae", "latent_ratio": 2, "hidden": 64}},
-            "training": {{"epochs": 60, "patience": 60}}, "seed": 0}}"#
-    );
-    let job_file = c.write("job.json", &job);
+    let job = r#"{"system": {"kind": "linear", "group": "C5", "state_dim": 20, "noise_level": 2, "train_ratio": 1.0},
+        "model": {"kind": "dae", "latent_ratio": 2, "hidden": 64},
+        "training": {"epochs": 60, "patience": 60}, "seed": 0}"#;
+    let job_file = c.write("job.json", job);
     let result_file = c.dir.path().join("result.json");
     let out = Command::new(DHA)
         .args(["train", job_file.to_str().unwrap(), "--threads", "1", "--out", result_file.to_str().unwrap()])

@@ -63,11 +63,44 @@ impl Cores {
         // Unique among the processes of the machine, live or dead: the process and the time.
         let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
         let id = format!("{:x}{:x}", std::process::id(), nanos);
-        let path = dir.join(format!("alive-{id}"));
-        let mut alive = File::options().create_new(true).write(true).open(&path)?;
+        // Locked under a name no other worker reads, then renamed into place: an `alive` file
+        // is never seen unlocked while its worker lives (the lock stays with the open file).
+        let hidden = dir.join(format!(".alive-{id}"));
+        let mut alive = File::options().create_new(true).write(true).open(&hidden)?;
         alive.try_lock().map_err(io::Error::other)?;
         writeln!(alive, "{worker_id}")?;
-        Ok(Cores { dir: dir.to_owned(), id, _alive: alive, lent: 0 })
+        fs::rename(&hidden, dir.join(format!("alive-{id}")))?;
+        let cores = Cores { dir: dir.to_owned(), id, _alive: alive, lent: 0 };
+        cores.clear_the_dead()?;
+        Ok(cores)
+    }
+
+    /// Removes the files of workers killed without cleaning up (their `alive` lock is free):
+    /// their loans and their `alive` file, so that the directory does not grow with each one.
+    fn clear_the_dead(&self) -> io::Result<()> {
+        let mut dead = Vec::new();
+        for entry in fs::read_dir(&self.dir)? {
+            let name = entry?.file_name();
+            let Some(id) = name.to_str().and_then(|n| n.strip_prefix("alive-")) else { continue };
+            if id != self.id && !self.lender_alive(id) {
+                dead.push(id.to_owned());
+            }
+        }
+        if dead.is_empty() {
+            return Ok(());
+        }
+        for entry in fs::read_dir(&self.dir)? {
+            let path = entry?.path();
+            let Some(name) = path.file_name().and_then(|n| n.to_str()) else { continue };
+            let owner = name.strip_prefix("lend-").and_then(|rest| rest.rsplit_once('-')).map(|(id, _)| id);
+            if owner.is_some_and(|id| dead.iter().any(|d| d == id)) {
+                let _ = fs::remove_file(&path);
+            }
+        }
+        for id in dead {
+            let _ = fs::remove_file(self.dir.join(format!("alive-{id}")));
+        }
+        Ok(())
     }
 
     /// The default loan directory: the user's runtime directory (else the temporary one),
@@ -249,6 +282,17 @@ mod tests {
         let left: Vec<String> =
             fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
         assert!(left.iter().all(|n| !n.contains(&id)), "its files are removed: {left:?}");
+
+        // One killed without loans leaves only its `alive` file: the next worker to start
+        // removes it, and leaves the live ones alone.
+        let mut quiet = Cores::open(dir.path(), "quiet").unwrap();
+        let id = quiet.id.clone();
+        drop(std::mem::replace(&mut quiet._alive, File::open(dir.path()).unwrap()));
+        std::mem::forget(quiet);
+        assert!(dir.path().join(format!("alive-{id}")).exists());
+        let _next = Cores::open(dir.path(), "next").unwrap();
+        assert!(!dir.path().join(format!("alive-{id}")).exists(), "a dead worker's alive file stays");
+        assert!(dir.path().join(format!("alive-{}", busy.id)).exists(), "a live worker's alive file is removed");
     }
 
     #[test]
