@@ -5,13 +5,10 @@
 //! `koopman/bench/peak.c` is the independent loop to check them against.
 
 use clap::Args;
-use dha_koopman::nn::{f32_fitted_chains, f32_isa, f32_register_peak_gflops_on};
+use dha_koopman::nn::{F32_PEAK_CHAINS, f32_fitted_chains, f32_isa, f32_register_peak_gflops_on};
 use serde::Serialize;
 
 use crate::cli::out::outln;
-
-/// The chain counts `koopman::nn::f32_register_peak_gflops_on` runs.
-const CHAINS: [usize; 8] = [4, 8, 10, 12, 14, 16, 20, 24];
 
 /// Measure this core's register-only f32 (and bf16) peaks, per instruction set and chain count
 #[derive(Debug, Args)]
@@ -42,7 +39,7 @@ pub fn bench_peaks(args: &PeaksBenchArgs) -> anyhow::Result<()> {
     for isa in ["avx512", "avx2", "scalar"] {
         // Scalar FMAs are 16 times fewer flops a round than AVX-512's: fewer rounds, same time.
         let iters = if isa == "scalar" { ITERS / 8 } else { ITERS };
-        for chains in CHAINS {
+        for chains in F32_PEAK_CHAINS {
             let best = (0..runs).filter_map(|_| f32_register_peak_gflops_on(isa, Some(chains), iters)).reduce(f64::max);
             let Some(gflops) = best else { break };
             rows.push(Row { isa, chains, gflops, fitted: chains == f32_fitted_chains(isa), used: isa == f32_isa() });

@@ -92,8 +92,7 @@ impl Cores {
         for entry in fs::read_dir(&self.dir)? {
             let path = entry?.path();
             let Some(name) = path.file_name().and_then(|n| n.to_str()) else { continue };
-            let owner = name.strip_prefix("lend-").and_then(|rest| rest.rsplit_once('-')).map(|(id, _)| id);
-            if owner.is_some_and(|id| dead.iter().any(|d| d == id)) {
+            if loan_owner(name).is_some_and(|id| dead.iter().any(|d| d == id)) {
                 let _ = fs::remove_file(&path);
             }
         }
@@ -107,11 +106,7 @@ impl Cores {
     /// `dha/cores`. Not per namespace: cores are the machine's.
     pub fn default_dir() -> PathBuf {
         dirs::runtime_dir()
-            .unwrap_or_else(|| {
-                let user =
-                    std::env::var("USER").or_else(|_| std::env::var("LOGNAME")).unwrap_or_else(|_| "user".into());
-                std::env::temp_dir().join(format!("dha-{user}"))
-            })
+            .unwrap_or_else(|| std::env::temp_dir().join(format!("dha-{}", crate::spool::whoami_fallback())))
             .join("dha")
             .join("cores")
     }
@@ -166,10 +161,7 @@ impl Cores {
         for entry in fs::read_dir(&self.dir)? {
             let path = entry?.path();
             let Some(name) = path.file_name().and_then(|n| n.to_str()) else { continue };
-            let Some(lender) = name.strip_prefix("lend-").and_then(|rest| rest.rsplit_once('-')).map(|(id, _)| id)
-            else {
-                continue;
-            };
+            let Some(lender) = loan_owner(name) else { continue };
             if taken.contains(&path) {
                 continue;
             }
@@ -216,6 +208,11 @@ impl Cores {
             Err(_) => false,
         }
     }
+}
+
+/// The lender of the loan file `name` (`lend-<id>-<k>`), or `None` for any other file.
+fn loan_owner(name: &str) -> Option<&str> {
+    name.strip_prefix("lend-").and_then(|rest| rest.rsplit_once('-')).map(|(id, _)| id)
 }
 
 impl Drop for Cores {

@@ -310,7 +310,8 @@ fn start_time(pid: u32) -> Option<u64> {
 }
 
 /// A name for the user when there is no home directory to go by.
-fn whoami_fallback() -> String {
+/// The user's name from the environment (`user` when it names none).
+pub(crate) fn whoami_fallback() -> String {
     std::env::var("USER").or_else(|_| std::env::var("LOGNAME")).unwrap_or_else(|_| "user".to_owned())
 }
 

@@ -31,7 +31,10 @@ pub use net::{Net, NetWork, Op};
 pub use precision::Precision;
 pub use simd::isa_name as f32_isa;
 pub use simd::register_peak_gflops as f32_register_peak_gflops;
-pub use simd::{fitted_chains as f32_fitted_chains, register_peak_gflops_on as f32_register_peak_gflops_on};
+pub use simd::{
+    PEAK_CHAINS as F32_PEAK_CHAINS, fitted_chains as f32_fitted_chains,
+    register_peak_gflops_on as f32_register_peak_gflops_on,
+};
 
 #[cfg(test)]
 pub(crate) mod tests;

@@ -436,8 +436,11 @@ pub fn fitted_chains(isa: &str) -> usize {
     (registers - 4).min(16)
 }
 
+/// The chain counts [`register_peak_gflops_on`] runs (those its loop is compiled for).
+pub const PEAK_CHAINS: [usize; 8] = [4, 8, 10, 12, 14, 16, 20, 24];
+
 /// The register-only f32 rate on the instruction set `isa` (`avx512`, `avx2` or `scalar`) with
-/// `chains` accumulators (default [`fitted_chains`]; one of 4, 8, 10, 12, 14, 16, 20, 24), or
+/// `chains` accumulators (default [`fitted_chains`]; one of [`PEAK_CHAINS`]), or
 /// `None` when this CPU cannot run `isa` or `chains` is not one of those. For checking the fit:
 /// `dha bench peaks` prints the rate at every chain count beside the fitted one.
 pub fn register_peak_gflops_on(isa: &str, chains: Option<usize>, iters: usize) -> Option<f64> {
@@ -456,7 +459,8 @@ pub fn register_peak_gflops_on(isa: &str, chains: Option<usize>, iters: usize) -
     Some(2.0 * (chains * sink.1) as f64 * iters as f64 / seconds / 1e9)
 }
 
-/// [`FmaLoop`] of `chains` accumulators on `s` (`None`: not a supported count).
+/// [`FmaLoop`] of `chains` accumulators on `s` (`None`: not a supported count). The list is
+/// [`PEAK_CHAINS`]'s (a macro needs literals; the tests check that they agree).
 fn fma_loop<S: Simd>(s: S, chains: usize, iters: usize) -> Option<(f32, usize)> {
     macro_rules! chains {
         ($($n:literal)*) => {
@@ -508,8 +512,11 @@ mod peak_tests {
         // Counts the loop is not compiled for, and instruction sets that do not exist, are refused.
         assert_eq!(register_peak_gflops_on("avx2", Some(13), 1), None);
         assert_eq!(register_peak_gflops_on("sse9", None, 1), None);
+        for chains in PEAK_CHAINS {
+            assert!(register_peak_gflops_on("scalar", Some(chains), 1).is_some(), "{chains} chains are not compiled");
+        }
+        assert!(PEAK_CHAINS.contains(&fitted_chains("avx512")) && PEAK_CHAINS.contains(&fitted_chains("avx2")));
         let here = register_peak_gflops_on(isa_name(), None, 1 << 10).expect("this CPU runs its own instruction set");
         assert!(here.is_finite() && here > 0.0, "{here}");
     }
 }
-
