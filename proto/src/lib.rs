@@ -12,6 +12,7 @@ pub mod msg;
 pub mod net;
 pub mod params;
 pub mod result;
+pub mod search;
 pub mod sweep;
 
 pub use caps::{Requirements, Unmet};

@@ -7,7 +7,7 @@ use serde::{Deserialize, Deserializer, Serialize};
 /// JSON has no NaN or infinity: serde_json writes them as `null`. Reading `null` back as NaN
 /// keeps a message with a diverged loss readable (it would otherwise fail to parse and be
 /// dropped, and its sender would retry for ever).
-fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+pub(crate) fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 

@@ -33,6 +33,8 @@ use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use crate::job::{JobDraft, JobSpec, SpecError};
+use crate::params::SqlType;
+use crate::search::{Dimension, PRUNE_METRICS, Prune, PruneKind, Sampler, Search, SearchPlan, Space, TrialOf};
 
 /// A parsed and expanded sweep.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,8 +48,11 @@ pub struct Sweep {
     /// appearance, axes first, then case keys.
     pub varied: Vec<String>,
     pub plot: PlotSpec,
-    /// Every job, in expansion order: cases, then axes (last axis fastest), then seeds.
+    /// Every job, in expansion order: cases, then axes (last axis fastest), then seeds (then
+    /// the trials of a search).
     pub jobs: Vec<JobSpec>,
+    /// A model search (`[search]`, `[prune]`): each job's bracket and trial, and the rule.
+    pub search: Option<SearchPlan>,
 }
 
 /// How `dha figures` draws the sweep. Every field is optional.
@@ -91,7 +96,8 @@ pub const DEFAULT_MAX_ATTEMPTS: u32 = 3;
 /// A sweep may not expand to more jobs than this.
 pub const MAX_JOBS: usize = 1_000_000;
 
-const TOP_KEYS: [&str; 8] = ["name", "description", "seeds", "max_attempts", "base", "axes", "cases", "plot"];
+const TOP_KEYS: [&str; 10] =
+    ["name", "description", "seeds", "max_attempts", "base", "axes", "cases", "search", "prune", "plot"];
 /// The job path a short axis name stands for (`group` -> `system.group`, `model` ->
 /// `model.kind`, `lr` -> `training.lr`); dotted paths map to themselves when they exist. The
 /// names are those of [`crate::params::PARAMS`].
@@ -123,6 +129,8 @@ struct RawSweep {
     axes: toml::Table,
     #[serde(default)]
     cases: Vec<toml::Table>,
+    search: Option<toml::Table>,
+    prune: Option<toml::Table>,
     #[serde(default)]
     plot: PlotSpec,
 }
@@ -295,8 +303,53 @@ impl Sweep {
             return Err(loc.error("axes", format!("the sweep expands to more than {MAX_JOBS} jobs")));
         }
 
+        let search = match &raw.search {
+            Some(table) => Some(parse_search(table, &loc, &varied)?),
+            None => None,
+        };
+        let prune = match (&raw.prune, &search) {
+            (Some(table), Some(_)) => Some(parse_prune(table, &loc)?),
+            (Some(_), None) => {
+                return Err(loc.error(
+                    "prune",
+                    "[prune] stops the trials of a [search]: add a [search] section with the settings to draw",
+                ));
+            }
+            (None, _) => None,
+        };
+        let trials: Vec<Vec<Setting>> = match &search {
+            None => vec![Vec::new()],
+            Some(s) => s
+                .draw()
+                .into_iter()
+                .map(|values| {
+                    s.dimensions
+                        .iter()
+                        .zip(values)
+                        .map(|(d, value)| Setting {
+                            path: d.path.clone(),
+                            value,
+                            origin: format!("search.{}", search_key_of(&raw.search, &d.path)),
+                        })
+                        .collect()
+                })
+                .collect(),
+        };
+        if let Some(s) = &search {
+            for d in &s.dimensions {
+                if !varied.contains(&d.path) {
+                    varied.push(d.path.clone());
+                }
+            }
+            if combos.and_then(|n| n.checked_mul(trials.len())).is_none_or(|n| n > MAX_JOBS) {
+                return Err(loc.error("search.trials", format!("the sweep expands to more than {MAX_JOBS} jobs")));
+            }
+        }
+
         let mut jobs = Vec::new();
+        let mut of_job = Vec::new();
         let mut seen = BTreeSet::new();
+        let mut bracket = 0u32;
         let points: usize = axes.iter().map(Vec::len).product();
         for case in &cases {
             for point in 0..points {
@@ -310,13 +363,37 @@ impl Sweep {
                     rest /= axis.len();
                 }
                 settings.extend(chosen.into_iter().rev());
-                let template = build_job(&settings, &loc)?;
-                for &seed in &raw.seeds {
-                    let mut job = template.clone();
-                    job.seed = seed;
-                    if seen.insert((job.config_hash(), seed)) {
-                        jobs.push(job);
+                if search.is_none() {
+                    let template = build_job(&settings, &loc)?;
+                    for &seed in &raw.seeds {
+                        let mut job = template.clone();
+                        job.seed = seed;
+                        if seen.insert((job.config_hash(), seed)) {
+                            jobs.push(job);
+                        }
                     }
+                    continue;
+                }
+                // A search: each seed of each point is a bracket of its own, whose trials compete.
+                let templates = trials
+                    .iter()
+                    .map(|trial| {
+                        let mut s = settings.clone();
+                        s.extend(trial.iter().cloned());
+                        build_job(&s, &loc)
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                for &seed in &raw.seeds {
+                    for (t, template) in templates.iter().enumerate() {
+                        let mut job = template.clone();
+                        job.seed = seed;
+                        // A trial drawn twice (a small discrete space) runs once.
+                        if seen.insert((job.config_hash(), seed)) {
+                            jobs.push(job);
+                            of_job.push(TrialOf { bracket, trial: t as u32 });
+                        }
+                    }
+                    bracket += 1;
                 }
             }
         }
@@ -350,8 +427,180 @@ impl Sweep {
             varied,
             plot: raw.plot,
             jobs,
+            search: search.map(|search| SearchPlan { search, prune, of_job }),
         })
     }
+}
+
+/// The file key of `[search]` that sets `path` (a short name or the path itself).
+fn search_key_of(table: &Option<toml::Table>, path: &str) -> String {
+    table
+        .iter()
+        .flat_map(|t| t.keys())
+        .find(|k| axis_path(k).as_deref() == Some(path))
+        .cloned()
+        .unwrap_or_else(|| path.to_owned())
+}
+
+const SEARCH_KEYS: [&str; 3] = ["trials", "sampler", "seed"];
+
+/// Reads `[search]`: its trials, sampler and seed, and every other key a job setting with its
+/// space. `fixed` are the paths axes and cases set already.
+fn parse_search(table: &toml::Table, loc: &Locator<'_>, fixed: &[String]) -> Result<Search, SweepError> {
+    let int = |key: &str, v: &toml::Value| -> Result<i64, SweepError> {
+        v.as_integer().ok_or_else(|| loc.error(&format!("search.{key}"), "expected a whole number"))
+    };
+    let trials = match table.get("trials") {
+        Some(v) => int("trials", v)?,
+        None => return Err(loc.error("search", "set `trials`, the number of configurations to draw")),
+    };
+    if !(1..=i64::from(crate::search::MAX_TRIALS)).contains(&trials) {
+        return Err(loc.error("search.trials", format!("must be in 1..={}", crate::search::MAX_TRIALS)));
+    }
+    let sampler = match table.get("sampler").map(|v| v.as_str()) {
+        None | Some(Some("sobol")) => Sampler::Sobol,
+        Some(Some("random")) => Sampler::Random,
+        Some(_) => return Err(loc.error("search.sampler", "expected \"sobol\" or \"random\"")),
+    };
+    let seed = match table.get("seed") {
+        Some(v) => u64::try_from(int("seed", v)?).map_err(|_| loc.error("search.seed", "must not be negative"))?,
+        None => 0,
+    };
+    let mut dimensions = Vec::new();
+    for (key, value) in table {
+        if SEARCH_KEYS.contains(&key.as_str()) {
+            continue;
+        }
+        let origin = format!("search.{key}");
+        let param = crate::params::lookup(key).ok_or_else(|| {
+            loc.error(&origin, "unknown key; use trials, sampler, seed or a job field such as lr, hidden, latent_ratio, batch_size, noise_level")
+        })?;
+        let path = param.path();
+        if fixed.contains(&path) {
+            return Err(loc.error(&origin, format!("`{path}` is an axis or case key already: search it or list it, not both")));
+        }
+        if dimensions.iter().any(|d: &Dimension| d.path == path) {
+            return Err(loc.error(&origin, format!("`{path}` is searched twice")));
+        }
+        let space = parse_space(value, param.sql, &origin, loc)?;
+        dimensions.push(Dimension { path, space, whole: param.sql == SqlType::Integer });
+    }
+    if dimensions.is_empty() {
+        return Err(loc.error("search", "name at least one setting to search, e.g. lr = { log_uniform = [1e-4, 1e-2] }"));
+    }
+    if dimensions.len() > crate::search::MAX_DIMENSIONS {
+        return Err(loc.error("search", format!("at most {} settings may be searched", crate::search::MAX_DIMENSIONS)));
+    }
+    Ok(Search { trials: trials as u32, sampler, seed, dimensions })
+}
+
+/// One searched setting's space: `{ log_uniform = [lo, hi] }`, `{ uniform = [lo, hi] }`, `{ int =
+/// [lo, hi] }` or `{ choice = [...] }`.
+fn parse_space(value: &toml::Value, sql: SqlType, origin: &str, loc: &Locator<'_>) -> Result<Space, SweepError> {
+    const FORMS: &str = "expected one of { log_uniform = [lo, hi] }, { uniform = [lo, hi] }, { int = [lo, hi] }, { choice = [a, b, ...] }";
+    let table = value.as_table().filter(|t| t.len() == 1).ok_or_else(|| loc.error(origin, FORMS))?;
+    let (form, args) = table.iter().next().expect("one entry");
+    let items = args.as_array().ok_or_else(|| loc.error(origin, format!("`{form}` takes a list")))?;
+    let pair = |what: &str| -> Result<(f64, f64), SweepError> {
+        let nums: Option<Vec<f64>> =
+            items.iter().map(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64))).collect();
+        match nums.as_deref() {
+            Some([lo, hi]) if lo < hi && lo.is_finite() && hi.is_finite() => Ok((*lo, *hi)),
+            Some([_, _]) => Err(loc.error(origin, format!("`{what}` needs lo < hi"))),
+            _ => Err(loc.error(origin, format!("`{what}` takes two numbers, [lo, hi]"))),
+        }
+    };
+    let numeric = |form: &str| {
+        if sql == SqlType::Text {
+            Err(loc.error(origin, format!("`{form}` draws numbers, and this field is not one: use {{ choice = [...] }}")))
+        } else {
+            Ok(())
+        }
+    };
+    match form.as_str() {
+        "log_uniform" => {
+            numeric(form)?;
+            let (lo, hi) = pair(form)?;
+            if lo <= 0.0 {
+                return Err(loc.error(origin, "`log_uniform` needs 0 < lo"));
+            }
+            Ok(Space::LogUniform { lo, hi })
+        }
+        "uniform" => {
+            numeric(form)?;
+            let (lo, hi) = pair(form)?;
+            Ok(Space::Uniform { lo, hi })
+        }
+        "int" => {
+            numeric(form)?;
+            match items.iter().map(toml::Value::as_integer).collect::<Option<Vec<_>>>().as_deref() {
+                Some([lo, hi]) if lo <= hi => Ok(Space::Int { lo: *lo, hi: *hi }),
+                Some([_, _]) => Err(loc.error(origin, "`int` needs lo <= hi")),
+                _ => Err(loc.error(origin, "`int` takes two whole numbers, [lo, hi]")),
+            }
+        }
+        "choice" => {
+            if items.is_empty() {
+                return Err(loc.error(origin, "`choice` needs at least one value"));
+            }
+            let values = items
+                .iter()
+                .map(|v| scalar_json(v).ok_or_else(|| loc.error(origin, "choices are strings, numbers or booleans")))
+                .collect::<Result<Vec<_>, _>>()?;
+            Ok(Space::Choice(values))
+        }
+        other => Err(loc.error(origin, format!("unknown space `{other}`; {FORMS}"))),
+    }
+}
+
+const PRUNE_KEYS: [&str; 6] = ["kind", "metric", "grace", "reduction", "interval", "startup"];
+
+/// Reads `[prune]`.
+fn parse_prune(table: &toml::Table, loc: &Locator<'_>) -> Result<Prune, SweepError> {
+    for key in table.keys() {
+        if !PRUNE_KEYS.contains(&key.as_str()) {
+            return Err(loc.error(&format!("prune.{key}"), format!("unknown key; expected one of {}", PRUNE_KEYS.join(", "))));
+        }
+    }
+    let kind = match table.get("kind").map(|v| v.as_str()) {
+        Some(Some("asha")) => PruneKind::Asha,
+        Some(Some("median")) => PruneKind::Median,
+        None => return Err(loc.error("prune", "set `kind`: \"asha\" or \"median\"")),
+        Some(_) => return Err(loc.error("prune.kind", "expected \"asha\" or \"median\"")),
+    };
+    let metric = match table.get("metric") {
+        None => "val_loss".to_owned(),
+        Some(v) => match v.as_str() {
+            Some(m) if PRUNE_METRICS.contains(&m) => m.to_owned(),
+            _ => {
+                return Err(loc.error(
+                    "prune.metric",
+                    format!("expected a validation metric the workers stream: {}", PRUNE_METRICS.join(", ")),
+                ));
+            }
+        },
+    };
+    let count = |key: &str, default: u32, least: u32| -> Result<u32, SweepError> {
+        match table.get(key) {
+            None => Ok(default),
+            Some(v) => v
+                .as_integer()
+                .and_then(|i| u32::try_from(i).ok())
+                .filter(|&i| i >= least)
+                .ok_or_else(|| loc.error(&format!("prune.{key}"), format!("expected a whole number of at least {least}"))),
+        }
+    };
+    let grace = count("grace", 5, 1)?;
+    let reduction = count("reduction", 3, 2)?;
+    if kind == PruneKind::Median && table.contains_key("reduction") {
+        return Err(loc.error("prune.reduction", "the median rule keeps the better half: `reduction` is asha's"));
+    }
+    if kind == PruneKind::Asha && table.contains_key("interval") {
+        return Err(loc.error("prune.interval", "asha's rungs are grace * reduction^k: `interval` is the median rule's"));
+    }
+    let interval = count("interval", grace, 1)?;
+    let startup = count("startup", 0, 0)?;
+    Ok(Prune { kind, metric, grace, reduction, interval, startup })
 }
 
 /// Flattens `[base]` into settings, rejecting unknown keys where they are written.
@@ -551,6 +800,93 @@ group = "K4"
         let sweep = Sweep::parse("one.toml", src).unwrap();
         assert_eq!(sweep.jobs.len(), 1);
         assert_eq!(sweep.jobs[0].seed, 5);
+    }
+
+    const SEARCH: &str = r#"
+name = "pick"
+seeds = [0]
+[base]
+system = { kind = "linear", group = "C5", state_dim = 10 }
+training = { epochs = 40, val_every = 1 }
+[axes]
+model = ["dae", "edae"]
+[search]
+trials = 8
+sampler = "sobol"
+lr = { log_uniform = [1e-4, 1e-2] }
+hidden = { choice = [64, 128] }
+latent_ratio = { int = [1, 3] }
+noise_level = { uniform = [0.0, 4.0] }
+[prune]
+kind = "asha"
+metric = "val_loss"
+grace = 5
+reduction = 3
+"#;
+
+    #[test]
+    fn a_search_draws_its_trials_for_every_bracket() {
+        let sweep = Sweep::parse("pick.toml", SEARCH).unwrap();
+        let plan = sweep.search.as_ref().unwrap();
+        assert_eq!(sweep.jobs.len(), plan.of_job.len());
+        // Two brackets (the model axis, one seed), the same trials in each.
+        let brackets: BTreeSet<u32> = plan.of_job.iter().map(|t| t.bracket).collect();
+        assert_eq!(brackets.len(), 2);
+        let lrs = |b: u32| -> Vec<f64> {
+            sweep.jobs.iter().zip(&plan.of_job).filter(|(_, t)| t.bracket == b).map(|(j, _)| j.training.lr).collect()
+        };
+        assert_eq!(lrs(0), lrs(1));
+        assert!(lrs(0).len() <= 8 && lrs(0).len() >= 6, "{:?}", lrs(0));
+        assert!(sweep.jobs.iter().all(|j| (1e-4..=1e-2).contains(&j.training.lr)));
+        assert!(sweep.jobs.iter().all(|j| [64, 128].contains(&j.model.hidden)));
+        assert!(sweep.varied.contains(&"training.lr".to_owned()));
+        let prune = plan.prune.as_ref().unwrap();
+        assert_eq!(prune.rungs(&sweep.jobs[0].training), [5, 15]);
+        // Seeded: the same file, the same jobs.
+        assert_eq!(Sweep::parse("pick.toml", SEARCH).unwrap(), sweep);
+        let other = Sweep::parse("pick.toml", &SEARCH.replace("trials = 8", "trials = 8\nseed = 1")).unwrap();
+        assert_ne!(other.jobs, sweep.jobs);
+        // Without [prune], a search of trials run in full.
+        let full = Sweep::parse("pick.toml", SEARCH.split("[prune]").next().unwrap()).unwrap();
+        assert_eq!(full.jobs, sweep.jobs);
+        assert!(full.search.unwrap().prune.is_none());
+    }
+
+    #[test]
+    fn search_errors_name_file_line_and_key() {
+        let e = err(&SEARCH.replace("lr = { log_uniform = [1e-4, 1e-2] }", "lr = { log_uniform = [0.0, 1e-2] }"));
+        assert_eq!((e.line, e.key.as_str()), (12, "search.lr"), "{e}");
+        let e = err(&SEARCH.replace("hidden = { choice", "hidden = { pick"));
+        assert_eq!((e.line, e.key.as_str()), (13, "search.hidden"), "{e}");
+        let e = err(&SEARCH.replace("hidden = { choice", "hiden = { choice"));
+        assert_eq!(e.key, "search.hiden");
+        let e = err(&SEARCH.replace("sampler = \"sobol\"", "sampler = \"tpe\""));
+        assert_eq!((e.line, e.key.as_str()), (11, "search.sampler"));
+        let e = err(&SEARCH.replace("trials = 8", "trials = 0"));
+        assert_eq!(e.key, "search.trials");
+        let e = err(&SEARCH.replace("kind = \"asha\"", "kind = \"hyperband\""));
+        assert_eq!((e.line, e.key.as_str()), (17, "prune.kind"));
+        let e = err(&SEARCH.replace("metric = \"val_loss\"", "metric = \"test_loss\""));
+        assert_eq!(e.key, "prune.metric");
+        assert!(e.message.contains("val_prediction"), "{e}");
+        let e = err(&SEARCH.replace("reduction = 3", "reduction = 1"));
+        assert_eq!(e.key, "prune.reduction");
+        let e = err(&SEARCH.replace("grace = 5", "grace = 5\npatience = 3"));
+        assert_eq!(e.key, "prune.patience");
+        let e = err(&SEARCH.replace("[axes]\nmodel = [\"dae\", \"edae\"]", "[axes]\nlr = [0.001, 0.01]"));
+        assert_eq!(e.key, "search.lr");
+        let e = err(&SEARCH.replace("hidden = { choice = [64, 128] }", "activation = { uniform = [0, 1] }"));
+        assert_eq!(e.key, "search.activation");
+        // A drawn value the job refuses: located at the searched key.
+        let e = err(&SEARCH.replace("hidden = { choice = [64, 128] }", "hidden = { choice = [64, 0] }"));
+        assert_eq!(e.key, "search.hidden", "{e}");
+        let no_search = SEARCH.replace("[search]", "[nosearch]");
+        let e = err(&no_search);
+        assert_eq!(e.key, "nosearch");
+        let only_prune = format!("{}{}", SEARCH.split("[search]").next().unwrap(), "[prune]\nkind = \"asha\"\n");
+        let e = err(&only_prune);
+        assert_eq!(e.key, "prune");
+        assert!(e.message.contains("[search]"), "{e}");
     }
 
     #[test]
