@@ -156,7 +156,7 @@ fn what_the_architecture_names_exists() {
     let sources: Vec<String> = walk(root()).iter().map(|p| std::fs::read_to_string(p).unwrap_or_default()).collect();
     let mut missing = Vec::new();
     for span in code_spans(&text) {
-        // A test named by its path (`msg::tests::version_4_wire_forms`).
+        // A test named by its path (`msg::tests::version_5_wire_forms`).
         if let Some((_, test)) = span.rsplit_once("tests::")
             && test.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
             && !sources.iter().any(|s| s.contains(&format!("fn {test}(")))

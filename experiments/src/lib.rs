@@ -102,6 +102,11 @@ pub struct JobCounts {
     pub done: usize,
     pub failed: usize,
     pub cancelled: usize,
+    /// Trials of a search waiting at a rung for their decision.
+    pub paused: usize,
+    /// Trials a search stopped early (their results are those of their rung: not drawn beside
+    /// the trials that ran in full).
+    pub pruned: usize,
 }
 
 impl JobCounts {
@@ -116,15 +121,17 @@ impl JobCounts {
                 JobStatus::Done => counts.done += 1,
                 JobStatus::Failed => counts.failed += 1,
                 JobStatus::Cancelled => counts.cancelled += 1,
+                JobStatus::Paused => counts.paused += 1,
+                JobStatus::Pruned => counts.pruned += 1,
                 JobStatus::Other(_) => {}
             }
         }
         counts
     }
 
-    /// Jobs that may still complete: queued or running.
+    /// Jobs that may still complete: queued, running or paused at a rung.
     pub fn pending(&self) -> usize {
-        self.queued + self.running
+        self.queued + self.running + self.paused
     }
 }
 
@@ -134,6 +141,9 @@ impl fmt::Display for JobCounts {
         let mut rest = Vec::new();
         if self.failed > 0 {
             rest.push(format!("{} failed", self.failed));
+        }
+        if self.pruned > 0 {
+            rest.push(format!("{} pruned", self.pruned));
         }
         if self.pending() > 0 {
             rest.push(format!("{} pending", self.pending()));

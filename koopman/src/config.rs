@@ -65,6 +65,22 @@ pub struct TrainConfig {
     /// Threads the caller may lend the run beyond `threads` while it trains (none by default).
     /// No number depends on them either.
     pub extra_threads: crate::par::ExtraThreads,
+    /// Where to stop before the epochs are done (a trial of a model search); none: run to the
+    /// end. Not part of what the run computes: a run stopped at a check and resumed from its
+    /// checkpoint there repeats the uninterrupted run bit for bit.
+    pub stop: Option<StopAt>,
+}
+
+/// A stop at a validation check, counted from the run's first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StopAt {
+    /// Stop right after this many validation checks (unless early stopping or the last epoch
+    /// ends the run there anyway: then it ends as usual).
+    pub checks: u32,
+    /// Save a checkpoint at the stop and end with [`crate::KoopmanError::Paused`] (the run is to
+    /// be continued); otherwise end as early stopping does (the best check so far is the
+    /// run's model).
+    pub pause: bool,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -111,6 +127,7 @@ impl TrainConfig {
             seed,
             threads,
             extra_threads: Default::default(),
+            stop: None,
         }
     }
 

@@ -28,6 +28,10 @@ pub enum KoopmanError {
     /// The caller asked to stop.
     #[error("cancelled")]
     Cancelled,
+    /// The run stopped where [`crate::config::StopAt`] asked it to pause, after saving its
+    /// checkpoint there: not a failure, and continued by resuming from that checkpoint.
+    #[error("paused at validation check {checks} (epoch {epoch})")]
+    Paused { checks: u32, epoch: u32 },
     /// The group-theoretic set-up failed.
     #[error("symmetry: {0}")]
     Symmetry(#[from] dha_harmonics::HarmonicsError),
@@ -63,7 +67,7 @@ impl KoopmanError {
         match self {
             KoopmanError::Unsupported { .. } => Retry::Elsewhere,
             KoopmanError::Checkpoint(_) => Retry::WithoutCheckpoint,
-            KoopmanError::Cancelled => Retry::Stopped,
+            KoopmanError::Cancelled | KoopmanError::Paused { .. } => Retry::Stopped,
             KoopmanError::Data { .. }
             | KoopmanError::Config { .. }
             | KoopmanError::Diverged { .. }

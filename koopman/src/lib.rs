@@ -65,7 +65,7 @@ pub mod symmetry;
 pub mod train;
 
 pub use config::{
-    Activation, ModelConfig, ModelKind, ModelSpec, RecordedConfig, RunConfig, SystemConfig, TrainConfig, TrainingSpec,
+    Activation, ModelConfig, ModelKind, ModelSpec, RecordedConfig, RunConfig, StopAt, SystemConfig, TrainConfig, TrainingSpec,
     build_model,
 };
 pub use error::KoopmanError;

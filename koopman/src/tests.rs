@@ -373,6 +373,7 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
             seed,
             threads: 1,
             extra_threads: Default::default(),
+            stop: None,
         },
     }
 }
@@ -907,6 +908,7 @@ pub(crate) fn reference_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfi
             seed,
             threads: 1,
             extra_threads: Default::default(),
+            stop: None,
         },
     }
 }
@@ -1034,6 +1036,78 @@ fn a_run_resumed_from_any_checkpoint_repeats_the_uninterrupted_run_bit_for_bit()
             );
             assert_eq!(replayed, (1..=clean.epochs).collect::<Vec<_>>(), "every epoch reported once, in order");
         }
+    }
+}
+
+/// Keeps the last checkpoint it is asked to save (only at a pause: `due` says no elsewhere).
+struct AtPause(std::sync::Mutex<Option<crate::TrainState<f32>>>);
+
+impl crate::CheckpointSink for AtPause {
+    fn due(&self, _: crate::Boundary) -> bool {
+        false
+    }
+    fn save(&self, state: &crate::TrainState<f32>) {
+        *self.0.lock().unwrap() = Some(state.clone());
+    }
+}
+
+/// A model search's rungs: a run paused at a validation check and resumed from the checkpoint
+/// it saved there repeats the uninterrupted run bit for bit, through several pauses; a run
+/// stopped at a check (a pruned trial) is the same model whether it trained to the check or
+/// resumed from the pause there.
+#[test]
+fn a_run_paused_at_its_rungs_and_resumed_repeats_the_uninterrupted_run() {
+    for kind in [ModelKind::Dae, ModelKind::Edae] {
+        let mut cfg = tiny_run(kind, 9, 12);
+        cfg.train.hyper.batch_size = 64;
+        cfg.train.hyper.val_every = 2;
+        cfg.train.hyper.patience = 100;
+        let data = crate::experiment::load_dataset(&cfg.system, cfg.train.hyper.horizon).unwrap();
+        let (mut on_epoch, cancelled) = quiet();
+        let mut hooks = Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled };
+        let clean = crate::run_on(&data, &cfg, &mut hooks, Checkpointing::default()).unwrap();
+        let bits = |r: &crate::RunReport| {
+            (
+                r.state_pred_loss.to_bits(),
+                r.best_epoch,
+                r.epochs,
+                r.model.params.iter().map(|p| p.to_bits()).collect::<Vec<_>>(),
+                r.history.iter().map(|e| e.train_loss.to_bits()).collect::<Vec<_>>(),
+            )
+        };
+        // Pause at checks 1 and 3 (epochs 2 and 6), then run to the end.
+        let mut state: Option<crate::TrainState<f32>> = None;
+        for checks in [1u32, 3] {
+            let mut paused = cfg.clone();
+            paused.train.stop = Some(crate::StopAt { checks, pause: true });
+            let sink = AtPause(std::sync::Mutex::new(None));
+            let c = crate::Checkpointing { sink: Some(&sink), resume: state.as_ref() };
+            match crate::run_on(&data, &paused, &mut hooks, c) {
+                Err(crate::KoopmanError::Paused { checks: at, epoch }) => assert_eq!((at, epoch), (checks, 2 * checks)),
+                other => panic!("{kind:?}: expected a pause at check {checks}, got {:?}", other.map(|r| r.epochs)),
+            }
+            let saved = sink.0.into_inner().unwrap().expect("the pause saves a checkpoint");
+            assert_eq!((saved.epochs_done, saved.in_epoch.is_none()), (2 * checks, true));
+            // Resumed at the pause with the same stop: it pauses again at once.
+            let again = crate::Checkpointing { sink: None, resume: Some(&saved) };
+            assert!(matches!(crate::run_on(&data, &paused, &mut hooks, again), Err(crate::KoopmanError::Paused { .. })));
+            state = Some(saved);
+        }
+        let resumed = crate::Checkpointing { sink: None, resume: state.as_ref() };
+        let finished = crate::run_on(&data, &cfg, &mut hooks, resumed).unwrap();
+        assert_eq!(bits(&finished), bits(&clean), "{kind:?}: paused twice and resumed");
+        // Stopped at check 3: from scratch, and from the pause's checkpoint there.
+        let mut stopped = cfg.clone();
+        stopped.train.stop = Some(crate::StopAt { checks: 3, pause: false });
+        let direct = crate::run_on(&data, &stopped, &mut hooks, Checkpointing::default()).unwrap();
+        assert_eq!(direct.epochs, 6);
+        assert!(direct.best_epoch <= 6);
+        let from_pause = crate::Checkpointing { sink: None, resume: state.as_ref() };
+        let evaluated = crate::run_on(&data, &stopped, &mut hooks, from_pause).unwrap();
+        assert_eq!(bits(&evaluated).0, bits(&direct).0, "{kind:?}: the pruned model's test error");
+        assert_eq!(bits(&evaluated).3, bits(&direct).3, "{kind:?}: the pruned model's parameters");
+        // The stop changes nothing before it: the first 6 epochs are the uninterrupted run's.
+        assert_eq!(bits(&direct).4[..], bits(&clean).4[..6]);
     }
 }
 

@@ -515,6 +515,7 @@ fn run_config() -> RunConfig {
             seed: 4,
             threads: 1,
             extra_threads: Default::default(),
+            stop: None,
         },
     }
 }

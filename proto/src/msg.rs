@@ -25,7 +25,7 @@ use crate::result::{JobResult, MetricPoint};
 
 /// The protocol version this build speaks. Bump it on any change of a message's wire form (the
 /// pinned forms of every message in this module's tests fail until it is).
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// The dha release of this build, sent in every envelope.
 pub const RELEASE: &str = env!("CARGO_PKG_VERSION");
@@ -181,6 +181,34 @@ pub struct Lease {
     /// [`CheckpointFetch`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub resume: Option<ResumeFrom>,
+    /// Where a trial of a pruned search stops (since version 5): absent for every other job,
+    /// which runs to its end.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub until: Option<Until>,
+}
+
+/// Where a trial of a pruned search stops, counted in validation checks. Since version 5.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "then", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Until {
+    /// At its `checks`-th validation check, save a checkpoint there and stop for a decision:
+    /// deliver [`Outcome::Paused`], without testing the model.
+    Pause { checks: u32 },
+    /// End training at its `checks`-th validation check, as early stopping ends it (a pruned
+    /// trial: from the checkpoint of its rung), then test and deliver as any job.
+    Stop { checks: u32 },
+}
+
+/// A trial stopped at a rung: its validation metrics at that check. Since version 5.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RungReport {
+    /// The validation checks made (the rung's).
+    pub checks: u32,
+    /// The epoch of that check.
+    pub epoch: u32,
+    /// `val_loss`, `val_reconstruction`, ... at that check; NaN travels as `null`.
+    pub metrics: std::collections::BTreeMap<String, Option<f64>>,
 }
 
 /// The checkpoint a lease continues from. Since version 2.
@@ -340,6 +368,9 @@ pub enum Outcome {
     },
     /// The worker gives the job back unfinished (it is shutting down).
     Released,
+    /// A trial of a pruned search reached the rung its lease named ([`Until::Pause`]); its
+    /// checkpoint there was saved first. Since version 5.
+    Paused { rung: RungReport },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -519,16 +550,22 @@ pub struct JobCounts {
     pub done: u64,
     pub failed: u64,
     pub cancelled: u64,
+    /// Trials of a pruned search stopped at a rung, waiting for their decision (since version 5).
+    #[serde(default)]
+    pub paused: u64,
+    /// Trials a search stopped early (since version 5).
+    #[serde(default)]
+    pub pruned: u64,
 }
 
 impl JobCounts {
     pub fn total(&self) -> u64 {
-        self.queued + self.running + self.done + self.failed + self.cancelled
+        self.queued + self.running + self.done + self.failed + self.cancelled + self.paused + self.pruned
     }
 
     /// Nothing left to run.
     pub fn finished(&self) -> bool {
-        self.queued == 0 && self.running == 0
+        self.queued == 0 && self.running == 0 && self.paused == 0
     }
 }
 
@@ -637,7 +674,7 @@ mod tests {
             DecodeError::Version { got: 9, expected: PROTOCOL_VERSION, release: None }
         );
         assert!(matches!(decode::<LeaseRequest>(b"\x00garbage"), Err(DecodeError::Malformed(_))));
-        let wrong_shape = br#"{"v": 4, "release": "0.1.0", "body": {"worker": "w1"}}"#;
+        let wrong_shape = br#"{"v": 5, "release": "0.1.0", "body": {"worker": "w1"}}"#;
         assert!(matches!(decode::<LeaseRequest>(wrong_shape), Err(DecodeError::Malformed(_))));
     }
 
@@ -661,12 +698,12 @@ mod tests {
     }
 
     /// The version-3 wire form of every message, pinned: changing any of them requires a
-    /// version bump (and a new pin). Written as `{"v":4,"body":..}`; the envelope also carries
+    /// version bump (and a new pin). Written as `{"v":5,"body":..}`; the envelope also carries
     /// this build's release after the version.
     #[test]
-    fn version_4_wire_forms() {
+    fn version_5_wire_forms() {
         use crate::job::JobSpec;
-        let with_release = |text: &str| text.replacen(r#"{"v":4,"body""#, &format!(r#"{{"v":4,"release":"{RELEASE}","body""#), 1);
+        let with_release = |text: &str| text.replacen(r#"{"v":5,"body""#, &format!(r#"{{"v":5,"release":"{RELEASE}","body""#), 1);
         let pin = |text: &str, bytes: Vec<u8>| assert_eq!(String::from_utf8(bytes).unwrap(), with_release(text));
         let model = BlobRef { sha256: "ab".repeat(32), size: 1234 };
         let result = crate::JobResult {
@@ -689,31 +726,31 @@ mod tests {
             energy: None,
         };
         pin(
-            r#"{"v":4,"body":{"worker_id":"w","host":"h","pid":7,"slots":2,"release":"0.1.0","capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}}"#,
+            r#"{"v":5,"body":{"worker_id":"w","host":"h","pid":7,"slots":2,"release":"0.1.0","capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}}"#,
             encode(&WorkerHello { worker_id: "w".into(), host: "h".into(), pid: 7, slots: 2, release: "0.1.0".into(), capabilities: caps() }),
         );
         pin(
-            r#"{"v":4,"body":{"lease_ms":30000,"renew_every_ms":10000,"max_model_bytes":268435456,"chunk_bytes":1048576}}"#,
+            r#"{"v":5,"body":{"lease_ms":30000,"renew_every_ms":10000,"max_model_bytes":268435456,"chunk_bytes":1048576}}"#,
             encode(&HelloAck { lease_ms: 30000, renew_every_ms: 10000, max_model_bytes: 256 << 20, chunk_bytes: 1 << 20 }),
         );
-        pin(r#"{"v":4,"body":{"worker_id":"w","max_jobs":2}}"#, encode(&LeaseRequest { worker_id: "w".into(), max_jobs: 2 }));
+        pin(r#"{"v":5,"body":{"worker_id":"w","max_jobs":2}}"#, encode(&LeaseRequest { worker_id: "w".into(), max_jobs: 2 }));
         let spec = JobSpec::from_json(r#"{"system": {"kind": "noop", "sleep_ms": 5}}"#).unwrap();
         let resume = ResumeFrom { attempt: 1, epochs_done: 8, checkpoint: BlobRef { sha256: "cd".repeat(32), size: 99 } };
-        let lease = Lease { job_id: 3, attempt: 2, sweep: "s".into(), spec, lease_ms: 30000, resume: Some(resume) };
+        let lease = Lease { job_id: 3, attempt: 2, sweep: "s".into(), spec, lease_ms: 30000, resume: Some(resume), until: Some(Until::Pause { checks: 5 }) };
         let text = String::from_utf8(encode(&LeaseGrant { leases: vec![lease], retry_after_ms: 0 })).unwrap();
-        assert!(text.starts_with(&with_release(r#"{"v":4,"body":{"leases""#)), "{text}");
+        assert!(text.starts_with(&with_release(r#"{"v":5,"body":{"leases""#)), "{text}");
         assert!(text.contains(r#"{"leases":[{"job_id":3,"attempt":2,"sweep":"s","spec":{"system":{"kind":"noop","sleep_ms":5,"metric_points":0},"#), "{text}");
         assert!(
-            text.ends_with(&format!(r#""lease_ms":30000,"resume":{{"attempt":1,"epochs_done":8,"checkpoint":{{"sha256":"{}","size":99}}}}}}],"retry_after_ms":0}}}}"#, "cd".repeat(32))),
+            text.ends_with(&format!(r#""lease_ms":30000,"resume":{{"attempt":1,"epochs_done":8,"checkpoint":{{"sha256":"{}","size":99}}}},"until":{{"then":"pause","checks":5}}}}],"retry_after_ms":0}}}}"#, "cd".repeat(32))),
             "{text}"
         );
         pin(
-            r#"{"v":4,"body":{"worker_id":"w","attempts":[{"job_id":3,"attempt":1}]}}"#,
+            r#"{"v":5,"body":{"worker_id":"w","attempts":[{"job_id":3,"attempt":1}]}}"#,
             encode(&RenewRequest { worker_id: "w".into(), attempts: vec![AttemptRef { job_id: 3, attempt: 1 }] }),
         );
-        pin(r#"{"v":4,"body":{"revoked":[]}}"#, encode(&RenewReply { revoked: vec![] }));
+        pin(r#"{"v":5,"body":{"revoked":[]}}"#, encode(&RenewReply { revoked: vec![] }));
         pin(
-            r#"{"v":4,"body":{"worker_id":"w","job_id":3,"attempt":1,"points":[{"step":0,"name":"train_loss","value":null}]}}"#,
+            r#"{"v":5,"body":{"worker_id":"w","job_id":3,"attempt":1,"points":[{"step":0,"name":"train_loss","value":null}]}}"#,
             encode(&MetricBatch {
                 worker_id: "w".into(),
                 job_id: 3,
@@ -732,7 +769,7 @@ mod tests {
         };
         pin(
             &format!(
-                r#"{{"v":4,"body":{{"worker_id":"w","job_id":4,"attempt":1,"outcome":{{"status":"done","result":{{"state_pred_loss":0.5,"mse":null,"pred_loss_per_step":[0.25],"dt":0.1,"epochs":3,"best_epoch":2,"best_val_loss":0.75,"train_seconds":1.5,"params":10,"state_dim":2,"latent_dim":4,"hidden":8,"eigenvalues":[{{"re":1.0,"im":0.0,"isotypic":"all"}}],"spectral_radius":1.0,"observables":[],"energy":null}},"model":{{"sha256":"{}","size":1234}}}},"metric_count":2,"provenance":{{"host":"h","release":"0.1.0","isa":"avx512+amx-bf16","threads":2}}}}}}"#,
+                r#"{{"v":5,"body":{{"worker_id":"w","job_id":4,"attempt":1,"outcome":{{"status":"done","result":{{"state_pred_loss":0.5,"mse":null,"pred_loss_per_step":[0.25],"dt":0.1,"epochs":3,"best_epoch":2,"best_val_loss":0.75,"train_seconds":1.5,"params":10,"state_dim":2,"latent_dim":4,"hidden":8,"eigenvalues":[{{"re":1.0,"im":0.0,"isotypic":"all"}}],"spectral_radius":1.0,"observables":[],"energy":null}},"model":{{"sha256":"{}","size":1234}}}},"metric_count":2,"provenance":{{"host":"h","release":"0.1.0","isa":"avx512+amx-bf16","threads":2}}}}}}"#,
                 "ab".repeat(32)
             ),
             encode(&done),
@@ -744,7 +781,7 @@ mod tests {
             ..done.clone()
         };
         pin(
-            r#"{"v":4,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"too_large","error":"big"},"metric_count":0}}"#,
+            r#"{"v":5,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"too_large","error":"big"},"metric_count":0}}"#,
             encode(&failed),
         );
         let machine = Delivery {
@@ -754,55 +791,70 @@ mod tests {
             ..done.clone()
         };
         pin(
-            r#"{"v":4,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"machine","error":"no bf16"},"metric_count":0}}"#,
+            r#"{"v":5,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"machine","error":"no bf16"},"metric_count":0}}"#,
             encode(&machine),
         );
         let released = Delivery { outcome: Outcome::Released, metric_count: 0, provenance: None, ..done.clone() };
         pin(
-            r#"{"v":4,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"released"},"metric_count":0}}"#,
+            r#"{"v":5,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"released"},"metric_count":0}}"#,
             encode(&released),
         );
-        pin(r#"{"v":4,"body":{"Ok":{"ack":"need_model","received":10}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedModel { received: 10 })));
-        pin(r#"{"v":4,"body":{"Ok":{"ack":"need_metrics","stored":3}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedMetrics { stored: 3 })));
+        let mut metrics = std::collections::BTreeMap::new();
+        metrics.insert("val_loss".to_owned(), Some(0.25));
+        metrics.insert("val_latent".to_owned(), None);
+        let paused = Delivery {
+            outcome: Outcome::Paused { rung: RungReport { checks: 5, epoch: 10, metrics } },
+            metric_count: 40,
+            provenance: None,
+            ..done.clone()
+        };
         pin(
-            r#"{"v":4,"body":{"Err":{"code":"unavailable","message":"busy"}}}"#,
+            r#"{"v":5,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"paused","rung":{"checks":5,"epoch":10,"metrics":{"val_latent":null,"val_loss":0.25}}},"metric_count":40}}"#,
+            encode(&paused),
+        );
+        assert_eq!(serde_json::to_string(&Until::Pause { checks: 5 }).unwrap(), r#"{"then":"pause","checks":5}"#);
+        assert_eq!(serde_json::to_string(&Until::Stop { checks: 15 }).unwrap(), r#"{"then":"stop","checks":15}"#);
+        pin(r#"{"v":5,"body":{"Ok":{"ack":"need_model","received":10}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedModel { received: 10 })));
+        pin(r#"{"v":5,"body":{"Ok":{"ack":"need_metrics","stored":3}}}"#, encode(&Ok::<_, ErrorReply>(DeliveryAck::NeedMetrics { stored: 3 })));
+        pin(
+            r#"{"v":5,"body":{"Err":{"code":"unavailable","message":"busy"}}}"#,
             encode(&Err::<DeliveryAck, _>(ErrorReply { code: ErrorCode::Unavailable, message: "busy".into() })),
         );
         let chunk = UploadChunk::of(("w", 4, 1), (BlobKind::Model, &model), b"hello model", 6, 100);
         assert_eq!(chunk.bytes().unwrap(), b"model");
         pin(
-            &format!(r#"{{"v":4,"body":{{"worker_id":"w","job_id":4,"attempt":1,"kind":"model","blob":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
+            &format!(r#"{{"v":5,"body":{{"worker_id":"w","job_id":4,"attempt":1,"kind":"model","blob":{{"sha256":"{}","size":1234}},"offset":6,"data":"bW9kZWw="}}}}"#, "ab".repeat(32)),
             encode(&chunk),
         );
         let ck = BlobRef { sha256: "ef".repeat(32), size: 7 };
         let piece = UploadChunk::of(("w", 4, 1), (BlobKind::Checkpoint, &ck), b"ckpt", 0, 100);
         assert!(String::from_utf8(encode(&piece)).unwrap().contains(r#""kind":"checkpoint""#));
         pin(
-            &format!(r#"{{"v":4,"body":{{"worker_id":"w","job_id":4,"attempt":1,"epochs_done":6,"mid_epoch":true,"checkpoint":{{"sha256":"{}","size":7}}}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":5,"body":{{"worker_id":"w","job_id":4,"attempt":1,"epochs_done":6,"mid_epoch":true,"checkpoint":{{"sha256":"{}","size":7}}}}}}"#, "ef".repeat(32)),
             encode(&CheckpointSave { worker_id: "w".into(), job_id: 4, attempt: 1, epochs_done: 6, mid_epoch: true, checkpoint: ck.clone() }),
         );
-        pin(r#"{"v":4,"body":{"Ok":{"saved":"stored"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::Stored)));
-        pin(r#"{"v":4,"body":{"Ok":{"saved":"not_current"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NotCurrent)));
-        pin(r#"{"v":4,"body":{"Ok":{"saved":"need_bytes","received":3}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NeedBytes { received: 3 })));
+        pin(r#"{"v":5,"body":{"Ok":{"saved":"stored"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::Stored)));
+        pin(r#"{"v":5,"body":{"Ok":{"saved":"not_current"}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NotCurrent)));
+        pin(r#"{"v":5,"body":{"Ok":{"saved":"need_bytes","received":3}}}"#, encode(&Ok::<_, ErrorReply>(CheckpointAck::NeedBytes { received: 3 })));
         pin(
-            r#"{"v":4,"body":{"worker_id":"w","job_id":4,"attempt":2,"offset":0,"len":1048576}}"#,
+            r#"{"v":5,"body":{"worker_id":"w","job_id":4,"attempt":2,"offset":0,"len":1048576}}"#,
             encode(&CheckpointFetch { worker_id: "w".into(), job_id: 4, attempt: 2, offset: 0, len: 1 << 20 }),
         );
         pin(
-            &format!(r#"{{"v":4,"body":{{"checkpoint":{{"sha256":"{}","size":7}},"offset":0,"data":"Y2twdA=="}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":5,"body":{{"checkpoint":{{"sha256":"{}","size":7}},"offset":0,"data":"Y2twdA=="}}}}"#, "ef".repeat(32)),
             encode(&CheckpointPiece { checkpoint: ck.clone(), offset: 0, data: "Y2twdA==".into() }),
         );
         pin(
-            &format!(r#"{{"v":4,"body":{{"worker_id":"w","job_id":4,"attempt":2,"checkpoint":{{"sha256":"{}","size":7}},"reason":"bad"}}}}"#, "ef".repeat(32)),
+            &format!(r#"{{"v":5,"body":{{"worker_id":"w","job_id":4,"attempt":2,"checkpoint":{{"sha256":"{}","size":7}},"reason":"bad"}}}}"#, "ef".repeat(32)),
             encode(&CheckpointDiscard { worker_id: "w".into(), job_id: 4, attempt: 2, checkpoint: ck, reason: "bad".into() }),
         );
-        pin(r#"{"v":4,"body":{"received":11,"complete":true}}"#, encode(&UploadAck { received: 11, complete: true }));
-        pin(r#"{"v":4,"body":{"file_name":"s.toml","source":"x"}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into(), estimates: Vec::new() }));
-        pin(r#"{"v":4,"body":{"file_name":"s.toml","source":"x","estimates":[1.5,20.0]}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into(), estimates: vec![1.5, 20.0] }));
-        pin(r#"{"v":4,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
-        pin(r#"{"v":4,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
+        pin(r#"{"v":5,"body":{"received":11,"complete":true}}"#, encode(&UploadAck { received: 11, complete: true }));
+        pin(r#"{"v":5,"body":{"file_name":"s.toml","source":"x"}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into(), estimates: Vec::new() }));
+        pin(r#"{"v":5,"body":{"file_name":"s.toml","source":"x","estimates":[1.5,20.0]}}"#, encode(&SubmitSweep { file_name: "s.toml".into(), source: "x".into(), estimates: vec![1.5, 20.0] }));
+        pin(r#"{"v":5,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
+        pin(r#"{"v":5,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
         pin(
-            r#"{"v":4,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0},"resumed":{"attempts":1,"epochs_saved":30},"waiting":[{"jobs":4,"first_job":7,"reason":"needs bf16"}]}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5,"capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
+            r#"{"v":5,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0},"resumed":{"attempts":1,"epochs_saved":30},"waiting":[{"jobs":4,"first_job":7,"reason":"needs bf16"}]}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5,"capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
             encode(&StatusReply {
                 sweeps: vec![SweepStatus {
                     name: "s".into(),
@@ -822,9 +874,9 @@ mod tests {
                 models: ModelStoreStatus { models: 2, bytes: 300, results_with_model: 2 },
             }),
         );
-        pin(r#"{"v":4,"body":{"sweep":"s"}}"#, encode(&CancelRequest { sweep: "s".into() }));
-        pin(r#"{"v":4,"body":{"sweep":"s","include_cancelled":true}}"#, encode(&RetryRequest { sweep: "s".into(), include_cancelled: true }));
-        pin(r#"{"v":4,"body":{"sweep":"s","changed":3}}"#, encode(&ChangedReply { sweep: "s".into(), changed: 3 }));
+        pin(r#"{"v":5,"body":{"sweep":"s"}}"#, encode(&CancelRequest { sweep: "s".into() }));
+        pin(r#"{"v":5,"body":{"sweep":"s","include_cancelled":true}}"#, encode(&RetryRequest { sweep: "s".into(), include_cancelled: true }));
+        pin(r#"{"v":5,"body":{"sweep":"s","changed":3}}"#, encode(&ChangedReply { sweep: "s".into(), changed: 3 }));
     }
 
     /// A peer of an older protocol (version 2 had no release in its envelope) is told what it

@@ -29,7 +29,7 @@ impl Progress {
     }
 
     pub fn update(&mut self, c: &JobCounts) {
-        let finished = c.done + c.failed + c.cancelled;
+        let finished = c.done + c.failed + c.cancelled + c.pruned;
         if let Some(bar) = &self.bar {
             bar.set_length(c.total());
             bar.set_position(finished);
@@ -47,17 +47,23 @@ impl Progress {
     }
 
     fn line(&self, c: &JobCounts) -> String {
-        format!(
-            "{}: {}/{} finished (done {}, failed {}, cancelled {}), running {}, queued {}",
+        let mut line = format!(
+            "{}: {}/{} finished (done {}, failed {}, cancelled {}",
             self.sweep,
-            c.done + c.failed + c.cancelled,
+            c.done + c.failed + c.cancelled + c.pruned,
             c.total(),
             c.done,
             c.failed,
             c.cancelled,
-            c.running,
-            c.queued
-        )
+        );
+        if c.pruned + c.paused > 0 {
+            line.push_str(&format!(", pruned {}", c.pruned));
+        }
+        line.push_str(&format!("), running {}, queued {}", c.running, c.queued));
+        if c.pruned + c.paused > 0 {
+            line.push_str(&format!(", paused at a rung {}", c.paused));
+        }
+        line
     }
 
     pub fn finish(&mut self, c: &JobCounts) {

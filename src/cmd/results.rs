@@ -36,7 +36,7 @@ pub struct ResultsArgs {
     #[arg(long, value_name = "KEY=VALUE")]
     pub filter: Vec<String>,
     /// Only jobs in this state
-    #[arg(long, value_name = "STATUS", value_parser = ["queued", "running", "done", "failed", "cancelled"])]
+    #[arg(long, value_name = "STATUS", value_parser = ["queued", "running", "paused", "done", "pruned", "failed", "cancelled"])]
     pub status: Option<String>,
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,

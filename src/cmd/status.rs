@@ -45,6 +45,7 @@ fn status_json(s: &StatusReply) -> serde_json::Value {
         "sweeps": s.sweeps.iter().map(|s| serde_json::json!({
             "name": s.name, "queued": s.counts.queued, "running": s.counts.running,
             "done": s.counts.done, "failed": s.counts.failed, "cancelled": s.counts.cancelled,
+            "paused": s.counts.paused, "pruned": s.counts.pruned,
             "resumed": {"attempts": s.resumed.attempts, "epochs_saved": s.resumed.epochs_saved},
             "waiting": s.waiting.iter().map(|w| serde_json::json!({
                 "jobs": w.jobs, "first_job": w.first_job, "reason": w.reason,
@@ -65,29 +66,33 @@ fn bytes(n: u64) -> String {
 }
 
 fn status_table(s: &StatusReply) -> String {
-    let mut rows = vec![vec![
-        "sweep".to_owned(),
-        "queued".into(),
-        "running".into(),
-        "done".into(),
-        "failed".into(),
-        "cancelled".into(),
-        "resumed".into(),
-    ]];
+    // A search's columns only when one is in the table: grids' tables stay as they were.
+    let search = s.sweeps.iter().any(|sw| sw.counts.paused + sw.counts.pruned > 0);
+    let mut header = vec!["sweep".to_owned(), "queued".into(), "running".into()];
+    if search {
+        header.push("paused".into());
+    }
+    header.extend(["done".to_owned(), "failed".into(), "cancelled".into()]);
+    if search {
+        header.push("pruned".into());
+    }
+    header.push("resumed".into());
+    let mut rows = vec![header];
     for sw in &s.sweeps {
         let c = &sw.counts;
-        rows.push(vec![
-            sw.name.clone(),
-            c.queued.to_string(),
-            c.running.to_string(),
-            c.done.to_string(),
-            c.failed.to_string(),
-            c.cancelled.to_string(),
-            match sw.resumed {
-                r if r.attempts == 0 => "0".to_owned(),
-                r => format!("{} ({} epochs saved)", r.attempts, r.epochs_saved),
-            },
-        ]);
+        let mut row = vec![sw.name.clone(), c.queued.to_string(), c.running.to_string()];
+        if search {
+            row.push(c.paused.to_string());
+        }
+        row.extend([c.done.to_string(), c.failed.to_string(), c.cancelled.to_string()]);
+        if search {
+            row.push(c.pruned.to_string());
+        }
+        row.push(match sw.resumed {
+            r if r.attempts == 0 => "0".to_owned(),
+            r => format!("{} ({} epochs saved)", r.attempts, r.epochs_saved),
+        });
+        rows.push(row);
     }
     let mut out = crate::cli::table::render(&rows);
     for sw in &s.sweeps {

@@ -28,7 +28,7 @@ use zenoh::qos::CongestionControl;
 
 use crate::rpc::{RpcError, request};
 use crate::spool::{Spool, SpoolEntry};
-use dha_exec::execute::{ExecContext, execute};
+use dha_exec::execute::{ExecContext, JobFailure, execute};
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
@@ -560,9 +560,10 @@ async fn run_job(
         m.insert(key, estimate);
     }
     // Training jobs checkpoint unless their spec says 0; no-op jobs when it asks for it.
+    // A trial of a pruned search checkpoints at its rung whatever its spec says.
     let checkpoints = match lease.spec.system {
         dha_proto::SystemSpec::Noop { .. } => lease.spec.training.checkpoint_every.is_some_and(|e| e > 0),
-        _ => lease.spec.training.checkpoint_every() > 0,
+        _ => lease.spec.training.checkpoint_every() > 0 || lease.until.is_some(),
     };
     let training = !matches!(lease.spec.system, dha_proto::SystemSpec::Noop { .. });
     let spare = shared.config.max_threads_per_job.saturating_sub(shared.config.threads_per_job.max(1));
@@ -640,6 +641,7 @@ async fn run_job(
         dataset: None,
         observer: None,
         poll: None,
+        until: lease.until,
     };
     let spec = lease.spec.clone();
     let blocking = tokio::task::spawn_blocking(move || {
@@ -651,6 +653,8 @@ async fn run_job(
     let result = blocking.await;
     // The checkpoints still on their way matter only to a job that stops unfinished.
     if let Some(uploader) = uploader {
+        // A pause's checkpoint is where the trial continues from: wait for it as for a
+        // preemption's (without it, the trial would train from an earlier one again).
         if matches!(&result, Ok(Err(f)) if f.interrupted) && !control.revoked.load(Ordering::Relaxed) {
             if tokio::time::timeout(shared.config.grace, uploader).await.is_err() {
                 warn!("the last checkpoint did not reach the coordinator in time");
@@ -680,6 +684,10 @@ async fn run_job(
             }
             None => Outcome::Done { result: done.result, model: None },
         },
+        Ok(Err(JobFailure { paused: Some(rung), .. })) if !control.revoked.load(Ordering::Relaxed) => {
+            info!(checks = rung.checks, epoch = rung.epoch, "trial paused at its rung");
+            Outcome::Paused { rung }
+        }
         Ok(Err(f)) if f.interrupted => {
             shared.forget(key);
             shared.forget_memory(key);

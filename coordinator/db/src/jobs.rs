@@ -55,6 +55,50 @@ pub struct JobRecord {
     pub resumed: Option<crate::Resumed>,
     /// Where the result was computed (`None`: not done, or a result of an older release).
     pub provenance: Option<dha_proto::Provenance>,
+    /// A search's trial: its bracket and trial number (`None`: a grid's job).
+    pub trial: Option<Trial>,
+}
+
+/// A job of a model search: where it competes, how far it got, and why it was stopped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trial {
+    pub bracket: i64,
+    pub trial: i64,
+    /// Rungs it reached (stopped at for a decision).
+    pub rungs: i64,
+    /// Where it was pruned, when it was.
+    pub pruned: Option<PrunedAt>,
+}
+
+/// The rung a trial was pruned at and the decision's basis ([`dha_proto::search::Basis`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrunedAt {
+    /// 0-based.
+    pub rung: i64,
+    /// The validation checks it had made, and the epoch.
+    pub checks: i64,
+    pub epoch: i64,
+    pub basis: Value,
+}
+
+impl PrunedAt {
+    /// One line: `rank 5 of 6 (keep 2): val_loss 0.0312 > 0.0274` or `val_loss 0.0312 > median 0.0274`.
+    pub fn why(&self) -> String {
+        let b = &self.basis;
+        let num = |k: &str| b.get(k).and_then(Value::as_f64);
+        let metric = b.get("metric").and_then(Value::as_str).unwrap_or("metric");
+        let value = num("value").map_or("NaN".to_owned(), |v| format!("{v:.4}"));
+        let threshold = num("threshold").map_or("-".to_owned(), |v| format!("{v:.4}"));
+        match b.get("rule").and_then(Value::as_str) {
+            Some("asha") => format!(
+                "rank {} of {} (keep {}): {metric} {value} > {threshold}",
+                num("rank").unwrap_or(0.0),
+                num("of").unwrap_or(0.0),
+                num("keep").unwrap_or(0.0)
+            ),
+            _ => format!("{metric} {value} > median {threshold} of {}", num("of").unwrap_or(0.0)),
+        }
+    }
 }
 
 /// Mean and spread over seeds of one parameter combination of a sweep.
@@ -162,6 +206,24 @@ fn provenance(row: &sqlx::sqlite::SqliteRow, at: usize) -> Result<Option<dha_pro
     }))
 }
 
+/// A row's trial columns (bracket, trial, rungs reached, pruned rung, its checks, epoch and
+/// basis from `at`).
+fn trial(row: &sqlx::sqlite::SqliteRow, at: usize) -> Result<Option<Trial>, DbError> {
+    let Some(bracket) = get::<Option<i64>>(row, at)? else { return Ok(None) };
+    let pruned = match get::<Option<i64>>(row, at + 3)? {
+        Some(rung) => Some(PrunedAt {
+            rung,
+            checks: get::<Option<i64>>(row, at + 4)?.unwrap_or(0),
+            epoch: get::<Option<i64>>(row, at + 5)?.unwrap_or(0),
+            basis: get::<Option<String>>(row, at + 6)?
+                .and_then(|t| serde_json::from_str(&t).ok())
+                .unwrap_or(Value::Null),
+        }),
+        None => None,
+    };
+    Ok(Some(Trial { bracket, trial: get::<Option<i64>>(row, at + 1)?.unwrap_or(0), rungs: get(row, at + 2)?, pruned }))
+}
+
 impl Db {
     /// Jobs matching the filter, by id.
     pub async fn jobs(&self, filter: &JobFilter) -> Result<Vec<JobRecord>, DbError> {
@@ -169,10 +231,13 @@ impl Db {
         let mut q: QueryBuilder<Sqlite> = QueryBuilder::new(format!(
             "SELECT j.id, s.name, j.config_hash, j.seed, j.status, j.attempts, j.error, {},
                r.result, r.state_pred_loss, r.worker_id, r.attempt, r.model_sha256, a.resumed_from, a.resumed_epoch,
-               r.host, r.release, r.isa, r.threads
+               r.host, r.release, r.isa, r.threads,
+               j.bracket, j.trial, (SELECT count(*) FROM rungs x WHERE x.job_id = j.id),
+               j.pruned_rung, pr.checks, pr.epoch, pr.basis
              FROM jobs j JOIN sweeps s ON s.id = j.sweep_id
              LEFT JOIN results r ON r.job_id = j.id
-             LEFT JOIN attempts a ON a.job_id = r.job_id AND a.attempt = r.attempt WHERE 1",
+             LEFT JOIN attempts a ON a.job_id = r.job_id AND a.attempt = r.attempt
+             LEFT JOIN rungs pr ON pr.job_id = j.id AND pr.rung = j.pruned_rung WHERE 1",
             params.iter().map(|c| format!("j.{}", c.name)).collect::<Vec<_>>().join(", ")
         ));
         if let Some(sweep) = &filter.sweep {
@@ -242,6 +307,7 @@ impl Db {
                     model_sha256: get(row, after + 4)?,
                     resumed: crate::Resumed::of(get(row, after + 5)?, get(row, after + 6)?),
                     provenance: provenance(row, after + 7)?,
+                    trial: trial(row, after + 11)?,
                 })
             })
             .collect()

@@ -59,7 +59,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqlitePool, SqlitePoolOptions};
 
 pub use decode::Json;
 pub use error::{DbError, FilterError, SchemaError};
-pub use jobs::{JobDetail, JobFilter, JobPage, JobPageQuery, JobPageRow, JobRecord, Sort, SummaryRow, mean_std};
+pub use jobs::{JobDetail, JobFilter, JobPage, JobPageQuery, JobPageRow, JobRecord, PrunedAt, Sort, SummaryRow, Trial, mean_std};
 pub use models::NoModel;
 pub use runs::{AttemptDetail, AttemptOutcome, AttemptRow, MetricCount, MetricPoint, Resumed};
 pub use schema::{Column, ColumnType};
@@ -79,14 +79,25 @@ pub enum JobStatus {
     Done,
     Failed,
     Cancelled,
+    /// A search's trial stopped at a rung, waiting for its decision.
+    Paused,
+    /// A search's trial stopped early by its sweep's rule.
+    Pruned,
     /// A status this release does not know (a database of a newer coordinator).
     Other(String),
 }
 
 impl JobStatus {
     /// The statuses this release writes, in the order tables show them.
-    pub const KNOWN: [JobStatus; 5] =
-        [JobStatus::Queued, JobStatus::Running, JobStatus::Done, JobStatus::Failed, JobStatus::Cancelled];
+    pub const KNOWN: [JobStatus; 7] = [
+        JobStatus::Queued,
+        JobStatus::Running,
+        JobStatus::Paused,
+        JobStatus::Done,
+        JobStatus::Pruned,
+        JobStatus::Failed,
+        JobStatus::Cancelled,
+    ];
 
     pub fn parse(text: &str) -> JobStatus {
         match text {
@@ -95,6 +106,8 @@ impl JobStatus {
             "done" => JobStatus::Done,
             "failed" => JobStatus::Failed,
             "cancelled" => JobStatus::Cancelled,
+            "paused" => JobStatus::Paused,
+            "pruned" => JobStatus::Pruned,
             other => JobStatus::Other(other.to_owned()),
         }
     }
@@ -106,6 +119,8 @@ impl JobStatus {
             JobStatus::Done => "done",
             JobStatus::Failed => "failed",
             JobStatus::Cancelled => "cancelled",
+            JobStatus::Paused => "paused",
+            JobStatus::Pruned => "pruned",
             JobStatus::Other(s) => s,
         }
     }

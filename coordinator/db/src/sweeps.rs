@@ -89,6 +89,8 @@ impl Db {
                 Some(JobStatus::Done) => counts.done = n,
                 Some(JobStatus::Failed) => counts.failed = n,
                 Some(JobStatus::Cancelled) => counts.cancelled = n,
+                Some(JobStatus::Paused) => counts.paused = n,
+                Some(JobStatus::Pruned) => counts.pruned = n,
                 Some(JobStatus::Other(_)) | None => {}
             }
         }

@@ -10,7 +10,8 @@ use crate::JobRecord;
 pub const RESULT_FIELDS: [&str; 7] =
     ["state_pred_loss", "mse", "best_epoch", "best_val_loss", "train_seconds", "params", "latent_dim"];
 
-/// A header and one row per job: `job_id`, `sweep`, `status`, `seed`, every parameter some job
+/// A header and one row per job: `job_id`, `sweep`, `status`, `seed`, for a model search
+/// `bracket`, `trial`, `rungs` (reached), `pruned_at_check` and `pruned_why`, every parameter some job
 /// has (in [`dha_proto::params::PARAMS`] order as they first appear), the result's scalar
 /// fields, `spectral_radius`, `model_sha256`, `resumed`, where the result was computed
 /// (`host`, `release`, `isa`, `threads`), `attempts`, `worker_id` and `error`. A cell a job
@@ -24,7 +25,11 @@ pub fn results_table(jobs: &[JobRecord]) -> (Vec<String>, Vec<Vec<Value>>) {
             }
         }
     }
+    let search = jobs.iter().any(|j| j.trial.is_some());
     let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"].map(str::to_owned).to_vec();
+    if search {
+        header.extend(["bracket", "trial", "rungs", "pruned_at_check", "pruned_why"].map(str::to_owned));
+    }
     header.extend(params.iter().map(|p| (*p).to_owned()));
     header.extend(RESULT_FIELDS.iter().map(|r| (*r).to_owned()));
     header.extend(
@@ -46,6 +51,18 @@ pub fn results_table(jobs: &[JobRecord]) -> (Vec<String>, Vec<Vec<Value>>) {
         .iter()
         .map(|j| {
             let mut row = vec![json!(j.id), json!(j.sweep), json!(j.status.as_str()), json!(j.seed)];
+            if search {
+                match &j.trial {
+                    Some(t) => row.extend([
+                        json!(t.bracket),
+                        json!(t.trial),
+                        json!(t.rungs),
+                        t.pruned.as_ref().map_or(Value::Null, |p| json!(p.checks)),
+                        t.pruned.as_ref().map_or(Value::Null, |p| json!(p.why())),
+                    ]),
+                    None => row.extend(std::iter::repeat_n(Value::Null, 5)),
+                }
+            }
             for p in &params {
                 row.push(j.params.iter().find(|(k, _)| k == p).map_or(Value::Null, |(_, v)| v.clone()));
             }

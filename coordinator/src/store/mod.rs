@@ -156,6 +156,8 @@ pub(crate) struct PreparedSweep {
     pub source: String,
     pub jobs: u64,
     pub chunks: Vec<String>,
+    /// The `[prune]` rule as JSON (`dha_proto::search::Prune`), stored with the sweep.
+    pub prune: Option<String>,
 }
 
 impl PreparedSweep {
@@ -180,12 +182,14 @@ impl PreparedSweep {
             .chunks(Self::CHUNK)
             .enumerate()
             .map(|(c, chunk)| {
-                type Row = (String, u64, String, bool, u64, Option<String>, Option<f64>);
+                type Row = (String, u64, String, bool, u64, Option<String>, Option<f64>, Option<u32>, Option<u32>);
                 let rows: Vec<Row> = chunk
                     .iter()
                     .enumerate()
                     .map(|(i, j)| {
                         let needs = dha_proto::Requirements::of(j);
+                        let n = c * Self::CHUNK + i;
+                        let trial = sweep.search.as_ref().map(|s| s.of_job[n]);
                         (
                             j.config_hash(),
                             j.seed,
@@ -193,14 +197,22 @@ impl PreparedSweep {
                             needs.bf16,
                             needs.memory.bytes,
                             needs.dataset,
-                            estimates.get(c * Self::CHUNK + i).copied(),
+                            estimates.get(n).copied(),
+                            trial.map(|t| t.bracket),
+                            trial.map(|t| t.trial),
                         )
                     })
                     .collect();
                 serde_json::to_string(&rows).expect("plain data serialises")
             })
             .collect();
+        let prune = sweep
+            .search
+            .as_ref()
+            .and_then(|s| s.prune.as_ref())
+            .map(|p| serde_json::to_string(p).expect("plain data serialises"));
         Ok(PreparedSweep {
+            prune,
             name: sweep.name.clone(),
             description: sweep.description.clone(),
             max_attempts: sweep.max_attempts,

@@ -5,8 +5,10 @@ use std::collections::HashMap;
 
 use dha_proto::{
     AttemptRef, BlobRef, CheckpointDiscard, CheckpointSave, Delivery, DeliveryAck, JobResult, JobSpec, Lease,
-    Capabilities, FailureKind, MetricBatch, MetricPoint, Outcome, Provenance, ResumeFrom, SubmitReply, WorkerHello,
+    Capabilities, FailureKind, MetricBatch, MetricPoint, Outcome, Provenance, ResumeFrom, RungReport, SubmitReply,
+    Until, WorkerHello,
 };
+use dha_proto::search::{Prune, TrialState, Verdict, decide_bracket};
 use sqlx::{Connection, Row, SqliteConnection};
 use tokio::sync::mpsc;
 use tracing::{debug, info, warn};
@@ -395,7 +397,7 @@ impl Writer {
             sqlx::query(
                 "UPDATE jobs SET status = 'running', attempts = attempts + 1, updated_at = ?1
                  WHERE id IN (SELECT value FROM json_each(?2)) AND status = 'queued'
-                 RETURNING id, sweep_id, attempts, spec",
+                 RETURNING id, sweep_id, attempts, spec, bracket, rung, pruned_rung",
             )
             .bind(now)
             .bind(serde_json::to_string(&chosen).expect("plain data serialises"))
@@ -425,6 +427,11 @@ impl Writer {
                     .await?;
                     continue;
                 }
+            };
+            let (bracket, rung, pruned_rung): (Option<i64>, i64, Option<i64>) = (row.get(4), row.get(5), row.get(6));
+            let until = match bracket {
+                Some(_) => self.prune_of(sweep_id).await?.and_then(|p| until(&p, &spec, rung, pruned_rung)),
+                None => None,
             };
             let checkpoint: Option<(i64, i64, String, i64)> =
                 sqlx::query_as("SELECT attempt, epochs_done, sha256, size FROM checkpoints WHERE job_id = ?1")
@@ -456,6 +463,7 @@ impl Writer {
                 spec,
                 lease_ms: self.lease_ms as u64,
                 resume,
+                until,
             });
         }
         if !leases.is_empty() {
@@ -570,7 +578,7 @@ impl Writer {
         if state.holder != d.worker_id {
             return Err(StoreError::NotHolder { job_id, attempt, holder: state.holder, worker: d.worker_id.clone() });
         }
-        if state.status == "done" {
+        if state.status == "done" || state.status == "pruned" {
             let done_by: Option<u32> = sqlx::query_scalar("SELECT attempt FROM results WHERE job_id = ?1")
                 .bind(job_id)
                 .fetch_optional(&mut self.conn)
@@ -640,11 +648,15 @@ impl Writer {
         match &d.outcome {
             Outcome::Done { result, model } => {
                 self.insert_result(job_id, attempt, &d.worker_id, (result, model.as_ref(), d.provenance.as_ref()), now).await?;
-                sqlx::query("UPDATE jobs SET status = 'done', error = NULL, updated_at = ?2 WHERE id = ?1")
-                    .bind(job_id)
-                    .bind(now)
-                    .execute(&mut self.conn)
-                    .await?;
+                // A trial pruned at a rung ends as `pruned`, with the result of its best model there.
+                sqlx::query(
+                    "UPDATE jobs SET status = CASE WHEN pruned_rung IS NULL THEN 'done' ELSE 'pruned' END,
+                       error = NULL, updated_at = ?2 WHERE id = ?1",
+                )
+                .bind(job_id)
+                .bind(now)
+                .execute(&mut self.conn)
+                .await?;
                 sqlx::query("DELETE FROM checkpoints WHERE job_id = ?1").bind(job_id).execute(&mut self.conn).await?;
                 sqlx::query(
                     "UPDATE attempts SET outcome = 'done', ended_at = ?3, error = NULL
@@ -667,6 +679,12 @@ impl Writer {
                     info!(job_id, attempt, worker_id = %d.worker_id, "late result of a lost attempt accepted");
                 }
                 debug!(job_id, attempt, worker_id = %d.worker_id, "done");
+                self.decide_job(job_id).await?;
+            }
+            Outcome::Paused { rung } => {
+                self.paused(job_id, attempt, rung, now).await?;
+                info!(job_id, attempt, checks = rung.checks, epoch = rung.epoch, "trial paused at its rung");
+                self.decide_job(job_id).await?;
             }
             Outcome::Failed { kind: FailureKind::Machine, error } => {
                 // Not the job's fault: another worker may run it; this one will not get it again.
@@ -708,10 +726,173 @@ impl Writer {
                 // The job failed by itself: a retry of it starts over.
                 sqlx::query("DELETE FROM checkpoints WHERE job_id = ?1").bind(job_id).execute(&mut self.conn).await?;
                 info!(job_id, attempt, worker_id = %d.worker_id, error = %message, "job failed");
+                self.decide_job(job_id).await?;
             }
             Outcome::Released => unreachable!("handled above"),
         }
         Ok(DeliveryAck::Committed)
+    }
+
+    /// The `[prune]` rule of a sweep (none: a grid, or a search run in full).
+    async fn prune_of(&mut self, sweep_id: i64) -> Result<Option<Prune>, StoreError> {
+        let text: Option<String> = sqlx::query_scalar("SELECT prune FROM sweeps WHERE id = ?1")
+            .bind(sweep_id)
+            .fetch_optional(&mut self.conn)
+            .await?
+            .flatten();
+        match text {
+            None => Ok(None),
+            Some(t) => serde_json::from_str(&t)
+                .map(Some)
+                .map_err(|e| StoreError::Invalid(format!("sweep {sweep_id}: its stored [prune] rule is unreadable: {e}"))),
+        }
+    }
+
+    /// A trial stopped at its rung: the rung's value is recorded (once: a second report of the
+    /// same rung, from a later attempt of the same trial, holds the same numbers) and the job
+    /// waits for its decision, its checkpoint kept.
+    async fn paused(&mut self, job_id: i64, attempt: u32, r: &RungReport, now: i64) -> Result<(), StoreError> {
+        let (sweep_id, rung): (i64, i64) = sqlx::query_as("SELECT sweep_id, rung FROM jobs WHERE id = ?1")
+            .bind(job_id)
+            .fetch_one(&mut self.conn)
+            .await?;
+        let prune = self.prune_of(sweep_id).await?.ok_or_else(|| {
+            StoreError::Invalid(format!("job {job_id} paused at a rung, but its sweep prunes nothing"))
+        })?;
+        let value = r.metrics.get(&prune.metric).copied().flatten();
+        if !r.metrics.contains_key(&prune.metric) {
+            return Err(StoreError::Invalid(format!(
+                "job {job_id} paused without the metric `{}` its sweep prunes on",
+                prune.metric
+            )));
+        }
+        let metrics = serde_json::to_string(&r.metrics).expect("plain data serialises");
+        sqlx::query(
+            "INSERT OR IGNORE INTO rungs (job_id, rung, checks, epoch, attempt, value, metrics, reported_at)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+        )
+        .bind(job_id)
+        .bind(rung)
+        .bind(r.checks)
+        .bind(r.epoch)
+        .bind(attempt)
+        .bind(value)
+        .bind(metrics)
+        .bind(now)
+        .execute(&mut self.conn)
+        .await?;
+        sqlx::query("UPDATE jobs SET status = 'paused', error = NULL, updated_at = ?2 WHERE id = ?1 AND status = 'running'")
+            .bind(job_id)
+            .bind(now)
+            .execute(&mut self.conn)
+            .await?;
+        sqlx::query(
+            "UPDATE attempts SET outcome = 'done', ended_at = ?3, error = NULL
+             WHERE job_id = ?1 AND attempt = ?2",
+        )
+        .bind(job_id)
+        .bind(attempt)
+        .bind(now)
+        .execute(&mut self.conn)
+        .await?;
+        Ok(())
+    }
+
+    /// Takes the decisions a change of this job made possible (in its sweep, if a search).
+    async fn decide_job(&mut self, job_id: i64) -> Result<(), StoreError> {
+        let row: Option<(i64, Option<i64>)> = sqlx::query_as("SELECT sweep_id, bracket FROM jobs WHERE id = ?1")
+            .bind(job_id)
+            .fetch_optional(&mut self.conn)
+            .await?;
+        match row {
+            Some((sweep_id, Some(_))) => self.decide(sweep_id).await,
+            _ => Ok(()),
+        }
+    }
+
+    /// Takes every decision a search's brackets can take now (`dha_proto::search::decide_bracket`),
+    /// each once: stored with its basis on its rung, and the trial promoted (queued for its next
+    /// rung) or pruned (queued to end at this rung and be tested).
+    async fn decide(&mut self, sweep_id: i64) -> Result<(), StoreError> {
+        let Some(prune) = self.prune_of(sweep_id).await? else { return Ok(()) };
+        let jobs: Vec<(i64, i64, i64, String, Option<i64>)> = sqlx::query_as(
+            "SELECT id, bracket, trial, status, pruned_rung FROM jobs
+             WHERE sweep_id = ?1 AND bracket IS NOT NULL ORDER BY bracket, trial",
+        )
+        .bind(sweep_id)
+        .fetch_all(&mut self.conn)
+        .await?;
+        let rungs: Vec<(i64, Option<f64>, Option<String>)> = sqlx::query_as(
+            "SELECT r.job_id, r.value, r.decision FROM rungs r JOIN jobs j ON j.id = r.job_id
+             WHERE j.sweep_id = ?1 ORDER BY r.job_id, r.rung",
+        )
+        .bind(sweep_id)
+        .fetch_all(&mut self.conn)
+        .await?;
+        let mut reported: HashMap<i64, (Vec<f64>, usize)> = HashMap::new();
+        for (job_id, value, decision) in rungs {
+            let entry = reported.entry(job_id).or_default();
+            entry.0.push(value.unwrap_or(f64::NAN));
+            entry.1 += usize::from(decision.is_some());
+        }
+        let now = now_ms();
+        let mut start = 0;
+        while start < jobs.len() {
+            let bracket = jobs[start].1;
+            let end = start + jobs[start..].iter().take_while(|j| j.1 == bracket).count();
+            let members = &jobs[start..end];
+            let mut states: Vec<TrialState> = members
+                .iter()
+                .map(|(id, _, trial, status, pruned_rung)| {
+                    let (values, decided) = reported.remove(id).unwrap_or_default();
+                    TrialState {
+                        job_id: *id,
+                        trial: *trial as u32,
+                        reported: values,
+                        decided,
+                        ended: pruned_rung.is_some()
+                            || matches!(status.as_str(), "done" | "failed" | "cancelled" | "pruned"),
+                    }
+                })
+                .collect();
+            for (i, rung, decision) in decide_bracket(&prune, &mut states) {
+                let job_id = members[i].0;
+                let basis = serde_json::to_string(&decision.basis).expect("plain data serialises");
+                let stored = sqlx::query(
+                    "UPDATE rungs SET decision = ?3, basis = ?4, decided_at = ?5
+                     WHERE job_id = ?1 AND rung = ?2 AND decision IS NULL",
+                )
+                .bind(job_id)
+                .bind(rung as i64)
+                .bind(decision.verdict.as_str())
+                .bind(basis)
+                .bind(now)
+                .execute(&mut self.conn)
+                .await?;
+                if stored.rows_affected() == 0 {
+                    continue;
+                }
+                let sql = match decision.verdict {
+                    Verdict::Promote => {
+                        "UPDATE jobs SET status = 'queued', rung = ?2 + 1, updated_at = ?3 WHERE id = ?1 AND status = 'paused'"
+                    }
+                    Verdict::Prune => {
+                        "UPDATE jobs SET status = 'queued', pruned_rung = ?2, updated_at = ?3 WHERE id = ?1 AND status = 'paused'"
+                    }
+                };
+                sqlx::query(sql).bind(job_id).bind(rung as i64).bind(now).execute(&mut self.conn).await?;
+                info!(
+                    job_id,
+                    rung,
+                    verdict = decision.verdict.as_str(),
+                    value = ?decision.basis.value,
+                    threshold = ?decision.basis.threshold,
+                    "trial decided"
+                );
+            }
+            start = end;
+        }
+        Ok(())
     }
 
     /// Makes sure the model `r` is stored: already (identical content of another result, or an
@@ -794,11 +975,11 @@ impl Writer {
     async fn submit(&mut self, sweep: &PreparedSweep) -> Result<SubmitReply, StoreError> {
         let now = now_ms();
         let sweep_id: i64 = sqlx::query_scalar(
-            "INSERT INTO sweeps (name, description, file_name, source, max_attempts, created_at)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6)
+            "INSERT INTO sweeps (name, description, file_name, source, max_attempts, created_at, prune)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)
              ON CONFLICT (name) DO UPDATE SET description = excluded.description,
                file_name = excluded.file_name, source = excluded.source,
-               max_attempts = excluded.max_attempts
+               max_attempts = excluded.max_attempts, prune = excluded.prune
              RETURNING id",
         )
         .bind(&sweep.name)
@@ -807,15 +988,16 @@ impl Writer {
         .bind(&sweep.source)
         .bind(sweep.max_attempts)
         .bind(now)
+        .bind(&sweep.prune)
         .fetch_one(&mut self.conn)
         .await?;
         let mut added = 0;
         for chunk in &sweep.chunks {
             let r = sqlx::query(
                 "INSERT OR IGNORE INTO jobs (sweep_id, config_hash, seed, spec, created_at, updated_at,
-                   needs_bf16, mem_bytes, dataset, est_seconds)
+                   needs_bf16, mem_bytes, dataset, est_seconds, bracket, trial)
                  SELECT ?1, value ->> 0, value ->> 1, value ->> 2, ?2, ?2, value ->> 3, value ->> 4, value ->> 5,
-                   value ->> 6
+                   value ->> 6, value ->> 7, value ->> 8
                  FROM json_each(?3)",
             )
             .bind(sweep_id)
@@ -910,7 +1092,7 @@ impl Writer {
         .await?;
         let r = sqlx::query(
             "UPDATE jobs SET status = 'cancelled', updated_at = ?2
-             WHERE sweep_id = ?1 AND status IN ('queued', 'running')",
+             WHERE sweep_id = ?1 AND status IN ('queued', 'running', 'paused')",
         )
         .bind(id)
         .bind(now)
@@ -973,6 +1155,9 @@ impl Writer {
         .fetch_optional(&mut self.conn)
         .await?;
         let status: Option<String> = row.map(|r| r.get(0));
+        if status.as_deref() == Some("failed") {
+            self.decide_job(a.job_id).await?;
+        }
         info!(
             job_id = a.job_id,
             attempt = a.attempt,
@@ -1045,6 +1230,14 @@ impl Writer {
             .await?;
         sqlx::query("UPDATE workers SET alive = 0").execute(&mut self.conn).await?;
         self.backfill_requirements().await?;
+        // Decisions are taken in the transaction that makes them possible; this finds none
+        // to take unless the database was changed by hand (a retried or edited job).
+        let searches: Vec<i64> = sqlx::query_scalar("SELECT id FROM sweeps WHERE prune IS NOT NULL")
+            .fetch_all(&mut self.conn)
+            .await?;
+        for sweep_id in searches {
+            self.decide(sweep_id).await?;
+        }
         Ok(r.rows_affected())
     }
 
@@ -1073,6 +1266,16 @@ impl Writer {
 }
 
 /// SQLite stores NaN as NULL anyway; be explicit about infinities too.
+/// Where a trial's lease stops: at its next rung (a pause), at the rung it was pruned at (then
+/// tested), or nowhere (past its last rung, it runs to its end).
+fn until(prune: &Prune, spec: &JobSpec, rung: i64, pruned_rung: Option<i64>) -> Option<Until> {
+    let rungs = prune.rungs(&spec.training);
+    match pruned_rung {
+        Some(k) => rungs.get(k as usize).map(|&checks| Until::Stop { checks }),
+        None => rungs.get(rung as usize).map(|&checks| Until::Pause { checks }),
+    }
+}
+
 fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }

@@ -157,7 +157,17 @@ fn train_loop<T: Real>(
         history = state.history.clone();
         epoch = state.epochs_done;
         resumed = state.in_epoch;
-        if resumed.is_none() && epoch > 0 && (epoch >= config.hyper.epochs || stopped_early(&history, config)) {
+        let stopped_here = config.stop.filter(|s| checks_in(&history) >= s.checks);
+        if let (None, Some(stop)) = (resumed, stopped_here) {
+            if stop.pause {
+                // Resumed at the pause itself: it is where the run stands.
+                return Err(KoopmanError::Paused { checks: checks_in(&history), epoch });
+            }
+        }
+        if resumed.is_none()
+            && epoch > 0
+            && (epoch >= config.hyper.epochs || stopped_early(&history, config) || stopped_here.is_some())
+        {
             // The run had ended: nothing left but its result.
             return Ok(Trained {
                 params: best,
@@ -295,6 +305,22 @@ fn train_loop<T: Real>(
         if flow == Flow::Stop || (validate && bad_checks >= config.hyper.patience) {
             break;
         }
+        if validate
+            && epoch < config.hyper.epochs
+            && let Some(stop) = config.stop
+            && checks_in(&history) >= stop.checks
+        {
+            if !stop.pause {
+                break;
+            }
+            if let Some(sink) = checkpoints.sink {
+                let s = now!();
+                if let Some(state) = snapshot(epoch, None, &s) {
+                    sink.save(&state);
+                }
+            }
+            return Err(KoopmanError::Paused { checks: checks_in(&history), epoch });
+        }
         if epoch < config.hyper.epochs
             && let Some(sink) = checkpoints.sink
             && sink.due(Boundary { epochs_done: epoch, end_of_epoch: true })
@@ -315,6 +341,11 @@ fn train_loop<T: Real>(
         history,
         resumed_epochs: checkpoints.resume.map(|s| s.epochs_done),
     })
+}
+
+/// The validation checks a history holds.
+fn checks_in(history: &[EpochReport]) -> u32 {
+    history.iter().filter(|r| r.val_loss.is_some()).count() as u32
 }
 
 /// Whether a run with this history stopped early (patience used up at its last check).

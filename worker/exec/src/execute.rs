@@ -46,6 +46,9 @@ pub struct ExecContext {
     /// Polled between batches, on the thread that called [`execute`]; `true` stops the job as
     /// [`ExecContext::cancel`] does (an interpreter's Ctrl-C).
     pub poll: Option<Poll>,
+    /// Where a trial of a pruned search stops (its lease's [`dha_proto::Until`]): a pause ends
+    /// the job with [`JobFailure::paused`] set, after its checkpoint there; none: to the end.
+    pub until: Option<dha_proto::Until>,
 }
 
 /// A caller's own cancellation check (see [`ExecContext::poll`]).
@@ -144,6 +147,7 @@ impl ExecContext {
             dataset: None,
             observer: None,
             poll: None,
+            until: None,
         }
     }
 
@@ -174,15 +178,28 @@ pub struct JobFailure {
     pub message: String,
     /// The job was stopped through [`ExecContext::cancel`], not failed by itself.
     pub interrupted: bool,
+    /// The job paused where [`ExecContext::until`] asked ([`dha_proto::Until::Pause`]), after
+    /// saving its checkpoint there: its validation metrics at the rung.
+    pub paused: Option<dha_proto::RungReport>,
 }
 
 impl JobFailure {
     pub fn new(kind: FailureKind, message: impl Into<String>) -> JobFailure {
-        JobFailure { kind, message: message.into(), interrupted: false }
+        JobFailure { kind, message: message.into(), interrupted: false, paused: None }
     }
 
     pub fn interrupted() -> JobFailure {
-        JobFailure { kind: FailureKind::Internal, message: "interrupted".to_owned(), interrupted: true }
+        JobFailure { kind: FailureKind::Internal, message: "interrupted".to_owned(), interrupted: true, paused: None }
+    }
+
+    /// A pause at a rung, with the validation report there.
+    pub fn paused(rung: dha_proto::RungReport) -> JobFailure {
+        JobFailure {
+            kind: FailureKind::Internal,
+            message: format!("paused at validation check {} (epoch {})", rung.checks, rung.epoch),
+            interrupted: true,
+            paused: Some(rung),
+        }
     }
 }
 
@@ -287,6 +304,10 @@ pub fn run_config(spec: &JobSpec, ctx: &ExecContext) -> Result<RunConfig, JobFai
         model: ModelConfig::of(&spec.model, state_dim),
         train: TrainConfig {
             extra_threads: ctx.extra_threads.clone(),
+            stop: ctx.until.map(|u| match u {
+                dha_proto::Until::Pause { checks } => dha_koopman::StopAt { checks, pause: true },
+                dha_proto::Until::Stop { checks } => dha_koopman::StopAt { checks, pause: false },
+            }),
             ..TrainConfig::of(&spec.model, &spec.training, spec.seed, ctx.threads)
         },
     })
@@ -332,7 +353,12 @@ fn run_training(
     metric: &mut dyn FnMut(MetricPoint),
 ) -> Result<Completed, JobFailure> {
     let config = run_config(spec, ctx)?;
+    // The last validation check's report: what a pause at a rung reports.
+    let mut last_check: Option<dha_koopman::EpochReport> = None;
     let mut on_epoch = |r: &dha_koopman::EpochReport| {
+        if r.val_loss.is_some() {
+            last_check = Some(r.clone());
+        }
         let step = u64::from(r.epoch);
         let mut emit = |name: &str, value: f64| metric(MetricPoint { step, name: name.to_owned(), value });
         emit("train_loss", r.train_loss);
@@ -384,8 +410,21 @@ fn run_training(
                 other => other,
             }
         }
-    }
-    .map_err(failure)?;
+    };
+    let report = match report {
+        Err(KoopmanError::Paused { checks, epoch }) => {
+            let mut metrics = std::collections::BTreeMap::new();
+            if let Some(v) = last_check.as_ref().and_then(|r| r.val_loss) {
+                let finite = |x: f64| x.is_finite().then_some(x);
+                metrics.insert("val_loss".to_owned(), finite(v.total));
+                metrics.insert("val_reconstruction".to_owned(), finite(v.reconstruction));
+                metrics.insert("val_prediction".to_owned(), finite(v.prediction));
+                metrics.insert("val_latent".to_owned(), finite(v.latent));
+            }
+            return Err(JobFailure::paused(dha_proto::RungReport { checks, epoch, metrics }));
+        }
+        other => other.map_err(failure)?,
+    };
     let model = save_model(spec, &config, &report)?;
     let timing = Some(report.timing);
     Ok(Completed { result: job_result(report), model: Some(model), timing })
