@@ -709,6 +709,7 @@ fn a_coordinator_that_keeps_asking_for_metrics_is_not_hammered() {
                                 spec: spec.clone(),
                                 lease_ms: 30_000,
                                 resume: None,
+                                until: None,
                             }]
                         };
                         dha_proto::encode(&dha_proto::Reply::Ok(dha_proto::LeaseGrant {

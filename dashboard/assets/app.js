@@ -4,7 +4,7 @@
 "use strict";
 
 const { Chart, fmt } = window.DhaChart;
-const STATUSES = ["queued", "running", "done", "failed", "cancelled"];
+const STATUSES = ["queued", "running", "paused", "done", "pruned", "failed", "cancelled"];
 
 // ---- helpers ---------------------------------------------------------------------------
 
@@ -384,18 +384,34 @@ function jobView(main, id) {
           el("td", {}, time(a.started_at)), el("td", {}, time(a.ended_at)), el("td", {}, a.outcome ? statusBadge(a.outcome) : statusBadge("running")),
           el("td", { class: "resumed" }, a.resumed ? "at epoch " + a.resumed.epoch + " from attempt " + a.resumed.from_attempt : (a.resume_note ? "from epoch 0: " + a.resume_note : "")),
           el("td", {}, a.error || ""))))),
+      job.rungs && job.rungs.length ? [el("h2", {}, "Rungs (model search)"),
+        el("table", { class: "grid small", id: "rungs" },
+          el("thead", {}, el("tr", {}, ["rung", "check", "epoch", "value", "decision", "why"].map((h) => el("th", {}, h)))),
+          el("tbody", {}, job.rungs.map((r) => el("tr", {}, el("td", { class: "num" }, r.rung), el("td", { class: "num" }, r.checks), el("td", { class: "num" }, r.epoch),
+            el("td", { class: "num" }, r.value === null ? "NaN" : fmt(r.value)), el("td", {}, r.decision ? statusBadge(r.decision === "prune" ? "pruned" : "promoted") : "waiting"),
+            el("td", {}, rungWhy(r))))))] : null,
       el("details", {}, el("summary", {}, "spec"), el("pre", {}, JSON.stringify(job.spec, null, 2))));
-    if (job.metrics_attempt !== state.attempt || job.status === "running" || job.status === "queued" || !state.fetchedFinal) {
+    if (job.metrics_attempt !== state.attempt || job.status === "running" || job.status === "queued" || job.status === "paused" || !state.fetchedFinal) {
       const attempt = job.metrics_attempt >= 1 ? "&attempt=" + job.metrics_attempt : "";
       const from = job.metrics_attempt === state.attempt ? state.from : 0;
       mergeMetrics(await api("/api/jobs/" + id + "/metrics?from=" + from + attempt));
-      state.fetchedFinal = job.status !== "running" && job.status !== "queued";
+      state.fetchedFinal = job.status !== "running" && job.status !== "queued" && job.status !== "paused";
       drawCurves();
     }
     if (job.result && !state.resultShown) { state.resultShown = true; drawResult(job); }
   }
 
   every(1000, refresh);
+}
+
+/** What a rung's decision compared: `rank 5 of 6 (keep 2), threshold 0.0274` or `median 0.0274 of 4`. */
+function rungWhy(r) {
+  const b = r.basis;
+  if (!b) return "";
+  const t = b.threshold === null || b.threshold === undefined ? "-" : fmt(b.threshold);
+  const note = b.note ? " (" + b.note + ")" : "";
+  if (b.rule === "asha") return "rank " + b.rank + " of " + b.of + " (keep " + b.keep + "), " + b.metric + " threshold " + t + note;
+  return b.metric + " against the median " + t + " of " + (b.of || 0) + " earlier" + note;
 }
 
 // ---- compare ---------------------------------------------------------------------------

@@ -241,7 +241,21 @@ impl Db {
                 })
             })
             .collect();
+        // A search's trial: the rungs it stopped at and what was decided there.
+        let rungs: Vec<Value> = self
+            .db
+            .rungs(id)
+            .await?
+            .into_iter()
+            .map(|r| {
+                json!({
+                    "rung": r.rung, "checks": r.checks, "epoch": r.epoch, "attempt": r.attempt,
+                    "value": r.value, "decision": r.decision, "basis": r.basis, "decided_at": r.decided_at,
+                })
+            })
+            .collect();
         Ok(json!({
+            "rungs": rungs,
             "id": job.id,
             "sweep": { "id": job.sweep_id, "name": job.sweep },
             "status": job.status.as_str(),

@@ -114,6 +114,16 @@ fn to_json(j: &JobRecord) -> Value {
                 .map(|p| json!({"host": p.host, "release": p.release, "isa": p.isa, "threads": p.threads}))
         ),
     );
+    if let Some(t) = &j.trial {
+        // A search's trial: where it competed, the rungs it reached, where and why it was pruned.
+        m.insert("bracket".into(), json!(t.bracket));
+        m.insert("trial".into(), json!(t.trial));
+        m.insert("rungs".into(), json!(t.rungs));
+        m.insert("pruned_at_check".into(), json!(t.pruned.as_ref().map(|p| p.checks)));
+        m.insert("pruned_at_epoch".into(), json!(t.pruned.as_ref().map(|p| p.epoch)));
+        m.insert("pruned_why".into(), json!(t.pruned.as_ref().map(|p| p.why())));
+        m.insert("pruned_basis".into(), t.pruned.as_ref().map_or(Value::Null, |p| p.basis.clone()));
+    }
     m.insert("result".into(), j.result.clone().unwrap_or(Value::Null));
     Value::Object(m)
 }
@@ -162,6 +172,11 @@ fn narrow_rows(jobs: &[JobRecord]) -> Vec<Vec<String>> {
     });
     let results = &dha_db::table::RESULT_FIELDS[..2];
     let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"].iter().map(|s| (*s).to_owned()).collect();
+    // A search's trials: their number, and where and why a pruned one stopped.
+    let search = jobs.iter().any(|j| j.trial.is_some());
+    if search {
+        header.extend(["trial".to_owned(), "pruned".to_owned()]);
+    }
     header.extend(params.iter().map(|p| (*p).to_owned()));
     header.extend(results.iter().map(|r| (*r).to_owned()));
     header.push("spectral_radius".into());
@@ -179,6 +194,14 @@ fn narrow_rows(jobs: &[JobRecord]) -> Vec<Vec<String>> {
     let mut out = vec![header];
     for (i, j) in jobs.iter().enumerate() {
         let mut row = vec![j.id.to_string(), j.sweep.clone(), j.status.to_string(), j.seed.to_string()];
+        if search {
+            let t = j.trial.as_ref();
+            row.push(t.map_or(String::new(), |t| t.trial.to_string()));
+            row.push(
+                t.and_then(|t| t.pruned.as_ref())
+                    .map_or(String::new(), |p| format!("check {} (epoch {}): {}", p.checks, p.epoch, p.why())),
+            );
+        }
         for p in &params {
             row.push(cell_of(i, p));
         }

@@ -101,6 +101,22 @@ impl PrunedAt {
     }
 }
 
+/// A rung a search's trial reached, and the decision taken there (table `rungs`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RungRow {
+    pub rung: i64,
+    pub checks: i64,
+    pub epoch: i64,
+    pub attempt: i64,
+    /// The pruning metric there (`None`: NaN).
+    pub value: Option<f64>,
+    /// `promote` or `prune`; `None` while the trial waits.
+    pub decision: Option<String>,
+    /// [`dha_proto::search::Basis`] as JSON.
+    pub basis: Option<Value>,
+    pub decided_at: Option<i64>,
+}
+
 /// Mean and spread over seeds of one parameter combination of a sweep.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SummaryRow {
@@ -225,6 +241,31 @@ fn trial(row: &sqlx::sqlite::SqliteRow, at: usize) -> Result<Option<Trial>, DbEr
 }
 
 impl Db {
+    /// The rungs a job reached, in order (none for a grid's job).
+    pub async fn rungs(&self, job: i64) -> Result<Vec<RungRow>, DbError> {
+        let rows = sqlx::query(
+            "SELECT rung, checks, epoch, attempt, value, decision, basis, decided_at FROM rungs
+             WHERE job_id = ?1 ORDER BY rung",
+        )
+        .bind(job)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|row| {
+                Ok(RungRow {
+                    rung: get(row, 0)?,
+                    checks: get(row, 1)?,
+                    epoch: get(row, 2)?,
+                    attempt: get(row, 3)?,
+                    value: get(row, 4)?,
+                    decision: get(row, 5)?,
+                    basis: get::<Option<String>>(row, 6)?.and_then(|t| serde_json::from_str(&t).ok()),
+                    decided_at: get(row, 7)?,
+                })
+            })
+            .collect()
+    }
+
     /// Jobs matching the filter, by id.
     pub async fn jobs(&self, filter: &JobFilter) -> Result<Vec<JobRecord>, DbError> {
         let params: Vec<Column> = param_columns().collect();

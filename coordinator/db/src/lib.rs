@@ -59,7 +59,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqlitePool, SqlitePoolOptions};
 
 pub use decode::Json;
 pub use error::{DbError, FilterError, SchemaError};
-pub use jobs::{JobDetail, JobFilter, JobPage, JobPageQuery, JobPageRow, JobRecord, PrunedAt, Sort, SummaryRow, Trial, mean_std};
+pub use jobs::{JobDetail, JobFilter, JobPage, JobPageQuery, JobPageRow, JobRecord, PrunedAt, RungRow, Sort, SummaryRow, Trial, mean_std};
 pub use models::NoModel;
 pub use runs::{AttemptDetail, AttemptOutcome, AttemptRow, MetricCount, MetricPoint, Resumed};
 pub use schema::{Column, ColumnType};

@@ -158,6 +158,23 @@ pub struct SweepEstimate {
     /// Seconds of each job on one slot, in the sweep's job order.
     #[serde(skip)]
     pub per_job: Vec<f64>,
+    /// A pruned search's expected cost (`cpu_hours` and `wall_seconds` above are its worst
+    /// case: every trial in full).
+    pub pruned: Option<PrunedEstimate>,
+}
+
+/// What pruning is expected to leave of a search's cost: each trial's training and validation
+/// times the share of its checks a simulated bracket of its size runs at its position
+/// ([`dha_proto::search::expected_share`]: trial qualities in random order, each keeping its
+/// rank at every rung); its data and test costs in full.
+#[derive(Clone, Debug, Serialize)]
+pub struct PrunedEstimate {
+    /// `asha` or `median`.
+    pub rule: String,
+    pub cpu_hours: f64,
+    pub wall_seconds: f64,
+    /// Of the worst case's CPU-hours.
+    pub share: f64,
 }
 
 /// What [`job_costs`] finds of every job of a list, in its order.
@@ -300,7 +317,38 @@ pub fn estimate(
             }
         })
         .collect();
+    let pruned = sweep.search.as_ref().and_then(|plan| {
+        let prune = plan.prune.as_ref()?;
+        let mut size: BTreeMap<u32, usize> = BTreeMap::new();
+        for t in &plan.of_job {
+            *size.entry(t.bracket).or_default() += 1;
+        }
+        let mut position: BTreeMap<u32, usize> = BTreeMap::new();
+        let expected: Vec<f64> = sweep
+            .jobs
+            .iter()
+            .zip(&plan.of_job)
+            .zip(&costs)
+            .map(|((spec, t), cost)| {
+                let p = position.entry(t.bracket).or_default();
+                let rungs = prune.rungs(&spec.training);
+                let total = dha_proto::search::total_checks(&spec.training);
+                let share = dha_proto::search::expected_share(prune, size[&t.bracket], &rungs, total, 200)[*p];
+                *p += 1;
+                cost.data + cost.test + (cost.steps + cost.validation) * share
+            })
+            .collect();
+        let hours = cpu_hours(&expected, opts.threads);
+        let full = cpu_hours(&per_job, opts.threads);
+        Some(PrunedEstimate {
+            rule: prune.kind.as_str().to_owned(),
+            cpu_hours: hours,
+            wall_seconds: schedule(&expected, total_slots) * slow,
+            share: if full > 0.0 { hours / full } else { 1.0 },
+        })
+    });
     Ok(SweepEstimate {
+        pruned,
         sweep: sweep.name.clone(),
         jobs: sweep.jobs.len(),
         cpu_hours: cpu_hours(&per_job, opts.threads),
@@ -402,7 +450,7 @@ impl SweepEstimate {
     /// `estimate: 12 jobs, 0.07 CPU-hours, about 3 min on 2 workers x 1 slot (the full epoch
     /// budgets; early stopping ends some jobs sooner)`.
     pub fn summary(&self) -> String {
-        format!(
+        let mut line = format!(
             "estimate: {} jobs, {:.2} CPU-hours, about {} on {} worker{} x {} slot{} of this machine ({}; the full epoch budgets, early stopping ends some jobs sooner)",
             self.jobs,
             self.cpu_hours,
@@ -412,7 +460,18 @@ impl SweepEstimate {
             self.slots,
             if self.slots == 1 { "" } else { "s" },
             self.machine,
-        )
+        );
+        if let Some(p) = &self.pruned {
+            line.push_str(&format!(
+                "\npruned search ({}): expected {:.2} CPU-hours ({:.0}% of the full budgets), about {}; at most the {:.2} above, if no trial is stopped",
+                p.rule,
+                p.cpu_hours,
+                100.0 * p.share,
+                duration(p.wall_seconds),
+                self.cpu_hours
+            ));
+        }
+        line
     }
 }
 
