@@ -854,7 +854,7 @@ mod tests {
         pin(r#"{"v":5,"body":{"sweep":"s","added":1,"existing":0}}"#, encode(&SubmitReply { sweep: "s".into(), added: 1, existing: 0 }));
         pin(r#"{"v":5,"body":{"sweep":null}}"#, encode(&StatusRequest { sweep: None }));
         pin(
-            r#"{"v":5,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0},"resumed":{"attempts":1,"epochs_saved":30},"waiting":[{"jobs":4,"first_job":7,"reason":"needs bf16"}]}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5,"capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
+            r#"{"v":5,"body":{"sweeps":[{"name":"s","counts":{"queued":1,"running":0,"done":2,"failed":0,"cancelled":0,"paused":0,"pruned":0},"resumed":{"attempts":1,"epochs_saved":30},"waiting":[{"jobs":4,"first_job":7,"reason":"needs bf16"}]}],"workers":[{"worker_id":"w","host":"h","slots":2,"alive":true,"running":1,"completed":5,"capabilities":{"cores":2,"threads_per_job":1,"f32_isa":"avx2","bf16":null,"max_memory":8589934592,"datasets":["mini_cheetah/flat"]}}],"models":{"models":2,"bytes":300,"results_with_model":2}}}"#,
             encode(&StatusReply {
                 sweeps: vec![SweepStatus {
                     name: "s".into(),
@@ -885,12 +885,12 @@ mod tests {
     fn other_versions_are_refused_naming_both() {
         let v2 = br#"{"v":2,"body":{"worker_id":"w","job_id":4,"attempt":1,"outcome":{"status":"failed","kind":"diverged","error":"NaN"},"metric_count":2}}"#;
         let e = decode::<Delivery>(v2).unwrap_err();
-        assert_eq!(e, DecodeError::Version { got: 2, expected: 4, release: None });
+        assert_eq!(e, DecodeError::Version { got: 2, expected: 5, release: None });
         let text = e.to_string();
-        assert!(text.contains("speaks protocol 2") && text.contains("speaks protocol 4"), "{text}");
+        assert!(text.contains("speaks protocol 2") && text.contains("speaks protocol 5"), "{text}");
         assert!(text.contains(&format!("upgrade the peer to dha {RELEASE}")), "{text}");
-        let v5 = br#"{"v":5,"release":"0.3.0","body":{}}"#;
-        let text = decode::<Delivery>(v5).unwrap_err().to_string();
-        assert!(text.contains("(dha 0.3.0) speaks protocol 5") && text.contains("upgrade this side to the peer's release (dha 0.3.0)"), "{text}");
+        let v6 = br#"{"v":6,"release":"0.3.0","body":{}}"#;
+        let text = decode::<Delivery>(v6).unwrap_err().to_string();
+        assert!(text.contains("(dha 0.3.0) speaks protocol 6") && text.contains("upgrade this side to the peer's release (dha 0.3.0)"), "{text}");
     }
 }

@@ -310,6 +310,7 @@ impl Writer {
                 .execute(&mut self.conn)
                 .await?;
             warn!(job_id, error = %message, "job fits no attached worker: failed");
+            self.decide_job(job_id).await?;
         }
         Ok(())
     }
