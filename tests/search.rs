@@ -35,6 +35,11 @@ type Ends = BTreeMap<i64, (String, Option<u64>, Option<i64>, Option<i64>)>;
 /// Per (trial, rung): checks, epoch, the value's bits, the decision and its basis.
 type Decisions = BTreeMap<(i64, i64), (i64, i64, Option<u64>, Option<String>, Option<String>)>;
 
+/// A job's row: trial, status, test error, best epoch, epochs.
+type EndRow = (i64, String, Option<f64>, Option<i64>, Option<i64>);
+/// A rung's row: trial, rung, checks, epoch, value, decision, basis.
+type RungRow = (i64, i64, i64, i64, Option<f64>, Option<String>, Option<String>);
+
 fn query<T: Send + Unpin + for<'r> sqlx::FromRow<'r, sqlx::sqlite::SqliteRow>>(
     rt: &tokio::runtime::Runtime,
     c: &Deployment,
@@ -49,7 +54,7 @@ fn query<T: Send + Unpin + for<'r> sqlx::FromRow<'r, sqlx::sqlite::SqliteRow>>(
 }
 
 fn ends(rt: &tokio::runtime::Runtime, c: &Deployment) -> Ends {
-    let rows: Vec<(i64, String, Option<f64>, Option<i64>, Option<i64>)> = query(
+    let rows: Vec<EndRow> = query(
         rt,
         c,
         "SELECT j.trial, j.status, r.state_pred_loss, r.best_epoch, r.epochs FROM jobs j
@@ -59,7 +64,7 @@ fn ends(rt: &tokio::runtime::Runtime, c: &Deployment) -> Ends {
 }
 
 fn decisions(rt: &tokio::runtime::Runtime, c: &Deployment) -> Decisions {
-    let rows: Vec<(i64, i64, i64, i64, Option<f64>, Option<String>, Option<String>)> = query(
+    let rows: Vec<RungRow> = query(
         rt,
         c,
         "SELECT j.trial, r.rung, r.checks, r.epoch, r.value, r.decision, r.basis FROM rungs r

@@ -210,7 +210,7 @@ function sweepView(main, id) {
       progressBar(s.counts),
       el("p", { class: "summary" },
         el("span", { class: "done-count" }, s.counts.done + " / " + s.counts.total), " done, ",
-        s.counts.running + " running, " + s.counts.queued + " queued, " + s.counts.failed + " failed, " + s.counts.cancelled + " cancelled; ",
+        s.counts.running + " running, " + s.counts.queued + " queued, " + s.counts.failed + " failed, " + s.counts.cancelled + " cancelled" + (s.counts.pruned || s.counts.paused ? ", " + s.counts.pruned + " pruned, " + s.counts.paused + " paused at a rung" : "") + "; ",
         fmt(s.jobs_per_second) + " jobs/s, elapsed " + duration(s.elapsed_seconds) + ", time left " + (s.counts.queued + s.counts.running ? duration(s.eta_seconds) + (s.eta_from === "estimate" ? " (from the jobs' estimates)" : s.eta_from === "rate" ? " (at the rate of the last minute)" : "") : "none") + "; " + s.workers + " workers"),
       (s.waiting || []).length ? el("ul", { class: "waiting" }, s.waiting.map((w) =>
         el("li", {}, (w.jobs === 1 ? "job " + w.first_job : w.jobs + " jobs (from job " + w.first_job + ")") + " waiting: " + w.reason))) : null,
@@ -301,7 +301,7 @@ function jobView(main, id) {
   const after = el("div", { class: "after" });
   main.append(head, el("h2", {}, "Learning curves"), curves, after);
   const groups = new Map();
-  const state = { attempt: null, series: {}, from: 0, resultShown: false, status: null };
+  const state = { attempt: null, series: {}, from: 0, resultShown: false, status: null, rungs: [] };
 
   function mergeMetrics(m) {
     if (m.attempt !== state.attempt) { state.attempt = m.attempt; state.series = {}; }
@@ -325,7 +325,15 @@ function jobView(main, id) {
         curves.append(box);
         groups.set(g, chart(box, { height: 280 }));
       }
-      groups.get(g).setData(curveData(state.series, mine, g === "other" ? "value" : "loss"));
+      const data = curveData(state.series, mine, g === "other" ? "value" : "loss");
+      // A search's trial: its rungs on the validation loss, promoted and pruned apart.
+      if (g === "loss" && state.rungs.length) {
+        for (const [verdict, label] of [["promote", "rung: promoted"], ["prune", "rung: pruned"], [null, "rung: waiting"]]) {
+          const at = state.rungs.filter((r) => r.decision === verdict && r.value !== null && (!r.basis || r.basis.metric === "val_loss"));
+          if (at.length) data.series.push({ label, markers: true, points: at.map((r) => [r.epoch, r.value]) });
+        }
+      }
+      groups.get(g).setData(data);
     }
   }
 
@@ -372,6 +380,7 @@ function jobView(main, id) {
 
   async function refresh() {
     const job = await api("/api/jobs/" + id);
+    state.rungs = job.rungs || [];
     document.title = "dha: job " + job.id;
     fill(head, 
       el("h1", {}, "Job " + job.id, " ", statusBadge(job.status)),
@@ -437,6 +446,14 @@ function compareView(main, params) {
       label: "job " + l.job.id + " (" + l.job.sweep.name + ", seed " + l.job.seed + ")",
       points: l.metrics.series[current].map(([s, v]) => [s, v === null ? NaN : v]),
     }));
+    // Trials of a model search: where each stopped for a decision, on the metric it was judged by.
+    for (const l of loaded) {
+      const rungs = (l.job.rungs || []).filter((r) => r.value !== null && r.basis && r.basis.metric === current);
+      for (const [verdict, what] of [["promote", "promoted"], ["prune", "pruned"]]) {
+        const at = rungs.filter((r) => r.decision === verdict);
+        if (at.length) series.push({ label: "job " + l.job.id + " " + what, markers: true, points: at.map((r) => [r.epoch, r.value]) });
+      }
+    }
     const positive = series.every((s) => s.points.every(([, v]) => !Number.isFinite(v) || v > 0));
     ch.setData({ xLabel: "epoch (step)", yLabel: current || "", logX: false, logY: positive && metricGroup(current || "") !== "other", series });
   }

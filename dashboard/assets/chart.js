@@ -69,7 +69,7 @@ class Chart {
 
   destroy() { window.removeEventListener("resize", this.resize); this.root.remove(); }
 
-  // data: { series: [{ label, points: [[x, y]], band: [[x, lo, hi]] | null, dashed?, of? }],
+  // data: { series: [{ label, points: [[x, y]], band: [[x, lo, hi]] | null, dashed?, markers?, of? }],
   //         xLabel, yLabel, logX, logY, xCategories }; `of` names the series whose colour a
   //         reference series (the paper's runs) takes
   setData(data) {
@@ -204,7 +204,7 @@ class Chart {
         c.strokeStyle = ser.color; c.beginPath(); c.moveTo(s.x(x), s.y(lo)); c.lineTo(s.x(x), s.y(hi)); c.stroke();
       }
       c.strokeStyle = ser.color; c.fillStyle = ser.color; c.lineWidth = 2;
-      if (this.opts.mode === "lines") {
+      if (this.opts.mode === "lines" && !ser.markers) {
         c.setLineDash(ser.dashed ? [9, 5] : []);
         c.beginPath();
         let pen = false;
@@ -215,6 +215,11 @@ class Chart {
         }
         c.stroke();
         c.setLineDash([]);
+      }
+      if (ser.markers) {
+        // Marks (a search's rungs): a ring at each point, no line.
+        for (const [x, y] of ser.points) if (ok(x, y)) { c.beginPath(); c.arc(s.x(x), s.y(y), 6, 0, 2 * Math.PI); c.stroke(); }
+        continue;
       }
       const every = this.opts.mode === "points" || ser.points.length <= 40;
       if (every) for (const [x, y] of ser.points) if (ok(x, y)) { c.beginPath(); c.arc(s.x(x), s.y(y), 3, 0, 2 * Math.PI); c.fill(); }

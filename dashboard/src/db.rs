@@ -104,7 +104,7 @@ impl Db {
             counts.insert(c.status.as_str().to_owned(), json!(c.jobs));
         }
         counts.insert("total".into(), json!(total));
-        let pending = counts["queued"].as_i64().unwrap_or(0) + counts["running"].as_i64().unwrap_or(0);
+        let pending = ["queued", "running", "paused"].iter().map(|s| counts[*s].as_i64().unwrap_or(0)).sum::<i64>();
         let end = if pending > 0 { now } else { last_update };
         let elapsed_ms = (end - p.created_at).max(0);
         // While jobs are pending: the rate of the last minute (or of the whole run when it is

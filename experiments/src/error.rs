@@ -15,6 +15,9 @@ pub enum FigureError {
     /// A sweep the caller asked for is not in the database.
     #[error("no sweep named `{name}` in {}; it holds: {held}", db.display())]
     NoSweep { name: String, db: PathBuf, held: String },
+    /// `dha replay` of a sweep that is not a model search (or has no done trial).
+    #[error("sweep `{sweep}` has no done trial of a model search: replay a sweep with a [search] section that ran in full")]
+    NoSearch { sweep: String },
     /// A directory or file cannot be written.
     #[error("cannot {what} {}: {error}", path.display())]
     Io { what: &'static str, path: PathBuf, error: std::io::Error },

@@ -31,6 +31,7 @@ mod error;
 mod html;
 pub mod paper;
 mod published;
+pub mod replay;
 pub mod spectrum;
 mod style;
 

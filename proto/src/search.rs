@@ -53,10 +53,19 @@ pub enum Sampler {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Space {
     /// `lo * (hi / lo)^u`: for rates and other scales.
-    LogUniform { lo: f64, hi: f64 },
-    Uniform { lo: f64, hi: f64 },
+    LogUniform {
+        lo: f64,
+        hi: f64,
+    },
+    Uniform {
+        lo: f64,
+        hi: f64,
+    },
     /// A whole number in `lo..=hi`, each equally likely.
-    Int { lo: i64, hi: i64 },
+    Int {
+        lo: i64,
+        hi: i64,
+    },
     /// One of these values, each equally likely.
     Choice(Vec<Value>),
 }
@@ -194,7 +203,11 @@ impl Prune {
     /// The checks at which a trial of `training` stops for a decision: those before its last
     /// check (a trial that reaches its last check has ended).
     pub fn rungs(&self, training: &TrainingSpec) -> Vec<u32> {
-        let total = total_checks(training);
+        self.rungs_within(total_checks(training))
+    }
+
+    /// The rungs of a trial that makes `total` validation checks.
+    pub fn rungs_within(&self, total: u32) -> Vec<u32> {
         let mut out = Vec::new();
         let mut at = u64::from(self.grace.max(1));
         while at < u64::from(total) {
@@ -399,6 +412,35 @@ pub fn expected_share(prune: &Prune, trials: usize, rungs: &[u32], total: u32, r
     sum.into_iter().map(|s| s / runs.max(1) as f64).collect()
 }
 
+/// What `prune` would have done to a bracket of trials run in full, from their validation
+/// curves (`curves[i][c]`: trial i's metric at check c + 1, in trial order; a curve shorter than
+/// a rung ended before it): for each trial, the rung index it would have been pruned at (`None`:
+/// it runs to its end). The decisions are those a live search takes on the same numbers, for
+/// they depend on nothing else.
+pub fn replay(prune: &Prune, rungs: &[u32], curves: &[Vec<f64>]) -> Vec<Option<usize>> {
+    let mut states: Vec<TrialState> = (0..curves.len())
+        .map(|t| TrialState { job_id: t as i64, trial: t as u32, reported: Vec::new(), decided: 0, ended: false })
+        .collect();
+    let mut pruned_at = vec![None; curves.len()];
+    for (k, &at) in rungs.iter().enumerate() {
+        for (t, s) in states.iter_mut().enumerate() {
+            if s.ended || s.reported.len() != k {
+                continue;
+            }
+            match curves[t].get(at as usize - 1) {
+                Some(&v) => s.reported.push(v),
+                None => s.ended = true,
+            }
+        }
+        for (t, _, d) in decide_bracket(prune, &mut states) {
+            if d.verdict == Verdict::Prune {
+                pruned_at[t] = Some(k);
+            }
+        }
+    }
+    pruned_at
+}
+
 /// A search sweep: the trials of its jobs and its pruning rule.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SearchPlan {
@@ -573,7 +615,11 @@ mod tests {
                     whole: true,
                 },
                 Dimension { path: "model.latent_ratio".into(), space: Space::Int { lo: 1, hi: 4 }, whole: false },
-                Dimension { path: "system.noise_level".into(), space: Space::Uniform { lo: 0.0, hi: 4.0 }, whole: true },
+                Dimension {
+                    path: "system.noise_level".into(),
+                    space: Space::Uniform { lo: 0.0, hi: 4.0 },
+                    whole: true,
+                },
             ],
         };
         let a = s.draw();
@@ -601,6 +647,16 @@ mod tests {
     }
 
     #[test]
+    fn a_replay_takes_the_decisions_of_a_search_in_trial_order() {
+        // Four trials, rungs at checks 1 and 2 of 3, reduction 2.
+        let p = asha(1, 2);
+        let curves = vec![vec![3.0, 2.0, 1.0], vec![2.0, 2.5, 0.5], vec![4.0, 1.0, 0.1], vec![1.0]];
+        // Rung 0 (check 1): 0 alone kept; 1 better than 0, kept; 2 worst of 3, pruned; 3 best
+        // of 4, kept. Rung 1 (check 2): 0 kept; 1 (2.5 > 2.0) pruned; 3 ended before it.
+        assert_eq!(replay(&p, &[1, 2], &curves), [None, Some(1), Some(0), None]);
+    }
+
+    #[test]
     fn the_expected_share_is_below_the_budget_and_falls_with_the_reduction() {
         let rungs = [5, 15, 45, 135];
         let share3 = expected_share(&asha(5, 3), 32, &rungs, 150, 200);
@@ -610,6 +666,6 @@ mod tests {
         assert_eq!(share3[0], 1.0);
         assert!(mean(&share3) < 0.5, "{}", mean(&share3));
         assert!(mean(&share4) < mean(&share3));
-        assert!(share3.iter().all(|&s| s >= 5.0 / 150.0 && s <= 1.0));
+        assert!(share3.iter().all(|&s| (5.0 / 150.0..=1.0).contains(&s)));
     }
 }

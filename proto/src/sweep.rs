@@ -477,7 +477,9 @@ fn parse_search(table: &toml::Table, loc: &Locator<'_>, fixed: &[String]) -> Res
         })?;
         let path = param.path();
         if fixed.contains(&path) {
-            return Err(loc.error(&origin, format!("`{path}` is an axis or case key already: search it or list it, not both")));
+            return Err(
+                loc.error(&origin, format!("`{path}` is an axis or case key already: search it or list it, not both"))
+            );
         }
         if dimensions.iter().any(|d: &Dimension| d.path == path) {
             return Err(loc.error(&origin, format!("`{path}` is searched twice")));
@@ -486,7 +488,9 @@ fn parse_search(table: &toml::Table, loc: &Locator<'_>, fixed: &[String]) -> Res
         dimensions.push(Dimension { path, space, whole: param.sql == SqlType::Integer });
     }
     if dimensions.is_empty() {
-        return Err(loc.error("search", "name at least one setting to search, e.g. lr = { log_uniform = [1e-4, 1e-2] }"));
+        return Err(
+            loc.error("search", "name at least one setting to search, e.g. lr = { log_uniform = [1e-4, 1e-2] }")
+        );
     }
     if dimensions.len() > crate::search::MAX_DIMENSIONS {
         return Err(loc.error("search", format!("at most {} settings may be searched", crate::search::MAX_DIMENSIONS)));
@@ -512,7 +516,8 @@ fn parse_space(value: &toml::Value, sql: SqlType, origin: &str, loc: &Locator<'_
     };
     let numeric = |form: &str| {
         if sql == SqlType::Text {
-            Err(loc.error(origin, format!("`{form}` draws numbers, and this field is not one: use {{ choice = [...] }}")))
+            Err(loc
+                .error(origin, format!("`{form}` draws numbers, and this field is not one: use {{ choice = [...] }}")))
         } else {
             Ok(())
         }
@@ -559,7 +564,9 @@ const PRUNE_KEYS: [&str; 6] = ["kind", "metric", "grace", "reduction", "interval
 fn parse_prune(table: &toml::Table, loc: &Locator<'_>) -> Result<Prune, SweepError> {
     for key in table.keys() {
         if !PRUNE_KEYS.contains(&key.as_str()) {
-            return Err(loc.error(&format!("prune.{key}"), format!("unknown key; expected one of {}", PRUNE_KEYS.join(", "))));
+            return Err(
+                loc.error(&format!("prune.{key}"), format!("unknown key; expected one of {}", PRUNE_KEYS.join(", ")))
+            );
         }
     }
     let kind = match table.get("kind").map(|v| v.as_str()) {
@@ -583,11 +590,9 @@ fn parse_prune(table: &toml::Table, loc: &Locator<'_>) -> Result<Prune, SweepErr
     let count = |key: &str, default: u32, least: u32| -> Result<u32, SweepError> {
         match table.get(key) {
             None => Ok(default),
-            Some(v) => v
-                .as_integer()
-                .and_then(|i| u32::try_from(i).ok())
-                .filter(|&i| i >= least)
-                .ok_or_else(|| loc.error(&format!("prune.{key}"), format!("expected a whole number of at least {least}"))),
+            Some(v) => v.as_integer().and_then(|i| u32::try_from(i).ok()).filter(|&i| i >= least).ok_or_else(|| {
+                loc.error(&format!("prune.{key}"), format!("expected a whole number of at least {least}"))
+            }),
         }
     };
     let grace = count("grace", 5, 1)?;
@@ -596,7 +601,9 @@ fn parse_prune(table: &toml::Table, loc: &Locator<'_>) -> Result<Prune, SweepErr
         return Err(loc.error("prune.reduction", "the median rule keeps the better half: `reduction` is asha's"));
     }
     if kind == PruneKind::Asha && table.contains_key("interval") {
-        return Err(loc.error("prune.interval", "asha's rungs are grace * reduction^k: `interval` is the median rule's"));
+        return Err(
+            loc.error("prune.interval", "asha's rungs are grace * reduction^k: `interval` is the median rule's")
+        );
     }
     let interval = count("interval", grace, 1)?;
     let startup = count("startup", 0, 0)?;

@@ -13,6 +13,7 @@ pub mod figures;
 pub mod launch;
 pub mod model;
 pub mod predict;
+pub mod replay;
 pub mod results;
 pub mod retry;
 pub mod run;

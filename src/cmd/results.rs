@@ -40,6 +40,11 @@ pub struct ResultsArgs {
     pub status: Option<String>,
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
+    /// Only the trial a model search chose in each bracket: the lowest best validation loss
+    /// among its trials that ran to their end (a table also says what the sweep's attempts cost
+    /// in CPU time)
+    #[arg(long)]
+    pub chosen: bool,
 }
 
 pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
@@ -53,18 +58,38 @@ pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
     }
     let status = args.status.as_deref().map(JobStatus::parse);
     let filter = JobFilter { sweep: args.sweep.clone(), status, equals };
-    let jobs = crate::cli::runtime::runtime(2)?.block_on(async {
+    let (jobs, costs) = crate::cli::runtime::runtime(2)?.block_on(async {
         let reader = Db::open(&args.db).await?;
         let jobs = reader.jobs(&filter).await;
-        reader.close().await;
-        jobs.map_err(|e| match e {
-            DbError::Filter(FilterError::UnknownKey { key, known }) => {
-                anyhow::anyhow!("unknown filter key `{key}`; use one of {}", known.join(", "))
+        let mut costs = Vec::new();
+        if args.chosen
+            && let Ok(jobs) = &jobs
+        {
+            let sweeps: BTreeSet<&str> = jobs.iter().filter(|j| j.trial.is_some()).map(|j| j.sweep.as_str()).collect();
+            for s in sweeps {
+                costs.push((s.to_owned(), reader.sweep_cpu_seconds(s).await?));
             }
-            other => anyhow::Error::from(other),
-        })
-        .context("query")
+        }
+        reader.close().await;
+        let jobs = jobs
+            .map_err(|e| match e {
+                DbError::Filter(FilterError::UnknownKey { key, known }) => {
+                    anyhow::anyhow!("unknown filter key `{key}`; use one of {}", known.join(", "))
+                }
+                other => anyhow::Error::from(other),
+            })
+            .context("query")?;
+        anyhow::Ok((jobs, costs))
     })?;
+    let jobs = if args.chosen {
+        if !jobs.iter().any(|j| j.trial.is_some()) {
+            bail!("--chosen: no job shown is a trial of a model search (a sweep with a [search] section)");
+        }
+        let chosen = dha_db::table::chosen(&jobs);
+        jobs.into_iter().enumerate().filter(|(i, _)| chosen.contains(i)).map(|(_, j)| j).collect()
+    } else {
+        jobs
+    };
     let text = match args.format {
         Format::Json => {
             let all: Vec<Value> = jobs.iter().map(to_json).collect();
@@ -77,11 +102,19 @@ pub fn results(args: &ResultsArgs) -> anyhow::Result<()> {
             crate::cli::table::csv(&cells)
         }
         Format::Table => {
-            if jobs.is_empty() {
+            let mut text = if jobs.is_empty() {
                 "no jobs match\n".to_owned()
             } else {
                 crate::cli::table::render(&narrow_rows(&jobs))
+            };
+            for (sweep, (seconds, attempts)) in &costs {
+                text.push_str(&format!(
+                    "{sweep}: {attempts} attempts, {:.0} CPU seconds ({:.3} CPU-hours)\n",
+                    seconds,
+                    seconds / 3600.0
+                ));
             }
+            text
         }
     };
     out!("{text}")?;
@@ -170,10 +203,12 @@ fn narrow_rows(jobs: &[JobRecord]) -> Vec<Vec<String>> {
         let distinct: BTreeSet<String> = (0..jobs.len()).map(|i| cell_of(i, k)).collect();
         distinct.len() > 1
     });
-    let results = &dha_db::table::RESULT_FIELDS[..2];
     let mut header: Vec<String> = ["job_id", "sweep", "status", "seed"].iter().map(|s| (*s).to_owned()).collect();
-    // A search's trials: their number, and where and why a pruned one stopped.
+    // A search's trials: their number, and where and why a pruned one stopped; the validation
+    // loss it is chosen by.
     let search = jobs.iter().any(|j| j.trial.is_some());
+    let results: &[&str] =
+        if search { &["state_pred_loss", "mse", "best_val_loss"] } else { &dha_db::table::RESULT_FIELDS[..2] };
     if search {
         header.extend(["trial".to_owned(), "pruned".to_owned()]);
     }

@@ -137,6 +137,21 @@ fn outcome(text: Option<String>) -> Option<AttemptOutcome> {
 }
 
 impl Db {
+    /// The seconds the attempts of a sweep's jobs held a slot, times their threads (CPU
+    /// seconds as the workers configured them), and how many attempts: what a sweep cost.
+    pub async fn sweep_cpu_seconds(&self, sweep: &str) -> Result<(f64, i64), DbError> {
+        let row = sqlx::query(
+            "SELECT coalesce(sum((a.ended_at - a.started_at) * coalesce(r.threads, 1)), 0) / 1000.0, count(*)
+             FROM attempts a JOIN jobs j ON j.id = a.job_id JOIN sweeps s ON s.id = j.sweep_id
+             LEFT JOIN results r ON r.job_id = a.job_id
+             WHERE s.name = ?1 AND a.ended_at IS NOT NULL",
+        )
+        .bind(sweep)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok((get(&row, 0)?, get(&row, 1)?))
+    }
+
     /// Every attempt, by job and attempt number.
     pub async fn attempts(&self) -> Result<Vec<AttemptRow>, DbError> {
         let rows =

@@ -87,3 +87,24 @@ pub fn results_table(jobs: &[JobRecord]) -> (Vec<String>, Vec<Vec<Value>>) {
         .collect();
     (header, rows)
 }
+
+/// The trial a search chose in each of its brackets: the lowest best validation loss among its
+/// trials that ran to their end (`done`; a pruned trial's best is that of its rung), ties to the
+/// earlier trial. Indices into `jobs`, by bracket; grids' jobs are never chosen.
+pub fn chosen(jobs: &[JobRecord]) -> Vec<usize> {
+    let mut best: std::collections::BTreeMap<(String, i64), (f64, i64, usize)> = std::collections::BTreeMap::new();
+    for (i, j) in jobs.iter().enumerate() {
+        let Some(t) = &j.trial else { continue };
+        if j.status != crate::JobStatus::Done {
+            continue;
+        }
+        let val = j.result.as_ref().and_then(|r| r.get("best_val_loss")).and_then(Value::as_f64);
+        let Some(val) = val.filter(|v| v.is_finite()) else { continue };
+        let key = (j.sweep.clone(), t.bracket);
+        let better = best.get(&key).is_none_or(|&(v, trial, _)| (val, t.trial) < (v, trial));
+        if better {
+            best.insert(key, (val, t.trial, i));
+        }
+    }
+    best.into_values().map(|(_, _, i)| i).collect()
+}

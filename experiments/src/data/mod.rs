@@ -213,6 +213,12 @@ fn missing(sweep: &Sweep, stored: &StoredSweep, runs: &[Run]) -> Vec<String> {
     if foreign > 0 {
         notes.push(format!("{foreign} done jobs are not in the stored sweep file's expansion; they are drawn as well"));
     }
+    let pruned = stored.jobs.iter().filter(|j| j.status == Status::Pruned).count();
+    if pruned > 0 {
+        notes.push(format!(
+            "{pruned} trials pruned early are left out: their results are those of their rung, not of their full budget (`dha results --status pruned` lists them)"
+        ));
+    }
     let mut failed: Vec<(&str, Vec<String>)> = Vec::new();
     for job in stored.jobs.iter().filter(|j| j.status == Status::Failed) {
         let error = job.error.as_deref().unwrap_or("no error recorded");

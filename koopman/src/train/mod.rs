@@ -158,11 +158,11 @@ fn train_loop<T: Real>(
         epoch = state.epochs_done;
         resumed = state.in_epoch;
         let stopped_here = config.stop.filter(|s| checks_in(&history) >= s.checks);
-        if let (None, Some(stop)) = (resumed, stopped_here) {
-            if stop.pause {
-                // Resumed at the pause itself: it is where the run stands.
-                return Err(KoopmanError::Paused { checks: checks_in(&history), epoch });
-            }
+        if let (None, Some(stop)) = (resumed, stopped_here)
+            && stop.pause
+        {
+            // Resumed at the pause itself: it is where the run stands.
+            return Err(KoopmanError::Paused { checks: checks_in(&history), epoch });
         }
         if resumed.is_none()
             && epoch > 0
