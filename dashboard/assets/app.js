@@ -194,13 +194,15 @@ function sweepView(main, id) {
   const table = el("table", { class: "grid", id: "jobs" });
   const pager = el("div", { class: "pager" });
   main.append(head, el("h2", {}, "Figure"), figs, notes, el("h2", {}, "Jobs"), filters, table, pager);
-  const state = { sort: null, order: "asc", offset: 0, limit: 100, status: "", where: {}, selected: new Set(), columns: null };
+  const state = { sort: null, order: "asc", offset: 0, limit: 100, status: "", where: {}, selected: new Set(), columns: null, pageIds: [] };
   const figureCharts = new Map();
 
   const compare = el("button", { type: "button", id: "compare-selected", onclick: () => { location.hash = "#/compare?jobs=" + [...state.selected].join(","); } }, "Compare selected");
   const statusSelect = el("select", { onchange: (e) => { state.status = e.target.value; state.offset = 0; refreshJobs(); } },
     el("option", { value: "" }, "any status"), STATUSES.map((s) => el("option", { value: s }, s)));
-  filters.append(el("label", {}, "status ", statusSelect), compare);
+  // Every job of the page on one chart (a search's trials with the rungs they stopped at).
+  const curvesOfPage = el("button", { type: "button", id: "compare-page", onclick: () => { location.hash = "#/compare?jobs=" + state.pageIds.join(","); } }, "Curves of this page");
+  filters.append(el("label", {}, "status ", statusSelect), compare, curvesOfPage);
 
   async function refreshHead() {
     const s = await api("/api/sweeps/" + id);
@@ -253,6 +255,7 @@ function sweepView(main, id) {
     if (state.status) q.set("status", state.status);
     for (const [k, v] of Object.entries(state.where)) q.set(k, v);
     const page = await api("/api/sweeps/" + id + "/jobs?" + q);
+    state.pageIds = page.jobs.map((j) => j.id);
     const sortable = (key, label) => el("th", { class: "sortable" + (state.sort === key ? " sorted " + state.order : ""), onclick: () => {
       if (state.sort === key) state.order = state.order === "asc" ? "desc" : "asc"; else { state.sort = key; state.order = "asc"; }
       refreshJobs();

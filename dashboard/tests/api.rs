@@ -504,3 +504,93 @@ x = "train_ratio"
     assert!((at_one["mean"].as_f64().unwrap() - 0.156).abs() < 0.001, "{at_one}");
     assert!(at_one["lo"].as_f64().unwrap() < at_one["hi"].as_f64().unwrap());
 }
+
+/// A pruned search through the coordinator's store, its trials' rungs delivered out of trial
+/// order: each decision waits for the trials before it, is taken once with its basis, a pruned
+/// trial's next lease ends at its rung and its result makes it `pruned`; the API shows each
+/// trial's rungs and decisions, and a retry revives no pruned trial.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_searchs_rungs_and_decisions_are_stored_once_and_shown() {
+    use dha_proto::{RungReport, Until};
+    const SEARCH: &str = r#"
+name = "pick"
+seeds = [0]
+[base]
+system = { kind = "noop", sleep_ms = 0, metric_points = 3 }
+training = { epochs = 8, val_every = 1 }
+[search]
+trials = 3
+hidden = { choice = [8, 16, 32, 64, 128, 256, 512, 1024] }
+[prune]
+kind = "asha"
+grace = 1
+reduction = 2
+"#;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("results.db");
+    let (store, task, reader) = open(&path, &StoreConfig::default()).await.unwrap();
+    let writer = tokio::spawn(task.run());
+    let sweep = Sweep::parse("pick.toml", SEARCH).unwrap();
+    assert_eq!(sweep.jobs.len(), 3);
+    store.submit(sweep, "pick.toml", SEARCH).await.unwrap();
+    store.hello(worker(4)).await.unwrap();
+    let mut leases = store.lease("w1", 3).await.unwrap();
+    leases.sort_by_key(|l| l.job_id);
+    assert!(leases.iter().all(|l| l.until == Some(Until::Pause { checks: 1 })), "{leases:?}");
+    let deliver = |lease: &dha_proto::Lease, outcome: Outcome| Delivery {
+        worker_id: "w1".into(),
+        job_id: lease.job_id,
+        attempt: lease.attempt,
+        outcome,
+        metric_count: 0,
+        metrics: None,
+        provenance: None,
+    };
+    let paused = |value: f64| Outcome::Paused {
+        rung: RungReport { checks: 1, epoch: 1, metrics: [("val_loss".to_owned(), Some(value))].into() },
+    };
+    // Trial 1 reaches its rung first: it waits for trial 0.
+    store.deliver(deliver(&leases[1], paused(2.0)), None).await.unwrap();
+    assert_eq!(reader.status(Some("pick")).await.unwrap().sweeps[0].counts.paused, 1);
+    assert!(store.lease("w1", 3).await.unwrap().is_empty(), "a paused trial is leased to no one");
+    // Trial 0: both decided (0 alone, 1 better than 0); trial 2, worst of three: pruned.
+    store.deliver(deliver(&leases[0], paused(3.0)), None).await.unwrap();
+    store.deliver(deliver(&leases[2], paused(5.0)), None).await.unwrap();
+    // A second report of a rung changes nothing.
+    assert_eq!(store.deliver(deliver(&leases[2], paused(5.0)), None).await.unwrap(), dha_proto::DeliveryAck::Duplicate);
+    let mut next = store.lease("w1", 3).await.unwrap();
+    next.sort_by_key(|l| l.job_id);
+    let untils: Vec<_> = next.iter().map(|l| (l.job_id, l.until)).collect();
+    assert_eq!(
+        untils,
+        [
+            (leases[0].job_id, Some(Until::Pause { checks: 2 })),
+            (leases[1].job_id, Some(Until::Pause { checks: 2 })),
+            (leases[2].job_id, Some(Until::Stop { checks: 1 })),
+        ]
+    );
+    let done = Outcome::Done { result: result(0.0), model: None };
+    store.deliver(deliver(&next[2], done), None).await.unwrap();
+    assert_eq!(store.retry("pick", true).await.unwrap(), 0);
+    let counts = reader.status(Some("pick")).await.unwrap().sweeps[0].counts.clone();
+    assert_eq!((counts.pruned, counts.running, counts.paused), (1, 2, 0), "{counts:?}");
+    reader.close().await;
+    drop(store);
+    writer.await.unwrap();
+
+    let api = app(&path, None).await;
+    let pruned = get(&api, &format!("/api/jobs/{}", leases[2].job_id)).await;
+    assert_eq!(pruned["status"], "pruned");
+    let rungs = pruned["rungs"].as_array().unwrap();
+    assert_eq!(rungs.len(), 1);
+    assert_eq!((rungs[0]["checks"].as_i64(), rungs[0]["decision"].as_str()), (Some(1), Some("prune")));
+    let basis = &rungs[0]["basis"];
+    assert_eq!((basis["rank"].as_i64(), basis["keep"].as_i64(), basis["of"].as_i64()), (Some(3), Some(1), Some(3)));
+    assert_eq!(basis["threshold"].as_f64(), Some(2.0));
+    assert_eq!(basis["compared"].as_array().unwrap().len(), 2);
+    let kept = get(&api, &format!("/api/jobs/{}", leases[1].job_id)).await;
+    assert_eq!(kept["rungs"][0]["decision"], "promote");
+    assert_eq!(kept["status"], "running");
+    let first = get(&api, &format!("/api/jobs/{}", leases[0].job_id)).await;
+    assert_eq!(first["rungs"][0]["basis"]["of"], 1, "trial 0 is judged alone: {first}");
+}

@@ -659,15 +659,7 @@ impl Writer {
                 .execute(&mut self.conn)
                 .await?;
                 sqlx::query("DELETE FROM checkpoints WHERE job_id = ?1").bind(job_id).execute(&mut self.conn).await?;
-                sqlx::query(
-                    "UPDATE attempts SET outcome = 'done', ended_at = ?3, error = NULL
-                     WHERE job_id = ?1 AND attempt = ?2",
-                )
-                .bind(job_id)
-                .bind(attempt)
-                .bind(now)
-                .execute(&mut self.conn)
-                .await?;
+                self.attempt_done(job_id, attempt, now).await?;
                 if late {
                     sqlx::query(
                         "UPDATE attempts SET outcome = 'superseded', ended_at = ?2
@@ -787,6 +779,12 @@ impl Writer {
             .bind(now)
             .execute(&mut self.conn)
             .await?;
+        // The attempt did what its lease asked: train to the rung.
+        self.attempt_done(job_id, attempt, now).await
+    }
+
+    /// Ends an attempt as `done`.
+    async fn attempt_done(&mut self, job_id: i64, attempt: u32, now: i64) -> Result<(), StoreError> {
         sqlx::query(
             "UPDATE attempts SET outcome = 'done', ended_at = ?3, error = NULL
              WHERE job_id = ?1 AND attempt = ?2",
