@@ -165,3 +165,38 @@ fn bad_estimates_say_what_is_wrong() {
     assert!(!zero.status.success());
     assert!(String::from_utf8_lossy(&zero.stderr).contains("--workers"));
 }
+
+/// A pruned search is estimated twice: in the worst case (every trial in full: the grid's
+/// numbers) and as expected, below it; the expected share falls with a harder rule.
+#[test]
+fn a_pruned_search_has_an_expected_and_a_worst_case_cost() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let search = |reduction: u32| {
+        format!(
+            "name = \"pick\"\nseeds = [0]\n[base]\nsystem = {{ kind = \"linear\", group = \"C5\", state_dim = 10 }}\n\
+             model = {{ kind = \"dae\", latent_ratio = 2, layers = 3 }}\ntraining = {{ epochs = 40, val_every = 1, batch_size = 128 }}\n\
+             [search]\ntrials = 12\nhidden = {{ choice = [16, 32] }}\nlr = {{ log_uniform = [1e-4, 1e-2] }}\n\
+             [prune]\nkind = \"asha\"\ngrace = 2\nreduction = {reduction}\n"
+        )
+    };
+    let run = |name: &str, text: &str| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        json(&cache, &path, &[])
+    };
+    let by3 = run("by3.toml", &search(3));
+    let by4 = run("by4.toml", &search(4));
+    let full = run("full.toml", search(3).split("[prune]").next().unwrap());
+    assert!(full["pruned"].is_null(), "{full}");
+    assert_eq!(by3["jobs"], 12);
+    let worst = by3["cpu_hours"].as_f64().unwrap();
+    assert!((worst - full["cpu_hours"].as_f64().unwrap()).abs() <= 0.25 * worst, "{by3} against {full}");
+    let (e3, e4) = (by3["pruned"]["cpu_hours"].as_f64().unwrap(), by4["pruned"]["cpu_hours"].as_f64().unwrap());
+    assert!(e3 > 0.0 && e3 < worst, "expected {e3}, worst {worst}");
+    assert!(e4 < e3, "reduction 4 ({e4}) against 3 ({e3})");
+    assert_eq!(by3["pruned"]["rule"], "asha");
+    let text = estimate(&cache, &dir.path().join("by3.toml"), &[]);
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(text.contains("pruned search (asha): expected") && text.contains("if no trial is stopped"), "{text}");
+}

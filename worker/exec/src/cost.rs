@@ -324,6 +324,8 @@ pub fn estimate(
             *size.entry(t.bracket).or_default() += 1;
         }
         let mut position: BTreeMap<u32, usize> = BTreeMap::new();
+        // One simulation per bracket size and budget, however many jobs share them.
+        let mut shares: BTreeMap<(usize, Vec<u32>, u32), Vec<f64>> = BTreeMap::new();
         let expected: Vec<f64> = sweep
             .jobs
             .iter()
@@ -333,7 +335,10 @@ pub fn estimate(
                 let p = position.entry(t.bracket).or_default();
                 let rungs = prune.rungs(&spec.training);
                 let total = dha_proto::search::total_checks(&spec.training);
-                let share = dha_proto::search::expected_share(prune, size[&t.bracket], &rungs, total, 200)[*p];
+                let n = size[&t.bracket];
+                let share = shares
+                    .entry((n, rungs.clone(), total))
+                    .or_insert_with(|| dha_proto::search::expected_share(prune, n, &rungs, total, 200))[*p];
                 *p += 1;
                 cost.data + cost.test + (cost.steps + cost.validation) * share
             })
