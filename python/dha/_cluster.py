@@ -144,7 +144,8 @@ def _wait(n: Net, sweep: str, progress: bool) -> None:
                 raise Error(f"the coordinator does not know sweep `{sweep}` any more")
             c = found[0]["counts"]
             total = sum(c.values())
-            finished = c.get("done", 0) + c.get("failed", 0) + c.get("cancelled", 0)
+            # A search's pruned trials are finished; its paused ones wait for a decision.
+            finished = c.get("done", 0) + c.get("failed", 0) + c.get("cancelled", 0) + c.get("pruned", 0)
             if bar is not None:
                 bar.total = total
                 bar.n = finished

@@ -26,7 +26,9 @@ def results(
 
     ``sweep`` keeps one sweep; ``filter`` keeps jobs whose parameters equal the values
     (``{"model": "edae", "train_ratio": 0.5}``, any key ``--filter`` takes); ``status`` one of
-    ``queued``, ``running``, ``done``, ``failed``, ``cancelled``.
+    ``queued``, ``running``, ``done``, ``failed``, ``cancelled``, and for a model search's
+    trials ``paused`` and ``pruned`` (whose rows also have ``bracket``, ``trial``, ``rungs``,
+    ``pruned_at_check`` and ``pruned_why``).
     """
     import pandas as pd
 

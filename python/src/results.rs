@@ -35,13 +35,10 @@ pub fn results_table(
     }
     let status = match status.as_deref() {
         None => None,
-        Some(s @ ("queued" | "running" | "done" | "failed" | "cancelled")) => Some(JobStatus::parse(s)),
+        Some(s) if JobStatus::KNOWN.iter().any(|k| k.as_str() == s) => Some(JobStatus::parse(s)),
         Some(other) => {
-            return Err(Error::arg(
-                "status",
-                format!("`{other}`: expected one of queued, running, done, failed, cancelled"),
-            )
-            .into());
+            let known: Vec<&str> = JobStatus::KNOWN.iter().map(JobStatus::as_str).collect();
+            return Err(Error::arg("status", format!("`{other}`: expected one of {}", known.join(", "))).into());
         }
     };
     let filter = JobFilter { sweep, status, equals };
