@@ -213,13 +213,22 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
     let Some(first) = rows.first() else {
         return "no jobs\n".to_owned();
     };
+    // A search's pruned trials: a column of their own when there are any.
+    let pruned = rows.iter().any(|r| r.pruned > 0);
     let mut header: Vec<String> = first.params.iter().map(|(k, _)| k.clone()).collect();
-    header.extend(["seeds done".to_owned(), "failed".into(), "state_pred_loss (mean ± std)".into()]);
+    header.extend(["seeds done".to_owned(), "failed".into()]);
+    if pruned {
+        header.push("pruned".into());
+    }
+    header.push("state_pred_loss (mean ± std)".into());
     let mut out = vec![header];
     for r in rows {
         let mut row: Vec<String> = r.params.iter().map(|(_, v)| v.clone()).collect();
         row.push(format!("{}/{}", r.done, r.jobs));
         row.push(r.failed.to_string());
+        if pruned {
+            row.push(r.pruned.to_string());
+        }
         row.push(match (r.mean, r.std) {
             (Some(m), Some(s)) => format!("{m:.6} ± {s:.6}"),
             (Some(m), None) => format!("{m:.6}"),

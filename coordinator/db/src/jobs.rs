@@ -125,6 +125,8 @@ pub struct SummaryRow {
     pub jobs: u64,
     pub done: u64,
     pub failed: u64,
+    /// A search's trials stopped early (their results are not in the mean).
+    pub pruned: u64,
     /// Of `state_pred_loss` over the done seeds.
     pub mean: Option<f64>,
     /// Sample standard deviation (n - 1); `None` with fewer than two done seeds.
@@ -382,6 +384,7 @@ impl Db {
             jobs: u64,
             done: u64,
             failed: u64,
+            pruned: u64,
             values: Vec<f64>,
         }
         // In the order of each combination's first job.
@@ -416,6 +419,7 @@ impl Db {
                     }
                 }
                 JobStatus::Failed => group.failed += 1,
+                JobStatus::Pruned => group.pruned += 1,
                 _ => {}
             }
         }
@@ -423,7 +427,7 @@ impl Db {
             .into_iter()
             .map(|g| {
                 let (mean, std) = mean_std(&g.values);
-                SummaryRow { params: g.params, jobs: g.jobs, done: g.done, failed: g.failed, mean, std }
+                SummaryRow { params: g.params, jobs: g.jobs, done: g.done, failed: g.failed, pruned: g.pruned, mean, std }
             })
             .collect())
     }
