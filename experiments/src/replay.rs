@@ -65,8 +65,7 @@ pub async fn replay(db: &Path, sweep: &str, prune: &Prune) -> Result<Replay, Fig
         // The rungs of its budget (its curve may end sooner, by early stopping).
         let param = |k: &str| j.params.iter().find(|(c, _)| *c == k).and_then(|(_, v)| v.as_u64());
         if let (Some(epochs), Some(every)) = (param("epochs"), param("val_every")) {
-            let (epochs, every) = (epochs as u32, (every as u32).max(1));
-            rungs_of.insert(t.bracket, prune.rungs_within(epochs / every + u32::from(!epochs.is_multiple_of(every))));
+            rungs_of.insert(t.bracket, prune.rungs_within(dha_proto::search::checks_of(epochs as u32, every as u32)));
         }
         brackets.entry(t.bracket).or_default().push((t.trial, curve, val, test));
     }

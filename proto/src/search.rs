@@ -107,6 +107,8 @@ fn round_significant(x: f64) -> f64 {
 /// One searched setting: the job path it sets and its space.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dimension {
+    /// The key the file names it by (`lr`, or a path such as `training.lr`).
+    pub key: String,
     /// `training.lr`.
     pub path: String,
     pub space: Space,
@@ -195,8 +197,13 @@ pub struct Prune {
 
 /// The validation checks a run of `training` makes: every `val_every` epochs, and the last.
 pub fn total_checks(training: &TrainingSpec) -> u32 {
-    let every = training.val_every.max(1);
-    training.epochs / every + u32::from(!training.epochs.is_multiple_of(every))
+    checks_of(training.epochs, training.val_every)
+}
+
+/// The validation checks of `epochs` validated every `val_every` (and at the last).
+pub fn checks_of(epochs: u32, val_every: u32) -> u32 {
+    let every = val_every.max(1);
+    epochs / every + u32::from(!epochs.is_multiple_of(every))
 }
 
 impl Prune {
@@ -392,20 +399,12 @@ pub fn expected_share(prune: &Prune, trials: usize, rungs: &[u32], total: u32, r
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed);
     let mut sum = vec![0.0; trials];
+    // A curve as long as the last rung: a trial's quality at every check.
+    let length = rungs.last().map_or(0, |&r| r as usize);
     for _ in 0..runs {
-        let quality: Vec<f64> = (0..trials).map(|_| rng.random::<f64>()).collect();
-        let mut states: Vec<TrialState> = (0..trials)
-            .map(|t| TrialState { job_id: t as i64, trial: t as u32, reported: Vec::new(), decided: 0, ended: false })
-            .collect();
-        // Every trial reports its rungs until pruned: in trial order the decisions are final.
-        for (k, _) in rungs.iter().enumerate() {
-            for s in states.iter_mut().filter(|s| !s.ended && s.reported.len() == k) {
-                s.reported.push(quality[s.trial as usize]);
-            }
-            decide_bracket(prune, &mut states);
-        }
-        for (t, s) in states.iter().enumerate() {
-            let checks = if s.ended { rungs[s.reported.len() - 1] } else { total };
+        let curves: Vec<Vec<f64>> = (0..trials).map(|_| vec![rng.random::<f64>(); length]).collect();
+        for (t, pruned) in replay(prune, rungs, &curves).into_iter().enumerate() {
+            let checks = pruned.map_or(total, |k| rungs[k]);
             sum[t] += f64::from(checks) / f64::from(total.max(1));
         }
     }
@@ -608,14 +607,26 @@ mod tests {
             sampler: Sampler::Sobol,
             seed: 3,
             dimensions: vec![
-                Dimension { path: "training.lr".into(), space: Space::LogUniform { lo: 1e-4, hi: 1e-2 }, whole: false },
                 Dimension {
+                    key: "lr".into(),
+                    path: "training.lr".into(),
+                    space: Space::LogUniform { lo: 1e-4, hi: 1e-2 },
+                    whole: false,
+                },
+                Dimension {
+                    key: "hidden".into(),
                     path: "model.hidden".into(),
                     space: Space::Choice(vec![64.into(), 128.into(), 256.into()]),
                     whole: true,
                 },
-                Dimension { path: "model.latent_ratio".into(), space: Space::Int { lo: 1, hi: 4 }, whole: false },
                 Dimension {
+                    key: "latent_ratio".into(),
+                    path: "model.latent_ratio".into(),
+                    space: Space::Int { lo: 1, hi: 4 },
+                    whole: false,
+                },
+                Dimension {
+                    key: "noise_level".into(),
                     path: "system.noise_level".into(),
                     space: Space::Uniform { lo: 0.0, hi: 4.0 },
                     whole: true,

@@ -326,11 +326,7 @@ impl Sweep {
                     s.dimensions
                         .iter()
                         .zip(values)
-                        .map(|(d, value)| Setting {
-                            path: d.path.clone(),
-                            value,
-                            origin: format!("search.{}", search_key_of(&raw.search, &d.path)),
-                        })
+                        .map(|(d, value)| Setting { path: d.path.clone(), value, origin: format!("search.{}", d.key) })
                         .collect()
                 })
                 .collect(),
@@ -432,16 +428,6 @@ impl Sweep {
     }
 }
 
-/// The file key of `[search]` that sets `path` (a short name or the path itself).
-fn search_key_of(table: &Option<toml::Table>, path: &str) -> String {
-    table
-        .iter()
-        .flat_map(|t| t.keys())
-        .find(|k| axis_path(k).as_deref() == Some(path))
-        .cloned()
-        .unwrap_or_else(|| path.to_owned())
-}
-
 const SEARCH_KEYS: [&str; 3] = ["trials", "sampler", "seed"];
 
 /// Reads `[search]`: its trials, sampler and seed, and every other key a job setting with its
@@ -485,7 +471,7 @@ fn parse_search(table: &toml::Table, loc: &Locator<'_>, fixed: &[String]) -> Res
             return Err(loc.error(&origin, format!("`{path}` is searched twice")));
         }
         let space = parse_space(value, param.sql, &origin, loc)?;
-        dimensions.push(Dimension { path, space, whole: param.sql == SqlType::Integer });
+        dimensions.push(Dimension { key: key.clone(), path, space, whole: param.sql == SqlType::Integer });
     }
     if dimensions.is_empty() {
         return Err(

@@ -752,13 +752,10 @@ impl Writer {
         let prune = self.prune_of(sweep_id).await?.ok_or_else(|| {
             StoreError::Invalid(format!("job {job_id} paused at a rung, but its sweep prunes nothing"))
         })?;
-        let value = r.metrics.get(&prune.metric).copied().flatten();
-        if !r.metrics.contains_key(&prune.metric) {
-            return Err(StoreError::Invalid(format!(
-                "job {job_id} paused without the metric `{}` its sweep prunes on",
-                prune.metric
-            )));
-        }
+        // NULL for NaN; a report without the metric is refused.
+        let value = *r.metrics.get(&prune.metric).ok_or_else(|| {
+            StoreError::Invalid(format!("job {job_id} paused without the metric `{}` its sweep prunes on", prune.metric))
+        })?;
         let metrics = serde_json::to_string(&r.metrics).expect("plain data serialises");
         sqlx::query(
             "INSERT OR IGNORE INTO rungs (job_id, rung, checks, epoch, attempt, value, metrics, reported_at)
