@@ -101,6 +101,23 @@ fn a_sweep_is_estimated_per_case_and_in_all_from_a_cached_calibration() {
         assert!((rate(small) / rate(all) - 1.0).abs() < 1e-9, "{part}: {small} against {all}");
     }
 
+    // The floor: each case's GFLOP at this core's register peaks (f32 jobs: the f32 peak),
+    // below the estimate, and adding up to the sweep's.
+    let (f32_peak, bf16_peak) = (first["peaks"][0].as_f64().unwrap(), first["peaks"][1].as_f64().unwrap());
+    assert!(f32_peak > 1.0 && bf16_peak >= f32_peak * 0.9, "{first}");
+    let mut floor_hours = 0.0;
+    for c in first["cases"].as_array().unwrap() {
+        for part in ["steps", "validation", "test"] {
+            let (g, f) = (c["job_gflop"][part].as_f64().unwrap(), c["job_floor"][part].as_f64().unwrap());
+            assert!((f - g / f32_peak).abs() <= 1e-9 * f, "{part}: {f} s for {g} GFLOP at {f32_peak}: {c}");
+            assert!(f < c["parts"][part].as_f64().unwrap(), "{part}: faster than the floor: {c}");
+        }
+        let one: f64 = ["steps", "validation", "test"].iter().map(|k| c["job_floor"][k].as_f64().unwrap()).sum();
+        floor_hours += one * c["jobs"].as_f64().unwrap() / 3600.0;
+    }
+    let floor = first["floor_cpu_hours"].as_f64().unwrap();
+    assert!((floor - floor_hours).abs() <= 1e-9 * floor && floor < cpu_hours, "{floor} against {floor_hours}");
+
     // The second estimate measures nothing and gives the same numbers.
     let again = json(&cache, &sweep, &["--workers", "1", "--slots", "1"]);
     assert_eq!(again["measured"], 0);
@@ -132,6 +149,7 @@ fn a_sweep_is_estimated_per_case_and_in_all_from_a_cached_calibration() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("model") && text.contains("train_ratio") && text.contains("CPU-hours"), "{text}");
     assert!(text.contains("estimate: 8 jobs"), "{text}");
+    assert!(text.contains("floor: ") && text.contains("register-only peak"), "{text}");
 }
 
 #[test]

@@ -27,8 +27,8 @@ use crate::error::KoopmanError;
 use crate::eval::{EvalWork, window_loss};
 use crate::experiment::{Evaluation, evaluate_test, evaluated, series};
 use crate::par::Threads;
-use crate::perf::{eval_flops, step_flops_on, time_step_on};
-use crate::train::{step_states, stream, windows_of};
+use crate::perf::{eval_bf16_share, eval_flops, step_bf16_share, step_flops_on, time_step_on};
+use crate::train::{StepOptions, step_states, stream, windows_of};
 
 /// States of each trajectory prefix a pass is timed on: about four evaluation tasks.
 const SAMPLE_STATES: usize = 4 * crate::eval::EVAL_WINDOWS;
@@ -49,6 +49,13 @@ pub struct Workload {
     /// Matrix-product FLOPs of one validation pass and of the test pass.
     pub val_flops: f64,
     pub test_flops: f64,
+    /// The shares of the steps' and of the validation passes' FLOPs that run in bf16 on this
+    /// machine (0 at f32; [`crate::perf::step_bf16_share`], [`crate::perf::eval_bf16_share`]).
+    /// The test pass is f32.
+    #[serde(default)]
+    pub step_bf16_share: f64,
+    #[serde(default)]
+    pub val_bf16_share: f64,
 }
 
 impl Workload {
@@ -62,6 +69,21 @@ impl Workload {
             steps: f64::from(self.epochs) * steps_per_epoch * self.step_flops / 1e9,
             validation: f64::from(self.checks) * self.val_flops / 1e9,
             test: self.test_flops / 1e9,
+        }
+    }
+
+    /// The least seconds the work can take on one core whose register-only peaks are `peaks`
+    /// (f32, bf16 GFLOP/s: [`crate::perf::register_peaks`]), by part: every product at the peak
+    /// of its precision ([`crate::perf::floor_seconds`]). No implementation of the same work
+    /// runs faster on that core.
+    pub fn floor(&self, peaks: (f64, f64)) -> Cost {
+        let g = self.gflop();
+        let at = |gflop: f64, share: f64| crate::perf::floor_seconds(gflop * 1e9, share, peaks);
+        Cost {
+            data: 0.0,
+            steps: at(g.steps, self.step_bf16_share),
+            validation: at(g.validation, self.val_bf16_share),
+            test: at(g.test, 0.0),
         }
     }
 }
@@ -106,13 +128,20 @@ pub fn workload(config: &RunConfig, data: &Dataset) -> Result<Workload, KoopmanE
         evaluated(data, kind, ts).iter().map(Trajectory::len).filter(|&l| l > h).collect()
     };
     let train: usize = data.train.iter().map(|tr| tr.len().saturating_sub(t.horizon)).sum();
+    // The shares in bf16 where this machine runs bf16 (else the job cannot run here: 0).
+    let share = |p: crate::Precision, f: &dyn Fn(&crate::model::Model<f32>) -> f64| {
+        model.with_precision(p).map_or(0.0, |m| f(&m))
+    };
+    let val_lens = lens(&data.val, t.eval_horizon);
     Ok(Workload {
+        step_bf16_share: share(t.precision, &|m| step_bf16_share(m, t.batch_size.min(train.max(1)), t.horizon)),
+        val_bf16_share: share(t.validation_precision, &|m| eval_bf16_share(m, &val_lens, t.eval_horizon)),
         train_windows: train,
         batch: t.batch_size,
         step_flops: epoch_step_flops(&model, data, t.batch_size, t.horizon) * t.batch_size as f64 / train.max(1) as f64,
         epochs: t.epochs,
         checks: checks(t.epochs, t.val_every),
-        val_flops: eval_flops(&model, &lens(&data.val, t.eval_horizon), t.eval_horizon),
+        val_flops: eval_flops(&model, &val_lens, t.eval_horizon),
         test_flops: eval_flops(&model, &lens(&data.test, t.test_horizon), t.test_horizon),
     })
 }
@@ -146,7 +175,13 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
     let threads = Threads::new(train.threads)?;
     let lens: Vec<usize> = data.train.iter().map(Trajectory::len).collect();
     let on = (lens.as_slice(), t.batch_size);
-    let (step, states) = time_step_on(&stepped, on, t.horizon, train.latent_weight, &threads, seconds / 2.0);
+    // A DAE_aug step transforms its batch by a group element (the identity's product skipped,
+    // as in training): timed with one that is not the identity.
+    let element: Option<Vec<f32>> = (config.model.kind == crate::config::ModelKind::DaeAug)
+        .then(|| sym.representation().matrices().get(1).map(|m| m.iter().map(|&v| v as f32).collect()))
+        .flatten();
+    let options = StepOptions { latent_weight: train.latent_weight, transform: element.as_deref() };
+    let (step, states) = time_step_on(&stepped, on, t.horizon, options, &threads, seconds / 2.0);
     let windows = lens.iter().map(|l| l.saturating_sub(t.horizon)).sum::<usize>().min(t.batch_size);
     let step_gflop = step_flops_on(&model, windows, t.horizon, states.round() as usize) / 1e9;
     let params = model.init(&mut stream(train.seed, 1));
@@ -157,11 +192,14 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
     let val = sample(&evaluated(data, kind, &data.val), t.eval_horizon, 1);
     let val_series = series(&val, data.state_dim(), map);
     let val_lens: Vec<usize> = val.iter().map(Trajectory::len).collect();
+    let validated = model
+        .with_precision(t.validation_precision)
+        .map_err(crate::nn::precision::naming("training.validation_precision"))?;
     let val_seconds = threads.install(|par| {
-        let mut work = EvalWork::new(&model, t.eval_horizon);
-        window_loss(&model, &params, &val_series, train.latent_weight, &mut work, par);
+        let mut work = EvalWork::new(&validated, t.eval_horizon);
+        window_loss(&validated, &params, &val_series, train.latent_weight, &mut work, par);
         median_of(seconds / 4.0, || {
-            window_loss(&model, &params, &val_series, train.latent_weight, &mut work, par);
+            window_loss(&validated, &params, &val_series, train.latent_weight, &mut work, par);
         })
     });
 

@@ -73,6 +73,46 @@ pub fn eval_flops(model: &Model<f32>, lens: &[usize], h: usize) -> f64 {
     lens.iter().map(|&l| 2.0 * (l as f64 * (enc + dec) + ((l - h) * h) as f64 * (k + dec))).sum()
 }
 
+/// The share of the FLOPs of [`step_flops`] (every state its own) that `model` runs in bf16:
+/// the products of [`step_products`] its precision and sizes put in bf16 (0 for an f32 model).
+pub fn step_bf16_share(model: &Model<f32>, windows: usize, horizon: usize) -> f64 {
+    let bf16: f64 = step_products(model, windows, horizon)
+        .iter()
+        .filter(|p| p.bf16)
+        .map(|p| 2.0 * (p.rows * p.cols * p.n * p.products * p.chunks) as f64)
+        .sum();
+    bf16 / step_flops(model, windows, horizon).max(1.0)
+}
+
+/// The share of the FLOPs of [`eval_flops`] that `model` runs in bf16: the encoder's and
+/// decoder's products whose sizes put them in bf16 at an evaluation task's width (the rollout's
+/// Koopman products and the changes of basis stay f32).
+pub fn eval_bf16_share(model: &Model<f32>, lens: &[usize], h: usize) -> f64 {
+    let how = How::new(Par::Seq, model.precision());
+    let n = crate::eval::EVAL_WINDOWS;
+    let bf16_macs = |ops: &[Op<f32>]| -> f64 {
+        ops.iter()
+            .filter_map(|op| match op {
+                Op::Linear(l) => Some(l),
+                _ => None,
+            })
+            .flat_map(|l| l.block_shapes())
+            .filter(|b| How { bf16_everywhere: b.bf16_everywhere, ..how }.bf16(b.rows, b.cols, n))
+            .map(|b| (b.rows * b.cols * b.products) as f64)
+            .sum()
+    };
+    let (enc, dec) = (bf16_macs(model.encoder().ops()), bf16_macs(model.decoder().ops()));
+    let bf16: f64 = lens.iter().map(|&l| 2.0 * (l as f64 * (enc + dec) + ((l - h) * h) as f64 * dec)).sum();
+    bf16 / eval_flops(model, lens, h).max(1.0)
+}
+
+/// The least time `flops` of products can take on this core when `bf16_share` of them run at
+/// the bf16 peak and the rest at the f32 peak (`peaks`: the register-only rates of
+/// [`register_peaks`], GFLOP/s): the floor a share of it is measured against.
+pub fn floor_seconds(flops: f64, bf16_share: f64, (f32_peak, bf16_peak): (f64, f64)) -> f64 {
+    flops * ((1.0 - bf16_share) / f32_peak + bf16_share / bf16_peak) / 1e9
+}
+
 /// This machine's f32 matrix-product rate in GFLOP/s with faer at parallelism `par`: the best of
 /// repeated `512 x 512 x 2048` products over about `seconds`.
 pub fn matmul_gflops(par: Par, seconds: f64) -> f64 {
@@ -142,12 +182,13 @@ pub fn median(values: &mut [f64]) -> f64 {
 
 /// Times optimisation steps on random windows (the cost does not depend on the data) on
 /// `threads` threads, as a job would run them: two warm-up steps, then at least 5 steps and
-/// about `seconds`.
+/// about `seconds`. Every step runs with `options` (a DAE_aug step: its group element's
+/// `transform`).
 pub fn time_step(
     model: &Model<f32>,
     windows: usize,
     horizon: usize,
-    latent_weight: f64,
+    options: StepOptions<'_, f32>,
     threads: &Threads,
     seconds: f64,
 ) -> Timing {
@@ -159,10 +200,10 @@ pub fn time_step(
             *v = rng.random_range(-1.0..1.0);
         }
         for _ in 0..2 {
-            stepper.step(model, &mut params, windows, StepOptions::plain(latent_weight), par);
+            stepper.step(model, &mut params, windows, options, par);
         }
         timed(5, seconds, || {
-            stepper.step(model, &mut params, windows, StepOptions::plain(latent_weight), par);
+            stepper.step(model, &mut params, windows, options, par);
         })
     })
 }
@@ -171,12 +212,13 @@ pub fn time_step(
 /// states): batches of `batch` windows drawn from all their windows at stride 1, reshuffled
 /// when used up, so the batches' windows share states as a job's do. Two warm-up steps, then
 /// at least 5 steps and about `seconds` (with fewer windows than `batch`, every step trains on
-/// all of them). Returns the timing and the mean distinct states a step encoded ([`crate::train::step_states`]).
+/// all of them). Every step runs with `options`, as in [`time_step`]. Returns the timing and
+/// the mean distinct states a step encoded ([`crate::train::step_states`]).
 pub fn time_step_on(
     model: &Model<f32>,
     (lens, batch): (&[usize], usize),
     horizon: usize,
-    latent_weight: f64,
+    options: StepOptions<'_, f32>,
     threads: &Threads,
     seconds: f64,
 ) -> (Timing, f64) {
@@ -205,13 +247,13 @@ pub fn time_step_on(
         let mut stepper = Stepper::new(model, capacity, horizon, 1e-4);
         for _ in 0..2 {
             let w = draw(&mut all);
-            stepper.step_on(model, &mut params, (&trajs, &w), StepOptions::plain(latent_weight), par);
+            stepper.step_on(model, &mut params, (&trajs, &w), options, par);
         }
         let timing = timed(5, seconds, || {
             let w = draw(&mut all);
             states += crate::train::step_states(&w, capacity, horizon, &mut sorted);
             steps += 1;
-            stepper.step_on(model, &mut params, (&trajs, &w), StepOptions::plain(latent_weight), par);
+            stepper.step_on(model, &mut params, (&trajs, &w), options, par);
         });
         (timing, states as f64 / steps.max(1) as f64)
     })

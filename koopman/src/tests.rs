@@ -367,6 +367,7 @@ pub(crate) fn tiny_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfig {
                 patience: 50,
                 val_every: 2,
                 precision: crate::Precision::F32,
+                validation_precision: crate::Precision::F32,
                 checkpoint_every: None,
             },
             latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
@@ -424,6 +425,54 @@ fn training_learns_and_repeats_bit_for_bit() {
         .unwrap();
         assert_ne!(a.state_pred_loss, other.state_pred_loss);
     }
+}
+
+#[test]
+fn bf16_validation_trains_the_same_steps_and_stops_on_its_own_losses() {
+    let data = crate::experiment::load_dataset(&tiny_run(ModelKind::Edae, 0, 1).system, 2).unwrap();
+    // The eDAE's 25 copies of C5's regular representation: hidden blocks the rule runs in bf16.
+    let mut f32_val = tiny_run(ModelKind::Edae, 4, 8);
+    (f32_val.model.hidden, f32_val.model.latent_dim) = (128, 40);
+    f32_val.train.hyper.precision = crate::Precision::Bf16;
+    let mut bf16_val = f32_val.clone();
+    bf16_val.train.hyper.validation_precision = crate::Precision::Bf16;
+    let (mut on_epoch, cancelled) = quiet();
+    let mut run = |cfg: &RunConfig| {
+        crate::run_on(
+            &data,
+            cfg,
+            &mut Hooks { on_epoch: &mut on_epoch, cancelled: &cancelled },
+            Checkpointing::default(),
+        )
+    };
+    if crate::bf16::skip_without_bf16("tests::bf16_validation_trains_the_same_steps_and_stops_on_its_own_losses") {
+        // Refused at once, naming the field that asks for bf16.
+        f32_val.train.hyper.precision = crate::Precision::F32;
+        bf16_val.train.hyper.precision = crate::Precision::F32;
+        let e = run(&bf16_val).unwrap_err();
+        assert!(matches!(e, crate::KoopmanError::Unsupported { field: "training.validation_precision", .. }), "{e}");
+        return;
+    }
+    let (a, b) = (run(&f32_val).unwrap(), run(&bf16_val).unwrap());
+    // Validation never feeds the steps: the training losses agree bit for bit.
+    let train = |r: &crate::RunReport| r.history.iter().map(|h| h.train_loss.to_bits()).collect::<Vec<_>>();
+    assert_eq!(train(&a), train(&b));
+    // Its own losses: close to f32's (bf16 operands, f32 sums), not equal.
+    let mut checks = 0;
+    for (ha, hb) in a.history.iter().zip(&b.history) {
+        if let (Some(x), Some(y)) = (ha.val_loss, hb.val_loss) {
+            let e = ha.epoch;
+            assert_ne!(x.total.to_bits(), y.total.to_bits(), "epoch {e}: the bf16 validation ran in f32");
+            assert!((x.total - y.total).abs() <= 0.02 * x.total, "epoch {e}: {} against {}", y.total, x.total);
+            checks += 1;
+        }
+    }
+    assert_eq!(checks, 4);
+    // The check it keeps is the best of its own losses, and the run repeats bit for bit.
+    let best = b.history.iter().filter_map(|h| h.val_loss.map(|v| v.total)).fold(f64::INFINITY, f64::min);
+    assert_eq!(b.best_val_loss.to_bits(), best.to_bits());
+    let again = run(&bf16_val).unwrap();
+    assert_eq!(again.state_pred_loss.to_bits(), b.state_pred_loss.to_bits());
 }
 
 #[test]
@@ -902,6 +951,7 @@ pub(crate) fn reference_run(kind: ModelKind, seed: u64, epochs: u32) -> RunConfi
                 patience: 50,
                 val_every: epochs,
                 precision: crate::Precision::F32,
+                validation_precision: crate::Precision::F32,
                 checkpoint_every: None,
             },
             latent_weight: if kind == ModelKind::Edae { 0.1 } else { 1.0 },
@@ -1090,7 +1140,10 @@ fn a_run_paused_at_its_rungs_and_resumed_repeats_the_uninterrupted_run() {
             assert_eq!((saved.epochs_done, saved.in_epoch.is_none()), (2 * checks, true));
             // Resumed at the pause with the same stop: it pauses again at once.
             let again = crate::Checkpointing { sink: None, resume: Some(&saved) };
-            assert!(matches!(crate::run_on(&data, &paused, &mut hooks, again), Err(crate::KoopmanError::Paused { .. })));
+            assert!(matches!(
+                crate::run_on(&data, &paused, &mut hooks, again),
+                Err(crate::KoopmanError::Paused { .. })
+            ));
             state = Some(saved);
         }
         let resumed = crate::Checkpointing { sink: None, resume: state.as_ref() };
@@ -1144,6 +1197,21 @@ fn bf16_runs_only_where_the_padded_work_is_mostly_useful() {
     assert!(!thin.is_empty() && thin.iter().all(|p| !p.bf16), "{thin:#?}");
     let everywhere = crate::perf::step_products(&model.with_bf16_everywhere().unwrap(), 512, 30);
     assert!(everywhere.iter().all(|p| p.bf16));
+
+    // The floor's split: the FLOPs of the products in bf16, a share strictly between nothing
+    // and everything (the changes of basis, the rollout and the thin products stay f32); all
+    // of them with bf16 everywhere but the f32 changes of basis and rollout.
+    use crate::perf::{eval_bf16_share, floor_seconds, step_bf16_share};
+    let (f32_share, share) = (step_bf16_share(&model, 512, 30), step_bf16_share(&bf16, 512, 30));
+    assert_eq!(f32_share, 0.0);
+    assert!(share > 0.3 && share < 0.9, "{share}");
+    let lens = [1000; 4];
+    assert_eq!(eval_bf16_share(&model, &lens, 30), 0.0);
+    let eval_share = eval_bf16_share(&bf16, &lens, 30);
+    assert!(eval_share > 0.3 && eval_share < 0.9, "{eval_share}");
+    // At peaks of 100 and 200 GFLOP/s, 1 GFLOP takes 10 ms in f32, 5 ms in bf16.
+    assert!((floor_seconds(1e9, 0.0, (100.0, 200.0)) - 0.01).abs() < 1e-15);
+    assert!((floor_seconds(1e9, share, (100.0, 200.0)) - 0.01 * (1.0 - share / 2.0)).abs() < 1e-15);
 }
 
 #[test]

@@ -509,6 +509,7 @@ fn run_config() -> RunConfig {
                 patience: 50,
                 val_every: 1,
                 precision: Precision::F32,
+                validation_precision: Precision::F32,
                 checkpoint_every: None,
             },
             latent_weight: 0.1,

@@ -50,7 +50,7 @@ pub struct Provenance {
 /// What a job needs of the worker that runs it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Requirements {
-    /// bf16 products (a training job with `precision = "bf16"`).
+    /// bf16 products (a training job with `precision` or `validation_precision` `"bf16"`).
     pub bf16: bool,
     /// The estimated peak memory of the job.
     pub memory: MemoryEstimate,
@@ -90,7 +90,8 @@ impl Requirements {
     pub fn of(spec: &JobSpec) -> Requirements {
         let training = !matches!(spec.system, SystemSpec::Noop { .. });
         Requirements {
-            bf16: training && spec.training.precision == Precision::Bf16,
+            bf16: training
+                && (spec.training.precision == Precision::Bf16 || spec.training.validation_precision == Precision::Bf16),
             memory: memory::estimate(spec, None),
             dataset: dataset_of(spec),
         }
@@ -208,6 +209,9 @@ mod tests {
         // A no-op job needs no bf16 whatever its precision says.
         let noop = JobSpec::from_json(r#"{"system": {"kind": "noop", "sleep_ms": 1}, "training": {"precision": "bf16"}}"#).unwrap();
         assert!(!Requirements::of(&noop).bf16);
+        // bf16 validation needs bf16 products too, whatever the step's precision.
+        let val = JobSpec::from_json(r#"{"system": {"kind": "mini_cheetah"}, "training": {"validation_precision": "bf16"}}"#).unwrap();
+        assert!(Requirements::of(&val).bf16);
     }
 
     #[test]

@@ -193,6 +193,7 @@ pub struct TrainingDraft {
     pub patience: Option<u32>,
     pub val_every: Option<u32>,
     pub precision: Option<Precision>,
+    pub validation_precision: Option<Precision>,
     pub checkpoint_every: Option<u32>,
 }
 
@@ -268,6 +269,7 @@ impl JobDraft {
                 patience: t.patience.unwrap_or(50),
                 val_every: t.val_every.unwrap_or(2),
                 precision: t.precision.unwrap_or_default(),
+                validation_precision: t.validation_precision.unwrap_or_default(),
                 checkpoint_every: t.checkpoint_every,
             },
             Family::MiniCheetah => TrainingSpec {
@@ -280,6 +282,7 @@ impl JobDraft {
                 patience: t.patience.unwrap_or(30),
                 val_every: t.val_every.unwrap_or(2),
                 precision: t.precision.unwrap_or_default(),
+                validation_precision: t.validation_precision.unwrap_or_default(),
                 checkpoint_every: t.checkpoint_every,
             },
         };
@@ -675,6 +678,13 @@ mod tests {
         assert_eq!(back, bf16);
         let err = serde_json::from_str::<JobDraft>(r#"{"training": {"precision": "fp16"}}"#).unwrap_err().to_string();
         assert!(err.contains("fp16") && err.contains("bf16"), "{err}");
+        // The validation pass's precision alike: f32 leaves the identity as it was.
+        let val = draft(r#"{"validation_precision": "bf16"}"#);
+        assert_eq!((val.training.precision, val.training.validation_precision), (Precision::F32, Precision::Bf16));
+        assert_eq!(draft(r#"{"validation_precision": "f32"}"#).config_hash(), default.config_hash());
+        assert!(!serde_json::to_string(&default).unwrap().contains("validation_precision"));
+        assert_ne!(val.config_hash(), default.config_hash());
+        assert_ne!(val.config_hash(), bf16.config_hash());
     }
 
     #[test]

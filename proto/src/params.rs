@@ -96,7 +96,7 @@ use Section::{Model, System, Training};
 use SqlType::{Integer, Real, Text};
 
 /// Every job parameter, in display order (system, model, training).
-pub const PARAMS: [Param; 30] = [
+pub const PARAMS: [Param; 31] = [
     p(System, "kind", "system", Text),
     p(System, "group", "group_name", Text),
     p(System, "state_dim", "state_dim", Integer),
@@ -126,6 +126,7 @@ pub const PARAMS: [Param; 30] = [
     p(Training, "patience", "patience", Integer),
     p(Training, "val_every", "val_every", Integer),
     pd(Training, "precision", "precision", "f32"),
+    pd(Training, "validation_precision", "validation_precision", "f32"),
     p(Training, "checkpoint_every", "checkpoint_every", Integer),
 ];
 

@@ -788,6 +788,18 @@ group = "K4"
     }
 
     #[test]
+    fn the_validation_precision_is_an_axis() {
+        let src = "name = \"v\"\nseeds = [0]\n[base]\nsystem = { kind = \"linear\", group = \"C5\", state_dim = 10 }\ntraining = { precision = \"bf16\" }\n[axes]\nvalidation_precision = [\"f32\", \"bf16\"]\n";
+        let sweep = Sweep::parse("v.toml", src).unwrap();
+        let got: Vec<_> = sweep.jobs.iter().map(|j| (j.training.precision, j.training.validation_precision)).collect();
+        use crate::Precision::{Bf16, F32};
+        assert_eq!(got, [(Bf16, F32), (Bf16, Bf16)]);
+        assert_ne!(sweep.jobs[0].config_hash(), sweep.jobs[1].config_hash());
+        let e = err(&src.replace("\"bf16\"]", "\"fp8\"]"));
+        assert_eq!((e.line, e.key.as_str()), (7, "axes.validation_precision"));
+    }
+
+    #[test]
     fn a_sweep_without_axes_is_its_seeds() {
         let src = "name = \"one\"\nseeds = [5]\n[base]\nsystem = { kind = \"noop\", sleep_ms = 1 }\n";
         let sweep = Sweep::parse("one.toml", src).unwrap();

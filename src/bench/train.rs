@@ -15,18 +15,26 @@ use dha_koopman::bf16;
 use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
 use dha_koopman::perf::{
-    Timing, eval_flops, matmul_gflops, matmul_gflops_bf16, register_peaks, step_flops_on, time_eval, time_step,
-    time_step_on,
+    Timing, eval_bf16_share, eval_flops, floor_seconds, matmul_gflops, matmul_gflops_bf16, register_peaks,
+    step_bf16_share as bf16_share, step_flops_on, time_eval, time_step, time_step_on,
 };
 use dha_koopman::symmetry::StateSymmetry;
+use dha_koopman::train::StepOptions;
 use dha_koopman::{InitScheme, ModelConfig, ModelKind, Precision, build_model};
 use serde::Serialize;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum BenchModel {
     Dae,
+    /// The DAE trained on batches transformed by a group element (a step with a non-identity
+    /// element: the batch's states are mapped by its matrix first)
+    #[value(name = "dae_aug", alias = "dae-aug")]
+    DaeAug,
     Edae,
+    /// DAE and eDAE
     Both,
+    /// DAE, DAE_aug and eDAE
+    All,
 }
 
 impl BenchModel {
@@ -34,8 +42,10 @@ impl BenchModel {
     pub(super) fn kinds(self) -> &'static [(ModelKind, &'static str)] {
         match self {
             BenchModel::Dae => &[(ModelKind::Dae, "dae")],
+            BenchModel::DaeAug => &[(ModelKind::DaeAug, "dae_aug")],
             BenchModel::Edae => &[(ModelKind::Edae, "edae")],
             BenchModel::Both => &[(ModelKind::Dae, "dae"), (ModelKind::Edae, "edae")],
+            BenchModel::All => &[(ModelKind::Dae, "dae"), (ModelKind::DaeAug, "dae_aug"), (ModelKind::Edae, "edae")],
         }
     }
 }
@@ -87,7 +97,8 @@ pub struct TrainBenchArgs {
     /// Seconds of timing per model
     #[arg(long, value_name = "S", default_value_t = 3.0)]
     pub seconds: f64,
-    /// Also time the validation pass (f32) of each model: its rate against the step's
+    /// Also time the validation pass of each model at the row's precision (a job's
+    /// `validation_precision`): its rate against the step's
     #[arg(long)]
     pub eval: bool,
     /// With --eval: trajectories of this many states (at least the horizon + 1) in place of the
@@ -125,6 +136,12 @@ struct Row {
     step_ms: f64,
     gflops: f64,
     flop_fraction: f64,
+    /// The step's floor over its time: its f32 products at `peak_gflops` plus its bf16
+    /// products at `peak_bf16_gflops` (the split counted at distinct states), over the time it
+    /// took. 1 is no implementation faster on this core.
+    floor_fraction: f64,
+    /// The share of the step's FLOPs that run in bf16 (0 on f32 rows).
+    bf16_flop_share: f64,
     gflop_per_step: f64,
     machine_gflops: f64,
     /// This machine's bf16 product rate (bf16 operands, f32 sums) with the same kernels.
@@ -143,11 +160,13 @@ struct Row {
     /// distinct windows): `gflop_per_step` counts the products these need.
     states_per_step: usize,
     steps_timed: usize,
-    /// The validation pass (f32, every window of the case's validation horizon of 8
-    /// trajectories of the case's length, or of as many windows of trajectories of `eval_len`
-    /// states, as a job evaluates them): its matrix-product rate, for comparison with the
-    /// step's `gflops`; on f32 rows with --eval.
+    /// The validation pass at the row's precision (every window of the case's validation
+    /// horizon of 8 trajectories of the case's length, or of as many windows of trajectories of
+    /// `eval_len` states, as a job evaluates them): its matrix-product rate, for comparison
+    /// with the step's `gflops`; with --eval.
     eval_gflops: Option<f64>,
+    /// The validation pass's floor over its time, as `floor_fraction`.
+    eval_floor_fraction: Option<f64>,
     eval_windows_per_s: Option<f64>,
     eval_len: Option<usize>,
     rounds: u32,
@@ -264,6 +283,12 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         for &(kind, name) in models {
             let config = model_config(&case, kind);
             let f32_model = build_model::<f32>(&config, &sym)?;
+            // DAE_aug's steps are timed with a group element that is not the identity.
+            let element: Option<Vec<f32>> = (kind == ModelKind::DaeAug)
+                .then(|| sym.representation().matrices().get(1).map(|m| m.iter().map(|&v| v as f32).collect()))
+                .flatten();
+            let latent_weight = dha_proto::job::default_latent_weight(config.kind);
+            let options = StepOptions { latent_weight, transform: element.as_deref() };
             let models = precisions
                 .iter()
                 .map(|&precision| {
@@ -279,11 +304,14 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
             let mut rounds = vec![Vec::new(); models.len()];
             for _ in 0..args.rounds {
                 for (model, times) in models.iter().zip(&mut rounds) {
-                    let (b, h, w) = (case.batch, case.horizon, dha_proto::job::default_latent_weight(config.kind));
+                    let (b, h) = (case.batch, case.horizon);
                     times.push(match args.windows {
-                        BenchWindows::Distinct => (time_step(model, b, h, w, &threads, args.seconds), b * (h + 1)),
+                        BenchWindows::Distinct => {
+                            (time_step(model, b, h, options, &threads, args.seconds), b * (h + 1))
+                        }
                         BenchWindows::Recording => {
-                            let (t, states) = time_step_on(model, (&case.train_lens, b), h, w, &threads, args.seconds);
+                            let (t, states) =
+                                time_step_on(model, (&case.train_lens, b), h, options, &threads, args.seconds);
                             (t, states.round() as usize)
                         }
                     });
@@ -302,14 +330,18 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 let states = median(times.iter().map(|t| t.1 as f64).collect()).round() as usize;
                 let flops = step_flops_on(model, case.batch, case.horizon, states);
                 let gflops = flops / t.seconds / 1e9;
-                let eval = (args.eval && precision == Precision::F32).then(|| {
+                let peaks = (peak, peak_bf16.unwrap_or(peak));
+                let share = bf16_share(model, case.batch, case.horizon);
+                let eval = args.eval.then(|| {
                     let h = case.eval_horizon;
                     let len = args.eval_len.unwrap_or(case.eval_len);
                     // The windows of 8 trajectories of the case's own length.
                     let n = (8 * (case.eval_len - h)).div_ceil(len - h);
                     let e = time_eval(model, n, len, h, &threads, args.seconds);
-                    let flops = eval_flops(model, &vec![len; n], h);
-                    (flops / e.seconds / 1e9, (n * (len - h)) as f64 / e.seconds, len)
+                    let lens = vec![len; n];
+                    let flops = eval_flops(model, &lens, h);
+                    let floor = floor_seconds(flops, eval_bf16_share(model, &lens, h), peaks);
+                    (flops / e.seconds / 1e9, (n * (len - h)) as f64 / e.seconds, len, floor / e.seconds)
                 });
                 let row = Row {
                     case: case.name,
@@ -323,6 +355,8 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     gflops,
                     flop_fraction: gflops
                         / if precision == Precision::Bf16 { machine_bf16.unwrap_or(machine) } else { machine },
+                    floor_fraction: floor_seconds(flops, share, peaks) / t.seconds,
+                    bf16_flop_share: share,
                     gflop_per_step: flops / 1e9,
                     machine_gflops: machine,
                     machine_bf16_gflops: machine_bf16,
@@ -338,6 +372,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     states_per_step: states,
                     steps_timed: t.reps,
                     eval_gflops: eval.map(|e| e.0),
+                    eval_floor_fraction: eval.map(|e| e.3),
                     eval_windows_per_s: eval.map(|e| e.1),
                     eval_len: eval.map(|e| e.2),
                     rounds: args.rounds,
@@ -351,7 +386,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                     outln!("{}", serde_json::to_string(&row)?)?;
                 } else {
                     outln!(
-                        "{:<12} {:<5} {:<4} {:<4} threads {}  {:>9.0} windows/s  step {:>8.2} ms  {:>6.1} GFLOP/s ({:>4.1}% of {} matmul)  {:.2} GFLOP/step  {} params",
+                        "{:<12} {:<5} {:<7} {:<4} threads {}  {:>9.0} windows/s  step {:>8.2} ms  {:>6.1} GFLOP/s ({:>4.1}% of {} matmul, {:>4.1}% of the floor)  {:.2} GFLOP/step  {} params",
                         row.case,
                         row.group,
                         row.model,
@@ -362,25 +397,30 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                         row.gflops,
                         100.0 * row.flop_fraction,
                         row.precision,
+                        100.0 * row.floor_fraction,
                         row.gflop_per_step,
                         row.params
                     )?;
                     if let Some([mid, lo, hi]) = row.bf16_speedup {
                         outln!(
-                            "{:<12} {:<5} {:<4} bf16 / f32 speed: {mid:.2}x (median of {} alternated rounds, {lo:.2}x to {hi:.2}x)",
+                            "{:<12} {:<5} {:<7} bf16 / f32 speed: {mid:.2}x (median of {} alternated rounds, {lo:.2}x to {hi:.2}x)",
                             row.case,
                             row.group,
                             row.model,
                             row.rounds
                         )?;
                     }
-                    if let (Some(g), Some(w)) = (row.eval_gflops, row.eval_windows_per_s) {
+                    if let (Some(g), Some(w), Some(f)) =
+                        (row.eval_gflops, row.eval_windows_per_s, row.eval_floor_fraction)
+                    {
                         outln!(
-                            "{:<12} {:<5} {:<4} validation pass  {w:>9.0} windows/s  {g:>6.1} GFLOP/s ({:.2}x the step's rate)",
+                            "{:<12} {:<5} {:<7} {:<4} validation pass  {w:>9.0} windows/s  {g:>6.1} GFLOP/s ({:.2}x the step's rate, {:>4.1}% of the floor)",
                             row.case,
                             row.group,
                             row.model,
-                            g / row.gflops
+                            row.precision,
+                            g / row.gflops,
+                            100.0 * f
                         )?;
                     }
                 }

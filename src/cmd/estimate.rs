@@ -15,7 +15,9 @@ use crate::cli::sweep_file::read_sweep;
 /// from its configuration and dataset; this machine's speed on it is measured in real training
 /// steps and evaluation passes, a second or two per kind of job (model, sizes, batch, horizons,
 /// precision, threads), and cached (--cache-file) until the CPU or the dha build changes. The
-/// estimate is that of the full epoch budgets: jobs that stop early take less.
+/// estimate is that of the full epoch budgets: jobs that stop early take less. The last line is
+/// the floor of the same work: every matrix product at this core's register-only peak of its
+/// precision, which no implementation can beat, and how far the estimate is from it.
 #[derive(Debug, Args)]
 pub struct EstimateArgs {
     /// The sweep file (TOML)
@@ -38,7 +40,7 @@ pub struct EstimateArgs {
     /// Seconds of measurement per kind of job not yet calibrated
     #[arg(long, value_name = "S", default_value_t = CALIBRATION_SECONDS)]
     pub calibration_seconds: f64,
-    /// One JSON object: cpu_hours, wall_seconds, and the same per case
+    /// One JSON object: cpu_hours, wall_seconds, floor_cpu_hours, and the same per case
     #[arg(long)]
     pub json: bool,
 }
@@ -60,6 +62,9 @@ pub fn estimate_command(args: &EstimateArgs) -> anyhow::Result<()> {
     }
     out!("{}", table(&e))?;
     outln!("{}", e.summary())?;
+    if e.floor_cpu_hours > 0.0 {
+        outln!("{}", e.floor_line())?;
+    }
     Ok(())
 }
 

@@ -15,3 +15,12 @@ pub fn check(precision: Precision) -> Result<(), KoopmanError> {
             .map_err(|e| KoopmanError::Unsupported { field: "training.precision", message: e.to_string() }),
     }
 }
+
+/// `e`, naming `field` if it is [`check`]'s error: for a precision set by another field than
+/// `training.precision` (`training.validation_precision`).
+pub(crate) fn naming(field: &'static str) -> impl FnOnce(KoopmanError) -> KoopmanError {
+    move |e| match e {
+        KoopmanError::Unsupported { message, .. } => KoopmanError::Unsupported { field, message },
+        e => e,
+    }
+}

@@ -127,8 +127,12 @@ fn train_loop<T: Real>(
     }
     let batch = config.hyper.batch_size.min(all.len()).max(1);
     let mut params = model.init(&mut stream(config.seed, 1));
-    // The step runs at the configured precision; validation (and evaluation) in f32.
+    // The step and the validation pass run at their configured precisions; the test pass (and
+    // every later evaluation) in f32.
     let stepped = model.with_precision(config.hyper.precision)?;
+    let validated = model
+        .with_precision(config.hyper.validation_precision)
+        .map_err(crate::nn::precision::naming("training.validation_precision"))?;
     let mut order_rng = stream(config.seed, 2);
     let mut aug_rng = stream(config.seed, 3);
     let mut stepper = Stepper::new(&stepped, batch, h, config.hyper.lr);
@@ -276,7 +280,7 @@ fn train_loop<T: Real>(
                 return Err(KoopmanError::Cancelled);
             }
             let checked = Instant::now();
-            let parts = window_loss(model, &params, val, latent_weight, &mut eval, par());
+            let parts = window_loss(&validated, &params, val, latent_weight, &mut eval, par());
             validation_seconds += checked.elapsed().as_secs_f64();
             let v = parts.total;
             if !v.is_finite() {

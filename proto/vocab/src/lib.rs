@@ -171,6 +171,10 @@ pub struct TrainingSpec {
     /// Precision of the training step's products (omitted when `f32`).
     #[serde(default, skip_serializing_if = "Precision::is_default")]
     pub precision: Precision,
+    /// Precision of the validation pass's products, which early stopping reads (omitted when
+    /// `f32`). The test pass is always f32.
+    #[serde(default, skip_serializing_if = "Precision::is_default")]
+    pub validation_precision: Precision,
     /// A checkpoint every this many epochs (a worker's `--checkpoint-secs` sets the least time
     /// between two); 0 turns checkpoints off; absent: every 10. Operational: it changes no
     /// number, so it is not part of a job's identity (`config_hash`) and the trainer never reads

@@ -31,6 +31,10 @@ pub struct Calibration {
     pub build: String,
     speeds: BTreeMap<String, Speed>,
     work: BTreeMap<String, Work>,
+    /// This core's register-only f32 and bf16 peaks, GFLOP/s (the f32 peak again where the CPU
+    /// has no bf16): the floor of a sweep's work.
+    #[serde(default)]
+    peaks: Option<(f64, f64)>,
     #[serde(skip)]
     changed: bool,
 }
@@ -68,6 +72,18 @@ impl Calibration {
     pub fn record_work(&mut self, key: &str, work: &Workload, data_seconds: f64) {
         self.work.insert(key.to_owned(), Work { work: work.clone(), data_seconds });
         self.changed = true;
+    }
+
+    /// This core's register-only f32 and bf16 peaks (GFLOP/s), measured once.
+    pub fn peaks(&mut self) -> (f64, f64) {
+        if let Some(p) = self.peaks {
+            return p;
+        }
+        let (f32_peak, bf16_peak) = dha_koopman::perf::register_peaks();
+        let p = (f32_peak, bf16_peak.unwrap_or(f32_peak));
+        self.peaks = Some(p);
+        self.changed = true;
+        p
     }
 
     /// Whether anything was measured since it was made or read.
@@ -128,6 +144,9 @@ pub struct CaseEstimate {
     pub parts: Cost,
     /// GFLOP of matrix products of one of its jobs' whole epoch budget, by part (`data` is 0).
     pub job_gflop: Cost,
+    /// The least seconds of one of its jobs on one core at its register peaks, by part
+    /// ([`Workload::floor`]).
+    pub job_floor: Cost,
     pub cpu_hours: f64,
     /// Its jobs alone on the slots.
     pub wall_seconds: f64,
@@ -143,6 +162,11 @@ pub struct SweepEstimate {
     /// GFLOP of matrix products of all its jobs' whole epoch budgets: at a rate of `r` GFLOP/s
     /// they take at least `gflop / r / 3600` CPU-hours.
     pub gflop: f64,
+    /// The least CPU-hours of its work on this core: every product at the register-only peak
+    /// of its precision (`peaks`, f32 and bf16 GFLOP/s). `cpu_hours / floor_cpu_hours` is how
+    /// far dha is from what no implementation can beat.
+    pub floor_cpu_hours: f64,
+    pub peaks: (f64, f64),
     pub workers: usize,
     pub slots: usize,
     pub threads: usize,
@@ -184,6 +208,8 @@ pub struct JobCosts {
     pub seconds: Vec<Cost>,
     /// GFLOP of matrix products of the whole epoch budget, by part ([`Workload::gflop`]).
     pub gflop: Vec<Cost>,
+    /// The least seconds on one core at its register peaks, by part ([`Workload::floor`]).
+    pub floor: Vec<Cost>,
     /// Kinds of job measured now, and found in the calibration.
     pub measured: usize,
     pub cached: usize,
@@ -219,12 +245,15 @@ pub fn job_costs(
     let mut out = JobCosts {
         seconds: Vec::with_capacity(jobs.len()),
         gflop: Vec::with_capacity(jobs.len()),
+        floor: Vec::with_capacity(jobs.len()),
         ..JobCosts::default()
     };
+    let peaks = calibration.peaks();
     for spec in jobs {
         if let SystemSpec::Noop { sleep_ms, .. } = &spec.system {
             out.seconds.push(Cost { steps: *sleep_ms as f64 / 1000.0, ..Cost::default() });
             out.gflop.push(Cost::default());
+            out.floor.push(Cost::default());
             continue;
         }
         if dha_proto::memory::estimate(spec, None).bytes > opts.max_memory {
@@ -264,6 +293,7 @@ pub fn job_costs(
         let speed = calibration.speed(&speed_key).expect("measured above when missing");
         out.seconds.push(predict(&work, &speed, data_seconds));
         out.gflop.push(work.gflop());
+        out.floor.push(work.floor(peaks));
     }
     out.measured = measured;
     out.cached = used.len() - measured;
@@ -278,7 +308,8 @@ pub fn estimate(
     progress: &mut dyn FnMut(&str),
 ) -> Result<SweepEstimate, CostError> {
     let start = Instant::now();
-    let JobCosts { seconds: costs, gflop, measured, cached } = job_costs(&sweep.jobs, opts, calibration, progress)?;
+    let JobCosts { seconds: costs, gflop, floor, measured, cached } =
+        job_costs(&sweep.jobs, opts, calibration, progress)?;
     let per_job: Vec<f64> = costs.iter().map(Cost::total).collect();
     let slow = slowdown(opts);
     let total_slots = opts.workers * opts.slots;
@@ -304,7 +335,7 @@ pub fn estimate(
                 }
                 m
             };
-            let (parts, job_gflop) = (mean(&costs), mean(&gflop));
+            let (parts, job_gflop, job_floor) = (mean(&costs), mean(&gflop), mean(&floor));
             let seconds: Vec<f64> = members.iter().map(|&i| per_job[i]).collect();
             CaseEstimate {
                 params,
@@ -312,6 +343,7 @@ pub fn estimate(
                 job_seconds: parts.total(),
                 parts,
                 job_gflop,
+                job_floor,
                 cpu_hours: cpu_hours(&seconds, opts.threads),
                 wall_seconds: schedule(&seconds, total_slots) * slow,
             }
@@ -359,6 +391,8 @@ pub fn estimate(
         cpu_hours: cpu_hours(&per_job, opts.threads),
         wall_seconds: schedule(&per_job, total_slots) * slow,
         gflop: gflop.iter().map(Cost::total).sum(),
+        floor_cpu_hours: floor.iter().map(Cost::total).sum::<f64>() / 3600.0,
+        peaks: calibration.peaks(),
         workers: opts.workers,
         slots: opts.slots,
         threads: opts.threads,
@@ -403,7 +437,7 @@ pub fn schedule(seconds: &[f64], slots: usize) -> f64 {
 fn speed_key(spec: &JobSpec, config: &dha_koopman::RunConfig) -> String {
     let t = &config.train.hyper;
     format!(
-        "{}|{}|{:?}|{:?}|batch {}|h {} {} {}|{:?}|threads {}",
+        "{}|{}|{:?}|{:?}|batch {}|h {} {} {}|{:?}{}|threads {}",
         spec.system_kind(),
         spec.group().unwrap_or("-"),
         config.model,
@@ -413,6 +447,8 @@ fn speed_key(spec: &JobSpec, config: &dha_koopman::RunConfig) -> String {
         t.eval_horizon,
         t.test_horizon,
         t.precision,
+        // A key of old caches stays valid: f32 validation adds nothing to it.
+        if t.validation_precision == dha_koopman::Precision::Bf16 { "|validation bf16" } else { "" },
         config.train.threads
     )
 }
@@ -425,17 +461,22 @@ fn describe(spec: &JobSpec) -> String {
         .ok()
         .and_then(|v| v.as_str().map(str::to_owned))
         .unwrap_or_default();
-    format!("{kind} on {} {} ({precision})", spec.system_kind(), spec.group().unwrap_or(""))
+    let validation =
+        if spec.training.validation_precision == dha_koopman::Precision::Bf16 { ", bf16 validation" } else { "" };
+    format!("{kind} on {} {} ({precision}{validation})", spec.system_kind(), spec.group().unwrap_or(""))
 }
 
-/// The values of `paths` (`system.group`, ...) in `spec`'s JSON form.
+/// The values of `paths` (`system.group`, ...) in `spec`'s JSON form; a field the spec leaves
+/// out reads as what it means (`training.precision`: `f32`), as the database's columns do.
 fn varied_values(spec: &JobSpec, paths: &[String]) -> BTreeMap<String, Value> {
     let json = serde_json::to_value(spec).unwrap_or(Value::Null);
     paths
         .iter()
         .map(|p| {
             let pointer = format!("/{}", p.replace('.', "/"));
-            (p.clone(), json.pointer(&pointer).cloned().unwrap_or(Value::Null))
+            let default =
+                || dha_proto::params::lookup(p).and_then(|param| param.default).map_or(Value::Null, |d| Value::from(d));
+            (p.clone(), json.pointer(&pointer).cloned().unwrap_or_else(default))
         })
         .collect()
 }
@@ -452,6 +493,17 @@ pub fn duration(seconds: f64) -> String {
 }
 
 impl SweepEstimate {
+    /// `floor: 32.9 CPU-hours with every product at this core's register-only peak (f32 289,
+    /// bf16 578 GFLOP/s); the estimate is 1.61x it`.
+    pub fn floor_line(&self) -> String {
+        let (f32_peak, bf16_peak) = self.peaks;
+        format!(
+            "floor: {:.2} CPU-hours with every product at this core's register-only peak (f32 {f32_peak:.0}, bf16 {bf16_peak:.0} GFLOP/s); the estimate is {:.2}x it",
+            self.floor_cpu_hours,
+            if self.floor_cpu_hours > 0.0 { self.cpu_hours / self.floor_cpu_hours } else { f64::NAN }
+        )
+    }
+
     /// `estimate: 12 jobs, 0.07 CPU-hours, about 3 min on 2 workers x 1 slot (the full epoch
     /// budgets; early stopping ends some jobs sooner)`.
     pub fn summary(&self) -> String {
