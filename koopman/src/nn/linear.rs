@@ -610,11 +610,18 @@ impl IsoLinear {
     pub fn bias_backward<T: Real>(&self, grads: &mut [T], dy: MatRef<'_, T>) {
         if let Some((r0, len, off)) = self.bias {
             for (r, g) in grads[off..off + len].iter_mut().enumerate() {
-                let mut sum = T::ZERO;
-                for &v in row_of(dy, r0 + r) {
-                    sum += v;
-                }
-                *g += sum;
+                let row = row_of(dy, r0 + r);
+                *g += match T::as_f32(row) {
+                    // f32: in vectors (a sum of scalars waits on each addition's latency).
+                    Some(row) => T::of(f64::from(super::simd::row_sum(row))),
+                    None => {
+                        let mut sum = T::ZERO;
+                        for &v in row {
+                            sum += v;
+                        }
+                        sum
+                    }
+                };
             }
         }
     }

@@ -185,6 +185,41 @@ pub(crate) fn act_rows_backward<A: PointwiseFn>(
     Arch::new().dispatch(ActRowsBack { act: a, y, g, n, ld, db });
 }
 
+struct RowSum<'a> {
+    row: &'a [f32],
+}
+
+impl WithSimd for RowSum<'_> {
+    type Output = f32;
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, s: S) -> f32 {
+        let n = self.row.len();
+        let whole = n - n % S::F32_LANES;
+        let vectors = S::as_simd_f32s(&self.row[..whole]).0;
+        // Four sums, so that each addition's latency hides behind the other three.
+        let mut acc = [s.splat_f32s(0.0); 4];
+        let quads = vectors.chunks_exact(4);
+        for (a, &v) in acc.iter_mut().zip(quads.remainder()) {
+            *a = s.add_f32s(*a, v);
+        }
+        for q in quads {
+            for (a, &v) in acc.iter_mut().zip(q) {
+                *a = s.add_f32s(*a, v);
+            }
+        }
+        if whole < n {
+            acc[0] = s.add_f32s(acc[0], s.partial_load_f32s(&self.row[whole..]));
+        }
+        s.reduce_sum_f32s(s.add_f32s(s.add_f32s(acc[0], acc[1]), s.add_f32s(acc[2], acc[3])))
+    }
+}
+
+/// The sum of `row`, in vectors of samples (the order of its additions depends on the
+/// instruction set's vector width, as every kernel's here).
+pub(crate) fn row_sum(row: &[f32]) -> f32 {
+    Arch::new().dispatch(RowSum { row })
+}
+
 /// What happens between the two changes of basis.
 #[derive(Clone, Copy)]
 enum Pointwise<A> {
