@@ -21,6 +21,7 @@ use faer::{MatRef, Par};
 use crate::data::{Observable, ObservableKind, Standardization};
 use crate::model::{LossParts, LossSums, Model};
 use crate::nn::mat::{feature_major, feature_major_mut, row_of, to_feature_major};
+use crate::bf16::PackedLhs;
 use crate::nn::{NetWork, Weights};
 use crate::par::{run_tasks, workers};
 use crate::real::Real;
@@ -78,12 +79,19 @@ struct EvalBufs<T> {
 pub struct EvalWork<T> {
     h: usize,
     dense: Vec<T>,
+    /// The bf16 layers' weights, packed once per pass for all its products (empty slots in f32).
+    packed: Vec<PackedLhs>,
     bufs: Vec<EvalBufs<T>>,
 }
 
 impl<T: Real> EvalWork<T> {
     pub fn new(model: &Model<T>, h: usize) -> EvalWork<T> {
-        EvalWork { h, dense: vec![T::ZERO; model.n_dense()], bufs: Vec::new() }
+        EvalWork {
+            h,
+            dense: vec![T::ZERO; model.n_dense()],
+            packed: vec![PackedLhs::default(); model.n_packs()],
+            bufs: Vec::new(),
+        }
     }
 
     pub fn horizon(&self) -> usize {
@@ -291,7 +299,8 @@ pub fn visit_trajectories<T: Real, A: Send>(
     let tasks = tasks(trajs.iter().map(|t| t.len), work.h);
     work.ensure(model, workers(par, tasks.len()));
     model.expand(params, &mut work.dense);
-    let w = Weights::new(params, &work.dense);
+    model.pack(params, &work.dense, &mut work.packed);
+    let w = Weights { params, dense: &work.dense, packed: &work.packed };
     let results: Vec<Mutex<Option<A>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
     run_tasks(par, &mut work.bufs, tasks.len(), |k, bufs| {
         let mut acc = init();

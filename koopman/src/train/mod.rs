@@ -136,7 +136,7 @@ fn train_loop<T: Real>(
     let mut order_rng = stream(config.seed, 2);
     let mut aug_rng = stream(config.seed, 3);
     let mut stepper = Stepper::new(&stepped, batch, h, config.hyper.lr);
-    let mut eval = EvalWork::new(model, config.hyper.eval_horizon);
+    let mut eval = EvalWork::new(&validated, config.hyper.eval_horizon);
     let mut best = params.clone();
     let mut best_val = f64::INFINITY;
     let mut best_epoch = 0;
