@@ -261,8 +261,6 @@ pub struct StepWork<T> {
     /// reconstruction counts in the gradient (once more as the prediction at `t = 0`).
     uses: Vec<u32>,
     grad_uses: Vec<u32>,
-    /// The windows in runs whose states sit in consecutive columns ([`Runs`]).
-    runs: Vec<Run>,
     norms: Vec<T>,
     scratch: Buf<T>,
     dense: Buf<T>,
@@ -512,7 +510,6 @@ impl<T: Real> Model<T> {
             dzt: zeros(self.latent_dim() * b * h),
             uses: vec![0; ne],
             grad_uses: vec![0; ne],
-            runs: Vec::with_capacity(b),
             norms: vec![T::ZERO; ne],
             scratch: zeros(self.k.scratch_len()),
             dense: zeros(self.n_dense),
@@ -590,11 +587,10 @@ impl<T: Real> Model<T> {
             }
         }
 
-        let runs = Runs::of(states, b, &mut work.runs);
         self.enc.forward(w, xm, rows_mut(&mut work.z, dz, nz, ldz).subcols_mut(b, n), &mut work.enc, par);
         {
             let mut zm = rows_mut(&mut work.z, dz, nz, ldz);
-            gather(&mut zm, b, runs.at(0, b));
+            gather(&mut zm, b, |j| b + col(0, j));
         }
         for t in 1..=h {
             let (lo, hi) = rows_mut(&mut work.z, dz, nz, ldz).split_at_col_mut(zh(t));
@@ -606,8 +602,8 @@ impl<T: Real> Model<T> {
         let mut xt = rows_mut(&mut work.targets, dx, b * h, b * h);
         let mut ztm = rows_mut(&mut work.zt, dz, b * h, b * h);
         for t in 1..=h {
-            copy_columns(xm, xt.rb_mut().subcols_mut((t - 1) * b, b), runs.at(t, 0));
-            copy_columns(zm, ztm.rb_mut().subcols_mut((t - 1) * b, b), runs.at(t, b));
+            copy_columns(xm, xt.rb_mut().subcols_mut((t - 1) * b, b), |j| col(t, j));
+            copy_columns(zm, ztm.rb_mut().subcols_mut((t - 1) * b, b), |j| b + col(t, j));
         }
         let (xt, ztm) = (xt.rb(), ztm.rb());
 
@@ -679,106 +675,42 @@ impl<T: Real> Model<T> {
         // Every gradient that reached a window's z_t goes to the encoding it was gathered from.
         let (dz0, mut dzu) = dzm.rb_mut().split_at_col_mut(b);
         let dzu = dzu.rb_mut().subcols_mut(0, n);
-        scatter_add(dz0.rb(), dzu, runs.at(0, 0));
+        scatter_add(dz0.rb(), dzu, |j| col(0, j));
         for t in 1..=h {
             let dzu = dzm.rb_mut().subcols_mut(b, n);
-            scatter_add(dzt.rb().subcols((t - 1) * b, b), dzu, runs.at(t, 0));
+            scatter_add(dzt.rb().subcols((t - 1) * b, b), dzu, |j| col(t, j));
         }
         self.enc.backward(w, grads, Backprop { x: xm, dy: dzm.rb().subcols(b, n), dx: None }, &mut work.enc, par);
         sums
     }
 }
 
-/// Windows `j0 .. j0 + len` whose state `t` is in column `c0 + t * stride + i` for window
-/// `j0 + i` (see [`Runs`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-struct Run {
-    j0: u32,
-    c0: u32,
-    len: u32,
-}
-
-/// A batch's windows cut into maximal runs of windows whose states sit in consecutive columns:
-/// the state `t` of window `j` is column [`States::column`]`(t, j, b)`, so the gathers and
-/// scatters of the loss move whole runs of a row (a stride-1 recording's sorted windows are one
-/// run per gap between them) instead of one value per window.
-#[derive(Clone, Copy)]
-struct Runs<'a> {
-    runs: &'a [Run],
-    /// Columns between a window's states `t` and `t + 1`: 1 with shared states, `b` time-major.
-    stride: usize,
-}
-
-impl<'a> Runs<'a> {
-    /// The runs of the `b` windows of `states`, kept in `out` (capacity `b`: no allocation).
-    fn of(states: States<'_>, b: usize, out: &'a mut Vec<Run>) -> Runs<'a> {
-        out.clear();
-        let stride = match states {
-            States::TimeMajor => {
-                out.push(Run { j0: 0, c0: 0, len: b as u32 });
-                b
-            }
-            States::Shared { first, .. } => {
-                for (j, &c) in first[..b].iter().enumerate() {
-                    match out.last_mut() {
-                        Some(r) if r.c0 + r.len == c => r.len += 1,
-                        _ => out.push(Run { j0: j as u32, c0: c, len: 1 }),
-                    }
-                }
-                1
-            }
-        };
-        Runs { runs: out, stride }
-    }
-
-    /// The runs' columns of state `t`, plus `offset`: `(first window, first column, windows)`.
-    fn at(self, t: usize, offset: usize) -> impl Iterator<Item = (usize, usize, usize)> + Clone + 'a {
-        let shift = t * self.stride + offset;
-        self.runs.iter().map(move |r| (r.j0 as usize, r.c0 as usize + shift, r.len as usize))
-    }
-}
-
-/// Copies the columns of `src` that `runs` name into the columns of `dst` of their windows
-/// (window `j`'s column into column `j`).
-fn copy_columns<T: Real>(
-    src: MatRef<'_, T>,
-    mut dst: MatMut<'_, T>,
-    runs: impl Iterator<Item = (usize, usize, usize)> + Clone,
-) {
+/// Copies columns `cols(j)` of `src` into column `j` of `dst`.
+fn copy_columns<T: Real>(src: MatRef<'_, T>, mut dst: MatMut<'_, T>, cols: impl Fn(usize) -> usize) {
     for r in 0..src.nrows() {
         let (s, d) = (row_of(src, r), row_of_mut(dst.rb_mut(), r));
-        for (j0, c0, len) in runs.clone() {
-            d[j0..j0 + len].copy_from_slice(&s[c0..c0 + len]);
+        for (j, v) in d.iter_mut().enumerate() {
+            *v = s[cols(j)];
         }
     }
 }
 
-/// Copies the columns of `m` that `runs` name (all `>= b`) into its columns `j < b` of their
-/// windows.
-fn gather<T: Real>(m: &mut MatMut<'_, T>, b: usize, runs: impl Iterator<Item = (usize, usize, usize)> + Clone) {
+/// Copies columns `cols(j) >= b` of `m` into its columns `j < b`.
+fn gather<T: Real>(m: &mut MatMut<'_, T>, b: usize, cols: impl Fn(usize) -> usize) {
     for r in 0..m.nrows() {
         let row = row_of_mut(m.rb_mut(), r);
-        let (lo, hi) = row.split_at_mut(b);
-        for (j0, c0, len) in runs.clone() {
-            lo[j0..j0 + len].copy_from_slice(&hi[c0 - b..c0 - b + len]);
+        for j in 0..b {
+            row[j] = row[cols(j)];
         }
     }
 }
 
-/// Adds column `j` of `src` into the column `runs` name for window `j`. Every column is named
-/// at most once, so each destination gets one addition: the result does not depend on the
-/// runs.
-fn scatter_add<T: Real>(
-    src: MatRef<'_, T>,
-    mut dst: MatMut<'_, T>,
-    runs: impl Iterator<Item = (usize, usize, usize)> + Clone,
-) {
+/// Adds column `j` of `src` into column `cols(j)` of `dst`, in the order of `j`.
+fn scatter_add<T: Real>(src: MatRef<'_, T>, mut dst: MatMut<'_, T>, cols: impl Fn(usize) -> usize) {
     for r in 0..src.nrows() {
         let (s, d) = (row_of(src, r), row_of_mut(dst.rb_mut(), r));
-        for (j0, c0, len) in runs.clone() {
-            for (o, &v) in d[c0..c0 + len].iter_mut().zip(&s[j0..j0 + len]) {
-                *o += v;
-            }
+        for (j, &v) in s.iter().enumerate() {
+            d[cols(j)] += v;
         }
     }
 }
