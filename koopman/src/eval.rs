@@ -18,10 +18,10 @@ use std::sync::Mutex;
 use faer::prelude::ReborrowMut;
 use faer::{MatRef, Par};
 
+use crate::bf16::PackedLhs;
 use crate::data::{Observable, ObservableKind, Standardization};
 use crate::model::{LossParts, LossSums, Model};
 use crate::nn::mat::{feature_major, feature_major_mut, row_of, to_feature_major};
-use crate::bf16::PackedLhs;
 use crate::nn::{NetWork, Weights};
 use crate::par::{run_tasks, workers};
 use crate::real::Real;

@@ -11,7 +11,9 @@
 //! the backward pass costs two products per linear map (weights and inputs) except the
 //! encoder's first map (no input gradient), and two changes of basis per activation again.
 //! Not counted: activations (the ELU's `exp`), biases, norms, the fold of dense-block gradients
-//! into `Theta_1, Theta_2`, the sum of the gradient groups and Adam, batch gathering.
+//! into `Theta_1, Theta_2`, the sum of the gradient groups and Adam, batch gathering, and
+//! DAE_aug's transform of its batch's states by a group element (`|X|^2` multiply-adds per
+//! state: 0.1% of the synthetic DAE step).
 
 use std::time::Instant;
 
@@ -80,7 +82,8 @@ pub fn step_bf16_share(model: &Model<f32>, windows: usize, horizon: usize) -> f6
         .iter()
         .filter(|p| p.bf16)
         .map(|p| 2.0 * (p.rows * p.cols * p.n * p.products * p.chunks) as f64)
-        .sum();
+        // From +0 (an empty f64 sum is -0).
+        .fold(0.0, |a, b| a + b);
     bf16 / step_flops(model, windows, horizon).max(1.0)
 }
 
@@ -99,7 +102,7 @@ pub fn eval_bf16_share(model: &Model<f32>, lens: &[usize], h: usize) -> f64 {
             .flat_map(|l| l.block_shapes())
             .filter(|b| How { bf16_everywhere: b.bf16_everywhere, ..how }.bf16(b.rows, b.cols, n))
             .map(|b| (b.rows * b.cols * b.products) as f64)
-            .sum()
+            .fold(0.0, |a, b| a + b)
     };
     let (enc, dec) = (bf16_macs(model.encoder().ops()), bf16_macs(model.decoder().ops()));
     let bf16: f64 = lens.iter().map(|&l| 2.0 * (l as f64 * (enc + dec) + ((l - h) * h) as f64 * dec)).sum();
