@@ -475,7 +475,7 @@ fn varied_values(spec: &JobSpec, paths: &[String]) -> BTreeMap<String, Value> {
         .map(|p| {
             let pointer = format!("/{}", p.replace('.', "/"));
             let default =
-                || dha_proto::params::lookup(p).and_then(|param| param.default).map_or(Value::Null, |d| Value::from(d));
+                || dha_proto::params::lookup(p).and_then(|param| param.default).map_or(Value::Null, Value::from);
             (p.clone(), json.pointer(&pointer).cloned().unwrap_or_else(default))
         })
         .collect()
