@@ -175,11 +175,7 @@ pub fn measure(config: &RunConfig, data: &Dataset, seconds: f64) -> Result<Speed
     let threads = Threads::new(train.threads)?;
     let lens: Vec<usize> = data.train.iter().map(Trajectory::len).collect();
     let on = (lens.as_slice(), t.batch_size);
-    // A DAE_aug step transforms its batch by a group element (the identity's product skipped,
-    // as in training): timed with one that is not the identity.
-    let element: Option<Vec<f32>> = (config.model.kind == crate::config::ModelKind::DaeAug)
-        .then(|| sym.representation().matrices().get(1).map(|m| m.iter().map(|&v| v as f32).collect()))
-        .flatten();
+    let element = crate::perf::timed_transform(config.model.kind, sym);
     let options = StepOptions { latent_weight: train.latent_weight, transform: element.as_deref() };
     let (step, states) = time_step_on(&stepped, on, t.horizon, options, &threads, seconds / 2.0);
     let windows = lens.iter().map(|l| l.saturating_sub(t.horizon)).sum::<usize>().min(t.batch_size);

@@ -183,6 +183,16 @@ pub fn median(values: &mut [f64]) -> f64 {
     values.get(values.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
+/// The transform a timed step of `kind` applies to its batch: for DAE_aug a group element that
+/// is not the identity (a training step skips the identity's product), for the other models
+/// none. Pass it as [`StepOptions::transform`].
+pub fn timed_transform(kind: crate::config::ModelKind, sym: &crate::symmetry::StateSymmetry) -> Option<Vec<f32>> {
+    if kind != crate::config::ModelKind::DaeAug {
+        return None;
+    }
+    sym.representation().matrices().get(1).map(|m| m.iter().map(|&v| v as f32).collect())
+}
+
 /// Times optimisation steps on random windows (the cost does not depend on the data) on
 /// `threads` threads, as a job would run them: two warm-up steps, then at least 5 steps and
 /// about `seconds`. Every step runs with `options` (a DAE_aug step: its group element's

@@ -16,7 +16,7 @@ use dha_koopman::nn::Activation;
 use dha_koopman::par::Threads;
 use dha_koopman::perf::{
     Timing, eval_bf16_share, eval_flops, floor_seconds, matmul_gflops, matmul_gflops_bf16, register_peaks,
-    step_bf16_share as bf16_share, step_flops_on, time_eval, time_step, time_step_on,
+    step_bf16_share as bf16_share, step_flops_on, time_eval, time_step, time_step_on, timed_transform,
 };
 use dha_koopman::symmetry::StateSymmetry;
 use dha_koopman::train::StepOptions;
@@ -283,10 +283,7 @@ pub fn bench_train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         for &(kind, name) in models {
             let config = model_config(&case, kind);
             let f32_model = build_model::<f32>(&config, &sym)?;
-            // DAE_aug's steps are timed with a group element that is not the identity.
-            let element: Option<Vec<f32>> = (kind == ModelKind::DaeAug)
-                .then(|| sym.representation().matrices().get(1).map(|m| m.iter().map(|&v| v as f32).collect()))
-                .flatten();
+            let element = timed_transform(kind, &sym);
             let latent_weight = dha_proto::job::default_latent_weight(config.kind);
             let options = StepOptions { latent_weight, transform: element.as_deref() };
             let models = precisions
