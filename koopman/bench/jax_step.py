@@ -3,8 +3,9 @@
 The same cases, sizes and loss as torch_step.py: synthetic (state 50, latent 150, hidden 256,
 5 layers, ELU, H = 2, batch 1024) and mini_cheetah (state 46, latent 230, hidden 256, 5 layers,
 ReLU, H = 30, batch 512); loss = reconstruction + state prediction over H steps + latent
-prediction (weight sqrt(dz / dx)), Adam (optax, lr 1e-4, PyTorch's defaults), one jitted step
-(`jax.jit`, parameters and Adam state donated). Initialisation as PyTorch's `nn.Linear` default:
+prediction (weight sqrt(dz / dx); its H steps' errors divided by the (H + 1) B states, as
+dha's), Adam (optax, lr 1e-4, PyTorch's defaults), one jitted step (`jax.jit`, parameters and
+Adam state donated). Initialisation as PyTorch's `nn.Linear` default:
 weights and biases uniform in +-1/sqrt(fan_in) (drawn with JAX's generator, so the values differ
 from PyTorch's; check_same_loss.py loads the same numpy arrays into both to compare them).
 Precisions: f32, and bf16 = every matrix product (forward and both backward products) on
@@ -37,8 +38,9 @@ Run (one thread, as `dha bench train --threads 1`):
 import argparse
 import json
 import os
-import sys
 import time
+
+from xla_threads import pin_threads
 
 
 def _cli():
@@ -49,20 +51,6 @@ def _cli():
     ap.add_argument("--precision", choices=["f32", "bf16", "both"], default="both")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     return ap
-
-
-def pin_threads(threads):
-    """Confine XLA to `threads` CPUs. Only effective before jax is first imported."""
-    if "jax" in sys.modules:
-        raise RuntimeError("pin_threads must run before jax is imported")
-    allowed = sorted(os.sched_getaffinity(0))
-    if threads < 1 or threads > len(allowed):
-        raise SystemExit(f"--threads {threads}: this process may run on {len(allowed)} CPUs {allowed}")
-    os.sched_setaffinity(0, allowed[:threads])
-    flags = ["--xla_force_host_platform_device_count=1"]
-    if threads == 1:
-        flags.append("--xla_cpu_multi_thread_eigen=false")
-    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", "")] + flags).strip()
 
 
 if __name__ == "__main__":
@@ -173,7 +161,7 @@ def dae_loss(params, x, act, precision):
 
     return (mean_norm(x - xr)
             + mean_norm(jnp.concatenate([xr[:1], xp]) - x)
-            + gamma * mean_norm(z[1:] - zp))
+            + gamma * mean_norm(z[1:] - zp) * H / (H + 1))  # dha's: over the (H + 1) B states
 
 
 def optimizer():

@@ -2,7 +2,8 @@
 
 The same sizes as dha's cases: synthetic (state 50, latent 150, hidden 256, 5 layers, ELU,
 H = 2, batch 1024) and mini_cheetah (state 46, latent 230, hidden 256, 5 layers, ReLU, H = 30,
-batch 512); the same loss (reconstruction, state prediction over H steps, latent prediction)
+batch 512); the same loss (reconstruction, state prediction over H steps, latent prediction
+summed over the H steps and divided by the (H + 1) B states, as dha's)
 and Adam. Precisions: f32, and bf16 autocast (the products in bf16, the rest f32: PyTorch's own
 mixed precision). Also this machine's matrix-product rates with PyTorch (oneDNN), f32 and bf16.
 The JAX reference of the same step is `jax_step.py` beside this file; `check_same_loss.py`
@@ -68,7 +69,8 @@ def dae_loss(enc, dec, K, x, precision):
     return (
         (x - xr).norm(dim=-1).mean()
         + torch.cat([xr[:1], xp]).sub(x).norm(dim=-1).mean()
-        + gamma * (z[1:] - zp).norm(dim=-1).mean()
+        # dha's latent term: the H steps' errors over the (H + 1) B window states.
+        + gamma * (z[1:] - zp).norm(dim=-1).sum() / (B * (H + 1))
     )
 
 
