@@ -320,7 +320,8 @@ impl Pass {
 
 /// Products of one kind that a training step issues and whose precision follows the model's
 /// (the encoder's and decoder's, and the Koopman operator's weight gradient): per chunk of the
-/// batch, `products` products with a `rows x cols` weight over `n` samples.
+/// batch, `products` products with a `rows x cols` weight over `n` samples. A batch that its
+/// chunk size does not divide ends with a smaller chunk, whose products are their own entries.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct StepProduct {
     /// `encoder 0`, `decoder 2`, `koopman`: the net and its linear map's index.
@@ -331,7 +332,7 @@ pub struct StepProduct {
     pub n: usize,
     /// Per chunk of the batch.
     pub products: usize,
-    /// Chunks per step.
+    /// Chunks of this size per step.
     pub chunks: usize,
     /// Whether the model runs it in bf16 (a bf16 model: where [`crate::bf16::pays`] says so).
     pub bf16: bool,
@@ -341,8 +342,19 @@ pub struct StepProduct {
 /// follows the model's, by layer, block and pass (blocks of equal sizes in one layer merged).
 pub fn step_products(model: &Model<f32>, windows: usize, horizon: usize) -> Vec<StepProduct> {
     let c = crate::train::chunk_windows(windows, horizon);
-    let (h, chunks) = (horizon, windows.div_ceil(c));
+    let h = horizon;
     let mut out: Vec<StepProduct> = Vec::new();
+    // The full chunks, then the last one's remainder.
+    for (c, chunks) in [(c, windows / c), (windows % c, 1)] {
+        if c > 0 && chunks > 0 {
+            chunk_products(model, c, h, chunks, &mut out);
+        }
+    }
+    out
+}
+
+/// Adds to `out` the products of `chunks` chunks of `c` windows each.
+fn chunk_products(model: &Model<f32>, c: usize, h: usize, chunks: usize, out: &mut Vec<StepProduct>) {
     let mut add = |layer: String, pass: Pass, shape: crate::nn::BlockShape, n: usize| {
         let same = |p: &&mut StepProduct| {
             p.layer == layer && p.pass == pass && (p.rows, p.cols, p.n) == (shape.rows, shape.cols, n)
@@ -387,7 +399,6 @@ pub fn step_products(model: &Model<f32>, windows: usize, horizon: usize) -> Vec<
             add("koopman".into(), Pass::WeightGrad, shape, c * (h - 1));
         }
     }
-    out
 }
 
 /// Times one product of `p`'s kind and sizes at `precision` (bf16 on this machine's

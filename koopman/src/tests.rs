@@ -1205,6 +1205,19 @@ fn bf16_runs_only_where_the_padded_work_is_mostly_useful() {
     let (f32_share, share) = (step_bf16_share(&model, 512, 30), step_bf16_share(&bf16, 512, 30));
     assert_eq!(f32_share, 0.0);
     assert!(share > 0.3 && share < 0.9, "{share}");
+    // The products count each window once, also where the chunk size does not divide the
+    // batch (the synthetic 1,024 windows of horizon 2 are 5 chunks of 192 and one of 64): their
+    // FLOPs are proportional to the windows, and with bf16 everywhere the share is at most 1.
+    let counted = |m: &Model<f32>, b: usize, h: usize| -> f64 {
+        crate::perf::step_products(m, b, h).iter().map(|p| (p.rows * p.cols * p.n * p.products * p.chunks) as f64).sum()
+    };
+    for (b, h) in [(512, 30), (1024, 2), (100, 2), (7, 30)] {
+        let c = crate::train::chunk_windows(b, h);
+        let (per_window, per_chunk_window) = (counted(&bf16, b, h) / b as f64, counted(&bf16, c, h) / c as f64);
+        assert!((per_window - per_chunk_window).abs() < 1e-12 * per_window, "{b} windows of horizon {h}");
+        let everywhere = step_bf16_share(&model.with_bf16_everywhere().unwrap(), b, h);
+        assert!(everywhere <= 1.0 && step_bf16_share(&bf16, b, h) <= everywhere, "{everywhere}");
+    }
     let lens = [1000; 4];
     assert_eq!(eval_bf16_share(&model, &lens, 30), 0.0);
     let eval_share = eval_bf16_share(&bf16, &lens, 30);
