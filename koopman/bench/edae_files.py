@@ -148,3 +148,58 @@ def validation_windows(st, dha):
     windows = np.stack([tr[t:t + h + 1] for tr in val for t in range(tr.shape[0] - h)], axis=1)
     moved = np.concatenate([windows @ (M @ g).T for g in rep], axis=1)
     return [("its validation windows", windows @ M.T), ("them moved by each group element", moved)]
+
+
+def add_arguments(ap):
+    """The command line torch_edae.py and jax_edae.py share."""
+    ap.add_argument("--dha", default="target/release/dha", help="the dha binary that writes the model files")
+    ap.add_argument("--models", help="directory of the model files (made there when missing; default a temporary one)")
+    ap.add_argument("--group", choices=list(JOBS) + ["all"], default="all")
+    ap.add_argument("--variant", choices=["dense", "blocks", "both"], default="both")
+    ap.add_argument("--precision", choices=["f32", "bf16", "both"], default="both")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--check", action="store_true", help="check the model against dha and exit")
+    ap.add_argument("--json", action="store_true", help="one JSON object per line")
+    return ap
+
+
+def models(args):
+    """[(group, Structure, path)] of the run's groups, their files made in `args.models` when
+    missing (a temporary directory, kept while `args` lives, when not given)."""
+    if args.models is None:
+        args._tmp = tempfile.TemporaryDirectory()
+        args.models = args._tmp.name
+    os.makedirs(args.models, exist_ok=True)
+    groups = list(JOBS) if args.group == "all" else [args.group]
+    out = []
+    for g in groups:
+        path = model_file(args.dha, args.models, g)
+        out.append((g, Structure(path), path))
+    return out
+
+
+def run_checks(args, check):
+    """`check(structure, path, dha, failures)` on every model of the run; exits 1 if one failed."""
+    failures = []
+    for _, st, path in models(args):
+        check(st, path, args.dha, failures)
+    sys.exit(1 if failures else 0)
+
+
+def grid(args):
+    """The (variant, precision) pairs to time."""
+    variants = ["dense", "blocks"] if args.variant == "both" else [args.variant]
+    precisions = ["f32", "bf16"] if args.precision == "both" else [args.precision]
+    return [(v, p) for v in variants for p in precisions]
+
+
+def report(row, as_json, note=""):
+    """Prints a timed step's row: as one JSON object, or as a line of text."""
+    if as_json:
+        print(json.dumps(row), flush=True)
+        return
+    fw = row["framework"]
+    print(f"{fw} {row[fw]} {row['case']:<12} {row['group']:<6} edae {row['variant']:<6} {row['precision']:<4} "
+          f"threads {row['threads']}  {row['windows_per_s']:>8.0f} windows/s  step {row['step_ms']:.2f} ms"
+          f"  {row['gflops']:.1f} GFLOP/s{note}", flush=True)

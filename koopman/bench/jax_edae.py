@@ -18,27 +18,14 @@ Run (in the venv of requirements.txt; one thread as `dha bench train --threads 1
 """
 
 import argparse
-import json
 import os
-import sys
-import tempfile
-import time
 
+from edae_files import add_arguments
 from xla_threads import pin_threads
 
 
 def _cli():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--dha", default="target/release/dha", help="the dha binary that writes the model files")
-    ap.add_argument("--models", help="directory of the model files (made there when missing)")
-    ap.add_argument("--group", choices=["C10", "C5", "K4xC2", "all"], default="all")
-    ap.add_argument("--variant", choices=["dense", "blocks", "both"], default="both")
-    ap.add_argument("--precision", choices=["f32", "bf16", "both"], default="both")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--check", action="store_true", help="check the model against dha and exit")
-    ap.add_argument("--json", action="store_true", help="one JSON object per line")
-    return ap
+    return add_arguments(argparse.ArgumentParser(description=__doc__.split("\n")[0]))
 
 
 if __name__ == "__main__":
@@ -51,7 +38,7 @@ import numpy as np  # noqa: E402
 from jax.scipy.linalg import block_diag  # noqa: E402
 
 import jax_step  # noqa: E402
-from edae_files import JOBS, Structure, model_file, step_flops, validation_windows  # noqa: E402
+from edae_files import JOBS, report, grid, models, run_checks, step_flops, validation_windows  # noqa: E402
 
 ACTS = {"elu": jax.nn.elu, "relu": jax.nn.relu, None: lambda y: y}
 
@@ -157,17 +144,7 @@ def step_fn(st, variant, precision, H, B):
         updates, opt_state = opt.update(grads, opt_state, params)
         return jax_step.optax.apply_updates(params, updates), opt_state, loss
 
-    train_step = jax.jit(train_step, donate_argnums=(0, 1))
-    state = [params, opt.init(params)]
-
-    def step():
-        p, s, loss = train_step(state[0], state[1], x)
-        loss.block_until_ready()
-        state[0], state[1] = p, s
-
-    t = time.perf_counter()
-    step()
-    return step, time.perf_counter() - t
+    return jax_step.stepper(jax.jit(train_step, donate_argnums=(0, 1)), params, opt.init(params), x)
 
 
 def check(st, path, dha, failures):
@@ -198,38 +175,19 @@ def check(st, path, dha, failures):
 
 
 def main(args):
-    tmp = None
-    if args.models is None:
-        tmp = tempfile.TemporaryDirectory()
-        args.models = tmp.name
-    os.makedirs(args.models, exist_ok=True)
-    groups = list(JOBS) if args.group == "all" else [args.group]
     if args.check:
-        failures = []
-        for g in groups:
-            path = model_file(args.dha, args.models, g)
-            check(Structure(path), path, args.dha, failures)
-        sys.exit(1 if failures else 0)
-    variants = ["dense", "blocks"] if args.variant == "both" else [args.variant]
-    precisions = ["f32", "bf16"] if args.precision == "both" else [args.precision]
-    for g in groups:
-        st = Structure(model_file(args.dha, args.models, g))
+        run_checks(args, check)
+    for g, st, _ in models(args):
         H, B = JOBS[g]["H"], JOBS[g]["B"]
-        for variant in variants:
-            for precision in precisions:
-                step, first_call_s = step_fn(st, variant, precision, H, B)
-                s, reps = jax_step.timed(step, args.seconds)
-                flops = step_flops(st, variant, H, B)
-                row = dict(kind="step", framework="jax", jax=jax.__version__, case=JOBS[g]["case"], group=g,
-                           model="edae", variant=variant, precision=precision, threads=args.threads,
-                           windows_per_s=B / s, step_ms=s * 1e3, gflops=flops / s / 1e9, steps_timed=reps,
-                           first_call_s=first_call_s)
-                if args.json:
-                    print(json.dumps(row), flush=True)
-                else:
-                    print(f"jax {row['jax']} {row['case']:<12} {g:<6} edae {variant:<6} {precision:<4} "
-                          f"threads {args.threads}  {row['windows_per_s']:>8.0f} windows/s  step {row['step_ms']:.2f} ms"
-                          f"  {row['gflops']:.1f} GFLOP/s  (first call, compiling, {first_call_s:.1f} s)", flush=True)
+        for variant, precision in grid(args):
+            step, first_call_s = step_fn(st, variant, precision, H, B)
+            s, reps = jax_step.timed(step, args.seconds)
+            flops = step_flops(st, variant, H, B)
+            row = dict(kind="step", framework="jax", jax=jax.__version__, case=JOBS[g]["case"], group=g,
+                       model="edae", variant=variant, precision=precision, threads=args.threads,
+                       windows_per_s=B / s, step_ms=s * 1e3, gflops=flops / s / 1e9, steps_timed=reps,
+                       first_call_s=first_call_s)
+            report(row, args.json, f"  (first call, compiling, {first_call_s:.1f} s)")
 
 
 if __name__ == "__main__":

@@ -185,8 +185,14 @@ def step_fn(case, precision):
     params = init_params(key_p, case)
     x = jax.random.normal(key_x, (case["H"] + 1, case["B"], case["dx"]), F32)
     opt = optimizer()
-    train_step = make_train_step(case["act"], precision, opt)
-    state = [params, opt.init(params)]
+    return stepper(make_train_step(case["act"], precision, opt), params, opt.init(params), x)
+
+
+def stepper(train_step, params, opt_state, x):
+    """A closure running the jitted `train_step` (params, opt_state, x) -> (params, opt_state,
+    loss) on its own state, and the seconds of its first call (which compiles: reported as
+    first_call_s, apart from the timed steps)."""
+    state = [params, opt_state]
 
     def step():
         p, s, loss = train_step(state[0], state[1], x)
@@ -194,7 +200,7 @@ def step_fn(case, precision):
         state[0], state[1] = p, s
 
     t = time.perf_counter()
-    step()  # compiles: its time is reported as first_call_s, apart from the timed steps
+    step()
     return step, time.perf_counter() - t
 
 

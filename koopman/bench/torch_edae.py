@@ -30,7 +30,6 @@ Install: the venv of requirements.txt beside this file (see torch_step.py). Run:
 """
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -43,7 +42,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
 import torch_step  # noqa: E402
-from edae_files import JOBS, Structure, model_file, step_flops, validation_windows  # noqa: E402
+from edae_files import JOBS, report, add_arguments, grid, models, run_checks, step_flops, validation_windows  # noqa: E402
 
 class EDAE(torch.nn.Module):
     """The file's eDAE with trainable Theta and biases, run `dense` (escnn) or `blocks` (dha)."""
@@ -254,52 +253,23 @@ def check(st, path, dha, failures):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--dha", default="target/release/dha", help="the dha binary that writes the model files")
-    ap.add_argument("--models", help="directory of the model files (made there when missing)")
-    ap.add_argument("--group", choices=list(JOBS) + ["all"], default="all")
-    ap.add_argument("--variant", choices=["dense", "blocks", "both"], default="both")
-    ap.add_argument("--precision", choices=["f32", "bf16", "both"], default="both")
+    ap = add_arguments(argparse.ArgumentParser(description=__doc__.split("\n")[0]))
     ap.add_argument("--elu", choices=["torch", "exp"], default="torch",
                     help="torch: F.elu, as the paper's code runs it (on CPU a scalar expm1); "
                          "exp: where(y > 0, y, exp(min(y, 0)) - 1), vectorised")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--check", action="store_true", help="check the model against dha and exit")
-    ap.add_argument("--json", action="store_true", help="one JSON object per line")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    tmp = None
-    if args.models is None:
-        tmp = tempfile.TemporaryDirectory()
-        args.models = tmp.name
-    os.makedirs(args.models, exist_ok=True)
-    groups = list(JOBS) if args.group == "all" else [args.group]
     if args.check:
-        failures = []
-        for g in groups:
-            path = model_file(args.dha, args.models, g)
-            check(Structure(path), path, args.dha, failures)
-        sys.exit(1 if failures else 0)
-    variants = ["dense", "blocks"] if args.variant == "both" else [args.variant]
-    precisions = ["f32", "bf16"] if args.precision == "both" else [args.precision]
-    for g in groups:
-        path = model_file(args.dha, args.models, g)
-        st = Structure(path)
+        run_checks(args, check)
+    for g, st, _ in models(args):
         H, B = JOBS[g]["H"], JOBS[g]["B"]
-        for variant in variants:
-            for precision in precisions:
-                s, reps = torch_step.timed(step_fn(st, variant, precision, H, B, args.elu), args.seconds)
-                flops = step_flops(st, variant, H, B)
-                row = dict(kind="step", framework="torch", torch=torch.__version__, case=JOBS[g]["case"], group=g,
-                           model="edae", variant=variant, precision=precision, elu=args.elu, threads=args.threads,
-                           windows_per_s=B / s, step_ms=s * 1e3, gflops=flops / s / 1e9, steps_timed=reps)
-                if args.json:
-                    print(json.dumps(row), flush=True)
-                else:
-                    print(f"torch {row['torch']} {row['case']:<12} {g:<6} edae {variant:<6} {precision:<4} "
-                          f"threads {args.threads}  {row['windows_per_s']:>8.0f} windows/s  step {row['step_ms']:.2f} ms"
-                          f"  {row['gflops']:.1f} GFLOP/s", flush=True)
+        for variant, precision in grid(args):
+            s, reps = torch_step.timed(step_fn(st, variant, precision, H, B, args.elu), args.seconds)
+            flops = step_flops(st, variant, H, B)
+            row = dict(kind="step", framework="torch", torch=torch.__version__, case=JOBS[g]["case"], group=g,
+                       model="edae", variant=variant, precision=precision, elu=args.elu, threads=args.threads,
+                       windows_per_s=B / s, step_ms=s * 1e3, gflops=flops / s / 1e9, steps_timed=reps)
+            report(row, args.json)
 
 
 if __name__ == "__main__":
