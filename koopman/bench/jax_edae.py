@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 from jax.scipy.linalg import block_diag  # noqa: E402
 
 import jax_step  # noqa: E402
-from edae_files import JOBS, report, grid, models, run_checks, step_flops, validation_windows  # noqa: E402
+from edae_files import JOBS, grid, models, report, run_checks, step_flops, validation_windows  # noqa: E402
 
 ACTS = {"elu": jax.nn.elu, "relu": jax.nn.relu, None: lambda y: y}
 

@@ -15,8 +15,10 @@ Two ways of running the same parameters:
     runs a dense MLP. Its products are as wide as the layers.
   - `blocks`: dha's. Each isotypic block is its own product, and the hidden activations change
     basis copy by copy (`|G| x |G|` products over the copies of the regular representation).
-Both give the same loss and gradients (`--check` asserts it in float64, and that their
-forecasts are `dha predict`'s for the same file).
+Both give the same loss and gradients (`--check` asserts it in float64; that their loss on a
+linear job's validation windows is the validation loss dha recorded for the same parameters,
+also with the windows moved by every group element; and that their forecasts are
+`dha predict`'s for the same file).
 
 The models are dha's at the bench's sizes (`dha bench train`'s cases, hidden 256, 5 layers):
 synthetic C10 and C5 (|X| 50, |Z| 150, ELU, H = 2, batch 1024) and the mini-cheetah K4xC2
@@ -42,7 +44,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
 import torch_step  # noqa: E402
-from edae_files import JOBS, report, add_arguments, grid, models, run_checks, step_flops, validation_windows  # noqa: E402
+from edae_files import JOBS, add_arguments, grid, models, report, run_checks, step_flops, validation_windows  # noqa: E402
+
 
 class EDAE(torch.nn.Module):
     """The file's eDAE with trainable Theta and biases, run `dense` (escnn) or `blocks` (dha)."""
